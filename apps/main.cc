@@ -1,0 +1,53 @@
+// sat2dsm: one binary, one subcommand per job. Exit codes: 0 success, 1 error, 2 usage.
+#include <cstdio>
+#include <exception>
+#include <string>
+
+#include "apps/commands.h"
+#include "core/log.h"
+#include "core/status.h"
+
+namespace sat2dsm::apps {
+
+int RunGuarded(const std::function<int()>& body) {
+  try {
+    return body();
+  } catch (const core::Error& e) {
+    std::fprintf(stderr, "error: %s\n", e.what());
+    return 1;
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "error: %s\n", e.what());
+    return 1;
+  }
+}
+
+}  // namespace sat2dsm::apps
+
+int main(int argc, char** argv) {
+  using namespace sat2dsm;
+  CLI::App app{"sat2dsm: digital surface models from multi-view satellite images (RPC cameras)"};
+  app.require_subcommand(1);
+  app.set_version_flag("--version", "sat2dsm 0.1.0");
+  std::string level = "info";
+  app.add_option("--log-level", level, "debug, info, warn, error or off (logs go to stderr)")
+      ->check(CLI::IsMember({"debug", "info", "warn", "error", "off"}));
+  app.parse_complete_callback([&] {
+    const core::LogLevel lv = level == "debug" ? core::LogLevel::kDebug
+                              : level == "warn" ? core::LogLevel::kWarn
+                              : level == "error" ? core::LogLevel::kError
+                              : level == "off" ? core::LogLevel::kOff
+                                                : core::LogLevel::kInfo;
+    core::SetLogLevel(lv);
+  });
+
+  apps::CommandContext ctx;
+  apps::RegisterInfoCommand(app, ctx);
+  apps::RegisterRpcCommand(app, ctx);
+  apps::RegisterReservedCommands(app, ctx);
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::ParseError& e) {
+    return app.exit(e) == 0 ? 0 : 2;
+  }
+  return ctx.exit_code;
+}

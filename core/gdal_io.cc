@@ -1,0 +1,195 @@
+// GDAL access for the whole engine.
+#include "core/gdal_io.h"
+
+#include <cpl_conv.h>
+#include <cpl_string.h>
+#include <gdal_priv.h>
+#include <ogr_spatialref.h>
+
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <mutex>
+
+namespace sat2dsm::core {
+
+void InitGdal() {
+  static std::once_flag once;
+  std::call_once(once, [] {
+    GDALAllRegister();
+    // Errors are reported through our own messages; keep GDAL's own console output quiet.
+    CPLSetErrorHandler(CPLQuietErrorHandler);
+  });
+}
+
+Result<Dataset> Dataset::Open(const std::string& path) {
+  InitGdal();
+  std::error_code ec;
+  if (!std::filesystem::exists(path, ec)) {
+    if (path.rfind("/vsi", 0) != 0)
+      return Status::Failure(path + ": no such file (check the path)");
+  }
+  CPLErrorReset();
+  auto* ds = static_cast<GDALDataset*>(GDALOpenEx(path.c_str(), GDAL_OF_RASTER | GDAL_OF_READONLY,
+                                                   nullptr, nullptr, nullptr));
+  if (ds == nullptr) {
+    std::string why = CPLGetLastErrorMsg();
+    if (why.empty()) why = "not a raster format GDAL can read";
+    return Status::Failure(path + ": cannot open as a raster (" + why + ")");
+  }
+  if (ds->GetRasterCount() < 1) {
+    GDALClose(ds);
+    return Status::Failure(path + ": the file has no raster band");
+  }
+  return Dataset(ds, path);
+}
+
+Dataset::Dataset(Dataset&& o) noexcept : ds_(o.ds_), path_(std::move(o.path_)) { o.ds_ = nullptr; }
+Dataset& Dataset::operator=(Dataset&& o) noexcept {
+  if (this != &o) {
+    if (ds_) GDALClose(ds_);
+    ds_ = o.ds_;
+    path_ = std::move(o.path_);
+    o.ds_ = nullptr;
+  }
+  return *this;
+}
+Dataset::~Dataset() {
+  if (ds_) GDALClose(ds_);
+}
+
+int64_t Dataset::width() const { return ds_->GetRasterXSize(); }
+int64_t Dataset::height() const { return ds_->GetRasterYSize(); }
+int Dataset::bands() const { return ds_->GetRasterCount(); }
+
+std::string Dataset::data_type() const {
+  return GDALGetDataTypeName(ds_->GetRasterBand(1)->GetRasterDataType());
+}
+
+int Dataset::bit_depth() const {
+  const char* nbits = ds_->GetRasterBand(1)->GetMetadataItem("NBITS", "IMAGE_STRUCTURE");
+  if (nbits) return std::atoi(nbits);
+  return GDALGetDataTypeSizeBits(ds_->GetRasterBand(1)->GetRasterDataType());
+}
+
+bool Dataset::has_geotransform() const {
+  double gt[6];
+  return ds_->GetGeoTransform(gt) == CE_None;
+}
+
+GeoTransform Dataset::geotransform() const {
+  GeoTransform g;
+  if (ds_->GetGeoTransform(g.c.data()) != CE_None)
+    throw Error(path_ + ": the raster has no geotransform (it must be georeferenced)");
+  return g;
+}
+
+std::string Dataset::projection_wkt() const {
+  const char* wkt = ds_->GetProjectionRef();
+  return wkt ? wkt : "";
+}
+
+int Dataset::epsg() const {
+  const OGRSpatialReference* srs = ds_->GetSpatialRef();
+  if (!srs) return 0;
+  OGRSpatialReference copy(*srs);
+  copy.AutoIdentifyEPSG();
+  const char* code = copy.GetAuthorityCode(nullptr);
+  return code ? std::atoi(code) : 0;
+}
+
+std::optional<double> Dataset::nodata(int band) const {
+  int has = 0;
+  const double v = ds_->GetRasterBand(band)->GetNoDataValue(&has);
+  if (!has) return std::nullopt;
+  return v;
+}
+
+std::map<std::string, std::string> Dataset::metadata(const std::string& domain) const {
+  std::map<std::string, std::string> out;
+  char** md = ds_->GetMetadata(domain.empty() ? nullptr : domain.c_str());
+  for (int i = 0; md && md[i]; ++i) {
+    char* key = nullptr;
+    const char* value = CPLParseNameValue(md[i], &key);
+    if (key) {
+      out[key] = value ? value : "";
+      CPLFree(key);
+    }
+  }
+  return out;
+}
+
+Raster<float> Dataset::ReadFloat(const Window& window, int band, float fill) const {
+  if (band < 1 || band > bands())
+    throw Error(path_ + ": band " + std::to_string(band) + " does not exist");
+  Raster<float> out(window, fill);
+  const Window inside = window.Intersect(full_window());
+  if (inside.empty()) return out;
+  std::vector<float> buf(static_cast<size_t>(inside.area()));
+  const CPLErr err = ds_->GetRasterBand(band)->RasterIO(
+      GF_Read, static_cast<int>(inside.x0), static_cast<int>(inside.y0),
+      static_cast<int>(inside.width), static_cast<int>(inside.height), buf.data(),
+      static_cast<int>(inside.width), static_cast<int>(inside.height), GDT_Float32, 0, 0, nullptr);
+  if (err != CE_None)
+    throw Error(path_ + ": read failed (" + std::string(CPLGetLastErrorMsg()) + ")");
+  for (int64_t y = 0; y < inside.height; ++y) {
+    float* dst = out.row(inside.y0 - window.y0 + y) + (inside.x0 - window.x0);
+    std::copy_n(buf.data() + y * inside.width, inside.width, dst);
+  }
+  return out;
+}
+
+Raster<float> Dataset::ReadGrey(const Window& window, float fill) const {
+  if (bands() < 3) return ReadFloat(window, 1, fill);
+  Raster<float> r = ReadFloat(window, 1, fill);
+  const Raster<float> g = ReadFloat(window, 2, fill);
+  const Raster<float> b = ReadFloat(window, 3, fill);
+  for (size_t i = 0; i < r.size(); ++i) r.data()[i] = (r.data()[i] + g.data()[i] + b.data()[i]) / 3;
+  return r;
+}
+
+Status CommitFile(const std::string& from, const std::string& to) {
+  std::error_code ec;
+  std::filesystem::rename(from, to, ec);
+  if (ec) return Status::Failure("cannot rename " + from + " to " + to + ": " + ec.message());
+  const std::string aux_from = from + ".aux.xml";
+  if (std::filesystem::exists(aux_from, ec)) std::filesystem::rename(aux_from, to + ".aux.xml", ec);
+  return Status::Ok();
+}
+
+Status WriteGeoTiff(const std::string& path, const Raster<float>& raster,
+                    const GeoTiffOptions& options) {
+  InitGdal();
+  GDALDriver* drv = GetGDALDriverManager()->GetDriverByName("GTiff");
+  const std::string tmp = path + ".partial.tif";
+  CPLStringList co;
+  co.SetNameValue("TILED", "YES");
+  co.SetNameValue("BLOCKXSIZE", std::to_string(options.block_size).c_str());
+  co.SetNameValue("BLOCKYSIZE", std::to_string(options.block_size).c_str());
+  co.SetNameValue("COMPRESS", options.compress.c_str());
+  if (options.compress == "DEFLATE" || options.compress == "ZSTD" || options.compress == "LZW")
+    co.SetNameValue("PREDICTOR", "3");
+  co.SetNameValue("BIGTIFF", "IF_SAFER");
+  GDALDataset* ds = drv->Create(tmp.c_str(), static_cast<int>(raster.width()),
+                                static_cast<int>(raster.height()), 1, GDT_Float32, co.List());
+  if (!ds)
+    return Status::Failure(path + ": cannot create output (" + std::string(CPLGetLastErrorMsg()) +
+                           "); check that the folder exists and is writable");
+  if (options.transform) ds->SetGeoTransform(const_cast<double*>(options.transform->c.data()));
+  if (!options.wkt.empty()) ds->SetProjection(options.wkt.c_str());
+  for (const auto& [k, v] : options.metadata) ds->SetMetadataItem(k.c_str(), v.c_str());
+  GDALRasterBand* band = ds->GetRasterBand(1);
+  if (options.nodata) band->SetNoDataValue(*options.nodata);
+  CPLErr err = band->RasterIO(GF_Write, 0, 0, static_cast<int>(raster.width()),
+                              static_cast<int>(raster.height()),
+                              const_cast<float*>(raster.data()), static_cast<int>(raster.width()),
+                              static_cast<int>(raster.height()), GDT_Float32, 0, 0, nullptr);
+  GDALClose(ds);
+  if (err != CE_None) {
+    std::filesystem::remove(tmp);
+    return Status::Failure(path + ": write failed (" + std::string(CPLGetLastErrorMsg()) + ")");
+  }
+  return CommitFile(tmp, path);
+}
+
+}  // namespace sat2dsm::core

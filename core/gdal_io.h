@@ -1,0 +1,78 @@
+// Thin RAII layer over GDAL: open with clear errors, windowed reads, safe (temp + rename) writes.
+#pragma once
+
+#include <map>
+#include <memory>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "core/geotransform.h"
+#include "core/raster.h"
+#include "core/status.h"
+#include "core/window.h"
+
+class GDALDataset;
+
+namespace sat2dsm::core {
+
+// Registers GDAL drivers once per process; every entry point that touches GDAL calls it.
+void InitGdal();
+
+class Dataset {
+ public:
+  // Opens a raster read-only. Errors name the file and say why it is not usable.
+  static Result<Dataset> Open(const std::string& path);
+
+  Dataset(Dataset&&) noexcept;
+  Dataset& operator=(Dataset&&) noexcept;
+  ~Dataset();
+
+  const std::string& path() const { return path_; }
+  int64_t width() const;
+  int64_t height() const;
+  int bands() const;
+  // GDAL data type name of band 1 (e.g. "UInt16").
+  std::string data_type() const;
+  // Bits per sample: NBITS metadata when present (e.g. 11 or 12), else the type's size.
+  int bit_depth() const;
+  bool has_geotransform() const;
+  GeoTransform geotransform() const;
+  std::string projection_wkt() const;
+  // EPSG code of the CRS when it has one, else 0.
+  int epsg() const;
+  std::optional<double> nodata(int band = 1) const;
+  std::map<std::string, std::string> metadata(const std::string& domain = "") const;
+  Window full_window() const { return {0, 0, width(), height()}; }
+
+  // Reads `window` of `band` (1-based) as float; parts outside the image are `fill`.
+  Raster<float> ReadFloat(const Window& window, int band = 1, float fill = 0.0f) const;
+  // Band 1 (or the mean of the first three bands for RGB) as float grey values.
+  Raster<float> ReadGrey(const Window& window, float fill = 0.0f) const;
+
+  GDALDataset* get() const { return ds_; }
+
+ private:
+  Dataset(GDALDataset* ds, std::string path) : ds_(ds), path_(std::move(path)) {}
+  GDALDataset* ds_ = nullptr;
+  std::string path_;
+};
+
+struct GeoTiffOptions {
+  std::string wkt;                    // CRS as WKT; empty for none
+  std::optional<GeoTransform> transform;
+  std::optional<double> nodata;       // written as the band's nodata value
+  int block_size = 256;               // internal tile size in pixels
+  std::string compress = "DEFLATE";
+  std::map<std::string, std::string> metadata;  // default-domain metadata items
+};
+
+// Writes a single-band float32 tiled GeoTIFF. The file appears under `path` only when complete
+// (written to a temporary name in the same folder, then renamed).
+Status WriteGeoTiff(const std::string& path, const Raster<float>& raster,
+                    const GeoTiffOptions& options);
+
+// Renames `from` to `to` (and GDAL sidecars such as .aux.xml) atomically where possible.
+Status CommitFile(const std::string& from, const std::string& to);
+
+}  // namespace sat2dsm::core

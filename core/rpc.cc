@@ -1,0 +1,323 @@
+// RPC camera maths. The polynomial terms follow RPC00B: 1 L P H LP LH PH L2 P2 H2 PLH L3 LP2 LH2
+// L2P P3 PH2 L2H P2H H3, with L = normalised longitude, P = latitude, H = height.
+#include "core/rpc.h"
+
+#include <Eigen/Dense>
+#include <cmath>
+#include <string>
+#include <vector>
+
+#include "core/rpc_fit.h"
+
+namespace sat2dsm::core {
+namespace {
+
+inline double Poly(const std::array<double, 20>& c, double L, double P, double H) {
+  return c[0] + c[1] * L + c[2] * P + c[3] * H + c[4] * L * P + c[5] * L * H + c[6] * P * H +
+         c[7] * L * L + c[8] * P * P + c[9] * H * H + c[10] * P * L * H + c[11] * L * L * L +
+         c[12] * L * P * P + c[13] * L * H * H + c[14] * L * L * P + c[15] * P * P * P +
+         c[16] * P * H * H + c[17] * L * L * H + c[18] * P * P * H + c[19] * H * H * H;
+}
+
+// Gradient of the polynomial with respect to (L, P, H).
+inline Eigen::Vector3d PolyGrad(const std::array<double, 20>& c, double L, double P, double H) {
+  const double dl = c[1] + c[4] * P + c[5] * H + 2 * c[7] * L + c[10] * P * H +
+                    3 * c[11] * L * L + c[12] * P * P + c[13] * H * H + 2 * c[14] * L * P +
+                    2 * c[17] * L * H;
+  const double dp = c[2] + c[4] * L + c[6] * H + 2 * c[8] * P + c[10] * L * H +
+                    2 * c[12] * L * P + c[14] * L * L + 3 * c[15] * P * P + c[16] * H * H +
+                    2 * c[18] * P * H;
+  const double dh = c[3] + c[5] * L + c[6] * P + 2 * c[9] * H + c[10] * P * L +
+                    2 * c[13] * L * H + 2 * c[16] * P * H + c[17] * L * L + c[18] * P * P +
+                    3 * c[19] * H * H;
+  return {dl, dp, dh};
+}
+
+bool AllFinite(const std::array<double, 20>& a) {
+  for (double v : a)
+    if (!std::isfinite(v)) return false;
+  return true;
+}
+
+}  // namespace
+
+Status RpcCoefficients::Validate(const std::string& source) const {
+  const std::string where = source.empty() ? "RPC" : source;
+  const double offsets[] = {line_off, samp_off, lat_off, lon_off, height_off};
+  const double scales[] = {line_scale, samp_scale, lat_scale, lon_scale, height_scale};
+  const char* names[] = {"LINE", "SAMP", "LAT", "LONG", "HEIGHT"};
+  for (int i = 0; i < 5; ++i) {
+    if (!std::isfinite(offsets[i]))
+      return Status::Failure(where + ": RPC " + names[i] + "_OFF is missing or not finite");
+    if (!std::isfinite(scales[i]) || scales[i] == 0)
+      return Status::Failure(where + ": RPC " + names[i] + "_SCALE is missing, zero or not finite");
+  }
+  const std::pair<const std::array<double, 20>*, const char*> polys[] = {
+      {&line_num, "LINE_NUM_COEFF"},
+      {&line_den, "LINE_DEN_COEFF"},
+      {&samp_num, "SAMP_NUM_COEFF"},
+      {&samp_den, "SAMP_DEN_COEFF"}};
+  for (const auto& [p, name] : polys) {
+    if (!AllFinite(*p))
+      return Status::Failure(where + ": RPC " + name + " has missing or non-finite coefficients");
+  }
+  bool den_zero = true;
+  for (double v : line_den) den_zero = den_zero && v == 0;
+  for (double v : samp_den) den_zero = den_zero && v == 0;
+  if (den_zero) return Status::Failure(where + ": RPC denominators are all zero");
+  return Status::Ok();
+}
+
+ImageCorrection ImageCorrection::Shift(double dcol, double drow) {
+  ImageCorrection c;
+  c.b = {dcol, drow};
+  return c;
+}
+
+ImageCorrection ImageCorrection::Affine(const Eigen::Matrix<double, 2, 3>& m) {
+  ImageCorrection c;
+  c.a = m.leftCols<2>();
+  c.b = m.col(2);
+  return c;
+}
+
+bool ImageCorrection::IsIdentity() const {
+  return a == Eigen::Matrix2d::Identity() && b == Eigen::Vector2d::Zero();
+}
+
+Eigen::Vector2d ImageCorrection::Invert(const Eigen::Vector2d& corrected) const {
+  if (IsShift()) return corrected - b;
+  return a.inverse() * (corrected - b);
+}
+
+ImageCorrection ImageCorrection::Then(const ImageCorrection& outer) const {
+  ImageCorrection c;
+  c.a = outer.a * a;
+  c.b = outer.a * b + outer.b;
+  return c;
+}
+
+RpcCamera::RpcCamera(const RpcCoefficients& c, std::string source)
+    : c_(c), source_(std::move(source)) {
+  c_.Validate(source_).ThrowIfError();
+}
+
+void RpcCamera::ProjectRaw(double lon, double lat, double h, double& col, double& row) const {
+  const double L = (lon - c_.lon_off) / c_.lon_scale;
+  const double P = (lat - c_.lat_off) / c_.lat_scale;
+  const double H = (h - c_.height_off) / c_.height_scale;
+  col = Poly(c_.samp_num, L, P, H) / Poly(c_.samp_den, L, P, H) * c_.samp_scale + c_.samp_off + 0.5;
+  row = Poly(c_.line_num, L, P, H) / Poly(c_.line_den, L, P, H) * c_.line_scale + c_.line_off + 0.5;
+}
+
+Eigen::Vector2d RpcCamera::Project(double lon, double lat, double h) const {
+  double col, row;
+  ProjectRaw(lon, lat, h, col, row);
+  return correction_.Apply({col, row});
+}
+
+void RpcCamera::Project(const double* __restrict lon, const double* __restrict lat,
+                        const double* __restrict h, size_t n, double* __restrict col,
+                        double* __restrict row) const {
+  // A plain loop of independent arithmetic: GCC vectorises it (AVX2/AVX-512 with -march=native).
+  const RpcCoefficients& c = c_;
+  const double ilon = 1.0 / c.lon_scale, ilat = 1.0 / c.lat_scale, ih = 1.0 / c.height_scale;
+  const double a00 = correction_.a(0, 0), a01 = correction_.a(0, 1), a10 = correction_.a(1, 0),
+               a11 = correction_.a(1, 1), b0 = correction_.b(0), b1 = correction_.b(1);
+  const double so = c.samp_off + 0.5, lo = c.line_off + 0.5;
+#pragma GCC ivdep
+  for (size_t i = 0; i < n; ++i) {
+    const double L = (lon[i] - c.lon_off) * ilon;
+    const double P = (lat[i] - c.lat_off) * ilat;
+    const double H = (h[i] - c.height_off) * ih;
+    const double s = Poly(c.samp_num, L, P, H) / Poly(c.samp_den, L, P, H) * c.samp_scale + so;
+    const double l = Poly(c.line_num, L, P, H) / Poly(c.line_den, L, P, H) * c.line_scale + lo;
+    col[i] = a00 * s + a01 * l + b0;
+    row[i] = a10 * s + a11 * l + b1;
+  }
+}
+
+Eigen::Matrix<double, 2, 3> RpcCamera::JacobianRaw(double lon, double lat, double h) const {
+  const double L = (lon - c_.lon_off) / c_.lon_scale;
+  const double P = (lat - c_.lat_off) / c_.lat_scale;
+  const double H = (h - c_.height_off) / c_.height_scale;
+  const double sn = Poly(c_.samp_num, L, P, H), sd = Poly(c_.samp_den, L, P, H);
+  const double ln = Poly(c_.line_num, L, P, H), ld = Poly(c_.line_den, L, P, H);
+  const Eigen::Vector3d gs = (PolyGrad(c_.samp_num, L, P, H) * sd - PolyGrad(c_.samp_den, L, P, H) * sn) / (sd * sd);
+  const Eigen::Vector3d gl = (PolyGrad(c_.line_num, L, P, H) * ld - PolyGrad(c_.line_den, L, P, H) * ln) / (ld * ld);
+  const Eigen::Vector3d inv(1.0 / c_.lon_scale, 1.0 / c_.lat_scale, 1.0 / c_.height_scale);
+  Eigen::Matrix<double, 2, 3> j;
+  j.row(0) = (gs.cwiseProduct(inv) * c_.samp_scale).transpose();
+  j.row(1) = (gl.cwiseProduct(inv) * c_.line_scale).transpose();
+  return j;
+}
+
+Eigen::Matrix<double, 2, 3> RpcCamera::Jacobian(double lon, double lat, double h) const {
+  return correction_.a * JacobianRaw(lon, lat, h);
+}
+
+LocalizeResult RpcCamera::Localize(double col, double row, double h, double tolerance_px) const {
+  LocalizeResult r;
+  const Eigen::Vector2d raw = correction_.Invert({col, row});
+  // Normalised targets.
+  const double st = (raw.x() - 0.5 - c_.samp_off) / c_.samp_scale;
+  const double lt = (raw.y() - 0.5 - c_.line_off) / c_.line_scale;
+  const double H = (h - c_.height_off) / c_.height_scale;
+  // Initial guess from the first-order terms: t * (d0 + d1 L + d2 P + d3 H) = n0 + n1 L + ...
+  double L = 0, P = 0;
+  {
+    const auto& sn = c_.samp_num;
+    const auto& sd = c_.samp_den;
+    const auto& ln = c_.line_num;
+    const auto& ld = c_.line_den;
+    Eigen::Matrix2d m;
+    m << sn[1] - st * sd[1], sn[2] - st * sd[2], ln[1] - lt * ld[1], ln[2] - lt * ld[2];
+    const Eigen::Vector2d rhs(st * (sd[0] + sd[3] * H) - sn[0] - sn[3] * H,
+                              lt * (ld[0] + ld[3] * H) - ln[0] - ln[3] * H);
+    if (std::abs(m.determinant()) > 1e-300) {
+      const Eigen::Vector2d x = m.inverse() * rhs;
+      if (x.allFinite() && x.cwiseAbs().maxCoeff() < 10) L = x(0), P = x(1);
+    }
+  }
+  constexpr int kMaxIterations = 30;
+  for (int it = 0; it < kMaxIterations; ++it) {
+    const double sn = Poly(c_.samp_num, L, P, H), sd = Poly(c_.samp_den, L, P, H);
+    const double ln = Poly(c_.line_num, L, P, H), ld = Poly(c_.line_den, L, P, H);
+    const Eigen::Vector2d f((sn / sd - st) * c_.samp_scale, (ln / ld - lt) * c_.line_scale);
+    r.iterations = it + 1;
+    r.residual_px = f.norm();
+    if (!std::isfinite(r.residual_px)) break;
+    const Eigen::Vector3d gs = (PolyGrad(c_.samp_num, L, P, H) * sd - PolyGrad(c_.samp_den, L, P, H) * sn) / (sd * sd);
+    const Eigen::Vector3d gl = (PolyGrad(c_.line_num, L, P, H) * ld - PolyGrad(c_.line_den, L, P, H) * ln) / (ld * ld);
+    Eigen::Matrix2d j;
+    j << gs(0) * c_.samp_scale, gs(1) * c_.samp_scale, gl(0) * c_.line_scale, gl(1) * c_.line_scale;
+    const double det = j.determinant();
+    if (!std::isfinite(det) || std::abs(det) < 1e-300) break;
+    const Eigen::Vector2d step = j.inverse() * f;
+    L -= step(0);
+    P -= step(1);
+    // Converged when the pixel residual is below tolerance; one more evaluation confirms it.
+    if (r.residual_px < tolerance_px) {
+      r.converged = true;
+      break;
+    }
+  }
+  if (r.converged) {
+    // Report the residual at the returned point (after the last step).
+    r.lon = L * c_.lon_scale + c_.lon_off;
+    r.lat = P * c_.lat_scale + c_.lat_off;
+    double cc, rr;
+    ProjectRaw(r.lon, r.lat, h, cc, rr);
+    r.residual_px = std::hypot(cc - raw.x(), rr - raw.y());
+  } else {
+    r.lon = r.lat = kNaN;
+  }
+  return r;
+}
+
+size_t RpcCamera::Localize(const double* col, const double* row, const double* h, size_t n,
+                           double* lon, double* lat, uint8_t* converged,
+                           double tolerance_px) const {
+  size_t failures = 0;
+  for (size_t i = 0; i < n; ++i) {
+    const LocalizeResult r = Localize(col[i], row[i], h[i], tolerance_px);
+    lon[i] = r.lon;
+    lat[i] = r.lat;
+    converged[i] = r.converged ? 1 : 0;
+    failures += r.converged ? 0 : 1;
+  }
+  return failures;
+}
+
+AffineCamera RpcCamera::LocalAffine(double lon, double lat, double h) const {
+  AffineCamera a;
+  a.ground0 = {lon, lat, h};
+  a.pixel0 = Project(lon, lat, h);
+  a.m = Jacobian(lon, lat, h);
+  return a;
+}
+
+Eigen::Vector2d MetresPerDegree(double lat_deg, double h) {
+  constexpr double kA = 6378137.0, kE2 = 6.69437999014e-3;
+  const double phi = lat_deg * M_PI / 180.0;
+  const double s = std::sin(phi);
+  const double w = std::sqrt(1 - kE2 * s * s);
+  const double n = kA / w;                       // prime vertical radius
+  const double m = kA * (1 - kE2) / (w * w * w);  // meridian radius
+  return {(n + h) * std::cos(phi) * M_PI / 180.0, (m + h) * M_PI / 180.0};
+}
+
+Eigen::Vector3d RpcCamera::ViewingDirection(double lon, double lat, double h) const {
+  // The line of sight is the direction along which the projection does not change: the null
+  // space of the Jacobian expressed in metres (east, north, up).
+  const Eigen::Matrix<double, 2, 3> j = Jacobian(lon, lat, h);
+  const Eigen::Vector2d mpd = MetresPerDegree(lat, h);
+  Eigen::Matrix<double, 2, 3> jm;
+  jm.col(0) = j.col(0) / mpd(0);
+  jm.col(1) = j.col(1) / mpd(1);
+  jm.col(2) = j.col(2);
+  Eigen::Vector3d v = Eigen::Vector3d(jm.row(0)).cross(Eigen::Vector3d(jm.row(1)));
+  v.normalize();
+  if (v.z() < 0) v = -v;
+  return v;
+}
+
+Eigen::Vector2d AzimuthElevationDeg(const Eigen::Vector3d& enu) {
+  double az = std::atan2(enu.x(), enu.y()) * 180.0 / M_PI;
+  if (az < 0) az += 360.0;
+  const double el = std::asin(std::clamp(enu.z() / enu.norm(), -1.0, 1.0)) * 180.0 / M_PI;
+  return {az, el};
+}
+
+double IntersectionAngleDeg(const RpcCamera& a, const RpcCamera& b, double lon, double lat,
+                            double h) {
+  const Eigen::Vector3d va = a.ViewingDirection(lon, lat, h);
+  const Eigen::Vector3d vb = b.ViewingDirection(lon, lat, h);
+  return std::acos(std::clamp(va.dot(vb), -1.0, 1.0)) * 180.0 / M_PI;
+}
+
+RpcCoefficients RpcCamera::CorrectedCoefficients(double* refit_residual_px) const {
+  RpcCoefficients out = c_;
+  if (refit_residual_px) *refit_residual_px = 0;
+  const Eigen::Matrix2d& a = correction_.a;
+  if (a(0, 1) == 0 && a(1, 0) == 0) {
+    // col' = a00 * (s * S + O + 0.5) + b0 = s * (a00 S) + (a00 (O + 0.5) + b0 - 0.5) + 0.5
+    out.samp_scale = a(0, 0) * c_.samp_scale;
+    out.samp_off = a(0, 0) * (c_.samp_off + 0.5) + correction_.b(0) - 0.5;
+    out.line_scale = a(1, 1) * c_.line_scale;
+    out.line_off = a(1, 1) * (c_.line_off + 0.5) + correction_.b(1) - 0.5;
+    return out;
+  }
+  // General affine: sample the corrected camera on a grid over the image and height range and
+  // refit, as vendors do from a rigorous model.
+  std::vector<Eigen::Vector3d> ground;
+  std::vector<Eigen::Vector2d> pixels;
+  constexpr int kN = 11, kNh = 7;
+  for (int ih = 0; ih < kNh; ++ih) {
+    const double h = min_height() + (max_height() - min_height()) * ih / (kNh - 1);
+    for (int iy = 0; iy < kN; ++iy) {
+      for (int ix = 0; ix < kN; ++ix) {
+        const double col = c_.samp_off + 0.5 + c_.samp_scale * (2.0 * ix / (kN - 1) - 1);
+        const double row = c_.line_off + 0.5 + c_.line_scale * (2.0 * iy / (kN - 1) - 1);
+        RpcCamera raw(c_, source_);
+        const LocalizeResult g = raw.Localize(col, row, h);
+        if (!g.converged) continue;
+        ground.emplace_back(g.lon, g.lat, h);
+        pixels.push_back(correction_.Apply({col, row}));
+      }
+    }
+  }
+  Result<RpcFitResult> fit = FitRpc(ground, pixels);
+  fit.status().ThrowIfError();
+  if (refit_residual_px) *refit_residual_px = fit->max_px;
+  out = fit->coefficients;
+  out.min_lon = c_.min_lon;
+  out.min_lat = c_.min_lat;
+  out.max_lon = c_.max_lon;
+  out.max_lat = c_.max_lat;
+  out.err_bias = c_.err_bias;
+  out.err_rand = c_.err_rand;
+  return out;
+}
+
+}  // namespace sat2dsm::core

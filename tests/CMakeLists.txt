@@ -1,0 +1,30 @@
+# One GoogleTest executable per folder of *_test.cc files (tests/core -> test_core, tests/stages/sgm
+# -> test_stages_sgm, ...), each test registered with CTest.
+find_package(GTest REQUIRED)
+include(GoogleTest)
+
+set(SAT2DSM_TEST_DATA_DEFAULT "${PROJECT_SOURCE_DIR}/../shared/data")
+file(GLOB_RECURSE test_files CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/*_test.cc)
+set(test_dirs "")
+foreach(f ${test_files})
+  get_filename_component(d ${f} DIRECTORY)
+  list(APPEND test_dirs ${d})
+endforeach()
+list(REMOVE_DUPLICATES test_dirs)
+
+foreach(d ${test_dirs})
+  file(RELATIVE_PATH rel ${CMAKE_CURRENT_SOURCE_DIR} ${d})
+  string(REPLACE "/" "_" name "test_${rel}")
+  file(GLOB srcs CONFIGURE_DEPENDS ${d}/*.cc)
+  add_executable(${name} ${srcs})
+  target_include_directories(${name} PRIVATE ${PROJECT_SOURCE_DIR})
+  target_link_libraries(${name} PRIVATE sat2dsm_stages sat2dsm_tiling sat2dsm_core
+                        GTest::gtest GTest::gmock GTest::gtest_main)
+  target_compile_definitions(${name} PRIVATE
+    SAT2DSM_TEST_DATA_DEFAULT="${SAT2DSM_TEST_DATA_DEFAULT}"
+    SAT2DSM_BINARY="$<TARGET_FILE:sat2dsm>"
+    SAT2DSM_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+  add_dependencies(${name} sat2dsm)
+  gtest_discover_tests(${name} DISCOVERY_MODE PRE_TEST PROPERTIES TIMEOUT 600
+                       WORKING_DIRECTORY ${CMAKE_BINARY_DIR})
+endforeach()

@@ -1,0 +1,80 @@
+// Shared helpers for the test suite: where the third-party data lives, temp folders, running the
+// CLI. Data comes from ../shared/data (override with SAT2DSM_TEST_DATA); tests skip when absent.
+#pragma once
+
+#include <gtest/gtest.h>
+
+#include <array>
+#include <cstdio>
+#include <cstdlib>
+#include <filesystem>
+#include <random>
+#include <string>
+
+namespace sat2dsm::testing {
+
+inline std::string TestDataDir() {
+  if (const char* env = std::getenv("SAT2DSM_TEST_DATA")) return env;
+  return SAT2DSM_TEST_DATA_DEFAULT;
+}
+
+// Absolute path of a file under the test data folder.
+inline std::string DataPath(const std::string& rel) { return TestDataDir() + "/" + rel; }
+
+inline std::string SourcePath(const std::string& rel) {
+  return std::string(SAT2DSM_SOURCE_DIR) + "/" + rel;
+}
+
+// A fresh empty folder under the system temp dir, removed at destruction.
+class TempDir {
+ public:
+  TempDir() {
+    std::random_device rd;
+    path_ = std::filesystem::temp_directory_path() /
+            ("sat2dsm_test_" + std::to_string(rd()) + std::to_string(rd()));
+    std::filesystem::create_directories(path_);
+  }
+  ~TempDir() {
+    std::error_code ec;
+    std::filesystem::remove_all(path_, ec);
+  }
+  std::string path() const { return path_.string(); }
+  std::string operator/(const std::string& name) const { return (path_ / name).string(); }
+
+ private:
+  std::filesystem::path path_;
+};
+
+struct CommandResult {
+  int exit_code = -1;
+  std::string out;  // stdout and stderr, merged
+};
+
+// Runs the sat2dsm binary with `args` (a shell-quoted string), optional stdin text.
+inline CommandResult RunCli(const std::string& args, const std::string& stdin_text = "") {
+  TempDir tmp;
+  const std::string in = tmp / "stdin.txt";
+  {
+    FILE* f = std::fopen(in.c_str(), "w");
+    std::fputs(stdin_text.c_str(), f);
+    std::fclose(f);
+  }
+  const std::string cmd = std::string(SAT2DSM_BINARY) + " " + args + " < " + in + " 2>&1";
+  CommandResult r;
+  FILE* p = popen(cmd.c_str(), "r");
+  std::array<char, 4096> buf;
+  size_t n;
+  while ((n = std::fread(buf.data(), 1, buf.size(), p)) > 0) r.out.append(buf.data(), n);
+  const int status = pclose(p);
+  r.exit_code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+  return r;
+}
+
+}  // namespace sat2dsm::testing
+
+#define SAT2DSM_REQUIRE_FILE(path)                                                   \
+  do {                                                                                \
+    if (!std::filesystem::exists(path))                                               \
+      GTEST_SKIP() << "test data not found: " << (path)                               \
+                   << " (set SAT2DSM_TEST_DATA to the shared/data folder)";           \
+  } while (0)
