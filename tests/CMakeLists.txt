@@ -18,13 +18,25 @@ foreach(d ${test_dirs})
   file(GLOB srcs CONFIGURE_DEPENDS ${d}/*.cc)
   add_executable(${name} ${srcs})
   target_include_directories(${name} PRIVATE ${PROJECT_SOURCE_DIR})
-  target_link_libraries(${name} PRIVATE sat2dsm_stages sat2dsm_tiling sat2dsm_core
+  # tests/stages/<stage>/ links only that stage, so one stage's tests build without the others.
+  set(libs sat2dsm_stages)
+  if(rel MATCHES "^stages/([^/]+)")
+    if(TARGET sat2dsm_stage_${CMAKE_MATCH_1})
+      set(libs sat2dsm_stage_${CMAKE_MATCH_1})
+    endif()
+  elseif(rel MATCHES "^(core|tiling)")
+    set(libs sat2dsm_${CMAKE_MATCH_1})
+  endif()
+  target_link_libraries(${name} PRIVATE ${libs} sat2dsm_tiling sat2dsm_core
                         GTest::gtest GTest::gmock GTest::gtest_main)
   target_compile_definitions(${name} PRIVATE
     SAT2DSM_TEST_DATA_DEFAULT="${SAT2DSM_TEST_DATA_DEFAULT}"
     SAT2DSM_BINARY="$<TARGET_FILE:sat2dsm>"
     SAT2DSM_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
-  add_dependencies(${name} sat2dsm)
+  # Tests that run the CLI (tests/apps, tests/integration) need the binary built first.
+  if(rel MATCHES "^(apps|integration)")
+    add_dependencies(${name} sat2dsm)
+  endif()
   gtest_discover_tests(${name} DISCOVERY_MODE PRE_TEST PROPERTIES TIMEOUT 600
                        WORKING_DIRECTORY ${CMAKE_BINARY_DIR})
 endforeach()
