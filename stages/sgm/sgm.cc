@@ -1,0 +1,630 @@
+// Coarse-to-fine SGM on jagged cost volumes: each pixel stores only its own disparity range, so
+// memory follows the pyramid ranges rather than W x H x D.
+#include "stages/sgm/sgm.h"
+
+#include <tbb/blocked_range.h>
+#include <tbb/enumerable_thread_specific.h>
+#include <tbb/parallel_for.h>
+
+#include <algorithm>
+#include <array>
+#include <chrono>
+#include <cmath>
+#include <limits>
+#include <opencv2/calib3d.hpp>
+#include <opencv2/core.hpp>
+#include <opencv2/imgproc.hpp>
+#include <string>
+
+#include "stages/sgm/sgm_kernels.h"
+
+namespace sat2dsm::stages::sgm {
+
+using core::Raster;
+using core::Result;
+using core::Status;
+using core::Window;
+
+namespace {
+
+constexpr int kLanes = 16;         // disparities per SIMD step; per-pixel ranges are padded to it
+constexpr int kMaxAutoLevels = 4;  // automatic pyramid depth cap
+constexpr int kAutoCoarseRange = 24;  // automatic depth: coarsest range at most this many pixels
+
+int64_t FloorDiv(int64_t a, int64_t b) { return a >= 0 ? a / b : -((-a + b - 1) / b); }
+int64_t CeilDiv(int64_t a, int64_t b) { return -FloorDiv(-a, b); }
+
+int CensusRadius(const SgmOptions& o) { return std::max(o.census_width, o.census_height) / 2; }
+
+// Pixel steps of the forward half of the path set; the backward pass uses their negatives.
+std::vector<std::array<int, 2>> ForwardDirections(int num_paths) {
+  if (num_paths == 4) return {{1, 0}, {0, 1}};
+  std::vector<std::array<int, 2>> d = {{1, 0}, {1, 1}, {0, 1}, {-1, 1}};
+  if (num_paths == 16) {
+    d.insert(d.end(), {{2, 1}, {1, 2}, {-1, 2}, {-2, 1}});
+  }
+  return d;
+}
+
+// Mean of each 2x2 block (partial blocks at the far edges average what exists). The raster's
+// window is halved, which keeps tiles on the same grid as the whole image when origins are even.
+Raster<float> Downsample(const Raster<float>& in) {
+  const int64_t w = (in.width() + 1) / 2, h = (in.height() + 1) / 2;
+  Raster<float> out(Window{in.window().x0 / 2, in.window().y0 / 2, w, h});
+  for (int64_t y = 0; y < h; ++y) {
+    for (int64_t x = 0; x < w; ++x) {
+      float s = 0;
+      int n = 0;
+      for (int64_t dy = 0; dy < 2; ++dy)
+        for (int64_t dx = 0; dx < 2; ++dx) {
+          const int64_t xx = 2 * x + dx, yy = 2 * y + dy;
+          if (xx < in.width() && yy < in.height()) {
+            s += in(xx, yy);
+            ++n;
+          }
+        }
+      out(x, y) = s / static_cast<float>(n);
+    }
+  }
+  return out;
+}
+
+template <typename T>
+void Reserve(std::vector<T>& v, size_t n, T fill) {
+  v.assign(n, fill);
+}
+
+// Everything one pyramid level needs besides the context buffers.
+struct Level {
+  const Raster<float>* left = nullptr;
+  const Raster<float>* right = nullptr;
+  int dmin = 0, dmax = 0;  // global range at this level (pixels of this level)
+  bool last = false;       // full resolution: sub-pixel and confidence
+};
+
+// Sets the per-pixel ranges (lo, count) for the coarsest level: the whole range everywhere.
+void UniformRanges(int w, int h, int dmin, int dmax, SgmContext* ctx) {
+  const int need = dmax - dmin + 1;
+  const int n = (need + kLanes - 1) / kLanes * kLanes;
+  ctx->lo.assign(static_cast<size_t>(w) * h, dmin - (n - need) / 2);
+  ctx->count.assign(static_cast<size_t>(w) * h, static_cast<uint16_t>(n));
+}
+
+// Per-pixel ranges of a level from the disparities of the next coarser level (pixels of that
+// level, NaN = invalid): the min/max of valid coarse neighbours (holes filled from the nearest
+// valid ones), doubled, widened by `radius`, padded to whole SIMD steps.
+void RangesFromCoarse(const Raster<float>& coarse, int w, int h, int dmin, int dmax, int radius,
+                      SgmContext* ctx) {
+  const int cw = static_cast<int>(coarse.width()), ch = static_cast<int>(coarse.height());
+  const float kBig = std::numeric_limits<float>::max();
+  cv::Mat lo_map(ch, cw, CV_32F), hi_map(ch, cw, CV_32F);
+  cv::Mat hole(ch, cw, CV_8U);
+  int holes = 0;
+  for (int y = 0; y < ch; ++y)
+    for (int x = 0; x < cw; ++x) {
+      const float d = coarse(x, y);
+      const bool bad = !std::isfinite(d);
+      lo_map.at<float>(y, x) = bad ? kBig : d;
+      hi_map.at<float>(y, x) = bad ? -kBig : d;
+      hole.at<uint8_t>(y, x) = bad ? 1 : 0;
+      holes += bad ? 1 : 0;
+    }
+  const cv::Mat k3 = cv::getStructuringElement(cv::MORPH_RECT, cv::Size(3, 3));
+  if (holes == cw * ch) {
+    lo_map.setTo(static_cast<float>(dmin) / 2.0f);
+    hi_map.setTo(static_cast<float>(dmax) / 2.0f);
+  } else {
+    // Grow valid values into holes one ring at a time (values of valid pixels never change).
+    while (holes > 0) {
+      cv::Mat lo_grown, hi_grown;
+      cv::erode(lo_map, lo_grown, k3, cv::Point(-1, -1), 1, cv::BORDER_REPLICATE);
+      cv::dilate(hi_map, hi_grown, k3, cv::Point(-1, -1), 1, cv::BORDER_REPLICATE);
+      int filled = 0;
+      for (int y = 0; y < ch; ++y)
+        for (int x = 0; x < cw; ++x) {
+          if (!hole.at<uint8_t>(y, x)) continue;
+          const float l = lo_grown.at<float>(y, x);
+          if (l == kBig) continue;
+          lo_map.at<float>(y, x) = l;
+          hi_map.at<float>(y, x) = hi_grown.at<float>(y, x);
+          hole.at<uint8_t>(y, x) = 0;
+          ++filled;
+        }
+      holes -= filled;
+      if (filled == 0) break;
+    }
+  }
+  cv::erode(lo_map, lo_map, k3, cv::Point(-1, -1), 1, cv::BORDER_REPLICATE);
+  cv::dilate(hi_map, hi_map, k3, cv::Point(-1, -1), 1, cv::BORDER_REPLICATE);
+
+  ctx->lo.resize(static_cast<size_t>(w) * h);
+  ctx->count.resize(static_cast<size_t>(w) * h);
+  for (int y = 0; y < h; ++y) {
+    const float* lrow = lo_map.ptr<float>(std::min(y / 2, ch - 1));
+    const float* hrow = hi_map.ptr<float>(std::min(y / 2, ch - 1));
+    for (int x = 0; x < w; ++x) {
+      const int cx = std::min(x / 2, cw - 1);
+      int lo = static_cast<int>(std::floor(2.0f * lrow[cx])) - radius;
+      int hi = static_cast<int>(std::ceil(2.0f * hrow[cx])) + radius;
+      lo = std::clamp(lo, dmin, dmax);
+      hi = std::clamp(hi, lo, dmax);
+      const int need = hi - lo + 1;
+      const int n = (need + kLanes - 1) / kLanes * kLanes;
+      const size_t p = static_cast<size_t>(y) * w + x;
+      ctx->lo[p] = lo - (n - need) / 2;
+      ctx->count[p] = static_cast<uint16_t>(n);
+    }
+  }
+}
+
+// Speckle removal on a float disparity map (NaN invalid), through OpenCV's 16x fixed point.
+void RemoveSpeckles(const SgmOptions& o, Raster<float>* disp, float level_scale) {
+  if (o.speckle_window <= 0) return;
+  const int w = static_cast<int>(disp->width()), h = static_cast<int>(disp->height());
+  const int bound = std::max(std::abs(o.dmin), std::abs(o.dmax)) + 2;
+  const float fixed = bound * 16 < 32000 ? 16.0f : 1.0f;  // int16 fixed point must hold |d|
+  const int16_t kInvalid = std::numeric_limits<int16_t>::min();
+  cv::Mat m(h, w, CV_16S);
+  for (int y = 0; y < h; ++y)
+    for (int x = 0; x < w; ++x) {
+      const float d = (*disp)(x, y);
+      m.at<int16_t>(y, x) =
+          std::isfinite(d) ? static_cast<int16_t>(std::lround(d * fixed)) : kInvalid;
+    }
+  const int area = std::max(1, static_cast<int>(o.speckle_window / (level_scale * level_scale)));
+  const double diff = std::max(1.0, static_cast<double>(o.speckle_range * fixed / level_scale));
+  cv::filterSpeckles(m, kInvalid, area, diff);
+  for (int y = 0; y < h; ++y)
+    for (int x = 0; x < w; ++x)
+      if (m.at<int16_t>(y, x) == kInvalid) (*disp)(x, y) = std::numeric_limits<float>::quiet_NaN();
+}
+
+// One level: census, jagged cost volume, path aggregation, WTA, left-right check, sub-pixel.
+// Ranges (ctx->lo, ctx->count) are set by the caller. Writes disparities of this level.
+uint64_t MatchLevel(const SgmOptions& o, const Level& lv, Raster<float>* disp, Raster<float>* conf,
+                    SgmContext* ctx) {
+  const Raster<float>& L = *lv.left;
+  const Raster<float>& R = *lv.right;
+  const int w = static_cast<int>(L.width()), h = static_cast<int>(L.height());
+  const int wr = static_cast<int>(R.width());
+  const size_t np = static_cast<size_t>(w) * h;
+  // Right-local column of left-local column x at disparity d is x + shift - d.
+  const int shift = static_cast<int>(L.window().x0 - R.window().x0);
+
+  // Offsets of each pixel's range in the jagged volumes.
+  ctx->offset.resize(np + 1);
+  uint64_t total = 0;
+  size_t max_row = 0;
+  for (int y = 0; y < h; ++y) {
+    const uint64_t row_start = total;
+    for (int x = 0; x < w; ++x) {
+      const size_t p = static_cast<size_t>(y) * w + x;
+      ctx->offset[p] = static_cast<uint32_t>(total);
+      total += ctx->count[p];
+    }
+    max_row = std::max<size_t>(max_row, total - row_start);
+    if (total > std::numeric_limits<uint32_t>::max())
+      throw core::Error("sgm: tile cost volume over 4 G entries; use smaller tiles");
+  }
+  ctx->offset[np] = static_cast<uint32_t>(total);
+
+  // Census of both images.
+  const int bits = o.census_width * o.census_height - 1;
+  const uint8_t bad_cost = static_cast<uint8_t>(bits);
+  ctx->census_left.resize(np);
+  ctx->census_right.resize(static_cast<size_t>(wr) * h);
+  kernels::Census(L.data(), w, h, o.census_width, o.census_height, ctx->census_left.data());
+  kernels::Census(R.data(), wr, h, o.census_width, o.census_height, ctx->census_right.data());
+
+  // Cost volume, rows in parallel.
+  ctx->cost.resize(total);
+  tbb::parallel_for(tbb::blocked_range<int>(0, h), [&](const tbb::blocked_range<int>& rows) {
+    for (int y = rows.begin(); y < rows.end(); ++y) {
+      const uint64_t* cr = ctx->census_right.data() + static_cast<size_t>(y) * wr;
+      for (int x = 0; x < w; ++x) {
+        const size_t p = static_cast<size_t>(y) * w + x;
+        const uint64_t cl = ctx->census_left[p];
+        const int lo = ctx->lo[p], n = ctx->count[p];
+        uint8_t* c = ctx->cost.data() + ctx->offset[p];
+        // Valid lanes: d in [dmin, dmax] and 0 <= x + shift - d < wr.
+        const int k0 = std::clamp(std::max(lv.dmin, x + shift - wr + 1) - lo, 0, n);
+        const int k1 = std::clamp(std::min(lv.dmax, x + shift) - lo + 1, k0, n);
+        std::fill(c, c + k0, bad_cost);
+        const int base = x + shift - lo;
+        for (int k = k0; k < k1; ++k)
+          c[k] = static_cast<uint8_t>(__builtin_popcountll(cl ^ cr[base - k]));
+        std::fill(c + k1, c + n, bad_cost);
+      }
+    }
+  });
+
+  // Path aggregation: a forward sweep (rows down, columns right) and a backward sweep.
+  const auto dirs = ForwardDirections(o.num_paths);
+  const int nd = static_cast<int>(dirs.size());
+  const size_t ring_row = max_row + 2 * static_cast<size_t>(w) + 2;
+  ctx->sum.assign(total, 0);
+  ctx->path_rows.assign(static_cast<size_t>(nd) * 3 * ring_row, kernels::kInfinity);
+  ctx->path_min.assign(static_cast<size_t>(nd) * 3 * w, 0);
+  ctx->framed.resize(std::numeric_limits<uint16_t>::max() + 2);
+  ctx->zeros.assign(std::numeric_limits<uint16_t>::max() + 2, 0);
+  const bool avx2 = UsesAvx2(o.simd);
+  const auto aggregate = avx2 ? kernels::AggregateAvx2 : kernels::AggregateScalar;
+
+  // P2 per intensity step |dI| (grey levels, clamped to 255).
+  std::array<uint16_t, 256> p2_of_step;
+  for (int g = 0; g < 256; ++g) {
+    const float f = o.p2_gradient_scale > 0 ? 1.0f + g / o.p2_gradient_scale : 1.0f;
+    p2_of_step[g] = static_cast<uint16_t>(std::max(o.p1 + 1, static_cast<int>(o.p2 / f)));
+  }
+  // Position of pixel (x, y) in its row of the path ring (one guard before each range).
+  auto ring_pos = [&](int x, int y) -> size_t {
+    const size_t p = static_cast<size_t>(y) * w + x;
+    return ctx->offset[p] - ctx->offset[static_cast<size_t>(y) * w] + 2 * static_cast<size_t>(x) +
+           1;
+  };
+  for (int sign : {1, -1}) {
+    for (int iy = 0; iy < h; ++iy) {
+      const int y = sign > 0 ? iy : h - 1 - iy;
+      for (int ix = 0; ix < w; ++ix) {
+        const int x = sign > 0 ? ix : w - 1 - ix;
+        const size_t p = static_cast<size_t>(y) * w + x;
+        const int lo = ctx->lo[p], n = ctx->count[p];
+        const uint8_t* c = ctx->cost.data() + ctx->offset[p];
+        uint16_t* s = ctx->sum.data() + ctx->offset[p];
+        const float ip = L(x, y);
+        for (int k = 0; k < nd; ++k) {
+          const int qx = x - sign * dirs[k][0], qy = y - sign * dirs[k][1];
+          uint16_t* ring = ctx->path_rows.data() + static_cast<size_t>(k) * 3 * ring_row;
+          uint16_t* mins = ctx->path_min.data() + static_cast<size_t>(k) * 3 * w;
+          uint16_t* out = ring + static_cast<size_t>(y % 3) * ring_row + ring_pos(x, y);
+          const uint16_t* prev;
+          uint16_t min_prev = 0;
+          uint16_t p2 = static_cast<uint16_t>(o.p2);
+          if (qx < 0 || qx >= w || qy < 0 || qy >= h) {
+            prev = ctx->zeros.data();  // path start: L = C
+          } else {
+            const size_t q = static_cast<size_t>(qy) * w + qx;
+            const int qlo = ctx->lo[q], qn = ctx->count[q];
+            const uint16_t* lq = ring + static_cast<size_t>(qy % 3) * ring_row + ring_pos(qx, qy);
+            min_prev = mins[static_cast<size_t>(qy % 3) * w + qx];
+            const int step = std::min(255, static_cast<int>(std::fabs(ip - L(qx, qy))));
+            p2 = p2_of_step[step];
+            if (qlo == lo && qn == n) {
+              prev = lq - 1;  // same frame: the guards around lq are kInfinity
+            } else {
+              uint16_t* f = ctx->framed.data();
+              std::fill(f, f + n + 2, kernels::kInfinity);
+              const int d0 = std::max(lo - 1, qlo), d1 = std::min(lo + n, qlo + qn - 1);
+              for (int d = d0; d <= d1; ++d) f[d - lo + 1] = lq[d - qlo];
+              prev = f;
+            }
+          }
+          out[-1] = kernels::kInfinity;
+          out[n] = kernels::kInfinity;
+          mins[static_cast<size_t>(y % 3) * w + x] =
+              aggregate(c, prev, min_prev, static_cast<uint16_t>(o.p1), p2, n, out, s);
+        }
+      }
+    }
+  }
+
+  // Winner takes all, left and right, over disparities inside the global range.
+  std::vector<uint16_t> best_right(static_cast<size_t>(wr) * h, kernels::kInfinity);
+  std::vector<int> disp_right(static_cast<size_t>(wr) * h, std::numeric_limits<int>::min());
+  std::vector<int> disp_left(np, std::numeric_limits<int>::min());
+  for (int y = 0; y < h; ++y) {
+    uint16_t* br = best_right.data() + static_cast<size_t>(y) * wr;
+    int* dr = disp_right.data() + static_cast<size_t>(y) * wr;
+    for (int x = 0; x < w; ++x) {
+      const size_t p = static_cast<size_t>(y) * w + x;
+      const int lo = ctx->lo[p], n = ctx->count[p];
+      const uint16_t* s = ctx->sum.data() + ctx->offset[p];
+      const int k0 = std::clamp(std::max(lv.dmin, x + shift - wr + 1) - lo, 0, n);
+      const int k1 = std::clamp(std::min(lv.dmax, x + shift) - lo + 1, k0, n);
+      int best_k = -1;
+      uint16_t best = kernels::kInfinity;
+      for (int k = k0; k < k1; ++k) {
+        if (s[k] < best) {
+          best = s[k];
+          best_k = k;
+        }
+        const int xr = x + shift - lo - k;
+        if (s[k] < br[xr]) {
+          br[xr] = s[k];
+          dr[xr] = lo + k;
+        }
+      }
+      if (best_k >= 0) disp_left[p] = lo + best_k;
+    }
+  }
+
+  const float nan = std::numeric_limits<float>::quiet_NaN();
+  uint64_t evaluations = total;
+  for (int y = 0; y < h; ++y) {
+    for (int x = 0; x < w; ++x) {
+      const size_t p = static_cast<size_t>(y) * w + x;
+      const int d = disp_left[p];
+      float out = nan;
+      float confidence = 0;
+      if (d != std::numeric_limits<int>::min()) {
+        const int xr = x + shift - d;
+        const int dr = disp_right[static_cast<size_t>(y) * wr + xr];
+        const bool consistent = o.lr_max_diff < 0 || (dr != std::numeric_limits<int>::min() &&
+                                                      std::abs(dr - d) <= o.lr_max_diff);
+        if (consistent) {
+          const int lo = ctx->lo[p], n = ctx->count[p];
+          const uint16_t* s = ctx->sum.data() + ctx->offset[p];
+          const int k = d - lo;
+          out = static_cast<float>(d);
+          if (lv.last && o.subpixel && k > 0 && k + 1 < n && d > lv.dmin && d < lv.dmax) {
+            const float a = s[k - 1], b = s[k], e = s[k + 1];
+            const float denom = a - 2 * b + e;
+            if (denom > 0) out += std::clamp((a - e) / (2 * denom), -0.5f, 0.5f);
+          }
+          if (lv.last && conf) {
+            // Peak ratio against the best cost outside the winner's +-1 neighbourhood.
+            const int k0 = std::clamp(std::max(lv.dmin, x + shift - wr + 1) - lo, 0, n);
+            const int k1 = std::clamp(std::min(lv.dmax, x + shift) - lo + 1, k0, n);
+            uint16_t second = kernels::kInfinity;
+            for (int j = k0; j < k1; ++j)
+              if (std::abs(j - k) > 1) second = std::min(second, s[j]);
+            if (second != kernels::kInfinity && second > 0)
+              confidence = std::clamp(static_cast<float>(second - s[k]) / second, 0.0f, 1.0f);
+          }
+        }
+      }
+      (*disp)(x, y) = out;
+      if (conf) (*conf)(x, y) = confidence;
+    }
+  }
+  ctx->Track();
+  return evaluations;
+}
+
+}  // namespace
+
+void SgmContext::Track() {
+  size_t b = cost.capacity() * sizeof(uint8_t) + sum.capacity() * sizeof(uint16_t) +
+             offset.capacity() * sizeof(uint32_t) + lo.capacity() * sizeof(int32_t) +
+             count.capacity() * sizeof(uint16_t) +
+             (census_left.capacity() + census_right.capacity()) * sizeof(uint64_t) +
+             (path_rows.capacity() + path_min.capacity() + framed.capacity() + zeros.capacity()) *
+                 sizeof(uint16_t);
+  peak_bytes_ = std::max(peak_bytes_, b);
+}
+
+bool UsesAvx2(SgmOptions::Simd simd) {
+  if (simd == SgmOptions::Simd::kScalar) return false;
+  return kernels::CpuHasAvx2();
+}
+
+Status SgmOptions::Validate() const {
+  auto fail = [](const std::string& m) { return Status::Failure("sgm options: " + m); };
+  if (dmin > dmax)
+    return fail("dmin (" + std::to_string(dmin) + ") is larger than dmax (" + std::to_string(dmax) +
+                "); give a range with dmin <= dmax");
+  if (std::max(std::abs(dmin), std::abs(dmax)) > 30000)
+    return fail("disparities beyond +-30000 px are not supported; check dmin/dmax");
+  if (census_width < 1 || census_height < 1 || census_width % 2 == 0 || census_height % 2 == 0)
+    return fail("census window must have odd width and height (got " +
+                std::to_string(census_width) + "x" + std::to_string(census_height) + ")");
+  if (census_width * census_height - 1 > 64 || census_width * census_height < 9)
+    return fail("census window " + std::to_string(census_width) + "x" +
+                std::to_string(census_height) +
+                " must have between 8 and 64 neighbours (e.g. 9x7, 7x7, 5x5)");
+  if (num_paths != 4 && num_paths != 8 && num_paths != 16)
+    return fail("num_paths must be 4, 8 or 16 (got " + std::to_string(num_paths) + ")");
+  if (p1 < 0 || p2 <= p1 || p2 > 2000)
+    return fail("penalties need 0 <= p1 < p2 <= 2000 (got p1=" + std::to_string(p1) +
+                ", p2=" + std::to_string(p2) + ")");
+  if (p2_gradient_scale < 0) return fail("p2_gradient_scale must be >= 0 grey levels");
+  if (pyramid_levels < -1 || pyramid_levels > 6)
+    return fail("pyramid_levels must be -1 (auto) or 0..6 (got " + std::to_string(pyramid_levels) +
+                ")");
+  if (refine_radius < 1 || refine_radius > 64)
+    return fail("refine_radius must be 1..64 pixels (got " + std::to_string(refine_radius) + ")");
+  if (aggregation_halo < 0) return fail("aggregation_halo must be >= 0 pixels");
+  if (speckle_window < 0 || speckle_range < 0)
+    return fail("speckle_window and speckle_range must be >= 0");
+  return Status::Ok();
+}
+
+int SgmOptions::Levels() const {
+  if (pyramid_levels >= 0) return pyramid_levels;
+  int levels = 0;
+  while (levels < kMaxAutoLevels && ((dmax - dmin) >> levels) > kAutoCoarseRange) ++levels;
+  return levels;
+}
+
+int64_t HaloPixels(const SgmOptions& o) {
+  const int64_t scale = int64_t{1} << o.Levels();
+  return o.aggregation_halo + (CensusRadius(o) + 1) * scale;
+}
+
+SgmFootprint Footprint(const SgmOptions& o, const Window& output, int64_t left_width,
+                       int64_t left_height, int64_t right_width, int64_t right_height) {
+  const int64_t scale = int64_t{1} << o.Levels();
+  const int64_t halo = HaloPixels(o);
+  auto align = [&](int64_t x0, int64_t y0, int64_t x1, int64_t y1, int64_t w, int64_t h) {
+    x0 = std::max<int64_t>(0, FloorDiv(x0, scale) * scale);
+    y0 = std::max<int64_t>(0, FloorDiv(y0, scale) * scale);
+    x1 = std::min(w, CeilDiv(x1, scale) * scale);
+    y1 = std::min(h, CeilDiv(y1, scale) * scale);
+    return Window{x0, y0, std::max<int64_t>(0, x1 - x0), std::max<int64_t>(0, y1 - y0)};
+  };
+  SgmFootprint f;
+  f.left = align(output.x0 - halo, output.y0 - halo, output.x1() + halo, output.y1() + halo,
+                 left_width, left_height);
+  // Right columns reachable from the left window, widened by the census radius at the coarsest
+  // level and the padding of per-pixel ranges to whole SIMD steps.
+  const int64_t margin = (CensusRadius(o) + 1) * scale + kLanes * scale;
+  f.right = align(f.left.x0 - o.dmax - margin, f.left.y0, f.left.x1() - o.dmin + margin,
+                  f.left.y1(), right_width, right_height);
+  // Rows are shared (rectified pair): the right window takes exactly the left rows.
+  f.right.y0 = f.left.y0;
+  f.right.height = std::min(f.left.y1(), right_height) - f.left.y0;
+  return f;
+}
+
+Status MatchTile(const SgmOptions& o, const Raster<float>& left, const Raster<float>& right,
+                 Raster<float>* disparity, Raster<float>* confidence, SgmContext* ctx) {
+  if (Status s = o.Validate(); !s.ok()) return s;
+  if (!disparity || !ctx) return Status::Failure("sgm: MatchTile needs a disparity and a context");
+  const Window out = disparity->window();
+  if (!left.window().Contains(out))
+    return Status::Failure("sgm: output window outside the left input window");
+  if (right.window().y0 != left.window().y0 || right.height() != left.height())
+    return Status::Failure("sgm: left and right tiles must cover the same rows");
+  if (confidence && confidence->window() != out)
+    return Status::Failure("sgm: confidence window differs from the disparity window");
+  if (right.width() < 1) return Status::Failure("sgm: empty right tile");
+
+  const int levels = o.Levels();
+  std::vector<Raster<float>> lp{left}, rp{right};
+  for (int l = 1; l <= levels; ++l) {
+    lp.push_back(Downsample(lp.back()));
+    rp.push_back(Downsample(rp.back()));
+  }
+  Raster<float> disp, conf;
+  uint64_t evaluations = 0;
+  for (int l = levels; l >= 0; --l) {
+    const int64_t scale = int64_t{1} << l;
+    Level lv;
+    lv.left = &lp[l];
+    lv.right = &rp[l];
+    lv.dmin = static_cast<int>(FloorDiv(o.dmin, scale));
+    lv.dmax = static_cast<int>(CeilDiv(o.dmax, scale));
+    lv.last = l == 0;
+    const int w = static_cast<int>(lp[l].width()), h = static_cast<int>(lp[l].height());
+    if (l == levels)
+      UniformRanges(w, h, lv.dmin, lv.dmax, ctx);
+    else
+      RangesFromCoarse(disp, w, h, lv.dmin, lv.dmax, o.refine_radius, ctx);
+    Raster<float> level_disp(lp[l].window());
+    if (lv.last && confidence) conf = Raster<float>(lp[l].window());
+    const uint64_t e = MatchLevel(o, lv, &level_disp, lv.last && confidence ? &conf : nullptr, ctx);
+    evaluations += e;
+    if (lv.last) ctx->last_full_res_evaluations_ = e;
+    RemoveSpeckles(o, &level_disp, static_cast<float>(scale));
+    disp = std::move(level_disp);
+  }
+  ctx->last_evaluations_ = evaluations;
+
+  const int64_t ox = out.x0 - left.window().x0, oy = out.y0 - left.window().y0;
+  for (int64_t y = 0; y < out.height; ++y)
+    for (int64_t x = 0; x < out.width; ++x) {
+      (*disparity)(x, y) = disp(ox + x, oy + y);
+      if (confidence)
+        (*confidence)(x, y) = std::isfinite(disp(ox + x, oy + y)) ? conf(ox + x, oy + y) : 0.0f;
+    }
+  return Status::Ok();
+}
+
+Status CheckPair(const SgmOptions& o, const Raster<float>& left, const Raster<float>& right,
+                 const std::string& left_name, const std::string& right_name) {
+  if (Status s = o.Validate(); !s.ok()) return s;
+  auto size = [](const Raster<float>& r) {
+    return std::to_string(r.width()) + "x" + std::to_string(r.height());
+  };
+  if (left.width() != right.width() || left.height() != right.height())
+    return Status::Failure("left image '" + left_name + "' is " + size(left) +
+                           " but right image '" + right_name + "' is " + size(right) +
+                           ": a rectified pair must have the same size; resample both onto one "
+                           "epipolar grid");
+  if (left.empty()) return Status::Failure("left image '" + left_name + "' is empty");
+  for (const auto* img : {&left, &right}) {
+    const auto [mn, mx] = std::minmax_element(img->values().begin(), img->values().end());
+    if (*mx - *mn <= 0)
+      return Status::Failure(std::string(img == &left ? "left" : "right") + " image '" +
+                             (img == &left ? left_name : right_name) +
+                             "' is flat (every pixel is " + std::to_string(*mn) +
+                             "): there is no texture to match");
+  }
+  // Some left column x must see a right column x - d inside the image.
+  const int64_t w = left.width();
+  if (o.dmin > w - 1 || o.dmax < -(w - 1))
+    return Status::Failure("disparity range [" + std::to_string(o.dmin) + ", " +
+                           std::to_string(o.dmax) + "] leaves no overlap between '" + left_name +
+                           "' and '" + right_name + "' (" + std::to_string(w) +
+                           " px wide; right x = left x - d); check --dmin/--dmax");
+  return Status::Ok();
+}
+
+namespace {
+Raster<float> Crop(const Raster<float>& img, const Window& w) {
+  Raster<float> out(w);
+  for (int64_t y = 0; y < w.height; ++y) {
+    const float* src = img.row(w.y0 + y) + w.x0;
+    std::copy(src, src + w.width, out.row(y));
+  }
+  return out;
+}
+}  // namespace
+
+Result<MatchStats> MatchPair(const SgmOptions& o, const Raster<float>& left,
+                             const Raster<float>& right, int tile_size, Raster<float>* disparity,
+                             Raster<float>* confidence, const std::string& left_name,
+                             const std::string& right_name) {
+  if (Status s = CheckPair(o, left, right, left_name, right_name); !s.ok()) return s;
+  const auto t0 = std::chrono::steady_clock::now();
+  const int64_t W = left.width(), H = left.height();
+  const int64_t ts = tile_size > 0 ? tile_size : std::max(W, H);
+  *disparity = Raster<float>(W, H, std::numeric_limits<float>::quiet_NaN());
+  if (confidence) *confidence = Raster<float>(W, H, 0.0f);
+  std::vector<Window> tiles;
+  for (int64_t y = 0; y < H; y += ts)
+    for (int64_t x = 0; x < W; x += ts)
+      tiles.push_back(Window{x, y, std::min(ts, W - x), std::min(ts, H - y)});
+
+  tbb::enumerable_thread_specific<SgmContext> contexts;
+  std::vector<Status> status(tiles.size());
+  std::vector<uint64_t> evals(tiles.size(), 0);
+  tbb::parallel_for(size_t{0}, tiles.size(), [&](size_t i) {
+    try {
+      const Window& t = tiles[i];
+      const SgmFootprint f = Footprint(o, t, W, H, right.width(), right.height());
+      const Raster<float> lt = Crop(left, f.left), rt = Crop(right, f.right);
+      Raster<float> d(t), c(t);
+      SgmContext& ctx = contexts.local();
+      status[i] = MatchTile(o, lt, rt, &d, confidence ? &c : nullptr, &ctx);
+      if (!status[i].ok()) return;
+      evals[i] = ctx.last_evaluations();
+      for (int64_t y = 0; y < t.height; ++y) {
+        std::copy(d.row(y), d.row(y) + t.width, disparity->row(t.y0 + y) + t.x0);
+        if (confidence) std::copy(c.row(y), c.row(y) + t.width, confidence->row(t.y0 + y) + t.x0);
+      }
+    } catch (const std::exception& e) {
+      status[i] = Status::Failure(std::string("sgm tile: ") + e.what());
+    }
+  });
+  MatchStats stats;
+  for (size_t i = 0; i < tiles.size(); ++i) {
+    if (!status[i].ok()) return status[i];
+    stats.evaluations += evals[i];
+  }
+  for (const SgmContext& c : contexts)
+    stats.peak_tile_bytes = std::max(stats.peak_tile_bytes, c.peak_bytes());
+  stats.tiles = static_cast<int>(tiles.size());
+  stats.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  return stats;
+}
+
+void StretchPair(Raster<float>* left, Raster<float>* right) {
+  std::vector<float> v;
+  v.reserve(left->size() / 16 + right->size() / 16 + 2);
+  for (const auto* img : {left, right})
+    for (size_t i = 0; i < img->size(); i += 16) v.push_back(img->data()[i]);
+  if (v.empty()) return;
+  auto pct = [&](double q) {
+    const size_t k = std::min(v.size() - 1, static_cast<size_t>(q * (v.size() - 1)));
+    std::nth_element(v.begin(), v.begin() + static_cast<ptrdiff_t>(k), v.end());
+    return v[k];
+  };
+  const float lo = pct(0.005), hi = pct(0.995);
+  if (hi <= lo) return;
+  const float g = 255.0f / (hi - lo);
+  for (auto* img : {left, right})
+    for (float& x : img->values()) x = (x - lo) * g;
+}
+
+}  // namespace sat2dsm::stages::sgm

@@ -1,0 +1,134 @@
+// Coarse-to-fine semi-global matching of a rectified pair (census cost, 4/8/16 paths, per-pixel
+// disparity ranges narrowed from the coarser pyramid level). Tile kernel: no I/O, no global state.
+#pragma once
+
+#include <cstddef>
+#include <cstdint>
+#include <vector>
+
+#include "core/raster.h"
+#include "core/status.h"
+#include "core/window.h"
+
+namespace sat2dsm::stages::sgm {
+
+// Disparity convention everywhere: right x = left x - d (pixels of the rectified images).
+struct SgmOptions {
+  int dmin = 0;   // smallest disparity searched, pixels
+  int dmax = 64;  // largest disparity searched, pixels (inclusive)
+
+  int census_width = 9;   // census window, pixels (odd; width * height - 1 <= 64 bits)
+  int census_height = 7;  // pixels (odd)
+
+  int num_paths = 8;  // aggregation directions: 4, 8 or 16
+  int p1 = 10;        // penalty for a 1-px disparity change, in census-bit units
+  int p2 = 120;       // penalty for larger jumps on flat intensity, census-bit units
+  // P2 shrinks where the image has an edge along the path: P2 / (1 + |dI| / p2_gradient_scale),
+  // never below p1 + 1. Grey levels of the input rasters (the CLI stretches inputs to 0..255).
+  // 0 disables the adaptation.
+  float p2_gradient_scale = 16.0f;
+
+  // Pyramid: -1 = automatic from the disparity range only (never from the tile size, so that all
+  // tiles make the same choice), 0 = single level with the full range at full resolution.
+  int pyramid_levels = -1;
+  int refine_radius = 2;  // pixels added on each side of the range derived from the coarser level
+
+  // Context in full-resolution pixels kept around an output window so that SGM paths entering
+  // it have converged; the only tunable halo (the footprint adds census and pyramid margins).
+  int aggregation_halo = 48;
+
+  int lr_max_diff = 1;         // left-right check tolerance, pixels; < 0 disables the check
+  bool subpixel = true;        // parabola fit on the aggregated costs
+  int speckle_window = 100;    // max area of a removed disparity blob, pixels; 0 disables
+  float speckle_range = 2.0f;  // max disparity step inside one blob, pixels
+
+  enum class Simd { kAuto, kScalar, kAvx2 };
+  Simd simd = Simd::kAuto;  // kScalar forces the portable kernels (tests compare both)
+
+  // Clear message naming the option and the accepted values.
+  core::Status Validate() const;
+  // Pyramid levels actually used (resolves -1).
+  int Levels() const;
+};
+
+// Which input windows a tile needs. `left` contains the output window plus the halo; `right`
+// covers every right pixel any left pixel of `left` can match, plus the census margin. Both are
+// aligned to the coarsest pyramid grid and clipped to the images.
+struct SgmFootprint {
+  core::Window left;
+  core::Window right;
+};
+
+// Pure function of the options, the output window (left image pixels) and the image sizes.
+SgmFootprint Footprint(const SgmOptions& options, const core::Window& output, int64_t left_width,
+                       int64_t left_height, int64_t right_width, int64_t right_height);
+
+// Left-image margin around an output window in pixels (before alignment and clipping).
+int64_t HaloPixels(const SgmOptions& options);
+
+// Per-thread scratch memory, reused across tiles (allocated once, grown on demand).
+class SgmContext {
+ public:
+  SgmContext() = default;
+  // Largest amount of scratch memory this context has held, bytes.
+  size_t peak_bytes() const { return peak_bytes_; }
+  // Disparity evaluations (pixels x candidate disparities summed over all levels) of the last tile.
+  uint64_t last_evaluations() const { return last_evaluations_; }
+  // Sum over pixels of the full-resolution per-pixel range widths of the last tile.
+  uint64_t last_full_res_evaluations() const { return last_full_res_evaluations_; }
+
+  // Internal buffers (public for the implementation file; treat as opaque).
+  std::vector<uint8_t> cost;     // jagged cost volume, census-bit units
+  std::vector<uint16_t> sum;     // aggregated costs over all paths
+  std::vector<uint32_t> offset;  // per-pixel start in the jagged volumes
+  std::vector<int32_t> lo;       // per-pixel first disparity
+  std::vector<uint16_t> count;   // per-pixel number of disparities (multiple of 16)
+  std::vector<uint64_t> census_left, census_right;
+  std::vector<uint16_t> path_rows;  // per-direction ring of 3 rows of path costs
+  std::vector<uint16_t> path_min;   // per-direction ring of 3 rows of min path cost
+  std::vector<uint16_t> framed;     // predecessor costs in the current pixel's disparity frame
+  std::vector<uint16_t> zeros;
+  void Track();
+  uint64_t last_evaluations_ = 0;
+  uint64_t last_full_res_evaluations_ = 0;
+
+ private:
+  size_t peak_bytes_ = 0;
+};
+
+// Fills `disparity` (its window() = output window in left-image pixels, NaN = invalid) and, when
+// not null, `confidence` (same window, 0..1). `left` and `right` carry their windows in image
+// coordinates and must cover Footprint(options, disparity->window(), ...) for the pair.
+core::Status MatchTile(const SgmOptions& options, const core::Raster<float>& left,
+                       const core::Raster<float>& right, core::Raster<float>* disparity,
+                       core::Raster<float>* confidence, SgmContext* context);
+
+// Scene-wide checks made once per pair before tiling: same size, texture, overlap of the range.
+// `left_name`/`right_name` appear in messages (file names for the CLI).
+core::Status CheckPair(const SgmOptions& options, const core::Raster<float>& left,
+                       const core::Raster<float>& right, const std::string& left_name,
+                       const std::string& right_name);
+
+struct MatchStats {
+  int tiles = 0;
+  uint64_t evaluations = 0;    // all levels
+  size_t peak_tile_bytes = 0;  // largest scratch memory of one context
+  double seconds = 0;
+};
+
+// Whole-pair matching in memory: tiles of `tile_size` pixels (0 = one tile) processed in parallel
+// with oneTBB (one context per thread). Runs CheckPair first.
+core::Result<MatchStats> MatchPair(const SgmOptions& options, const core::Raster<float>& left,
+                                   const core::Raster<float>& right, int tile_size,
+                                   core::Raster<float>* disparity, core::Raster<float>* confidence,
+                                   const std::string& left_name = "left",
+                                   const std::string& right_name = "right");
+
+// Linear stretch of a pair to about 0..255 from the joint 0.5 / 99.5 percentiles (scene-wide, so
+// that P2's gradient scale means the same for 8-bit, 12-bit and 16-bit inputs).
+void StretchPair(core::Raster<float>* left, core::Raster<float>* right);
+
+// Whether the AVX2 kernels are used on this CPU under `simd`.
+bool UsesAvx2(SgmOptions::Simd simd);
+
+}  // namespace sat2dsm::stages::sgm

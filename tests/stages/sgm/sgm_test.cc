@@ -1,0 +1,362 @@
+// SGM stage: accuracy against Middlebury truth and OpenCV StereoSGBM, a synthetic pair with known
+// disparity, AVX2 == portable kernels, tiled == untiled with the halo-seam checks, bad inputs.
+#include "stages/sgm/sgm.h"
+
+#include <gtest/gtest.h>
+#include <tbb/global_control.h>
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <opencv2/imgproc.hpp>
+#include <random>
+#include <vector>
+
+#include "core/gdal_io.h"
+#include "stages/sgm/opencv_sgbm.h"
+#include "stages/sgm/sgm_kernels.h"
+#include "tests/test_support.h"
+
+namespace sat2dsm::stages::sgm {
+namespace {
+
+using core::Raster;
+using core::Window;
+
+struct ErrorStats {
+  double bad1 = 0, bad2 = 0;  // fraction of evaluated pixels with error > 1 px, > 2 px
+  double valid = 0;           // fraction of evaluated pixels with a disparity
+  double median_abs = 0;      // px, over valid evaluated pixels
+  int64_t n = 0;
+};
+
+// Invalid (NaN) pixels count as errors, as in the Middlebury protocol.
+ErrorStats Compare(const Raster<float>& d, const Raster<float>& truth, const Raster<float>& mask) {
+  ErrorStats s;
+  std::vector<double> abs_err;
+  int64_t b1 = 0, b2 = 0, valid = 0;
+  for (int64_t y = 0; y < d.height(); ++y)
+    for (int64_t x = 0; x < d.width(); ++x) {
+      if (mask(x, y) <= 0 || !(truth(x, y) > 0)) continue;
+      ++s.n;
+      const float v = d(x, y);
+      if (!std::isfinite(v)) {
+        ++b1;
+        ++b2;
+        continue;
+      }
+      ++valid;
+      const double e = std::abs(v - truth(x, y));
+      abs_err.push_back(e);
+      b1 += e > 1 ? 1 : 0;
+      b2 += e > 2 ? 1 : 0;
+    }
+  s.bad1 = static_cast<double>(b1) / s.n;
+  s.bad2 = static_cast<double>(b2) / s.n;
+  s.valid = static_cast<double>(valid) / s.n;
+  if (!abs_err.empty()) {
+    std::nth_element(abs_err.begin(), abs_err.begin() + abs_err.size() / 2, abs_err.end());
+    s.median_abs = abs_err[abs_err.size() / 2];
+  }
+  return s;
+}
+
+SgmOptions Range(int dmin, int dmax) {
+  SgmOptions o;
+  o.dmin = dmin;
+  o.dmax = dmax;
+  return o;
+}
+
+Raster<float> Read(const std::string& path) {
+  auto ds = core::Dataset::Open(path);
+  return ds->ReadGrey(ds->full_window());
+}
+
+TEST(SgmCones, BeatsOpenCvHhOnNonOccludedPixels) {
+  const std::string dir = testing::DataPath("middlebury-cones/");
+  SAT2DSM_REQUIRE_FILE(dir + "Cones_LEFT.tif");
+  Raster<float> left = Read(dir + "Cones_LEFT.tif"), right = Read(dir + "Cones_RIGHT.tif");
+  const Raster<float> truth = Read(dir + "Cones_LEFT_GT.tif");
+  const Raster<float> nonocc = Read(dir + "Occlusion_LEFT.png");
+  StretchPair(&left, &right);
+
+  SgmOptions o = Range(0, 63);
+  Raster<float> ours;
+  auto stats = MatchPair(o, left, right, 0, &ours, nullptr);
+  ASSERT_TRUE(stats.ok()) << stats.message();
+  const ErrorStats e = Compare(ours, truth, nonocc);
+
+  OpenCvSgbmOptions cv_o;
+  cv_o.dmin = 0;
+  cv_o.dmax = 63;
+  cv_o.mode = OpenCvSgbmOptions::Mode::kHH;
+  Raster<float> peer;
+  ASSERT_TRUE(MatchOpenCvSgbm(cv_o, left, right, &peer).ok());
+  const ErrorStats p = Compare(peer, truth, nonocc);
+
+  std::printf(
+      "cones non-occluded (%lld px): sgm bad1 %.4f bad2 %.4f valid %.4f | "
+      "opencv HH bad1 %.4f bad2 %.4f valid %.4f\n",
+      static_cast<long long>(e.n), e.bad1, e.bad2, e.valid, p.bad1, p.bad2, p.valid);
+  EXPECT_GT(e.n, 100000);
+  EXPECT_LT(e.bad1, p.bad1);
+  EXPECT_LT(e.bad2, p.bad2);
+  EXPECT_LT(e.bad2, 0.08);
+
+  // Single level (full range at full resolution) must be as good: the pyramid is not a crutch.
+  o.pyramid_levels = 0;
+  Raster<float> single;
+  ASSERT_TRUE(MatchPair(o, left, right, 0, &single, nullptr).ok());
+  const ErrorStats s = Compare(single, truth, nonocc);
+  std::printf("cones single-level sgm bad1 %.4f bad2 %.4f\n", s.bad1, s.bad2);
+  EXPECT_LT(s.bad1, p.bad1);
+  EXPECT_LT(s.bad2, p.bad2);
+}
+
+// Synthetic rectified pair: smooth random texture, right image sampled at x + dR(x, y) so that
+// right x = left x - d; truth at left pixels from the fixed point x_r = x - dR(x_r, y).
+struct SyntheticPair {
+  Raster<float> left, right, truth, mask;
+};
+
+SyntheticPair MakePair(int w, int h, unsigned seed) {
+  const int pad = 64;
+  cv::Mat noise(h, w + 2 * pad, CV_32F);
+  std::mt19937 rng(seed);
+  std::uniform_real_distribution<float> u(0, 255);
+  for (int y = 0; y < noise.rows; ++y)
+    for (int x = 0; x < noise.cols; ++x) noise.at<float>(y, x) = u(rng);
+  cv::GaussianBlur(noise, noise, cv::Size(0, 0), 1.2);
+  cv::normalize(noise, noise, 0, 255, cv::NORM_MINMAX);
+  auto disp_right = [&](double x, double y) {
+    return 18.0 + 7.0 * std::sin(2 * M_PI * x / 170.0) * std::cos(2 * M_PI * y / 130.0) + 0.02 * x;
+  };
+  cv::Mat mapx_l(h, w, CV_32F), mapx_r(h, w, CV_32F), mapy(h, w, CV_32F);
+  SyntheticPair p;
+  p.truth = Raster<float>(w, h);
+  p.mask = Raster<float>(w, h, 1.0f);
+  for (int y = 0; y < h; ++y)
+    for (int x = 0; x < w; ++x) {
+      mapx_l.at<float>(y, x) = static_cast<float>(x + pad);
+      mapx_r.at<float>(y, x) = static_cast<float>(x + pad + disp_right(x, y));
+      mapy.at<float>(y, x) = static_cast<float>(y);
+      double xr = x - 18.0;
+      for (int it = 0; it < 50; ++it) xr = x - disp_right(xr, y);
+      p.truth(x, y) = static_cast<float>(x - xr);
+      if (xr < 2) p.mask(x, y) = 0;  // left pixels seeing outside the right image
+    }
+  cv::Mat l, r;
+  cv::remap(noise, l, mapx_l, mapy, cv::INTER_CUBIC);
+  cv::remap(noise, r, mapx_r, mapy, cv::INTER_CUBIC);
+  p.left = Raster<float>(w, h);
+  p.right = Raster<float>(w, h);
+  for (int y = 0; y < h; ++y)
+    for (int x = 0; x < w; ++x) {
+      p.left(x, y) = l.at<float>(y, x);
+      p.right(x, y) = r.at<float>(y, x);
+    }
+  return p;
+}
+
+TEST(SgmSynthetic, KnownDisparityErrorStatistics) {
+  const SyntheticPair p = MakePair(320, 256, 7);
+  SgmOptions o = Range(0, 40);
+  SgmContext ctx;
+  Raster<float> out(Window{0, 0, 320, 256});
+  Raster<float> c(out.window());
+  ASSERT_TRUE(MatchTile(o, p.left, p.right, &out, &c, &ctx).ok());
+  const ErrorStats e = Compare(out, p.truth, p.mask);
+  // Sub-pixel quality: RMS of the error on valid pixels.
+  double sq = 0, n = 0, conf_hi_err = 0, conf_hi_n = 0, conf_lo_err = 0, conf_lo_n = 0;
+  for (int y = 0; y < 256; ++y)
+    for (int x = 0; x < 320; ++x) {
+      if (!p.mask(x, y) || !std::isfinite(out(x, y))) continue;
+      const double err = std::abs(out(x, y) - p.truth(x, y));
+      sq += err * err;
+      ++n;
+      (c(x, y) >= 0.1 ? conf_hi_err : conf_lo_err) += err > 1 ? 1 : 0;
+      (c(x, y) >= 0.1 ? conf_hi_n : conf_lo_n) += 1;
+    }
+  const double rms = std::sqrt(sq / n);
+  std::printf(
+      "synthetic: bad1 %.4f bad2 %.4f valid %.4f median %.3f px rms %.3f px; "
+      "bad1 conf>=0.1 %.4f (%g px) conf<0.1 %.4f (%g px); evals full-res %llu (%.1f/px)\n",
+      e.bad1, e.bad2, e.valid, e.median_abs, rms, conf_hi_err / conf_hi_n, conf_hi_n,
+      conf_lo_n ? conf_lo_err / conf_lo_n : 0.0, conf_lo_n,
+      static_cast<unsigned long long>(ctx.last_full_res_evaluations()),
+      ctx.last_full_res_evaluations() / (320.0 * 256.0));
+  EXPECT_GT(e.valid, 0.95);
+  EXPECT_LT(e.bad1, 0.02);
+  EXPECT_LT(e.median_abs, 0.15);
+  EXPECT_LT(rms, 0.35);
+  // Coarse-to-fine narrows the full-resolution search well below the full range (41 -> 48 lanes).
+  EXPECT_LT(ctx.last_full_res_evaluations(), 0.5 * 320 * 256 * 48);
+}
+
+TEST(SgmKernels, Avx2MatchesPortableBitForBit) {
+  if (!kernels::CpuHasAvx2()) GTEST_SKIP() << "no AVX2 on this CPU";
+  std::mt19937 rng(3);
+  const int n = 64;
+  std::vector<uint8_t> cost(n);
+  std::vector<uint16_t> prev(n + 2), out_a(n), out_b(n), sum_a(n), sum_b(n);
+  for (int trial = 0; trial < 200; ++trial) {
+    for (auto& c : cost) c = static_cast<uint8_t>(rng() % 64);
+    uint16_t min_prev = kernels::kInfinity;
+    for (auto& v : prev) {
+      v = rng() % 7 == 0 ? kernels::kInfinity : static_cast<uint16_t>(100 + rng() % 2000);
+      min_prev = std::min(min_prev, v);
+    }
+    for (int k = 0; k < n; ++k) sum_a[k] = sum_b[k] = static_cast<uint16_t>(rng() % 65535);
+    const uint16_t ma = kernels::AggregateScalar(cost.data(), prev.data(), min_prev, 10, 120, n,
+                                                 out_a.data(), sum_a.data());
+    const uint16_t mb = kernels::AggregateAvx2(cost.data(), prev.data(), min_prev, 10, 120, n,
+                                               out_b.data(), sum_b.data());
+    ASSERT_EQ(ma, mb);
+    ASSERT_EQ(out_a, out_b);
+    ASSERT_EQ(sum_a, sum_b);
+  }
+  // Whole matcher: identical disparities with both kernels, 16 paths.
+  const SyntheticPair p = MakePair(160, 96, 11);
+  SgmOptions o = Range(0, 40);
+  o.num_paths = 16;
+  Raster<float> a(Window{0, 0, 160, 96}), b(a.window());
+  SgmContext ctx;
+  ASSERT_TRUE(MatchTile(o, p.left, p.right, &a, nullptr, &ctx).ok());
+  o.simd = SgmOptions::Simd::kScalar;
+  ASSERT_TRUE(MatchTile(o, p.left, p.right, &b, nullptr, &ctx).ok());
+  for (size_t i = 0; i < a.size(); ++i) {
+    const float x = a.data()[i], y = b.data()[i];
+    ASSERT_TRUE((std::isnan(x) && std::isnan(y)) || x == y) << i;
+  }
+}
+
+TEST(SgmPaths, FourEightSixteenAllAccurate) {
+  const SyntheticPair p = MakePair(192, 160, 5);
+  for (int paths : {4, 8, 16}) {
+    SgmOptions o = Range(0, 40);
+    o.num_paths = paths;
+    Raster<float> d;
+    ASSERT_TRUE(MatchPair(o, p.left, p.right, 0, &d, nullptr).ok());
+    const ErrorStats e = Compare(d, p.truth, p.mask);
+    std::printf("%d paths: bad1 %.4f valid %.4f\n", paths, e.bad1, e.valid);
+    EXPECT_LT(e.bad1, paths == 4 ? 0.05 : 0.03) << paths;
+  }
+}
+
+// Tiled vs one tile: fraction of pixels whose disparity differs by more than 0.01 px (or whose
+// validity differs), and the error against truth in a 3-px band along tile borders vs interiors.
+struct TileCheck {
+  double mismatch = 0;
+  double band_bad1 = 0, interior_bad1 = 0;
+};
+
+TileCheck CompareTiled(const SyntheticPair& p, const SgmOptions& o, int tile,
+                       const Raster<float>& whole) {
+  Raster<float> tiled;
+  auto st = MatchPair(o, p.left, p.right, tile, &tiled, nullptr);
+  EXPECT_TRUE(st.ok()) << st.message();
+  TileCheck c;
+  int64_t diff = 0, n = 0, band_n = 0, band_b = 0, in_n = 0, in_b = 0;
+  for (int64_t y = 0; y < whole.height(); ++y)
+    for (int64_t x = 0; x < whole.width(); ++x) {
+      if (!p.mask(x, y)) continue;
+      ++n;
+      const float a = whole(x, y), b = tiled(x, y);
+      const bool same = (std::isnan(a) && std::isnan(b)) || std::abs(a - b) <= 0.01f;
+      diff += same ? 0 : 1;
+      const int64_t bx = std::min(x % tile, tile - 1 - x % tile);
+      const int64_t by = std::min(y % tile, tile - 1 - y % tile);
+      const bool near_x = x >= tile - 3 && bx < 3, near_y = y >= tile - 3 && by < 3;
+      const bool band = (near_x && x + 3 < whole.width()) || (near_y && y + 3 < whole.height());
+      const bool bad = !std::isfinite(b) || std::abs(b - p.truth(x, y)) > 1;
+      (band ? band_n : in_n) += 1;
+      (band ? band_b : in_b) += bad ? 1 : 0;
+    }
+  c.mismatch = static_cast<double>(diff) / n;
+  c.band_bad1 = band_n ? static_cast<double>(band_b) / band_n : 0;
+  c.interior_bad1 = static_cast<double>(in_b) / in_n;
+  return c;
+}
+
+TEST(SgmTiling, TiledEqualsUntiledWithoutSeams) {
+  const SyntheticPair p = MakePair(300, 280, 21);
+  SgmOptions o = Range(0, 40);
+  Raster<float> whole;
+  ASSERT_TRUE(MatchPair(o, p.left, p.right, 0, &whole, nullptr).ok());
+  for (int threads : {1, 2}) {
+    tbb::global_control gc(tbb::global_control::max_allowed_parallelism, threads);
+    for (int tile : {64, 97, 256}) {
+      const TileCheck c = CompareTiled(p, o, tile, whole);
+      std::printf("tile %d threads %d: mismatch %.5f band bad1 %.4f interior bad1 %.4f\n", tile,
+                  threads, c.mismatch, c.band_bad1, c.interior_bad1);
+      EXPECT_LT(c.mismatch, 0.002) << tile;
+      EXPECT_LE(c.band_bad1, c.interior_bad1 + 0.005) << tile;
+    }
+  }
+}
+
+TEST(SgmTiling, NegativeControlZeroHaloShowsSeams) {
+  const SyntheticPair p = MakePair(300, 280, 21);
+  SgmOptions o = Range(0, 40);
+  Raster<float> whole;
+  ASSERT_TRUE(MatchPair(o, p.left, p.right, 0, &whole, nullptr).ok());
+  o.aggregation_halo = 0;
+  const TileCheck c = CompareTiled(p, o, 64, whole);
+  std::printf("zero halo, tile 64: mismatch %.5f\n", c.mismatch);
+  EXPECT_GT(c.mismatch, 0.002);  // the tolerance the halo'd run must meet
+}
+
+TEST(SgmFootprint, CoversHaloAlignedAndClipped) {
+  SgmOptions o = Range(-10, 50);
+  ASSERT_EQ(o.Levels(), 2);
+  const SgmFootprint f = Footprint(o, Window{200, 100, 64, 64}, 1000, 800, 1000, 800);
+  const int64_t halo = HaloPixels(o);
+  EXPECT_EQ(halo, 48 + 5 * 4);
+  EXPECT_TRUE(f.left.Contains(Window{200, 100, 64, 64}.Expanded(halo)));
+  EXPECT_EQ(f.left.x0 % 4, 0);
+  EXPECT_EQ(f.left.y0 % 4, 0);
+  EXPECT_EQ(f.right.y0, f.left.y0);
+  EXPECT_EQ(f.right.height, f.left.height);
+  EXPECT_LE(f.right.x0, f.left.x0 - 50);
+  EXPECT_GE(f.right.x1(), f.left.x1() + 10);
+  const SgmFootprint g = Footprint(o, Window{0, 0, 64, 64}, 100, 90, 100, 90);
+  EXPECT_EQ(g.left, (Window{0, 0, 100, 90}));
+  EXPECT_EQ(g.right, (Window{0, 0, 100, 90}));
+}
+
+TEST(SgmErrors, BadInputsHaveClearMessages) {
+  SgmOptions o = Range(10, 5);
+  EXPECT_EQ(o.Validate().message(),
+            "sgm options: dmin (10) is larger than dmax (5); give a range with dmin <= dmax");
+  o = SgmOptions();
+  o.num_paths = 6;
+  EXPECT_EQ(o.Validate().message(), "sgm options: num_paths must be 4, 8 or 16 (got 6)");
+  o = SgmOptions();
+  o.census_width = 11;
+  o.census_height = 7;
+  EXPECT_EQ(o.Validate().message(),
+            "sgm options: census window 11x7 must have between 8 and 64 neighbours (e.g. 9x7, "
+            "7x7, 5x5)");
+
+  o = SgmOptions();
+  const SyntheticPair p = MakePair(64, 48, 1);
+  Raster<float> narrow(60, 48, 1.0f);
+  EXPECT_EQ(CheckPair(o, p.left, narrow, "a.tif", "b.tif").message(),
+            "left image 'a.tif' is 64x48 but right image 'b.tif' is 60x48: a rectified pair must "
+            "have the same size; resample both onto one epipolar grid");
+  Raster<float> flat(64, 48, 7.0f);
+  EXPECT_EQ(CheckPair(o, p.left, flat, "a.tif", "b.tif").message(),
+            "right image 'b.tif' is flat (every pixel is 7.000000): there is no texture to match");
+  o.dmin = 64;
+  o.dmax = 80;
+  EXPECT_EQ(CheckPair(o, p.left, p.right, "a.tif", "b.tif").message(),
+            "disparity range [64, 80] leaves no overlap between 'a.tif' and 'b.tif' (64 px wide; "
+            "right x = left x - d); check --dmin/--dmax");
+  Raster<float> d;
+  EXPECT_EQ(MatchPair(o, p.left, p.right, 0, &d, nullptr).message(),
+            CheckPair(o, p.left, p.right, "left", "right").message());
+}
+
+}  // namespace
+}  // namespace sat2dsm::stages::sgm
