@@ -1,0 +1,11 @@
+# orientation: tie points between overlapping images and the RPC bias bundle adjustment (issue 7).
+add_library(sat2dsm_stage_orientation
+  epipolar.cc
+  tie_points.cc
+  bundle_adjustment.cc
+)
+target_link_libraries(sat2dsm_stage_orientation
+  PUBLIC sat2dsm_core
+  PRIVATE ${OpenCV_LIBS} Ceres::ceres TBB::tbb
+)
+target_include_directories(sat2dsm_stage_orientation PRIVATE ${OpenCV_INCLUDE_DIRS})
