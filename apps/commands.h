@@ -21,6 +21,7 @@ inline void SetRunner(CLI::App* sub, CommandContext& ctx, std::function<int()> b
 
 void RegisterInfoCommand(CLI::App& app, CommandContext& ctx);
 void RegisterRpcCommand(CLI::App& app, CommandContext& ctx);
+void RegisterStereoCommand(CLI::App& app, CommandContext& ctx);
 // Names reserved for later issues; they answer with a clear "not available yet" and exit 2.
 void RegisterReservedCommands(CLI::App& app, CommandContext& ctx);
 

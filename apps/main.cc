@@ -43,6 +43,7 @@ int main(int argc, char** argv) {
   apps::CommandContext ctx;
   apps::RegisterInfoCommand(app, ctx);
   apps::RegisterRpcCommand(app, ctx);
+  apps::RegisterStereoCommand(app, ctx);
   apps::RegisterReservedCommands(app, ctx);
   try {
     app.parse(argc, argv);
