@@ -21,15 +21,12 @@ inline double Poly(const std::array<double, 20>& c, double L, double P, double H
 
 // Gradient of the polynomial with respect to (L, P, H).
 inline Eigen::Vector3d PolyGrad(const std::array<double, 20>& c, double L, double P, double H) {
-  const double dl = c[1] + c[4] * P + c[5] * H + 2 * c[7] * L + c[10] * P * H +
-                    3 * c[11] * L * L + c[12] * P * P + c[13] * H * H + 2 * c[14] * L * P +
-                    2 * c[17] * L * H;
-  const double dp = c[2] + c[4] * L + c[6] * H + 2 * c[8] * P + c[10] * L * H +
-                    2 * c[12] * L * P + c[14] * L * L + 3 * c[15] * P * P + c[16] * H * H +
-                    2 * c[18] * P * H;
-  const double dh = c[3] + c[5] * L + c[6] * P + 2 * c[9] * H + c[10] * P * L +
-                    2 * c[13] * L * H + 2 * c[16] * P * H + c[17] * L * L + c[18] * P * P +
-                    3 * c[19] * H * H;
+  const double dl = c[1] + c[4] * P + c[5] * H + 2 * c[7] * L + c[10] * P * H + 3 * c[11] * L * L +
+                    c[12] * P * P + c[13] * H * H + 2 * c[14] * L * P + 2 * c[17] * L * H;
+  const double dp = c[2] + c[4] * L + c[6] * H + 2 * c[8] * P + c[10] * L * H + 2 * c[12] * L * P +
+                    c[14] * L * L + 3 * c[15] * P * P + c[16] * H * H + 2 * c[18] * P * H;
+  const double dh = c[3] + c[5] * L + c[6] * P + 2 * c[9] * H + c[10] * P * L + 2 * c[13] * L * H +
+                    2 * c[16] * P * H + c[17] * L * L + c[18] * P * P + 3 * c[19] * H * H;
   return {dl, dp, dh};
 }
 
@@ -143,8 +140,10 @@ Eigen::Matrix<double, 2, 3> RpcCamera::JacobianRaw(double lon, double lat, doubl
   const double H = (h - c_.height_off) / c_.height_scale;
   const double sn = Poly(c_.samp_num, L, P, H), sd = Poly(c_.samp_den, L, P, H);
   const double ln = Poly(c_.line_num, L, P, H), ld = Poly(c_.line_den, L, P, H);
-  const Eigen::Vector3d gs = (PolyGrad(c_.samp_num, L, P, H) * sd - PolyGrad(c_.samp_den, L, P, H) * sn) / (sd * sd);
-  const Eigen::Vector3d gl = (PolyGrad(c_.line_num, L, P, H) * ld - PolyGrad(c_.line_den, L, P, H) * ln) / (ld * ld);
+  const Eigen::Vector3d gs =
+      (PolyGrad(c_.samp_num, L, P, H) * sd - PolyGrad(c_.samp_den, L, P, H) * sn) / (sd * sd);
+  const Eigen::Vector3d gl =
+      (PolyGrad(c_.line_num, L, P, H) * ld - PolyGrad(c_.line_den, L, P, H) * ln) / (ld * ld);
   const Eigen::Vector3d inv(1.0 / c_.lon_scale, 1.0 / c_.lat_scale, 1.0 / c_.height_scale);
   Eigen::Matrix<double, 2, 3> j;
   j.row(0) = (gs.cwiseProduct(inv) * c_.samp_scale).transpose();
@@ -158,6 +157,7 @@ Eigen::Matrix<double, 2, 3> RpcCamera::Jacobian(double lon, double lat, double h
 
 LocalizeResult RpcCamera::Localize(double col, double row, double h, double tolerance_px) const {
   LocalizeResult r;
+  if (!std::isfinite(col) || !std::isfinite(row) || !std::isfinite(h)) return r;
   const Eigen::Vector2d raw = correction_.Invert({col, row});
   // Normalised targets.
   const double st = (raw.x() - 0.5 - c_.samp_off) / c_.samp_scale;
@@ -187,8 +187,10 @@ LocalizeResult RpcCamera::Localize(double col, double row, double h, double tole
     r.iterations = it + 1;
     r.residual_px = f.norm();
     if (!std::isfinite(r.residual_px)) break;
-    const Eigen::Vector3d gs = (PolyGrad(c_.samp_num, L, P, H) * sd - PolyGrad(c_.samp_den, L, P, H) * sn) / (sd * sd);
-    const Eigen::Vector3d gl = (PolyGrad(c_.line_num, L, P, H) * ld - PolyGrad(c_.line_den, L, P, H) * ln) / (ld * ld);
+    const Eigen::Vector3d gs =
+        (PolyGrad(c_.samp_num, L, P, H) * sd - PolyGrad(c_.samp_den, L, P, H) * sn) / (sd * sd);
+    const Eigen::Vector3d gl =
+        (PolyGrad(c_.line_num, L, P, H) * ld - PolyGrad(c_.line_den, L, P, H) * ln) / (ld * ld);
     Eigen::Matrix2d j;
     j << gs(0) * c_.samp_scale, gs(1) * c_.samp_scale, gl(0) * c_.line_scale, gl(1) * c_.line_scale;
     const double det = j.determinant();
@@ -196,6 +198,10 @@ LocalizeResult RpcCamera::Localize(double col, double row, double h, double tole
     const Eigen::Vector2d step = j.inverse() * f;
     L -= step(0);
     P -= step(1);
+    if (!(std::abs(L) <= kMaxNormalisedGround && std::abs(P) <= kMaxNormalisedGround)) {
+      r.outside_domain = true;
+      break;
+    }
     // Converged when the pixel residual is below tolerance; one more evaluation confirms it.
     if (r.residual_px < tolerance_px) {
       r.converged = true;
@@ -242,7 +248,7 @@ Eigen::Vector2d MetresPerDegree(double lat_deg, double h) {
   const double phi = lat_deg * M_PI / 180.0;
   const double s = std::sin(phi);
   const double w = std::sqrt(1 - kE2 * s * s);
-  const double n = kA / w;                       // prime vertical radius
+  const double n = kA / w;                        // prime vertical radius
   const double m = kA * (1 - kE2) / (w * w * w);  // meridian radius
   return {(n + h) * std::cos(phi) * M_PI / 180.0, (m + h) * M_PI / 180.0};
 }

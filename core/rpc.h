@@ -26,7 +26,7 @@ struct RpcCoefficients {
   std::array<double, 20> line_num{}, line_den{}, samp_num{}, samp_den{};
   // Validity rectangle in degrees when the source gives one, else NaN.
   double min_lon = kNaN, min_lat = kNaN, max_lon = kNaN, max_lat = kNaN;
-  double err_bias = kNaN, err_rand = kNaN;  // pixels, as given by the vendor
+  double err_bias = kNaN, err_rand = kNaN;  // RPC00B error estimates (metres), NaN if absent
 
   // Finite offsets/coefficients, non-zero scales. `source` names the file in the message.
   Status Validate(const std::string& source) const;
@@ -49,9 +49,9 @@ struct ImageCorrection {
 
 // First-order camera around a ground point: (col, row) = m * (lon - lon0, lat - lat0, h - h0) + p0.
 struct AffineCamera {
-  Eigen::Vector3d ground0;          // lon0 (deg), lat0 (deg), h0 (m)
-  Eigen::Vector2d pixel0;           // col0, row0 (GDAL convention)
-  Eigen::Matrix<double, 2, 3> m;    // pixels per degree / per metre
+  Eigen::Vector3d ground0;        // lon0 (deg), lat0 (deg), h0 (m)
+  Eigen::Vector2d pixel0;         // col0, row0 (GDAL convention)
+  Eigen::Matrix<double, 2, 3> m;  // pixels per degree / per metre
   Eigen::Vector2d Project(double lon, double lat, double h) const {
     return pixel0 + m * Eigen::Vector3d(lon - ground0.x(), lat - ground0.y(), h - ground0.z());
   }
@@ -60,6 +60,9 @@ struct AffineCamera {
 struct LocalizeResult {
   double lon = kNaN, lat = kNaN;  // degrees; NaN when not converged
   bool converged = false;
+  // The iteration left the RPC's ground domain (|normalised lon or lat| > kMaxNormalisedGround):
+  // the pixel is far outside the image the RPC was fitted on; reported as not converged.
+  bool outside_domain = false;
   int iterations = 0;
   double residual_px = kNaN;  // |project(lon, lat, h) - (col, row)| at the end
 };
@@ -84,7 +87,10 @@ class RpcCamera {
                double* row) const;
 
   // (col, row, h) -> (lon, lat) by Newton with the analytic Jacobian. A point that does not
-  // reach `tolerance_px` within the iteration limit is reported as not converged with NaNs.
+  // reach `tolerance_px` within the iteration limit, or whose solution lies more than
+  // kMaxNormalisedGround half-extents from the RPC's centre (polynomial extrapolation,
+  // meaningless), is reported as not converged with NaNs.
+  static constexpr double kMaxNormalisedGround = 5.0;
   LocalizeResult Localize(double col, double row, double h, double tolerance_px = 1e-9) const;
   // Vectorised over n points; converged[i] = 0 marks a failure (lon/lat NaN). Returns the number
   // of failures.

@@ -1,7 +1,9 @@
-// Reading and writing RPCs: through GDAL wherever GDAL finds them, plus the sidecars GDAL does not
-// read on its own (OSSIM .geom keyword lists, Pleiades DIMAP v2 RPC_*.XML with 1-based offsets).
+// Reading and writing RPCs: through GDAL wherever GDAL finds them (images, and standalone sidecars
+// placed beside an in-memory dummy image so GDAL's own readers parse them), plus by hand what GDAL
+// does not read: OSSIM .geom keyword lists, Pleiades DIMAP v1 product XML and DFC2019 JSON.
 #pragma once
 
+#include <cstdint>
 #include <map>
 #include <string>
 
@@ -14,10 +16,20 @@ struct LoadedRpc {
   RpcCoefficients coefficients;
   std::string source;  // e.g. "GeoTIFF RPC tags", ".RPB sidecar", "NITF RPC00B", "OSSIM .geom"
   std::string file;    // the file the coefficients came from
+  // Image size in pixels when the file states it (image, DigitalGlobe NUMCOLUMNS, DIMAP validity
+  // domain, .geom number_samples, DFC2019 width); 0 when unknown.
+  int64_t width = 0, height = 0;
 };
 
-// Loads the RPC of `path`: an image (GeoTIFF tags, .RPB/_RPC.TXT sidecar, NITF RPC00B, DIMAP,
-// VRT) or a standalone RPC file. Errors name the file and say what is missing.
+// Loads the RPC of `path`, chosen by what the file is:
+//  - an image GDAL opens (GeoTIFF RPC tags, .RPB / _RPC.TXT / DigitalGlobe .XML / Pleiades
+//  RPC_*.XML
+//    sidecars next to it, NITF RPC00B, DIMAP product, VRT): GDAL's RPC metadata;
+//  - a standalone sidecar: `.RPB`, `*_RPC.TXT` or other `.txt` (IKONOS, SkySat, Planet),
+//    DigitalGlobe `.XML` (root <isd>), Pleiades/SPOT DIMAP v2 `RPC_*.XML` (1-based offsets,
+//    converted): parsed by GDAL through an in-memory dummy image;
+//  - OSSIM `.geom`, Pleiades DIMAP v1 `<PHR_Dimap_Document>`, DFC2019 `.json`: parsed here.
+// Errors name the file and say what is missing or unsupported.
 Result<LoadedRpc> LoadRpc(const std::string& path);
 // Convenience: the camera built from LoadRpc.
 Result<RpcCamera> LoadRpcCamera(const std::string& path);
@@ -27,7 +39,9 @@ Result<RpcCoefficients> RpcFromGdalMetadata(const std::map<std::string, std::str
                                             const std::string& source);
 std::map<std::string, std::string> RpcToGdalMetadata(const RpcCoefficients& c);
 
-// Write the coefficients as a DigitalGlobe .RPB or an _RPC.TXT file that GDAL reads as a sidecar.
+// Write the coefficients as a DigitalGlobe .RPB or an _RPC.TXT file that GDAL reads as a sidecar
+// (GDAL's own writers, so the layout is exactly what GDAL expects). The file appears complete or
+// not at all. For GDAL to find it beside an image `x.tif`, name it `x.RPB` / `x_RPC.TXT`.
 Status WriteRpb(const std::string& path, const RpcCoefficients& c);
 Status WriteRpcTxt(const std::string& path, const RpcCoefficients& c);
 

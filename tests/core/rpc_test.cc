@@ -1,4 +1,5 @@
-// RPC camera against GDAL's own results on real vendor RPCs.
+// RPC camera maths: round trips, vectorised == scalar, convergence reporting, local geometry.
+// (GDAL oracle vectors for every bundled RPC: rpc_io_test.cc.)
 #include "core/rpc.h"
 
 #include <gtest/gtest.h>
@@ -12,50 +13,6 @@
 
 namespace sat2dsm::core {
 namespace {
-
-struct VectorRow {
-  bool ground_to_image;
-  double lon, lat, h, col, row;
-};
-
-std::vector<VectorRow> ReadVectors(const std::string& path) {
-  std::vector<VectorRow> rows;
-  std::ifstream in(path);
-  std::string line;
-  while (std::getline(in, line)) {
-    if (line.empty() || line[0] == '#' || line.rfind("direction", 0) == 0) continue;
-    std::replace(line.begin(), line.end(), ',', ' ');
-    std::istringstream is(line);
-    std::string dir;
-    VectorRow r;
-    is >> dir >> r.lon >> r.lat >> r.h >> r.col >> r.row;
-    r.ground_to_image = dir == "ground_to_image";
-    rows.push_back(r);
-  }
-  return rows;
-}
-
-TEST(Rpc, PleiadesPairMatchesGdalVectors) {
-  const std::string img = sat2dsm::testing::DataPath("pleiades-s2p/pair/img_01.tif");
-  SAT2DSM_REQUIRE_FILE(img);
-  Result<RpcCamera> cam = LoadRpcCamera(img);
-  ASSERT_TRUE(cam.ok()) << cam.message();
-  const auto rows =
-      ReadVectors(sat2dsm::testing::DataPath("rpc-formats/gdal-vectors/s2p_input_pair_img_01.csv"));
-  ASSERT_GT(rows.size(), 100u);
-  for (const VectorRow& r : rows) {
-    if (r.ground_to_image) {
-      const Eigen::Vector2d p = cam->Project(r.lon, r.lat, r.h);
-      EXPECT_NEAR(p.x(), r.col, 1e-6);
-      EXPECT_NEAR(p.y(), r.row, 1e-6);
-    } else {
-      const LocalizeResult g = cam->Localize(r.col, r.row, r.h);
-      ASSERT_TRUE(g.converged);
-      EXPECT_NEAR(g.lon, r.lon, 1e-8);
-      EXPECT_NEAR(g.lat, r.lat, 1e-8);
-    }
-  }
-}
 
 TEST(Rpc, RoundTripAndVectorisedProjectionAgree) {
   const std::string img = sat2dsm::testing::DataPath("pleiades-s2p/triplet/img_02.tif");
@@ -84,6 +41,102 @@ TEST(Rpc, RoundTripAndVectorisedProjectionAgree) {
     EXPECT_NEAR(s.x(), pc[i], 1e-9);
     EXPECT_NEAR(s.y(), pr[i], 1e-9);
   }
+}
+
+TEST(Rpc, LocalizationFarOutsideOrInvalidIsReportedNotConverged) {
+  const std::string img = sat2dsm::testing::DataPath("pleiades-s2p/triplet/img_02.tif");
+  SAT2DSM_REQUIRE_FILE(img);
+  const RpcCamera cam = LoadRpcCamera(img).value();
+  const RpcCoefficients& c = cam.coefficients();
+  // 1000 image half-extents away Newton lands at |L| ~ 25 (a root of the extrapolated cubic),
+  // 1e5 away it diverges; a NaN height cannot be localised. None may come back as a position.
+  const double cols[] = {c.samp_off + 1000 * c.samp_scale, c.samp_off + 1e5 * c.samp_scale,
+                         c.samp_off};
+  const double rows[] = {c.line_off - 1000 * c.line_scale, c.line_off - 1e5 * c.line_scale,
+                         c.line_off};
+  const double hs[] = {c.height_off, c.height_off, kNaN};
+  for (int i = 0; i < 3; ++i) {
+    const LocalizeResult g = cam.Localize(cols[i], rows[i], hs[i]);
+    EXPECT_FALSE(g.converged) << i;
+    EXPECT_TRUE(std::isnan(g.lon) && std::isnan(g.lat)) << i;
+  }
+  EXPECT_TRUE(cam.Localize(cols[0], rows[0], hs[0]).outside_domain);
+  // The vectorised form counts them and flags each one.
+  double lon[3], lat[3];
+  uint8_t ok[3];
+  EXPECT_EQ(cam.Localize(cols, rows, hs, 3, lon, lat, ok), 3u);
+  EXPECT_EQ(ok[0] + ok[1] + ok[2], 0);
+  // Just outside the image (2 half-extents) is an ordinary, converged extrapolation.
+  const LocalizeResult near = cam.Localize(c.samp_off + 2 * c.samp_scale, c.line_off, c.height_off);
+  EXPECT_TRUE(near.converged);
+  EXPECT_LT(near.residual_px, 1e-9);
+}
+
+TEST(Rpc, LocalAffineAndViewingDirection) {
+  const std::string img = sat2dsm::testing::DataPath("pleiades-s2p/pair/img_01.tif");
+  SAT2DSM_REQUIRE_FILE(img);
+  const RpcCamera cam = LoadRpcCamera(img).value();
+  const RpcCoefficients& c = cam.coefficients();
+  const LocalizeResult g0 = cam.Localize(c.samp_off, c.line_off, c.height_off);
+  ASSERT_TRUE(g0.converged);
+  const double h0 = c.height_off;
+  const AffineCamera a = cam.LocalAffine(g0.lon, g0.lat, h0);
+  const Eigen::Vector2d mpd = MetresPerDegree(g0.lat, h0);
+  // Within 20 m horizontally and 50 m vertically the affine camera is good to a few millipixels.
+  double worst = 0;
+  for (double de : {-20.0, 0.0, 20.0})
+    for (double dn : {-20.0, 0.0, 20.0})
+      for (double dh : {-50.0, 0.0, 50.0}) {
+        const double lon = g0.lon + de / mpd.x(), lat = g0.lat + dn / mpd.y(), h = h0 + dh;
+        worst = std::max(worst, (a.Project(lon, lat, h) - cam.Project(lon, lat, h)).norm());
+      }
+  EXPECT_LT(worst, 5e-3);
+  // The viewing direction is the line of sight: the same pixel localised at two heights gives
+  // two ground points joined by it (independent finite construction, 200 m apart).
+  const Eigen::Vector2d px = cam.Project(g0.lon, g0.lat, h0);
+  const LocalizeResult g1 = cam.Localize(px.x(), px.y(), h0 + 200);
+  ASSERT_TRUE(g1.converged);
+  const Eigen::Vector3d ray((g1.lon - g0.lon) * mpd.x(), (g1.lat - g0.lat) * mpd.y(), 200);
+  const Eigen::Vector3d v = cam.ViewingDirection(g0.lon, g0.lat, h0);
+  EXPECT_NEAR(v.norm(), 1.0, 1e-12);
+  EXPECT_LT(std::acos(std::min(1.0, v.dot(ray.normalized()))) * 180 / M_PI, 0.01);
+}
+
+// The OSSIM .geom of the Ventoux Pleiades image states the incidence angle at the scene centre
+// (support_data.incident_angle, middle value): our satellite elevation agrees.
+TEST(Rpc, SatelliteElevationMatchesVendorIncidenceAngle) {
+  const std::string geom =
+      sat2dsm::testing::DataPath("rpc-formats/shareloc/phr_ventoux/left_image.geom");
+  SAT2DSM_REQUIRE_FILE(geom);
+  const RpcCamera cam = LoadRpcCamera(geom).value();
+  // support_data.reference_image_point: 19591 20900.5 (pixel centre coordinates), height 0.
+  const LocalizeResult g = cam.Localize(19591 + 0.5, 20900.5 + 0.5, 0);
+  ASSERT_TRUE(g.converged);
+  const Eigen::Vector2d ae = AzimuthElevationDeg(cam.ViewingDirection(g.lon, g.lat, 0));
+  EXPECT_NEAR(90.0 - ae.y(), 8.57945974242188, 0.05);
+}
+
+TEST(Rpc, IntersectionAngleOfThePair) {
+  const std::string a = sat2dsm::testing::DataPath("pleiades-s2p/pair/img_01.tif");
+  const std::string b = sat2dsm::testing::DataPath("pleiades-s2p/pair/img_02.tif");
+  SAT2DSM_REQUIRE_FILE(a);
+  const RpcCamera ca = LoadRpcCamera(a).value(), cb = LoadRpcCamera(b).value();
+  const RpcCoefficients& c = ca.coefficients();
+  const LocalizeResult g = ca.Localize(c.samp_off, c.line_off, c.height_off);
+  ASSERT_TRUE(g.converged);
+  const double angle = IntersectionAngleDeg(ca, cb, g.lon, g.lat, c.height_off);
+  // Same as the angle between the two finite rays built from localisations at two heights.
+  auto ray = [&](const RpcCamera& cam) {
+    const Eigen::Vector2d px = cam.Project(g.lon, g.lat, c.height_off);
+    const LocalizeResult up = cam.Localize(px.x(), px.y(), c.height_off + 100);
+    const Eigen::Vector2d mpd = MetresPerDegree(g.lat, c.height_off);
+    return Eigen::Vector3d((up.lon - g.lon) * mpd.x(), (up.lat - g.lat) * mpd.y(), 100)
+        .normalized();
+  };
+  const double finite = std::acos(ray(ca).dot(ray(cb))) * 180 / M_PI;
+  EXPECT_NEAR(angle, finite, 0.01);
+  EXPECT_GT(angle, 1.0);
+  EXPECT_LT(angle, 60.0);
 }
 
 }  // namespace
