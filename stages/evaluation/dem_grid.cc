@@ -1,0 +1,281 @@
+// GDAL-backed operations on in-memory DEM grids: load, resample with a shift, slope and aspect.
+#include "stages/evaluation/dem_grid.h"
+
+#include <cpl_string.h>
+#include <fmt/format.h>
+#include <gdal_alg.h>
+#include <gdal_priv.h>
+#include <ogr_spatialref.h>
+
+#include <algorithm>
+#include <array>
+#include <cmath>
+#include <limits>
+#include <memory>
+#include <vector>
+
+#include "core/gdal_io.h"
+#include "core/rpc.h"
+
+namespace sat2dsm::evaluation {
+namespace {
+
+constexpr float kNaN = std::numeric_limits<float>::quiet_NaN();
+
+std::unique_ptr<OGRSpatialReference> ParseSrs(const std::string& wkt) {
+  if (wkt.empty()) return nullptr;
+  auto srs = std::make_unique<OGRSpatialReference>();
+  if (srs->importFromWkt(wkt.c_str()) != OGRERR_NONE) return nullptr;
+  srs->SetAxisMappingStrategy(OAMS_TRADITIONAL_GIS_ORDER);
+  return srs;
+}
+
+std::string CrsLabel(const std::string& wkt) {
+  auto srs = ParseSrs(wkt);
+  if (!srs) return "none";
+  OGRSpatialReference copy(*srs);
+  copy.AutoIdentifyEPSG();
+  const char* auth = copy.GetAuthorityName(nullptr);
+  const char* code = copy.GetAuthorityCode(nullptr);
+  if (auth && code) return std::string(auth) + ":" + code;
+  const char* name = copy.GetName();
+  return name ? name : "unnamed CRS";
+}
+
+struct Box {
+  double x0 = std::numeric_limits<double>::infinity(), y0 = x0;
+  double x1 = -std::numeric_limits<double>::infinity(), y1 = x1;
+  void Add(double x, double y) {
+    if (!std::isfinite(x) || !std::isfinite(y)) return;
+    x0 = std::min(x0, x), x1 = std::max(x1, x), y0 = std::min(y0, y), y1 = std::max(y1, y);
+  }
+  bool valid() const { return x0 <= x1 && y0 <= y1; }
+  std::string Str() const {
+    return fmt::format("[{:.6f}, {:.6f}] x [{:.6f}, {:.6f}]", x0, x1, y0, y1);
+  }
+};
+
+// Footprint of `grid` in the CRS of `into` (edges sampled, so curved reprojections are covered).
+Box Footprint(const DemGrid& grid, const DemGrid& into) {
+  auto s = ParseSrs(grid.wkt), t = ParseSrs(into.wkt);
+  std::unique_ptr<OGRCoordinateTransformation> ct;
+  if (s && t && !s->IsSame(t.get())) ct.reset(OGRCreateCoordinateTransformation(s.get(), t.get()));
+  Box box;
+  constexpr int kSamples = 32;
+  for (int i = 0; i <= kSamples; ++i) {
+    const double f = static_cast<double>(i) / kSamples;
+    const std::array<std::array<double, 2>, 4> px = {{{f * grid.width(), 0},
+                                                      {f * grid.width(), double(grid.height())},
+                                                      {0, f * grid.height()},
+                                                      {double(grid.width()), f * grid.height()}}};
+    for (const auto& p : px) {
+      double x, y;
+      grid.transform.PixelToGeo(p[0], p[1], x, y);
+      if (ct && !ct->Transform(1, &x, &y)) continue;
+      box.Add(x, y);
+    }
+  }
+  return box;
+}
+
+}  // namespace
+
+core::Result<DemGrid> LoadDem(const std::string& path) {
+  auto ds = core::Dataset::Open(path);
+  if (!ds.ok()) return ds.status();
+  if (!ds->has_geotransform())
+    return core::Status::Failure(path +
+                                 ": the raster has no geotransform (a DEM must be georeferenced)");
+  DemGrid g;
+  g.name = path;
+  g.transform = ds->geotransform();
+  g.wkt = ds->projection_wkt();
+  g.z = ds->ReadFloat(ds->full_window(), 1, kNaN);
+  if (const auto nd = ds->nodata()) {
+    const float v = static_cast<float>(*nd);
+    if (!std::isnan(v))
+      for (float& z : g.z.values())
+        if (z == v) z = kNaN;
+  }
+  return g;
+}
+
+core::Status CheckComparable(const DemGrid& dsm, const DemGrid& truth) {
+  if (dsm.z.empty()) return core::Status::Failure(dsm.name + ": the DSM is empty");
+  if (truth.z.empty()) return core::Status::Failure(truth.name + ": the truth is empty");
+  auto s = ParseSrs(dsm.wkt), t = ParseSrs(truth.wkt);
+  if (!dsm.wkt.empty() && !s)
+    return core::Status::Failure(dsm.name + ": its CRS cannot be parsed; fix or reassign it");
+  if (!truth.wkt.empty() && !t)
+    return core::Status::Failure(truth.name + ": its CRS cannot be parsed; fix or reassign it");
+  if (static_cast<bool>(s) != static_cast<bool>(t)) {
+    const DemGrid& without = s ? truth : dsm;
+    const DemGrid& with = s ? dsm : truth;
+    return core::Status::Failure(
+        fmt::format("{} has no CRS but {} is in {}: the two cannot be put on one grid; assign "
+                    "the missing CRS (e.g. gdal_edit.py -a_srs EPSG:...)",
+                    without.name, with.name, CrsLabel(with.wkt)));
+  }
+  const Box d = Footprint(dsm, truth), tb = Footprint(truth, truth);
+  if (!d.valid())
+    return core::Status::Failure(
+        fmt::format("{} (in {}) cannot be transformed into the CRS of {} ({}); check both CRSs",
+                    dsm.name, CrsLabel(dsm.wkt), truth.name, CrsLabel(truth.wkt)));
+  if (d.x1 <= tb.x0 || d.x0 >= tb.x1 || d.y1 <= tb.y0 || d.y0 >= tb.y1)
+    return core::Status::Failure(fmt::format(
+        "{} does not overlap {}: DSM extent {} vs truth extent {} (in {}); check that both cover "
+        "the same area and that their CRSs are right",
+        dsm.name, truth.name, d.Str(), tb.Str(), CrsLabel(truth.wkt)));
+  return core::Status::Ok();
+}
+
+core::Result<DemGrid> ResampleOnto(const DemGrid& src, const DemGrid& target,
+                                   const GeoShift& shift) {
+  const core::Status ok = CheckComparable(src, target);
+  if (!ok.ok()) return ok;
+  // out(p) = src(p - shift): the output grid's origin moves by -shift in the target CRS.
+  core::GeoTransform moved = target.transform;
+  moved.c[0] -= shift.x;
+  moved.c[3] -= shift.y;
+  const int64_t w = target.width(), h = target.height();
+  DemGrid out;
+  out.name = src.name;
+  out.wkt = target.wkt;
+  out.transform = target.transform;
+  out.z = core::Raster<float>(w, h, kNaN);
+
+  // GDAL's transformer maps target pixels to source pixels (reprojecting when the CRSs differ);
+  // the bilinear kernel below does no I/O and knows the nodata rule.
+  auto ss = ParseSrs(src.wkt), ts = ParseSrs(target.wkt);
+  const bool reproject = ss && ts && !ss->IsSame(ts.get());
+  void* tr = nullptr;
+  if (reproject) {
+    std::array<double, 6> sg = src.transform.c, dg = moved.c;
+    tr =
+        GDALCreateGenImgProjTransformer3(src.wkt.c_str(), sg.data(), target.wkt.c_str(), dg.data());
+    if (!tr)
+      return core::Status::Failure(fmt::format("cannot map {} onto the grid of {} ({})", src.name,
+                                               target.name, CPLGetLastErrorMsg()));
+  }
+  std::vector<double> u(static_cast<size_t>(w)), v(static_cast<size_t>(w)), zz(u.size());
+  std::vector<int> success(u.size());
+  const auto& z = src.z;
+  const int64_t sw = src.width(), sh = src.height();
+  for (int64_t r = 0; r < h; ++r) {
+    // Source pixel coordinates of the target cell centres of this row.
+    if (reproject) {
+      for (int64_t c = 0; c < w; ++c) u[c] = c + 0.5, v[c] = r + 0.5, zz[c] = 0;
+      GDALGenImgProjTransform(tr, TRUE, static_cast<int>(w), u.data(), v.data(), zz.data(),
+                              success.data());
+    } else {
+      for (int64_t c = 0; c < w; ++c) {
+        double x, y;
+        moved.PixelToGeo(c + 0.5, r + 0.5, x, y);
+        src.transform.GeoToPixel(x, y, u[c], v[c]);
+        success[c] = 1;
+      }
+    }
+    float* row = out.z.row(r);
+    for (int64_t c = 0; c < w; ++c) {
+      if (!success[c]) continue;
+      // Bilinear between the four source cell centres around (u, v).
+      const double fu = u[c] - 0.5, fv = v[c] - 0.5;
+      const double x0 = std::floor(fu), y0 = std::floor(fv);
+      const double ax = fu - x0, ay = fv - y0;
+      const int64_t i = static_cast<int64_t>(x0), j = static_cast<int64_t>(y0);
+      double acc = 0;
+      bool valid = true;
+      const double wts[4] = {(1 - ax) * (1 - ay), ax * (1 - ay), (1 - ax) * ay, ax * ay};
+      const int64_t di[4] = {0, 1, 0, 1}, dj[4] = {0, 0, 1, 1};
+      for (int k = 0; k < 4 && valid; ++k) {
+        if (wts[k] <= 1e-9) continue;  // a neighbour with no weight may be missing
+        const int64_t x = i + di[k], y = j + dj[k];
+        if (x < 0 || y < 0 || x >= sw || y >= sh) {
+          valid = false;
+          break;
+        }
+        const float s = z(x, y);
+        if (std::isnan(s)) {
+          valid = false;
+          break;
+        }
+        acc += wts[k] * s;
+      }
+      if (valid) row[c] = static_cast<float>(acc);
+    }
+  }
+  if (tr) GDALDestroyGenImgProjTransformer(tr);
+  return out;
+}
+
+bool IsGeographic(const DemGrid& grid) {
+  auto srs = ParseSrs(grid.wkt);
+  return srs && srs->IsGeographic();
+}
+
+namespace {
+// CRS facts needed for ground sizes, parsed once per grid.
+struct CrsScale {
+  bool geographic = false;
+  double unit = 1;  // metres per CRS unit (projected), 1 when there is no CRS
+};
+CrsScale ScaleOf(const DemGrid& grid) {
+  auto srs = ParseSrs(grid.wkt);
+  if (!srs) return {};
+  if (srs->IsGeographic()) return {true, 1};
+  return {false, srs->GetLinearUnits()};
+}
+PixelMetres GroundPixelSize(const DemGrid& grid, const CrsScale& s, double row) {
+  const auto& c = grid.transform.c;
+  const double sx = std::hypot(c[1], c[4]), sy = std::hypot(c[2], c[5]);
+  if (s.geographic) {
+    double lon, lat;
+    grid.transform.PixelToGeo(grid.width() / 2.0, row, lon, lat);
+    const Eigen::Vector2d mpd = core::MetresPerDegree(lat);
+    return {sx * mpd.x(), sy * mpd.y()};
+  }
+  return {sx * s.unit, sy * s.unit};
+}
+}  // namespace
+
+PixelMetres GroundPixelSize(const DemGrid& grid, double row) {
+  return GroundPixelSize(grid, ScaleOf(grid), row);
+}
+
+SlopeAspect ComputeSlopeAspect(const DemGrid& grid) {
+  const int64_t w = grid.width(), h = grid.height();
+  SlopeAspect out{core::Raster<float>(w, h, kNaN), core::Raster<float>(w, h, kNaN)};
+  // Rows run south when c[5] < 0 (north-up); flip the sign of the north gradient otherwise.
+  const double row_sign = grid.transform.c[5] < 0 ? 1.0 : -1.0;
+  const double col_sign = grid.transform.c[1] >= 0 ? 1.0 : -1.0;
+  const auto& z = grid.z;
+  const CrsScale scale = ScaleOf(grid);
+  for (int64_t y = 0; y < h; ++y) {
+    const PixelMetres px = GroundPixelSize(grid, scale, y + 0.5);
+    for (int64_t x = 0; x < w; ++x) {
+      const float centre = z(x, y);
+      if (std::isnan(centre)) continue;
+      // Missing neighbours (edges, nodata) take the centre value, as gdaldem -compute_edges does.
+      auto at = [&](int64_t i, int64_t j) {
+        if (i < 0 || j < 0 || i >= w || j >= h) return centre;
+        const float v = z(i, j);
+        return std::isnan(v) ? centre : v;
+      };
+      const double a = at(x - 1, y - 1), b = at(x, y - 1), c = at(x + 1, y - 1);
+      const double d = at(x - 1, y), f = at(x + 1, y);
+      const double g = at(x - 1, y + 1), hh = at(x, y + 1), i = at(x + 1, y + 1);
+      // Horn's operator: dz/dcol and dz/drow in metres per metre.
+      const double dzde = ((c + 2 * f + i) - (a + 2 * d + g)) / (8 * px.x) * col_sign;
+      const double dzdrow = ((g + 2 * hh + i) - (a + 2 * b + c)) / (8 * px.y);
+      const double dzdn = -dzdrow * row_sign;  // towards north
+      out.slope_deg(x, y) = static_cast<float>(std::atan(std::hypot(dzde, dzdn)) * 180.0 / M_PI);
+      // Downslope direction, clockwise from north.
+      double asp = std::atan2(-dzde, -dzdn) * 180.0 / M_PI;
+      if (asp < 0) asp += 360.0;
+      out.aspect_deg(x, y) = static_cast<float>(asp);
+    }
+  }
+  return out;
+}
+
+}  // namespace sat2dsm::evaluation
