@@ -16,6 +16,7 @@
 #include <opencv2/imgproc.hpp>
 #include <string>
 
+#include "core/log.h"
 #include "stages/sgm/sgm_kernels.h"
 
 namespace sat2dsm::stages::sgm {
@@ -208,6 +209,11 @@ uint64_t MatchLevel(const SgmOptions& o, const Level& lv, Raster<float>* disp, R
   }
   ctx->offset[np] = static_cast<uint32_t>(total);
 
+  using Clock = std::chrono::steady_clock;
+  auto ms = [](Clock::time_point a, Clock::time_point b) {
+    return std::chrono::duration<double, std::milli>(b - a).count();
+  };
+  const auto t_start = Clock::now();
   // Census of both images.
   const int bits = o.census_width * o.census_height - 1;
   const uint8_t bad_cost = static_cast<uint8_t>(bits);
@@ -216,6 +222,7 @@ uint64_t MatchLevel(const SgmOptions& o, const Level& lv, Raster<float>* disp, R
   kernels::Census(L.data(), w, h, o.census_width, o.census_height, ctx->census_left.data());
   kernels::Census(R.data(), wr, h, o.census_width, o.census_height, ctx->census_right.data());
 
+  const auto t_census = Clock::now();
   // Cost volume, rows in parallel.
   ctx->cost.resize(total);
   tbb::parallel_for(tbb::blocked_range<int>(0, h), [&](const tbb::blocked_range<int>& rows) {
@@ -238,76 +245,46 @@ uint64_t MatchLevel(const SgmOptions& o, const Level& lv, Raster<float>* disp, R
     }
   });
 
+  const auto t_cost = Clock::now();
   // Path aggregation: a forward sweep (rows down, columns right) and a backward sweep.
   const auto dirs = ForwardDirections(o.num_paths);
   const int nd = static_cast<int>(dirs.size());
   const size_t ring_row = max_row + 2 * static_cast<size_t>(w) + 2;
   ctx->sum.assign(total, 0);
-  ctx->path_rows.assign(static_cast<size_t>(nd) * 3 * ring_row, kernels::kInfinity);
-  ctx->path_min.assign(static_cast<size_t>(nd) * 3 * w, 0);
+  // Ring entries are always written (with their guards) before they are read: no fill needed.
+  ctx->path_rows.resize(static_cast<size_t>(nd) * 3 * ring_row);
+  ctx->path_min.resize(static_cast<size_t>(nd) * 3 * w);
   ctx->framed.resize(std::numeric_limits<uint16_t>::max() + 2);
-  ctx->zeros.assign(std::numeric_limits<uint16_t>::max() + 2, 0);
-  const bool avx2 = UsesAvx2(o.simd);
-  const auto aggregate = avx2 ? kernels::AggregateAvx2 : kernels::AggregateScalar;
-
+  ctx->zeros.resize(std::numeric_limits<uint16_t>::max() + 2, 0);  // never written
   // P2 per intensity step |dI| (grey levels, clamped to 255).
   std::array<uint16_t, 256> p2_of_step;
   for (int g = 0; g < 256; ++g) {
     const float f = o.p2_gradient_scale > 0 ? 1.0f + g / o.p2_gradient_scale : 1.0f;
     p2_of_step[g] = static_cast<uint16_t>(std::max(o.p1 + 1, static_cast<int>(o.p2 / f)));
   }
-  // Position of pixel (x, y) in its row of the path ring (one guard before each range).
-  auto ring_pos = [&](int x, int y) -> size_t {
-    const size_t p = static_cast<size_t>(y) * w + x;
-    return ctx->offset[p] - ctx->offset[static_cast<size_t>(y) * w] + 2 * static_cast<size_t>(x) +
-           1;
-  };
-  for (int sign : {1, -1}) {
-    for (int iy = 0; iy < h; ++iy) {
-      const int y = sign > 0 ? iy : h - 1 - iy;
-      for (int ix = 0; ix < w; ++ix) {
-        const int x = sign > 0 ? ix : w - 1 - ix;
-        const size_t p = static_cast<size_t>(y) * w + x;
-        const int lo = ctx->lo[p], n = ctx->count[p];
-        const uint8_t* c = ctx->cost.data() + ctx->offset[p];
-        uint16_t* s = ctx->sum.data() + ctx->offset[p];
-        const float ip = L(x, y);
-        for (int k = 0; k < nd; ++k) {
-          const int qx = x - sign * dirs[k][0], qy = y - sign * dirs[k][1];
-          uint16_t* ring = ctx->path_rows.data() + static_cast<size_t>(k) * 3 * ring_row;
-          uint16_t* mins = ctx->path_min.data() + static_cast<size_t>(k) * 3 * w;
-          uint16_t* out = ring + static_cast<size_t>(y % 3) * ring_row + ring_pos(x, y);
-          const uint16_t* prev;
-          uint16_t min_prev = 0;
-          uint16_t p2 = static_cast<uint16_t>(o.p2);
-          if (qx < 0 || qx >= w || qy < 0 || qy >= h) {
-            prev = ctx->zeros.data();  // path start: L = C
-          } else {
-            const size_t q = static_cast<size_t>(qy) * w + qx;
-            const int qlo = ctx->lo[q], qn = ctx->count[q];
-            const uint16_t* lq = ring + static_cast<size_t>(qy % 3) * ring_row + ring_pos(qx, qy);
-            min_prev = mins[static_cast<size_t>(qy % 3) * w + qx];
-            const int step = std::min(255, static_cast<int>(std::fabs(ip - L(qx, qy))));
-            p2 = p2_of_step[step];
-            if (qlo == lo && qn == n) {
-              prev = lq - 1;  // same frame: the guards around lq are kInfinity
-            } else {
-              uint16_t* f = ctx->framed.data();
-              std::fill(f, f + n + 2, kernels::kInfinity);
-              const int d0 = std::max(lo - 1, qlo), d1 = std::min(lo + n, qlo + qn - 1);
-              for (int d = d0; d <= d1; ++d) f[d - lo + 1] = lq[d - qlo];
-              prev = f;
-            }
-          }
-          out[-1] = kernels::kInfinity;
-          out[n] = kernels::kInfinity;
-          mins[static_cast<size_t>(y % 3) * w + x] =
-              aggregate(c, prev, min_prev, static_cast<uint16_t>(o.p1), p2, n, out, s);
-        }
-      }
-    }
+  kernels::Volume vol;
+  vol.width = w;
+  vol.height = h;
+  vol.lo = ctx->lo.data();
+  vol.count = ctx->count.data();
+  vol.offset = ctx->offset.data();
+  vol.cost = ctx->cost.data();
+  vol.sum = ctx->sum.data();
+  kernels::PathBuffers buffers;
+  buffers.rows = ctx->path_rows.data();
+  buffers.ring_row = ring_row;
+  buffers.mins = ctx->path_min.data();
+  buffers.framed = ctx->framed.data();
+  buffers.zeros = ctx->zeros.data();
+  int dir_array[8][2];
+  for (int k = 0; k < nd; ++k) {
+    dir_array[k][0] = dirs[k][0];
+    dir_array[k][1] = dirs[k][1];
   }
+  kernels::Sweep(vol, L.data(), dir_array, nd, static_cast<uint16_t>(o.p1), p2_of_step.data(),
+                 static_cast<uint16_t>(o.p2), buffers, UsesAvx2(o.simd));
 
+  const auto t_aggregate = Clock::now();
   // Winner takes all, left and right, over disparities inside the global range.
   std::vector<uint16_t> best_right(static_cast<size_t>(wr) * h, kernels::kInfinity);
   std::vector<int> disp_right(static_cast<size_t>(wr) * h, std::numeric_limits<int>::min());
@@ -321,18 +298,21 @@ uint64_t MatchLevel(const SgmOptions& o, const Level& lv, Raster<float>* disp, R
       const uint16_t* s = ctx->sum.data() + ctx->offset[p];
       const int k0 = std::clamp(std::max(lv.dmin, x + shift - wr + 1) - lo, 0, n);
       const int k1 = std::clamp(std::min(lv.dmax, x + shift) - lo + 1, k0, n);
-      int best_k = -1;
+      // Minimum first (vectorisable), then its first position; right side branch-free.
       uint16_t best = kernels::kInfinity;
-      for (int k = k0; k < k1; ++k) {
-        if (s[k] < best) {
-          best = s[k];
+      for (int k = k0; k < k1; ++k) best = std::min(best, s[k]);
+      int best_k = -1;
+      for (int k = k0; k < k1; ++k)
+        if (s[k] == best) {
           best_k = k;
+          break;
         }
-        const int xr = x + shift - lo - k;
-        if (s[k] < br[xr]) {
-          br[xr] = s[k];
-          dr[xr] = lo + k;
-        }
+      uint16_t* brp = br + (x + shift - lo);
+      int* drp = dr + (x + shift - lo);
+      for (int k = k0; k < k1; ++k) {
+        const bool better = s[k] < brp[-k];
+        brp[-k] = better ? s[k] : brp[-k];
+        drp[-k] = better ? lo + k : drp[-k];
       }
       if (best_k >= 0) disp_left[p] = lo + best_k;
     }
@@ -378,6 +358,11 @@ uint64_t MatchLevel(const SgmOptions& o, const Level& lv, Raster<float>* disp, R
     }
   }
   ctx->Track();
+  core::LogDebug("sgm",
+                 "level {}x{}: {} evaluations ({:.1f}/px), census {:.1f} ms, cost {:.1f} ms, "
+                 "aggregation {:.1f} ms, wta {:.1f} ms",
+                 w, h, total, static_cast<double>(total) / np, ms(t_start, t_census),
+                 ms(t_census, t_cost), ms(t_cost, t_aggregate), ms(t_aggregate, Clock::now()));
   return evaluations;
 }
 
@@ -564,7 +549,7 @@ Raster<float> Crop(const Raster<float>& img, const Window& w) {
 Result<MatchStats> MatchPair(const SgmOptions& o, const Raster<float>& left,
                              const Raster<float>& right, int tile_size, Raster<float>* disparity,
                              Raster<float>* confidence, const std::string& left_name,
-                             const std::string& right_name) {
+                             const std::string& right_name, SgmContexts* pool) {
   if (Status s = CheckPair(o, left, right, left_name, right_name); !s.ok()) return s;
   const auto t0 = std::chrono::steady_clock::now();
   const int64_t W = left.width(), H = left.height();
@@ -576,7 +561,8 @@ Result<MatchStats> MatchPair(const SgmOptions& o, const Raster<float>& left,
     for (int64_t x = 0; x < W; x += ts)
       tiles.push_back(Window{x, y, std::min(ts, W - x), std::min(ts, H - y)});
 
-  tbb::enumerable_thread_specific<SgmContext> contexts;
+  SgmContexts local_contexts;
+  SgmContexts& contexts = pool ? *pool : local_contexts;
   std::vector<Status> status(tiles.size());
   std::vector<uint64_t> evals(tiles.size(), 0);
   tbb::parallel_for(size_t{0}, tiles.size(), [&](size_t i) {

@@ -2,8 +2,11 @@
 // disparity ranges narrowed from the coarser pyramid level). Tile kernel: no I/O, no global state.
 #pragma once
 
+#include <tbb/enumerable_thread_specific.h>
+
 #include <cstddef>
 #include <cstdint>
+#include <string>
 #include <vector>
 
 #include "core/raster.h"
@@ -116,13 +119,17 @@ struct MatchStats {
   double seconds = 0;
 };
 
+// One scratch context per worker thread, kept across calls so that buffers are reused.
+using SgmContexts = tbb::enumerable_thread_specific<SgmContext>;
+
 // Whole-pair matching in memory: tiles of `tile_size` pixels (0 = one tile) processed in parallel
-// with oneTBB (one context per thread). Runs CheckPair first.
+// with oneTBB (one context per thread, from `pool` when given). Runs CheckPair first.
 core::Result<MatchStats> MatchPair(const SgmOptions& options, const core::Raster<float>& left,
                                    const core::Raster<float>& right, int tile_size,
                                    core::Raster<float>* disparity, core::Raster<float>* confidence,
                                    const std::string& left_name = "left",
-                                   const std::string& right_name = "right");
+                                   const std::string& right_name = "right",
+                                   SgmContexts* pool = nullptr);
 
 // Linear stretch of a pair to about 0..255 from the joint 0.5 / 99.5 percentiles (scene-wide, so
 // that P2's gradient scale means the same for 8-bit, 12-bit and 16-bit inputs).

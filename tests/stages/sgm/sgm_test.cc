@@ -8,13 +8,13 @@
 #include <algorithm>
 #include <cmath>
 #include <limits>
-#include <opencv2/imgproc.hpp>
 #include <random>
 #include <vector>
 
 #include "core/gdal_io.h"
 #include "stages/sgm/opencv_sgbm.h"
 #include "stages/sgm/sgm_kernels.h"
+#include "stages/sgm/synthetic_pair.h"
 #include "tests/test_support.h"
 
 namespace sat2dsm::stages::sgm {
@@ -114,50 +114,7 @@ TEST(SgmCones, BeatsOpenCvHhOnNonOccludedPixels) {
   EXPECT_LT(s.bad2, p.bad2);
 }
 
-// Synthetic rectified pair: smooth random texture, right image sampled at x + dR(x, y) so that
-// right x = left x - d; truth at left pixels from the fixed point x_r = x - dR(x_r, y).
-struct SyntheticPair {
-  Raster<float> left, right, truth, mask;
-};
-
-SyntheticPair MakePair(int w, int h, unsigned seed) {
-  const int pad = 64;
-  cv::Mat noise(h, w + 2 * pad, CV_32F);
-  std::mt19937 rng(seed);
-  std::uniform_real_distribution<float> u(0, 255);
-  for (int y = 0; y < noise.rows; ++y)
-    for (int x = 0; x < noise.cols; ++x) noise.at<float>(y, x) = u(rng);
-  cv::GaussianBlur(noise, noise, cv::Size(0, 0), 1.2);
-  cv::normalize(noise, noise, 0, 255, cv::NORM_MINMAX);
-  auto disp_right = [&](double x, double y) {
-    return 18.0 + 7.0 * std::sin(2 * M_PI * x / 170.0) * std::cos(2 * M_PI * y / 130.0) + 0.02 * x;
-  };
-  cv::Mat mapx_l(h, w, CV_32F), mapx_r(h, w, CV_32F), mapy(h, w, CV_32F);
-  SyntheticPair p;
-  p.truth = Raster<float>(w, h);
-  p.mask = Raster<float>(w, h, 1.0f);
-  for (int y = 0; y < h; ++y)
-    for (int x = 0; x < w; ++x) {
-      mapx_l.at<float>(y, x) = static_cast<float>(x + pad);
-      mapx_r.at<float>(y, x) = static_cast<float>(x + pad + disp_right(x, y));
-      mapy.at<float>(y, x) = static_cast<float>(y);
-      double xr = x - 18.0;
-      for (int it = 0; it < 50; ++it) xr = x - disp_right(xr, y);
-      p.truth(x, y) = static_cast<float>(x - xr);
-      if (xr < 2) p.mask(x, y) = 0;  // left pixels seeing outside the right image
-    }
-  cv::Mat l, r;
-  cv::remap(noise, l, mapx_l, mapy, cv::INTER_CUBIC);
-  cv::remap(noise, r, mapx_r, mapy, cv::INTER_CUBIC);
-  p.left = Raster<float>(w, h);
-  p.right = Raster<float>(w, h);
-  for (int y = 0; y < h; ++y)
-    for (int x = 0; x < w; ++x) {
-      p.left(x, y) = l.at<float>(y, x);
-      p.right(x, y) = r.at<float>(y, x);
-    }
-  return p;
-}
+SyntheticPair MakePair(int w, int h, unsigned seed) { return MakeSyntheticPair(w, h, seed); }
 
 TEST(SgmSynthetic, KnownDisparityErrorStatistics) {
   const SyntheticPair p = MakePair(320, 256, 7);
