@@ -44,6 +44,7 @@ int main(int argc, char** argv) {
   apps::RegisterInfoCommand(app, ctx);
   apps::RegisterRpcCommand(app, ctx);
   apps::RegisterStereoCommand(app, ctx);
+  apps::RegisterOrientCommand(app, ctx);
   apps::RegisterReservedCommands(app, ctx);
   try {
     app.parse(argc, argv);

@@ -16,7 +16,6 @@ void RegisterReservedCommands(CLI::App& app, CommandContext& ctx) {
       {"run", "the full multi-view pipeline to a fused DSM"},
       {"eval", "align a DSM to a reference and report accuracy"},
       {"ortho", "orthorectify an image onto a DEM"},
-      {"orient", "tie points and RPC bias adjustment"},
       {"experiment", "the seed's RMSE versus number-of-images study"},
   };
   for (const auto& [name, what] : kReserved) {

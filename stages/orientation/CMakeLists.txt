@@ -3,6 +3,7 @@ add_library(sat2dsm_stage_orientation
   epipolar.cc
   tie_points.cc
   bundle_adjustment.cc
+  orientation.cc
 )
 target_link_libraries(sat2dsm_stage_orientation
   PUBLIC sat2dsm_core

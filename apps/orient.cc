@@ -1,0 +1,102 @@
+// sat2dsm orient IMAGE... --out DIR: tie points between overlapping images and the RPC bias bundle
+// adjustment; writes <image stem>.RPB (corrected RPC) per image and orientation.json into DIR.
+#include <string>
+#include <vector>
+
+#include "apps/commands.h"
+#include "core/log.h"
+#include "stages/orientation/orientation.h"
+
+namespace sat2dsm::apps {
+
+void RegisterOrientCommand(CLI::App& app, CommandContext& ctx) {
+  CLI::App* sub = app.add_subcommand(
+      "orient",
+      "tie points between overlapping images and RPC bias adjustment; writes <stem>.RPB per "
+      "image and orientation.json");
+  struct Args {
+    std::vector<std::string> images;
+    std::string out, model = "shift", features = "sift", loss = "huber", gauge = "reference";
+    std::string reference, on_weak_view = "exclude";
+    orientation::OrientOptions o;
+  };
+  auto a = std::make_shared<Args>();
+  orientation::TiePointOptions& t = a->o.tie_points;
+  orientation::BundleOptions& b = a->o.bundle;
+  sub->add_option("images", a->images, "images with an RPC (GeoTIFF tags or sidecar), >= 2")
+      ->required()
+      ->check(CLI::ExistingFile);
+  sub->add_option("--out", a->out, "output folder (created when missing)")->required();
+  sub->add_option("--model", a->model, "bias model per image: shift (eq. 1, 0th order) or affine")
+      ->capture_default_str();
+  sub->add_option("--features", a->features, "sift (accurate), orb or akaze (faster)")
+      ->capture_default_str();
+  sub->add_option("--reference", a->reference,
+                  "reference image (file stem or path) held fixed; default: the first image");
+  sub->add_option("--gauge", a->gauge,
+                  "reference (reference image fixed) or zero-mean (biases sum to zero)")
+      ->capture_default_str();
+  sub->add_option("--loss", a->loss, "robust loss: huber, cauchy or none")->capture_default_str();
+  sub->add_option("--loss-scale", b.loss_scale_px, "robust loss scale, pixels")
+      ->capture_default_str();
+  sub->add_option("--on-weak-view", a->on_weak_view,
+                  "an image with too few tie points (or none): exclude (say so, keep its RPC) or "
+                  "stop with an error")
+      ->capture_default_str();
+  sub->add_option("--min-tie-points", b.min_tie_points, "tie points a view needs to be adjusted")
+      ->capture_default_str();
+  sub->add_option("--outlier-floor", b.outlier_floor_px,
+                  "residuals below this (pixels) are never rejected as outliers")
+      ->capture_default_str();
+  sub->add_option("--window", t.window_size, "matching window side, pixels of the first image")
+      ->capture_default_str();
+  sub->add_option("--margin", t.margin, "search margin around a window, pixels")
+      ->capture_default_str();
+  sub->add_option("--grid", t.max_grid, "at most GRID x GRID windows per pair")
+      ->capture_default_str();
+  sub->add_option("--max-features", t.max_features, "features per window and image")
+      ->capture_default_str();
+  sub->add_option("--prior-height", t.prior_height,
+                  "expected mean scene height, metres (default: the RPC height offset)");
+
+  SetRunner(sub, ctx, [a] {
+    orientation::OrientOptions o = a->o;
+    o.tie_points.feature = orientation::ParseFeatureType(a->features, "--features");
+    o.bundle.model = orientation::ParseBiasModel(a->model, "--model");
+    o.bundle.loss = orientation::ParseLossType(a->loss, "--loss");
+    o.bundle.gauge = orientation::ParseGauge(a->gauge, "--gauge");
+    o.bundle.on_weak_view = orientation::ParseWeakViewPolicy(a->on_weak_view, "--on-weak-view");
+    o.reference = a->reference;
+    if (core::Status s = o.Validate(); !s.ok()) throw core::Error("orient: " + s.message());
+    const orientation::OrientResult r = orientation::Orient(a->images, o);
+    orientation::WriteOrientation(r, o, a->out);
+    const orientation::BundleResult& b = r.bundle;
+    std::printf("reference: %s\n", r.stems[b.reference].c_str());
+    for (size_t k = 0; k < r.pairs.size(); ++k) {
+      const orientation::PairResult& p = b.pairs[k];
+      std::printf(
+          "pair %s - %s: %d tie points, %d inliers, vertical parallax %.3f -> %.3f px "
+          "(median), %.3f -> %.3f px (rms)\n",
+          r.stems[p.image1].c_str(), r.stems[p.image2].c_str(), p.tie_points, p.inliers,
+          p.parallax_before.median_px, p.parallax_after.median_px, p.parallax_before.rms_px,
+          p.parallax_after.rms_px);
+    }
+    for (size_t i = 0; i < r.images.size(); ++i) {
+      const orientation::ViewResult& v = b.views[i];
+      if (v.excluded) {
+        std::printf("image %s: excluded (%s)\n", r.stems[i].c_str(), v.reason.c_str());
+        continue;
+      }
+      std::printf(
+          "image %s: shift %+.3f %+.3f px, residual rms %.3f -> %.3f px over %d tie "
+          "points\n",
+          r.stems[i].c_str(), v.correction.b.x(), v.correction.b.y(), v.before.rms_px,
+          v.after.rms_px, v.tie_points);
+    }
+    std::printf("overall residual rms %.3f -> %.3f px; wrote %s/orientation.json\n",
+                b.before.rms_px, b.after.rms_px, a->out.c_str());
+    return 0;
+  });
+}
+
+}  // namespace sat2dsm::apps

@@ -1,0 +1,261 @@
+// The orientation stage end to end (see orientation.h).
+#include "stages/orientation/orientation.h"
+
+#include <gdal_priv.h>
+
+#include <chrono>
+#include <filesystem>
+#include <fstream>
+#include <set>
+
+#include "core/gdal_io.h"
+#include "core/log.h"
+#include "core/rpc_io.h"
+
+namespace sat2dsm::orientation {
+namespace {
+
+nlohmann::json StatsJson(const ResidualStats& s) {
+  auto num = [](double v) { return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(); };
+  return {{"observations", s.observations},
+          {"rms", num(s.rms_px)},
+          {"median", num(s.median_px)},
+          {"max", num(s.max_px)}};
+}
+
+double Seconds(std::chrono::steady_clock::time_point t0) {
+  return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+}
+
+}  // namespace
+
+core::Status OrientOptions::Validate() const {
+  if (core::Status s = tie_points.Validate(); !s.ok()) return s;
+  return bundle.Validate();
+}
+
+nlohmann::json OrientOptions::ToJson() const {
+  const TiePointOptions& t = tie_points;
+  const BundleOptions& b = bundle;
+  auto num = [](double v) { return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(); };
+  return {{"tie_points",
+           {{"features", FeatureTypeName(t.feature)},
+            {"window_size_px", t.window_size},
+            {"margin_px", t.margin},
+            {"max_grid", t.max_grid},
+            {"max_features", t.max_features},
+            {"ratio", t.ratio},
+            {"ransac_threshold_px", t.ransac_threshold_px},
+            {"pair_threshold_px", t.pair_threshold_px},
+            {"min_window_inliers", t.min_window_inliers},
+            {"max_matches_per_window", t.max_matches_per_window},
+            {"max_height_hypotheses", t.max_height_hypotheses},
+            {"percentile_low", t.percentile_low},
+            {"percentile_high", t.percentile_high},
+            {"prior_height_m", num(t.prior_height)}}},
+          {"bundle",
+           {{"model", Name(b.model)},
+            {"loss", Name(b.loss)},
+            {"loss_scale_px", b.loss_scale_px},
+            {"gauge", Name(b.gauge)},
+            {"outlier_floor_px", b.outlier_floor_px},
+            {"outlier_sigmas", b.outlier_sigmas},
+            {"outlier_rounds", b.outlier_rounds},
+            {"min_tie_points", b.min_tie_points},
+            {"min_pair_tie_points", b.min_pair_tie_points},
+            {"on_weak_view", Name(b.on_weak_view)},
+            {"shift_prior_px", b.shift_prior_px},
+            {"affine_prior_px_per_kpx", b.affine_prior_px_per_kpx},
+            {"max_iterations", b.max_iterations}}}};
+}
+
+OrientResult Orient(const std::vector<std::string>& images, const OrientOptions& options) {
+  options.Validate().ThrowIfError();
+  if (images.size() < 2)
+    throw core::Error("orient: needs at least 2 images, got " + std::to_string(images.size()));
+  core::InitGdal();
+  OrientResult r;
+  r.images = images;
+  std::vector<core::Dataset> ds;
+  std::vector<core::RpcCamera> cams;
+  std::set<std::string> seen;
+  for (const std::string& path : images) {
+    core::Result<core::Dataset> d = core::Dataset::Open(path);
+    d.status().ThrowIfError();
+    core::Result<core::RpcCamera> c = core::LoadRpcCamera(path);
+    if (!c.ok()) throw core::Error("orient: " + c.message());
+    const std::string stem = std::filesystem::path(path).stem().string();
+    if (!seen.insert(stem).second)
+      throw core::Error("orient: two images share the stem '" + stem +
+                        "' and would write the same " + stem +
+                        ".RPB; rename one or orient them separately");
+    r.stems.push_back(stem);
+    ds.push_back(std::move(d).value());
+    cams.push_back(std::move(c).value());
+  }
+  BundleOptions bo = options.bundle;
+  if (!options.reference.empty()) {
+    bo.reference = -1;
+    for (size_t i = 0; i < images.size(); ++i)
+      if (options.reference == r.stems[i] || options.reference == images[i])
+        bo.reference = static_cast<int>(i);
+    if (bo.reference < 0)
+      throw core::Error("orient: --reference '" + options.reference +
+                        "' is none of the input images (give its file stem or path)");
+  }
+  if (bo.reference >= static_cast<int>(images.size()))
+    throw core::Error("orient: reference index " + std::to_string(bo.reference) +
+                      " out of range (" + std::to_string(images.size()) + " images)");
+
+  const auto t0 = std::chrono::steady_clock::now();
+  for (size_t i = 0; i < images.size(); ++i) {
+    for (size_t j = i + 1; j < images.size(); ++j) {
+      PairTiePoints p = MatchPair(ds[i], cams[i], ds[j], cams[j], options.tie_points);
+      p.image1 = static_cast<int>(i);
+      p.image2 = static_cast<int>(j);
+      core::LogInfo("orientation",
+                    "pair {} - {}: {} tie points from {}/{} windows, median cross-epipolar "
+                    "{:.3f} px, {:.2f} s",
+                    r.stems[i], r.stems[j], p.matches.size(), p.windows_matched, p.windows,
+                    p.median_cross_px, p.seconds);
+      r.pairs.push_back(std::move(p));
+    }
+  }
+  r.tie_point_seconds = Seconds(t0);
+
+  std::vector<ViewInput> views;
+  for (size_t i = 0; i < images.size(); ++i)
+    views.push_back({&cams[i], ds[i].width(), ds[i].height(), r.stems[i]});
+  const auto t1 = std::chrono::steady_clock::now();
+  r.bundle = AdjustBundle(views, r.pairs, bo);
+  r.adjustment_seconds = Seconds(t1);
+
+  for (size_t i = 0; i < images.size(); ++i) {
+    core::RpcCamera c = cams[i];
+    c.set_correction(r.bundle.views[i].correction);
+    double refit = 0;
+    r.corrected.push_back(c.CorrectedCoefficients(&refit));
+    r.refit_residual_px.push_back(refit);
+  }
+  return r;
+}
+
+core::Status WriteRpbViaGdal(const std::string& path, const core::RpcCoefficients& c) {
+  core::InitGdal();
+  namespace fs = std::filesystem;
+  GDALDriver* drv = GetGDALDriverManager()->GetDriverByName("GTiff");
+  if (!drv) return core::Status::Failure("internal: GDAL has no GTiff driver");
+  const fs::path target(path);
+  const fs::path tmp_tif = target.parent_path() / (target.stem().string() + ".rpb_partial.tif");
+  const fs::path tmp_rpb = target.parent_path() / (target.stem().string() + ".rpb_partial.RPB");
+  CPLStringList co;
+  co.SetNameValue("RPB", "YES");
+  co.SetNameValue("PROFILE", "BASELINE");  // RPC goes to the sidecar only
+  GDALDataset* dst = drv->Create(tmp_tif.c_str(), 1, 1, 1, GDT_Byte, co.List());
+  if (!dst)
+    return core::Status::Failure(path + ": cannot create (" + std::string(CPLGetLastErrorMsg()) +
+                                 ")");
+  CPLStringList md;
+  for (const auto& [k, v] : core::RpcToGdalMetadata(c)) md.SetNameValue(k.c_str(), v.c_str());
+  dst->SetMetadata(md.List(), "RPC");
+  GDALClose(dst);
+  std::error_code ec;
+  if (!fs::exists(tmp_rpb, ec)) {
+    fs::remove(tmp_tif, ec);
+    return core::Status::Failure(path + ": GDAL wrote no .RPB sidecar");
+  }
+  fs::rename(tmp_rpb, target, ec);
+  fs::remove(tmp_tif, ec);
+  fs::remove(tmp_tif.string() + ".aux.xml", ec);
+  if (ec) return core::Status::Failure(path + ": cannot move the .RPB into place: " + ec.message());
+  return core::Status::Ok();
+}
+
+nlohmann::json ToJson(const OrientResult& r, const OrientOptions& options) {
+  const BundleResult& b = r.bundle;
+  nlohmann::json j;
+  j["pixel_convention"] = "GDAL: (0,0) is the top-left corner of the first pixel";
+  j["reference"] = r.stems[b.reference];
+  j["parameters"] = options.ToJson();
+  j["parameters"]["bundle"]["reference"] = r.stems[b.reference];
+  j["residual_before_px"] = StatsJson(b.before);
+  j["residual_after_px"] = StatsJson(b.after);
+  j["tie_points_used"] = b.tie_points;
+  j["tie_points_rejected"] = b.rejected;
+  j["solver"] = {{"iterations", b.iterations}, {"termination", b.termination}};
+  j["seconds"] = {{"tie_points", r.tie_point_seconds}, {"adjustment", r.adjustment_seconds}};
+  j["images"] = nlohmann::json::array();
+  j["excluded"] = nlohmann::json::array();
+  for (size_t i = 0; i < r.images.size(); ++i) {
+    const ViewResult& v = b.views[i];
+    const core::ImageCorrection& c = v.correction;
+    nlohmann::json im = {
+        {"file", r.images[i]},
+        {"stem", r.stems[i]},
+        {"rpb", r.stems[i] + ".RPB"},
+        {"excluded", v.excluded},
+        {"correction",
+         {{"a", {{c.a(0, 0), c.a(0, 1)}, {c.a(1, 0), c.a(1, 1)}}}, {"b", {c.b(0), c.b(1)}}}},
+        {"refit_residual_px", r.refit_residual_px[i]},
+        {"tie_points", v.tie_points},
+        {"residual_before_px", StatsJson(v.before)},
+        {"residual_after_px", StatsJson(v.after)}};
+    if (v.excluded) {
+      im["reason"] = v.reason;
+      j["excluded"].push_back({{"image", r.stems[i]}, {"reason", v.reason}});
+    }
+    j["images"].push_back(im);
+  }
+  j["pairs"] = nlohmann::json::array();
+  for (size_t k = 0; k < r.pairs.size(); ++k) {
+    const PairTiePoints& p = r.pairs[k];
+    const PairResult& pr = b.pairs.size() > k ? b.pairs[k] : PairResult{};
+    nlohmann::json tp = nlohmann::json::array();
+    for (size_t m = 0; m < p.matches.size(); ++m) {
+      const TieMatch& t = p.matches[m];
+      const bool in = m < pr.inlier.size() && pr.inlier[m];
+      tp.push_back({t.p1.x(), t.p1.y(), t.p2.x(), t.p2.y(), t.height, in ? 1 : 0});
+    }
+    j["pairs"].push_back(
+        {{"image1", r.stems[p.image1]},
+         {"image2", r.stems[p.image2]},
+         {"overlap_in_image1", {p.overlap.x0, p.overlap.y0, p.overlap.width, p.overlap.height}},
+         {"windows", p.windows},
+         {"windows_matched", p.windows_matched},
+         {"height_hypotheses", p.hypotheses_tried},
+         {"matches", p.matches.size()},
+         {"inliers", pr.inliers},
+         {"seconds", p.seconds},
+         {"parallax_before_px", StatsJson(pr.parallax_before)},
+         {"parallax_after_px", StatsJson(pr.parallax_after)},
+         {"tie_points_columns", "x1 y1 x2 y2 height_m inlier"},
+         {"tie_points", tp}});
+  }
+  return j;
+}
+
+void WriteOrientation(const OrientResult& r, const OrientOptions& options,
+                      const std::string& out_dir) {
+  namespace fs = std::filesystem;
+  std::error_code ec;
+  fs::create_directories(out_dir, ec);
+  if (ec) throw core::Error("orient: --out " + out_dir + ": cannot create (" + ec.message() + ")");
+  for (size_t i = 0; i < r.images.size(); ++i) {
+    const std::string path = (fs::path(out_dir) / (r.stems[i] + ".RPB")).string();
+    WriteRpbViaGdal(path, r.corrected[i]).ThrowIfError();
+  }
+  const fs::path json = fs::path(out_dir) / "orientation.json";
+  const fs::path tmp = fs::path(out_dir) / "orientation.json.partial";
+  {
+    std::ofstream f(tmp);
+    if (!f) throw core::Error("orient: cannot write " + tmp.string());
+    f << ToJson(r, options).dump(1) << "\n";
+    if (!f) throw core::Error("orient: error while writing " + tmp.string());
+  }
+  fs::rename(tmp, json, ec);
+  if (ec)
+    throw core::Error("orient: cannot move " + json.string() + " into place: " + ec.message());
+  core::LogInfo("orientation", "wrote {} .RPB files and {}", r.images.size(), json.string());
+}
+
+}  // namespace sat2dsm::orientation

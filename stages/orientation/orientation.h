@@ -1,0 +1,50 @@
+// The orientation stage end to end: tie points for every overlapping pair, the bias bundle
+// adjustment, and the outputs (<image stem>.RPB per image with the corrected RPC, orientation.json
+// with tie points, residuals, parameters and excluded images).
+#pragma once
+
+#include <nlohmann/json.hpp>
+#include <string>
+#include <vector>
+
+#include "core/rpc.h"
+#include "core/status.h"
+#include "stages/orientation/bundle_adjustment.h"
+#include "stages/orientation/tie_points.h"
+
+namespace sat2dsm::orientation {
+
+struct OrientOptions {
+  TiePointOptions tie_points;
+  BundleOptions bundle;
+  // The reference image by file stem or path; empty = bundle.reference (index, default 0).
+  std::string reference;
+
+  core::Status Validate() const;
+  nlohmann::json ToJson() const;
+};
+
+struct OrientResult {
+  std::vector<std::string> images, stems;
+  std::vector<PairTiePoints> pairs;
+  BundleResult bundle;
+  std::vector<core::RpcCoefficients> corrected;  // per image (the input RPC when excluded)
+  std::vector<double> refit_residual_px;         // 0 for shift corrections (folded exactly)
+  double tie_point_seconds = 0, adjustment_seconds = 0;
+};
+
+// Runs the stage on `images` (paths of images that carry an RPC GDAL or core::LoadRpc reads).
+// Does not write anything; see WriteOrientation.
+OrientResult Orient(const std::vector<std::string>& images, const OrientOptions& options);
+
+// Writes <stem>.RPB per image and orientation.json into `out_dir` (created when missing).
+void WriteOrientation(const OrientResult& result, const OrientOptions& options,
+                      const std::string& out_dir);
+
+// Writes `c` as a DigitalGlobe .RPB sidecar through GDAL's GTiff driver (RPB=YES); the file
+// appears complete or not at all.
+core::Status WriteRpbViaGdal(const std::string& path, const core::RpcCoefficients& c);
+
+nlohmann::json ToJson(const OrientResult& r, const OrientOptions& options);
+
+}  // namespace sat2dsm::orientation
