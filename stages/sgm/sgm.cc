@@ -287,11 +287,12 @@ uint64_t MatchLevel(const SgmOptions& o, const Level& lv, Raster<float>* disp, R
   const auto t_aggregate = Clock::now();
   // Winner takes all, left and right, over disparities inside the global range.
   std::vector<uint16_t> best_right(static_cast<size_t>(wr) * h, kernels::kInfinity);
-  std::vector<int> disp_right(static_cast<size_t>(wr) * h, std::numeric_limits<int>::min());
+  constexpr int16_t kNone = std::numeric_limits<int16_t>::min();  // |d| <= 30016 fits in int16
+  std::vector<int16_t> disp_right(static_cast<size_t>(wr) * h, kNone);
   std::vector<int> disp_left(np, std::numeric_limits<int>::min());
   for (int y = 0; y < h; ++y) {
     uint16_t* br = best_right.data() + static_cast<size_t>(y) * wr;
-    int* dr = disp_right.data() + static_cast<size_t>(y) * wr;
+    int16_t* dr = disp_right.data() + static_cast<size_t>(y) * wr;
     for (int x = 0; x < w; ++x) {
       const size_t p = static_cast<size_t>(y) * w + x;
       const int lo = ctx->lo[p], n = ctx->count[p];
@@ -307,12 +308,17 @@ uint64_t MatchLevel(const SgmOptions& o, const Level& lv, Raster<float>* disp, R
           best_k = k;
           break;
         }
-      uint16_t* brp = br + (x + shift - lo);
-      int* drp = dr + (x + shift - lo);
-      for (int k = k0; k < k1; ++k) {
-        const bool better = s[k] < brp[-k];
-        brp[-k] = better ? s[k] : brp[-k];
-        drp[-k] = better ? lo + k : drp[-k];
+      // Right pixels in increasing order: xr = x + shift - lo - k for k from k1 - 1 down to k0.
+      const int xr0 = x + shift - lo - (k1 - 1);
+      uint16_t* brp = br + xr0;
+      int16_t* drp = dr + xr0;
+      const uint16_t* sr = s + (k1 - 1);
+      const int16_t d_top = static_cast<int16_t>(lo + k1 - 1);
+      for (int j = 0; j < k1 - k0; ++j) {
+        const uint16_t v = sr[-j];
+        const bool better = v < brp[j];
+        brp[j] = better ? v : brp[j];
+        drp[j] = better ? static_cast<int16_t>(d_top - j) : drp[j];
       }
       if (best_k >= 0) disp_left[p] = lo + best_k;
     }
@@ -329,8 +335,8 @@ uint64_t MatchLevel(const SgmOptions& o, const Level& lv, Raster<float>* disp, R
       if (d != std::numeric_limits<int>::min()) {
         const int xr = x + shift - d;
         const int dr = disp_right[static_cast<size_t>(y) * wr + xr];
-        const bool consistent = o.lr_max_diff < 0 || (dr != std::numeric_limits<int>::min() &&
-                                                      std::abs(dr - d) <= o.lr_max_diff);
+        const bool consistent =
+            o.lr_max_diff < 0 || (dr != kNone && std::abs(dr - d) <= o.lr_max_diff);
         if (consistent) {
           const int lo = ctx->lo[p], n = ctx->count[p];
           const uint16_t* s = ctx->sum.data() + ctx->offset[p];

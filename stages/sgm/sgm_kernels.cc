@@ -2,23 +2,29 @@
 #include "stages/sgm/sgm_kernels.h"
 
 #include <algorithm>
+#include <vector>
 
 namespace sat2dsm::stages::sgm::kernels {
 
 void Census(const float* image, int w, int h, int cw, int ch, uint64_t* out) {
+  // One pass per window offset over a whole row (vectorises across x); the row of neighbours is
+  // padded by replication so the inner loop has no bounds checks.
   const int rx = cw / 2, ry = ch / 2;
+  std::vector<float> padded(static_cast<size_t>(w) + 2 * rx);
   for (int y = 0; y < h; ++y) {
-    for (int x = 0; x < w; ++x) {
-      const float c = image[static_cast<size_t>(y) * w + x];
-      uint64_t bits = 0;
-      for (int dy = -ry; dy <= ry; ++dy) {
-        const float* row = image + static_cast<size_t>(std::clamp(y + dy, 0, h - 1)) * w;
-        for (int dx = -rx; dx <= rx; ++dx) {
-          if (dx == 0 && dy == 0) continue;
-          bits = (bits << 1) | (row[std::clamp(x + dx, 0, w - 1)] < c ? 1u : 0u);
-        }
+    uint64_t* o = out + static_cast<size_t>(y) * w;
+    const float* centre = image + static_cast<size_t>(y) * w;
+    std::fill(o, o + w, uint64_t{0});
+    for (int dy = -ry; dy <= ry; ++dy) {
+      const float* src = image + static_cast<size_t>(std::clamp(y + dy, 0, h - 1)) * w;
+      std::fill(padded.begin(), padded.begin() + rx, src[0]);
+      std::copy(src, src + w, padded.begin() + rx);
+      std::fill(padded.begin() + rx + w, padded.end(), src[w - 1]);
+      for (int dx = -rx; dx <= rx; ++dx) {
+        if (dx == 0 && dy == 0) continue;
+        const float* nb = padded.data() + rx + dx;
+        for (int x = 0; x < w; ++x) o[x] = (o[x] << 1) | (nb[x] < centre[x] ? 1u : 0u);
       }
-      out[static_cast<size_t>(y) * w + x] = bits;
     }
   }
 }
