@@ -1,0 +1,158 @@
+// Block cache: budget never exceeded, pinned blocks never evicted, compressed tier, concurrent use.
+#include "tiling/block_cache.h"
+
+#include <gtest/gtest.h>
+
+#include <atomic>
+#include <random>
+#include <thread>
+
+namespace sat2dsm::tiling {
+namespace {
+
+constexpr int64_t kB = 64;  // block side, pixels
+const size_t kBlockBytes = kB * kB * sizeof(float) + BlockCache::kEntryOverhead;
+
+core::Window BlockWindow(int64_t bx, int64_t by) { return {bx * kB, by * kB, kB, kB}; }
+
+// Deterministic, compressible content (12-bit-like integers) so the LZ4 tier has work to do.
+float Value(const BlockKey& k, int64_t x, int64_t y) {
+  return static_cast<float>((k.bx * 131 + k.by * 17 + (x / 4) + (y / 4)) % 4096);
+}
+
+BlockCache::Loader Fill(const BlockKey& k, std::atomic<int>* loads = nullptr) {
+  return [k, loads](core::Raster<float>& r) {
+    if (loads) ++*loads;
+    for (int64_t y = 0; y < r.height(); ++y)
+      for (int64_t x = 0; x < r.width(); ++x)
+        r(x, y) = Value(k, r.window().x0 + x, r.window().y0 + y);
+  };
+}
+
+bool Correct(const BlockKey& k, const core::Raster<float>& r) {
+  for (int64_t y = 0; y < r.height(); y += 7)
+    for (int64_t x = 0; x < r.width(); x += 5)
+      if (r(x, y) != Value(k, r.window().x0 + x, r.window().y0 + y)) return false;
+  return true;
+}
+
+TEST(BlockCache, BudgetNeverExceededAndTiersWork) {
+  const size_t budget = 10 * kBlockBytes;
+  BlockCache cache(budget);
+  std::mt19937 rng(7);
+  std::atomic<int> loads{0};
+  for (int i = 0; i < 3000; ++i) {
+    const BlockKey k{0, static_cast<int64_t>(rng() % 50), static_cast<int64_t>(rng() % 4)};
+    BlockCache::Handle h = cache.Get(k, BlockWindow(k.bx, k.by), Fill(k, &loads));
+    ASSERT_TRUE(Correct(k, h.raster())) << "block " << k.bx << "," << k.by << " corrupted";
+    ASSERT_LE(cache.stats().bytes, budget);
+  }
+  const CacheStats s = cache.stats();
+  EXPECT_LE(s.peak_bytes, budget);
+  EXPECT_EQ(s.hits + s.cold_hits + s.misses, 3000u);
+  EXPECT_EQ(s.misses, static_cast<uint64_t>(loads.load()));
+  // 200 distinct blocks, room for 10 decoded: the compressed tier serves some requests and
+  // overflows (its share is half the budget), so blocks are also evicted.
+  EXPECT_GT(s.demotions, 0u);
+  EXPECT_GT(s.cold_hits, 0u);
+  EXPECT_GT(s.evictions, 0u);
+  // With compression the cache holds more than 10 blocks' worth of distinct blocks.
+  EXPECT_GT(s.blocks, 10u);
+}
+
+TEST(BlockCache, WithoutCompressionItEvictsAndNeverDemotes) {
+  BlockCache cache(6 * kBlockBytes, /*compress=*/false);
+  for (int i = 0; i < 50; ++i) {
+    const BlockKey k{1, i % 9, 0};
+    BlockCache::Handle h = cache.Get(k, BlockWindow(k.bx, k.by), Fill(k));
+    ASSERT_TRUE(Correct(k, h.raster()));
+  }
+  const CacheStats s = cache.stats();
+  EXPECT_EQ(s.demotions, 0u);
+  EXPECT_EQ(s.cold_hits, 0u);
+  EXPECT_GT(s.evictions, 0u);
+  EXPECT_LE(s.peak_bytes, 6 * kBlockBytes);
+  EXPECT_LE(s.blocks, 6u);
+}
+
+TEST(BlockCache, PinnedBlocksAreNeverEvicted) {
+  BlockCache cache(5 * kBlockBytes, /*compress=*/false);
+  std::vector<BlockCache::Handle> pinned;
+  std::vector<const float*> data;
+  for (int64_t i = 0; i < 3; ++i) {
+    const BlockKey k{0, i, 100};
+    pinned.push_back(cache.Get(k, BlockWindow(k.bx, k.by), Fill(k)));
+    data.push_back(pinned.back().raster().data());
+  }
+  for (int i = 0; i < 200; ++i) {
+    const BlockKey k{0, i % 20, 0};
+    cache.Get(k, BlockWindow(k.bx, k.by), Fill(k));
+  }
+  EXPECT_GT(cache.stats().evictions, 100u);
+  for (int64_t i = 0; i < 3; ++i) {
+    const BlockKey k{0, i, 100};
+    EXPECT_EQ(pinned[static_cast<size_t>(i)].raster().data(), data[static_cast<size_t>(i)]);
+    EXPECT_TRUE(Correct(k, pinned[static_cast<size_t>(i)].raster()));
+    // Still resident: getting it again is a hit, not a load.
+    std::atomic<int> loads{0};
+    cache.Get(k, BlockWindow(k.bx, k.by), Fill(k, &loads));
+    EXPECT_EQ(loads.load(), 0) << "pinned block " << i << " was evicted";
+  }
+}
+
+TEST(BlockCache, AllPinnedAndNoRoomIsAClearError) {
+  BlockCache cache(2 * kBlockBytes, /*compress=*/false);
+  const BlockKey a{0, 0, 0}, b{0, 1, 0}, c{0, 2, 0};
+  BlockCache::Handle ha = cache.Get(a, BlockWindow(0, 0), Fill(a));
+  BlockCache::Handle hb = cache.Get(b, BlockWindow(1, 0), Fill(b));
+  try {
+    cache.Get(c, BlockWindow(2, 0), Fill(c));
+    FAIL() << "expected an error";
+  } catch (const core::Error& e) {
+    EXPECT_EQ(std::string(e.what()),
+              "block cache budget of 33280 bytes is too small for the blocks in use at once "
+              "(33280 bytes pinned); raise --memory-budget or lower --threads");
+  }
+  hb.Release();
+  BlockCache::Handle hc = cache.Get(c, BlockWindow(2, 0), Fill(c));
+  EXPECT_TRUE(Correct(c, hc.raster()));
+}
+
+TEST(BlockCache, LoaderFailureLeavesNoEntry) {
+  BlockCache cache(4 * kBlockBytes);
+  const BlockKey k{0, 0, 0};
+  EXPECT_THROW(cache.Get(k, BlockWindow(0, 0),
+                         [](core::Raster<float>&) { throw core::Error("disk on fire"); }),
+               core::Error);
+  EXPECT_EQ(cache.stats().bytes, 0u);
+  BlockCache::Handle h = cache.Get(k, BlockWindow(0, 0), Fill(k));
+  EXPECT_TRUE(Correct(k, h.raster()));
+}
+
+// Run under the tsan preset to check the locking; in release it checks contents and accounting.
+TEST(BlockCache, ConcurrentAccessKeepsContentsAndBudget) {
+  const size_t budget = 12 * kBlockBytes;
+  BlockCache cache(budget);
+  std::atomic<int> loads{0};
+  std::atomic<int> bad{0};
+  std::vector<std::thread> threads;
+  for (int t = 0; t < 4; ++t) {
+    threads.emplace_back([&, t] {
+      std::mt19937 rng(100 + t);
+      for (int i = 0; i < 1500; ++i) {
+        const BlockKey k{t % 2, static_cast<int64_t>(rng() % 10), static_cast<int64_t>(rng() % 3)};
+        BlockCache::Handle h = cache.Get(k, BlockWindow(k.bx, k.by), Fill(k, &loads));
+        if (!Correct(k, h.raster())) ++bad;
+      }
+    });
+  }
+  for (auto& th : threads) th.join();
+  const CacheStats s = cache.stats();
+  EXPECT_EQ(bad.load(), 0);
+  EXPECT_LE(s.peak_bytes, budget);
+  EXPECT_EQ(s.hits + s.cold_hits + s.misses, 6000u);
+  EXPECT_EQ(s.misses, static_cast<uint64_t>(loads.load()));  // one load per miss, never two
+}
+
+}  // namespace
+}  // namespace sat2dsm::tiling

@@ -1,0 +1,389 @@
+// Engine: halo-seam suite on a synthetic warp + box filter pipeline (and its negative control),
+// tile errors under both policies, tokens bounding the tiles in flight, the COG writer, grids.
+#include "tiling/engine.h"
+
+#include <gdal_priv.h>
+#include <gtest/gtest.h>
+
+#include <atomic>
+#include <cmath>
+#include <filesystem>
+#include <thread>
+
+#include "core/gdal_io.h"
+#include "tests/test_support.h"
+#include "tests/tiling/seam_suite.h"
+#include "tiling/footprint.h"
+
+namespace sat2dsm::tiling {
+namespace {
+
+constexpr float kNan = std::numeric_limits<float>::quiet_NaN();
+
+// A 300 x 260 Float32 image with smooth and sharp content.
+std::string MakeImage(const testing::TempDir& dir) {
+  core::Raster<float> img(300, 260);
+  for (int64_t y = 0; y < img.height(); ++y)
+    for (int64_t x = 0; x < img.width(); ++x)
+      img(x, y) = static_cast<float>(100 + 50 * std::sin(x * 0.07) * std::cos(y * 0.05) +
+                                     ((x / 9 + y / 7) % 2) * 30);
+  const std::string path = dir / "img.tif";
+  core::GeoTiffOptions o;
+  o.block_size = 64;
+  core::WriteGeoTiff(path, img, o).ThrowIfError();
+  return path;
+}
+
+// Output pixel centre (x+0.5, y+0.5) reads the image at an affine position, bilinear.
+class WarpStage : public SourceStage {
+ public:
+  explicit WarpStage(core::Window extent) : extent_(extent) {}
+  std::string name() const override { return "warp"; }
+  static void Map(double x, double y, double& c, double& r) {
+    c = 0.8 * x + 0.1 * y + 7.3;
+    r = -0.05 * x + 0.9 * y + 4.6;
+  }
+  std::vector<SourceRequest> Footprint(const core::Window& out) const override {
+    std::vector<double> cs, rs;
+    for (double x : {out.x0 + 0.5, out.x1() - 0.5})
+      for (double y : {out.y0 + 0.5, out.y1() - 0.5}) {
+        double c, r;
+        Map(x, y, c, r);
+        cs.push_back(c);
+        rs.push_back(r);
+      }
+    SourceRequest req;
+    req.source = 0;
+    req.core = BoundingWindow(cs, rs);
+    req.halo = 1;  // bilinear
+    req.bounds = extent_;
+    return {req};
+  }
+  void Process(std::span<const core::Raster<float>> in, core::Raster<float>& out,
+               Scratch&) const override {
+    const core::Raster<float>& img = in[0];
+    const core::Window& iw = img.window();
+    auto at = [&](int64_t x, int64_t y) {
+      return iw.Contains(x, y) ? img(x - iw.x0, y - iw.y0) : kNan;
+    };
+    for (int64_t y = 0; y < out.height(); ++y)
+      for (int64_t x = 0; x < out.width(); ++x) {
+        double c, r;
+        Map(out.window().x0 + x + 0.5, out.window().y0 + y + 0.5, c, r);
+        const double u = c - 0.5, v = r - 0.5;
+        const int64_t x0 = static_cast<int64_t>(std::floor(u)),
+                      y0 = static_cast<int64_t>(std::floor(v));
+        const double ax = u - x0, ay = v - y0;
+        out(x, y) = static_cast<float>((1 - ay) * ((1 - ax) * at(x0, y0) + ax * at(x0 + 1, y0)) +
+                                       ay * ((1 - ax) * at(x0, y0 + 1) + ax * at(x0 + 1, y0 + 1)));
+      }
+  }
+
+ private:
+  core::Window extent_;
+};
+
+// Mean over a (2r+1)^2 box: a grid stage whose footprint gives the tiles a halo of r.
+class BoxFilter : public GridStage {
+ public:
+  explicit BoxFilter(int64_t r) : r_(r) {}
+  std::string name() const override { return "box"; }
+  SourceRequest Footprint(const core::Window& out) const override { return {0, out, r_, {}}; }
+  void Process(const core::Raster<float>& in, core::Raster<float>& out, Scratch&) const override {
+    const core::Window& iw = in.window();
+    for (int64_t y = 0; y < out.height(); ++y)
+      for (int64_t x = 0; x < out.width(); ++x) {
+        const int64_t gx = out.window().x0 + x, gy = out.window().y0 + y;
+        double s = 0;
+        for (int64_t dy = -r_; dy <= r_; ++dy)
+          for (int64_t dx = -r_; dx <= r_; ++dx) {
+            const int64_t ix = gx + dx, iy = gy + dy;
+            s += iw.Contains(ix, iy) ? in(ix - iw.x0, iy - iw.y0) : kNan;
+          }
+        out(x, y) = static_cast<float>(s);
+      }
+  }
+
+ private:
+  int64_t r_;
+};
+
+// Throws for the tile containing output pixel (200, 10).
+class FailingStage : public WarpStage {
+ public:
+  using WarpStage::WarpStage;
+  std::string name() const override { return "boom"; }
+  void Process(std::span<const core::Raster<float>> in, core::Raster<float>& out,
+               Scratch& s) const override {
+    if (out.window().Contains(200, 10)) throw core::Error("synthetic failure");
+    WarpStage::Process(in, out, s);
+  }
+};
+
+OutputGrid TestGrid() {
+  OutputGrid g;
+  g.transform = core::GeoTransform::NorthUp(500000, 4800000, 1.0);
+  g.width = 333;
+  g.height = 270;
+  g.epsg = 32631;
+  g.wkt = *WktFromEpsg(32631);
+  return g;
+}
+
+struct Fixture {
+  testing::TempDir dir;
+  std::string image = MakeImage(dir);
+  core::Window extent{0, 0, 300, 260};
+  WarpStage warp{extent};
+  BoxFilter box{2};
+  OutputGrid grid = TestGrid();
+
+  // Options for the direct engine tests: 64-px tiles on 2 threads, quiet.
+  static EngineOptions Small(int64_t tile_size = 64) {
+    EngineOptions o;
+    o.memory_budget = size_t{256} << 20;
+    o.tile_size = tile_size;
+    o.threads = 2;
+    o.progress = false;
+    return o;
+  }
+  std::unique_ptr<Engine> MakeEngine(const EngineOptions& o) {
+    auto e = std::make_unique<Engine>(o);
+    e->AddSource(std::move(RasterSource::Open(image)).value());
+    return e;
+  }
+
+  testing::SeamRunner Runner(bool with_box) {
+    return [this, with_box](const EngineOptions& o, const auto& sink) {
+      Engine engine(o);
+      engine.AddSource(std::move(RasterSource::Open(image, 1, o.block_size)).value());
+      Pipeline p;
+      p.branches = {&warp};
+      if (with_box) p.post = {&box};
+      return engine.Run(p, grid, sink);
+    };
+  }
+};
+
+TEST(EngineSeams, WarpPlusBoxFilterIsSeamless) {
+  Fixture f;
+  EngineOptions base;
+  base.memory_budget = size_t{256} << 20;
+  const auto results = testing::RunSeamSuite(f.Runner(true), f.grid.full_window(), base);
+  testing::ExpectSeamless(results);
+}
+
+TEST(EngineSeams, NegativeControlZeroHaloFails) {
+  Fixture f;
+  EngineOptions base;
+  base.memory_budget = size_t{256} << 20;
+  base.drop_halo = true;
+  // Both halos matter: the box filter's (grid) and the warp kernel's (image).
+  const auto with_box = testing::RunSeamSuite(f.Runner(true), f.grid.full_window(), base);
+  EXPECT_EQ(testing::CountDiffering(with_box), 12);
+  const auto warp_only = testing::RunSeamSuite(f.Runner(false), f.grid.full_window(), base);
+  EXPECT_EQ(testing::CountDiffering(warp_only), 12);
+  // And with halos the warp alone is seamless too.
+  base.drop_halo = false;
+  testing::ExpectSeamless(testing::RunSeamSuite(f.Runner(false), f.grid.full_window(), base));
+}
+
+TEST(Engine, HaloIsDerivedFromFootprints) {
+  Fixture f;
+  EngineOptions o;
+  o.memory_budget = size_t{256} << 20;
+  Engine engine(o);
+  Pipeline p;
+  p.branches = {&f.warp};
+  BoxFilter box3(3);
+  p.post = {&f.box, &box3};
+  EXPECT_EQ(engine.NeededWindow(p, {64, 64, 64, 64}), (core::Window{59, 59, 74, 74}));
+  o.drop_halo = true;
+  EXPECT_EQ(Engine(o).NeededWindow(p, {64, 64, 64, 64}), (core::Window{64, 64, 64, 64}));
+}
+
+TEST(Engine, TileErrorStopsTheRunWithTheTileId) {
+  Fixture f;
+  FailingStage boom(f.extent);
+  EngineOptions o = Fixture::Small();
+  auto engine_ptr = f.MakeEngine(o);
+  Engine& engine = *engine_ptr;
+  Pipeline p;
+  p.branches = {&boom};
+  core::Result<RunReport> r = engine.Run(p, f.grid, [](const auto&) { return core::Status::Ok(); });
+  ASSERT_FALSE(r.ok());
+  // Pixel (200, 10) is in tile column 3, row 0 of a 6-wide tile grid: tile 3.
+  EXPECT_EQ(r.message(), "tile 3 [192,0 64x64] in stage boom: synthetic failure");
+}
+
+TEST(Engine, TileErrorAsNodataWritesNaNAndReportsIt) {
+  Fixture f;
+  FailingStage boom(f.extent);
+  EngineOptions o = Fixture::Small();
+  o.on_error = TileErrorPolicy::kNodata;
+  auto engine_ptr = f.MakeEngine(o);
+  Engine& engine = *engine_ptr;
+  Pipeline p;
+  p.branches = {&boom};
+  int64_t nan_tiles = 0, written = 0;
+  core::Result<RunReport> r = engine.Run(p, f.grid, [&](const core::Raster<float>& t) {
+    ++written;
+    bool all_nan = true;
+    for (float v : t.values()) all_nan = all_nan && std::isnan(v);
+    nan_tiles += all_nan;
+    return core::Status::Ok();
+  });
+  ASSERT_TRUE(r.ok()) << r.message();
+  EXPECT_EQ(written, 30);  // 6 x 5 tiles
+  EXPECT_EQ(nan_tiles, 1);
+  EXPECT_EQ(r->tiles_failed, 1);
+  ASSERT_EQ(r->errors.size(), 1u);
+  EXPECT_EQ(r->errors[0].tile, 3);
+  EXPECT_EQ(r->ToJson()["tile_errors"][0]["message"],
+            "tile 3 [192,0 64x64] in stage boom: synthetic failure");
+}
+
+// Counts the tiles between entering a branch and leaving the writer.
+class CountingStage : public WarpStage {
+ public:
+  CountingStage(core::Window e, std::atomic<int>* live, std::atomic<int>* peak)
+      : WarpStage(e), live_(live), peak_(peak) {}
+  void Process(std::span<const core::Raster<float>> in, core::Raster<float>& out,
+               Scratch& s) const override {
+    const int now = ++*live_;
+    int prev = peak_->load();
+    while (now > prev && !peak_->compare_exchange_weak(prev, now)) {
+    }
+    WarpStage::Process(in, out, s);
+  }
+
+ private:
+  std::atomic<int>* live_;
+  std::atomic<int>* peak_;
+};
+
+TEST(Engine, TokensBoundTheTilesInFlight) {
+  Fixture f;
+  std::atomic<int> live{0}, peak{0};
+  CountingStage counting(f.extent, &live, &peak);
+  EngineOptions o = Fixture::Small(32);
+  auto engine_ptr = f.MakeEngine(o);
+  Engine& engine = *engine_ptr;
+  Pipeline p;
+  p.branches = {&counting};
+  core::Result<RunReport> r = engine.Run(p, f.grid, [&](const core::Raster<float>&) {
+    std::this_thread::sleep_for(std::chrono::microseconds(300));  // a slow disk
+    --live;
+    return core::Status::Ok();
+  });
+  ASSERT_TRUE(r.ok()) << r.message();
+  EXPECT_EQ(r->tiles, 11 * 9);
+  EXPECT_EQ(r->memory.tokens, 5);  // 2 * threads + 1, the budget is ample
+  EXPECT_LE(peak.load(), r->memory.tokens);
+  EXPECT_GE(peak.load(), 2);
+}
+
+TEST(Engine, RunToFileWritesACogAndNoPartialFiles) {
+  Fixture f;
+  EngineOptions o = Fixture::Small(97);
+  auto engine_ptr = f.MakeEngine(o);
+  Engine& engine = *engine_ptr;
+  Pipeline p;
+  p.branches = {&f.warp};
+  p.post = {&f.box};
+  const std::string out = f.dir / "out.tif";
+  WriterOptions wo;
+  wo.nodata = std::numeric_limits<double>::quiet_NaN();
+  core::Result<RunReport> r = engine.RunToFile(p, f.grid, out, wo);
+  ASSERT_TRUE(r.ok()) << r.message();
+  EXPECT_FALSE(std::filesystem::exists(out + ".partial.tif"));
+  EXPECT_FALSE(std::filesystem::exists(out + ".partial.cog.tif"));
+  core::Dataset ds = std::move(core::Dataset::Open(out)).value();
+  EXPECT_EQ(ds.width(), 333);
+  EXPECT_EQ(ds.height(), 270);
+  EXPECT_EQ(ds.epsg(), 32631);
+  EXPECT_EQ(ds.metadata("IMAGE_STRUCTURE")["LAYOUT"], "COG");
+  EXPECT_GE(ds.get()->GetRasterBand(1)->GetOverviewCount(), 1);  // COG overviews
+  // Same values as the in-memory run.
+  auto mem = testing::RunIntoRaster(f.Runner(true), o, f.grid.full_window());
+  ASSERT_TRUE(mem.ok());
+  const core::Raster<float> disk = ds.ReadFloat(f.grid.full_window());
+  EXPECT_EQ(testing::CompareRasters(mem->first, disk).differing, 0);
+  // The report carries the plan and the cache statistics.
+  const nlohmann::json j = r->ToJson();
+  EXPECT_EQ(j["memory"]["budget_bytes"], size_t{256} << 20);
+  EXPECT_GT(j["peak_rss_bytes"].get<size_t>(), 0u);
+  EXPECT_GT(j["cache"]["misses"].get<uint64_t>(), 0u);
+  EXPECT_TRUE(j["stage_seconds"].contains("warp"));
+  EXPECT_TRUE(j["stage_seconds"].contains("box"));
+  EXPECT_TRUE(j["stage_seconds"].contains("finish_cog"));
+}
+
+TEST(Engine, BudgetTooSmallForOneTileIsAClearError) {
+  Fixture f;
+  EngineOptions o;
+  o.memory_budget = size_t{64} << 20;
+  o.tile_size = 4096;
+  o.progress = false;
+  Engine engine(o);
+  engine.AddSource(std::move(RasterSource::Open(f.image)).value());
+  Pipeline p;
+  p.branches = {&f.warp};
+  OutputGrid big = f.grid;
+  big.width = big.height = 4096;
+  core::Result<RunReport> r = engine.Run(p, big, [](const auto&) { return core::Status::Ok(); });
+  ASSERT_FALSE(r.ok());
+  EXPECT_NE(r.message().find("--memory-budget 64.0 MiB is too small: one tile needs"),
+            std::string::npos)
+      << r.message();
+}
+
+TEST(TileGrid, CoresPartitionTheGrid) {
+  const TileGrid tg(333, 270, 97);
+  EXPECT_EQ(tg.tiles_x(), 4);
+  EXPECT_EQ(tg.tiles_y(), 3);
+  std::vector<int> hits(333 * 270, 0);
+  for (const Tile& t : tg.All())
+    for (int64_t y = t.core.y0; y < t.core.y1(); ++y)
+      for (int64_t x = t.core.x0; x < t.core.x1(); ++x) ++hits[static_cast<size_t>(y * 333 + x)];
+  for (int h : hits) ASSERT_EQ(h, 1);
+  EXPECT_EQ(tg.At(11).core, (core::Window{291, 194, 42, 76}));
+}
+
+TEST(TileGrid, AoiGridIsSnappedToTheResolution) {
+  core::Result<OutputGrid> g = GridFromAoi(359746.3, 7651553.2, 360106.6, 7651923.1, 0.5, 32740);
+  ASSERT_TRUE(g.ok()) << g.message();
+  EXPECT_DOUBLE_EQ(g->transform.c[0], 359746.0);
+  EXPECT_DOUBLE_EQ(g->transform.c[3], 7651923.5);
+  EXPECT_EQ(g->width, 722);
+  EXPECT_EQ(g->height, 741);
+  EXPECT_EQ(UtmEpsgForLonLat(55.65, -21.23), 32740);
+  EXPECT_EQ(UtmEpsgForLonLat(5.445, 43.26), 32631);
+  EXPECT_EQ(GridFromAoi(0, 0, 10, 10, 1, 4326).message(),
+            "--epsg 4326: not a projected CRS in metres (use the UTM zone, e.g. 326xx)");
+  EXPECT_EQ(GridFromAoi(10, 0, 0, 10, 1, 32631).message(),
+            "--aoi-utm XMIN YMIN XMAX YMAX: need XMAX > XMIN and YMAX > YMIN (metres)");
+}
+
+TEST(Memory, ByteSizesAndPlan) {
+  EXPECT_EQ(*ParseByteSize("4G", "--memory-budget"), size_t{4} << 30);
+  EXPECT_EQ(*ParseByteSize("512M", "--memory-budget"), size_t{512} << 20);
+  EXPECT_EQ(*ParseByteSize("1.5GiB", "--memory-budget"), size_t{3} << 29);
+  EXPECT_EQ(*ParseByteSize("1000", "--memory-budget"), 1000u);
+  EXPECT_EQ(ParseByteSize("lots", "--memory-budget").message(),
+            "--memory-budget 'lots': expected a size such as 4G, 512M or 1073741824 (bytes)");
+  EXPECT_EQ(ParseByteSize("-1G", "--memory-budget").message(),
+            "--memory-budget '-1G': expected a size such as 4G, 512M or 1073741824 (bytes)");
+  core::Result<MemoryPlan> p = PlanMemory(size_t{4} << 30, size_t{20} << 20, 0, 1 << 20, 2);
+  ASSERT_TRUE(p.ok());
+  EXPECT_EQ(p->tokens, 5);
+  EXPECT_EQ(p->gdal_cache + p->block_cache + p->tokens * p->tile_bytes, size_t{4} << 30);
+  // A budget that fits two tiles only (after the caches) gets fewer tokens, never zero.
+  core::Result<MemoryPlan> q = PlanMemory(size_t{200} << 20, size_t{60} << 20, 0, 1 << 20, 2);
+  ASSERT_TRUE(q.ok());
+  EXPECT_EQ(q->tokens, 1);
+  EXPECT_LE(q->gdal_cache + q->block_cache + q->tokens * q->tile_bytes, size_t{200} << 20);
+}
+
+}  // namespace
+}  // namespace sat2dsm::tiling

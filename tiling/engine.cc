@@ -1,0 +1,422 @@
+// The bounded tile flow graph.
+#include "tiling/engine.h"
+
+#include <fmt/format.h>
+#include <gdal.h>
+#include <oneapi/tbb/enumerable_thread_specific.h>
+#include <oneapi/tbb/flow_graph.h>
+#include <oneapi/tbb/info.h>
+#include <oneapi/tbb/task_arena.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <atomic>
+#include <chrono>
+#include <limits>
+#include <mutex>
+#include <numeric>
+#include <random>
+
+#include "core/gdal_io.h"
+#include "core/log.h"
+#include "tiling/progress.h"
+
+namespace sat2dsm::tiling {
+
+namespace flow = oneapi::tbb::flow;
+
+core::Status EngineOptions::Validate() const {
+  if (tile_size < 16 || tile_size > 16384)
+    return core::Status::Failure("--tile-size " + std::to_string(tile_size) +
+                                 ": must be between 16 and 16384 pixels");
+  if (threads < 0) return core::Status::Failure("--threads must be 0 (all cores) or positive");
+  if (block_size < 16 || block_size > 4096)
+    return core::Status::Failure("internal: cache block size must be 16..4096 pixels");
+  if (memory_budget < (size_t{64} << 20))
+    return core::Status::Failure("--memory-budget " + FormatBytes(memory_budget) +
+                                 ": at least 64M is needed");
+  return core::Status::Ok();
+}
+
+nlohmann::json RunReport::ToJson() const {
+  nlohmann::json j;
+  j["tiles"] = tiles;
+  j["tiles_failed"] = tiles_failed;
+  j["tile_size_px"] = tile_size;
+  j["threads"] = threads;
+  j["halo_px"] = halo_px;
+  j["wall_seconds"] = wall_seconds;
+  j["tiles_per_second"] = wall_seconds > 0 ? static_cast<double>(tiles) / wall_seconds : 0.0;
+  j["peak_rss_bytes"] = peak_rss_bytes;
+  j["memory"] = {{"budget_bytes", memory.budget},
+                 {"block_cache_bytes", memory.block_cache},
+                 {"gdal_cache_bytes", memory.gdal_cache},
+                 {"tile_bytes", memory.tile_bytes},
+                 {"tiles_in_flight_max", memory.tokens}};
+  j["cache"] = {{"hits", cache.hits},
+                {"cold_hits", cache.cold_hits},
+                {"misses", cache.misses},
+                {"evictions", cache.evictions},
+                {"demotions", cache.demotions},
+                {"waits", cache.waits},
+                {"peak_bytes", cache.peak_bytes},
+                {"budget_bytes", cache.budget_bytes},
+                {"hit_rate", cache.hit_rate()}};
+  j["stage_seconds"] = stage_seconds;
+  nlohmann::json errs = nlohmann::json::array();
+  for (const TileError& e : errors)
+    errs.push_back({{"tile", e.tile},
+                    {"x0", e.core.x0},
+                    {"y0", e.core.y0},
+                    {"width", e.core.width},
+                    {"height", e.core.height},
+                    {"message", e.message}});
+  j["tile_errors"] = errs;
+  return j;
+}
+
+Engine::Engine(EngineOptions options) : options_(std::move(options)) {
+  options_.Validate().ThrowIfError();
+}
+
+int Engine::AddSource(std::unique_ptr<RasterSource> source) {
+  sources_.push_back(std::move(source));
+  return static_cast<int>(sources_.size()) - 1;
+}
+
+core::Window Engine::NeededWindow(const Pipeline& pipeline, const core::Window& core) const {
+  core::Window w = core;
+  for (auto it = pipeline.post.rbegin(); it != pipeline.post.rend(); ++it)
+    w = (*it)->Footprint(w).window(options_.drop_halo);
+  return w;
+}
+
+namespace {
+
+// Everything one tile carries through the graph.
+struct TileWork {
+  int64_t seq = 0;
+  Tile tile;
+  core::Window needed;
+  const std::vector<SourceRequest>* requests = nullptr;  // per branch, flattened (see Plan)
+  std::vector<core::Raster<float>> branch_out;
+  core::Raster<float> result;
+  std::atomic<int> pending{0};
+  std::mutex error_mutex;
+  std::string error;
+  void Fail(const std::string& stage, const std::string& what) {
+    std::lock_guard<std::mutex> lock(error_mutex);
+    if (error.empty())
+      error = fmt::format("tile {} [{},{} {}x{}] in stage {}: {}", tile.id, tile.core.x0,
+                          tile.core.y0, tile.core.width, tile.core.height, stage, what);
+  }
+  bool failed() {
+    std::lock_guard<std::mutex> lock(error_mutex);
+    return !error.empty();
+  }
+};
+using Msg = std::shared_ptr<TileWork>;
+
+// Per-stage CPU time, summed over threads.
+class StageClock {
+ public:
+  explicit StageClock(std::vector<std::string> names)
+      : names_(std::move(names)), ns_(names_.size()) {
+    for (auto& a : ns_) a = 0;
+  }
+  size_t index(const std::string& name) const {
+    return static_cast<size_t>(std::find(names_.begin(), names_.end(), name) - names_.begin());
+  }
+  template <typename F>
+  void Time(size_t i, F&& f) {
+    const auto t0 = std::chrono::steady_clock::now();
+    f();
+    ns_[i] +=
+        std::chrono::duration_cast<std::chrono::nanoseconds>(std::chrono::steady_clock::now() - t0)
+            .count();
+  }
+  std::map<std::string, double> Seconds() const {
+    std::map<std::string, double> out;
+    for (size_t i = 0; i < names_.size(); ++i)
+      out[names_[i]] += 1e-9 * static_cast<double>(ns_[i].load());
+    return out;
+  }
+
+ private:
+  std::vector<std::string> names_;
+  std::vector<std::atomic<int64_t>> ns_;
+};
+
+}  // namespace
+
+core::Result<RunReport> Engine::Run(
+    const Pipeline& pipeline, const OutputGrid& grid,
+    const std::function<core::Status(const core::Raster<float>&)>& sink) {
+  const auto wall0 = std::chrono::steady_clock::now();
+  if (pipeline.branches.empty())
+    return core::Status::Failure("internal: a pipeline needs at least one branch");
+  if (!pipeline.fuse && pipeline.branches.size() != 1)
+    return core::Status::Failure("internal: several branches need a fusion function");
+  if (grid.width <= 0 || grid.height <= 0)
+    return core::Status::Failure("the output grid is empty; check the AOI / DEM extent");
+  const int threads =
+      options_.threads > 0 ? options_.threads : oneapi::tbb::info::default_concurrency();
+  const size_t nb = pipeline.branches.size();
+
+  // Planning pass (once, before any tile runs): halos and input windows of every tile from the
+  // footprints, and the largest tile working set for the memory plan.
+  const TileGrid tiles(grid.width, grid.height, options_.tile_size);
+  const int64_t n = tiles.count();
+  std::vector<core::Window> needed(static_cast<size_t>(n));
+  std::vector<std::vector<SourceRequest>> requests(static_cast<size_t>(n) * nb);
+  size_t tile_bytes = 0;
+  int64_t halo = 0;
+  for (int64_t id = 0; id < n; ++id) {
+    const Tile t = tiles.At(id);
+    const core::Window w = NeededWindow(pipeline, t.core);
+    needed[static_cast<size_t>(id)] = w;
+    halo = std::max(
+        {halo, t.core.x0 - w.x0, t.core.y0 - w.y0, w.x1() - t.core.x1(), w.y1() - t.core.y1()});
+    size_t bytes = static_cast<size_t>(w.area()) * sizeof(float) * (nb + 2);  // branch outs, fused
+    for (size_t b = 0; b < nb; ++b) {
+      auto& req = requests[static_cast<size_t>(id) * nb + b];
+      req = pipeline.branches[b]->Footprint(w);
+      for (const SourceRequest& r : req) {
+        if (r.source < 0 || static_cast<size_t>(r.source) >= sources_.size())
+          return core::Status::Failure("internal: stage " + pipeline.branches[b]->name() +
+                                       " asked for unknown source " + std::to_string(r.source));
+        bytes += static_cast<size_t>(r.window(options_.drop_halo).area()) * sizeof(float);
+      }
+      bytes += pipeline.branches[b]->ScratchBytes(w);
+    }
+    tile_bytes = std::max(tile_bytes, bytes);
+  }
+  const size_t block_bytes =
+      static_cast<size_t>(options_.block_size * options_.block_size) * sizeof(float) +
+      BlockCache::kEntryOverhead;
+  core::Result<MemoryPlan> plan =
+      PlanMemory(options_.memory_budget, tile_bytes, StreamingTiffWriter::RowBytes(grid, 256),
+                 4 * static_cast<size_t>(threads + 1) * block_bytes, threads);
+  if (!plan.ok()) return plan.status();
+  if (options_.cache_bytes > 0) plan->block_cache = options_.cache_bytes;
+  BlockCache cache(plan->block_cache, options_.compress_cache);
+  core::InitGdal();
+  const GIntBig old_gdal_cache = GDALGetCacheMax64();
+  GDALSetCacheMax64(static_cast<GIntBig>(plan->gdal_cache));
+  core::LogInfo(options_.label,
+                "{} tiles of {} px (halo {} px) on {} threads; budget {}: cache {}, {} tiles in "
+                "flight x {}, GDAL cache {}",
+                n, options_.tile_size, halo, threads, FormatBytes(plan->budget),
+                FormatBytes(plan->block_cache), plan->tokens, FormatBytes(plan->tile_bytes),
+                FormatBytes(plan->gdal_cache));
+
+  std::vector<int64_t> order(static_cast<size_t>(n));
+  std::iota(order.begin(), order.end(), 0);
+  if (options_.shuffle_seed != 0)
+    std::shuffle(order.begin(), order.end(), std::mt19937_64(options_.shuffle_seed));
+
+  std::vector<std::string> clock_names = {"read"};
+  for (const SourceStage* s : pipeline.branches) clock_names.push_back(s->name());
+  clock_names.push_back(pipeline.fuse_name);
+  for (const GridStage* s : pipeline.post) clock_names.push_back(s->name());
+  clock_names.push_back("write");
+  StageClock clock(clock_names);
+
+  oneapi::tbb::enumerable_thread_specific<Scratch> scratch;
+  std::atomic<bool> stop{false};
+  std::vector<TileError> errors;
+  std::string first_error;
+  Progress progress(options_.label, n, isatty(2) != 0, options_.progress);
+  const bool drop_halo = options_.drop_halo;
+  const TileErrorPolicy policy = options_.on_error;
+
+  oneapi::tbb::task_arena arena(threads);
+  arena.execute([&] {
+    flow::graph g;
+    int64_t next = 0;
+    flow::input_node<Msg> source(g, [&](oneapi::tbb::flow_control& fc) -> Msg {
+      if (next >= n || stop.load()) {
+        fc.stop();
+        return {};
+      }
+      auto m = std::make_shared<TileWork>();
+      m->seq = next;
+      m->tile = tiles.At(order[static_cast<size_t>(next)]);
+      m->needed = needed[static_cast<size_t>(m->tile.id)];
+      m->requests = &requests[static_cast<size_t>(m->tile.id) * nb];
+      m->branch_out.resize(nb);
+      m->pending = static_cast<int>(nb);
+      ++next;
+      return m;
+    });
+    flow::limiter_node<Msg> limiter(g, static_cast<size_t>(plan->tokens));
+    flow::broadcast_node<Msg> fan(g);
+    // Branch b reads its windows through the cache and fills the needed window.
+    std::vector<std::unique_ptr<flow::function_node<Msg, Msg>>> branch_nodes;
+    for (size_t b = 0; b < nb; ++b) {
+      branch_nodes.push_back(
+          std::make_unique<flow::function_node<Msg, Msg>>(g, flow::unlimited, [&, b](Msg m) -> Msg {
+            const SourceStage* stage = pipeline.branches[b];
+            try {
+              if (stop.load() && policy == TileErrorPolicy::kStop) return m;
+              const std::vector<SourceRequest>& reqs = m->requests[b];
+              std::vector<core::Raster<float>> inputs;
+              inputs.reserve(reqs.size());
+              clock.Time(0, [&] {
+                for (const SourceRequest& r : reqs) {
+                  const core::Window w = r.window(drop_halo);
+                  inputs.push_back(w.empty() ? core::Raster<float>(w)
+                                             : sources_[static_cast<size_t>(r.source)]->Read(
+                                                   w, cache, r.source));
+                }
+              });
+              core::Raster<float> out(m->needed, std::numeric_limits<float>::quiet_NaN());
+              clock.Time(1 + b, [&] { stage->Process(inputs, out, scratch.local()); });
+              m->branch_out[b] = std::move(out);
+            } catch (const std::exception& e) {
+              m->Fail(stage->name(), e.what());
+            }
+            return m;
+          }));
+    }
+    // Waits for all branches of a tile (they finish in any order).
+    flow::multifunction_node<Msg, std::tuple<Msg>> gather(
+        g, flow::unlimited,
+        [](const Msg& m, flow::multifunction_node<Msg, std::tuple<Msg>>::output_ports_type& ports) {
+          if (--m->pending == 0) std::get<0>(ports).try_put(m);
+        });
+    const size_t fuse_clock = 1 + nb;
+    flow::function_node<Msg, Msg> fuse(g, flow::unlimited, [&](Msg m) -> Msg {
+      std::string stage = pipeline.fuse_name;
+      try {
+        if (m->failed() || (stop.load() && policy == TileErrorPolicy::kStop)) return m;
+        core::Raster<float> cur;
+        if (pipeline.fuse) {
+          cur = core::Raster<float>(m->needed, std::numeric_limits<float>::quiet_NaN());
+          clock.Time(fuse_clock, [&] { pipeline.fuse(m->branch_out, cur, scratch.local()); });
+        } else {
+          cur = std::move(m->branch_out[0]);
+        }
+        m->branch_out.clear();
+        m->branch_out.shrink_to_fit();
+        // Grid stages: each output window is the next stage's footprint (computed forward from
+        // the same footprints the planning pass inverted).
+        std::vector<core::Window> windows(pipeline.post.size() + 1);
+        windows.back() = m->tile.core;
+        for (size_t k = pipeline.post.size(); k-- > 0;)
+          windows[k] = pipeline.post[k]->Footprint(windows[k + 1]).window(drop_halo);
+        for (size_t k = 0; k < pipeline.post.size(); ++k) {
+          stage = pipeline.post[k]->name();
+          core::Raster<float> out(windows[k + 1], std::numeric_limits<float>::quiet_NaN());
+          clock.Time(fuse_clock + 1 + k,
+                     [&] { pipeline.post[k]->Process(cur, out, scratch.local()); });
+          cur = std::move(out);
+        }
+        // Crop the halo away: the tile writes its core only.
+        if (cur.window() == m->tile.core) {
+          m->result = std::move(cur);
+        } else {
+          core::Raster<float> core_out(m->tile.core);
+          const core::Window& c = m->tile.core;
+          for (int64_t y = 0; y < c.height; ++y)
+            std::copy_n(cur.row(c.y0 - cur.window().y0 + y) + (c.x0 - cur.window().x0), c.width,
+                        core_out.row(y));
+          m->result = std::move(core_out);
+        }
+      } catch (const std::exception& e) {
+        m->Fail(stage, e.what());
+      }
+      return m;
+    });
+    flow::sequencer_node<Msg> sequencer(g,
+                                        [](const Msg& m) { return static_cast<size_t>(m->seq); });
+    const size_t write_clock = clock_names.size() - 1;
+    flow::function_node<Msg, flow::continue_msg> writer(g, flow::serial, [&](Msg m) {
+      const bool skipped = m->result.empty() && !m->failed();  // stopped before it ran
+      if (m->failed()) {
+        std::string err;
+        {
+          std::lock_guard<std::mutex> lock(m->error_mutex);
+          err = m->error;
+        }
+        errors.push_back({m->tile.id, m->tile.core, err});
+        if (policy == TileErrorPolicy::kStop) {
+          if (first_error.empty()) first_error = err;
+          stop = true;
+        } else {
+          core::LogWarn(options_.label, "{} (written as nodata)", err);
+          m->result = core::Raster<float>(m->tile.core, std::numeric_limits<float>::quiet_NaN());
+        }
+      }
+      if (!m->result.empty() && !(stop.load() && policy == TileErrorPolicy::kStop)) {
+        core::Status st;
+        clock.Time(write_clock, [&] { st = sink(m->result); });
+        if (!st.ok()) {
+          if (first_error.empty()) first_error = st.message();
+          stop = true;
+        }
+      }
+      if (!skipped) progress.Tick();
+      core::LogDebug(options_.label, "tile {} [{},{} {}x{}] done", m->tile.id, m->tile.core.x0,
+                     m->tile.core.y0, m->tile.core.width, m->tile.core.height);
+      m->result = core::Raster<float>();
+      return flow::continue_msg();
+    });
+    flow::make_edge(source, limiter);
+    flow::make_edge(limiter, fan);
+    for (auto& bn : branch_nodes) {
+      flow::make_edge(fan, *bn);
+      flow::make_edge(*bn, gather);
+    }
+    flow::make_edge(flow::output_port<0>(gather), fuse);
+    flow::make_edge(fuse, sequencer);
+    flow::make_edge(sequencer, writer);
+    flow::make_edge(writer, limiter.decrementer());
+    source.activate();
+    g.wait_for_all();
+  });
+  GDALSetCacheMax64(old_gdal_cache);
+  progress.Finish();
+
+  RunReport report;
+  report.tiles = n;
+  std::sort(errors.begin(), errors.end(),
+            [](const TileError& a, const TileError& b) { return a.tile < b.tile; });
+  report.tiles_failed = static_cast<int64_t>(errors.size());
+  report.errors = errors;
+  report.tile_size = options_.tile_size;
+  report.threads = threads;
+  report.halo_px = halo;
+  report.memory = *plan;
+  report.cache = cache.stats();
+  report.peak_rss_bytes = PeakRssBytes();
+  report.stage_seconds = clock.Seconds();
+  report.wall_seconds =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - wall0).count();
+  if (!first_error.empty()) return core::Status::Failure(first_error);
+  return report;
+}
+
+core::Result<RunReport> Engine::RunToFile(const Pipeline& pipeline, const OutputGrid& grid,
+                                          const std::string& path, const WriterOptions& writer) {
+  core::Result<std::unique_ptr<StreamingTiffWriter>> w =
+      StreamingTiffWriter::Create(path, grid, writer);
+  if (!w.ok()) return w.status();
+  StreamingTiffWriter& out = **w;
+  core::Result<RunReport> r =
+      Run(pipeline, grid, [&](const core::Raster<float>& tile) { return out.Write(tile); });
+  if (!r.ok()) return r;  // the writer's destructor removes the partial file
+  const auto t0 = std::chrono::steady_clock::now();
+  // The COG conversion reads and writes through GDAL's cache: keep it inside the plan.
+  const GIntBig old_gdal_cache = GDALGetCacheMax64();
+  GDALSetCacheMax64(static_cast<GIntBig>(r->memory.gdal_cache));
+  core::Status st = out.Finish();
+  GDALSetCacheMax64(old_gdal_cache);
+  if (!st.ok()) return st;
+  r->stage_seconds["finish_cog"] =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  r->peak_rss_bytes = PeakRssBytes();
+  return r;
+}
+
+}  // namespace sat2dsm::tiling

@@ -1,0 +1,115 @@
+// The tiling engine: cuts the output grid into tiles, derives each tile's halo and input windows
+// from the stages' footprints, and streams the tiles through a bounded oneTBB flow graph
+//
+//   tiles (input_node) -> limiter (tokens from --memory-budget) -> per-branch nodes (one per view
+//   or pair, in parallel) -> gather -> fusion + grid stages -> sequencer -> ordered writer
+//
+// The writer returns the token, so at most MemoryPlan::tokens tiles exist at once whatever the
+// scene size; with the bounded BlockCache this keeps memory flat. Exceptions inside a node become
+// per-tile errors carrying the tile id; EngineOptions::on_error decides whether the run stops or
+// the tile is written as nodata.
+#pragma once
+
+#include <cstdint>
+#include <functional>
+#include <map>
+#include <memory>
+#include <nlohmann/json.hpp>
+#include <span>
+#include <string>
+#include <vector>
+
+#include "core/raster.h"
+#include "core/status.h"
+#include "tiling/block_cache.h"
+#include "tiling/memory.h"
+#include "tiling/raster_source.h"
+#include "tiling/stage.h"
+#include "tiling/tiff_writer.h"
+#include "tiling/tile_grid.h"
+
+namespace sat2dsm::tiling {
+
+enum class TileErrorPolicy {
+  kStop,    // the first failing tile stops the run; the run's error names the tile
+  kNodata,  // failing tiles are written as NaN and listed in the report; the run goes on
+};
+
+struct EngineOptions {
+  int64_t tile_size = 512;                 // core tile side, output-grid pixels (--tile-size)
+  int threads = 0;                         // worker threads; 0 = all hardware threads (--threads)
+  size_t memory_budget = size_t{4} << 30;  // bytes: block cache + tiles in flight + GDAL cache
+  TileErrorPolicy on_error = TileErrorPolicy::kStop;
+  uint64_t shuffle_seed = 0;     // != 0: tiles enter the graph in a shuffled order (seam tests)
+  bool drop_halo = false;        // negative control of the seam suite: read every window without
+                                 // its halo (the suite must then fail); never for real runs
+  int64_t block_size = 256;      // block cache block side, source pixels
+  bool compress_cache = true;    // LZ4 second tier in the block cache
+  size_t cache_bytes = 0;        // block cache budget override (tests and benchmarks that force
+                                 // eviction); 0 = what the memory plan leaves
+  bool progress = true;          // progress bar / log lines
+  std::string label = "tiling";  // log component and progress label
+
+  core::Status Validate() const;
+};
+
+// What runs per tile. Branches are the per-view (or per-pair) nodes; all produce the same window
+// (the tile's core grown by the halo of the grid stages). `fuse` combines them (absent: exactly one
+// branch, passed through); `post` are grid stages applied in order after fusion.
+struct Pipeline {
+  std::vector<const SourceStage*> branches;
+  std::function<void(std::span<const core::Raster<float>> branch_outputs, core::Raster<float>& out,
+                     Scratch& scratch)>
+      fuse;
+  std::string fuse_name = "fusion";
+  std::vector<const GridStage*> post;
+};
+
+struct TileError {
+  int64_t tile = 0;
+  core::Window core;
+  std::string message;  // "tile 12 [512,0 512x512] in stage ortho: ..."
+};
+
+struct RunReport {
+  int64_t tiles = 0;
+  int64_t tiles_failed = 0;
+  std::vector<TileError> errors;  // failing tiles in tile order (kNodata policy)
+  int64_t tile_size = 0;
+  int threads = 0;
+  int64_t halo_px = 0;  // the largest halo any tile needed, output-grid pixels
+  MemoryPlan memory;
+  CacheStats cache;
+  size_t peak_rss_bytes = 0;
+  double wall_seconds = 0;
+  std::map<std::string, double> stage_seconds;  // CPU seconds summed over threads, per stage
+  nlohmann::json ToJson() const;
+};
+
+class Engine {
+ public:
+  explicit Engine(EngineOptions options);  // throws core::Error when the options do not validate
+
+  const EngineOptions& options() const { return options_; }
+  // Registers a source; the returned id is what footprints put in SourceRequest::source.
+  int AddSource(std::unique_ptr<RasterSource> source);
+  const RasterSource& source(int id) const { return *sources_.at(static_cast<size_t>(id)); }
+
+  // The branch output window a tile with core `core` needs: `core` grown backwards through the
+  // grid stages' footprints. Its margin around `core` is the tile halo.
+  core::Window NeededWindow(const Pipeline& pipeline, const core::Window& core) const;
+
+  // Runs the pipeline over `grid`. `sink` receives each finished core tile, serially and in the
+  // order the tiles entered the graph. Fails with the first tile error under kStop.
+  core::Result<RunReport> Run(const Pipeline& pipeline, const OutputGrid& grid,
+                              const std::function<core::Status(const core::Raster<float>&)>& sink);
+  // Run streaming into a tiled BigTIFF, finished as a COG at `path` (see StreamingTiffWriter).
+  core::Result<RunReport> RunToFile(const Pipeline& pipeline, const OutputGrid& grid,
+                                    const std::string& path, const WriterOptions& writer);
+
+ private:
+  EngineOptions options_;
+  std::vector<std::unique_ptr<RasterSource>> sources_;
+};
+
+}  // namespace sat2dsm::tiling

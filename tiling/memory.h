@@ -1,0 +1,43 @@
+// Memory accounting for a run: sizes as users write them ("4G", "512M"), the process's resident
+// set, and the split of --memory-budget between the block cache, the GDAL block cache and the
+// tiles in flight.
+#pragma once
+
+#include <cstddef>
+#include <cstdint>
+#include <string>
+
+#include "core/status.h"
+
+namespace sat2dsm::tiling {
+
+// "4G", "512M", "1.5g", "300k", "1073741824" (binary units: K = 1024). Errors quote the text and
+// name `option`.
+core::Result<size_t> ParseByteSize(const std::string& text, const std::string& option);
+// "3.9 GiB", "512.0 MiB", "17 B".
+std::string FormatBytes(size_t bytes);
+
+// Peak and current resident set of this process (Linux /proc/self/status VmHWM, VmRSS); 0 when
+// unknown.
+size_t PeakRssBytes();
+size_t CurrentRssBytes();
+
+// How a run spends its budget. Everything the engine allocates per tile is covered by
+// tile_bytes * tokens; the fixed part of the process (code, GDAL/PROJ state, thread stacks) is
+// not in the budget and is measured by the benchmark.
+struct MemoryPlan {
+  size_t budget = 0;       // --memory-budget
+  size_t gdal_cache = 0;   // GDAL's own block cache (reads and the streaming writer)
+  size_t block_cache = 0;  // our BlockCache budget
+  size_t tile_bytes = 0;   // the largest tile's working set (inputs, outputs, scratch)
+  int tokens = 0;          // tiles in flight at most
+};
+
+// Splits `budget`: GDAL's cache gets what the writer needs for one row of output blocks (at least
+// 32 MiB, at most 1/8 of the budget); up to 2 * threads + 1 tiles in flight, but no more than half
+// of what is left; the block cache gets the rest. Errors say how much is missing and what to
+// change (--memory-budget, --tile-size, --threads).
+core::Result<MemoryPlan> PlanMemory(size_t budget, size_t tile_bytes, size_t writer_row_bytes,
+                                    size_t min_cache_bytes, int threads);
+
+}  // namespace sat2dsm::tiling

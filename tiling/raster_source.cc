@@ -1,0 +1,68 @@
+// Block-wise cached reads of GDAL rasters.
+#include "tiling/raster_source.h"
+
+#include <cmath>
+#include <limits>
+
+namespace sat2dsm::tiling {
+
+core::Result<std::unique_ptr<RasterSource>> RasterSource::Open(const std::string& path, int band,
+                                                               int64_t block_size) {
+  core::Result<core::Dataset> ds = core::Dataset::Open(path);
+  if (!ds.ok()) return ds.status();
+  if (band < 1 || band > ds->bands())
+    return core::Status::Failure(path + ": band " + std::to_string(band) + " does not exist (" +
+                                 std::to_string(ds->bands()) + " bands)");
+  if (block_size < 16) return core::Status::Failure("internal: cache block size below 16 pixels");
+  return std::unique_ptr<RasterSource>(new RasterSource(std::move(ds).value(), band, block_size));
+}
+
+RasterSource::RasterSource(core::Dataset ds, int band, int64_t block_size)
+    : dataset_(std::move(ds)), band_(band), block_size_(block_size) {
+  path_ = dataset_.path();
+  width_ = dataset_.width();
+  height_ = dataset_.height();
+  nodata_ = dataset_.nodata(band_);
+}
+
+void RasterSource::LoadBlock(core::Raster<float>& block) const {
+  constexpr float kNan = std::numeric_limits<float>::quiet_NaN();
+  core::Raster<float> r;
+  {
+    std::lock_guard<std::mutex> lock(io_mutex_);
+    r = dataset_.ReadFloat(block.window(), band_, kNan);
+  }
+  if (nodata_ && !std::isnan(*nodata_)) {
+    const float nd = static_cast<float>(*nodata_);
+    for (float& v : r.values())
+      if (v == nd) v = kNan;
+  }
+  block.values() = std::move(r.values());
+}
+
+core::Raster<float> RasterSource::Read(const core::Window& window, BlockCache& cache,
+                                       int source_id) const {
+  core::Raster<float> out(window, std::numeric_limits<float>::quiet_NaN());
+  const core::Window inside = window.Intersect(extent());
+  if (inside.empty()) return out;
+  const int64_t bx0 = inside.x0 / block_size_, bx1 = (inside.x1() - 1) / block_size_;
+  const int64_t by0 = inside.y0 / block_size_, by1 = (inside.y1() - 1) / block_size_;
+  for (int64_t by = by0; by <= by1; ++by) {
+    for (int64_t bx = bx0; bx <= bx1; ++bx) {
+      const core::Window bw =
+          core::Window{bx * block_size_, by * block_size_, block_size_, block_size_}.Intersect(
+              extent());
+      BlockCache::Handle h =
+          cache.Get({source_id, bx, by}, bw, [this](core::Raster<float>& b) { LoadBlock(b); });
+      const core::Raster<float>& b = h.raster();
+      const core::Window part = bw.Intersect(inside);
+      for (int64_t y = part.y0; y < part.y1(); ++y) {
+        const float* src = b.row(y - bw.y0) + (part.x0 - bw.x0);
+        std::copy_n(src, part.width, out.row(y - window.y0) + (part.x0 - window.x0));
+      }
+    }
+  }
+  return out;
+}
+
+}  // namespace sat2dsm::tiling

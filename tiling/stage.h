@@ -1,0 +1,111 @@
+// The stage interfaces every windowed stage implements to run through the tiling engine
+// (libvips-style demand-driven regions, Halide-style halos derived from footprints).
+//
+// A stage never sees the whole scene. For an output window it declares, in a pure Footprint
+// function, which input windows it needs; the engine fetches exactly those (through the block
+// cache) and calls Process, which fills exactly its output window. The footprint is the only place
+// that knows the stage's support: the tile halo and the image windows are computed from it.
+#pragma once
+
+#include <cstddef>
+#include <cstdint>
+#include <deque>
+#include <memory>
+#include <span>
+#include <string>
+#include <typeindex>
+#include <unordered_map>
+#include <vector>
+
+#include "core/raster.h"
+#include "core/status.h"
+#include "core/window.h"
+
+namespace sat2dsm::tiling {
+
+// One input window a stage needs. `core` is the support of the stage's sample points (e.g. the
+// bounding box of the projected output pixel centres); `halo` is the kernel radius around it in
+// the same pixels. The two are kept apart so the engine can derive halos (and so the negative
+// control of the seam suite can drop the halo and prove the suite notices).
+struct SourceRequest {
+  int source = 0;       // index into the engine's sources (see Engine::AddSource)
+  core::Window core;    // pixels of that source; empty when the source does not see the window
+  int64_t halo = 0;     // pixels added on every side of `core`
+  core::Window bounds;  // the source's extent; the request is clipped to it (empty = no clip)
+
+  // The window actually read: core grown by the halo (or not, for the negative control), clipped
+  // to `bounds`. Empty when the source does not see the output window at all.
+  core::Window window(bool drop_halo = false) const {
+    if (core.empty()) return {};
+    const core::Window w = core.Expanded(drop_halo ? 0 : halo);
+    return bounds.empty() ? w : w.Intersect(bounds);
+  }
+};
+
+// Per-thread scratch memory. A stage keeps buffers and thread-unsafe helpers (e.g. a PROJ
+// coordinate transformation) here; one Scratch exists per worker thread and lives for the run,
+// so allocations are made once (libvips start/generate/stop).
+class Scratch {
+ public:
+  // A buffer of doubles reused across calls; `slot` distinguishes buffers of one stage. The
+  // reference stays valid for the life of the Scratch.
+  std::vector<double>& Doubles(int slot) {
+    if (static_cast<size_t>(slot) >= doubles_.size()) doubles_.resize(slot + 1);
+    return doubles_[slot];
+  }
+  // A per-thread object of type T made by `make()` on first use on this thread.
+  template <typename T, typename Make>
+  T& Object(const void* owner, Make make) {
+    auto& slot = objects_[{owner, std::type_index(typeid(T))}];
+    if (!slot)
+      slot = std::shared_ptr<void>(make().release(), [](void* p) { delete static_cast<T*>(p); });
+    return *static_cast<T*>(slot.get());
+  }
+
+ private:
+  struct Key {
+    const void* owner;
+    std::type_index type;
+    bool operator==(const Key&) const = default;
+  };
+  struct KeyHash {
+    size_t operator()(const Key& k) const {
+      return std::hash<const void*>()(k.owner) ^ (k.type.hash_code() << 1);
+    }
+  };
+  std::deque<std::vector<double>> doubles_;  // deque: references stay valid as slots are added
+  std::unordered_map<Key, std::shared_ptr<void>, KeyHash> objects_;
+};
+
+// A stage that reads sources (images, DEMs) and writes the output grid: ortho resampling,
+// triangulation of a pair, ... Implementations must be thread-safe for concurrent calls with
+// different windows and scratch objects; they keep no mutable state of their own.
+class SourceStage {
+ public:
+  virtual ~SourceStage() = default;
+  virtual std::string name() const = 0;
+  // Pure: the same output window always gives the same requests.
+  virtual std::vector<SourceRequest> Footprint(const core::Window& out) const = 0;
+  // `inputs[i]` holds the window of request i (pixels outside the source are NaN; a request with
+  // an empty window gives an empty raster). Fills every pixel of `out` (out.window() is the output
+  // window in output grid pixels); NaN marks "no value".
+  virtual void Process(std::span<const core::Raster<float>> inputs, core::Raster<float>& out,
+                       Scratch& scratch) const = 0;
+  // Bytes of scratch memory Process needs for an output window (for the memory plan).
+  virtual size_t ScratchBytes(const core::Window& out) const { return 0; }
+};
+
+// A stage from the output grid to the output grid (a filter, a fusion clean-up, ...). Its
+// footprint is a window of the same grid; chaining grid stages is what gives tiles a halo.
+class GridStage {
+ public:
+  virtual ~GridStage() = default;
+  virtual std::string name() const = 0;
+  // Pure. The returned request's `source` is ignored (the input is the previous stage's output).
+  virtual SourceRequest Footprint(const core::Window& out) const = 0;
+  // `input` covers Footprint(out).window() exactly (NaN where the previous stage had no value).
+  virtual void Process(const core::Raster<float>& input, core::Raster<float>& out,
+                       Scratch& scratch) const = 0;
+};
+
+}  // namespace sat2dsm::tiling

@@ -1,0 +1,66 @@
+// The output grid (a north-up UTM raster chosen from an AOI or taken from a DEM) and its cut into
+// tiles: core windows that partition the grid, each grown by the halo its stages' footprints need.
+#pragma once
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "core/geotransform.h"
+#include "core/status.h"
+#include "core/window.h"
+
+namespace sat2dsm::tiling {
+
+// A georeferenced raster grid: pixel (col, row) -> CRS coordinates through `transform`.
+struct OutputGrid {
+  core::GeoTransform transform;
+  int64_t width = 0;
+  int64_t height = 0;
+  int epsg = 0;     // EPSG code of the CRS (0 when only `wkt` is known)
+  std::string wkt;  // CRS as WKT (always set)
+
+  core::Window full_window() const { return {0, 0, width, height}; }
+  // CRS coordinates of the centre of pixel (col, row).
+  void PixelCentre(int64_t col, int64_t row, double& x, double& y) const {
+    transform.PixelToGeo(col + 0.5, row + 0.5, x, y);
+  }
+};
+
+// The UTM (or any projected EPSG) grid covering [xmin, xmax] x [ymin, ymax] metres at
+// `resolution` metres: origin snapped down/up to a multiple of the resolution so that grids made
+// from overlapping AOIs line up cell for cell.
+core::Result<OutputGrid> GridFromAoi(double xmin, double ymin, double xmax, double ymax,
+                                     double resolution, int epsg);
+
+// The UTM zone EPSG code (WGS84, 326xx north / 327xx south) containing lon, lat (degrees).
+int UtmEpsgForLonLat(double lon_deg, double lat_deg);
+
+// WKT of an EPSG code; Error naming the code when PROJ does not know it.
+core::Result<std::string> WktFromEpsg(int epsg);
+
+struct Tile {
+  int64_t id = 0;   // row-major index in the tile grid
+  int64_t col = 0;  // tile column / row in the tile grid
+  int64_t row = 0;
+  core::Window core;  // the pixels this tile writes (the cores partition the grid)
+};
+
+// The regular cut of a grid into tiles of `tile_size` x `tile_size` pixels (the last row and
+// column are smaller). Halos are not stored here: they come from the stages' footprints of each
+// core window (see Engine), so they are never hand-set.
+class TileGrid {
+ public:
+  TileGrid(int64_t width, int64_t height, int64_t tile_size);
+  int64_t tiles_x() const { return tiles_x_; }
+  int64_t tiles_y() const { return tiles_y_; }
+  int64_t count() const { return tiles_x_ * tiles_y_; }
+  int64_t tile_size() const { return tile_size_; }
+  Tile At(int64_t id) const;
+  std::vector<Tile> All() const;
+
+ private:
+  int64_t width_, height_, tile_size_, tiles_x_, tiles_y_;
+};
+
+}  // namespace sat2dsm::tiling
