@@ -45,6 +45,7 @@ int main(int argc, char** argv) {
   apps::RegisterRpcCommand(app, ctx);
   apps::RegisterStereoCommand(app, ctx);
   apps::RegisterOrientCommand(app, ctx);
+  apps::RegisterSimulateCommand(app, ctx);
   apps::RegisterReservedCommands(app, ctx);
   try {
     app.parse(argc, argv);

@@ -11,7 +11,6 @@ namespace sat2dsm::apps {
 
 void RegisterReservedCommands(CLI::App& app, CommandContext& ctx) {
   static const std::vector<std::pair<std::string, std::string>> kReserved = {
-      {"simulate", "render a simulated multi-view scene with ground truth"},
       {"dsm", "DSM from one stereo pair"},
       {"run", "the full multi-view pipeline to a fused DSM"},
       {"eval", "align a DSM to a reference and report accuracy"},

@@ -1,0 +1,455 @@
+// Scene simulator: geometry truth, RPC fit, GDAL round trip of every RPC/IMD field, determinism
+// across threads, and image content that is where the recorded truth says it is.
+#include <gdal_priv.h>
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <sstream>
+
+#include "core/gdal_io.h"
+#include "core/rpc.h"
+#include "core/rpc_io.h"
+#include "stages/simulation/simulate.h"
+#include "tests/test_support.h"
+
+namespace sat2dsm::simulation {
+namespace {
+
+using sat2dsm::testing::TempDir;
+
+std::string ReadAll(const std::string& path) {
+  std::ifstream f(path, std::ios::binary);
+  std::stringstream ss;
+  ss << f.rdbuf();
+  return ss.str();
+}
+
+SimulationOptions Tiny(const std::string& out, int threads, uint64_t seed = 7) {
+  SimulationOptions o;
+  o.preset = "tiny";
+  o.seed = seed;
+  o.out_dir = out;
+  o.threads = threads;
+  return o;
+}
+
+// One tiny scene rendered with 1 thread and again with 2, shared by the tests.
+class TinyScene : public ::testing::Test {
+ protected:
+  static void SetUpTestSuite() {
+    dir1_ = new TempDir();
+    dir2_ = new TempDir();
+    const auto t0 = std::chrono::steady_clock::now();
+    Result<ScenePlan> plan = PlanScene(Tiny(dir1_->path(), 1));
+    ASSERT_TRUE(plan.ok()) << plan.message();
+    plan_ = new ScenePlan(*plan);
+    Status st = WriteScene(*plan_);
+    ASSERT_TRUE(st.ok()) << st.message();
+    seconds_1thread_ = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    st = Simulate(Tiny(dir2_->path(), 2));
+    ASSERT_TRUE(st.ok()) << st.message();
+  }
+  static void TearDownTestSuite() {
+    delete dir1_;
+    delete dir2_;
+    delete plan_;
+  }
+  static std::string Path(const std::string& name) { return (*dir1_) / name; }
+
+  static TempDir* dir1_;
+  static TempDir* dir2_;
+  static ScenePlan* plan_;
+  static double seconds_1thread_;
+};
+TempDir* TinyScene::dir1_ = nullptr;
+TempDir* TinyScene::dir2_ = nullptr;
+ScenePlan* TinyScene::plan_ = nullptr;
+double TinyScene::seconds_1thread_ = 0;
+
+TEST(SimulationOptions, RejectsBadInput) {
+  SimulationOptions o = Tiny("/tmp/x", 1);
+  o.preset = "huge";
+  EXPECT_EQ(o.Validate().message(),
+            "simulate: unknown --preset 'huge' (use one of: tiny, small, region1, region2, scene)");
+  o = Tiny("", 1);
+  EXPECT_EQ(o.Validate().message(), "simulate: --out DIR is required");
+  o = Tiny("/tmp/x", 1);
+  o.gsd = 0;
+  EXPECT_EQ(o.Validate().message(), "simulate: --gsd must be between 0.1 and 5 metres (got 0)");
+  EXPECT_TRUE(Tiny("/tmp/x", 1).Validate().ok());
+}
+
+TEST(PushbroomCamera, LocalizeThenProjectIsIdentity) {
+  Result<ScenePlan> plan = PlanScene(Tiny("/tmp/unused", 1));
+  ASSERT_TRUE(plan.ok());
+  double worst = 0;
+  for (const ViewPlan& v : plan->views)
+    for (int i = 0; i < 50; ++i) {
+      const double c = v.width * ((i * 37) % 50) / 50.0, r = v.height * ((i * 11) % 50) / 50.0;
+      const double h = plan->h_min + (plan->h_max - plan->h_min) * (i % 7) / 6.0;
+      const Geodetic g = v.camera.LocalizeAtHeight(c, r, h);
+      EXPECT_NEAR(g.h, h, 1e-6);
+      worst = std::max(worst, (v.camera.Project(g) - Eigen::Vector2d(c, r)).norm());
+    }
+  EXPECT_LT(worst, 1e-6);
+}
+
+TEST(PushbroomCamera, ParallelAlongTrackPerspectiveAcross) {
+  Result<ScenePlan> plan = PlanScene(Tiny("/tmp/unused", 1));
+  ASSERT_TRUE(plan.ok());
+  const PushbroomCamera& cam = plan->views[0].camera;
+  Eigen::Vector3d o1, d1, o2, d2, o3, d3;
+  cam.Ray(10, 5, o1, d1);
+  cam.Ray(10, 150, o2, d2);  // same column, other row: parallel ray from a moved satellite
+  cam.Ray(180, 5, o3, d3);   // other column, same row: same origin, other direction
+  EXPECT_LT((d1 - d2).norm(), 1e-12);
+  EXPECT_GT((o1 - o2).norm(), 10.0);
+  EXPECT_LT((o1 - o3).norm(), 1e-9);
+  EXPECT_GT((d1 - d3).norm(), 1e-5);
+  // Orbit height of a real very-high-resolution satellite.
+  const double alt = cam.frame.FromEnu(o1).h;
+  EXPECT_GT(alt, 600e3);
+  EXPECT_LT(alt, 800e3);
+}
+
+TEST(SunPosition, SolsticeAndEquinoxNoon) {
+  // At local solar noon the sun is due south at elevation 90 - lat + declination. At 118.5 W
+  // solar noon is 12:00 + 118.5 * 4 min - equation of time: ~19:56 UTC on 2015-06-21
+  // (declination +23.44 deg) and ~20:01 UTC on 2015-03-20 (declination ~0).
+  auto noon = [](int m, int d, double& best_t) {
+    double best_el = -90;
+    const double day = DaysFromCivil(2015, m, d) * 86400.0;
+    for (double t = day + 19 * 3600; t < day + 21 * 3600; t += 10) {
+      const double el = SunAzimuthElevation(t, -118.5, 34.3).y();
+      if (el > best_el) best_el = el, best_t = t;
+    }
+    return best_el;
+  };
+  double t;
+  EXPECT_NEAR(noon(6, 21, t), 90 - 34.3 + 23.44, 0.05);
+  EXPECT_NEAR(SunAzimuthElevation(t, -118.5, 34.3).x(), 180.0, 1.0);
+  EXPECT_NEAR(std::fmod(t, 86400.0) / 60.0, 19 * 60 + 56.2, 2.0);
+  EXPECT_NEAR(noon(3, 20, t), 90 - 34.3 - 0.1, 0.5);
+  EXPECT_NEAR(std::fmod(t, 86400.0) / 60.0, 20 * 60 + 1.5, 2.0);
+  // Mid-morning: sun in the south-east, lower.
+  const Eigen::Vector2d am =
+      SunAzimuthElevation(DaysFromCivil(2015, 6, 21) * 86400.0 + 17 * 3600, -118.5, 34.3);
+  EXPECT_GT(am.x(), 90);
+  EXPECT_LT(am.x(), 130);
+  EXPECT_LT(am.y(), 60);
+}
+
+TEST_F(TinyScene, RendersInSeconds) {
+  std::printf("tiny (1 thread): %.2f s\n", seconds_1thread_);
+  EXPECT_LT(seconds_1thread_, 20.0);
+  ASSERT_EQ(plan_->views.size(), 4u);
+  EXPECT_EQ(plan_->truth_width, 200);
+}
+
+TEST_F(TinyScene, RpcFitResidualBelowTwoHundredthsOfAPixel) {
+  for (const ViewPlan& v : plan_->views) {
+    EXPECT_LT(v.fit_max_px, 0.02) << v.name;
+    EXPECT_LT(v.check_max_px, 0.02) << v.name;
+  }
+}
+
+TEST_F(TinyScene, WrittenRpcMinusBiasIsTheRenderingCamera) {
+  UtmTransform utm(plan_->epsg);
+  for (const ViewPlan& v : plan_->views) {
+    Result<core::RpcCamera> cam = core::LoadRpcCamera(Path(v.name + ".tif"));
+    ASSERT_TRUE(cam.ok()) << cam.message();
+    core::RpcCamera truth = *cam;
+    truth.set_correction(core::ImageCorrection::Shift(-v.bias_col, -v.bias_row));
+    double worst = 0, worst_biased = 1e9;
+    for (int i = 0; i < 200; ++i) {
+      const double e = plan_->truth_x_min + plan_->options.size_m * ((i * 37) % 200) / 200.0;
+      const double n = plan_->truth_y_max - plan_->options.size_m * ((i * 53) % 200) / 200.0;
+      const double h = plan_->rpc_h_min + (plan_->rpc_h_max - plan_->rpc_h_min) * (i % 9) / 8.0;
+      const Eigen::Vector2d ll = utm.ToLonLat(e, n);
+      const Eigen::Vector2d exact = v.camera.Project({ll.x(), ll.y(), h});
+      worst = std::max(worst, (truth.Project(ll.x(), ll.y(), h) - exact).norm());
+      worst_biased = std::min(worst_biased, (cam->Project(ll.x(), ll.y(), h) - exact).norm());
+    }
+    EXPECT_LT(worst, 0.02) << v.name;
+    // The delivered RPC is off by the recorded bias, a few pixels.
+    EXPECT_GT(worst_biased, 1.4) << v.name;
+    EXPECT_NEAR(worst_biased, std::hypot(v.bias_col, v.bias_row), 0.02) << v.name;
+  }
+}
+
+TEST_F(TinyScene, IntersectionAnglesSpanAFewToOverFortyDegrees) {
+  EXPECT_LT(plan_->min_intersection_deg, 8.0);
+  EXPECT_GT(plan_->max_intersection_deg, 40.0);
+  std::vector<core::RpcCamera> cams;
+  for (const ViewPlan& v : plan_->views) {
+    EXPECT_GE(v.off_nadir_deg, 5.0);
+    EXPECT_LE(v.off_nadir_deg, 35.0);
+    cams.push_back(*core::LoadRpcCamera(Path(v.name + ".tif")));
+  }
+  // The angles recorded agree with what the delivered RPCs say at the scene centre.
+  for (size_t i = 0; i < cams.size(); ++i)
+    for (size_t j = i + 1; j < cams.size(); ++j)
+      EXPECT_NEAR(core::IntersectionAngleDeg(cams[i], cams[j], plan_->centre.lon, plan_->centre.lat,
+                                             plan_->centre.h),
+                  plan_->intersection_deg(static_cast<int>(i), static_cast<int>(j)), 0.05);
+}
+
+TEST_F(TinyScene, GdalReadsBackEveryRpcAndImdField) {
+  core::InitGdal();
+  const nlohmann::json scene = nlohmann::json::parse(ReadAll(Path("scene.json")));
+  for (size_t k = 0; k < plan_->views.size(); ++k) {
+    const ViewPlan& v = plan_->views[k];
+    Result<core::Dataset> ds = core::Dataset::Open(Path(v.name + ".tif"));
+    ASSERT_TRUE(ds.ok()) << ds.message();
+    EXPECT_EQ(ds->data_type(), "UInt16");
+    EXPECT_EQ(ds->bit_depth(), 11);
+    EXPECT_EQ(ds->width(), v.width);
+    EXPECT_EQ(ds->height(), v.height);
+    int bx = 0, by = 0;
+    ds->get()->GetRasterBand(1)->GetBlockSize(&bx, &by);
+    EXPECT_EQ(bx, 256);
+    EXPECT_EQ(by, 256);
+    // GeoTIFF RPC tag and the .RPB sidecar both carry the written coefficients.
+    Result<core::RpcCoefficients> tag = core::RpcFromGdalMetadata(ds->metadata("RPC"), "tag");
+    ASSERT_TRUE(tag.ok()) << tag.message();
+    // GDAL reads the .RPB on its own: next to a plain image with no RPC tags.
+    TempDir side;
+    {
+      core::Raster<float> one(1, 1);
+      ASSERT_TRUE(core::WriteGeoTiff(side / "plain.tif", one, {}).ok());
+      std::filesystem::copy_file(Path(v.name + ".RPB"), side / "plain.RPB");
+    }
+    Result<core::Dataset> plain = core::Dataset::Open(side / "plain.tif");
+    ASSERT_TRUE(plain.ok());
+    const std::map<std::string, std::string> rpb_map = plain->metadata("RPC");
+    ASSERT_FALSE(rpb_map.empty()) << "GDAL read no RPC from " << v.name << ".RPB";
+    Result<core::RpcCoefficients> rpb = core::RpcFromGdalMetadata(rpb_map, "rpb");
+    ASSERT_TRUE(rpb.ok()) << rpb.message();
+    const core::RpcCoefficients& w = v.rpc_written;
+    for (const core::RpcCoefficients* c : {&*tag, &*rpb}) {
+      EXPECT_NEAR(c->line_off, w.line_off, 1e-6);
+      EXPECT_NEAR(c->samp_off, w.samp_off, 1e-6);
+      EXPECT_NEAR(c->lat_off, w.lat_off, 1e-9);
+      EXPECT_NEAR(c->lon_off, w.lon_off, 1e-9);
+      EXPECT_NEAR(c->height_off, w.height_off, 1e-6);
+      EXPECT_NEAR(c->line_scale, w.line_scale, 1e-6);
+      EXPECT_NEAR(c->samp_scale, w.samp_scale, 1e-6);
+      EXPECT_NEAR(c->lat_scale, w.lat_scale, 1e-9);
+      EXPECT_NEAR(c->lon_scale, w.lon_scale, 1e-9);
+      EXPECT_NEAR(c->height_scale, w.height_scale, 1e-6);
+      for (int i = 0; i < 20; ++i) {
+        const double tol = 1e-9 * std::max(1.0, std::abs(w.line_num[i]));
+        EXPECT_NEAR(c->line_num[i], w.line_num[i], tol);
+        EXPECT_NEAR(c->line_den[i], w.line_den[i], 1e-9 * std::max(1.0, std::abs(w.line_den[i])));
+        EXPECT_NEAR(c->samp_num[i], w.samp_num[i], 1e-9 * std::max(1.0, std::abs(w.samp_num[i])));
+        EXPECT_NEAR(c->samp_den[i], w.samp_den[i], 1e-9 * std::max(1.0, std::abs(w.samp_den[i])));
+      }
+    }
+    // The .IMD through GDAL's DigitalGlobe metadata reader.
+    const auto imd = ds->metadata("IMD");
+    ASSERT_FALSE(imd.empty()) << "GDAL found no IMD for " << v.name;
+    auto num = [&](const std::string& key) {
+      auto it = imd.find(key);
+      EXPECT_NE(it, imd.end()) << key;
+      return it == imd.end() ? -999.0 : std::stod(it->second);
+    };
+    EXPECT_NEAR(num("IMAGE_1.meanSunAz"), v.sun_azimuth_deg, 0.051);
+    EXPECT_NEAR(num("IMAGE_1.meanSunEl"), v.sun_elevation_deg, 0.051);
+    EXPECT_NEAR(num("IMAGE_1.meanSatAz"), v.sat_azimuth_deg, 0.051);
+    EXPECT_NEAR(num("IMAGE_1.meanSatEl"), v.sat_elevation_deg, 0.051);
+    EXPECT_NEAR(num("IMAGE_1.meanOffNadirViewAngle"), v.off_nadir_deg, 0.051);
+    EXPECT_NEAR(num("IMAGE_1.meanInTrackViewAngle"), v.in_track_deg, 0.051);
+    EXPECT_NEAR(num("IMAGE_1.meanCrossTrackViewAngle"), v.cross_track_deg, 0.051);
+    EXPECT_EQ(num("numRows"), static_cast<double>(v.height));
+    EXPECT_EQ(num("numColumns"), static_cast<double>(v.width));
+    EXPECT_EQ(imd.at("IMAGE_1.firstLineTime"), IsoTime(v.unix_time));
+    const auto imagery = ds->metadata("IMAGERY");
+    ASSERT_TRUE(imagery.count("ACQUISITIONDATETIME")) << "IMAGERY domain missing";
+    std::string iso = IsoTime(v.unix_time).substr(0, 19);
+    iso[10] = ' ';  // GDAL reports "YYYY-MM-DD HH:MM:SS"
+    EXPECT_EQ(imagery.at("ACQUISITIONDATETIME").substr(0, 19), iso);
+    EXPECT_EQ(imagery.at("SATELLITEID"), v.altitude_m < 700000 ? "WV03" : "WV02");
+    // scene.json records the same truth.
+    const auto& jv = scene["views"][k];
+    EXPECT_EQ(jv["name"], v.name);
+    EXPECT_DOUBLE_EQ(jv["bias"]["col_px"].get<double>(), v.bias_col);
+    EXPECT_DOUBLE_EQ(jv["bias"]["row_px"].get<double>(), v.bias_row);
+    EXPECT_DOUBLE_EQ(jv["sun"]["elevation_deg"].get<double>(), v.sun_elevation_deg);
+    EXPECT_DOUBLE_EQ(jv["rpc_fit"]["check_max_px"].get<double>(), v.check_max_px);
+    EXPECT_DOUBLE_EQ(jv["rpc_written"]["samp_off"].get<double>(), v.rpc_written.samp_off);
+  }
+}
+
+TEST_F(TinyScene, SameSeedSameBytesWhateverTheThreadCount) {
+  std::vector<std::string> files = {"truth_dsm.tif", "truth_sample.tif", "scene.json"};
+  for (const ViewPlan& v : plan_->views) {
+    files.push_back(v.name + ".tif");
+    files.push_back(v.name + ".RPB");
+    files.push_back(v.name + ".IMD");
+  }
+  for (const std::string& f : files) {
+    const std::string a = ReadAll((*dir1_) / f), b = ReadAll((*dir2_) / f);
+    EXPECT_FALSE(a.empty()) << f;
+    EXPECT_TRUE(a == b) << f << " differs between 1 and 2 threads";
+  }
+  // ... and another seed gives another scene.
+  Result<ScenePlan> other = PlanScene(Tiny("/tmp/unused", 1, 8));
+  ASSERT_TRUE(other.ok());
+  const core::Raster<uint16_t> a = RenderViewWindow(*plan_, 0, {0, 0, 64, 64});
+  const core::Raster<uint16_t> b = RenderViewWindow(*other, 0, {0, 0, 64, 64});
+  EXPECT_NE(a.values(), b.values());
+}
+
+TEST_F(TinyScene, TruthDsmAndSample) {
+  Result<core::Dataset> dsm = core::Dataset::Open(Path("truth_dsm.tif"));
+  Result<core::Dataset> sample = core::Dataset::Open(Path("truth_sample.tif"));
+  ASSERT_TRUE(dsm.ok() && sample.ok());
+  EXPECT_EQ(dsm->data_type(), "Float32");
+  EXPECT_EQ(dsm->epsg(), 32611);
+  EXPECT_EQ(sample->epsg(), 32611);
+  EXPECT_DOUBLE_EQ(dsm->geotransform().PixelSizeX(), 0.5);
+  EXPECT_DOUBLE_EQ(dsm->geotransform().PixelSizeY(), 0.5);
+  const core::Raster<float> all = dsm->ReadFloat(dsm->full_window());
+  // The sample patch is the truth itself, at the place its georeferencing says.
+  const core::GeoTransform sg = sample->geotransform();
+  double col, row;
+  dsm->geotransform().GeoToPixel(sg.c[0], sg.c[3], col, row);
+  EXPECT_EQ(col, static_cast<double>(plan_->sample_window.x0));
+  EXPECT_EQ(row, static_cast<double>(plan_->sample_window.y0));
+  const core::Raster<float> s = sample->ReadFloat(sample->full_window());
+  ASSERT_EQ(s.width(), plan_->sample_window.width);
+  for (int64_t y = 0; y < s.height(); ++y)
+    for (int64_t x = 0; x < s.width(); ++x)
+      ASSERT_EQ(s(x, y), all(x + plan_->sample_window.x0, y + plan_->sample_window.y0));
+  // Relief: buildings and trees stand several metres above a sloping terrain; the patch holds
+  // buildings.
+  SurfaceEvaluator ev(plan_->surface);
+  int64_t raised = 0, sample_raised = 0;
+  for (int64_t y = 0; y < all.height(); ++y)
+    for (int64_t x = 0; x < all.width(); ++x) {
+      const double e = plan_->truth_x_min + (x + 0.5) * 0.5,
+                   n = plan_->truth_y_max - (y + 0.5) * 0.5;
+      const bool up = all(x, y) - ev.Terrain(e, n) > 2.5;
+      raised += up;
+      sample_raised += up && plan_->sample_window.Contains(x, y);
+    }
+  EXPECT_GT(raised, all.size() / 10);
+  EXPECT_GT(sample_raised, plan_->sample_window.area() / 10);
+}
+
+// Ground patches around truth points seen (unoccluded) in two views: resampled through the
+// written RPC minus the recorded bias they correlate; through the biased RPC they do not.
+TEST_F(TinyScene, PatchesCorrelateWhereTheTruthSaysTheyAre) {
+  Result<core::Dataset> dsm_ds = core::Dataset::Open(Path("truth_dsm.tif"));
+  ASSERT_TRUE(dsm_ds.ok());
+  const core::Raster<float> dsm = dsm_ds->ReadFloat(dsm_ds->full_window());
+  const core::GeoTransform gt = dsm_ds->geotransform();
+  auto height_at = [&](double e, double n) {
+    double c, r;
+    gt.GeoToPixel(e, n, c, r);
+    c = std::clamp(c - 0.5, 0.0, dsm.width() - 1.001);
+    r = std::clamp(r - 0.5, 0.0, dsm.height() - 1.001);
+    const auto i = static_cast<int64_t>(c), j = static_cast<int64_t>(r);
+    const double a = c - i, b = r - j;
+    return (1 - b) * ((1 - a) * dsm(i, j) + a * dsm(i + 1, j)) +
+           b * ((1 - a) * dsm(i, j + 1) + a * dsm(i + 1, j + 1));
+  };
+  UtmTransform utm(plan_->epsg);
+  struct View {
+    core::RpcCamera truth, biased;
+    core::Raster<float> img;
+    Eigen::Vector3d dir;  // toward the satellite, ENU
+  };
+  std::vector<View> views;
+  for (const ViewPlan& v : plan_->views) {
+    core::RpcCamera cam = *core::LoadRpcCamera(Path(v.name + ".tif"));
+    core::RpcCamera truth = cam;
+    truth.set_correction(core::ImageCorrection::Shift(-v.bias_col, -v.bias_row));
+    Result<core::Dataset> ds = core::Dataset::Open(Path(v.name + ".tif"));
+    views.push_back(
+        {truth, cam, ds->ReadFloat(ds->full_window()),
+         truth.ViewingDirection(plan_->centre.lon, plan_->centre.lat, plan_->centre.h)});
+  }
+  auto visible = [&](double e, double n, double h, const Eigen::Vector3d& d) {
+    const double horiz = std::hypot(d.x(), d.y());
+    if (horiz < 1e-6) return true;
+    for (double s = 0.25; s < 80; s += 0.25) {
+      const double hh = h + s * d.z() / horiz;
+      if (hh > plan_->h_max) return true;
+      if (height_at(e + s * d.x() / horiz, n + s * d.y() / horiz) > hh + 0.2) return false;
+    }
+    return true;
+  };
+  auto sample = [](const core::Raster<float>& img, const Eigen::Vector2d& p) {
+    const double c = p.x() - 0.5, r = p.y() - 0.5;
+    const auto i = static_cast<int64_t>(std::floor(c)), j = static_cast<int64_t>(std::floor(r));
+    if (i < 0 || j < 0 || i + 1 >= img.width() || j + 1 >= img.height()) return -1.0;
+    const double a = c - i, b = r - j;
+    return (1 - b) * ((1 - a) * img(i, j) + a * img(i + 1, j)) +
+           b * ((1 - a) * img(i, j + 1) + a * img(i + 1, j + 1));
+  };
+  auto ncc = [](const std::vector<double>& a, const std::vector<double>& b) {
+    double ma = 0, mb = 0;
+    for (size_t i = 0; i < a.size(); ++i) ma += a[i], mb += b[i];
+    ma /= a.size();
+    mb /= b.size();
+    double sab = 0, saa = 0, sbb = 0;
+    for (size_t i = 0; i < a.size(); ++i) {
+      sab += (a[i] - ma) * (b[i] - mb);
+      saa += (a[i] - ma) * (a[i] - ma);
+      sbb += (b[i] - mb) * (b[i] - mb);
+    }
+    return sab / std::sqrt(saa * sbb + 1e-12);
+  };
+  std::vector<double> good, biased;
+  const int half = 6;  // 13 x 13 samples at 0.5 m
+  for (size_t va = 0; va < views.size(); ++va)
+    for (size_t vb = va + 1; vb < views.size(); ++vb)
+      for (int64_t py = 20; py < dsm.height() - 20; py += 9)
+        for (int64_t px = 20; px < dsm.width() - 20; px += 9) {
+          std::vector<double> a, b, ab, bb;
+          bool ok = true;
+          for (int dy = -half; dy <= half && ok; ++dy)
+            for (int dx = -half; dx <= half && ok; ++dx) {
+              double e, n;
+              gt.PixelToGeo(px + dx + 0.5, py + dy + 0.5, e, n);
+              const double h = dsm(px + dx, py + dy);
+              if (!visible(e, n, h, views[va].dir) || !visible(e, n, h, views[vb].dir)) {
+                ok = false;
+                break;
+              }
+              const Eigen::Vector2d ll = utm.ToLonLat(e, n);
+              const double s1 = sample(views[va].img, views[va].truth.Project(ll.x(), ll.y(), h));
+              const double s2 = sample(views[vb].img, views[vb].truth.Project(ll.x(), ll.y(), h));
+              const double s3 = sample(views[va].img, views[va].biased.Project(ll.x(), ll.y(), h));
+              const double s4 = sample(views[vb].img, views[vb].biased.Project(ll.x(), ll.y(), h));
+              if (s1 < 0 || s2 < 0 || s3 < 0 || s4 < 0) ok = false;
+              a.push_back(s1);
+              b.push_back(s2);
+              ab.push_back(s3);
+              bb.push_back(s4);
+            }
+          if (!ok) continue;
+          good.push_back(ncc(a, b));
+          biased.push_back(ncc(ab, bb));
+        }
+  ASSERT_GT(good.size(), 100u);
+  auto median = [](std::vector<double> v) {
+    std::nth_element(v.begin(), v.begin() + v.size() / 2, v.end());
+    return v[v.size() / 2];
+  };
+  const double above = std::count_if(good.begin(), good.end(), [](double x) { return x > 0.8; }) /
+                       static_cast<double>(good.size());
+  std::printf("patches %zu: median NCC %.3f (%.1f%% > 0.8); through the biased RPC %.3f\n",
+              good.size(), median(good), 100 * above, median(biased));
+  EXPECT_GT(median(good), 0.9);
+  EXPECT_GT(above, 0.8);
+  EXPECT_LT(median(biased), 0.6);
+}
+
+}  // namespace
+}  // namespace sat2dsm::simulation
