@@ -86,19 +86,24 @@ core::Result<Alignment> LeastSquares(const DemGrid& dsm, const DemGrid& truth,
     auto moved = Shifted(dsm, truth, a.dx_px, a.dy_px);
     if (!moved.ok()) return moved.status();
     const auto& d = moved->z;
+    // Inliers: both heights present and |residual| within the blunder threshold.
+    core::Raster<uint8_t> in(w, h, 0);
+    for (size_t k = 0; k < t.size(); ++k) {
+      const float tv = t.data()[k], dv = d.data()[k];
+      in.data()[k] = Valid(tv) && Valid(dv) && std::fabs(dv + a.dz - tv) <= o.blunder_m;
+    }
     Eigen::Matrix3d n = Eigen::Matrix3d::Zero();
     Eigen::Vector3d b = Eigen::Vector3d::Zero();
     int64_t used = 0;
     for (int64_t y = 1; y + 1 < h; ++y) {
       for (int64_t x = 1; x + 1 < w; ++x) {
-        const float tv = t(x, y), dv = d(x, y);
-        if (!Valid(tv) || !Valid(dv)) continue;
-        const double e = dv + a.dz - tv;  // residual, metres
-        if (std::fabs(e) > o.blunder_m) continue;
-        const float l = d(x - 1, y), r = d(x + 1, y), u = d(x, y - 1), dn = d(x, y + 1);
-        if (!Valid(l) || !Valid(r) || !Valid(u) || !Valid(dn)) continue;
+        // The DSM gradient is only trusted where the cell and its four neighbours are inliers:
+        // next to a blunder the central difference is meaningless.
+        if (!in(x, y) || !in(x - 1, y) || !in(x + 1, y) || !in(x, y - 1) || !in(x, y + 1)) continue;
+        const double e = d(x, y) + a.dz - t(x, y);  // residual, metres
         // aligned(p) = dsm(p - s) + dz, so d(residual)/d(s) = -gradient (metres per pixel).
-        const Eigen::Vector3d j(-0.5 * (r - l), -0.5 * (dn - u), 1.0);
+        const Eigen::Vector3d j(-0.5 * (d(x + 1, y) - d(x - 1, y)),
+                                -0.5 * (d(x, y + 1) - d(x, y - 1)), 1.0);
         n.noalias() += j * j.transpose();
         b.noalias() += j * e;
         ++used;
@@ -107,8 +112,11 @@ core::Result<Alignment> LeastSquares(const DemGrid& dsm, const DemGrid& truth,
     a.inliers = used;
     a.iterations = it;
     if (used < kMinFitCells) return TooFewCells(dsm, truth, used, o.blunder_m);
+    // Relief check: the weakest planimetric direction must carry a mean squared gradient of at
+    // least 1 mm per pixel, else the shift is undetermined.
+    const Eigen::SelfAdjointEigenSolver<Eigen::Matrix2d> relief(n.topLeftCorner<2, 2>());
     const Eigen::LDLT<Eigen::Matrix3d> ldlt(n);
-    if (ldlt.info() != Eigen::Success || ldlt.rcond() < 1e-12)
+    if (relief.eigenvalues()[0] < 1e-6 * static_cast<double>(used) || ldlt.info() != Eigen::Success)
       return core::Status::Failure(fmt::format(
           "aligning {} to {}: the surface is too flat to determine a planimetric shift (no "
           "relief in the {} cells within the blunder threshold); use --align none",
