@@ -3,7 +3,7 @@
 add_library(sat2dsm_stage_sgm sgm.cc sgm_kernels.cc sgm_kernels_avx2.cc opencv_sgbm.cc
                               synthetic_pair.cc)
 target_link_libraries(sat2dsm_stage_sgm
-  PUBLIC sat2dsm_core sat2dsm_tiling TBB::tbb opencv_core opencv_imgproc opencv_calib3d)
+  PUBLIC sat2dsm_core TBB::tbb opencv_core opencv_imgproc opencv_calib3d)
 target_include_directories(sat2dsm_stage_sgm SYSTEM PUBLIC ${OpenCV_INCLUDE_DIRS})
 # Only the AVX2 kernels get AVX2 code generation (run-time dispatch keeps other CPUs working).
 if(CMAKE_SYSTEM_PROCESSOR MATCHES "x86_64|AMD64|amd64|i.86")

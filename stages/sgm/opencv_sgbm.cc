@@ -33,22 +33,25 @@ cv::Mat ToGrey8(const Raster<float>& r) {
 }
 }  // namespace
 
-Status MatchOpenCvSgbm(const OpenCvSgbmOptions& o, const Raster<float>& left,
-                       const Raster<float>& right, Raster<float>* disparity) {
-  if (Status s = o.Validate(); !s.ok()) return s;
-  if (left.width() != right.width() || left.height() != right.height())
-    return Status::Failure("opencv-sgbm: left and right images must have the same size");
+OpenCvSgbm::OpenCvSgbm(const OpenCvSgbmOptions& o) : options_(o) {
+  o.Validate().ThrowIfError();
   const int num = (o.dmax - o.dmin + 1 + 15) / 16 * 16;
   const int area = o.block_size * o.block_size;
   const int mode = o.mode == OpenCvSgbmOptions::Mode::kHH     ? cv::StereoSGBM::MODE_HH
                    : o.mode == OpenCvSgbmOptions::Mode::kSgbm ? cv::StereoSGBM::MODE_SGBM
                                                               : cv::StereoSGBM::MODE_SGBM_3WAY;
-  cv::Ptr<cv::StereoSGBM> sgbm =
-      cv::StereoSGBM::create(o.dmin, num, o.block_size, o.p1 >= 0 ? o.p1 : 8 * area,
-                             o.p2 >= 0 ? o.p2 : 32 * area, o.disp12_max_diff, o.pre_filter_cap,
-                             o.uniqueness_ratio, o.speckle_window, o.speckle_range, mode);
+  sgbm_ = cv::StereoSGBM::create(o.dmin, num, o.block_size, o.p1 >= 0 ? o.p1 : 8 * area,
+                                 o.p2 >= 0 ? o.p2 : 32 * area, o.disp12_max_diff, o.pre_filter_cap,
+                                 o.uniqueness_ratio, o.speckle_window, o.speckle_range, mode);
+}
+
+Status OpenCvSgbm::Match(const Raster<float>& left, const Raster<float>& right,
+                         Raster<float>* disparity) {
+  const OpenCvSgbmOptions& o = options_;
+  if (left.width() != right.width() || left.height() != right.height())
+    return Status::Failure("opencv-sgbm: left and right images must have the same size");
   cv::Mat d16;
-  sgbm->compute(ToGrey8(left), ToGrey8(right), d16);
+  sgbm_->compute(ToGrey8(left), ToGrey8(right), d16);
   *disparity = Raster<float>(left.window());
   const int16_t invalid = static_cast<int16_t>((o.dmin - 1) * 16);
   for (int y = 0; y < d16.rows; ++y)
@@ -59,6 +62,13 @@ Status MatchOpenCvSgbm(const OpenCvSgbmOptions& o, const Raster<float>& left,
           (v == invalid || d > o.dmax || d < o.dmin) ? std::numeric_limits<float>::quiet_NaN() : d;
     }
   return Status::Ok();
+}
+
+Status MatchOpenCvSgbm(const OpenCvSgbmOptions& o, const Raster<float>& left,
+                       const Raster<float>& right, Raster<float>* disparity) {
+  if (Status s = o.Validate(); !s.ok()) return s;
+  OpenCvSgbm matcher(o);
+  return matcher.Match(left, right, disparity);
 }
 
 }  // namespace sat2dsm::stages::sgm

@@ -2,6 +2,7 @@
 // the `--matcher opencv-sgbm` choice of `sat2dsm stereo`.
 #pragma once
 
+#include <opencv2/calib3d.hpp>
 #include <string>
 
 #include "core/raster.h"
@@ -26,8 +27,21 @@ struct OpenCvSgbmOptions {
   core::Status Validate() const;
 };
 
-// Inputs are grey values in about 0..255 (StretchPair); they are rounded to 8 bits. Output has
-// the input's size, NaN where OpenCV reports no disparity.
+// A configured StereoSGBM kept across calls (OpenCV reuses its internal buffers then).
+class OpenCvSgbm {
+ public:
+  explicit OpenCvSgbm(const OpenCvSgbmOptions& options);
+  // Inputs are grey values in about 0..255 (StretchPair), rounded to 8 bits. Output has the
+  // input's size, NaN where OpenCV reports no disparity.
+  core::Status Match(const core::Raster<float>& left, const core::Raster<float>& right,
+                     core::Raster<float>* disparity);
+
+ private:
+  OpenCvSgbmOptions options_;
+  cv::Ptr<cv::StereoSGBM> sgbm_;
+};
+
+// One-shot form of OpenCvSgbm::Match.
 core::Status MatchOpenCvSgbm(const OpenCvSgbmOptions& options, const core::Raster<float>& left,
                              const core::Raster<float>& right, core::Raster<float>* disparity);
 

@@ -249,7 +249,7 @@ uint64_t MatchLevel(const SgmOptions& o, const Level& lv, Raster<float>* disp, R
   // Path aggregation: a forward sweep (rows down, columns right) and a backward sweep.
   const auto dirs = ForwardDirections(o.num_paths);
   const int nd = static_cast<int>(dirs.size());
-  const size_t ring_row = max_row + 2 * static_cast<size_t>(w) + 2;
+  const size_t ring_row = max_row + (2 * static_cast<size_t>(w) + 2) * kernels::kGuard;
   ctx->sum.assign(total, 0);
   // Ring entries are always written (with their guards) before they are read: no fill needed.
   ctx->path_rows.resize(static_cast<size_t>(nd) * 3 * ring_row);

@@ -8,6 +8,9 @@ namespace sat2dsm::stages::sgm::kernels {
 
 // Largest value of a path cost; marks disparities outside a predecessor's range.
 inline constexpr uint16_t kInfinity = 0xFFFF;
+// kInfinity entries stored before and after each pixel's path costs: a neighbour whose range is
+// shifted by less than this reads the predecessor in place instead of copying it.
+inline constexpr int kGuard = 16;
 
 // Census transform of a w x h float image (row-major): bit k is set when the k-th neighbour of
 // the cw x ch window (row-major, centre skipped) is darker than the centre. Borders replicate.
@@ -34,7 +37,7 @@ struct Volume {
 };
 
 // Scratch of the sweeps: per direction a ring of 3 rows of path costs (ring_row entries each,
-// one guard on each side of every pixel's range) and of per-pixel minima (width entries each).
+// kGuard entries on each side of every pixel's range) and of per-pixel minima (width entries each).
 struct PathBuffers {
   uint16_t* rows = nullptr;
   size_t ring_row = 0;

@@ -1,7 +1,7 @@
 // Body of the SGM path sweeps, included by sgm_kernels.cc (portable kernel) and
 // sgm_kernels_avx2.cc (AVX2 kernel) so the per-pixel kernel inlines into the loops of each.
 // Expects `AggregatePixel(cost, prev, min_prev, p1, p2, n, out, sum)` and `Volume`,
-// `PathBuffers`, `kInfinity` in scope.
+// `PathBuffers`, `kInfinity`, `kGuard` in scope.
 
 inline void SweepImpl(const Volume& v, const float* image, const int (*dirs)[2], int nd,
                       uint16_t p1, const uint16_t* p2_of_step, uint16_t p2_max,
@@ -43,7 +43,7 @@ inline void SweepImpl(const Volume& v, const float* image, const int (*dirs)[2],
         const uint8_t* c = v.cost + v.offset[p];
         uint16_t* s = v.sum + v.offset[p];
         const float ip = image[p];
-        const size_t pos = v.offset[p] - row_off + 2 * static_cast<size_t>(x) + 1;
+        const size_t pos = v.offset[p] - row_off + (2 * static_cast<size_t>(x) + 1) * kGuard;
         for (int k = 0; k < nd; ++k) {
           const int qx = x - step_x[k];
           uint16_t* out = cur_ring[k] + pos;
@@ -53,12 +53,13 @@ inline void SweepImpl(const Volume& v, const float* image, const int (*dirs)[2],
             const int64_t q = q_row[k] + qx;
             const int qlo = v.lo[q], qn = v.count[q];
             const uint16_t* lq =
-                q_ring[k] + (v.offset[q] - q_row_off[k] + 2 * static_cast<size_t>(qx) + 1);
+                q_ring[k] + (v.offset[q] - q_row_off[k] + (2 * static_cast<size_t>(qx) + 1) * kGuard);
             min_prev = q_min[k][qx];
             const float step = ip > image[q] ? ip - image[q] : image[q] - ip;
             p2 = p2_of_step[step < 255.0f ? static_cast<int>(step) : 255];
-            if (qlo == lo && qn == n) {
-              prev = lq - 1;  // same frame: the guards around lq are kInfinity
+            if (lo >= qlo - kGuard + 1 && lo + n <= qlo + qn + kGuard - 1) {
+              // This pixel's frame lies within q's range plus its kInfinity guards: read in place.
+              prev = lq + (lo - qlo) - 1;
             } else {
               // Predecessor costs in this pixel's frame: f[i] is disparity lo - 1 + i.
               uint16_t* f = b.framed;
@@ -73,8 +74,8 @@ inline void SweepImpl(const Volume& v, const float* image, const int (*dirs)[2],
               prev = f;
             }
           }
-          out[-1] = kInfinity;
-          out[n] = kInfinity;
+          std::fill(out - kGuard, out, kInfinity);
+          std::fill(out + n, out + n + kGuard, kInfinity);
           cur_min[k][x] = AggregatePixel(c, prev, min_prev, p1, p2, n, out, s);
         }
       }

@@ -1,0 +1,187 @@
+// SGM throughput (million disparity evaluations W x H x D per second, one core) against OpenCV
+// StereoSGBM MODE_HH and MODE_SGBM in the same run on the same pairs and ranges, with accuracy,
+// and the scratch memory of one tile against tile size and disparity range.
+// Usage: bench_sgm [repeats=3] [debug]
+#include <tbb/global_control.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <filesystem>
+#include <functional>
+#include <string>
+#include <vector>
+
+#include "core/gdal_io.h"
+#include "core/log.h"
+#include "stages/sgm/opencv_sgbm.h"
+#include "stages/sgm/sgm.h"
+#include "stages/sgm/synthetic_pair.h"
+
+namespace {
+
+using sat2dsm::core::Raster;
+using sat2dsm::core::Window;
+namespace sgm = sat2dsm::stages::sgm;
+
+struct Pair {
+  std::string name;
+  Raster<float> left, right, truth, mask;  // mask > 0 and truth > 0: evaluated pixels
+  int dmin = 0, dmax = 0;
+};
+
+double BestSeconds(int repeats, const std::function<void()>& f) {
+  double best = 1e30;
+  for (int i = 0; i < repeats; ++i) {
+    const auto t0 = std::chrono::steady_clock::now();
+    f();
+    best = std::min(best,
+                    std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+  }
+  return best;
+}
+
+// Fraction of evaluated pixels with error > 1 px (invalid counts as an error).
+double Bad1(const Raster<float>& d, const Pair& p) {
+  int64_t n = 0, bad = 0;
+  for (int64_t y = 0; y < d.height(); ++y)
+    for (int64_t x = 0; x < d.width(); ++x) {
+      if (p.mask(x, y) <= 0 || !(p.truth(x, y) > 0)) continue;
+      ++n;
+      bad += !std::isfinite(d(x, y)) || std::abs(d(x, y) - p.truth(x, y)) > 1 ? 1 : 0;
+    }
+  return static_cast<double>(bad) / n;
+}
+
+void Throughput(const Pair& p, int repeats) {
+  const double evals =
+      static_cast<double>(p.left.width()) * p.left.height() * (p.dmax - p.dmin + 1);
+  std::printf("\n%s: %lldx%lld, d in [%d, %d] (D = %d), one thread\n", p.name.c_str(),
+              static_cast<long long>(p.left.width()), static_cast<long long>(p.left.height()),
+              p.dmin, p.dmax, p.dmax - p.dmin + 1);
+  std::printf("| matcher | seconds | M evals/s (W*H*D/s) | bad1 (err > 1 px or invalid) |\n");
+  std::printf("|---|---|---|---|\n");
+  struct Row {
+    std::string name;
+    double seconds, bad1;
+  };
+  std::vector<Row> rows;
+  for (auto mode : {sgm::OpenCvSgbmOptions::Mode::kHH, sgm::OpenCvSgbmOptions::Mode::kSgbm}) {
+    sgm::OpenCvSgbmOptions o;
+    o.dmin = p.dmin;
+    o.dmax = p.dmax;
+    o.mode = mode;
+    Raster<float> d;
+    sgm::OpenCvSgbm matcher(o);  // kept across repeats: OpenCV reuses its buffers
+    const double s = BestSeconds(repeats, [&] { matcher.Match(p.left, p.right, &d); });
+    rows.push_back({mode == sgm::OpenCvSgbmOptions::Mode::kHH ? "opencv MODE_HH (8 paths)"
+                                                              : "opencv MODE_SGBM (5 paths)",
+                    s, Bad1(d, p)});
+  }
+  for (int levels : {0, -1}) {
+    for (bool avx2 : {true, false}) {
+      sgm::SgmOptions o;
+      o.dmin = p.dmin;
+      o.dmax = p.dmax;
+      o.pyramid_levels = levels;
+      o.simd = avx2 ? sgm::SgmOptions::Simd::kAuto : sgm::SgmOptions::Simd::kScalar;
+      if (!avx2 && levels != 0) continue;
+      Raster<float> d;
+      sgm::SgmContexts warm;  // scratch reused across repeats, as across the tiles of a scene
+      const double s = BestSeconds(
+          repeats, [&] { sgm::MatchPair(o, p.left, p.right, 0, &d, nullptr, "l", "r", &warm); });
+      rows.push_back({std::string("sat2dsm sgm 8 paths, ") +
+                          (levels == 0 ? "single level (full range)"
+                                       : "coarse-to-fine " + std::to_string(o.Levels()) +
+                                             " levels (effective rate)") +
+                          (avx2 ? "" : ", portable kernels"),
+                      s, Bad1(d, p)});
+    }
+  }
+  for (const Row& r : rows)
+    std::printf("| %s | %.3f | %.1f | %.4f |\n", r.name.c_str(), r.seconds, evals / r.seconds / 1e6,
+                r.bad1);
+  const double hh = rows[0].seconds, sg = rows[1].seconds;
+  for (size_t i = 2; i < rows.size(); ++i)
+    std::printf("ratio %s: %.2fx MODE_HH, %.2fx MODE_SGBM\n", rows[i].name.c_str(),
+                hh / rows[i].seconds, sg / rows[i].seconds);
+}
+
+void Memory() {
+  std::printf(
+      "\nScratch memory of one tile (SgmContext peak, MiB; tile + halo matched) vs a full "
+      "16-bit W x H x D volume of the same tile:\n");
+  std::printf(
+      "| tile (px) | D | levels | context MiB | full-res evals / px | full 16-bit volume "
+      "MiB (tile + halo) |\n|---|---|---|---|---|---|\n");
+  for (int tile : {256, 512, 1024}) {
+    for (int range : {64, 128, 256}) {
+      const int size = tile + 2 * 160;  // image large enough for one central tile with halo
+      const sgm::SyntheticPair p =
+          sgm::MakeSyntheticPair(size + range, size, 5, range * 0.5, range * 0.3);
+      for (int levels : {-1, 0}) {
+        sgm::SgmOptions o;
+        o.dmin = 0;
+        o.dmax = range - 1;
+        o.pyramid_levels = levels;
+        if (levels == 0 && range > 128) continue;  // the point: never this at large D
+        const Window out{range + 160, 160, tile, tile};
+        const sgm::SgmFootprint f = sgm::Footprint(o, out, p.left.width(), p.left.height(),
+                                                   p.right.width(), p.right.height());
+        auto crop = [](const Raster<float>& img, const Window& w) {
+          Raster<float> r(w);
+          for (int64_t y = 0; y < w.height; ++y)
+            std::copy(img.row(w.y0 + y) + w.x0, img.row(w.y0 + y) + w.x1(), r.row(y));
+          return r;
+        };
+        const Raster<float> lt = crop(p.left, f.left), rt = crop(p.right, f.right);
+        Raster<float> d(out);
+        sgm::SgmContext ctx;
+        sgm::MatchTile(o, lt, rt, &d, nullptr, &ctx);
+        const double px = static_cast<double>(f.left.area());
+        std::printf("| %d | %d | %d | %.1f | %.1f | %.1f |\n", tile, range, o.Levels(),
+                    ctx.peak_bytes() / 1048576.0, ctx.last_full_res_evaluations() / px,
+                    px * range * 2 / 1048576.0);
+      }
+    }
+  }
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  const int repeats = argc > 1 ? std::atoi(argv[1]) : 3;
+  // Second argument "debug": per-level timings (census, cost, aggregation, WTA) on stderr.
+  if (argc > 2 && std::string(argv[2]) == "debug")
+    sat2dsm::core::SetLogLevel(sat2dsm::core::LogLevel::kDebug);
+  tbb::global_control one(tbb::global_control::max_allowed_parallelism, 1);
+  std::printf("AVX2 kernels: %s\n", sgm::UsesAvx2(sgm::SgmOptions::Simd::kAuto) ? "yes" : "no");
+  std::vector<Pair> pairs;
+  const char* env = std::getenv("SAT2DSM_TEST_DATA");
+  const std::string dir = std::string(env ? env : SAT2DSM_TEST_DATA_DEFAULT) + "/middlebury-cones/";
+  if (std::filesystem::exists(dir + "Cones_LEFT.tif")) {
+    auto read = [](const std::string& path) {
+      auto ds = sat2dsm::core::Dataset::Open(path);
+      return ds->ReadGrey(ds->full_window());
+    };
+    Pair c{"Middlebury Cones",
+           read(dir + "Cones_LEFT.tif"),
+           read(dir + "Cones_RIGHT.tif"),
+           read(dir + "Cones_LEFT_GT.tif"),
+           read(dir + "Occlusion_LEFT.png"),
+           0,
+           63};
+    sgm::StretchPair(&c.left, &c.right);
+    pairs.push_back(std::move(c));
+  } else {
+    std::printf("(Cones not found under %s; synthetic pair only)\n", dir.c_str());
+  }
+  sgm::SyntheticPair s = sgm::MakeSyntheticPair(1024, 768, 3, 64.0, 12.0);
+  pairs.push_back({"synthetic 1024x768", std::move(s.left), std::move(s.right), std::move(s.truth),
+                   std::move(s.mask), 0, 127});
+  for (const Pair& p : pairs) Throughput(p, repeats);
+  Memory();
+  return 0;
+}
