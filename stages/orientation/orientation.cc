@@ -1,8 +1,6 @@
 // The orientation stage end to end (see orientation.h).
 #include "stages/orientation/orientation.h"
 
-#include <gdal_priv.h>
-
 #include <chrono>
 #include <filesystem>
 #include <fstream>
@@ -10,6 +8,7 @@
 
 #include "core/gdal_io.h"
 #include "core/log.h"
+#include "core/rpc_fit.h"
 #include "core/rpc_io.h"
 
 namespace sat2dsm::orientation {
@@ -134,41 +133,52 @@ OrientResult Orient(const std::vector<std::string>& images, const OrientOptions&
     core::RpcCamera c = cams[i];
     c.set_correction(r.bundle.views[i].correction);
     double refit = 0;
-    r.corrected.push_back(c.CorrectedCoefficients(&refit));
+    r.corrected.push_back(CorrectedRpcForImage(c, ds[i].width(), ds[i].height(), refit));
     r.refit_residual_px.push_back(refit);
   }
   return r;
 }
 
-core::Status WriteRpbViaGdal(const std::string& path, const core::RpcCoefficients& c) {
-  core::InitGdal();
-  namespace fs = std::filesystem;
-  GDALDriver* drv = GetGDALDriverManager()->GetDriverByName("GTiff");
-  if (!drv) return core::Status::Failure("internal: GDAL has no GTiff driver");
-  const fs::path target(path);
-  const fs::path tmp_tif = target.parent_path() / (target.stem().string() + ".rpb_partial.tif");
-  const fs::path tmp_rpb = target.parent_path() / (target.stem().string() + ".rpb_partial.RPB");
-  CPLStringList co;
-  co.SetNameValue("RPB", "YES");
-  co.SetNameValue("PROFILE", "BASELINE");  // RPC goes to the sidecar only
-  GDALDataset* dst = drv->Create(tmp_tif.c_str(), 1, 1, 1, GDT_Byte, co.List());
-  if (!dst)
-    return core::Status::Failure(path + ": cannot create (" + std::string(CPLGetLastErrorMsg()) +
-                                 ")");
-  CPLStringList md;
-  for (const auto& [k, v] : core::RpcToGdalMetadata(c)) md.SetNameValue(k.c_str(), v.c_str());
-  dst->SetMetadata(md.List(), "RPC");
-  GDALClose(dst);
-  std::error_code ec;
-  if (!fs::exists(tmp_rpb, ec)) {
-    fs::remove(tmp_tif, ec);
-    return core::Status::Failure(path + ": GDAL wrote no .RPB sidecar");
+core::RpcCoefficients CorrectedRpcForImage(const core::RpcCamera& cam, int64_t width,
+                                           int64_t height, double& check_px) {
+  check_px = 0;
+  if (cam.correction().IsShift()) return cam.CorrectedCoefficients();
+  const core::RpcCamera raw(cam.coefficients(), cam.source());
+  auto sample = [&](int n, int nh, double offset, std::vector<Eigen::Vector3d>& ground,
+                    std::vector<Eigen::Vector2d>& pixels) {
+    for (int ih = 0; ih < nh; ++ih) {
+      const double h = cam.min_height() + (cam.max_height() - cam.min_height()) * (ih + offset) /
+                                              (nh - 1 + 2 * offset);
+      for (int iy = 0; iy < n; ++iy) {
+        for (int ix = 0; ix < n; ++ix) {
+          const double col = width * (ix + offset) / (n - 1 + 2 * offset);
+          const double row = height * (iy + offset) / (n - 1 + 2 * offset);
+          const core::LocalizeResult g = raw.Localize(col, row, h);
+          if (!g.converged) continue;
+          ground.emplace_back(g.lon, g.lat, h);
+          pixels.push_back(cam.correction().Apply({col, row}));
+        }
+      }
+    }
+  };
+  std::vector<Eigen::Vector3d> ground, check_ground;
+  std::vector<Eigen::Vector2d> pixels, check_pixels;
+  sample(15, 7, 0.0, ground, pixels);
+  sample(10, 4, 0.5, check_ground, check_pixels);
+  core::Result<core::RpcFitResult> fit = core::FitRpc(ground, pixels);
+  if (!fit.ok())
+    throw core::Error("orient: cannot refit the affine-corrected RPC of " + cam.source() + ": " +
+                      fit.message());
+  core::RpcCoefficients out = fit->coefficients;
+  const core::RpcCoefficients& in = cam.coefficients();
+  out.min_lon = in.min_lon, out.min_lat = in.min_lat, out.max_lon = in.max_lon;
+  out.max_lat = in.max_lat, out.err_bias = in.err_bias, out.err_rand = in.err_rand;
+  const core::RpcCamera fitted(out, cam.source());
+  for (size_t k = 0; k < check_ground.size(); ++k) {
+    const Eigen::Vector3d& g = check_ground[k];
+    check_px = std::max(check_px, (fitted.Project(g.x(), g.y(), g.z()) - check_pixels[k]).norm());
   }
-  fs::rename(tmp_rpb, target, ec);
-  fs::remove(tmp_tif, ec);
-  fs::remove(tmp_tif.string() + ".aux.xml", ec);
-  if (ec) return core::Status::Failure(path + ": cannot move the .RPB into place: " + ec.message());
-  return core::Status::Ok();
+  return out;
 }
 
 nlohmann::json ToJson(const OrientResult& r, const OrientOptions& options) {
@@ -242,7 +252,7 @@ void WriteOrientation(const OrientResult& r, const OrientOptions& options,
   if (ec) throw core::Error("orient: --out " + out_dir + ": cannot create (" + ec.message() + ")");
   for (size_t i = 0; i < r.images.size(); ++i) {
     const std::string path = (fs::path(out_dir) / (r.stems[i] + ".RPB")).string();
-    WriteRpbViaGdal(path, r.corrected[i]).ThrowIfError();
+    core::WriteRpb(path, r.corrected[i]).ThrowIfError();
   }
   const fs::path json = fs::path(out_dir) / "orientation.json";
   const fs::path tmp = fs::path(out_dir) / "orientation.json.partial";

@@ -37,13 +37,18 @@ struct OrientResult {
 // Does not write anything; see WriteOrientation.
 OrientResult Orient(const std::vector<std::string>& images, const OrientOptions& options);
 
-// Writes <stem>.RPB per image and orientation.json into `out_dir` (created when missing).
+// Writes <stem>.RPB per image (core::WriteRpb) and orientation.json into `out_dir` (created when
+// missing).
 void WriteOrientation(const OrientResult& result, const OrientOptions& options,
                       const std::string& out_dir);
 
-// Writes `c` as a DigitalGlobe .RPB sidecar through GDAL's GTiff driver (RPB=YES); the file
-// appears complete or not at all.
-core::Status WriteRpbViaGdal(const std::string& path, const core::RpcCoefficients& c);
+// The corrected RPC for the image's own pixel grid (width x height pixels). A shift is folded
+// exactly (RpcCamera::CorrectedCoefficients); an affine is refitted on ground points of a grid
+// over the image itself and the RPC height range, not over the RPC's nominal offset +- scale box,
+// which for crop-adjusted RPCs (such as the bundled Pleiades crops) lies outside the image. The
+// largest difference to the corrected camera on an independent check grid goes to `check_px`.
+core::RpcCoefficients CorrectedRpcForImage(const core::RpcCamera& corrected_camera, int64_t width,
+                                           int64_t height, double& check_px);
 
 nlohmann::json ToJson(const OrientResult& r, const OrientOptions& options);
 

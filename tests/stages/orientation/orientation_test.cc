@@ -3,6 +3,7 @@
 // of a planted bias, weak/isolated views and disconnected graphs.
 #include "stages/orientation/orientation.h"
 
+#include <gdal_priv.h>
 #include <gtest/gtest.h>
 
 #include <Eigen/LU>
@@ -11,6 +12,7 @@
 #include <fstream>
 #include <map>
 #include <memory>
+#include <nlohmann/json.hpp>
 
 #include "core/gdal_io.h"
 #include "core/rpc_io.h"
@@ -366,6 +368,90 @@ TEST_F(RealData, OrbIsAFastAlternative) {
       r.pairs[0].parallax_after.median_px, r.pairs[0].parallax_after.rms_px);
   EXPECT_GE(p.matches.size(), 200u);
   EXPECT_LT(r.pairs[0].parallax_after.median_px, 0.4);
+}
+
+// The outputs: <stem>.RPB that GDAL reads and that projects like the corrected camera, and
+// orientation.json with the per-pair tie points and residuals.
+void ExpectWrittenOutputs(const Scene& s, BiasModel model) {
+  OrientOptions o;
+  o.bundle.model = model;
+  OrientResult r;
+  for (size_t i = 0; i < s.names.size(); ++i) {
+    r.images.push_back(s.images[i].path());
+    r.stems.push_back(std::filesystem::path(s.names[i]).stem().string());
+  }
+  r.pairs = s.pairs;
+  r.bundle = AdjustBundle(s.Views(), s.pairs, o.bundle);
+  std::vector<core::RpcCamera> corrected;
+  for (size_t i = 0; i < s.cameras.size(); ++i) {
+    core::RpcCamera c = s.cameras[i];
+    c.set_correction(r.bundle.views[i].correction);
+    double refit = 0;
+    r.corrected.push_back(
+        CorrectedRpcForImage(c, s.images[i].width(), s.images[i].height(), refit));
+    r.refit_residual_px.push_back(refit);
+    corrected.push_back(c);
+  }
+  sat2dsm::testing::TempDir dir;
+  WriteOrientation(r, o, dir.path());
+  for (size_t i = 0; i < s.cameras.size(); ++i) {
+    const std::string rpb = dir / (r.stems[i] + ".RPB");
+    ASSERT_TRUE(std::filesystem::exists(rpb)) << rpb;
+    // GDAL reads an .RPB as the sidecar of a raster with the same stem: give it a blank one.
+    sat2dsm::testing::TempDir side;
+    std::filesystem::copy_file(rpb, side / "probe.RPB");
+    {
+      GDALDriver* drv = GetGDALDriverManager()->GetDriverByName("GTiff");
+      GDALDataset* blank = drv->Create((side / "probe.tif").c_str(), 4, 4, 1, GDT_Byte, nullptr);
+      ASSERT_NE(blank, nullptr);
+      GDALClose(blank);
+    }
+    GDALDataset* probe = GDALDataset::Open((side / "probe.tif").c_str(), GDAL_OF_RASTER);
+    ASSERT_NE(probe, nullptr);
+    std::map<std::string, std::string> kv;
+    char** md = probe->GetMetadata("RPC");
+    ASSERT_NE(md, nullptr) << "GDAL reads no RPC from " << rpb;
+    for (int k = 0; md[k]; ++k) {
+      char* key = nullptr;
+      const char* v = CPLParseNameValue(md[k], &key);
+      if (key) kv[key] = v ? v : "";
+      CPLFree(key);
+    }
+    GDALClose(probe);
+    const core::RpcCamera back(core::RpcFromGdalMetadata(kv, rpb).value(), rpb);
+    double worst = 0;
+    for (int k = 0; k < 25; ++k) {
+      const double col = 50 + 230.0 * (k % 5), row = 50 + 230.0 * (k / 5);
+      const double h = s.cameras[i].coefficients().height_off + 100.0 * (k % 3 - 1);
+      const core::LocalizeResult g = s.cameras[i].Localize(col, row, h);
+      ASSERT_TRUE(g.converged);
+      worst = std::max(
+          worst, (back.Project(g.lon, g.lat, h) - corrected[i].Project(g.lon, g.lat, h)).norm());
+    }
+    std::printf("[measured] %s %s.RPB vs corrected camera: %.2e px (refit %.2e px)\n",
+                Name(model).c_str(), r.stems[i].c_str(), worst, r.refit_residual_px[i]);
+    EXPECT_LT(worst, 1e-6 + 2 * r.refit_residual_px[i]);
+    EXPECT_LT(r.refit_residual_px[i], 1e-3);
+    if (model == BiasModel::kShift) EXPECT_EQ(r.refit_residual_px[i], 0.0);
+  }
+  std::ifstream f(dir / "orientation.json");
+  const nlohmann::json j = nlohmann::json::parse(f);
+  EXPECT_EQ(j["reference"], r.stems[0]);
+  EXPECT_EQ(j["parameters"]["bundle"]["model"], Name(model));
+  EXPECT_EQ(j["images"].size(), s.cameras.size());
+  EXPECT_TRUE(j["excluded"].empty());
+  EXPECT_EQ(j["pairs"].size(), s.pairs.size());
+  for (size_t k = 0; k < s.pairs.size(); ++k) {
+    EXPECT_EQ(j["pairs"][k]["tie_points"].size(), s.pairs[k].matches.size());
+    EXPECT_LT(j["pairs"][k]["parallax_after_px"]["rms"].get<double>(), 0.3);
+  }
+  EXPECT_LT(j["residual_after_px"]["rms"].get<double>(),
+            j["residual_before_px"]["rms"].get<double>());
+}
+
+TEST_F(RealData, WritesRpbAndOrientationJson) {
+  ExpectWrittenOutputs(*pair_, BiasModel::kShift);
+  ExpectWrittenOutputs(*triplet_, BiasModel::kAffine);
 }
 
 TEST(OrientationOptions, ClearErrors) {
