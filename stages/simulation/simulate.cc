@@ -124,9 +124,10 @@ struct GroundTile {
         hh += skip * tan_el;
         continue;
       }
-      e += sun_x * r;
-      n += sun_y * r;
-      hh += r * tan_el;
+      // Fine steps of two samples: thin features (0.4 m parapets) may leak a little light.
+      e += sun_x * 2 * r;
+      n += sun_y * 2 * r;
+      hh += 2 * r * tan_el;
       if (!Inside(e, n)) return true;
       if (H(e, n) > hh) return false;
     }
@@ -548,39 +549,61 @@ core::Raster<uint16_t> RenderViewWindow(const ScenePlan& plan, int view,
   const ViewPlan& vp = plan.views.at(static_cast<size_t>(view));
   const PushbroomCamera& cam = vp.camera;
   const core::Window wr = window.Expanded(kHalo);
-  const double h_top = plan.h_max + 0.5, h_bot = plan.h_min - 0.5;
-
-  // Exact rays at the nodes of a global 16-pixel grid; bilinear in between (the pixel -> ground
-  // map at fixed height is smooth to < 1e-4 px over a node cell).
+  // Rays are traced between two heights bounding the surface under this tile: first the
+  // scene-wide bounds give the footprint, then the terrain over that footprint (sampled every
+  // 8 m; it is smooth at that scale) tightens them.
+  double h_top = plan.h_max + 0.5, h_bot = plan.h_min - 0.5;
   const int64_t nc0 = FloorDiv(wr.x0, kNodeStep), nr0 = FloorDiv(wr.y0, kNodeStep);
   const int64_t nc1 = FloorDiv(wr.x1() + kNodeStep - 1, kNodeStep) + 1;
   const int64_t nr1 = FloorDiv(wr.y1() + kNodeStep - 1, kNodeStep) + 1;
   const int64_t ncols = nc1 - nc0 + 1, nrows = nr1 - nr0 + 1;
   const size_t nn = static_cast<size_t>(ncols * nrows);
   std::vector<double> te(nn), tn(nn), be(nn), bn(nn);
-  for (int64_t j = 0; j < nrows; ++j)
-    for (int64_t i = 0; i < ncols; ++i) {
-      const double c = static_cast<double>((nc0 + i) * kNodeStep);
-      const double r = static_cast<double>((nr0 + j) * kNodeStep);
-      const Geodetic gt = cam.LocalizeAtHeight(c, r, h_top);
-      const Geodetic gb = cam.LocalizeAtHeight(c, r, h_bot);
-      const size_t k = static_cast<size_t>(j * ncols + i);
-      te[k] = gt.lon;
-      tn[k] = gt.lat;
-      be[k] = gb.lon;
-      bn[k] = gb.lat;
-    }
-  {
-    UtmTransform utm(plan.epsg);
+  double emin = 1e300, emax = -1e300, nmin = 1e300, nmax = -1e300;
+  UtmTransform utm(plan.epsg);
+  // Exact rays at the nodes of a global 16-pixel grid; bilinear in between (the pixel -> ground
+  // map at fixed height is smooth to < 1e-4 px over a node cell).
+  auto trace_nodes = [&] {
+    for (int64_t j = 0; j < nrows; ++j)
+      for (int64_t i = 0; i < ncols; ++i) {
+        const double c = static_cast<double>((nc0 + i) * kNodeStep);
+        const double r = static_cast<double>((nr0 + j) * kNodeStep);
+        const Geodetic gt = cam.LocalizeAtHeight(c, r, h_top);
+        const Geodetic gb = cam.LocalizeAtHeight(c, r, h_bot);
+        const size_t k = static_cast<size_t>(j * ncols + i);
+        te[k] = gt.lon;
+        tn[k] = gt.lat;
+        be[k] = gb.lon;
+        bn[k] = gb.lat;
+      }
     utm.ToUtm(te.data(), tn.data(), nn);
     utm.ToUtm(be.data(), bn.data(), nn);
-  }
-  double emin = 1e300, emax = -1e300, nmin = 1e300, nmax = -1e300;
-  for (size_t k = 0; k < nn; ++k) {
-    emin = std::min({emin, te[k], be[k]});
-    emax = std::max({emax, te[k], be[k]});
-    nmin = std::min({nmin, tn[k], bn[k]});
-    nmax = std::max({nmax, tn[k], bn[k]});
+    emin = nmin = 1e300;
+    emax = nmax = -1e300;
+    for (size_t k = 0; k < nn; ++k) {
+      emin = std::min({emin, te[k], be[k]});
+      emax = std::max({emax, te[k], be[k]});
+      nmin = std::min({nmin, tn[k], bn[k]});
+      nmax = std::max({nmax, tn[k], bn[k]});
+    }
+  };
+  trace_nodes();
+  {
+    SurfaceEvaluator ev(plan.surface);
+    double tmin = 1e300, tmax = -1e300;
+    const double pad = 60.0;  // buildings stand on the terrain at their centre, metres
+    for (double n = nmin - pad; n <= nmax + pad + 8.0; n += 8.0)
+      for (double e = emin - pad; e <= emax + pad + 8.0; e += 8.0) {
+        const double t = ev.Terrain(e, n);
+        tmin = std::min(tmin, t);
+        tmax = std::max(tmax, t);
+      }
+    const double lo = tmin - 0.5, hi = tmax + plan.surface.MaxObjectHeight() + 0.5;
+    if (lo > h_bot || hi < h_top) {
+      h_bot = std::max(h_bot, lo);
+      h_top = std::min(h_top, hi);
+      trace_nodes();
+    }
   }
   // Shadow rays leave the footprint toward the sun until they clear the highest point.
   const double saz = vp.sun_azimuth_deg * kDeg;

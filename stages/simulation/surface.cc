@@ -30,8 +30,11 @@ double ValueNoise(double x, double y, uint64_t seed) {
   const double fx = std::floor(x), fy = std::floor(y);
   const auto ix = static_cast<int64_t>(fx), iy = static_cast<int64_t>(fy);
   const double sx = Smooth(x - fx), sy = Smooth(y - fy);
+  // One mixing round per lattice point: this is the hottest hash of the renderer.
   auto v = [&](int64_t i, int64_t j) {
-    return 2.0 * Unit(Hash64(seed, static_cast<uint64_t>(i), static_cast<uint64_t>(j))) - 1.0;
+    return 2.0 * Unit(Mix(seed ^ (static_cast<uint64_t>(i) * 0x9E3779B97F4A7C15ULL) ^
+                          (static_cast<uint64_t>(j) * 0xC2B2AE3D27D4EB4FULL))) -
+           1.0;
   };
   const double a = v(ix, iy), b = v(ix + 1, iy), c = v(ix, iy + 1), d = v(ix + 1, iy + 1);
   return (a + (b - a) * sx) + ((c + (d - c) * sx) - (a + (b - a) * sx)) * sy;
