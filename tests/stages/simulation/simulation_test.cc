@@ -405,7 +405,7 @@ TEST_F(TinyScene, PatchesCorrelateWhereTheTruthSaysTheyAre) {
     }
     return sab / std::sqrt(saa * sbb + 1e-12);
   };
-  std::vector<double> good, biased;
+  std::vector<double> good, biased, occluded;
   const int half = 6;  // 13 x 13 samples at 0.5 m
   for (size_t va = 0; va < views.size(); ++va)
     for (size_t vb = va + 1; vb < views.size(); ++vb)
@@ -413,15 +413,16 @@ TEST_F(TinyScene, PatchesCorrelateWhereTheTruthSaysTheyAre) {
         for (int64_t px = 20; px < dsm.width() - 20; px += 9) {
           std::vector<double> a, b, ab, bb;
           bool ok = true;
+          int hidden = 0;  // samples hidden in exactly one of the two views
           for (int dy = -half; dy <= half && ok; ++dy)
             for (int dx = -half; dx <= half && ok; ++dx) {
               double e, n;
               gt.PixelToGeo(px + dx + 0.5, py + dy + 0.5, e, n);
               const double h = dsm(px + dx, py + dy);
-              if (!visible(e, n, h, views[va].dir) || !visible(e, n, h, views[vb].dir)) {
-                ok = false;
-                break;
-              }
+              const bool va_sees = visible(e, n, h, views[va].dir);
+              const bool vb_sees = visible(e, n, h, views[vb].dir);
+              if (!va_sees && !vb_sees) ok = false;
+              hidden += va_sees != vb_sees;
               const Eigen::Vector2d ll = utm.ToLonLat(e, n);
               const double s1 = sample(views[va].img, views[va].truth.Project(ll.x(), ll.y(), h));
               const double s2 = sample(views[vb].img, views[vb].truth.Project(ll.x(), ll.y(), h));
@@ -434,6 +435,11 @@ TEST_F(TinyScene, PatchesCorrelateWhereTheTruthSaysTheyAre) {
               bb.push_back(s4);
             }
           if (!ok) continue;
+          if (hidden > 0) {
+            // Mostly hidden behind something in one view: the other view shows the occluder.
+            if (hidden > static_cast<int>(a.size()) / 3) occluded.push_back(ncc(a, b));
+            continue;
+          }
           good.push_back(ncc(a, b));
           biased.push_back(ncc(ab, bb));
         }
@@ -444,11 +450,16 @@ TEST_F(TinyScene, PatchesCorrelateWhereTheTruthSaysTheyAre) {
   };
   const double above = std::count_if(good.begin(), good.end(), [](double x) { return x > 0.8; }) /
                        static_cast<double>(good.size());
-  std::printf("patches %zu: median NCC %.3f (%.1f%% > 0.8); through the biased RPC %.3f\n",
-              good.size(), median(good), 100 * above, median(biased));
+  ASSERT_GT(occluded.size(), 15u);
+  std::printf(
+      "patches %zu: median NCC %.3f (%.1f%% > 0.8); through the biased RPC %.3f; %zu patches "
+      "hidden in one view: %.3f\n",
+      good.size(), median(good), 100 * above, median(biased), occluded.size(), median(occluded));
   EXPECT_GT(median(good), 0.9);
   EXPECT_GT(above, 0.8);
   EXPECT_LT(median(biased), 0.6);
+  // Occlusion is rendered: where the truth says one view is blocked, the patches disagree.
+  EXPECT_LT(median(occluded), 0.6);
 }
 
 }  // namespace
