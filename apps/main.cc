@@ -46,6 +46,7 @@ int main(int argc, char** argv) {
   apps::RegisterStereoCommand(app, ctx);
   apps::RegisterOrientCommand(app, ctx);
   apps::RegisterSimulateCommand(app, ctx);
+  apps::RegisterOrthoCommand(app, ctx);
   apps::RegisterReservedCommands(app, ctx);
   try {
     app.parse(argc, argv);

@@ -14,7 +14,6 @@ void RegisterReservedCommands(CLI::App& app, CommandContext& ctx) {
       {"dsm", "DSM from one stereo pair"},
       {"run", "the full multi-view pipeline to a fused DSM"},
       {"eval", "align a DSM to a reference and report accuracy"},
-      {"ortho", "orthorectify an image onto a DEM"},
       {"experiment", "the seed's RMSE versus number-of-images study"},
   };
   for (const auto& [name, what] : kReserved) {

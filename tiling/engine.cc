@@ -48,11 +48,10 @@ nlohmann::json RunReport::ToJson() const {
   j["wall_seconds"] = wall_seconds;
   j["tiles_per_second"] = wall_seconds > 0 ? static_cast<double>(tiles) / wall_seconds : 0.0;
   j["peak_rss_bytes"] = peak_rss_bytes;
-  j["memory"] = {{"budget_bytes", memory.budget},
-                 {"block_cache_bytes", memory.block_cache},
-                 {"gdal_cache_bytes", memory.gdal_cache},
-                 {"tile_bytes", memory.tile_bytes},
-                 {"tiles_in_flight_max", memory.tokens}};
+  j["memory"] = {
+      {"budget_bytes", memory.budget},           {"block_cache_bytes", memory.block_cache},
+      {"gdal_cache_bytes", memory.gdal_cache},   {"tile_bytes", memory.tile_bytes},
+      {"working_set_bytes", memory.working_set}, {"tiles_in_flight_max", memory.tokens}};
   j["cache"] = {{"hits", cache.hits},
                 {"cold_hits", cache.cold_hits},
                 {"misses", cache.misses},
@@ -198,6 +197,43 @@ core::Result<RunReport> Engine::Run(
       PlanMemory(options_.memory_budget, tile_bytes, StreamingTiffWriter::RowBytes(grid, 256),
                  4 * static_cast<size_t>(threads + 1) * block_bytes, threads);
   if (!plan.ok()) return plan.status();
+  // A cache larger than the blocks the tiles in flight can still reuse only keeps dead blocks:
+  // in row-major order a block is reused within a tile row and by the next one, so cap the cache
+  // at the largest union of blocks over three consecutive tile rows (footprints give it exactly).
+  // This is what keeps memory flat when the scene grows along track.
+  {
+    std::vector<std::vector<uint64_t>> row_blocks(static_cast<size_t>(tiles.tiles_y()));
+    for (int64_t id = 0; id < n; ++id) {
+      auto& rb = row_blocks[static_cast<size_t>(id / tiles.tiles_x())];
+      for (size_t b = 0; b < nb; ++b)
+        for (const SourceRequest& r : requests[static_cast<size_t>(id) * nb + b]) {
+          const core::Window w = r.window(options_.drop_halo);
+          if (w.empty()) continue;
+          const int64_t bs = options_.block_size;
+          for (int64_t by = w.y0 / bs; by <= (w.y1() - 1) / bs; ++by)
+            for (int64_t bx = w.x0 / bs; bx <= (w.x1() - 1) / bs; ++bx)
+              rb.push_back((static_cast<uint64_t>(r.source) << 56) ^
+                           (static_cast<uint64_t>(by) << 28) ^ static_cast<uint64_t>(bx));
+        }
+    }
+    for (auto& rb : row_blocks) {
+      std::sort(rb.begin(), rb.end());
+      rb.erase(std::unique(rb.begin(), rb.end()), rb.end());
+    }
+    size_t working_set = 0;
+    for (size_t r = 0; r < row_blocks.size(); ++r) {
+      std::vector<uint64_t> u;
+      for (size_t k = r; k < std::min(r + 3, row_blocks.size()); ++k)
+        u.insert(u.end(), row_blocks[k].begin(), row_blocks[k].end());
+      std::sort(u.begin(), u.end());
+      working_set =
+          std::max(working_set, static_cast<size_t>(std::unique(u.begin(), u.end()) - u.begin()));
+    }
+    plan->working_set = working_set * block_bytes;
+    plan->block_cache =
+        std::min(plan->block_cache,
+                 std::max(plan->working_set, 4 * static_cast<size_t>(threads + 1) * block_bytes));
+  }
   if (options_.cache_bytes > 0) plan->block_cache = options_.cache_bytes;
   BlockCache cache(plan->block_cache, options_.compress_cache);
   core::InitGdal();

@@ -31,6 +31,8 @@ struct MemoryPlan {
   size_t block_cache = 0;  // our BlockCache budget
   size_t tile_bytes = 0;   // the largest tile's working set (inputs, outputs, scratch)
   int tokens = 0;          // tiles in flight at most
+  size_t working_set = 0;  // bytes of the blocks three consecutive tile rows read (the block
+                           // cache is capped to it: more would only hold dead blocks)
 };
 
 // Splits `budget`: GDAL's cache gets what the writer needs for one row of output blocks (at least

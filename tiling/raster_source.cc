@@ -1,6 +1,8 @@
 // Block-wise cached reads of GDAL rasters.
 #include "tiling/raster_source.h"
 
+#include <gdal_priv.h>
+
 #include <cmath>
 #include <limits>
 
@@ -23,6 +25,13 @@ RasterSource::RasterSource(core::Dataset ds, int band, int64_t block_size)
   width_ = dataset_.width();
   height_ = dataset_.height();
   nodata_ = dataset_.nodata(band_);
+  // When our blocks are whole multiples of the file's blocks, GDAL's own block cache would only
+  // hold a second copy of what the BlockCache holds; drop it after each read (memory stays
+  // within the plan). Misaligned layouts (e.g. strips) keep it, so strips are not decoded again
+  // for each of our blocks.
+  int nbx = 0, nby = 0;
+  dataset_.get()->GetRasterBand(band_)->GetBlockSize(&nbx, &nby);
+  bypass_gdal_cache_ = nbx > 0 && nby > 0 && block_size_ % nbx == 0 && block_size_ % nby == 0;
 }
 
 void RasterSource::LoadBlock(core::Raster<float>& block) const {
@@ -31,6 +40,7 @@ void RasterSource::LoadBlock(core::Raster<float>& block) const {
   {
     std::lock_guard<std::mutex> lock(io_mutex_);
     r = dataset_.ReadFloat(block.window(), band_, kNan);
+    if (bypass_gdal_cache_) dataset_.get()->GetRasterBand(band_)->FlushCache();
   }
   if (nodata_ && !std::isnan(*nodata_)) {
     const float nd = static_cast<float>(*nodata_);

@@ -38,7 +38,8 @@ class RasterSource {
   int band_;
   int64_t block_size_, width_, height_;
   std::optional<double> nodata_;
-  mutable std::mutex io_mutex_;  // a GDAL dataset is not thread-safe; reads are serialised
+  bool bypass_gdal_cache_ = false;  // our blocks align with the file's: do not cache twice
+  mutable std::mutex io_mutex_;     // a GDAL dataset is not thread-safe; reads are serialised
 };
 
 }  // namespace sat2dsm::tiling

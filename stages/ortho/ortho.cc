@@ -91,17 +91,23 @@ inline float Bilinear(const core::Raster<float>& img, const core::Window& extent
   return static_cast<float>(acc / wsum);
 }
 
-// Bilinear for the DEM: all four neighbours must have a value (GDAL's RPC DEM interpolation
-// fails the point otherwise).
+// Bilinear for the DEM: every neighbour with a non-zero weight must have a value (GDAL's RPC DEM
+// interpolation fails the point otherwise); neighbours of zero weight are ignored, so a pixel
+// centre of the DEM's own grid reads exactly its cell even next to a hole.
 inline double DemBilinear(const core::Raster<float>& dem, double c, double r) {
   const double u = c - 0.5, v = r - 0.5;
   if (!std::isfinite(u) || !std::isfinite(v)) return std::numeric_limits<double>::quiet_NaN();
   const double fu = std::floor(u), fv = std::floor(v);
   const int64_t x0 = static_cast<int64_t>(fu), y0 = static_cast<int64_t>(fv);
   const double ax = u - fu, ay = v - fv;
-  const double p00 = At(dem, x0, y0), p10 = At(dem, x0 + 1, y0), p01 = At(dem, x0, y0 + 1),
-               p11 = At(dem, x0 + 1, y0 + 1);
-  return (1 - ay) * ((1 - ax) * p00 + ax * p10) + ay * ((1 - ax) * p01 + ax * p11);
+  const double w[4] = {(1 - ax) * (1 - ay), ax * (1 - ay), (1 - ax) * ay, ax * ay};
+  const int64_t xs[4] = {x0, x0 + 1, x0, x0 + 1}, ys[4] = {y0, y0, y0 + 1, y0 + 1};
+  double acc = 0;
+  for (int k = 0; k < 4; ++k) {
+    if (w[k] == 0) continue;
+    acc += w[k] * At(dem, xs[k], ys[k]);  // NaN propagates
+  }
+  return acc;
 }
 
 }  // namespace
