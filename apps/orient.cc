@@ -48,6 +48,10 @@ void RegisterOrientCommand(CLI::App& app, CommandContext& ctx) {
   sub->add_option("--outlier-floor", b.outlier_floor_px,
                   "residuals below this (pixels) are never rejected as outliers")
       ->capture_default_str();
+  sub->add_option("--shift-prior", b.shift_prior_px,
+                  "sigma of the weak prior on each shift, pixels: fixes what tie points cannot "
+                  "see (the along-epipolar shift of a pair trades against the tie point heights)")
+      ->capture_default_str();
   sub->add_option("--window", t.window_size, "matching window side, pixels of the first image")
       ->capture_default_str();
   sub->add_option("--margin", t.margin, "search margin around a window, pixels")

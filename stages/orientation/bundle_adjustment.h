@@ -45,7 +45,7 @@ struct BundleOptions {
   // Weak priors that fix what tie points cannot (a common shift along the reference rays, the
   // affine terms that mimic a terrain tilt): sigma of the shift in pixels, of the linear terms in
   // pixels per 1000 pixels.
-  double shift_prior_px = 50.0;
+  double shift_prior_px = 5.0;
   double affine_prior_px_per_kpx = 5.0;
   int max_iterations = 100;
 
