@@ -26,6 +26,7 @@ void RegisterStereoCommand(CLI::App& app, CommandContext& ctx);
 void RegisterOrientCommand(CLI::App& app, CommandContext& ctx);
 void RegisterSimulateCommand(CLI::App& app, CommandContext& ctx);
 void RegisterOrthoCommand(CLI::App& app, CommandContext& ctx);
+void RegisterEvalCommand(CLI::App& app, CommandContext& ctx);
 void RegisterReservedCommands(CLI::App& app, CommandContext& ctx);
 
 }  // namespace sat2dsm::apps

@@ -47,6 +47,7 @@ int main(int argc, char** argv) {
   apps::RegisterOrientCommand(app, ctx);
   apps::RegisterSimulateCommand(app, ctx);
   apps::RegisterOrthoCommand(app, ctx);
+  apps::RegisterEvalCommand(app, ctx);
   apps::RegisterReservedCommands(app, ctx);
   try {
     app.parse(argc, argv);

@@ -13,7 +13,6 @@ void RegisterReservedCommands(CLI::App& app, CommandContext& ctx) {
   static const std::vector<std::pair<std::string, std::string>> kReserved = {
       {"dsm", "DSM from one stereo pair"},
       {"run", "the full multi-view pipeline to a fused DSM"},
-      {"eval", "align a DSM to a reference and report accuracy"},
       {"experiment", "the seed's RMSE versus number-of-images study"},
   };
   for (const auto& [name, what] : kReserved) {
