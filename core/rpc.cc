@@ -30,6 +30,17 @@ inline Eigen::Vector3d PolyGrad(const std::array<double, 20>& c, double L, doubl
   return {dl, dp, dh};
 }
 
+// The polynomial and its derivatives with respect to L and P (what localization at a fixed
+// height needs), as plain scalars so the caller's loop vectorises.
+inline void PolyWithGradLP(const std::array<double, 20>& c, double L, double P, double H, double& v,
+                           double& dl, double& dp) {
+  v = Poly(c, L, P, H);
+  dl = c[1] + c[4] * P + c[5] * H + 2 * c[7] * L + c[10] * P * H + 3 * c[11] * L * L +
+       c[12] * P * P + c[13] * H * H + 2 * c[14] * L * P + 2 * c[17] * L * H;
+  dp = c[2] + c[4] * L + c[6] * H + 2 * c[8] * P + c[10] * L * H + 2 * c[12] * L * P +
+       c[14] * L * L + 3 * c[15] * P * P + c[16] * H * H + 2 * c[18] * P * H;
+}
+
 bool AllFinite(const std::array<double, 20>& a) {
   for (double v : a)
     if (!std::isfinite(v)) return false;
@@ -224,13 +235,89 @@ LocalizeResult RpcCamera::Localize(double col, double row, double h, double tole
 size_t RpcCamera::Localize(const double* col, const double* row, const double* h, size_t n,
                            double* lon, double* lat, uint8_t* converged,
                            double tolerance_px) const {
+  // The same Newton iteration as the scalar Localize, run on blocks of points in structure-of-
+  // arrays form: every iteration is one branch-free loop over the block (GCC vectorises it), and
+  // points that have converged or failed are frozen by masks. A block stops iterating when no
+  // point in it is active.
+  constexpr size_t kBlock = 256;
+  constexpr int kMaxIterations = 30;
+  constexpr double kActive = 0, kConverged = 1, kFailed = 2;
+  const RpcCoefficients& c = c_;
+  const Eigen::Matrix2d ainv = correction_.a.inverse();
+  const double i00 = ainv(0, 0), i01 = ainv(0, 1), i10 = ainv(1, 0), i11 = ainv(1, 1);
+  const double b0 = correction_.b(0), b1 = correction_.b(1);
+  const double ss = c.samp_scale, ls = c.line_scale;
+  const double tol2 = tolerance_px * tolerance_px;
+  alignas(64) double st[kBlock], lt[kBlock], hn[kBlock], pl[kBlock], pp[kBlock], state[kBlock];
   size_t failures = 0;
-  for (size_t i = 0; i < n; ++i) {
-    const LocalizeResult r = Localize(col[i], row[i], h[i], tolerance_px);
-    lon[i] = r.lon;
-    lat[i] = r.lat;
-    converged[i] = r.converged ? 1 : 0;
-    failures += r.converged ? 0 : 1;
+  for (size_t base = 0; base < n; base += kBlock) {
+    const size_t m = std::min(kBlock, n - base);
+    const double* __restrict cc = col + base;
+    const double* __restrict rr = row + base;
+    const double* __restrict hh = h + base;
+    for (size_t i = 0; i < m; ++i) {
+      const double dc = cc[i] - b0, dr = rr[i] - b1;
+      const double rx = i00 * dc + i01 * dr, ry = i10 * dc + i11 * dr;
+      st[i] = (rx - 0.5 - c.samp_off) / ss;
+      lt[i] = (ry - 0.5 - c.line_off) / ls;
+      hn[i] = (hh[i] - c.height_off) / c.height_scale;
+      // Initial guess from the first-order terms (as the scalar path).
+      const double H = hn[i];
+      const double m00 = c.samp_num[1] - st[i] * c.samp_den[1];
+      const double m01 = c.samp_num[2] - st[i] * c.samp_den[2];
+      const double m10 = c.line_num[1] - lt[i] * c.line_den[1];
+      const double m11 = c.line_num[2] - lt[i] * c.line_den[2];
+      const double r0 =
+          st[i] * (c.samp_den[0] + c.samp_den[3] * H) - c.samp_num[0] - c.samp_num[3] * H;
+      const double r1 =
+          lt[i] * (c.line_den[0] + c.line_den[3] * H) - c.line_num[0] - c.line_num[3] * H;
+      const double det = m00 * m11 - m01 * m10;
+      const double x0 = (m11 * r0 - m01 * r1) / det, x1 = (m00 * r1 - m10 * r0) / det;
+      const bool good = std::abs(det) > 1e-300 && std::abs(x0) < 10 && std::abs(x1) < 10;
+      pl[i] = good ? x0 : 0.0;
+      pp[i] = good ? x1 : 0.0;
+      const bool finite = std::isfinite(st[i]) && std::isfinite(lt[i]) && std::isfinite(H);
+      state[i] = finite ? kActive : kFailed;
+    }
+    for (int it = 0; it < kMaxIterations; ++it) {
+      for (size_t i = 0; i < m; ++i) {
+        const double L = pl[i], P = pp[i], H = hn[i];
+        double sn, sd, ln, ld, snl, snp, sdl, sdp, lnl, lnp, ldl, ldp;
+        PolyWithGradLP(c.samp_num, L, P, H, sn, snl, snp);
+        PolyWithGradLP(c.samp_den, L, P, H, sd, sdl, sdp);
+        PolyWithGradLP(c.line_num, L, P, H, ln, lnl, lnp);
+        PolyWithGradLP(c.line_den, L, P, H, ld, ldl, ldp);
+        const double fs = (sn / sd - st[i]) * ss, fl = (ln / ld - lt[i]) * ls;
+        const double r2 = fs * fs + fl * fl;  // squared residual: no sqrt (errno) in the loop
+        const double isd2 = ss / (sd * sd), ild2 = ls / (ld * ld);
+        const double j00 = (snl * sd - sdl * sn) * isd2, j01 = (snp * sd - sdp * sn) * isd2;
+        const double j10 = (lnl * ld - ldl * ln) * ild2, j11 = (lnp * ld - ldp * ln) * ild2;
+        const double det = j00 * j11 - j01 * j10;
+        const double nl = L - (j11 * fs - j01 * fl) / det;
+        const double np = P - (j00 * fl - j10 * fs) / det;
+        // Bitwise & and | on purpose: no short-circuit branches, so the loop stays vectorisable.
+        const bool active = state[i] == kActive;
+        const double adet = std::abs(det);
+        const bool broken = !(r2 <= 1e300) | !(adet > 1e-300) | !(adet < 1e300);
+        const bool outside =
+            !(std::abs(nl) <= kMaxNormalisedGround) | !(std::abs(np) <= kMaxNormalisedGround);
+        const double next = (broken | outside) ? kFailed : (r2 < tol2 ? kConverged : kActive);
+        const bool move = active & !broken;
+        pl[i] = move ? nl : L;
+        pp[i] = move ? np : P;
+        state[i] = active ? next : state[i];
+      }
+      bool any = false;
+      for (size_t i = 0; i < m; ++i) any |= state[i] == kActive;
+      if (!any) break;
+    }
+    for (size_t i = 0; i < m; ++i) {
+      const bool ok = state[i] == kConverged;
+      lon[base + i] = ok ? pl[i] * c.lon_scale + c.lon_off : kNaN;
+      lat[base + i] = ok ? pp[i] * c.lat_scale + c.lat_off : kNaN;
+      converged[base + i] = ok ? 1 : 0;
+      failures += ok ? 0 : 1;
+    }
   }
   return failures;
 }

@@ -72,6 +72,42 @@ TEST(Rpc, LocalizationFarOutsideOrInvalidIsReportedNotConverged) {
   EXPECT_LT(near.residual_px, 1e-9);
 }
 
+// The block-vectorised Localize runs the same iteration as the scalar one: same flags, same
+// positions to rounding, on in-image points, far-outside points and invalid input.
+TEST(Rpc, VectorisedLocalizeEqualsScalar) {
+  const std::string img = sat2dsm::testing::DataPath("pleiades-s2p/pair/img_02.tif");
+  SAT2DSM_REQUIRE_FILE(img);
+  RpcCamera cam = LoadRpcCamera(img).value();
+  Eigen::Matrix<double, 2, 3> affine;
+  affine << 1.001, 0.002, -3.5, -0.001, 0.999, 2.0;
+  cam.set_correction(ImageCorrection::Affine(affine));
+  const RpcCoefficients& c = cam.coefficients();
+  std::mt19937 rng(11);
+  std::uniform_real_distribution<double> u(0, 1);
+  const size_t n = 1000;  // several blocks, the last one partial
+  std::vector<double> col(n), row(n), h(n), lon(n), lat(n);
+  std::vector<uint8_t> ok(n);
+  for (size_t i = 0; i < n; ++i) {
+    col[i] = 1024 * u(rng), row[i] = 1024 * u(rng);
+    h[i] = c.height_off + c.height_scale * (2 * u(rng) - 1);
+  }
+  col[17] = c.samp_off + 1000 * c.samp_scale;  // outside the domain
+  h[300] = kNaN;
+  const size_t failures =
+      cam.Localize(col.data(), row.data(), h.data(), n, lon.data(), lat.data(), ok.data());
+  EXPECT_EQ(failures, 2u);
+  for (size_t i = 0; i < n; ++i) {
+    const LocalizeResult g = cam.Localize(col[i], row[i], h[i]);
+    ASSERT_EQ(g.converged, ok[i] == 1) << i;
+    if (!g.converged) {
+      EXPECT_TRUE(std::isnan(lon[i]) && std::isnan(lat[i]));
+      continue;
+    }
+    EXPECT_NEAR(lon[i], g.lon, 1e-12) << i;
+    EXPECT_NEAR(lat[i], g.lat, 1e-12) << i;
+  }
+}
+
 TEST(Rpc, LocalAffineAndViewingDirection) {
   const std::string img = sat2dsm::testing::DataPath("pleiades-s2p/pair/img_01.tif");
   SAT2DSM_REQUIRE_FILE(img);
