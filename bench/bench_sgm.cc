@@ -9,6 +9,7 @@
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
+#include <ctime>
 #include <filesystem>
 #include <functional>
 #include <string>
@@ -32,13 +33,27 @@ struct Pair {
   int dmin = 0, dmax = 0;
 };
 
-double BestSeconds(int repeats, const std::function<void()>& f) {
-  double best = 1e30;
+// Best wall and process-CPU seconds over `repeats` runs. CPU time is what one core spent, which
+// stays meaningful when the machine is shared (wall time then includes waiting for a core).
+struct Timing {
+  double wall = 1e30, cpu = 1e30;
+};
+
+double CpuNow() {
+  timespec t{};
+  clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &t);
+  return t.tv_sec + t.tv_nsec * 1e-9;
+}
+
+Timing Best(int repeats, const std::function<void()>& f) {
+  Timing best;
   for (int i = 0; i < repeats; ++i) {
     const auto t0 = std::chrono::steady_clock::now();
+    const double c0 = CpuNow();
     f();
-    best = std::min(best,
-                    std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+    best.cpu = std::min(best.cpu, CpuNow() - c0);
+    best.wall = std::min(
+        best.wall, std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
   }
   return best;
 }
@@ -61,11 +76,14 @@ void Throughput(const Pair& p, int repeats) {
   std::printf("\n%s: %lldx%lld, d in [%d, %d] (D = %d), one thread\n", p.name.c_str(),
               static_cast<long long>(p.left.width()), static_cast<long long>(p.left.height()),
               p.dmin, p.dmax, p.dmax - p.dmin + 1);
-  std::printf("| matcher | seconds | M evals/s (W*H*D/s) | bad1 (err > 1 px or invalid) |\n");
-  std::printf("|---|---|---|---|\n");
+  std::printf(
+      "| matcher | wall s | CPU s | M evals/s (CPU) | M evals/s (wall) | bad1 (err > 1 px "
+      "or invalid) |\n");
+  std::printf("|---|---|---|---|---|---|\n");
   struct Row {
     std::string name;
-    double seconds, bad1;
+    Timing t;
+    double bad1;
   };
   std::vector<Row> rows;
   for (auto mode : {sgm::OpenCvSgbmOptions::Mode::kHH, sgm::OpenCvSgbmOptions::Mode::kSgbm}) {
@@ -75,7 +93,7 @@ void Throughput(const Pair& p, int repeats) {
     o.mode = mode;
     Raster<float> d;
     sgm::OpenCvSgbm matcher(o);  // kept across repeats: OpenCV reuses its buffers
-    const double s = BestSeconds(repeats, [&] { matcher.Match(p.left, p.right, &d); });
+    const Timing s = Best(repeats, [&] { matcher.Match(p.left, p.right, &d); });
     rows.push_back({mode == sgm::OpenCvSgbmOptions::Mode::kHH ? "opencv MODE_HH (8 paths)"
                                                               : "opencv MODE_SGBM (5 paths)",
                     s, Bad1(d, p)});
@@ -90,7 +108,7 @@ void Throughput(const Pair& p, int repeats) {
       if (!avx2 && levels != 0) continue;
       Raster<float> d;
       sgm::SgmContexts warm;  // scratch reused across repeats, as across the tiles of a scene
-      const double s = BestSeconds(
+      const Timing s = Best(
           repeats, [&] { sgm::MatchPair(o, p.left, p.right, 0, &d, nullptr, "l", "r", &warm); });
       rows.push_back({std::string("sat2dsm sgm 8 paths, ") +
                           (levels == 0 ? "single level (full range)"
@@ -101,12 +119,13 @@ void Throughput(const Pair& p, int repeats) {
     }
   }
   for (const Row& r : rows)
-    std::printf("| %s | %.3f | %.1f | %.4f |\n", r.name.c_str(), r.seconds, evals / r.seconds / 1e6,
-                r.bad1);
-  const double hh = rows[0].seconds, sg = rows[1].seconds;
+    std::printf("| %s | %.3f | %.3f | %.1f | %.1f | %.4f |\n", r.name.c_str(), r.t.wall, r.t.cpu,
+                evals / r.t.cpu / 1e6, evals / r.t.wall / 1e6, r.bad1);
+  const Timing hh = rows[0].t, sg = rows[1].t;
   for (size_t i = 2; i < rows.size(); ++i)
-    std::printf("ratio %s: %.2fx MODE_HH, %.2fx MODE_SGBM\n", rows[i].name.c_str(),
-                hh / rows[i].seconds, sg / rows[i].seconds);
+    std::printf("ratio %s: CPU %.2fx MODE_HH, %.2fx MODE_SGBM; wall %.2fx, %.2fx\n",
+                rows[i].name.c_str(), hh.cpu / rows[i].t.cpu, sg.cpu / rows[i].t.cpu,
+                hh.wall / rows[i].t.wall, sg.wall / rows[i].t.wall);
 }
 
 void Memory() {
