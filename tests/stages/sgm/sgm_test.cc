@@ -82,10 +82,29 @@ TEST(SgmCones, BeatsOpenCvHhOnNonOccludedPixels) {
   StretchPair(&left, &right);
 
   SgmOptions o = Range(0, 63);
-  Raster<float> ours;
-  auto stats = MatchPair(o, left, right, 0, &ours, nullptr);
+  Raster<float> ours, conf;
+  auto stats = MatchPair(o, left, right, 0, &ours, &conf);
   ASSERT_TRUE(stats.ok()) << stats.message();
   const ErrorStats e = Compare(ours, truth, nonocc);
+
+  // Confidence is informative: valid pixels above the median confidence are wrong (> 1 px)
+  // far less often than those below it.
+  std::vector<float> cv;
+  for (size_t i = 0; i < conf.size(); ++i)
+    if (std::isfinite(ours.data()[i]) && nonocc.data()[i] > 0 && truth.data()[i] > 0)
+      cv.push_back(conf.data()[i]);
+  std::nth_element(cv.begin(), cv.begin() + cv.size() / 2, cv.end());
+  const float median = cv[cv.size() / 2];
+  double bad_hi = 0, n_hi = 0, bad_lo = 0, n_lo = 0;
+  for (size_t i = 0; i < conf.size(); ++i) {
+    if (!std::isfinite(ours.data()[i]) || nonocc.data()[i] <= 0 || !(truth.data()[i] > 0)) continue;
+    const bool bad = std::abs(ours.data()[i] - truth.data()[i]) > 1;
+    (conf.data()[i] > median ? bad_hi : bad_lo) += bad ? 1 : 0;
+    (conf.data()[i] > median ? n_hi : n_lo) += 1;
+  }
+  std::printf("cones confidence median %.3f: bad1 above %.4f, below %.4f\n", median, bad_hi / n_hi,
+              bad_lo / n_lo);
+  EXPECT_LT(bad_hi / n_hi, 0.5 * bad_lo / n_lo);
 
   OpenCvSgbmOptions cv_o;
   cv_o.dmin = 0;
