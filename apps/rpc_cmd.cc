@@ -123,6 +123,32 @@ int RunLocalize(const RpcArgs& a) {
   return 0;
 }
 
+bool EndsWithNoCase(const std::string& s, const std::string& suffix) {
+  if (s.size() < suffix.size()) return false;
+  for (size_t i = 0; i < suffix.size(); ++i)
+    if (std::tolower(static_cast<unsigned char>(s[s.size() - suffix.size() + i])) !=
+        std::tolower(static_cast<unsigned char>(suffix[i])))
+      return false;
+  return true;
+}
+
+// Writes the camera (with --shift folded into the offsets) as .RPB or _RPC.TXT, by the suffix.
+int RunExport(const RpcArgs& a, const std::string& out) {
+  const core::RpcCamera cam = LoadCamera(a);
+  const core::RpcCoefficients c = cam.CorrectedCoefficients();
+  core::Status s;
+  if (EndsWithNoCase(out, ".rpb"))
+    s = core::WriteRpb(out, c);
+  else if (EndsWithNoCase(out, "_rpc.txt"))
+    s = core::WriteRpcTxt(out, c);
+  else
+    throw core::Error("--out " + out +
+                      ": name it <image>.RPB or <image>_RPC.TXT (the format follows the suffix, "
+                      "and GDAL finds it beside <image>.tif)");
+  if (!s.ok()) throw core::Error(s.message());
+  return 0;
+}
+
 void AddCommon(CLI::App* sub, RpcArgs& a) {
   sub->add_option("image", a.image,
                   "image with an RPC, or an RPC file (.RPB, _RPC.TXT, DigitalGlobe .XML, DIMAP "
@@ -164,6 +190,17 @@ void RegisterRpcCommand(CLI::App& app, CommandContext& ctx) {
                    "convergence threshold on the reprojection residual, pixels (default 1e-9)")
       ->check(CLI::PositiveNumber);
   SetRunner(localize, ctx, [la] { return RunLocalize(*la); });
+
+  auto ea = std::make_shared<RpcArgs>();
+  auto out = std::make_shared<std::string>();
+  CLI::App* exp = rpc->add_subcommand(
+      "export",
+      "Write the RPC (with --shift-col/--shift-row folded into its offsets) as a DigitalGlobe "
+      ".RPB or an _RPC.TXT file that GDAL reads as the sidecar of an image with the same base "
+      "name. Converts any readable RPC format (e.g. .geom, DIMAP, JSON) to these.");
+  AddCommon(exp, *ea);
+  exp->add_option("--out", *out, "output file: <image>.RPB or <image>_RPC.TXT")->required();
+  SetRunner(exp, ctx, [ea, out] { return RunExport(*ea, *out); });
 }
 
 }  // namespace sat2dsm::apps

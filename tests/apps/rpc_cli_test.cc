@@ -8,6 +8,7 @@
 #include <nlohmann/json.hpp>
 #include <sstream>
 
+#include "core/gdal_io.h"
 #include "core/rpc.h"
 #include "core/rpc_io.h"
 #include "tests/test_support.h"
@@ -155,6 +156,42 @@ TEST(RpcCli, ShiftIsAddedToProjections) {
   const Eigen::Vector2d ref = cam.Project(c.lon_off, c.lat_off, c.height_off);
   EXPECT_NEAR(px[0][0], ref.x() + 2.5, 1e-8);
   EXPECT_NEAR(px[0][1], ref.y() - 1.25, 1e-8);
+}
+
+TEST(RpcCli, ExportWritesAShiftedRpbAndRpcTxtThatGdalReads) {
+  const std::string image = DataPath("pleiades-s2p/pair/img_01.tif");
+  SAT2DSM_REQUIRE_FILE(image);
+  testing::TempDir tmp;
+  const core::RpcCamera cam = core::LoadRpcCamera(image).value();
+  const core::RpcCoefficients& c = cam.coefficients();
+  std::ostringstream in;
+  in.precision(17);
+  in << c.lon_off << " " << c.lat_off << " " << c.height_off << "\n";
+  const Eigen::Vector2d ref = cam.Project(c.lon_off, c.lat_off, c.height_off);
+  for (const std::string suffix : {".RPB", "_RPC.TXT"}) {
+    // A plain GeoTIFF without an RPC, plus the exported sidecar beside it.
+    const std::string copy = tmp / (suffix == ".RPB" ? "plain_rpb.tif" : "plain_txt.tif");
+    ASSERT_TRUE(
+        core::WriteGeoTiff(copy, core::Raster<float>(core::Window{0, 0, 8, 8}, 0.0f), {}).ok());
+    const std::string stem = copy.substr(0, copy.size() - 4);
+    const testing::CommandResult e = RunCli("rpc export " + image +
+                                            " --shift-col 2.5 --shift-row "
+                                            "-1.25 --out " +
+                                            stem + suffix);
+    ASSERT_EQ(e.exit_code, 0) << e.out;
+    const testing::CommandResult p = RunCli("rpc project " + copy, in.str());
+    ASSERT_EQ(p.exit_code, 0) << p.out;
+    const auto px = ParsePairs(p.out);
+    ASSERT_EQ(px.size(), 1u);
+    EXPECT_NEAR(px[0][0], ref.x() + 2.5, 1e-8) << suffix;
+    EXPECT_NEAR(px[0][1], ref.y() - 1.25, 1e-8) << suffix;
+    EXPECT_EQ(core::LoadRpc(copy).value().source,
+              suffix == ".RPB" ? ".RPB sidecar" : "_RPC.TXT sidecar");
+  }
+  const testing::CommandResult bad = RunCli("rpc export " + image + " --out " + tmp / "x.txt");
+  EXPECT_EQ(bad.exit_code, 1);
+  EXPECT_THAT(bad.out, ::testing::HasSubstr("error: --out " + tmp / "x.txt" +
+                                            ": name it <image>.RPB or <image>_RPC.TXT"));
 }
 
 TEST(InfoCli, TripletJsonMatchesTheLibrary) {
