@@ -116,6 +116,21 @@ TEST(PushbroomCamera, ParallelAlongTrackPerspectiveAcross) {
   EXPECT_LT(alt, 800e3);
 }
 
+TEST(ScenePreset, FullSceneGeometryPlansWithinRpcTolerance) {
+  SimulationOptions o = Tiny("/tmp/unused", 1);
+  o.preset = "scene";
+  Result<ScenePlan> plan = PlanScene(o);
+  ASSERT_TRUE(plan.ok()) << plan.message();
+  EXPECT_EQ(plan->truth_width, 40000);
+  for (const ViewPlan& v : plan->views) {
+    // 40000 px at nadir; oblique views sample the ground more coarsely (GSD ~ 1/cos^2).
+    EXPECT_GE(v.width, 25000) << v.name;
+    EXPECT_GE(v.height, 25000) << v.name;
+    EXPECT_LE(v.width, 45000) << v.name;
+    EXPECT_LT(v.check_max_px, 0.02) << v.name;
+  }
+}
+
 TEST(SunPosition, SolsticeAndEquinoxNoon) {
   // At local solar noon the sun is due south at elevation 90 - lat + declination. At 118.5 W
   // solar noon is 12:00 + 118.5 * 4 min - equation of time: ~19:56 UTC on 2015-06-21
