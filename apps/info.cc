@@ -121,23 +121,37 @@ bool InsideBox(const ImageInfo& info, const Eigen::Vector2d& px) {
   return px.x() >= info.col0 && px.x() <= info.col1 && px.y() >= info.row0 && px.y() <= info.row1;
 }
 
+// Lon/lat bounding box of the footprint at height h: {min_lon, min_lat, max_lon, max_lat}.
+std::optional<Eigen::Vector4d> FootprintBox(const ImageInfo& info, double h) {
+  Eigen::Vector4d box(1e300, 1e300, -1e300, -1e300);
+  for (const auto& p : Footprint(info, h)) {
+    if (!p) return std::nullopt;
+    box << std::min(box(0), p->x()), std::min(box(1), p->y()), std::max(box(2), p->x()),
+        std::max(box(3), p->y());
+  }
+  return box;
+}
+
+// For each pair, the angle at the centre of the overlap of the two footprints' lon/lat boxes (at
+// the mean centre height); pairs whose footprints do not overlap get no angle.
 std::vector<PairInfo> Pairs(const std::vector<ImageInfo>& images) {
   std::vector<PairInfo> out;
   for (size_t i = 0; i < images.size(); ++i)
     for (size_t j = i + 1; j < images.size(); ++j) {
       const ImageInfo &a = images[i], &b = images[j];
-      if (!a.centre_lonlat || !b.centre_lonlat) continue;
-      // Midpoint of the two scene centres, at the mean RPC height.
-      PairInfo p{i,
-                 j,
-                 (a.centre_lonlat->x() + b.centre_lonlat->x()) / 2,
-                 (a.centre_lonlat->y() + b.centre_lonlat->y()) / 2,
-                 (a.h_centre + b.h_centre) / 2,
-                 0,
-                 false};
-      p.angle_deg = core::IntersectionAngleDeg(*a.camera, *b.camera, p.lon, p.lat, p.h);
-      p.inside_both = InsideBox(a, a.camera->Project(p.lon, p.lat, p.h)) &&
-                      InsideBox(b, b.camera->Project(p.lon, p.lat, p.h));
+      if (!a.camera || !b.camera) continue;
+      PairInfo p{i, j, core::kNaN, core::kNaN, (a.h_centre + b.h_centre) / 2, core::kNaN, false};
+      const auto ba = FootprintBox(a, p.h), bb = FootprintBox(b, p.h);
+      if (ba && bb) {
+        const double lon0 = std::max((*ba)(0), (*bb)(0)), lat0 = std::max((*ba)(1), (*bb)(1));
+        const double lon1 = std::min((*ba)(2), (*bb)(2)), lat1 = std::min((*ba)(3), (*bb)(3));
+        if (lon0 < lon1 && lat0 < lat1) {
+          p.lon = (lon0 + lon1) / 2, p.lat = (lat0 + lat1) / 2;
+          p.angle_deg = core::IntersectionAngleDeg(*a.camera, *b.camera, p.lon, p.lat, p.h);
+          p.inside_both = InsideBox(a, a.camera->Project(p.lon, p.lat, p.h)) &&
+                          InsideBox(b, b.camera->Project(p.lon, p.lat, p.h));
+        }
+      }
       out.push_back(p);
     }
   return out;
@@ -211,8 +225,8 @@ json ToJson(const std::vector<ImageInfo>& images, const std::vector<PairInfo>& p
   for (const PairInfo& p : pairs)
     out["pairs"].push_back({{"a", p.a},
                             {"b", p.b},
-                            {"intersection_angle_deg", p.angle_deg},
-                            {"base_to_height", 2 * std::tan(p.angle_deg * M_PI / 360.0)},
+                            {"intersection_angle_deg", Nullable(p.angle_deg)},
+                            {"base_to_height", Nullable(2 * std::tan(p.angle_deg * M_PI / 360.0))},
                             {"at", {{"lon", p.lon}, {"lat", p.lat}, {"h", p.h}}},
                             {"inside_both", p.inside_both}});
   return out;
@@ -273,11 +287,15 @@ void PrintText(const std::vector<ImageInfo>& images, const std::vector<PairInfo>
                 gsd.y());
   }
   if (!pairs.empty()) {
-    std::printf("pairwise intersection angles (at the midpoint of the two scene centres):\n");
+    std::printf(
+        "pairwise intersection angles (at the centre of the overlap of the two footprints):\n");
     for (const PairInfo& p : pairs)
-      std::printf("  [%zu]-[%zu]  %.3f deg  (B/H %.3f)%s\n", p.a, p.b, p.angle_deg,
-                  2 * std::tan(p.angle_deg * M_PI / 360.0),
-                  p.inside_both ? "" : "  warning: the point is outside one of the images");
+      if (!std::isfinite(p.angle_deg))
+        std::printf("  [%zu]-[%zu]  no overlap: the footprints do not intersect\n", p.a, p.b);
+      else
+        std::printf("  [%zu]-[%zu]  %.3f deg  (B/H %.3f)%s\n", p.a, p.b, p.angle_deg,
+                    2 * std::tan(p.angle_deg * M_PI / 360.0),
+                    p.inside_both ? "" : "  warning: the point is outside one of the images");
   }
 }
 

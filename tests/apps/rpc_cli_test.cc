@@ -253,6 +253,13 @@ TEST(InfoCli, StandaloneRpcFileAndUnsupportedFile) {
   // The file's own IMD says MEANSATEL 64.9 deg and MEANSATAZ 78.6 deg.
   EXPECT_NEAR(j["images"][0]["satellite"]["elevation_deg"].get<double>(), 64.9, 0.5);
   EXPECT_NEAR(j["images"][0]["satellite"]["azimuth_deg"].get<double>(), 78.6, 1.0);
+  // Images on two continents: no overlap, so no angle (null), and the text says so.
+  const std::string pl = DataPath("pleiades-s2p/pair/img_01.tif");
+  const testing::CommandResult far = RunCli("info --json " + wv + " " + pl);
+  ASSERT_EQ(far.exit_code, 0) << far.out;
+  EXPECT_TRUE(nlohmann::json::parse(far.out)["pairs"][0]["intersection_angle_deg"].is_null());
+  EXPECT_THAT(RunCli("info " + wv + " " + pl).out,
+              ::testing::HasSubstr("[0]-[1]  no overlap: the footprints do not intersect"));
   const std::string bad = DataPath("rpc-formats/rpcm/rpc_unsupported.xml");
   // GDAL opens it as a raster (a VRT), so info describes the raster and says why there is no RPC;
   // rpc project refuses it.
