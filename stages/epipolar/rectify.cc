@@ -114,8 +114,8 @@ Affine23 Inverse(const Affine23& a) {
 core::Status GroundTile::Validate() const {
   if (epsg <= 0) return core::Status::Failure("ground tile: an EPSG code is required");
   if (!(xmax > xmin) || !(ymax > ymin))
-    return core::Status::Failure(fmt::format(
-        "ground tile: empty window x [{}, {}] y [{}, {}] m", xmin, xmax, ymin, ymax));
+    return core::Status::Failure(
+        fmt::format("ground tile: empty window x [{}, {}] y [{}, {}] m", xmin, xmax, ymin, ymax));
   if (!(h_max >= h_min) || !std::isfinite(h_min) || !std::isfinite(h_max))
     return core::Status::Failure(
         fmt::format("ground tile: height range [{}, {}] m is empty or not finite", h_min, h_max));
@@ -138,8 +138,7 @@ core::Result<PairPlan> PlanPair(const View& v1, const View& v2, const GroundTile
     const bool in2 = Inside(v2.extent, v2.camera->Project(p.lon, p.lat, plan.h_ref));
     if (!in1 || !in2) continue;
     ++both;
-    core::Result<LocalRect> r =
-        MakeLocalRect(*v1.camera, *v2.camera, {p.lon, p.lat, plan.h_ref});
+    core::Result<LocalRect> r = MakeLocalRect(*v1.camera, *v2.camera, {p.lon, p.lat, plan.h_ref});
     if (!r.ok()) return core::Status::Failure(v1.name + " / " + v2.name + ": " + r.message());
     for (double h : {scene.h_min, scene.h_max}) {
       const double d = r->Disparity(*v1.camera, *v2.camera, p.lon, p.lat, h);
@@ -155,12 +154,11 @@ core::Result<PairPlan> PlanPair(const View& v1, const View& v2, const GroundTile
     return core::Status::Failure(fmt::format(
         "pair {} / {}: the views do not overlap on the scene x [{}, {}] y [{}, {}] m (EPSG:{}) "
         "at h = {} m: choose another pair or check the RPCs",
-        v1.name, v2.name, scene.xmin, scene.xmax, scene.ymin, scene.ymax, scene.epsg,
-        plan.h_ref));
+        v1.name, v2.name, scene.xmin, scene.xmax, scene.ymin, scene.ymax, scene.epsg, plan.h_ref));
   if (std::max(std::abs(plan.k_min), std::abs(plan.k_max)) < options.min_px_per_metre)
-    return core::Status::Failure(fmt::format(
-        "pair {} / {}: {:.2g} px of disparity per metre of height: no usable baseline",
-        v1.name, v2.name, std::max(std::abs(plan.k_min), std::abs(plan.k_max))));
+    return core::Status::Failure(
+        fmt::format("pair {} / {}: {:.2g} px of disparity per metre of height: no usable baseline",
+                    v1.name, v2.name, std::max(std::abs(plan.k_min), std::abs(plan.k_max))));
   const double margin = options.margin_px + options.margin_fraction * (dhi - dlo);
   plan.dmin = static_cast<int>(std::floor(dlo - margin));
   plan.dmax = static_cast<int>(std::ceil(dhi + margin));
@@ -177,8 +175,8 @@ core::Result<Rectification> RectifyTile(const PairPlan& plan, const View& v1, co
                                         const GroundTile& tile) {
   if (core::Status s = tile.Validate(); !s.ok()) return s;
   if (tile.epsg != plan.scene.epsg)
-    return core::Status::Failure(fmt::format("tile in EPSG:{} but the pair plan in EPSG:{}",
-                                             tile.epsg, plan.scene.epsg));
+    return core::Status::Failure(
+        fmt::format("tile in EPSG:{} but the pair plan in EPSG:{}", tile.epsg, plan.scene.epsg));
   if (tile.h_min < plan.scene.h_min - 1e-6 || tile.h_max > plan.scene.h_max + 1e-6)
     return core::Status::Failure(fmt::format(
         "tile heights [{}, {}] m leave the pair plan's [{}, {}] m: plan the pair over the whole "
@@ -208,10 +206,10 @@ core::Result<Rectification> RectifyTile(const PairPlan& plan, const View& v1, co
     return core::Status::Failure(
         fmt::format("views {} and {} do not overlap on {}: no ground point of it is seen by both",
                     v1.name, v2.name, where));
-  const LonLat c = SampleTile({tile.epsg, 0.5 * (tile.xmin + tile.xmax) - 1,
-                               0.5 * (tile.ymin + tile.ymax) - 1, 0.5 * (tile.xmin + tile.xmax) + 1,
-                               0.5 * (tile.ymin + tile.ymax) + 1, 0, 0},
-                              2)[0];
+  const LonLat c =
+      SampleTile({tile.epsg, 0.5 * (tile.xmin + tile.xmax) - 1, 0.5 * (tile.ymin + tile.ymax) - 1,
+                  0.5 * (tile.xmin + tile.xmax) + 1, 0.5 * (tile.ymin + tile.ymax) + 1, 0, 0},
+                 2)[0];
   const Eigen::Vector3d g(c.lon, c.lat, plan.h_ref);
   core::Result<LocalRect> lr = MakeLocalRect(*v1.camera, *v2.camera, g);
   if (!lr.ok()) return core::Status::Failure(where + ": " + lr.message());

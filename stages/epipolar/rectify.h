@@ -21,9 +21,9 @@ using Affine23 = Eigen::Matrix<double, 2, 3>;
 
 // A ground area: a window of a projected CRS (UTM) plus the heights the surface may take there.
 struct GroundTile {
-  int epsg = 0;                                  // projected CRS of the window
+  int epsg = 0;                                   // projected CRS of the window
   double xmin = 0, ymin = 0, xmax = 0, ymax = 0;  // metres in `epsg`
-  double h_min = 0, h_max = 0;                   // metres above the ellipsoid
+  double h_min = 0, h_max = 0;                    // metres above the ellipsoid
 
   core::Status Validate() const;
 };
@@ -36,9 +36,9 @@ struct View {
 };
 
 struct PairPlanOptions {
-  double margin_px = 2;        // pixels added to both ends of the disparity range
-  double margin_fraction = 0.05;  // of the range width, added to both ends
-  int samples = 7;             // scene sampled on samples x samples ground points
+  double margin_px = 2;            // pixels added to both ends of the disparity range
+  double margin_fraction = 0.05;   // of the range width, added to both ends
+  int samples = 7;                 // scene sampled on samples x samples ground points
   double min_px_per_metre = 1e-3;  // |d disparity / d height| below this: no usable baseline
 };
 
@@ -47,11 +47,11 @@ struct PairPlanOptions {
 // range [dmin, dmax] covers [h_min, h_max] everywhere the plan sampled.
 struct PairPlan {
   GroundTile scene;
-  double h_ref = 0;                      // metres
-  double k_min = 0, k_max = 0;           // disparity pixels per metre over the scene samples
-  int dmin = 0, dmax = 0;                // epipolar pixels, right x = left x - d
-  double overlap_fraction = 0;           // of the scene samples seen by both views
-  double intersection_deg = 0;           // at the scene centre
+  double h_ref = 0;             // metres
+  double k_min = 0, k_max = 0;  // disparity pixels per metre over the scene samples
+  int dmin = 0, dmax = 0;       // epipolar pixels, right x = left x - d
+  double overlap_fraction = 0;  // of the scene samples seen by both views
+  double intersection_deg = 0;  // at the scene centre
 };
 
 core::Result<PairPlan> PlanPair(const View& v1, const View& v2, const GroundTile& scene,
@@ -67,10 +67,18 @@ struct Rectification {
   int dmin = 0, dmax = 0;
   Eigen::Vector3d ref_ground;  // lon, lat (degrees), h_ref (metres): the affine cameras' centre
 
-  Eigen::Vector2d ToImage1(double u, double v) const { return epi_to_img1 * Eigen::Vector3d(u, v, 1); }
-  Eigen::Vector2d ToImage2(double u, double v) const { return epi_to_img2 * Eigen::Vector3d(u, v, 1); }
-  Eigen::Vector2d ToEpi1(const Eigen::Vector2d& p) const { return img1_to_epi * Eigen::Vector3d(p.x(), p.y(), 1); }
-  Eigen::Vector2d ToEpi2(const Eigen::Vector2d& p) const { return img2_to_epi * Eigen::Vector3d(p.x(), p.y(), 1); }
+  Eigen::Vector2d ToImage1(double u, double v) const {
+    return epi_to_img1 * Eigen::Vector3d(u, v, 1);
+  }
+  Eigen::Vector2d ToImage2(double u, double v) const {
+    return epi_to_img2 * Eigen::Vector3d(u, v, 1);
+  }
+  Eigen::Vector2d ToEpi1(const Eigen::Vector2d& p) const {
+    return img1_to_epi * Eigen::Vector3d(p.x(), p.y(), 1);
+  }
+  Eigen::Vector2d ToEpi2(const Eigen::Vector2d& p) const {
+    return img2_to_epi * Eigen::Vector3d(p.x(), p.y(), 1);
+  }
 };
 
 // Fails with a message naming the view when the tile is not seen by it (its footprint at
@@ -136,8 +144,9 @@ struct ParallaxStats {
   int count = 0;
   double median_abs = core::kNaN, rms = core::kNaN, max_abs = core::kNaN, mean = core::kNaN;
 };
-ParallaxStats VerticalParallax(const Rectification& rect,
-                               std::span<const std::pair<Eigen::Vector2d, Eigen::Vector2d>> matches);
+ParallaxStats VerticalParallax(
+    const Rectification& rect,
+    std::span<const std::pair<Eigen::Vector2d, Eigen::Vector2d>> matches);
 
 // Matches computed on a rectified pair (SIFT, ratio test, disparity inside [dmin, dmax] with a
 // 2-pixel margin, rows within `max_dy` pixels): their vertical parallax, pixels.
