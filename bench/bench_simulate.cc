@@ -46,11 +46,16 @@ int main(int argc, char** argv) {
   }
   rusage ru{};
   getrusage(RUSAGE_SELF, &ru);
+  // CPU seconds of the whole process: wall time alone misleads on a shared machine.
+  const double cpu = ru.ru_utime.tv_sec + ru.ru_utime.tv_usec * 1e-6 + ru.ru_stime.tv_sec +
+                     ru.ru_stime.tv_usec * 1e-6;
   std::printf(
       "preset %s size %.0f m views %zu threads %d: plan %.2f s, render+write %.2f s, "
-      "%.2f Mpx images + %.2f Mpx truth, %.3f image Mpixel/s, peak RSS %.0f MiB\n",
+      "%.2f Mpx images + %.2f Mpx truth, %.3f image Mpixel/s, CPU %.1f s (%.3f image Mpixel per "
+      "CPU second), peak RSS %.0f MiB\n",
       o.preset.c_str(), plan->options.size_m, plan->views.size(), o.threads, plan_s, s,
-      image_px * 1e-6, truth_px * 1e-6, image_px * 1e-6 / s, ru.ru_maxrss / 1024.0);
+      image_px * 1e-6, truth_px * 1e-6, image_px * 1e-6 / s, cpu, image_px * 1e-6 / cpu,
+      ru.ru_maxrss / 1024.0);
   if (!keep) std::filesystem::remove_all(o.out_dir);
   return 0;
 }

@@ -131,6 +131,39 @@ TEST(ScenePreset, FullSceneGeometryPlansWithinRpcTolerance) {
   }
 }
 
+// region1 is low and mid-rise; region2 adds several 30-45 m towers (the seed's test region 2).
+TEST(RegionPresets, BuildingHeights) {
+  for (const std::string preset : {"region1", "region2"}) {
+    SimulationOptions o = Tiny("/tmp/unused", 1);
+    o.preset = preset;
+    o.views = 2;
+    Result<ScenePlan> plan = PlanScene(o);
+    ASSERT_TRUE(plan.ok()) << plan.message();
+    SurfaceEvaluator ev(plan->surface);
+    double top = 0;
+    int64_t tall = 0, n = 0;
+    for (double y = 0; y < 1000; y += 2)
+      for (double x = 0; x < 1000; x += 2, ++n) {
+        const double e = plan->truth_x_min + x, nn = plan->truth_y_max - y;
+        const double above = ev.Height(e, nn) - ev.Terrain(e, nn);
+        top = std::max(top, above);
+        tall += above >= 30.0;
+      }
+    std::printf("%s: tallest %.1f m above ground, %.2f%% of the area above 30 m\n", preset.c_str(),
+                top, 100.0 * tall / n);
+    if (preset == "region1") {
+      // Mid-rise tops out near 27 m above its base (7 storeys and a rooftop unit).
+      EXPECT_GT(top, 14.0);
+      EXPECT_LT(top, 32.0);
+      EXPECT_LT(tall, n / 2000);
+    } else {
+      EXPECT_GT(top, 38.0);
+      EXPECT_LT(top, 53.0);
+      EXPECT_GT(tall, n / 200);  // several towers: > 0.5% of the area
+    }
+  }
+}
+
 TEST(SunPosition, SolsticeAndEquinoxNoon) {
   // At local solar noon the sun is due south at elevation 90 - lat + declination. At 118.5 W
   // solar noon is 12:00 + 118.5 * 4 min - equation of time: ~19:56 UTC on 2015-06-21
