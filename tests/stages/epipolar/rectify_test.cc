@@ -4,6 +4,7 @@
 #include "stages/epipolar/rectify.h"
 
 #include <gtest/gtest.h>
+#include <ogr_spatialref.h>
 
 #include <algorithm>
 #include <cmath>
@@ -252,6 +253,141 @@ TEST(Rectify, SimulatedRectifiedPairParallaxAndSgm) {
   // SIFT keypoint localisation noise (~0.3 px on this small 11-bit scene) dominates: the
   // geometric row agreement above is 0.003 px.
   EXPECT_LT(ps.median_abs, 0.5);
+}
+
+// Bilinear value of the truth DSM at UTM (x, y); NaN outside.
+double TruthAt(const Sim& s, double x, double y) {
+  const double c = (x - s.plan.truth_x_min) / s.plan.truth_res - 0.5;
+  const double r = (s.plan.truth_y_max - y) / s.plan.truth_res - 0.5;
+  const double fc = std::floor(c), fr = std::floor(r);
+  const int64_t i = static_cast<int64_t>(fc), j = static_cast<int64_t>(fr);
+  if (i < 0 || j < 0 || i + 1 >= s.truth.width() || j + 1 >= s.truth.height()) return NAN;
+  const double a = c - fc, b = r - fr;
+  return (1 - a) * (1 - b) * s.truth(i, j) + a * (1 - b) * s.truth(i + 1, j) +
+         (1 - a) * b * s.truth(i, j + 1) + a * b * s.truth(i + 1, j + 1);
+}
+
+// Truth disparity of every left epipolar pixel: image 1's ray cast onto the truth DSM (first
+// crossing from above, 0.25 m steps then bisection), NaN where image 2's ray from that ground
+// point is blocked by the surface (occluded) or no crossing exists.
+core::Raster<float> TruthDisparity(const Sim& s, const Rectification& r, int64_t* occluded) {
+  const core::RpcCamera &c1 = s.cams[0], &c2 = s.cams[1];
+  const std::string utm = tiling::WktFromEpsg(s.plan.epsg).value();
+  OGRSpatialReference wgs84;
+  wgs84.importFromEPSG(4326);
+  char* wkt = nullptr;
+  wgs84.exportToWkt(&wkt);
+  tiling::CrsTransform to_utm(wkt, utm);
+  CPLFree(wkt);
+  core::Raster<float> out(r.window, NAN);
+  const double h_lo = s.plan.h_min - 1, h_hi = s.plan.h_max + 1;
+  *occluded = 0;
+  for (int64_t v = 0; v < r.window.height; ++v)
+    for (int64_t u = 0; u < r.window.width; ++u) {
+      const Eigen::Vector2d p1 = r.ToImage1(u + 0.5, v + 0.5);
+      const core::LocalizeResult a = c1.Localize(p1.x(), p1.y(), h_lo);
+      const core::LocalizeResult b = c1.Localize(p1.x(), p1.y(), h_hi);
+      if (!a.converged || !b.converged) continue;
+      double x[2] = {a.lon, b.lon}, y[2] = {a.lat, b.lat};
+      to_utm.Transform(2, x, y);
+      auto above = [&](double h) {  // ray height minus surface height at the ray's position
+        const double t = (h - h_lo) / (h_hi - h_lo);
+        return h - TruthAt(s, x[0] + t * (x[1] - x[0]), y[0] + t * (y[1] - y[0]));
+      };
+      double hi = h_hi, hit = NAN;
+      for (double h = h_hi - 0.25; h >= h_lo; h -= 0.25) {
+        const double f = above(h);
+        if (std::isnan(f)) break;
+        if (f <= 0) {
+          double lo = h;
+          for (int k = 0; k < 30; ++k) {
+            const double m = 0.5 * (lo + hi);
+            (above(m) > 0 ? hi : lo) = m;
+          }
+          hit = 0.5 * (lo + hi);
+          break;
+        }
+        hi = h;
+      }
+      if (std::isnan(hit)) continue;
+      const core::LocalizeResult g = c1.Localize(p1.x(), p1.y(), hit);
+      if (!g.converged) continue;
+      // Image 2's ray from the ground point up to h_hi must stay above the surface.
+      const Eigen::Vector2d p2 = c2.Project(g.lon, g.lat, hit);
+      const core::LocalizeResult g2 = c2.Localize(p2.x(), p2.y(), h_hi);
+      if (!g2.converged) continue;
+      double gx[2] = {g.lon, g2.lon}, gy[2] = {g.lat, g2.lat};
+      to_utm.Transform(2, gx, gy);
+      bool blocked = false;
+      for (double h = hit + 0.25; h < h_hi && !blocked; h += 0.25) {
+        const double t = (h - hit) / (h_hi - hit);
+        const double z = TruthAt(s, gx[0] + t * (gx[1] - gx[0]), gy[0] + t * (gy[1] - gy[0]));
+        blocked = z > h + 0.25;
+      }
+      if (blocked) {
+        ++*occluded;
+        continue;
+      }
+      out(u, v) = static_cast<float>(u + 0.5 - r.ToEpi2(p2).x());
+    }
+  return out;
+}
+
+TEST(Rectify, SgmOnTheRectifiedSimulatedPairMatchesTruthDisparity) {
+  const Sim& s = TinyScene();
+  const View v1 = SimView(s, 0), v2 = SimView(s, 1);
+  const PairPlan plan = PlanPair(v1, v2, s.scene).value();
+  const Rectification r = RectifyTile(plan, v1, v2, s.scene).value();
+  auto read = [&](int view, const Affine23& m) {
+    const core::Window w = EpipolarFootprint(m, r.window, SimView(s, view).extent, 0).window();
+    const core::Raster<uint16_t> dn = simulation::RenderViewWindow(s.plan, view, w);
+    core::Raster<float> f(w);
+    for (size_t i = 0; i < f.size(); ++i) f.data()[i] = dn.data()[i];
+    return f;
+  };
+  EpipolarPair pair = ResampleTile(r, read(0, r.epi_to_img1), read(1, r.epi_to_img2)).value();
+  sgm::StretchPair(&pair.left, &pair.right);
+  for (core::Raster<float>* im : {&pair.left, &pair.right})
+    for (float& x : im->values())
+      if (!std::isfinite(x)) x = 0;
+  sgm::SgmOptions o;
+  o.dmin = r.dmin;
+  o.dmax = r.dmax;
+  core::Raster<float> disp(r.window);
+  core::Result<sgm::MatchStats> m =
+      sgm::MatchPair(o, pair.left, pair.right, 0, &disp, nullptr, "epi_left", "epi_right");
+  ASSERT_TRUE(m.ok()) << m.message();
+  int64_t occluded = 0;
+  const core::Raster<float> truth = TruthDisparity(s, r, &occluded);
+  std::vector<double> err;
+  int64_t truth_px = 0;
+  for (size_t i = 0; i < truth.size(); ++i) {
+    if (!std::isfinite(truth.data()[i])) continue;
+    ++truth_px;
+    if (std::isfinite(disp.data()[i])) err.push_back(std::abs(disp.data()[i] - truth.data()[i]));
+  }
+  ASSERT_GT(err.size(), 10000u);
+  std::vector<double> sorted = err;
+  std::sort(sorted.begin(), sorted.end());
+  const double median = sorted[sorted.size() / 2];
+  const double over1 =
+      static_cast<double>(std::count_if(err.begin(), err.end(), [](double e) { return e > 1; })) /
+      err.size();
+  const double over2 =
+      static_cast<double>(std::count_if(err.begin(), err.end(), [](double e) { return e > 2; })) /
+      err.size();
+  const double valid = static_cast<double>(err.size()) / truth_px;
+  std::printf(
+      "SGM on the rectified tiny pair (d [%d, %d]): %lld unoccluded truth px (%lld occluded), "
+      "%.1f%% matched; median |err| %.3f px, > 1 px %.2f%%, > 2 px %.2f%%\n",
+      r.dmin, r.dmax, static_cast<long long>(truth_px), static_cast<long long>(occluded),
+      100 * valid, median, 100 * over1, 100 * over2);
+  // Measured 0.259 px, 13.3 %, 6.9 %, 86.3 % (img_01/img_02 meet at 60 degrees: strong
+  // perspective differences at building walls; errors concentrate at discontinuities).
+  EXPECT_LT(median, 0.35);
+  EXPECT_LT(over1, 0.16);
+  EXPECT_LT(over2, 0.09);
+  EXPECT_GT(valid, 0.80);
 }
 
 // Bad input: a tile no view sees, a pair that does not overlap on the tile or the scene.
