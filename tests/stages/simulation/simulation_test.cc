@@ -191,11 +191,16 @@ TEST(SunPosition, SolsticeAndEquinoxNoon) {
   EXPECT_LT(am.y(), 60);
 }
 
-TEST_F(TinyScene, RendersInSeconds) {
-  std::printf("tiny (1 thread): %.2f s\n", seconds_1thread_);
-  EXPECT_LT(seconds_1thread_, 20.0);
+// Speed belongs to bench/; here the size that keeps `tiny` a few CPU seconds (about 2.7 s on
+// dev-epyc-2c, see bench/RESULTS.md).
+TEST_F(TinyScene, IsSmallEnoughForUnitTests) {
+  std::printf("tiny (1 thread): %.2f s wall\n", seconds_1thread_);
   ASSERT_EQ(plan_->views.size(), 4u);
   EXPECT_EQ(plan_->truth_width, 200);
+  EXPECT_EQ(plan_->truth_height, 200);
+  int64_t pixels = 0;
+  for (const ViewPlan& v : plan_->views) pixels += v.width * v.height;
+  EXPECT_LT(pixels, 400000);
 }
 
 TEST_F(TinyScene, RpcFitResidualBelowTwoHundredthsOfAPixel) {
