@@ -142,6 +142,45 @@ TEST(Rectify, SimulatedTruthPointsShareRows) {
   core::RpcCamera raw1(s.plan.views[0].rpc_written), raw2(s.plan.views[1].rpc_written);
   const RowErrors biased = RowDifferences(*r, raw1, raw2, pts);
   std::printf("same affines, uncorrected RPCs: row difference rms %.3f px\n", biased.rms);
+  EXPECT_GT(biased.rms, 1.0);  // the truth correction is what brings the rows together
+}
+
+// Tiles of a quarter of the scene, rectified separately under the one pair plan: rows agree and
+// every truth disparity lies in the plan's range; the same ground point triangulates to the same
+// height from two tiles.
+TEST(Rectify, SubTilesFollowThePairPlan) {
+  const Sim& s = TinyScene();
+  const View v1 = SimView(s, 0), v2 = SimView(s, 1);
+  const PairPlan plan = PlanPair(v1, v2, s.scene).value();
+  const auto pts = DsmPoints(s.truth, SimTruthTransform(s), s.plan.epsg, 5);
+  const double xm = 0.5 * (s.scene.xmin + s.scene.xmax), ym = 0.5 * (s.scene.ymin + s.scene.ymax);
+  double worst_row = 0, dlo = 1e9, dhi = -1e9, max_dh = 0;
+  std::vector<Rectification> rects;
+  for (int q = 0; q < 4; ++q) {
+    GroundTile t = s.scene;
+    (q % 2 ? t.xmin : t.xmax) = xm;
+    (q / 2 ? t.ymin : t.ymax) = ym;
+    const Rectification r = RectifyTile(plan, v1, v2, t).value();
+    EXPECT_EQ(r.dmin, plan.dmin);
+    EXPECT_EQ(r.dmax, plan.dmax);
+    worst_row = std::max(worst_row, RowDifferences(r, s.cams[0], s.cams[1], pts).max_abs);
+    for (const auto& g : pts) {
+      const Eigen::Vector2d a = r.ToEpi1(s.cams[0].Project(g.x(), g.y(), g.z()));
+      const Eigen::Vector2d b = r.ToEpi2(s.cams[1].Project(g.x(), g.y(), g.z()));
+      dlo = std::min(dlo, a.x() - b.x());
+      dhi = std::max(dhi, a.x() - b.x());
+      const GroundPoint p = Triangulate(r, s.cams[0], s.cams[1], a.x(), a.y(), a.x() - b.x());
+      max_dh = std::max(max_dh, std::abs(p.h - g.z()));
+    }
+  }
+  std::printf(
+      "4 sub-tiles under one plan: worst row difference %.4f px over the whole scene, truth d "
+      "[%.2f, %.2f] in [%d, %d], max |dh| %.4f m\n",
+      worst_row, dlo, dhi, plan.dmin, plan.dmax, max_dh);
+  EXPECT_LT(worst_row, 0.1);
+  EXPECT_GE(dlo, plan.dmin);
+  EXPECT_LE(dhi, plan.dmax);
+  EXPECT_LT(max_dh, 0.01);
 }
 
 TEST(Rectify, TriangulationInvertsTheRectification) {
@@ -163,7 +202,7 @@ TEST(Rectify, TriangulationInvertsTheRectification) {
   std::printf("triangulation of %zu truth points: max |dh| %.4f m, max residual %.4f px\n",
               pts.size(), max_dh, max_res);
   // The remaining error is the row difference (< 0.1 px) spread over both images.
-  EXPECT_LT(max_dh, 0.25);
+  EXPECT_LT(max_dh, 0.01);
   EXPECT_LT(max_res, 0.06);
 }
 
