@@ -52,6 +52,10 @@ void RegisterOrientCommand(CLI::App& app, CommandContext& ctx) {
                   "sigma of the weak prior on each shift, pixels: fixes what tie points cannot "
                   "see (the along-epipolar shift of a pair trades against the tie point heights)")
       ->capture_default_str();
+  sub->add_option("--track-merge", b.track_merge_px,
+                  "join matches of different pairs whose points in a shared view are this close "
+                  "(pixels) into multi-view tracks; 0 = pairwise tie points only")
+      ->capture_default_str();
   sub->add_option("--window", t.window_size, "matching window side, pixels of the first image")
       ->capture_default_str();
   sub->add_option("--margin", t.margin, "search margin around a window, pixels")

@@ -7,7 +7,10 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <functional>
+#include <map>
 #include <numeric>
+#include <tuple>
 
 #include "core/log.h"
 #include "stages/orientation/epipolar.h"
@@ -127,10 +130,11 @@ struct Observation {
   Eigen::Vector2d pixel;
 };
 
+// A 3D tie point: one pairwise match, or a track of matches that share image points.
 struct TiePoint {
-  int pair, match;
-  Eigen::Vector3d ground;  // lon, lat (degrees), h (metres)
-  Observation obs[2];
+  std::vector<std::pair<int, int>> members;                 // (pair, match) it was built from
+  Eigen::Vector3d ground;                                   // lon, lat (degrees), h (metres)
+  std::vector<Observation> obs;                             // at most one per view
   Eigen::Vector3d ground_before = Eigen::Vector3d::Zero();  // triangulated, uncorrected RPCs
   bool active = true;
 };
@@ -182,6 +186,8 @@ core::Status BundleOptions::Validate() const {
         "bundle adjustment: min_tie_points and min_pair_tie_points must be >= 1");
   if (!(shift_prior_px > 0) || !(affine_prior_px_per_kpx > 0))
     return core::Status::Failure("bundle adjustment: priors must be > 0");
+  if (!(track_merge_px >= 0))
+    return core::Status::Failure("bundle adjustment: track_merge_px must be >= 0 pixels");
   if (max_iterations < 1)
     return core::Status::Failure("bundle adjustment: max_iterations must be >= 1");
   if (reference < 0) return core::Status::Failure("bundle adjustment: reference must be >= 0");
@@ -293,24 +299,106 @@ BundleResult AdjustBundle(const std::vector<ViewInput>& views,
     }
   }
 
-  // Tie points (two observations each), initialised on image 1's ray at the match height.
-  std::vector<TiePoint> tps;
+  // Tie points, initialised on image 1's ray at the match height. Matches of different pairs
+  // that share an image point (same view, within track_merge_px) are joined into one multi-view
+  // track: pairwise points only see the cross-epipolar part of a relative bias, tracks see more.
+  struct Node {
+    int pair, match, side;
+  };
+  std::vector<Node> nodes;
   for (size_t pi = 0; pi < pairs.size(); ++pi) {
     const PairTiePoints& p = pairs[pi];
     if (res.views[p.image1].excluded || res.views[p.image2].excluded) continue;
     if (static_cast<int>(p.matches.size()) < o.min_pair_tie_points) continue;
-    for (size_t k = 0; k < p.matches.size(); ++k) {
-      const TieMatch& m = p.matches[k];
-      const core::LocalizeResult g =
-          views[p.image1].camera->Localize(m.p1.x(), m.p1.y(), m.height, 1e-6);
-      if (!g.converged) continue;
-      TiePoint t{static_cast<int>(pi),
-                 static_cast<int>(k),
-                 {g.lon, g.lat, m.height},
-                 {{p.image1, m.p1}, {p.image2, m.p2}}};
-      tps.push_back(t);
+    for (size_t k = 0; k < p.matches.size(); ++k)
+      for (int side : {0, 1}) nodes.push_back({static_cast<int>(pi), static_cast<int>(k), side});
+  }
+  auto node_view = [&](const Node& nd) {
+    return nd.side == 0 ? pairs[nd.pair].image1 : pairs[nd.pair].image2;
+  };
+  auto node_pixel = [&](const Node& nd) {
+    const TieMatch& m = pairs[nd.pair].matches[nd.match];
+    return nd.side == 0 ? m.p1 : m.p2;
+  };
+  std::vector<int> parent(nodes.size());
+  std::iota(parent.begin(), parent.end(), 0);
+  std::function<int(int)> find = [&](int x) {
+    while (parent[x] != x) x = parent[x] = parent[parent[x]];
+    return x;
+  };
+  auto unite = [&](int a, int b) { parent[find(a)] = find(b); };
+  for (size_t i = 0; i + 1 < nodes.size(); i += 2)
+    unite(static_cast<int>(i), static_cast<int>(i + 1));
+  if (o.track_merge_px > 0) {
+    // Spatial hash per view, cells of track_merge_px.
+    std::map<std::tuple<int, int64_t, int64_t>, std::vector<int>> cells;
+    const double cell = o.track_merge_px;
+    for (size_t i = 0; i < nodes.size(); ++i) {
+      const Eigen::Vector2d px = node_pixel(nodes[i]);
+      cells[{node_view(nodes[i]), static_cast<int64_t>(std::floor(px.x() / cell)),
+             static_cast<int64_t>(std::floor(px.y() / cell))}]
+          .push_back(static_cast<int>(i));
+    }
+    for (size_t i = 0; i < nodes.size(); ++i) {
+      const Eigen::Vector2d px = node_pixel(nodes[i]);
+      const int v = node_view(nodes[i]);
+      const int64_t cx = static_cast<int64_t>(std::floor(px.x() / cell));
+      const int64_t cy = static_cast<int64_t>(std::floor(px.y() / cell));
+      for (int64_t dy = -1; dy <= 1; ++dy)
+        for (int64_t dx = -1; dx <= 1; ++dx) {
+          auto it = cells.find({v, cx + dx, cy + dy});
+          if (it == cells.end()) continue;
+          for (int j : it->second)
+            if (nodes[j].pair != nodes[i].pair &&
+                (node_pixel(nodes[j]) - px).norm() <= o.track_merge_px)
+              unite(static_cast<int>(i), j);
+        }
     }
   }
+  std::map<int, std::vector<int>> groups;
+  for (size_t i = 0; i < nodes.size(); ++i)
+    groups[find(static_cast<int>(i))].push_back(static_cast<int>(i));
+  std::vector<TiePoint> tps;
+  auto add_point = [&](const std::vector<int>& members) {
+    TiePoint t;
+    std::map<int, std::vector<Eigen::Vector2d>> per_view;
+    for (int i : members) {
+      per_view[node_view(nodes[i])].push_back(node_pixel(nodes[i]));
+      if (nodes[i].side == 0) t.members.emplace_back(nodes[i].pair, nodes[i].match);
+    }
+    for (const auto& [v, pxs] : per_view) {
+      Eigen::Vector2d mean = Eigen::Vector2d::Zero();
+      for (const Eigen::Vector2d& q : pxs) mean += q;
+      t.obs.push_back({v, mean / static_cast<double>(pxs.size())});
+    }
+    const TieMatch& m = pairs[t.members[0].first].matches[t.members[0].second];
+    const core::LocalizeResult g = views[pairs[t.members[0].first].image1].camera->Localize(
+        m.p1.x(), m.p1.y(), m.height, 1e-6);
+    if (!g.converged) return;
+    t.ground = {g.lon, g.lat, m.height};
+    tps.push_back(std::move(t));
+  };
+  for (const auto& group : groups) {
+    const std::vector<int>& members = group.second;
+    // A track is kept only when its points agree within each view; otherwise (a chain of
+    // near neighbours) its matches stay pairwise.
+    std::map<int, std::vector<Eigen::Vector2d>> per_view;
+    for (int i : members) per_view[node_view(nodes[i])].push_back(node_pixel(nodes[i]));
+    bool consistent = true;
+    for (const auto& [v, pxs] : per_view)
+      for (const Eigen::Vector2d& q : pxs)
+        consistent = consistent && (q - pxs[0]).norm() <= 2 * o.track_merge_px;
+    if (consistent) {
+      add_point(members);
+      continue;
+    }
+    for (int i0 : members) {
+      // The pairwise match: its side-0 node and the side-1 node that follows it.
+      if (nodes[i0].side == 0) add_point({i0, i0 + 1});
+    }
+  }
+  res.tracks = 0;
+  for (const TiePoint& t : tps) res.tracks += t.obs.size() > 2 ? 1 : 0;
   std::vector<std::array<double, kParams>> params(n);
   for (auto& q : params) q.fill(0.0);
   std::vector<Eigen::Vector2d> centre(n);
@@ -318,7 +406,7 @@ BundleResult AdjustBundle(const std::vector<ViewInput>& views,
 
   bool before_mode = false;  // residuals of the uncorrected triangulation
   const std::array<double, kParams> zero{};
-  auto residual_norm = [&](const TiePoint& t, int k) {
+  auto residual_norm = [&](const TiePoint& t, size_t k) {
     const Observation& ob = t.obs[k];
     const auto& q = before_mode ? zero : params[ob.view];
     const Eigen::Vector3d& x = before_mode ? t.ground_before : t.ground;
@@ -392,7 +480,7 @@ BundleResult AdjustBundle(const std::vector<ViewInput>& views,
     std::vector<double> v;
     for (const TiePoint& t : tps) {
       if (!t.active) continue;
-      for (int k = 0; k < 2; ++k)
+      for (size_t k = 0; k < t.obs.size(); ++k)
         if (view < 0 || t.obs[k].view == view) v.push_back(residual_norm(t, k));
     }
     return Stats(v);
@@ -408,13 +496,15 @@ BundleResult AdjustBundle(const std::vector<ViewInput>& views,
     std::vector<double> all;
     for (const TiePoint& t : tps)
       if (t.active)
-        for (int k = 0; k < 2; ++k) all.push_back(residual_norm(t, k));
+        for (size_t k = 0; k < t.obs.size(); ++k) all.push_back(residual_norm(t, k));
     const double thr =
         std::max(o.outlier_floor_px, o.outlier_sigmas * 1.4826 * Stats(all).median_px);
     int dropped = 0;
     for (TiePoint& t : tps) {
       if (!t.active) continue;
-      if (std::max(residual_norm(t, 0), residual_norm(t, 1)) > thr) {
+      double worst = 0;
+      for (size_t k = 0; k < t.obs.size(); ++k) worst = std::max(worst, residual_norm(t, k));
+      if (worst > thr) {
         t.active = false;
         ++dropped;
       }
@@ -447,8 +537,7 @@ BundleResult AdjustBundle(const std::vector<ViewInput>& views,
   for (const TiePoint& t : tps) {
     if (!t.active) continue;
     ++res.tie_points;
-    ++res.views[t.obs[0].view].tie_points;
-    ++res.views[t.obs[1].view].tie_points;
+    for (const Observation& ob : t.obs) ++res.views[ob.view].tie_points;
   }
 
   // Per pair: inlier flags and the vertical parallax before/after.
@@ -461,7 +550,8 @@ BundleResult AdjustBundle(const std::vector<ViewInput>& views,
     pr.inlier.assign(pairs[pi].matches.size(), false);
   }
   for (const TiePoint& t : tps)
-    if (t.active) res.pairs[t.pair].inlier[t.match] = true;
+    if (t.active)
+      for (const auto& [pair, match] : t.members) res.pairs[pair].inlier[match] = true;
   for (size_t pi = 0; pi < pairs.size(); ++pi) {
     PairResult& pr = res.pairs[pi];
     std::vector<TieMatch> in;

@@ -48,6 +48,11 @@ struct BundleOptions {
   double shift_prior_px = 5.0;
   double affine_prior_px_per_kpx = 5.0;
   int max_iterations = 100;
+  // Matches of different pairs whose points in a shared view lie within this distance (pixels)
+  // become one multi-view track; 0 (default) keeps every match pairwise. Measured on a simulated
+  // 6-view scene, 0.5 px tracks gave 0.049 px worst relative-bias error against 0.022 px pairwise
+  // (averaging slightly different detections of one feature), so tracks are opt-in.
+  double track_merge_px = 0.0;
 
   core::Status Validate() const;
 };
@@ -84,6 +89,7 @@ struct BundleResult {
   std::vector<PairResult> pairs;
   ResidualStats before, after;  // all observations
   int tie_points = 0, rejected = 0;
+  int tracks = 0;  // tie points seen by 3 or more views (before outlier rejection)
   int reference = 0;
   int iterations = 0;
   double seconds = 0;

@@ -65,7 +65,8 @@ nlohmann::json OrientOptions::ToJson() const {
             {"on_weak_view", Name(b.on_weak_view)},
             {"shift_prior_px", b.shift_prior_px},
             {"affine_prior_px_per_kpx", b.affine_prior_px_per_kpx},
-            {"max_iterations", b.max_iterations}}}};
+            {"max_iterations", b.max_iterations},
+            {"track_merge_px", b.track_merge_px}}}};
 }
 
 OrientResult Orient(const std::vector<std::string>& images, const OrientOptions& options) {
@@ -192,6 +193,7 @@ nlohmann::json ToJson(const OrientResult& r, const OrientOptions& options) {
   j["residual_after_px"] = StatsJson(b.after);
   j["tie_points_used"] = b.tie_points;
   j["tie_points_rejected"] = b.rejected;
+  j["multi_view_tracks"] = b.tracks;
   j["solver"] = {{"iterations", b.iterations}, {"termination", b.termination}};
   j["seconds"] = {{"tie_points", r.tie_point_seconds}, {"adjustment", r.adjustment_seconds}};
   j["images"] = nlohmann::json::array();
