@@ -203,6 +203,13 @@ bool XmlNumber(const CPLXMLNode* node, const char* path, double& out) {
 // and image size are read here.
 Result<LoadedRpc> LoadDimapV2Rpc(const std::string& path, const std::string& text,
                                  const CPLXMLNode* doc) {
+  // DIMAP v3 (Pleiades Neo) uses other tags and a half-pixel-based image convention; refuse it
+  // rather than risk a silent 0.5 px error.
+  const char* version = CPLGetXMLValue(doc, "Metadata_Identification.METADATA_FORMAT.version", "2");
+  if (CPLAtof(version) >= 3)
+    return Status::Failure(path + ": DIMAP v" + version +
+                           " RPC XML is not supported (only DIMAP v2, e.g. Pleiades 1A/1B, SPOT "
+                           "6/7); convert it to .RPB or give the image with its RPC");
   std::string stem = fs::path(path).stem().string();
   if (Lower(stem).rfind("rpc_", 0) == 0) stem = stem.substr(4);
   if (stem.empty()) stem = "image";

@@ -423,6 +423,14 @@ TEST(RpcIo, ClearErrors) {
       WriteText(tmp / "inf.geom", EditLine(geom, "height_scale:", "height_scale:  inf"));
   EXPECT_EQ(LoadRpc(gi).message(), gi + ": RPC HEIGHT_SCALE is missing, zero or not finite");
 
+  // DIMAP v3 (Pleiades Neo convention) is refused, not read with the v2 offsets.
+  std::string v3 = ReadAll(DataPath("rpc-formats/rpcm/rpc_PLEIADES.xml"));
+  v3.replace(v3.find("version=\"2.0\""), 13, "version=\"3.0\"");
+  const std::string d3 = WriteText(tmp / "RPC_neo.XML", v3);
+  EXPECT_EQ(LoadRpc(d3).message(),
+            d3 + ": DIMAP v3.0 RPC XML is not supported (only DIMAP v2, e.g. Pleiades 1A/1B, SPOT "
+                 "6/7); convert it to .RPB or give the image with its RPC");
+
   // JSON without the rpc object.
   const std::string j = WriteText(tmp / "x.json", "{\"img\": \"a.tif\"}");
   EXPECT_EQ(LoadRpc(j).message(), j + ": JSON without an \"rpc\" object: no RPC in it");
