@@ -194,7 +194,9 @@ core::Result<RunReport> Engine::Run(
       static_cast<size_t>(options_.block_size * options_.block_size) * sizeof(float) +
       BlockCache::kEntryOverhead;
   core::Result<MemoryPlan> plan =
-      PlanMemory(options_.memory_budget, tile_bytes, StreamingTiffWriter::RowBytes(grid, 256),
+      PlanMemory(options_.memory_budget, tile_bytes,
+                 StreamingTiffWriter::RowBytes(grid, 256) *
+                     static_cast<size_t>((options_.tile_size + 255) / 256 + 1),
                  4 * static_cast<size_t>(threads + 1) * block_bytes, threads);
   if (!plan.ok()) return plan.status();
   // A cache larger than the blocks the tiles in flight can still reuse only keeps dead blocks:

@@ -79,8 +79,10 @@ core::Result<MemoryPlan> PlanMemory(size_t budget, size_t tile_bytes, size_t wri
   p.budget = budget;
   p.tile_bytes = std::max<size_t>(tile_bytes, 1);
   constexpr size_t kMiB = 1024 * 1024;
-  p.gdal_cache = std::clamp<size_t>(writer_row_bytes + 16 * kMiB, 32 * kMiB,
-                                    std::max<size_t>(budget / 8, 32 * kMiB));
+  // GDAL's cache only serves the streaming writer (and the COG copy): sources bypass it (see
+  // RasterSource). Bigger would just fill with written blocks and make RSS grow with the scene.
+  p.gdal_cache = std::clamp<size_t>(writer_row_bytes + 8 * kMiB, 16 * kMiB,
+                                    std::max<size_t>(budget / 8, 16 * kMiB));
   if (budget <= p.gdal_cache + min_cache_bytes + p.tile_bytes)
     return core::Status::Failure(fmt::format(
         "--memory-budget {} is too small: one tile needs {}, the caches at least {}; raise "

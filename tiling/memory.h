@@ -35,10 +35,10 @@ struct MemoryPlan {
                            // cache is capped to it: more would only hold dead blocks)
 };
 
-// Splits `budget`: GDAL's cache gets what the writer needs for one row of output blocks (at least
-// 32 MiB, at most 1/8 of the budget); up to 2 * threads + 1 tiles in flight, but no more than half
-// of what is left; the block cache gets the rest. Errors say how much is missing and what to
-// change (--memory-budget, --tile-size, --threads).
+// Splits `budget`: GDAL's cache gets what the writer needs for the output blocks one tile row
+// touches plus 8 MiB (at least 16 MiB, at most 1/8 of the budget); up to 2 * threads + 1 tiles in
+// flight, but no more than half of what is left; the block cache gets the rest. Errors say how much
+// is missing and what to change (--memory-budget, --tile-size, --threads).
 core::Result<MemoryPlan> PlanMemory(size_t budget, size_t tile_bytes, size_t writer_row_bytes,
                                     size_t min_cache_bytes, int threads);
 
