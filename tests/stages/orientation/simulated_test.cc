@@ -1,0 +1,111 @@
+// Orientation on a simulated scene with known per-view pointing biases (issue 7): the adjusted
+// relative biases against the reference view match the truth once the reference's bias is mapped
+// through the ground and the one unobservable direction is removed.
+#include <gtest/gtest.h>
+
+#include <Eigen/Dense>
+#include <cmath>
+#include <cstdio>
+#include <memory>
+
+#include "core/rpc.h"
+#include "stages/orientation/orientation.h"
+#include "stages/simulation/simulate.h"
+#include "tests/test_support.h"
+
+namespace sat2dsm::orientation {
+namespace {
+
+// d(col, row) / d(east, north, up) in pixels per metre, by central differences at `g`.
+Eigen::Matrix<double, 2, 3> GroundJacobian(const core::RpcCamera& cam, const Eigen::Vector3d& g) {
+  const Eigen::Vector2d mpd = core::MetresPerDegree(g.y(), g.z());
+  const double step = 1.0;  // metres
+  const Eigen::Vector3d d[3] = {{step / mpd.x(), 0, 0}, {0, step / mpd.y(), 0}, {0, 0, step}};
+  Eigen::Matrix<double, 2, 3> j;
+  for (int k = 0; k < 3; ++k) {
+    const Eigen::Vector3d a = g + d[k], b = g - d[k];
+    j.col(k) = (cam.Project(a.x(), a.y(), a.z()) - cam.Project(b.x(), b.y(), b.z())) / (2 * step);
+  }
+  return j;
+}
+
+// The simulated scene and its orientation, computed once for the binary.
+struct SimScene {
+  std::unique_ptr<sat2dsm::testing::TempDir> dir;
+  simulation::ScenePlan plan;
+  std::vector<std::string> images;
+  OrientResult result;
+};
+
+const SimScene& Scene() {
+  static const SimScene* scene = [] {
+    auto* s = new SimScene;
+    s->dir = std::make_unique<sat2dsm::testing::TempDir>();
+    simulation::SimulationOptions o;
+    o.preset = "small";
+    o.seed = 1;
+    o.out_dir = s->dir->path();
+    core::Result<simulation::ScenePlan> plan = simulation::PlanScene(o);
+    plan.status().ThrowIfError();
+    s->plan = std::move(plan).value();
+    simulation::WriteScene(s->plan).ThrowIfError();
+    for (const simulation::ViewPlan& v : s->plan.views)
+      s->images.push_back(s->dir->path() + "/" + v.name + ".tif");
+    s->result = Orient(s->images, OrientOptions{});
+    return s;
+  }();
+  return *scene;
+}
+
+TEST(Simulated, RelativeBiasesMatchTheTruthWithinATenthOfAPixel) {
+  const SimScene& s = Scene();
+  const std::vector<simulation::ViewPlan>& views = s.plan.views;
+  const int n = static_cast<int>(views.size());
+  const int ref = s.result.bundle.reference;
+  const Eigen::Vector3d g(s.plan.centre.lon, s.plan.centre.lat, s.plan.centre.h);
+  std::vector<Eigen::Matrix<double, 2, 3>> jac(n);
+  for (int i = 0; i < n; ++i) jac[i] = GroundJacobian(core::RpcCamera(views[i].rpc_true), g);
+  // Written RPC = true + b_i; the adjustment adds c_i (c_ref = 0). The corrected set equals the
+  // true cameras seen through a ground displaced by delta with J_ref delta = b_ref, so
+  // c_i = -b_i + J_i delta. delta is known up to t * (the reference ray), which tie points cannot
+  // observe: take the minimum-norm delta and fit t over all views.
+  const Eigen::Vector2d b_ref(views[ref].bias_col, views[ref].bias_row);
+  const Eigen::Matrix<double, 2, 3>& jr = jac[ref];
+  const Eigen::Vector3d delta0 = jr.transpose() * (jr * jr.transpose()).inverse() * b_ref;
+  Eigen::JacobiSVD<Eigen::Matrix<double, 2, 3>> svd(jr, Eigen::ComputeFullV);
+  const Eigen::Vector3d ray = svd.matrixV().col(2);  // null space of J_ref
+  std::vector<Eigen::Vector2d> r(n);
+  std::vector<Eigen::Vector2d> along(n);
+  double num = 0, den = 0;
+  for (int i = 0; i < n; ++i) {
+    ASSERT_FALSE(s.result.bundle.views[i].excluded) << views[i].name;
+    const Eigen::Vector2d c = s.result.bundle.views[i].correction.b;
+    r[i] = c + Eigen::Vector2d(views[i].bias_col, views[i].bias_row) - jac[i] * delta0;
+    along[i] = jac[i] * ray;
+    num += r[i].dot(along[i]);
+    den += along[i].squaredNorm();
+  }
+  const double t = num / den;
+  double worst = 0;
+  for (int i = 0; i < n; ++i) {
+    const double e = (r[i] - t * along[i]).norm();
+    std::printf("%s: bias (%.3f, %.3f) px, correction (%.3f, %.3f) px, error %.4f px\n",
+                views[i].name.c_str(), views[i].bias_col, views[i].bias_row,
+                s.result.bundle.views[i].correction.b.x(),
+                s.result.bundle.views[i].correction.b.y(), e);
+    worst = std::max(worst, e);
+  }
+  std::printf("worst relative-bias error %.4f px (unobservable slide %.3f m along the ref ray)\n",
+              worst, t);
+  EXPECT_LT(worst, 0.1);
+  // The biases are a few pixels, so the check is not trivially met by zero corrections.
+  double largest_bias = 0;
+  for (int i = 0; i < n; ++i)
+    if (i != ref)
+      largest_bias = std::max(
+          largest_bias, (Eigen::Vector2d(views[i].bias_col, views[i].bias_row) - b_ref).norm());
+  EXPECT_GT(largest_bias, 1.0);
+}
+
+}  // namespace
+}  // namespace sat2dsm::orientation
