@@ -23,10 +23,10 @@ void RegisterInfoCommand(CLI::App& app, CommandContext& ctx);
 void RegisterRpcCommand(CLI::App& app, CommandContext& ctx);
 void RegisterStereoCommand(CLI::App& app, CommandContext& ctx);
 // Names reserved for later issues; they answer with a clear "not available yet" and exit 2.
-void RegisterOrientCommand(CLI::App& app, CommandContext& ctx);
 void RegisterSimulateCommand(CLI::App& app, CommandContext& ctx);
-void RegisterOrthoCommand(CLI::App& app, CommandContext& ctx);
+void RegisterOrientCommand(CLI::App& app, CommandContext& ctx);
 void RegisterEvalCommand(CLI::App& app, CommandContext& ctx);
+void RegisterOrthoCommand(CLI::App& app, CommandContext& ctx);
 void RegisterReservedCommands(CLI::App& app, CommandContext& ctx);
 
 }  // namespace sat2dsm::apps

@@ -44,10 +44,10 @@ int main(int argc, char** argv) {
   apps::RegisterInfoCommand(app, ctx);
   apps::RegisterRpcCommand(app, ctx);
   apps::RegisterStereoCommand(app, ctx);
-  apps::RegisterOrientCommand(app, ctx);
   apps::RegisterSimulateCommand(app, ctx);
-  apps::RegisterOrthoCommand(app, ctx);
+  apps::RegisterOrientCommand(app, ctx);
   apps::RegisterEvalCommand(app, ctx);
+  apps::RegisterOrthoCommand(app, ctx);
   apps::RegisterReservedCommands(app, ctx);
   try {
     app.parse(argc, argv);

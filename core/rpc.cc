@@ -369,7 +369,8 @@ double IntersectionAngleDeg(const RpcCamera& a, const RpcCamera& b, double lon, 
   return std::acos(std::clamp(va.dot(vb), -1.0, 1.0)) * 180.0 / M_PI;
 }
 
-RpcCoefficients RpcCamera::CorrectedCoefficients(double* refit_residual_px) const {
+RpcCoefficients RpcCamera::CorrectedCoefficients(double* refit_residual_px,
+                                                 const Window& image) const {
   RpcCoefficients out = c_;
   if (refit_residual_px) *refit_residual_px = 0;
   const Eigen::Matrix2d& a = correction_.a;
@@ -386,13 +387,17 @@ RpcCoefficients RpcCamera::CorrectedCoefficients(double* refit_residual_px) cons
   std::vector<Eigen::Vector3d> ground;
   std::vector<Eigen::Vector2d> pixels;
   constexpr int kN = 11, kNh = 7;
+  const RpcCamera raw(c_, source_);
   for (int ih = 0; ih < kNh; ++ih) {
     const double h = min_height() + (max_height() - min_height()) * ih / (kNh - 1);
     for (int iy = 0; iy < kN; ++iy) {
       for (int ix = 0; ix < kN; ++ix) {
-        const double col = c_.samp_off + 0.5 + c_.samp_scale * (2.0 * ix / (kN - 1) - 1);
-        const double row = c_.line_off + 0.5 + c_.line_scale * (2.0 * iy / (kN - 1) - 1);
-        RpcCamera raw(c_, source_);
+        const double fx = static_cast<double>(ix) / (kN - 1),
+                     fy = static_cast<double>(iy) / (kN - 1);
+        const double col = image.empty() ? c_.samp_off + 0.5 + c_.samp_scale * (2 * fx - 1)
+                                         : image.x0 + fx * image.width;
+        const double row = image.empty() ? c_.line_off + 0.5 + c_.line_scale * (2 * fy - 1)
+                                         : image.y0 + fy * image.height;
         const LocalizeResult g = raw.Localize(col, row, h);
         if (!g.converged) continue;
         ground.emplace_back(g.lon, g.lat, h);

@@ -12,6 +12,7 @@
 #include <string>
 
 #include "core/status.h"
+#include "core/window.h"
 
 namespace sat2dsm::core {
 
@@ -106,9 +107,13 @@ class RpcCamera {
   Eigen::Vector3d ViewingDirection(double lon, double lat, double h) const;
 
   // Coefficients with the correction folded in. Shift and axis-aligned scale are folded exactly;
-  // a general affine is refitted over the validity volume (see FitRpc) and the fit residual in
-  // pixels is written to `refit_residual_px` when given.
-  RpcCoefficients CorrectedCoefficients(double* refit_residual_px = nullptr) const;
+  // a general affine is refitted (see FitRpc) over `image` (the image's own pixel grid, GDAL
+  // pixels) and the RPC height range, and the worst fit residual in pixels is written to
+  // `refit_residual_px` when given. Pass the image extent: crop-adjusted RPCs (e.g. the Pleiades
+  // crops) have an offset +- scale box that lies largely outside the crop, and a refit there is
+  // wrong inside it. An empty `image` falls back to that box.
+  RpcCoefficients CorrectedCoefficients(double* refit_residual_px = nullptr,
+                                        const Window& image = {}) const;
 
  private:
   // Raw RPC evaluation in the GDAL pixel convention (no correction).

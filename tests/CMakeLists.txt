@@ -18,11 +18,16 @@ foreach(d ${test_dirs})
   file(GLOB srcs CONFIGURE_DEPENDS ${d}/*.cc)
   add_executable(${name} ${srcs})
   target_include_directories(${name} PRIVATE ${PROJECT_SOURCE_DIR})
-  # tests/stages/<stage>/ links only that stage, so one stage's tests build without the others.
+  # tests/stages/<stage>/ links only that stage (and the simulator), so one stage's tests build
+  # without the others.
   set(libs sat2dsm_stages)
   if(rel MATCHES "^stages/([^/]+)")
     if(TARGET sat2dsm_stage_${CMAKE_MATCH_1})
       set(libs sat2dsm_stage_${CMAKE_MATCH_1})
+      # The simulator is every stage's test bed (scenes with known truth).
+      if(TARGET sat2dsm_stage_simulation)
+        list(APPEND libs sat2dsm_stage_simulation)
+      endif()
     endif()
   elseif(rel MATCHES "^(core|tiling)")
     set(libs sat2dsm_${CMAKE_MATCH_1})

@@ -175,5 +175,31 @@ TEST(Rpc, IntersectionAngleOfThePair) {
   EXPECT_LT(angle, 60.0);
 }
 
+// An affine bias correction folded into the coefficients must hold over the image itself, also
+// for crop-adjusted RPCs whose offset +- scale box lies mostly outside the crop.
+TEST(Rpc, AffineCorrectionFoldedOverTheCropMatchesTheCorrectedCamera) {
+  const std::string img = sat2dsm::testing::DataPath("pleiades-s2p/pair/img_01.tif");
+  SAT2DSM_REQUIRE_FILE(img);
+  RpcCamera cam = LoadRpcCamera(img).value();
+  Eigen::Matrix<double, 2, 3> m;
+  m << 1.0002, 0.0003, 1.7, -0.0004, 0.9997, -2.2;
+  cam.set_correction(ImageCorrection::Affine(m));
+  const Window crop{0, 0, 1024, 1024};
+  double refit_px = -1;
+  const RpcCamera folded(cam.CorrectedCoefficients(&refit_px, crop), "folded");
+  EXPECT_LT(refit_px, 1e-4);
+  std::mt19937 rng(3);
+  std::uniform_real_distribution<double> u(0, 1);
+  double worst = 0;
+  for (int i = 0; i < 300; ++i) {
+    const double h = cam.min_height() + u(rng) * (cam.max_height() - cam.min_height());
+    const LocalizeResult g = cam.Localize(u(rng) * 1024, u(rng) * 1024, h);
+    ASSERT_TRUE(g.converged);
+    worst =
+        std::max(worst, (folded.Project(g.lon, g.lat, h) - cam.Project(g.lon, g.lat, h)).norm());
+  }
+  EXPECT_LT(worst, 1e-3) << "worst disagreement inside the crop, px";
+}
+
 }  // namespace
 }  // namespace sat2dsm::core
