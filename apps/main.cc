@@ -32,11 +32,11 @@ int main(int argc, char** argv) {
   app.add_option("--log-level", level, "debug, info, warn, error or off (logs go to stderr)")
       ->check(CLI::IsMember({"debug", "info", "warn", "error", "off"}));
   app.parse_complete_callback([&] {
-    const core::LogLevel lv = level == "debug" ? core::LogLevel::kDebug
-                              : level == "warn" ? core::LogLevel::kWarn
+    const core::LogLevel lv = level == "debug"   ? core::LogLevel::kDebug
+                              : level == "warn"  ? core::LogLevel::kWarn
                               : level == "error" ? core::LogLevel::kError
-                              : level == "off" ? core::LogLevel::kOff
-                                                : core::LogLevel::kInfo;
+                              : level == "off"   ? core::LogLevel::kOff
+                                                 : core::LogLevel::kInfo;
     core::SetLogLevel(lv);
   });
 

@@ -19,8 +19,7 @@ void RegisterReservedCommands(CLI::App& app, CommandContext& ctx) {
     CLI::App* sub = app.add_subcommand(name, what + " (not available yet)");
     sub->allow_extras();
     SetRunner(sub, ctx, [n = name] {
-      std::fprintf(stderr, "error: 'sat2dsm %s' is not available in this version yet\n",
-                   n.c_str());
+      std::fprintf(stderr, "error: 'sat2dsm %s' is not available in this version yet\n", n.c_str());
       return 2;
     });
   }

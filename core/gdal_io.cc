@@ -30,8 +30,8 @@ Result<Dataset> Dataset::Open(const std::string& path) {
       return Status::Failure(path + ": no such file (check the path)");
   }
   CPLErrorReset();
-  auto* ds = static_cast<GDALDataset*>(GDALOpenEx(path.c_str(), GDAL_OF_RASTER | GDAL_OF_READONLY,
-                                                   nullptr, nullptr, nullptr));
+  auto* ds = static_cast<GDALDataset*>(
+      GDALOpenEx(path.c_str(), GDAL_OF_RASTER | GDAL_OF_READONLY, nullptr, nullptr, nullptr));
   if (ds == nullptr) {
     std::string why = CPLGetLastErrorMsg();
     if (why.empty()) why = "not a raster format GDAL can read";
@@ -181,9 +181,9 @@ Status WriteGeoTiff(const std::string& path, const Raster<float>& raster,
   GDALRasterBand* band = ds->GetRasterBand(1);
   if (options.nodata) band->SetNoDataValue(*options.nodata);
   CPLErr err = band->RasterIO(GF_Write, 0, 0, static_cast<int>(raster.width()),
-                              static_cast<int>(raster.height()),
-                              const_cast<float*>(raster.data()), static_cast<int>(raster.width()),
-                              static_cast<int>(raster.height()), GDT_Float32, 0, 0, nullptr);
+                              static_cast<int>(raster.height()), const_cast<float*>(raster.data()),
+                              static_cast<int>(raster.width()), static_cast<int>(raster.height()),
+                              GDT_Float32, 0, 0, nullptr);
   GDALClose(ds);
   if (err != CE_None) {
     std::filesystem::remove(tmp);

@@ -59,10 +59,10 @@ class Dataset {
 };
 
 struct GeoTiffOptions {
-  std::string wkt;                    // CRS as WKT; empty for none
+  std::string wkt;  // CRS as WKT; empty for none
   std::optional<GeoTransform> transform;
-  std::optional<double> nodata;       // written as the band's nodata value
-  int block_size = 256;               // internal tile size in pixels
+  std::optional<double> nodata;  // written as the band's nodata value
+  int block_size = 256;          // internal tile size in pixels
   std::string compress = "DEFLATE";
   std::map<std::string, std::string> metadata;  // default-domain metadata items
 };

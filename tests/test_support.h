@@ -72,9 +72,9 @@ inline CommandResult RunCli(const std::string& args, const std::string& stdin_te
 
 }  // namespace sat2dsm::testing
 
-#define SAT2DSM_REQUIRE_FILE(path)                                                   \
-  do {                                                                                \
-    if (!std::filesystem::exists(path))                                               \
-      GTEST_SKIP() << "test data not found: " << (path)                               \
-                   << " (set SAT2DSM_TEST_DATA to the shared/data folder)";           \
+#define SAT2DSM_REQUIRE_FILE(path)                                          \
+  do {                                                                      \
+    if (!std::filesystem::exists(path))                                     \
+      GTEST_SKIP() << "test data not found: " << (path)                     \
+                   << " (set SAT2DSM_TEST_DATA to the shared/data folder)"; \
   } while (0)
