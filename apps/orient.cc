@@ -56,6 +56,18 @@ void RegisterOrientCommand(CLI::App& app, CommandContext& ctx) {
                   "join matches of different pairs whose points in a shared view are this close "
                   "(pixels) into multi-view tracks; 0 = pairwise tie points only")
       ->capture_default_str();
+  sub->add_option("--reference-dsm", a->o.reference_dsm,
+                  "reference DSM (GeoTIFF with a CRS, ellipsoidal heights: LiDAR, an earlier "
+                  "DSM): the adjusted block is shifted in 3D onto it and every RPC corrected")
+      ->check(CLI::ExistingFile);
+  sub->add_option("--blunder", a->o.registration.blunder_m,
+                  "registration: tie points whose height differs from the reference by more "
+                  "than this (metres) are not fitted")
+      ->capture_default_str();
+  sub->add_option("--max-slope", a->o.registration.max_slope,
+                  "registration: tie points where the reference is steeper than this (metres "
+                  "per metre) are not fitted")
+      ->capture_default_str();
   sub->add_option("--window", t.window_size, "matching window side, pixels of the first image")
       ->capture_default_str();
   sub->add_option("--margin", t.margin, "search margin around a window, pixels")
@@ -100,6 +112,14 @@ void RegisterOrientCommand(CLI::App& app, CommandContext& ctx) {
           "points\n",
           r.stems[i].c_str(), v.correction.b.x(), v.correction.b.y(), v.before.rms_px,
           v.after.rms_px, v.tie_points);
+    }
+    if (r.registration) {
+      const orientation::Registration& g = *r.registration;
+      std::printf(
+          "registration to %s: shift east %+.3f north %+.3f up %+.3f m from %d of %d tie "
+          "points, |dh| rms %.3f -> %.3f m\n",
+          g.reference.c_str(), g.enu_m.x(), g.enu_m.y(), g.enu_m.z(), g.inliers, g.points,
+          g.before_m.rms_px, g.after_m.rms_px);
     }
     std::printf("overall residual rms %.3f -> %.3f px; wrote %s/orientation.json\n",
                 b.before.rms_px, b.after.rms_px, a->out.c_str());

@@ -4,9 +4,10 @@ add_library(sat2dsm_stage_orientation
   tie_points.cc
   bundle_adjustment.cc
   orientation.cc
+  registration.cc
 )
 target_link_libraries(sat2dsm_stage_orientation
   PUBLIC sat2dsm_core
-  PRIVATE ${OpenCV_LIBS} Ceres::ceres TBB::tbb
+  PRIVATE ${OpenCV_LIBS} Ceres::ceres TBB::tbb GDAL::GDAL
 )
 target_include_directories(sat2dsm_stage_orientation PRIVATE ${OpenCV_INCLUDE_DIRS})

@@ -194,6 +194,8 @@ core::Status BundleOptions::Validate() const {
   return core::Status::Ok();
 }
 
+ResidualStats SummariseResiduals(std::vector<double> values) { return Stats(std::move(values)); }
+
 ResidualStats ParallaxStats(const core::RpcCamera& cam1, const core::RpcCamera& cam2,
                             const std::vector<TieMatch>& matches) {
   std::vector<double> v;

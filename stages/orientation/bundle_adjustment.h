@@ -101,6 +101,9 @@ struct BundleResult {
 BundleResult AdjustBundle(const std::vector<ViewInput>& views,
                           const std::vector<PairTiePoints>& pairs, const BundleOptions& options);
 
+// Count, rms, median and max of `values` (any unit; NaN statistics when empty).
+ResidualStats SummariseResiduals(std::vector<double> values);
+
 // Cross-epipolar statistics of a pair's matches under the given cameras (corrections included).
 ResidualStats ParallaxStats(const core::RpcCamera& cam1, const core::RpcCamera& cam2,
                             const std::vector<TieMatch>& matches);

@@ -30,6 +30,7 @@ double Seconds(std::chrono::steady_clock::time_point t0) {
 
 core::Status OrientOptions::Validate() const {
   if (core::Status s = tie_points.Validate(); !s.ok()) return s;
+  if (core::Status s = registration.Validate(); !s.ok()) return s;
   return bundle.Validate();
 }
 
@@ -66,7 +67,14 @@ nlohmann::json OrientOptions::ToJson() const {
             {"shift_prior_px", b.shift_prior_px},
             {"affine_prior_px_per_kpx", b.affine_prior_px_per_kpx},
             {"max_iterations", b.max_iterations},
-            {"track_merge_px", b.track_merge_px}}}};
+            {"track_merge_px", b.track_merge_px}}},
+          {"registration",
+           {{"reference_dsm", reference_dsm},
+            {"blunder_m", registration.blunder_m},
+            {"max_slope", registration.max_slope},
+            {"max_iterations", registration.max_iterations},
+            {"tolerance_m", registration.tolerance_m},
+            {"min_points", registration.min_points}}}};
 }
 
 OrientResult Orient(const std::vector<std::string>& images, const OrientOptions& options) {
@@ -130,9 +138,26 @@ OrientResult Orient(const std::vector<std::string>& images, const OrientOptions&
   r.bundle = AdjustBundle(views, r.pairs, bo);
   r.adjustment_seconds = Seconds(t1);
 
+  std::vector<core::RpcCamera> adjusted = cams;
+  for (size_t i = 0; i < images.size(); ++i) {
+    adjusted[i].set_correction(r.bundle.views[i].correction);
+    r.corrections.push_back(r.bundle.views[i].correction);
+  }
+  if (!options.reference_dsm.empty()) {
+    const auto t2 = std::chrono::steady_clock::now();
+    r.registration = RegisterToReference(TiePointsOnGround(adjusted, r.pairs, r.bundle),
+                                         options.reference_dsm, adjusted, options.registration);
+    // Excluded views are not part of the adjusted block: their RPCs stay as given.
+    for (size_t i = 0; i < images.size(); ++i) {
+      if (r.bundle.views[i].excluded) continue;
+      const Eigen::Vector2d d = r.registration->image_shift_px[i];
+      r.corrections[i] = r.corrections[i].Then(core::ImageCorrection::Shift(d.x(), d.y()));
+    }
+    r.registration_seconds = Seconds(t2);
+  }
   for (size_t i = 0; i < images.size(); ++i) {
     core::RpcCamera c = cams[i];
-    c.set_correction(r.bundle.views[i].correction);
+    c.set_correction(r.corrections[i]);
     double refit = 0;
     r.corrected.push_back(CorrectedRpcForImage(c, ds[i].width(), ds[i].height(), refit));
     r.refit_residual_px.push_back(refit);
@@ -195,12 +220,17 @@ nlohmann::json ToJson(const OrientResult& r, const OrientOptions& options) {
   j["tie_points_rejected"] = b.rejected;
   j["multi_view_tracks"] = b.tracks;
   j["solver"] = {{"iterations", b.iterations}, {"termination", b.termination}};
-  j["seconds"] = {{"tie_points", r.tie_point_seconds}, {"adjustment", r.adjustment_seconds}};
+  j["seconds"] = {{"tie_points", r.tie_point_seconds},
+                  {"adjustment", r.adjustment_seconds},
+                  {"registration", r.registration_seconds}};
+  j["registration"] = r.registration ? ToJson(*r.registration) : nlohmann::json();
   j["images"] = nlohmann::json::array();
   j["excluded"] = nlohmann::json::array();
   for (size_t i = 0; i < r.images.size(); ++i) {
     const ViewResult& v = b.views[i];
-    const core::ImageCorrection& c = v.correction;
+    // `corrections` is empty when the caller assembled the result from AdjustBundle alone.
+    const core::ImageCorrection& c = i < r.corrections.size() ? r.corrections[i] : v.correction;
+    const bool registered = r.registration && i < r.registration->image_shift_px.size();
     nlohmann::json im = {
         {"file", r.images[i]},
         {"stem", r.stems[i]},
@@ -208,6 +238,10 @@ nlohmann::json ToJson(const OrientResult& r, const OrientOptions& options) {
         {"excluded", v.excluded},
         {"correction",
          {{"a", {{c.a(0, 0), c.a(0, 1)}, {c.a(1, 0), c.a(1, 1)}}}, {"b", {c.b(0), c.b(1)}}}},
+        {"bundle_shift_px", {v.correction.b(0), v.correction.b(1)}},
+        {"registration_shift_px", registered ? nlohmann::json{r.registration->image_shift_px[i].x(),
+                                                              r.registration->image_shift_px[i].y()}
+                                             : nlohmann::json()},
         {"refit_residual_px", r.refit_residual_px[i]},
         {"tie_points", v.tie_points},
         {"residual_before_px", StatsJson(v.before)},

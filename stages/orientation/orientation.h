@@ -4,12 +4,14 @@
 #pragma once
 
 #include <nlohmann/json.hpp>
+#include <optional>
 #include <string>
 #include <vector>
 
 #include "core/rpc.h"
 #include "core/status.h"
 #include "stages/orientation/bundle_adjustment.h"
+#include "stages/orientation/registration.h"
 #include "stages/orientation/tie_points.h"
 
 namespace sat2dsm::orientation {
@@ -19,6 +21,10 @@ struct OrientOptions {
   BundleOptions bundle;
   // The reference image by file stem or path; empty = bundle.reference (index, default 0).
   std::string reference;
+  // A reference DSM (GeoTIFF with a CRS, ellipsoidal heights) the adjusted block is shifted onto
+  // (RegisterToReference); empty = relative orientation only.
+  std::string reference_dsm;
+  RegistrationOptions registration;
 
   core::Status Validate() const;
   nlohmann::json ToJson() const;
@@ -28,9 +34,13 @@ struct OrientResult {
   std::vector<std::string> images, stems;
   std::vector<PairTiePoints> pairs;
   BundleResult bundle;
-  std::vector<core::RpcCoefficients> corrected;  // per image (the input RPC when excluded)
-  std::vector<double> refit_residual_px;         // 0 for shift corrections (folded exactly)
-  double tie_point_seconds = 0, adjustment_seconds = 0;
+  // Set when OrientOptions::reference_dsm was given; its image shifts are already composed into
+  // `corrections`.
+  std::optional<Registration> registration;
+  std::vector<core::ImageCorrection> corrections;  // final per image (bundle, then registration)
+  std::vector<core::RpcCoefficients> corrected;    // per image (the input RPC when excluded)
+  std::vector<double> refit_residual_px;           // 0 for shift corrections (folded exactly)
+  double tie_point_seconds = 0, adjustment_seconds = 0, registration_seconds = 0;
 };
 
 // Runs the stage on `images` (paths of images that carry an RPC GDAL or core::LoadRpc reads).

@@ -1,6 +1,7 @@
 // Orientation on a simulated scene with known per-view pointing biases (issue 7): the adjusted
 // relative biases against the reference view match the truth once the reference's bias is mapped
-// through the ground and the one unobservable direction is removed.
+// through the ground and the one unobservable direction is removed; after registration to the
+// truth DSM the block lands in place.
 #include <gtest/gtest.h>
 
 #include <Eigen/Dense>
@@ -35,6 +36,7 @@ struct SimScene {
   simulation::ScenePlan plan;
   std::vector<std::string> images;
   OrientResult result;
+  std::string error;  // of Orient, reported by every test
 };
 
 const SimScene& Scene() {
@@ -51,7 +53,15 @@ const SimScene& Scene() {
     simulation::WriteScene(s->plan).ThrowIfError();
     for (const simulation::ViewPlan& v : s->plan.views)
       s->images.push_back(s->dir->path() + "/" + v.name + ".tif");
-    s->result = Orient(s->images, OrientOptions{});
+    OrientOptions oo;
+    // truth_sample.tif is a roof-rich patch holding few tie points (34 in this scene, too flat to
+    // fix a horizontal shift): register to the whole truth DSM.
+    oo.reference_dsm = s->dir->path() + "/truth_dsm.tif";
+    try {
+      s->result = Orient(s->images, oo);
+    } catch (const core::Error& e) {
+      s->error = e.what();
+    }
     return s;
   }();
   return *scene;
@@ -59,6 +69,7 @@ const SimScene& Scene() {
 
 TEST(Simulated, RelativeBiasesMatchTheTruthWithinATenthOfAPixel) {
   const SimScene& s = Scene();
+  ASSERT_EQ(s.error, "");
   const std::vector<simulation::ViewPlan>& views = s.plan.views;
   const int n = static_cast<int>(views.size());
   const int ref = s.result.bundle.reference;
@@ -105,6 +116,87 @@ TEST(Simulated, RelativeBiasesMatchTheTruthWithinATenthOfAPixel) {
       largest_bias = std::max(
           largest_bias, (Eigen::Vector2d(views[i].bias_col, views[i].bias_row) - b_ref).norm());
   EXPECT_GT(largest_bias, 1.0);
+}
+
+// The ground displacement delta (east, north, up metres) with final_i(g) = true_i(g + delta) for
+// every view, by least squares at the scene centre: the shift of a DSM made with these cameras.
+Eigen::Vector3d BlockDisplacement(const SimScene& s, const std::vector<core::ImageCorrection>& corr,
+                                  double& misfit_px) {
+  const Eigen::Vector3d g(s.plan.centre.lon, s.plan.centre.lat, s.plan.centre.h);
+  const int n = static_cast<int>(s.plan.views.size());
+  Eigen::MatrixXd a(2 * n, 3);
+  Eigen::VectorXd d(2 * n);
+  for (int i = 0; i < n; ++i) {
+    const simulation::ViewPlan& v = s.plan.views[i];
+    const core::RpcCamera truth(v.rpc_true);
+    core::RpcCamera final_cam(v.rpc_written);
+    final_cam.set_correction(corr[i]);
+    a.middleRows(2 * i, 2) = GroundJacobian(truth, g);
+    d.segment(2 * i, 2) =
+        final_cam.Project(g.x(), g.y(), g.z()) - truth.Project(g.x(), g.y(), g.z());
+  }
+  const Eigen::Vector3d delta = a.colPivHouseholderQr().solve(d);
+  misfit_px = (a * delta - d).cwiseAbs().maxCoeff();
+  return delta;
+}
+
+TEST(Simulated, RegistrationToTheTruthDsmLandsTheBlockInPlace) {
+  const SimScene& s = Scene();
+  ASSERT_EQ(s.error, "");
+  ASSERT_TRUE(s.result.registration.has_value());
+  const Registration& reg = *s.result.registration;
+  std::vector<core::ImageCorrection> bundle_only;
+  for (const ViewResult& v : s.result.bundle.views) bundle_only.push_back(v.correction);
+  double misfit_before = 0, misfit_after = 0;
+  const Eigen::Vector3d before = BlockDisplacement(s, bundle_only, misfit_before);
+  const Eigen::Vector3d after = BlockDisplacement(s, s.result.corrections, misfit_after);
+  std::printf(
+      "registration: %d/%d tie points over the reference, %d inliers, |dh| rms %.3f -> "
+      "%.3f m, shift ENU (%.3f, %.3f, %.3f) m, %d iterations\n",
+      reg.points_inside, reg.points, reg.inliers, reg.before_m.rms_px, reg.after_m.rms_px,
+      reg.enu_m.x(), reg.enu_m.y(), reg.enu_m.z(), reg.iterations);
+  std::printf(
+      "block displacement vs truth: before (%.3f, %.3f, %.3f) m (misfit %.3f px), after "
+      "(%.3f, %.3f, %.3f) m (misfit %.3f px)\n",
+      before.x(), before.y(), before.z(), misfit_before, after.x(), after.y(), after.z(),
+      misfit_after);
+  EXPECT_TRUE(reg.converged);
+  // Before registration the block sits where the reference view's bias put it (about a metre):
+  // the test is not met by doing nothing.
+  EXPECT_GT(before.head<2>().norm(), 0.5);
+  EXPECT_LT(after.head<2>().norm(), 0.25);
+  EXPECT_LT(std::abs(after.z()), 0.1);
+  // The shift is a rigid 3D move: it keeps the block consistent.
+  EXPECT_LT(misfit_after, 0.1);
+}
+
+TEST(Registration, ClearErrors) {
+  const SimScene& s = Scene();
+  std::vector<core::RpcCamera> cams;
+  for (const simulation::ViewPlan& v : s.plan.views) cams.emplace_back(v.rpc_written);
+  const std::string dsm = s.dir->path() + "/truth_sample.tif";
+  try {
+    RegisterToReference({}, dsm, cams, {});
+    ADD_FAILURE() << "no error without points";
+  } catch (const core::Error& e) {
+    EXPECT_EQ(std::string(e.what()), "orient: --reference-dsm " + dsm +
+                                         ": no tie points to register (the adjustment left none)");
+  }
+  // Points a degree away: outside the DSM.
+  const Eigen::Vector3d far(s.plan.centre.lon + 1, s.plan.centre.lat, s.plan.centre.h);
+  try {
+    RegisterToReference({far, far, far}, dsm, cams, {});
+    ADD_FAILURE() << "no error for points outside the DSM";
+  } catch (const core::Error& e) {
+    EXPECT_EQ(std::string(e.what()),
+              "orient: --reference-dsm " + dsm +
+                  " does not cover the tie points (the images' overlap); give a DSM over the "
+                  "scene");
+  }
+  RegistrationOptions bad;
+  bad.blunder_m = 0;
+  EXPECT_EQ(bad.Validate().message(),
+            "registration blunder threshold must be > 0 metres, got 0.000000");
 }
 
 }  // namespace

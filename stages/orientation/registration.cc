@@ -1,0 +1,286 @@
+// Registration of the adjusted block to a reference DSM (see registration.h).
+#include "stages/orientation/registration.h"
+
+#include <fmt/format.h>
+#include <gdal_priv.h>
+#include <ogr_spatialref.h>
+
+#include <Eigen/Dense>
+#include <algorithm>
+#include <cmath>
+#include <memory>
+
+#include "core/gdal_io.h"
+#include "core/log.h"
+#include "stages/orientation/epipolar.h"
+
+namespace sat2dsm::orientation {
+namespace {
+
+// The reference surface in memory: bilinear height and gradient (per CRS unit) between cell
+// centres; NaN where any of the four cells is missing.
+struct Surface {
+  core::Raster<float> z;
+  core::GeoTransform t;         // of the window held in z
+  Eigen::Matrix2d pix_per_geo;  // d(col,row)/d(x,y)
+
+  bool Sample(double x, double y, double& h, Eigen::Vector2d& grad) const {
+    double col, row;
+    t.GeoToPixel(x, y, col, row);
+    const double u = col - 0.5, v = row - 0.5;
+    const double fu = std::floor(u), fv = std::floor(v);
+    const int64_t i = static_cast<int64_t>(fu), j = static_cast<int64_t>(fv);
+    if (i < 0 || j < 0 || i + 1 >= z.width() || j + 1 >= z.height()) return false;
+    const double z00 = z(i, j), z10 = z(i + 1, j), z01 = z(i, j + 1), z11 = z(i + 1, j + 1);
+    if (!std::isfinite(z00) || !std::isfinite(z10) || !std::isfinite(z01) || !std::isfinite(z11))
+      return false;
+    const double a = u - fu, b = v - fv;
+    h = (1 - b) * ((1 - a) * z00 + a * z10) + b * ((1 - a) * z01 + a * z11);
+    const Eigen::Vector2d g_pix((1 - b) * (z10 - z00) + b * (z11 - z01),
+                                (1 - a) * (z01 - z00) + a * (z11 - z10));
+    grad = pix_per_geo.transpose() * g_pix;
+    return true;
+  }
+};
+
+std::unique_ptr<OGRCoordinateTransformation> MakeTransform(const OGRSpatialReference& from,
+                                                           const OGRSpatialReference& to) {
+  return std::unique_ptr<OGRCoordinateTransformation>(
+      OGRCreateCoordinateTransformation(&from, &to));
+}
+
+}  // namespace
+
+core::Status RegistrationOptions::Validate() const {
+  if (!(blunder_m > 0))
+    return core::Status::Failure("registration blunder threshold must be > 0 metres, got " +
+                                 std::to_string(blunder_m));
+  if (max_iterations < 1) return core::Status::Failure("registration max_iterations must be >= 1");
+  if (!(tolerance_m > 0)) return core::Status::Failure("registration tolerance must be > 0 metres");
+  if (!(max_slope > 0))
+    return core::Status::Failure("registration max_slope must be > 0 (metres per metre)");
+  if (min_points < 3) return core::Status::Failure("registration min_points must be >= 3");
+  return core::Status::Ok();
+}
+
+std::vector<Eigen::Vector3d> TiePointsOnGround(const std::vector<core::RpcCamera>& cams,
+                                               const std::vector<PairTiePoints>& pairs,
+                                               const BundleResult& bundle) {
+  std::vector<Eigen::Vector3d> out;
+  for (size_t k = 0; k < pairs.size() && k < bundle.pairs.size(); ++k) {
+    const PairTiePoints& p = pairs[k];
+    if (bundle.views[p.image1].excluded || bundle.views[p.image2].excluded) continue;
+    const std::vector<bool>& inlier = bundle.pairs[k].inlier;
+    for (size_t m = 0; m < p.matches.size(); ++m) {
+      if (m >= inlier.size() || !inlier[m]) continue;
+      const TieMatch& t = p.matches[m];
+      const EpipolarFit f = FitEpipolar(cams[p.image1], cams[p.image2], t.p1, t.p2, t.height, 1e-6);
+      // The corrected block is consistent: a residual of a pixel means a bad intersection.
+      if (!f.converged || !std::isfinite(f.height) || !(f.residual.norm() < 1.0)) continue;
+      out.emplace_back(f.lon, f.lat, f.height);
+    }
+  }
+  return out;
+}
+
+Registration RegisterToReference(const std::vector<Eigen::Vector3d>& points,
+                                 const std::string& path, const std::vector<core::RpcCamera>& cams,
+                                 const RegistrationOptions& options) {
+  if (core::Status s = options.Validate(); !s.ok()) throw core::Error("orient: " + s.message());
+  core::InitGdal();
+  Registration r;
+  r.reference = path;
+  r.points = static_cast<int>(points.size());
+  if (points.empty())
+    throw core::Error("orient: --reference-dsm " + path +
+                      ": no tie points to register (the adjustment left none)");
+  core::Result<core::Dataset> opened = core::Dataset::Open(path);
+  if (!opened.ok()) throw core::Error("orient: --reference-dsm " + path + ": " + opened.message());
+  const core::Dataset& ds = *opened;
+  const std::string wkt = ds.projection_wkt();
+  if (wkt.empty() || !ds.has_geotransform())
+    throw core::Error("orient: --reference-dsm " + path +
+                      " has no CRS or geotransform; give a georeferenced DSM (GeoTIFF with CRS)");
+  OGRSpatialReference dsm_srs, wgs84;
+  if (dsm_srs.importFromWkt(wkt.c_str()) != OGRERR_NONE)
+    throw core::Error("orient: --reference-dsm " + path + ": cannot parse its CRS");
+  wgs84.SetWellKnownGeogCS("WGS84");
+  dsm_srs.SetAxisMappingStrategy(OAMS_TRADITIONAL_GIS_ORDER);
+  wgs84.SetAxisMappingStrategy(OAMS_TRADITIONAL_GIS_ORDER);
+  auto to_dsm = MakeTransform(wgs84, dsm_srs);
+  auto to_wgs = MakeTransform(dsm_srs, wgs84);
+  if (!to_dsm || !to_wgs)
+    throw core::Error("orient: --reference-dsm " + path + ": no transformation from WGS84");
+
+  // Points in the reference CRS, and the window of the DSM they fall in (padded for the shift).
+  std::vector<double> xs(points.size()), ys(points.size());
+  Eigen::Vector3d centre = Eigen::Vector3d::Zero();
+  for (size_t k = 0; k < points.size(); ++k) {
+    xs[k] = points[k].x(), ys[k] = points[k].y();
+    centre += points[k];
+  }
+  centre /= static_cast<double>(points.size());
+  r.centre = centre;
+  if (!to_dsm->Transform(static_cast<int>(xs.size()), xs.data(), ys.data()))
+    throw core::Error("orient: --reference-dsm " + path +
+                      ": cannot transform the tie points into its CRS");
+  const core::GeoTransform full = ds.geotransform();
+  double c0 = 1e300, c1 = -1e300, r0 = 1e300, r1 = -1e300;
+  for (size_t k = 0; k < xs.size(); ++k) {
+    double col, row;
+    full.GeoToPixel(xs[k], ys[k], col, row);
+    c0 = std::min(c0, col), c1 = std::max(c1, col), r0 = std::min(r0, row), r1 = std::max(r1, row);
+  }
+  const int64_t pad = 64;  // DSM cells: room for the shift
+  const int64_t x0 = std::max<int64_t>(0, static_cast<int64_t>(std::floor(c0)) - pad);
+  const int64_t y0 = std::max<int64_t>(0, static_cast<int64_t>(std::floor(r0)) - pad);
+  const int64_t x1 = std::min<int64_t>(ds.width(), static_cast<int64_t>(std::ceil(c1)) + pad);
+  const int64_t y1 = std::min<int64_t>(ds.height(), static_cast<int64_t>(std::ceil(r1)) + pad);
+  if (x1 <= x0 || y1 <= y0)
+    throw core::Error("orient: --reference-dsm " + path +
+                      " does not cover the tie points (the images' overlap); give a DSM over "
+                      "the scene");
+  Surface s;
+  const std::optional<double> nodata = ds.nodata();
+  s.z = ds.ReadFloat({x0, y0, x1 - x0, y1 - y0}, 1, core::kNaN);
+  for (int64_t j = 0; j < s.z.height(); ++j)
+    for (int64_t i = 0; i < s.z.width(); ++i)
+      if (nodata && s.z(i, j) == static_cast<float>(*nodata)) s.z(i, j) = core::kNaN;
+  s.t = full;
+  s.t.c[0] = full.c[0] + x0 * full.c[1] + y0 * full.c[2];
+  s.t.c[3] = full.c[3] + x0 * full.c[4] + y0 * full.c[5];
+  Eigen::Matrix2d geo_per_pix;
+  geo_per_pix << full.c[1], full.c[2], full.c[4], full.c[5];
+  s.pix_per_geo = geo_per_pix.inverse();
+
+  // Metres per CRS unit (horizontal), for slopes and the convergence test.
+  const double unit_m = dsm_srs.IsGeographic() ? core::MetresPerDegree(centre.y(), centre.z()).y()
+                                               : dsm_srs.GetLinearUnits();
+  // Gauss-Newton on (dx, dy, dz): residual z_ref(x + dx, y + dy) - (h + dz).
+  // Two passes: the blunder threshold, then (a robust refinement) 3 NMAD of the first pass's
+  // residuals, never above the blunder threshold nor below 0.25 m.
+  Eigen::Vector3d shift = Eigen::Vector3d::Zero();
+  double threshold = options.blunder_m;
+  for (int pass = 0; pass < 2; ++pass) {
+    if (pass == 1)
+      threshold = std::clamp(3 * 1.4826 * r.after_m.median_px, 0.25, options.blunder_m);
+    r.converged = false;
+    for (int it = 0; it < options.max_iterations; ++it) {
+      Eigen::Matrix3d n = Eigen::Matrix3d::Zero();
+      Eigen::Vector3d rhs = Eigen::Vector3d::Zero();
+      Eigen::Matrix2d gg = Eigen::Matrix2d::Zero();
+      std::vector<double> res;
+      int inside = 0;
+      for (size_t k = 0; k < points.size(); ++k) {
+        double h;
+        Eigen::Vector2d g;
+        if (!s.Sample(xs[k] + shift.x(), ys[k] + shift.y(), h, g)) continue;
+        ++inside;
+        const double e = h - (points[k].z() + shift.z());
+        if (std::abs(e) > threshold) continue;
+        // Walls and roof edges: the height there jumps within a cell, the linearisation fails.
+        if (g.norm() / unit_m > options.max_slope) continue;
+        const Eigen::Vector3d a(g.x(), g.y(), -1.0);
+        n += a * a.transpose();
+        rhs -= a * e;
+        gg += g * g.transpose();
+        res.push_back(std::abs(e));
+      }
+      if (it == 0 && pass == 0) {
+        r.points_inside = inside;
+        r.before_m = SummariseResiduals(res);
+      }
+      r.inliers = static_cast<int>(res.size());
+      r.after_m = SummariseResiduals(res);
+      if (r.inliers < options.min_points)
+        throw core::Error("orient: --reference-dsm " + path + ": only " +
+                          std::to_string(r.inliers) + " of " + std::to_string(points.size()) +
+                          " tie points lie over it within the blunder threshold (" +
+                          std::to_string(options.blunder_m) +
+                          " m) and below the slope limit; check that it covers the scene and "
+                          "uses ellipsoidal heights");
+      // The horizontal shift needs slopes in two directions: the weaker one, as a mean gradient
+      // (metres of height per CRS unit), must not vanish.
+      const Eigen::Vector2d eig = Eigen::SelfAdjointEigenSolver<Eigen::Matrix2d>(gg).eigenvalues();
+      const double weakest = std::sqrt(std::max(0.0, eig(0)) / r.inliers) / unit_m;
+      if (weakest < 0.01)
+        throw core::Error(fmt::format(
+            "orient: --reference-dsm {} is too flat under the {} tie points over it (rms slope "
+            "{:.2f}% in the weakest direction, below 1%) to fix a horizontal shift",
+            path, r.inliers, 100 * weakest));
+      const Eigen::Vector3d step = n.ldlt().solve(rhs);
+      shift += step;
+      ++r.iterations;
+      Eigen::Vector3d step_m = step;
+      step_m.x() *= unit_m, step_m.y() *= unit_m;
+      if (step_m.norm() < options.tolerance_m) {
+        r.converged = true;
+        break;
+      }
+    }
+  }
+  r.threshold_m = threshold;
+  r.dx = shift.x(), r.dy = shift.y(), r.dz = shift.z();
+  // Residuals at the final shift.
+  {
+    std::vector<double> res;
+    for (size_t k = 0; k < points.size(); ++k) {
+      double h;
+      Eigen::Vector2d g;
+      if (!s.Sample(xs[k] + shift.x(), ys[k] + shift.y(), h, g)) continue;
+      const double e = h - (points[k].z() + shift.z());
+      if (std::abs(e) <= threshold && g.norm() / unit_m <= options.max_slope)
+        res.push_back(std::abs(e));
+    }
+    r.inliers = static_cast<int>(res.size());
+    r.after_m = SummariseResiduals(res);
+  }
+
+  // The shift at the points' centre in lon/lat/h, and east/north/up metres.
+  double cx = centre.x(), cy = centre.y();
+  to_dsm->Transform(1, &cx, &cy);
+  double mx = cx + shift.x(), my = cy + shift.y();
+  if (!to_wgs->Transform(1, &mx, &my))
+    throw core::Error("orient: --reference-dsm " + path + ": cannot transform back to WGS84");
+  const Eigen::Vector3d moved(mx, my, centre.z() + shift.z());
+  const Eigen::Vector2d mpd = core::MetresPerDegree(centre.y(), centre.z());
+  r.enu_m = {(moved.x() - centre.x()) * mpd.x(), (moved.y() - centre.y()) * mpd.y(), shift.z()};
+  // The true ground is the tie ground moved by the shift: new(g + shift) = corrected(g), so each
+  // view's pixels move by -(corrected(centre + shift) - corrected(centre)).
+  for (const core::RpcCamera& c : cams) {
+    r.image_shift_px.push_back(-(c.Project(moved.x(), moved.y(), moved.z()) -
+                                 c.Project(centre.x(), centre.y(), centre.z())));
+  }
+  core::LogInfo("orientation",
+                "registration to {}: shift east {:.3f} m, north {:.3f} m, up {:.3f} m from {} of "
+                "{} tie points, |dh| rms {:.3f} -> {:.3f} m, {} iterations",
+                path, r.enu_m.x(), r.enu_m.y(), r.enu_m.z(), r.inliers, r.points, r.before_m.rms_px,
+                r.after_m.rms_px, r.iterations);
+  return r;
+}
+
+nlohmann::json ToJson(const Registration& r) {
+  auto stats = [](const ResidualStats& s) {
+    auto num = [](double v) { return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(); };
+    return nlohmann::json{{"points", s.observations},
+                          {"rms", num(s.rms_px)},
+                          {"median", num(s.median_px)},
+                          {"max", num(s.max_px)}};
+  };
+  nlohmann::json j = {{"reference_dsm", r.reference},
+                      {"shift_crs", {r.dx, r.dy, r.dz}},
+                      {"shift_crs_units", "x, y in the reference CRS's units; z metres"},
+                      {"shift_enu_m", {r.enu_m.x(), r.enu_m.y(), r.enu_m.z()}},
+                      {"centre_lon_lat_h", {r.centre.x(), r.centre.y(), r.centre.z()}},
+                      {"tie_points", r.points},
+                      {"tie_points_over_reference", r.points_inside},
+                      {"inliers", r.inliers},
+                      {"final_threshold_m", r.threshold_m},
+                      {"iterations", r.iterations},
+                      {"converged", r.converged},
+                      {"abs_dh_before_m", stats(r.before_m)},
+                      {"abs_dh_after_m", stats(r.after_m)}};
+  return j;
+}
+
+}  // namespace sat2dsm::orientation
