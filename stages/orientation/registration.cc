@@ -193,12 +193,11 @@ Registration RegisterToReference(const std::vector<Eigen::Vector3d>& points,
       r.inliers = static_cast<int>(res.size());
       r.after_m = SummariseResiduals(res);
       if (r.inliers < options.min_points)
-        throw core::Error("orient: --reference-dsm " + path + ": only " +
-                          std::to_string(r.inliers) + " of " + std::to_string(points.size()) +
-                          " tie points lie over it within the blunder threshold (" +
-                          std::to_string(options.blunder_m) +
-                          " m) and below the slope limit; check that it covers the scene and "
-                          "uses ellipsoidal heights");
+        throw core::Error(fmt::format(
+            "orient: --reference-dsm {}: only {} of {} tie points lie over it within the blunder "
+            "threshold ({:g} m) and below the slope limit ({:g}); check that it covers the scene "
+            "and uses ellipsoidal heights",
+            path, r.inliers, points.size(), threshold, options.max_slope));
       // The horizontal shift needs slopes in two directions: the weaker one, as a mean gradient
       // (metres of height per CRS unit), must not vanish.
       const Eigen::Vector2d eig = Eigen::SelfAdjointEigenSolver<Eigen::Matrix2d>(gg).eigenvalues();

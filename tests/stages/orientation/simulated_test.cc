@@ -193,6 +193,20 @@ TEST(Registration, ClearErrors) {
                   " does not cover the tie points (the images' overlap); give a DSM over the "
                   "scene");
   }
+  // Points 100 m above the surface: all beyond the blunder threshold.
+  const std::string full = s.dir->path() + "/truth_dsm.tif";
+  const std::vector<Eigen::Vector3d> high(
+      20, Eigen::Vector3d(s.plan.centre.lon, s.plan.centre.lat, s.plan.h_max + 100));
+  try {
+    RegisterToReference(high, full, cams, {});
+    ADD_FAILURE() << "no error for points far above the DSM";
+  } catch (const core::Error& e) {
+    EXPECT_EQ(std::string(e.what()),
+              "orient: --reference-dsm " + full +
+                  ": only 0 of 20 tie points lie over it within the blunder threshold (6 m) and "
+                  "below the slope limit (1); check that it covers the scene and uses "
+                  "ellipsoidal heights");
+  }
   RegistrationOptions bad;
   bad.blunder_m = 0;
   EXPECT_EQ(bad.Validate().message(),
