@@ -157,19 +157,25 @@ Status CommitFile(const std::string& from, const std::string& to) {
   return Status::Ok();
 }
 
+CPLStringList TiledFloatTiffOptions(int block_size, const std::string& compress,
+                                    const char* bigtiff) {
+  CPLStringList co;
+  co.SetNameValue("TILED", "YES");
+  co.SetNameValue("BLOCKXSIZE", std::to_string(block_size).c_str());
+  co.SetNameValue("BLOCKYSIZE", std::to_string(block_size).c_str());
+  co.SetNameValue("COMPRESS", compress.c_str());
+  if (compress == "DEFLATE" || compress == "ZSTD" || compress == "LZW")
+    co.SetNameValue("PREDICTOR", "3");
+  co.SetNameValue("BIGTIFF", bigtiff);
+  return co;
+}
+
 Status WriteGeoTiff(const std::string& path, const Raster<float>& raster,
                     const GeoTiffOptions& options) {
   InitGdal();
   GDALDriver* drv = GetGDALDriverManager()->GetDriverByName("GTiff");
   const std::string tmp = path + ".partial.tif";
-  CPLStringList co;
-  co.SetNameValue("TILED", "YES");
-  co.SetNameValue("BLOCKXSIZE", std::to_string(options.block_size).c_str());
-  co.SetNameValue("BLOCKYSIZE", std::to_string(options.block_size).c_str());
-  co.SetNameValue("COMPRESS", options.compress.c_str());
-  if (options.compress == "DEFLATE" || options.compress == "ZSTD" || options.compress == "LZW")
-    co.SetNameValue("PREDICTOR", "3");
-  co.SetNameValue("BIGTIFF", "IF_SAFER");
+  CPLStringList co = TiledFloatTiffOptions(options.block_size, options.compress, "IF_SAFER");
   GDALDataset* ds = drv->Create(tmp.c_str(), static_cast<int>(raster.width()),
                                 static_cast<int>(raster.height()), 1, GDT_Float32, co.List());
   if (!ds)

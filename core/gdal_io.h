@@ -1,6 +1,8 @@
 // Thin RAII layer over GDAL: open with clear errors, windowed reads, safe (temp + rename) writes.
 #pragma once
 
+#include <cpl_string.h>
+
 #include <map>
 #include <memory>
 #include <optional>
@@ -71,6 +73,12 @@ struct GeoTiffOptions {
 // (written to a temporary name in the same folder, then renamed).
 Status WriteGeoTiff(const std::string& path, const Raster<float>& raster,
                     const GeoTiffOptions& options);
+
+// GTiff creation options for a tiled single-band float output: square `block_size` tiles,
+// `compress` (with the floating-point predictor for DEFLATE/ZSTD/LZW) and BIGTIFF=`bigtiff`.
+// The one place that knows how the engine's float GeoTIFFs are laid out.
+CPLStringList TiledFloatTiffOptions(int block_size, const std::string& compress,
+                                    const char* bigtiff);
 
 // Renames `from` to `to` (and GDAL sidecars such as .aux.xml) atomically where possible.
 Status CommitFile(const std::string& from, const std::string& to);

@@ -18,14 +18,7 @@ core::Result<std::unique_ptr<StreamingTiffWriter>> StreamingTiffWriter::Create(
   w->tmp_path_ = final_path + ".partial.tif";
   w->options_ = options;
   GDALDriver* drv = GetGDALDriverManager()->GetDriverByName("GTiff");
-  CPLStringList co;
-  co.SetNameValue("TILED", "YES");
-  co.SetNameValue("BLOCKXSIZE", std::to_string(options.block_size).c_str());
-  co.SetNameValue("BLOCKYSIZE", std::to_string(options.block_size).c_str());
-  co.SetNameValue("COMPRESS", options.compress.c_str());
-  if (options.compress == "DEFLATE" || options.compress == "ZSTD" || options.compress == "LZW")
-    co.SetNameValue("PREDICTOR", "3");
-  co.SetNameValue("BIGTIFF", "YES");
+  CPLStringList co = core::TiledFloatTiffOptions(options.block_size, options.compress, "YES");
   co.SetNameValue("SPARSE_OK", "TRUE");
   w->ds_ = drv->Create(w->tmp_path_.c_str(), static_cast<int>(grid.width),
                        static_cast<int>(grid.height), 1, GDT_Float32, co.List());

@@ -272,18 +272,27 @@ TEST(Rectify, PleiadesPairSharesRowsAndTiePointsHaveNoParallax) {
   EXPECT_LT(ps.max_abs, 0.1);
 }
 
-TEST(Rectify, SimulatedRectifiedPairParallaxAndSgm) {
-  const Sim& s = TinyScene();
+// The rectification of the tiny scene's first pair over the whole scene.
+Rectification TinyRectification(const Sim& s) {
   const View v1 = SimView(s, 0), v2 = SimView(s, 1);
   const PairPlan plan = PlanPair(v1, v2, s.scene).value();
-  const Rectification r = RectifyTile(plan, v1, v2, s.scene).value();
-  auto read = [&](int view, const Affine23& m) {
-    const core::Window w = EpipolarFootprint(m, r.window, SimView(s, view).extent, 0).window();
-    const core::Raster<uint16_t> dn = simulation::RenderViewWindow(s.plan, view, w);
-    core::Raster<float> f(w);
-    for (size_t i = 0; i < f.size(); ++i) f.data()[i] = dn.data()[i];
-    return f;
-  };
+  return RectifyTile(plan, v1, v2, s.scene).value();
+}
+
+// The image window of `view` that epipolar grid `m` needs, rendered by the simulator as float DNs.
+core::Raster<float> RenderEpipolarSource(const Sim& s, const Rectification& r, int view,
+                                         const Affine23& m) {
+  const core::Window w = EpipolarFootprint(m, r.window, SimView(s, view).extent, 0).window();
+  const core::Raster<uint16_t> dn = simulation::RenderViewWindow(s.plan, view, w);
+  core::Raster<float> f(w);
+  for (size_t i = 0; i < f.size(); ++i) f.data()[i] = dn.data()[i];
+  return f;
+}
+
+TEST(Rectify, SimulatedRectifiedPairParallaxAndSgm) {
+  const Sim& s = TinyScene();
+  const Rectification r = TinyRectification(s);
+  auto read = [&](int view, const Affine23& m) { return RenderEpipolarSource(s, r, view, m); };
   const EpipolarPair pair = ResampleTile(r, read(0, r.epi_to_img1), read(1, r.epi_to_img2)).value();
   const ParallaxStats ps = MeasureParallaxOnPair(pair, r.dmin, r.dmax);
   std::printf("SIFT matches on the rectified simulated pair: %d, median |dy| %.3f px rms %.3f\n",
@@ -374,16 +383,8 @@ core::Raster<float> TruthDisparity(const Sim& s, const Rectification& r, int64_t
 
 TEST(Rectify, SgmOnTheRectifiedSimulatedPairMatchesTruthDisparity) {
   const Sim& s = TinyScene();
-  const View v1 = SimView(s, 0), v2 = SimView(s, 1);
-  const PairPlan plan = PlanPair(v1, v2, s.scene).value();
-  const Rectification r = RectifyTile(plan, v1, v2, s.scene).value();
-  auto read = [&](int view, const Affine23& m) {
-    const core::Window w = EpipolarFootprint(m, r.window, SimView(s, view).extent, 0).window();
-    const core::Raster<uint16_t> dn = simulation::RenderViewWindow(s.plan, view, w);
-    core::Raster<float> f(w);
-    for (size_t i = 0; i < f.size(); ++i) f.data()[i] = dn.data()[i];
-    return f;
-  };
+  const Rectification r = TinyRectification(s);
+  auto read = [&](int view, const Affine23& m) { return RenderEpipolarSource(s, r, view, m); };
   EpipolarPair pair = ResampleTile(r, read(0, r.epi_to_img1), read(1, r.epi_to_img2)).value();
   sgm::StretchPair(&pair.left, &pair.right);
   for (core::Raster<float>* im : {&pair.left, &pair.right})
