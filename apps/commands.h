@@ -27,6 +27,7 @@ void RegisterSimulateCommand(CLI::App& app, CommandContext& ctx);
 void RegisterOrientCommand(CLI::App& app, CommandContext& ctx);
 void RegisterEvalCommand(CLI::App& app, CommandContext& ctx);
 void RegisterOrthoCommand(CLI::App& app, CommandContext& ctx);
+void RegisterDsmCommand(CLI::App& app, CommandContext& ctx);
 void RegisterReservedCommands(CLI::App& app, CommandContext& ctx);
 
 }  // namespace sat2dsm::apps

@@ -48,6 +48,7 @@ int main(int argc, char** argv) {
   apps::RegisterOrientCommand(app, ctx);
   apps::RegisterEvalCommand(app, ctx);
   apps::RegisterOrthoCommand(app, ctx);
+  apps::RegisterDsmCommand(app, ctx);
   apps::RegisterReservedCommands(app, ctx);
   try {
     app.parse(argc, argv);

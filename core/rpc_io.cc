@@ -658,6 +658,24 @@ Result<RpcCamera> LoadRpcCamera(const std::string& path) {
   return RpcCamera(r->coefficients, path);
 }
 
+Result<RpcCamera> LoadRpcCamera(const std::string& image_path, const std::string& orientation_dir) {
+  if (orientation_dir.empty()) return LoadRpcCamera(image_path);
+  const std::filesystem::path dir(orientation_dir);
+  if (!std::filesystem::is_directory(dir))
+    return Status::Failure("--orientation " + orientation_dir +
+                           ": not a folder (give the --out folder of 'sat2dsm orient')");
+  const std::string rpb =
+      (dir / (std::filesystem::path(image_path).stem().string() + ".RPB")).string();
+  if (!std::filesystem::exists(rpb))
+    return Status::Failure("--orientation " + orientation_dir + ": no corrected RPC " + rpb +
+                           " for image " + image_path +
+                           " (run 'sat2dsm orient' with this image and --out " + orientation_dir +
+                           ", or drop --orientation)");
+  Result<LoadedRpc> r = LoadRpc(rpb);
+  if (!r.ok()) return r.status();
+  return RpcCamera(r->coefficients, rpb);
+}
+
 namespace {
 
 // Writes `c` through GDAL's GTiff sidecar writer (creation option `option`=YES) and copies the

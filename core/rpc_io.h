@@ -33,6 +33,10 @@ struct LoadedRpc {
 Result<LoadedRpc> LoadRpc(const std::string& path);
 // Convenience: the camera built from LoadRpc.
 Result<RpcCamera> LoadRpcCamera(const std::string& path);
+// The RPC every stage after orientation uses for an image: `orientation_dir`/<image stem>.RPB
+// (what `sat2dsm orient --out DIR` writes, the corrected RPC for the image's own pixel grid) when
+// `orientation_dir` is not empty, else the image's own RPC. The error names the missing file.
+Result<RpcCamera> LoadRpcCamera(const std::string& image_path, const std::string& orientation_dir);
 
 // GDAL "RPC" metadata domain <-> coefficients (values as GDAL writes them: "%.18g").
 Result<RpcCoefficients> RpcFromGdalMetadata(const std::map<std::string, std::string>& md,

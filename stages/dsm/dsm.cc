@@ -1,0 +1,814 @@
+// The per-pair DSM through the tiling engine (dsm.h).
+#include "stages/dsm/dsm.h"
+
+#include <fmt/format.h>
+#include <gdal_priv.h>
+#include <ogr_spatialref.h>
+#include <time.h>
+
+#include <Eigen/Dense>
+#include <algorithm>
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <limits>
+#include <mutex>
+
+#include "core/gdal_io.h"
+#include "core/log.h"
+#include "core/rpc_io.h"
+#include "tiling/footprint.h"
+#include "tiling/raster_source.h"
+
+namespace sat2dsm::stages::dsm {
+
+namespace {
+
+constexpr float kNanF = std::numeric_limits<float>::quiet_NaN();
+constexpr double kNan = std::numeric_limits<double>::quiet_NaN();
+
+int64_t ThreadCpuNs() {
+  timespec ts{};
+  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
+  return static_cast<int64_t>(ts.tv_sec) * 1000000000 + ts.tv_nsec;
+}
+
+// Adds the thread CPU time of its lifetime to a counter.
+class CpuTimer {
+ public:
+  explicit CpuTimer(std::atomic<int64_t>& sink) : sink_(sink), t0_(ThreadCpuNs()) {}
+  ~CpuTimer() { sink_ += ThreadCpuNs() - t0_; }
+
+ private:
+  std::atomic<int64_t>& sink_;
+  int64_t t0_;
+};
+
+std::string Stem(const std::string& path) { return std::filesystem::path(path).stem().string(); }
+
+bool Inside(const core::Window& w, const Eigen::Vector2d& p) {
+  return p.allFinite() && p.x() >= w.x0 && p.y() >= w.y0 && p.x() <= w.x1() && p.y() <= w.y1();
+}
+
+// Ground metres per image pixel at (lon, lat, h): the square root of the area one pixel covers.
+double GsdAt(const core::RpcCamera& cam, double lon, double lat, double h) {
+  const Eigen::Matrix<double, 2, 3> j = cam.Jacobian(lon, lat, h);  // pixels per degree / metre
+  const Eigen::Vector2d mpd = core::MetresPerDegree(lat, h);
+  Eigen::Matrix2d m;
+  m.col(0) = j.col(0) / mpd.x();
+  m.col(1) = j.col(1) / mpd.y();
+  const double det = std::abs(m.determinant());  // pixels^2 per m^2
+  return det > 0 ? 1.0 / std::sqrt(det) : kNan;
+}
+
+// Image border (16 samples per edge) localised at height h, as lon/lat.
+std::vector<Eigen::Vector2d> ImageFootprint(const core::RpcCamera& cam, const core::Window& e,
+                                            double h) {
+  std::vector<Eigen::Vector2d> out;
+  const int n = 16;
+  for (int i = 0; i <= n; ++i) {
+    const double t = static_cast<double>(i) / n;
+    for (const Eigen::Vector2d& p :
+         {Eigen::Vector2d(e.x0 + t * e.width, e.y0), Eigen::Vector2d(e.x0 + t * e.width, e.y1()),
+          Eigen::Vector2d(e.x0, e.y0 + t * e.height),
+          Eigen::Vector2d(e.x1(), e.y0 + t * e.height)}) {
+      const core::LocalizeResult r = cam.Localize(p.x(), p.y(), h);
+      if (r.converged) out.emplace_back(r.lon, r.lat);
+    }
+  }
+  return out;
+}
+
+// Joint 0.5 / 99.5 percentiles of the two images, each read decimated (at most 1024 x 1024
+// samples) over `windows` (the pair's footprint on the AOI), nodata and NaN left out.
+core::Status ScenePercentiles(const std::vector<std::string>& paths, int band,
+                              const std::vector<core::Window>& windows, double* lo, double* hi) {
+  std::vector<float> v;
+  for (size_t k = 0; k < paths.size(); ++k) {
+    core::Result<core::Dataset> ds = core::Dataset::Open(paths[k]);
+    if (!ds.ok()) return ds.status();
+    const core::Window w = windows[k];
+    if (w.empty()) continue;
+    GDALRasterBand* b = ds->get()->GetRasterBand(band);
+    if (!b) return core::Status::Failure(paths[k] + ": no band " + std::to_string(band));
+    const int bw = static_cast<int>(std::min<int64_t>(w.width, 1024));
+    const int bh = static_cast<int>(std::min<int64_t>(w.height, 1024));
+    std::vector<float> buf(static_cast<size_t>(bw) * bh);
+    if (b->RasterIO(GF_Read, static_cast<int>(w.x0), static_cast<int>(w.y0),
+                    static_cast<int>(w.width), static_cast<int>(w.height), buf.data(), bw, bh,
+                    GDT_Float32, 0, 0, nullptr) != CE_None)
+      return core::Status::Failure(paths[k] + ": cannot read the image for the grey stretch");
+    int has_nodata = 0;
+    const double nd = b->GetNoDataValue(&has_nodata);
+    for (float x : buf)
+      if (std::isfinite(x) && !(has_nodata && x == static_cast<float>(nd))) v.push_back(x);
+  }
+  if (v.size() < 16)
+    return core::Status::Failure("the pair has no valid pixels over the area (all nodata?)");
+  auto pct = [&](double q) {
+    const size_t k = std::min(v.size() - 1, static_cast<size_t>(q * (v.size() - 1)));
+    std::nth_element(v.begin(), v.begin() + static_cast<ptrdiff_t>(k), v.end());
+    return static_cast<double>(v[k]);
+  };
+  *lo = pct(0.005);
+  *hi = pct(0.995);
+  return core::Status::Ok();
+}
+
+// Shifts a rectification's epipolar coordinates by (s, s) pixels.
+void ShiftRectification(epipolar::Rectification& r, double s) {
+  r.img1_to_epi.col(2) += Eigen::Vector2d(s, s);
+  r.img2_to_epi.col(2) += Eigen::Vector2d(s, s);
+  auto inverse = [](const epipolar::Affine23& a) {
+    epipolar::Affine23 b;
+    const Eigen::Matrix2d li = a.leftCols<2>().inverse();
+    b.leftCols<2>() = li;
+    b.col(2) = -li * a.col(2);
+    return b;
+  };
+  r.epi_to_img1 = inverse(r.img1_to_epi);
+  r.epi_to_img2 = inverse(r.img2_to_epi);
+  r.window.x0 += static_cast<int64_t>(s);
+  r.window.y0 += static_cast<int64_t>(s);
+}
+
+// The largest margin of `outer` beyond `inner` on any side (0 when inside).
+int64_t Margin(const core::Window& inner, const core::Window& outer) {
+  return std::max<int64_t>({0, inner.x0 - outer.x0, inner.y0 - outer.y0, outer.x1() - inner.x1(),
+                            outer.y1() - inner.y1()});
+}
+
+const std::string& Wgs84Wkt() {
+  static const std::string wkt = [] {
+    OGRSpatialReference srs;
+    srs.SetWellKnownGeogCS("WGS84");
+    char* text = nullptr;
+    srs.exportToWkt(&text);
+    std::string s = text ? text : "";
+    CPLFree(text);
+    return s;
+  }();
+  return wkt;
+}
+
+}  // namespace
+
+core::Status DsmOptions::Validate() const {
+  if (image1.empty() || image2.empty())
+    return core::Status::Failure("dsm: two images IMG1 IMG2 are required");
+  if (out.empty()) return core::Status::Failure("dsm: --out DSM.tif is required");
+  if (std::filesystem::absolute(image1) == std::filesystem::absolute(image2))
+    return core::Status::Failure("dsm: IMG1 and IMG2 are the same file (" + image1 +
+                                 "); a stereo pair needs two images");
+  if (resolution < 0 || !std::isfinite(resolution))
+    return core::Status::Failure("--resolution must be a positive number of metres");
+  if (aoi && epsg == 0)
+    return core::Status::Failure("--aoi-utm needs --epsg N (the UTM zone of the AOI, e.g. 32611)");
+  if (aoi && (!((*aoi)[2] > (*aoi)[0]) || !((*aoi)[3] > (*aoi)[1])))
+    return core::Status::Failure(
+        fmt::format("--aoi-utm {} {} {} {}: needs XMIN < XMAX and YMIN < YMAX (metres)", (*aoi)[0],
+                    (*aoi)[1], (*aoi)[2], (*aoi)[3]));
+  if (height_range && !((*height_range)[1] > (*height_range)[0]))
+    return core::Status::Failure(fmt::format("--height-range {} {}: needs HMIN < HMAX (metres)",
+                                             (*height_range)[0], (*height_range)[1]));
+  if (band < 1) return core::Status::Failure("--band must be 1 or more");
+  if (fill_radius < 0 || fill_radius > 32)
+    return core::Status::Failure("--fill-radius must be 0..32 cells (got " +
+                                 std::to_string(fill_radius) + ")");
+  if (min_intersection_deg < 0 || min_intersection_deg >= 90)
+    return core::Status::Failure("--min-intersection-deg must be in [0, 90) degrees");
+  if (lattice_step_px < 1 || lattice_step_d < 1)
+    return core::Status::Failure("triangulation lattice steps must be >= 1 pixel");
+  if (core::Status s = sgm.Validate(); !s.ok()) return s;
+  return core::Status::Ok();
+}
+
+nlohmann::json DsmPlan::ToJson() const {
+  return {{"image1", name1},
+          {"image2", name2},
+          {"rpc1", rpc_source1},
+          {"rpc2", rpc_source2},
+          {"grid",
+           {{"width", grid.width},
+            {"height", grid.height},
+            {"epsg", grid.epsg},
+            {"resolution_m", grid.transform.PixelSizeX()},
+            {"xmin", grid.transform.c[0]},
+            {"ymax", grid.transform.c[3]}}},
+          {"height_range_m", {h_min, h_max}},
+          {"gsd_m", {gsd1, gsd2}},
+          {"dmin", pair.dmin},
+          {"dmax", pair.dmax},
+          {"k_px_per_m", {pair.k_min, pair.k_max}},
+          {"h_ref_m", pair.h_ref},
+          {"intersection_deg", pair.intersection_deg},
+          {"overlap_fraction", pair.overlap_fraction},
+          {"stretch", {{"lo", stretch_lo}, {"gain", stretch_gain}}},
+          {"sgm",
+           {{"pyramid_levels", sgm.Levels()},
+            {"halo_px", sgm::HaloPixels(sgm)},
+            {"num_paths", sgm.num_paths},
+            {"p1", sgm.p1},
+            {"p2", sgm.p2},
+            {"census", fmt::format("{}x{}", sgm.census_width, sgm.census_height)}}}};
+}
+
+nlohmann::json StepSeconds::ToJson() const {
+  return {{"rectify", rectify},
+          {"resample", resample},
+          {"match", match},
+          {"triangulate", triangulate},
+          {"rasterize", rasterize}};
+}
+
+core::Result<DsmPlan> PlanDsm(const DsmOptions& o) {
+  if (core::Status s = o.Validate(); !s.ok()) return s;
+  DsmPlan p;
+  p.name1 = Stem(o.image1);
+  p.name2 = Stem(o.image2);
+  for (int k = 0; k < 2; ++k) {
+    const std::string& path = k == 0 ? o.image1 : o.image2;
+    core::Result<core::Dataset> ds = core::Dataset::Open(path);
+    if (!ds.ok()) return ds.status();
+    if (o.band > ds->bands())
+      return core::Status::Failure(
+          fmt::format("{}: --band {} but the image has {} band(s)", path, o.band, ds->bands()));
+    core::Result<core::RpcCamera> cam = core::LoadRpcCamera(path, o.orientation);
+    if (!cam.ok()) return cam.status();
+    (k == 0 ? p.camera1 : p.camera2).emplace(*cam);
+    (k == 0 ? p.extent1 : p.extent2) = ds->full_window();
+    (k == 0 ? p.rpc_source1 : p.rpc_source2) = cam->source();
+  }
+  if (p.name1 == p.name2 && !o.orientation.empty())
+    return core::Status::Failure("dsm: both images have the stem '" + p.name1 +
+                                 "': --orientation cannot tell their RPBs apart");
+
+  // Heights: given, or where both RPCs are valid.
+  if (o.height_range) {
+    p.h_min = (*o.height_range)[0];
+    p.h_max = (*o.height_range)[1];
+  } else {
+    p.h_min = std::max(p.camera1->min_height(), p.camera2->min_height());
+    p.h_max = std::min(p.camera1->max_height(), p.camera2->max_height());
+    if (!(p.h_max > p.h_min))
+      return core::Status::Failure(fmt::format(
+          "the RPC height ranges of {} [{}, {}] m and {} [{}, {}] m do not overlap; give "
+          "--height-range HMIN HMAX",
+          p.name1, p.camera1->min_height(), p.camera1->max_height(), p.name2,
+          p.camera2->min_height(), p.camera2->max_height()));
+  }
+  const double h_mid = 0.5 * (p.h_min + p.h_max);
+
+  // Footprints at the middle height; the AOI defaults to their common bounding box.
+  const std::vector<Eigen::Vector2d> f1 = ImageFootprint(*p.camera1, p.extent1, h_mid);
+  const std::vector<Eigen::Vector2d> f2 = ImageFootprint(*p.camera2, p.extent2, h_mid);
+  if (f1.empty() || f2.empty())
+    return core::Status::Failure(
+        fmt::format("{}: the RPC cannot localise the image corners at "
+                    "h = {} m; check the RPC or give --height-range",
+                    f1.empty() ? o.image1 : o.image2, h_mid));
+  Eigen::Vector2d c1 = Eigen::Vector2d::Zero(), c2 = Eigen::Vector2d::Zero();
+  for (const auto& q : f1) c1 += q / static_cast<double>(f1.size());
+  for (const auto& q : f2) c2 += q / static_cast<double>(f2.size());
+  const Eigen::Vector2d centre = 0.5 * (c1 + c2);
+  const int epsg =
+      o.aoi ? o.epsg : (o.epsg ? o.epsg : tiling::UtmEpsgForLonLat(centre.x(), centre.y()));
+  core::Result<std::string> wkt = tiling::WktFromEpsg(epsg);
+  if (!wkt.ok()) return wkt.status();
+  tiling::CrsTransform to_grid(Wgs84Wkt(), *wkt);
+  auto bbox = [&](const std::vector<Eigen::Vector2d>& f) {
+    std::vector<double> x, y;
+    for (const auto& q : f) x.push_back(q.x()), y.push_back(q.y());
+    to_grid.Transform(x.size(), x.data(), y.data());
+    std::array<double, 4> b = {1e300, 1e300, -1e300, -1e300};
+    for (size_t i = 0; i < x.size(); ++i) {
+      if (!std::isfinite(x[i]) || !std::isfinite(y[i])) continue;
+      b = {std::min(b[0], x[i]), std::min(b[1], y[i]), std::max(b[2], x[i]), std::max(b[3], y[i])};
+    }
+    return b;
+  };
+  const std::array<double, 4> b1 = bbox(f1), b2 = bbox(f2);
+  std::array<double, 4> aoi = {std::max(b1[0], b2[0]), std::max(b1[1], b2[1]),
+                               std::min(b1[2], b2[2]), std::min(b1[3], b2[3])};
+  if (!(aoi[2] > aoi[0]) || !(aoi[3] > aoi[1]))
+    return core::Status::Failure(fmt::format(
+        "pair {} / {}: the images do not overlap on the ground (footprints at h = {:.0f} m: "
+        "x [{:.0f}, {:.0f}] y [{:.0f}, {:.0f}] and x [{:.0f}, {:.0f}] y [{:.0f}, {:.0f}] m, "
+        "EPSG:{}); choose two images of the same area",
+        p.name1, p.name2, h_mid, b1[0], b1[2], b1[1], b1[3], b2[0], b2[2], b2[1], b2[3], epsg));
+  if (o.aoi) {
+    const std::array<double, 4>& a = *o.aoi;
+    if (a[0] >= aoi[2] || a[2] <= aoi[0] || a[1] >= aoi[3] || a[3] <= aoi[1])
+      return core::Status::Failure(fmt::format(
+          "--aoi-utm {} {} {} {} (EPSG:{}) lies outside the pair's common footprint x [{:.0f}, "
+          "{:.0f}] y [{:.0f}, {:.0f}] m",
+          a[0], a[1], a[2], a[3], epsg, aoi[0], aoi[2], aoi[1], aoi[3]));
+    aoi = a;
+  }
+
+  // Resolution: the mean GSD at the scene centre (rounded to the centimetre).
+  {
+    std::vector<double> x = {0.5 * (aoi[0] + aoi[2])}, y = {0.5 * (aoi[1] + aoi[3])};
+    tiling::CrsTransform(*wkt).Transform(1, x.data(), y.data());
+    p.gsd1 = GsdAt(*p.camera1, x[0], y[0], h_mid);
+    p.gsd2 = GsdAt(*p.camera2, x[0], y[0], h_mid);
+  }
+  double res = o.resolution;
+  if (res == 0) {
+    if (!std::isfinite(p.gsd1) || !std::isfinite(p.gsd2))
+      return core::Status::Failure("cannot derive the GSD from the RPCs; give --resolution M");
+    res = std::max(0.01, std::round(50.0 * (p.gsd1 + p.gsd2)) / 100.0);
+  }
+  core::Result<tiling::OutputGrid> grid =
+      tiling::GridFromAoi(aoi[0], aoi[1], aoi[2], aoi[3], res, epsg);
+  if (!grid.ok()) return grid.status();
+  p.grid = *grid;
+
+  // The pair plan over the whole grid (never per tile).
+  const epipolar::View v1{&*p.camera1, p.extent1, p.name1}, v2{&*p.camera2, p.extent2, p.name2};
+  double gx0, gy0, gx1, gy1;
+  p.grid.transform.PixelToGeo(0, 0, gx0, gy1);
+  p.grid.transform.PixelToGeo(static_cast<double>(p.grid.width), static_cast<double>(p.grid.height),
+                              gx1, gy0);
+  const epipolar::GroundTile scene{epsg, gx0, gy0, gx1, gy1, p.h_min, p.h_max};
+  core::Result<epipolar::PairPlan> plan = epipolar::PlanPair(v1, v2, scene);
+  if (!plan.ok()) return plan.status();
+  p.pair = *plan;
+  if (p.pair.intersection_deg < o.min_intersection_deg)
+    return core::Status::Failure(fmt::format(
+        "pair {} / {}: the lines of sight meet at {:.2f} degrees at the scene centre, below the "
+        "minimum {:g} degrees (--min-intersection-deg): heights would be too noisy; choose a pair "
+        "with a wider baseline",
+        p.name1, p.name2, p.pair.intersection_deg, o.min_intersection_deg));
+  p.sgm = o.sgm;
+  p.sgm.dmin = p.pair.dmin;
+  p.sgm.dmax = p.pair.dmax;
+  if (core::Status s = p.sgm.Validate(); !s.ok())
+    return core::Status::Failure(
+        fmt::format("pair {} / {}: disparity range [{}, {}] px from heights [{}, {}] m: {} (narrow "
+                    "--height-range)",
+                    p.name1, p.name2, p.pair.dmin, p.pair.dmax, p.h_min, p.h_max, s.message()));
+
+  // Scene-wide grey stretch from both images over the grid (a per-tile stretch would seam).
+  std::vector<core::Window> windows;
+  for (int k = 0; k < 2; ++k) {
+    const core::RpcCamera& cam = k == 0 ? *p.camera1 : *p.camera2;
+    tiling::CrsTransform to_ll(p.grid.wkt);
+    std::vector<double> x, y;
+    tiling::SampleWindowCentres(p.grid, p.grid.full_window(), 64, 256, x, y);
+    to_ll.Transform(x.size(), x.data(), y.data());
+    std::vector<double> col, row;
+    for (size_t i = 0; i < x.size(); ++i) {
+      const Eigen::Vector2d q = cam.Project(x[i], y[i], h_mid);
+      col.push_back(q.x());
+      row.push_back(q.y());
+    }
+    windows.push_back(tiling::BoundingWindow(col, row).Intersect(k == 0 ? p.extent1 : p.extent2));
+  }
+  double lo = 0, hi = 0;
+  if (core::Status s = ScenePercentiles({o.image1, o.image2}, o.band, windows, &lo, &hi); !s.ok())
+    return s;
+  if (!(hi > lo))
+    return core::Status::Failure(fmt::format(
+        "pair {} / {}: the images are flat over the area (grey levels {} .. {}): nothing to match",
+        p.name1, p.name2, lo, hi));
+  p.stretch_lo = lo;
+  p.stretch_gain = 255.0 / (hi - lo);
+  return p;
+}
+
+PairDsmStage::PairDsmStage(DsmPlan plan, const DsmOptions& o, int source1, int source2)
+    : plan_(std::move(plan)),
+      fill_radius_(o.fill_radius),
+      exact_(o.exact_triangulation),
+      step_px_(o.lattice_step_px),
+      step_d_(o.lattice_step_d),
+      source1_(source1),
+      source2_(source2) {
+  view1_ = {&*plan_.camera1, plan_.extent1, plan_.name1};
+  view2_ = {&*plan_.camera2, plan_.extent2, plan_.name2};
+  plan_lonlat_ = std::make_unique<tiling::CrsTransform>(plan_.grid.wkt);
+}
+
+StepSeconds PairDsmStage::step_seconds() const {
+  return {ns_[0] * 1e-9, ns_[1] * 1e-9, ns_[2] * 1e-9, ns_[3] * 1e-9, ns_[4] * 1e-9};
+}
+
+namespace {
+
+// Ground box samples of grid window `w` as lon/lat: every edge cell boundary up to 8 cells apart
+// and a 5 x 5 interior grid (the mapping bends little over a tile).
+void BoxSamples(const tiling::OutputGrid& grid, const core::Window& w,
+                const tiling::CrsTransform& lonlat, std::vector<double>& x,
+                std::vector<double>& y) {
+  x.clear();
+  y.clear();
+  auto add = [&](double c, double r) {
+    double gx, gy;
+    grid.transform.PixelToGeo(c, r, gx, gy);
+    x.push_back(gx);
+    y.push_back(gy);
+  };
+  const int nx = static_cast<int>(std::max<int64_t>(1, (w.width + 7) / 8));
+  const int ny = static_cast<int>(std::max<int64_t>(1, (w.height + 7) / 8));
+  for (int i = 0; i <= nx; ++i) {
+    const double c = w.x0 + static_cast<double>(w.width) * i / nx;
+    add(c, static_cast<double>(w.y0));
+    add(c, static_cast<double>(w.y1()));
+  }
+  for (int j = 1; j < ny; ++j) {
+    const double r = w.y0 + static_cast<double>(w.height) * j / ny;
+    add(static_cast<double>(w.x0), r);
+    add(static_cast<double>(w.x1()), r);
+  }
+  for (int j = 1; j < 4; ++j)
+    for (int i = 1; i < 4; ++i) add(w.x0 + w.width * i / 4.0, w.y0 + w.height * j / 4.0);
+  lonlat.Transform(x.size(), x.data(), y.data());
+}
+
+struct Transforms {
+  std::unique_ptr<tiling::CrsTransform> lonlat, to_grid;
+};
+
+}  // namespace
+
+PairDsmStage::TileGeometry PairDsmStage::Geometry(const core::Window& out) const {
+  std::lock_guard<std::mutex> lock(plan_mutex_);
+  return GeometryWith(out, *plan_lonlat_);
+}
+
+PairDsmStage::TileGeometry PairDsmStage::GeometryWith(const core::Window& out,
+                                                      const tiling::CrsTransform& lonlat) const {
+  std::vector<double> x, y;
+  BoxSamples(plan_.grid, out, lonlat, x, y);
+  TileGeometry g;
+  // Visibility: nothing to do when no sample is seen by both views at some height.
+  bool both = false;
+  for (size_t i = 0; i < x.size() && !both; ++i)
+    for (double h : {plan_.h_min, plan_.h_max})
+      both = both || (Inside(plan_.extent1, plan_.camera1->Project(x[i], y[i], h)) &&
+                      Inside(plan_.extent2, plan_.camera2->Project(x[i], y[i], h)));
+  if (!both) return g;
+  double gx0, gy0, gx1, gy1;
+  plan_.grid.transform.PixelToGeo(static_cast<double>(out.x0), static_cast<double>(out.y1()), gx0,
+                                  gy0);
+  plan_.grid.transform.PixelToGeo(static_cast<double>(out.x1()), static_cast<double>(out.y0), gx1,
+                                  gy1);
+  const epipolar::GroundTile tile{plan_.grid.epsg, gx0, gy0, gx1, gy1, plan_.h_min, plan_.h_max};
+  core::Result<epipolar::Rectification> rect =
+      epipolar::RectifyTile(plan_.pair, view1_, view2_, tile);
+  if (!rect.ok())
+    throw core::Error("pair " + plan_.name1 + " / " + plan_.name2 + ": " + rect.message());
+  g.rect = *rect;
+  // Epipolar origin moved so that the SGM footprint (halo, disparity range) never leaves the
+  // virtual epipolar images [0, W) x [0, H); a multiple of the coarsest pyramid step.
+  const int64_t scale = int64_t{1} << plan_.sgm.Levels();
+  const int64_t shift_raw =
+      sgm::HaloPixels(plan_.sgm) + std::abs(plan_.sgm.dmin) + std::abs(plan_.sgm.dmax) + 64 * scale;
+  const int64_t shift = (shift_raw + 16 * scale - 1) / (16 * scale) * (16 * scale);
+  ShiftRectification(g.rect, static_cast<double>(shift));
+  const int64_t vw = g.rect.window.x1() + shift, vh = g.rect.window.y1() + shift;
+  // Left pixels whose ground points can fall in the window: the box at the plan's heights.
+  std::vector<double> col, row;
+  for (size_t i = 0; i < x.size(); ++i)
+    for (double h : {plan_.h_min, plan_.pair.h_ref, plan_.h_max}) {
+      const Eigen::Vector2d e = g.rect.ToEpi1(plan_.camera1->Project(x[i], y[i], h));
+      col.push_back(e.x());
+      row.push_back(e.y());
+    }
+  g.left_out = tiling::BoundingWindow(col, row).Expanded(2).Intersect({0, 0, vw, vh});
+  if (g.left_out.empty()) return g;
+  g.sgm = sgm::Footprint(plan_.sgm, g.left_out, vw, vh, vw, vh);
+  // Image requests: the core is what the output window needs without SGM context, the halo
+  // the SGM context (plus the bicubic kernel), so the seam suite's negative control can drop it.
+  const core::Window right_core{g.left_out.x0 - plan_.sgm.dmax, g.left_out.y0,
+                                g.left_out.width + plan_.sgm.dmax - plan_.sgm.dmin,
+                                g.left_out.height};
+  auto request = [&](const epipolar::Affine23& m, const core::Window& core_epi,
+                     const core::Window& full_epi, const core::Window& extent, int source) {
+    tiling::SourceRequest c = epipolar::EpipolarFootprint(m, core_epi, extent, source);
+    const tiling::SourceRequest f = epipolar::EpipolarFootprint(m, full_epi, extent, source);
+    if (c.core.empty()) c.core = f.core;
+    if (!c.core.empty()) c.halo = Margin(c.core, f.core) + epipolar::kBicubicHalo;
+    return c;
+  };
+  g.image1 = request(g.rect.epi_to_img1, g.left_out, g.sgm.left, plan_.extent1, source1_);
+  g.image2 = request(g.rect.epi_to_img2, right_core, g.sgm.right, plan_.extent2, source2_);
+  g.seen = !g.image1.core.empty() && !g.image2.core.empty();
+  return g;
+}
+
+std::vector<tiling::SourceRequest> PairDsmStage::Footprint(const core::Window& out) const {
+  try {
+    const TileGeometry g = Geometry(out);
+    if (g.seen) return {g.image1, g.image2};
+  } catch (const std::exception&) {
+    // Process recomputes the geometry and reports the error as a tile error.
+  }
+  tiling::SourceRequest a, b;
+  a.source = source1_;
+  b.source = source2_;
+  return {a, b};
+}
+
+size_t PairDsmStage::ScratchBytes(const core::Window& out) const {
+  // Epipolar pair, disparity, points, and SGM's jagged volumes (pyramid-narrowed ranges of about
+  // 16 + 2 * refine_radius disparities per pixel, costs and sums) over the left window.
+  const int64_t halo = sgm::HaloPixels(plan_.sgm);
+  const size_t w = static_cast<size_t>(out.width + 2 * halo + 16);
+  const size_t h = static_cast<size_t>(out.height + 2 * halo + 16);
+  const size_t range = static_cast<size_t>(plan_.sgm.dmax - plan_.sgm.dmin + 1);
+  const size_t px = w * h;
+  const size_t per_px_d = 32 + 2 * static_cast<size_t>(plan_.sgm.refine_radius);
+  return px * (2 * sizeof(float) + 16 + 24) + (w + range) * h * sizeof(float) + px * per_px_d * 3 +
+         8 * w * 3 * per_px_d * sizeof(uint16_t) * 16;
+}
+
+void PairDsmStage::Process(std::span<const core::Raster<float>> inputs, core::Raster<float>& out,
+                           tiling::Scratch& scratch) const {
+  std::fill(out.values().begin(), out.values().end(), kNanF);
+  TileGeometry g;
+  {
+    CpuTimer t(ns_[0]);
+    const tiling::CrsTransform& lonlat = scratch.Object<tiling::CrsTransform>(
+        &plan_lonlat_, [&] { return std::make_unique<tiling::CrsTransform>(plan_.grid.wkt); });
+    g = GeometryWith(out.window(), lonlat);
+  }
+  if (!g.seen || inputs.size() < 2 || inputs[0].empty() || inputs[1].empty()) return;
+  const epipolar::Rectification& rect = g.rect;
+
+  // Both views on their epipolar windows, grey levels stretched scene-wide; NaN (outside the
+  // image or the read window) becomes 0 for the matcher and invalidates the pixels it touches.
+  core::Raster<float> left(g.sgm.left), right(g.sgm.right);
+  {
+    CpuTimer t(ns_[1]);
+    epipolar::ResampleEpipolar(rect.epi_to_img1, inputs[0], left);
+    epipolar::ResampleEpipolar(rect.epi_to_img2, inputs[1], right);
+  }
+  core::Raster<uint8_t> right_valid(g.sgm.right, 0), left_valid(g.sgm.left, 0);
+  const float lo = static_cast<float>(plan_.stretch_lo),
+              gain = static_cast<float>(plan_.stretch_gain);
+  for (auto [img, valid] : {std::pair{&left, &left_valid}, std::pair{&right, &right_valid}})
+    for (size_t i = 0; i < img->size(); ++i) {
+      float& v = img->data()[i];
+      const bool ok = std::isfinite(v);
+      valid->data()[i] = ok;
+      v = ok ? (v - lo) * gain : 0.0f;
+    }
+
+  core::Raster<float> disp(g.left_out);
+  {
+    CpuTimer t(ns_[2]);
+    sgm::SgmContext& ctx =
+        scratch.Object<sgm::SgmContext>(this, [] { return std::make_unique<sgm::SgmContext>(); });
+    if (core::Status s = sgm::MatchTile(plan_.sgm, left, right, &disp, nullptr, &ctx); !s.ok())
+      throw core::Error(s.message());
+  }
+
+  // Valid disparities -> ground points (grid CRS x, y and height).
+  std::vector<double>& px = scratch.Doubles(0);
+  std::vector<double>& py = scratch.Doubles(1);
+  std::vector<double>& ph = scratch.Doubles(2);
+  px.clear();
+  py.clear();
+  ph.clear();
+  Transforms& tr = scratch.Object<Transforms>(&ns_[3], [&] {
+    auto t = std::make_unique<Transforms>();
+    t->to_grid = std::make_unique<tiling::CrsTransform>(Wgs84Wkt(), plan_.grid.wkt);
+    return t;
+  });
+  {
+    CpuTimer t(ns_[3]);
+    const core::Window& lw = g.left_out;
+    const core::Window& rw = g.sgm.right;
+    auto valid_at = [&](int64_t u, int64_t v, float d) {
+      if (!std::isfinite(d) || !left_valid(u - left.window().x0, v - left.window().y0))
+        return false;
+      const int64_t xr = static_cast<int64_t>(std::floor(u + 0.5 - d));
+      return xr >= rw.x0 && xr < rw.x1() && right_valid(xr - rw.x0, v - rw.y0);
+    };
+    if (exact_) {
+      for (int64_t v = lw.y0; v < lw.y1(); ++v)
+        for (int64_t u = lw.x0; u < lw.x1(); ++u) {
+          const float d = disp(u - lw.x0, v - lw.y0);
+          if (!valid_at(u, v, d)) continue;
+          const epipolar::GroundPoint q =
+              epipolar::Triangulate(rect, *plan_.camera1, *plan_.camera2, u + 0.5, v + 0.5, d);
+          if (!q.ok) continue;
+          px.push_back(q.lon);
+          py.push_back(q.lat);
+          ph.push_back(q.h);
+        }
+      tr.to_grid->Transform(px.size(), px.data(), py.data());
+    } else {
+      // Lattice of exact triangulations, trilinear in between: nodes every step_px_ epipolar
+      // pixels (u, v, on pixel centres) and step_d_ disparities spanning [dmin, dmax].
+      const double u0 = lw.x0 + 0.5, v0 = lw.y0 + 0.5;
+      const int nu = static_cast<int>((lw.width - 1 + step_px_ - 1) / step_px_) + 1;
+      const int nv = static_cast<int>((lw.height - 1 + step_px_ - 1) / step_px_) + 1;
+      const int nd = (plan_.sgm.dmax - plan_.sgm.dmin + step_d_ - 1) / step_d_ + 1;
+      const size_t nn = static_cast<size_t>(nu) * nv * nd;
+      std::vector<double>& nx = scratch.Doubles(3);
+      std::vector<double>& ny = scratch.Doubles(4);
+      std::vector<double>& nh = scratch.Doubles(5);
+      nx.assign(nn, kNan);
+      ny.assign(nn, kNan);
+      nh.assign(nn, kNan);
+      auto node = [&](int i, int j, int k) { return (static_cast<size_t>(j) * nu + i) * nd + k; };
+      for (int j = 0; j < nv; ++j)
+        for (int i = 0; i < nu; ++i)
+          for (int k = 0; k < nd; ++k) {
+            const epipolar::GroundPoint q =
+                epipolar::Triangulate(rect, *plan_.camera1, *plan_.camera2, u0 + i * step_px_,
+                                      v0 + j * step_px_, plan_.sgm.dmin + k * step_d_);
+            if (!q.ok) continue;
+            const size_t n = node(i, j, k);
+            nx[n] = q.lon;
+            ny[n] = q.lat;
+            nh[n] = q.h;
+          }
+      tr.to_grid->Transform(nn, nx.data(), ny.data());
+      for (int64_t v = lw.y0; v < lw.y1(); ++v) {
+        const double fv = (v + 0.5 - v0) / step_px_;
+        const int j = std::min(static_cast<int>(fv), std::max(nv - 2, 0));
+        const double bv = nv > 1 ? fv - j : 0;
+        for (int64_t u = lw.x0; u < lw.x1(); ++u) {
+          const float d = disp(u - lw.x0, v - lw.y0);
+          if (!valid_at(u, v, d)) continue;
+          const double fu = (u + 0.5 - u0) / step_px_;
+          const int i = std::min(static_cast<int>(fu), std::max(nu - 2, 0));
+          const double bu = nu > 1 ? fu - i : 0;
+          const double fd = (d - plan_.sgm.dmin) / step_d_;
+          const int k = std::clamp(static_cast<int>(std::floor(fd)), 0, std::max(nd - 2, 0));
+          const double bd = nd > 1 ? fd - k : 0;
+          double acc[3] = {0, 0, 0};
+          for (int c = 0; c < 8; ++c) {
+            const int di = c & 1, dj = (c >> 1) & 1, dk = (c >> 2) & 1;
+            const double w = (di ? bu : 1 - bu) * (dj ? bv : 1 - bv) * (dk ? bd : 1 - bd);
+            if (w == 0) continue;
+            const size_t n =
+                node(std::min(i + di, nu - 1), std::min(j + dj, nv - 1), std::min(k + dk, nd - 1));
+            acc[0] += w * nx[n];
+            acc[1] += w * ny[n];
+            acc[2] += w * nh[n];
+          }
+          px.push_back(acc[0]);
+          py.push_back(acc[1]);
+          ph.push_back(acc[2]);
+        }
+      }
+    }
+  }
+
+  // Rasterisation: the median height of the points falling in each cell.
+  {
+    CpuTimer t(ns_[4]);
+    const core::Window& w = out.window();
+    std::vector<std::pair<int64_t, float>> cells;
+    cells.reserve(px.size());
+    for (size_t i = 0; i < px.size(); ++i) {
+      if (!std::isfinite(px[i]) || !std::isfinite(py[i]) || !std::isfinite(ph[i])) continue;
+      double c, r;
+      plan_.grid.transform.GeoToPixel(px[i], py[i], c, r);
+      const int64_t ci = static_cast<int64_t>(std::floor(c)) - w.x0;
+      const int64_t ri = static_cast<int64_t>(std::floor(r)) - w.y0;
+      if (ci < 0 || ri < 0 || ci >= w.width || ri >= w.height) continue;
+      cells.emplace_back(ri * w.width + ci, static_cast<float>(ph[i]));
+    }
+    std::sort(cells.begin(), cells.end());
+    for (size_t a = 0; a < cells.size();) {
+      size_t b = a;
+      while (b < cells.size() && cells[b].first == cells[a].first) ++b;
+      const size_t n = b - a;
+      const float m = n % 2 ? cells[a + n / 2].second
+                            : 0.5f * (cells[a + n / 2 - 1].second + cells[a + n / 2].second);
+      out.data()[cells[a].first] = m;
+      a = b;
+    }
+  }
+}
+
+tiling::SourceRequest HoleFillStage::Footprint(const core::Window& out) const {
+  tiling::SourceRequest r;
+  r.core = out;
+  r.halo = radius_;
+  r.bounds = grid_;
+  return r;
+}
+
+void HoleFillStage::Process(const core::Raster<float>& in, core::Raster<float>& out,
+                            tiling::Scratch&) const {
+  const core::Window& w = out.window();
+  const core::Window& iw = in.window();
+  auto at = [&](int64_t x, int64_t y) {
+    if (x < iw.x0 || y < iw.y0 || x >= iw.x1() || y >= iw.y1()) return kNanF;
+    return in(x - iw.x0, y - iw.y0);
+  };
+  static constexpr int kDirs[4][2] = {{1, 0}, {0, 1}, {1, 1}, {1, -1}};
+  for (int64_t y = w.y0; y < w.y1(); ++y)
+    for (int64_t x = w.x0; x < w.x1(); ++x) {
+      float v = at(x, y);
+      if (std::isnan(v) && radius_ > 0) {
+        float best = std::numeric_limits<float>::infinity();
+        for (const auto& d : kDirs) {
+          int ka = 0, kb = 0;
+          float a = kNanF, b = kNanF;
+          for (int k = 1; k <= radius_ && ka == 0; ++k)
+            if (float s = at(x + k * d[0], y + k * d[1]); !std::isnan(s)) ka = k, a = s;
+          for (int k = 1; k <= radius_ && kb == 0; ++k)
+            if (float s = at(x - k * d[0], y - k * d[1]); !std::isnan(s)) kb = k, b = s;
+          if (ka == 0 || kb == 0) continue;
+          best = std::min(best, (a * kb + b * ka) / static_cast<float>(ka + kb));
+        }
+        if (std::isfinite(best)) v = best;
+      }
+      out(x - w.x0, y - w.y0) = v;
+    }
+}
+
+tiling::Pipeline DsmSetup::pipeline() const {
+  tiling::Pipeline p;
+  p.branches = {stage.get()};
+  if (fill) p.post = {fill.get()};
+  return p;
+}
+
+core::Result<DsmSetup> PrepareDsm(const DsmOptions& o, const tiling::EngineOptions& eo) {
+  core::Result<DsmPlan> plan = PlanDsm(o);
+  if (!plan.ok()) return plan.status();
+  core::Result<std::unique_ptr<tiling::RasterSource>> s1 =
+      tiling::RasterSource::Open(o.image1, o.band, eo.block_size);
+  if (!s1.ok()) return s1.status();
+  core::Result<std::unique_ptr<tiling::RasterSource>> s2 =
+      tiling::RasterSource::Open(o.image2, o.band, eo.block_size);
+  if (!s2.ok()) return s2.status();
+  DsmSetup setup;
+  setup.engine = std::make_unique<tiling::Engine>(eo);
+  const int id1 = setup.engine->AddSource(std::move(s1).value());
+  const int id2 = setup.engine->AddSource(std::move(s2).value());
+  setup.plan = *plan;
+  core::LogInfo("dsm",
+                "pair {} / {}: grid {} x {} at {} m (EPSG {}), heights [{:.1f}, {:.1f}] m, "
+                "disparities [{}, {}] px, intersection {:.1f} deg",
+                plan->name1, plan->name2, plan->grid.width, plan->grid.height,
+                plan->grid.transform.PixelSizeX(), plan->grid.epsg, plan->h_min, plan->h_max,
+                plan->pair.dmin, plan->pair.dmax, plan->pair.intersection_deg);
+  setup.stage = std::make_unique<PairDsmStage>(std::move(plan).value(), o, id1, id2);
+  if (o.fill_radius > 0)
+    setup.fill = std::make_unique<HoleFillStage>(o.fill_radius, setup.plan.grid.full_window());
+  return setup;
+}
+
+core::Result<DsmRun> RunDsm(const DsmOptions& o, const tiling::EngineOptions& eo) {
+  core::Result<DsmSetup> setup = PrepareDsm(o, eo);
+  if (!setup.ok()) return setup.status();
+  tiling::WriterOptions wo;
+  wo.nodata = kNan;
+  wo.metadata["SAT2DSM_PRODUCT"] = "dsm";
+  wo.metadata["SAT2DSM_HEIGHTS"] = "metres above the WGS84 ellipsoid";
+  wo.metadata["SAT2DSM_IMAGE1"] = std::filesystem::path(o.image1).filename().string();
+  wo.metadata["SAT2DSM_IMAGE2"] = std::filesystem::path(o.image2).filename().string();
+  core::Result<tiling::RunReport> r =
+      setup->engine->RunToFile(setup->pipeline(), setup->plan.grid, o.out, wo);
+  if (!r.ok()) return r.status();
+  DsmRun run;
+  run.report = *r;
+  run.plan = setup->plan;
+  run.steps = setup->stage->step_seconds();
+  // Completeness of the written product, read back in strips.
+  {
+    core::Result<core::Dataset> ds = core::Dataset::Open(o.out);
+    if (!ds.ok()) return ds.status();
+    for (int64_t y = 0; y < ds->height(); y += 256) {
+      const core::Window w{0, y, ds->width(), std::min<int64_t>(256, ds->height() - y)};
+      const core::Raster<float> strip = ds->ReadFloat(w, 1, kNanF);
+      for (float v : strip.values()) run.valid_cells += std::isfinite(v) ? 1 : 0;
+    }
+    run.cells = ds->width() * ds->height();
+  }
+  std::string report_path = o.report;
+  if (report_path.empty())
+    report_path = std::filesystem::path(o.out).replace_extension(".report.json").string();
+  nlohmann::json j = r->ToJson();
+  j["command"] = "dsm";
+  j["images"] = {o.image1, o.image2};
+  j["orientation"] = o.orientation;
+  j["out"] = o.out;
+  j["pair"] = run.plan.ToJson();
+  j["dsm_step_cpu_seconds"] = run.steps.ToJson();
+  j["rasterization"] = {{"cell_value", "median of the triangulated points in the cell"},
+                        {"fill_radius_cells", o.fill_radius},
+                        {"triangulation", o.exact_triangulation ? "exact" : "lattice"}};
+  j["valid_cells"] = run.valid_cells;
+  j["cells"] = run.cells;
+  j["valid_fraction"] =
+      run.cells > 0 ? static_cast<double>(run.valid_cells) / static_cast<double>(run.cells) : 0.0;
+  run.json = j;
+  std::ofstream f(report_path);
+  if (!f)
+    return core::Status::Failure(report_path + ": cannot write the run report (folder writable?)");
+  f << j.dump(2) << "\n";
+  return run;
+}
+
+}  // namespace sat2dsm::stages::dsm

@@ -1,0 +1,169 @@
+// The per-pair DSM: one stereo pair (two images with RPCs) to a DSM on a UTM grid, tile by tile
+// through the tiling engine. Per output tile: ground box over the scene height range -> local
+// epipolar rectification under the pair plan -> bicubic resampling of both views (image windows
+// read through the engine's block cache) -> coarse-to-fine SGM with its halo -> triangulation of
+// every valid disparity -> per-cell median of the 3D points -> small hole fill (a grid stage).
+//
+// API for other stages (e.g. registration to a reference DSM, fusion):
+//   DsmOptions o; o.image1 = ...; o.image2 = ...; o.out = "dsm.tif";
+//   core::Result<DsmRun> r = RunDsm(o, tiling::EngineOptions{});  // COG + <stem>.report.json
+// or, to run the same pipeline into memory / through another sink:
+//   core::Result<DsmSetup> s = PrepareDsm(o, engine_options);
+//   s->engine->Run(s->pipeline(), s->plan.grid, sink);
+#pragma once
+
+#include <array>
+#include <atomic>
+#include <memory>
+#include <mutex>
+#include <nlohmann/json.hpp>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "core/rpc.h"
+#include "core/status.h"
+#include "stages/epipolar/rectify.h"
+#include "stages/sgm/sgm.h"
+#include "tiling/engine.h"
+#include "tiling/footprint.h"
+#include "tiling/stage.h"
+#include "tiling/tile_grid.h"
+
+namespace sat2dsm::stages::dsm {
+
+struct DsmOptions {
+  std::string image1, image2;  // the pair; image 1 is the left (reference) view
+  int band = 1;                // 1-based band of both images
+  std::string out;             // output COG (Float32, heights above the ellipsoid, NaN = no data)
+  std::string report;          // run report JSON; empty = <out stem>.report.json
+  // Folder with <image stem>.RPB per image (what `sat2dsm orient --out DIR` writes): the
+  // corrected RPCs are used instead of the images' own. Empty = the images' own RPCs.
+  std::string orientation;
+  double resolution = 0;  // metres per output cell; 0 = the pair's mean GSD at the scene centre
+  // Output extent in metres in `epsg`; unset = the bounding box of the pair's common footprint
+  // (at the middle height), in the UTM zone of its centre.
+  std::optional<std::array<double, 4>> aoi;  // xmin, ymin, xmax, ymax
+  int epsg = 0;
+  // Heights the surface may take, metres above the ellipsoid; unset = the intersection of the
+  // two RPCs' validity ranges (height offset +- height scale).
+  std::optional<std::array<double, 2>> height_range;
+  double min_intersection_deg = 5;  // pairs meeting at a smaller angle are refused (degrees)
+  // Holes of the rasterised DSM are filled where valid cells lie on both sides along a row,
+  // column or diagonal within this many cells (linear interpolation, lowest of the directions:
+  // holes are mostly occluded ground). 0 disables the fill.
+  int fill_radius = 3;
+  // Disparities are triangulated exactly (two-ray Gauss-Newton on the RPCs, per pixel) or, by
+  // default, interpolated trilinearly from exact triangulations on a (u, v, d) lattice of
+  // `lattice_step_px` x `lattice_step_px` x `lattice_step_d` (validated in the tests to < 1 cm).
+  bool exact_triangulation = false;
+  int lattice_step_px = 32;  // epipolar pixels
+  int lattice_step_d = 8;    // disparity pixels
+  // Matcher settings; dmin/dmax are replaced by the pair plan's range.
+  sgm::SgmOptions sgm;
+
+  core::Status Validate() const;
+};
+
+// The once-per-pair decisions (planning pass, before tiling).
+struct DsmPlan {
+  tiling::OutputGrid grid;
+  std::optional<core::RpcCamera> camera1, camera2;  // always set by PlanDsm
+  core::Window extent1, extent2;                    // image pixels
+  std::string name1, name2;                         // image stems, for messages
+  std::string rpc_source1, rpc_source2;
+  double h_min = 0, h_max = 0;  // metres above the ellipsoid
+  double gsd1 = 0, gsd2 = 0;    // metres per image pixel at the scene centre
+  epipolar::PairPlan pair;
+  // Scene-wide linear grey stretch (both images, joint 0.5 / 99.5 percentiles): value' =
+  // (value - stretch_lo) * stretch_gain, about 0..255 (SGM's P2 gradient scale assumes this).
+  double stretch_lo = 0, stretch_gain = 1;
+  sgm::SgmOptions sgm;  // with the plan's dmin / dmax
+
+  nlohmann::json ToJson() const;
+};
+
+// Builds the plan: cameras (LoadRpcCamera with the orientation folder), heights, grid, pair plan,
+// stretch. Errors: pair without overlap, intersection angle too small (the angle is given),
+// missing corrected RPC (the file is named), ...
+core::Result<DsmPlan> PlanDsm(const DsmOptions& options);
+
+// CPU seconds per step summed over threads (the engine only times the whole stage).
+struct StepSeconds {
+  double rectify = 0, resample = 0, match = 0, triangulate = 0, rasterize = 0;
+  nlohmann::json ToJson() const;
+};
+
+// The branch stage: sources `source1` / `source2` are the two images registered with the engine.
+class PairDsmStage : public tiling::SourceStage {
+ public:
+  PairDsmStage(DsmPlan plan, const DsmOptions& options, int source1, int source2);
+  std::string name() const override { return "pair_dsm"; }
+  std::vector<tiling::SourceRequest> Footprint(const core::Window& out) const override;
+  void Process(std::span<const core::Raster<float>> inputs, core::Raster<float>& out,
+               tiling::Scratch& scratch) const override;
+  size_t ScratchBytes(const core::Window& out) const override;
+
+  const DsmPlan& plan() const { return plan_; }
+  StepSeconds step_seconds() const;
+
+  // The tile geometry of an output window (pure). `seen` is false when no ground point of the
+  // window is seen by both views (the window is then all NaN).
+  struct TileGeometry {
+    bool seen = false;
+    epipolar::Rectification rect;  // shifted so that the SGM footprint never leaves the grid
+    core::Window left_out;         // left epipolar pixels whose points can fall in the window
+    sgm::SgmFootprint sgm;         // epipolar windows SGM reads (left: left_out + halo)
+    tiling::SourceRequest image1, image2;
+  };
+  TileGeometry Geometry(const core::Window& out) const;
+
+ private:
+  TileGeometry GeometryWith(const core::Window& out, const tiling::CrsTransform& lonlat) const;
+
+  DsmPlan plan_;
+  int fill_radius_;
+  bool exact_;
+  int step_px_, step_d_;
+  int source1_, source2_;
+  epipolar::View view1_, view2_;
+  mutable std::atomic<int64_t> ns_[5] = {};  // CPU ns per step (see StepSeconds)
+  // Footprints run in the engine's single-threaded planning pass; Process uses per-thread copies.
+  mutable std::mutex plan_mutex_;
+  std::unique_ptr<tiling::CrsTransform> plan_lonlat_;
+};
+
+// Fills small holes (see DsmOptions::fill_radius); a grid stage, so the tile halo follows.
+class HoleFillStage : public tiling::GridStage {
+ public:
+  HoleFillStage(int radius, core::Window grid) : radius_(radius), grid_(grid) {}
+  std::string name() const override { return "hole_fill"; }
+  tiling::SourceRequest Footprint(const core::Window& out) const override;
+  void Process(const core::Raster<float>& input, core::Raster<float>& out,
+               tiling::Scratch& scratch) const override;
+
+ private:
+  int radius_;
+  core::Window grid_;
+};
+
+struct DsmSetup {
+  DsmPlan plan;
+  std::unique_ptr<tiling::Engine> engine;
+  std::unique_ptr<PairDsmStage> stage;
+  std::unique_ptr<HoleFillStage> fill;  // null when fill_radius == 0
+  tiling::Pipeline pipeline() const;
+};
+core::Result<DsmSetup> PrepareDsm(const DsmOptions& options, const tiling::EngineOptions& engine);
+
+struct DsmRun {
+  tiling::RunReport report;
+  DsmPlan plan;
+  StepSeconds steps;
+  int64_t valid_cells = 0, cells = 0;  // of the written DSM
+  nlohmann::json json;                 // what was written to the report file
+};
+// Everything `sat2dsm dsm` does: plan, engine run to the COG, report JSON.
+core::Result<DsmRun> RunDsm(const DsmOptions& options, const tiling::EngineOptions& engine);
+
+}  // namespace sat2dsm::stages::dsm
