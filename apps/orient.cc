@@ -60,13 +60,23 @@ void RegisterOrientCommand(CLI::App& app, CommandContext& ctx) {
                   "reference DSM (GeoTIFF with a CRS, ellipsoidal heights: LiDAR, an earlier "
                   "DSM): the adjusted block is shifted in 3D onto it and every RPC corrected")
       ->check(CLI::ExistingFile);
+  sub->add_option("--dsm", a->o.dsm,
+                  "registration: a DSM made from these images with the RPCs of --orientation "
+                  "(sat2dsm dsm --orientation DIR), registered to --reference-dsm by the "
+                  "least-squares 3D shift instead of the tie points")
+      ->check(CLI::ExistingFile);
+  sub->add_option("--orientation", a->o.orientation_dir,
+                  "an earlier orient --out folder: take its tie points and corrections instead "
+                  "of matching and adjusting again; only the registration to --reference-dsm "
+                  "runs and is composed after them")
+      ->check(CLI::ExistingDirectory);
   sub->add_option("--blunder", a->o.registration.blunder_m,
                   "registration: tie points whose height differs from the reference by more "
                   "than this (metres) are not fitted")
       ->capture_default_str();
   sub->add_option("--max-slope", a->o.registration.max_slope,
                   "registration: tie points where the reference is steeper than this (metres "
-                  "per metre) are not fitted")
+                  "per metre) are not fitted (tie-point registration only)")
       ->capture_default_str();
   sub->add_option("--window", t.window_size, "matching window side, pixels of the first image")
       ->capture_default_str();
@@ -110,15 +120,16 @@ void RegisterOrientCommand(CLI::App& app, CommandContext& ctx) {
       std::printf(
           "image %s: shift %+.3f %+.3f px, residual rms %.3f -> %.3f px over %d tie "
           "points\n",
-          r.stems[i].c_str(), v.correction.b.x(), v.correction.b.y(), v.before.rms_px,
+          r.stems[i].c_str(), r.corrections[i].b.x(), r.corrections[i].b.y(), v.before.rms_px,
           v.after.rms_px, v.tie_points);
     }
     if (r.registration) {
       const orientation::Registration& g = *r.registration;
       std::printf(
-          "registration to %s: shift east %+.3f north %+.3f up %+.3f m from %d of %d tie "
-          "points, |dh| rms %.3f -> %.3f m\n",
-          g.reference.c_str(), g.enu_m.x(), g.enu_m.y(), g.enu_m.z(), g.inliers, g.points,
+          "registration of %s to %s: shift east %+.3f north %+.3f up %+.3f m from %d of %d %s, "
+          "|dh| rms %.3f -> %.3f m\n",
+          g.method == "dsm" ? g.dsm.c_str() : "the tie points", g.reference.c_str(), g.enu_m.x(),
+          g.enu_m.y(), g.enu_m.z(), g.inliers, g.points, g.method == "dsm" ? "cells" : "tie points",
           g.before_m.rms_px, g.after_m.rms_px);
     }
     std::printf("overall residual rms %.3f -> %.3f px; wrote %s/orientation.json\n",

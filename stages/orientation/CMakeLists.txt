@@ -5,9 +5,12 @@ add_library(sat2dsm_stage_orientation
   bundle_adjustment.cc
   orientation.cc
   registration.cc
+  truth_check.cc
 )
 target_link_libraries(sat2dsm_stage_orientation
   PUBLIC sat2dsm_core
+  # Registration of a DSM to a reference reuses the evaluation's least-squares 3D shift.
+  PRIVATE sat2dsm_stage_evaluation
   PRIVATE ${OpenCV_LIBS} Ceres::ceres TBB::tbb GDAL::GDAL
 )
 target_include_directories(sat2dsm_stage_orientation PRIVATE ${OpenCV_INCLUDE_DIRS})

@@ -1,9 +1,12 @@
 // The orientation stage end to end (see orientation.h).
 #include "stages/orientation/orientation.h"
 
+#include <fmt/format.h>
+
 #include <chrono>
 #include <filesystem>
 #include <fstream>
+#include <map>
 #include <set>
 
 #include "core/gdal_io.h"
@@ -26,11 +29,116 @@ double Seconds(std::chrono::steady_clock::time_point t0) {
   return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
 }
 
+ResidualStats StatsFromJson(const nlohmann::json& j) {
+  auto num = [&](const char* k) {
+    return j.contains(k) && j[k].is_number() ? j[k].get<double>() : core::kNaN;
+  };
+  ResidualStats s;
+  s.observations = j.value("observations", 0);
+  s.rms_px = num("rms"), s.median_px = num("median"), s.max_px = num("max");
+  return s;
+}
+
+core::ImageCorrection CorrectionFromJson(const nlohmann::json& j) {
+  core::ImageCorrection c;
+  for (int r = 0; r < 2; ++r) {
+    for (int k = 0; k < 2; ++k) c.a(r, k) = j.at("a").at(r).at(k).get<double>();
+    c.b(r) = j.at("b").at(r).get<double>();
+  }
+  return c;
+}
+
+// Fills the tie points, the per-view results and the corrections of `r` (whose images and stems
+// are set) from the orientation.json in `dir`, and keeps that JSON in r.previous.
+void LoadPreviousOrientation(const std::string& dir, OrientResult& r) {
+  namespace fs = std::filesystem;
+  const fs::path path = fs::path(dir) / "orientation.json";
+  std::ifstream f(path);
+  if (!f)
+    throw core::Error("orient: --orientation " + dir +
+                      ": no orientation.json there; give the --out folder of an earlier "
+                      "sat2dsm orient run");
+  try {
+    r.previous = nlohmann::json::parse(f);
+    const nlohmann::json& images = r.previous.at("images");
+    std::map<std::string, int> index;  // previous stem -> index in r
+    std::string held;
+    for (const nlohmann::json& im : images)
+      held += (held.empty() ? "" : ", ") + im.at("stem").get<std::string>();
+    if (images.size() != r.stems.size())
+      throw core::Error(fmt::format(
+          "orient: --orientation {}: its orientation.json holds {} images ({}), {} given; give "
+          "the images that orientation was made from",
+          dir, images.size(), held, r.stems.size()));
+    for (size_t i = 0; i < r.stems.size(); ++i) index[r.stems[i]] = static_cast<int>(i);
+    r.bundle.views.assign(r.stems.size(), ViewResult{});
+    r.corrections.assign(r.stems.size(), core::ImageCorrection{});
+    std::vector<bool> found(r.stems.size(), false);
+    for (const nlohmann::json& im : images) {
+      const std::string stem = im.at("stem").get<std::string>();
+      const auto it = index.find(stem);
+      if (it == index.end())
+        throw core::Error("orient: --orientation " + dir + ": image '" + stem +
+                          "' of its orientation.json is not among the given images (it holds: " +
+                          held + "); give the images that orientation was made from");
+      found[it->second] = true;
+      ViewResult& v = r.bundle.views[it->second];
+      v.excluded = im.at("excluded").get<bool>();
+      v.reason = im.value("reason", "");
+      v.correction = CorrectionFromJson(im.at("correction"));
+      v.tie_points = im.value("tie_points", 0);
+      v.before = StatsFromJson(im.at("residual_before_px"));
+      v.after = StatsFromJson(im.at("residual_after_px"));
+      r.corrections[it->second] = v.correction;
+    }
+    r.bundle.reference = index.at(r.previous.at("reference").get<std::string>());
+    r.bundle.before = StatsFromJson(r.previous.at("residual_before_px"));
+    r.bundle.after = StatsFromJson(r.previous.at("residual_after_px"));
+    for (const nlohmann::json& jp : r.previous.at("pairs")) {
+      PairTiePoints p;
+      PairResult pr;
+      p.image1 = pr.image1 = index.at(jp.at("image1").get<std::string>());
+      p.image2 = pr.image2 = index.at(jp.at("image2").get<std::string>());
+      for (const nlohmann::json& t : jp.at("tie_points")) {
+        TieMatch m;
+        m.p1 = {t.at(0).get<double>(), t.at(1).get<double>()};
+        m.p2 = {t.at(2).get<double>(), t.at(3).get<double>()};
+        m.height = t.at(4).get<double>();
+        p.matches.push_back(m);
+        pr.inlier.push_back(t.at(5).get<int>() != 0);
+      }
+      pr.tie_points = static_cast<int>(p.matches.size());
+      pr.inliers = jp.value("inliers", 0);
+      pr.parallax_before = StatsFromJson(jp.at("parallax_before_px"));
+      pr.parallax_after = StatsFromJson(jp.at("parallax_after_px"));
+      r.pairs.push_back(std::move(p));
+      r.bundle.pairs.push_back(std::move(pr));
+    }
+  } catch (const nlohmann::json::exception& e) {
+    throw core::Error("orient: --orientation " + dir + ": cannot read " + path.string() + " (" +
+                      e.what() + "); give the --out folder of an earlier sat2dsm orient run");
+  } catch (const std::out_of_range&) {
+    throw core::Error("orient: --orientation " + dir + ": " + path.string() +
+                      " names an image that is not among them; give the images that "
+                      "orientation was made from");
+  }
+}
+
 }  // namespace
 
 core::Status OrientOptions::Validate() const {
   if (core::Status s = tie_points.Validate(); !s.ok()) return s;
   if (core::Status s = registration.Validate(); !s.ok()) return s;
+  if (!dsm.empty() && reference_dsm.empty())
+    return core::Status::Failure("--dsm needs --reference-dsm: the surface to register it to");
+  if (!dsm.empty() && orientation_dir.empty())
+    return core::Status::Failure(
+        "--dsm needs --orientation DIR: the orientation whose RPCs made the DSM (sat2dsm dsm "
+        "--orientation DIR); the registration shift is composed after its corrections");
+  if (!orientation_dir.empty() && reference_dsm.empty())
+    return core::Status::Failure(
+        "--orientation DIR re-registers an earlier orientation: give --reference-dsm (and "
+        "--dsm to register a DSM instead of its tie points)");
   return bundle.Validate();
 }
 
@@ -68,8 +176,12 @@ nlohmann::json OrientOptions::ToJson() const {
             {"affine_prior_px_per_kpx", b.affine_prior_px_per_kpx},
             {"max_iterations", b.max_iterations},
             {"track_merge_px", b.track_merge_px}}},
+          {"orientation_from",
+           orientation_dir.empty() ? nlohmann::json() : nlohmann::json(orientation_dir)},
           {"registration",
            {{"reference_dsm", reference_dsm},
+            {"method", dsm.empty() ? "tie_points" : "dsm"},
+            {"dsm", dsm.empty() ? nlohmann::json() : nlohmann::json(dsm)},
             {"blunder_m", registration.blunder_m},
             {"max_slope", registration.max_slope},
             {"max_iterations", registration.max_iterations},
@@ -115,38 +227,46 @@ OrientResult Orient(const std::vector<std::string>& images, const OrientOptions&
     throw core::Error("orient: reference index " + std::to_string(bo.reference) +
                       " out of range (" + std::to_string(images.size()) + " images)");
 
-  const auto t0 = std::chrono::steady_clock::now();
-  for (size_t i = 0; i < images.size(); ++i) {
-    for (size_t j = i + 1; j < images.size(); ++j) {
-      PairTiePoints p = MatchPair(ds[i], cams[i], ds[j], cams[j], options.tie_points);
-      p.image1 = static_cast<int>(i);
-      p.image2 = static_cast<int>(j);
-      core::LogInfo("orientation",
-                    "pair {} - {}: {} tie points from {}/{} windows, median cross-epipolar "
-                    "{:.3f} px, {:.2f} s",
-                    r.stems[i], r.stems[j], p.matches.size(), p.windows_matched, p.windows,
-                    p.median_cross_px, p.seconds);
-      r.pairs.push_back(std::move(p));
+  if (!options.orientation_dir.empty()) {
+    LoadPreviousOrientation(options.orientation_dir, r);
+  } else {
+    const auto t0 = std::chrono::steady_clock::now();
+    for (size_t i = 0; i < images.size(); ++i) {
+      for (size_t j = i + 1; j < images.size(); ++j) {
+        PairTiePoints p = MatchPair(ds[i], cams[i], ds[j], cams[j], options.tie_points);
+        p.image1 = static_cast<int>(i);
+        p.image2 = static_cast<int>(j);
+        core::LogInfo("orientation",
+                      "pair {} - {}: {} tie points from {}/{} windows, median cross-epipolar "
+                      "{:.3f} px, {:.2f} s",
+                      r.stems[i], r.stems[j], p.matches.size(), p.windows_matched, p.windows,
+                      p.median_cross_px, p.seconds);
+        r.pairs.push_back(std::move(p));
+      }
     }
+    r.tie_point_seconds = Seconds(t0);
+
+    std::vector<ViewInput> views;
+    for (size_t i = 0; i < images.size(); ++i)
+      views.push_back({&cams[i], ds[i].width(), ds[i].height(), r.stems[i]});
+    const auto t1 = std::chrono::steady_clock::now();
+    r.bundle = AdjustBundle(views, r.pairs, bo);
+    r.adjustment_seconds = Seconds(t1);
+    for (size_t i = 0; i < images.size(); ++i)
+      r.corrections.push_back(r.bundle.views[i].correction);
   }
-  r.tie_point_seconds = Seconds(t0);
 
-  std::vector<ViewInput> views;
-  for (size_t i = 0; i < images.size(); ++i)
-    views.push_back({&cams[i], ds[i].width(), ds[i].height(), r.stems[i]});
-  const auto t1 = std::chrono::steady_clock::now();
-  r.bundle = AdjustBundle(views, r.pairs, bo);
-  r.adjustment_seconds = Seconds(t1);
-
+  // The cameras the tie points (or the DSM) were made with.
   std::vector<core::RpcCamera> adjusted = cams;
-  for (size_t i = 0; i < images.size(); ++i) {
-    adjusted[i].set_correction(r.bundle.views[i].correction);
-    r.corrections.push_back(r.bundle.views[i].correction);
-  }
+  for (size_t i = 0; i < images.size(); ++i) adjusted[i].set_correction(r.corrections[i]);
   if (!options.reference_dsm.empty()) {
     const auto t2 = std::chrono::steady_clock::now();
-    r.registration = RegisterToReference(TiePointsOnGround(adjusted, r.pairs, r.bundle),
-                                         options.reference_dsm, adjusted, options.registration);
+    r.registration =
+        options.dsm.empty()
+            ? RegisterToReference(TiePointsOnGround(adjusted, r.pairs, r.bundle),
+                                  options.reference_dsm, adjusted, options.registration)
+            : RegisterDsmToReference(options.dsm, options.reference_dsm, adjusted,
+                                     options.registration);
     // Excluded views are not part of the adjusted block: their RPCs stay as given.
     for (size_t i = 0; i < images.size(); ++i) {
       if (r.bundle.views[i].excluded) continue;
@@ -207,7 +327,41 @@ core::RpcCoefficients CorrectedRpcForImage(const core::RpcCamera& cam, int64_t w
   return out;
 }
 
+namespace {
+
+// The previous orientation.json with the new registration composed in: corrections, RPB refit
+// residuals, the registration shift per image (summed with an earlier one), the parameters.
+nlohmann::json PatchPrevious(const OrientResult& r, const OrientOptions& options) {
+  nlohmann::json j = r.previous;
+  if (!j["registration"].is_null()) j["previous_registration"] = j["registration"];
+  j["registration"] = r.registration ? ToJson(*r.registration) : nlohmann::json();
+  const nlohmann::json params = options.ToJson();
+  j["parameters"]["orientation_from"] = params["orientation_from"];
+  j["parameters"]["registration"] = params["registration"];
+  j["seconds"]["registration"] = r.registration_seconds;
+  for (nlohmann::json& im : j["images"]) {
+    const size_t i = static_cast<size_t>(
+        std::find(r.stems.begin(), r.stems.end(), im["stem"].get<std::string>()) - r.stems.begin());
+    const core::ImageCorrection& c = r.corrections[i];
+    im["file"] = r.images[i];
+    im["correction"] = {{"a", {{c.a(0, 0), c.a(0, 1)}, {c.a(1, 0), c.a(1, 1)}}},
+                        {"b", {c.b(0), c.b(1)}}};
+    im["refit_residual_px"] = r.refit_residual_px[i];
+    if (r.registration && !r.bundle.views[i].excluded) {
+      Eigen::Vector2d d = r.registration->image_shift_px[i];
+      if (im["registration_shift_px"].is_array())
+        d += Eigen::Vector2d(im["registration_shift_px"][0].get<double>(),
+                             im["registration_shift_px"][1].get<double>());
+      im["registration_shift_px"] = {d.x(), d.y()};
+    }
+  }
+  return j;
+}
+
+}  // namespace
+
 nlohmann::json ToJson(const OrientResult& r, const OrientOptions& options) {
+  if (!r.previous.is_null()) return PatchPrevious(r, options);
   const BundleResult& b = r.bundle;
   nlohmann::json j;
   j["pixel_convention"] = "GDAL: (0,0) is the top-left corner of the first pixel";

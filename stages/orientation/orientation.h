@@ -25,6 +25,13 @@ struct OrientOptions {
   // (RegisterToReference); empty = relative orientation only.
   std::string reference_dsm;
   RegistrationOptions registration;
+  // A DSM made with the RPCs of `orientation_dir` (sat2dsm dsm --orientation): registered to
+  // reference_dsm instead of the tie points (RegisterDsmToReference). Needs both.
+  std::string dsm;
+  // A previous `orient` output folder (orientation.json): its tie points and corrections are
+  // taken instead of matching and adjusting again; only the registration runs, and its shift is
+  // composed after those corrections.
+  std::string orientation_dir;
 
   core::Status Validate() const;
   nlohmann::json ToJson() const;
@@ -41,10 +48,14 @@ struct OrientResult {
   std::vector<core::RpcCoefficients> corrected;    // per image (the input RPC when excluded)
   std::vector<double> refit_residual_px;           // 0 for shift corrections (folded exactly)
   double tie_point_seconds = 0, adjustment_seconds = 0, registration_seconds = 0;
+  // The orientation.json read from OrientOptions::orientation_dir (null otherwise); `pairs` and
+  // `bundle` then hold what it recorded, and ToJson writes it again with the new registration.
+  nlohmann::json previous;
 };
 
 // Runs the stage on `images` (paths of images that carry an RPC GDAL or core::LoadRpc reads).
-// Does not write anything; see WriteOrientation.
+// With OrientOptions::orientation_dir, the images must be those of that orientation (matched by
+// file stem, any order). Does not write anything; see WriteOrientation.
 OrientResult Orient(const std::vector<std::string>& images, const OrientOptions& options);
 
 // Writes <stem>.RPB per image (core::WriteRpb) and orientation.json into `out_dir` (created when

@@ -12,6 +12,8 @@
 
 #include "core/gdal_io.h"
 #include "core/log.h"
+#include "stages/evaluation/alignment.h"
+#include "stages/evaluation/dem_grid.h"
 #include "stages/orientation/epipolar.h"
 
 namespace sat2dsm::orientation {
@@ -43,10 +45,57 @@ struct Surface {
   }
 };
 
-std::unique_ptr<OGRCoordinateTransformation> MakeTransform(const OGRSpatialReference& from,
-                                                           const OGRSpatialReference& to) {
-  return std::unique_ptr<OGRCoordinateTransformation>(
-      OGRCreateCoordinateTransformation(&from, &to));
+// A reference CRS and the transformations between it and WGS84 (lon, lat in degrees).
+struct Crs {
+  OGRSpatialReference srs;
+  std::unique_ptr<OGRCoordinateTransformation> to_ref, to_wgs;
+};
+
+// `option` and `path` name the file in the messages.
+std::unique_ptr<Crs> MakeCrs(const std::string& wkt, const std::string& option,
+                             const std::string& path) {
+  auto c = std::make_unique<Crs>();
+  OGRSpatialReference wgs84;
+  if (c->srs.importFromWkt(wkt.c_str()) != OGRERR_NONE)
+    throw core::Error("orient: " + option + " " + path + ": cannot parse its CRS");
+  wgs84.SetWellKnownGeogCS("WGS84");
+  c->srs.SetAxisMappingStrategy(OAMS_TRADITIONAL_GIS_ORDER);
+  wgs84.SetAxisMappingStrategy(OAMS_TRADITIONAL_GIS_ORDER);
+  c->to_ref.reset(OGRCreateCoordinateTransformation(&wgs84, &c->srs));
+  c->to_wgs.reset(OGRCreateCoordinateTransformation(&c->srs, &wgs84));
+  if (!c->to_ref || !c->to_wgs)
+    throw core::Error("orient: " + option + " " + path + ": no transformation from WGS84");
+  return c;
+}
+
+// The fitted shift (r.dx, r.dy in the reference CRS, r.dz metres) at r.centre as east/north/up
+// metres and as one image shift per view: the single place where a ground shift becomes an RPC
+// correction. The true ground is the fitted ground moved by the shift: new(g + shift) =
+// corrected(g), so each view's pixels move by -(corrected(centre + shift) - corrected(centre)).
+void ApplyGroundShift(const Crs& crs, const std::vector<core::RpcCamera>& cams, Registration& r) {
+  double cx = r.centre.x(), cy = r.centre.y();
+  if (!crs.to_ref->Transform(1, &cx, &cy))
+    throw core::Error("orient: --reference-dsm " + r.reference +
+                      ": cannot transform the scene centre into its CRS");
+  double mx = cx + r.dx, my = cy + r.dy;
+  if (!crs.to_wgs->Transform(1, &mx, &my))
+    throw core::Error("orient: --reference-dsm " + r.reference +
+                      ": cannot transform back to WGS84");
+  const Eigen::Vector3d& centre = r.centre;
+  const Eigen::Vector3d moved(mx, my, centre.z() + r.dz);
+  const Eigen::Vector2d mpd = core::MetresPerDegree(centre.y(), centre.z());
+  r.enu_m = {(moved.x() - centre.x()) * mpd.x(), (moved.y() - centre.y()) * mpd.y(), r.dz};
+  r.image_shift_px.clear();
+  for (const core::RpcCamera& c : cams) {
+    r.image_shift_px.push_back(-(c.Project(moved.x(), moved.y(), moved.z()) -
+                                 c.Project(centre.x(), centre.y(), centre.z())));
+  }
+  core::LogInfo("orientation",
+                "registration ({}) to {}: shift east {:.3f} m, north {:.3f} m, up {:.3f} m from "
+                "{} of {} {}, |dh| rms {:.3f} -> {:.3f} m, {} iterations",
+                r.method, r.reference, r.enu_m.x(), r.enu_m.y(), r.enu_m.z(), r.inliers, r.points,
+                r.method == "dsm" ? "cells" : "tie points", r.before_m.rms_px, r.after_m.rms_px,
+                r.iterations);
 }
 
 }  // namespace
@@ -101,16 +150,8 @@ Registration RegisterToReference(const std::vector<Eigen::Vector3d>& points,
   if (wkt.empty() || !ds.has_geotransform())
     throw core::Error("orient: --reference-dsm " + path +
                       " has no CRS or geotransform; give a georeferenced DSM (GeoTIFF with CRS)");
-  OGRSpatialReference dsm_srs, wgs84;
-  if (dsm_srs.importFromWkt(wkt.c_str()) != OGRERR_NONE)
-    throw core::Error("orient: --reference-dsm " + path + ": cannot parse its CRS");
-  wgs84.SetWellKnownGeogCS("WGS84");
-  dsm_srs.SetAxisMappingStrategy(OAMS_TRADITIONAL_GIS_ORDER);
-  wgs84.SetAxisMappingStrategy(OAMS_TRADITIONAL_GIS_ORDER);
-  auto to_dsm = MakeTransform(wgs84, dsm_srs);
-  auto to_wgs = MakeTransform(dsm_srs, wgs84);
-  if (!to_dsm || !to_wgs)
-    throw core::Error("orient: --reference-dsm " + path + ": no transformation from WGS84");
+  const std::unique_ptr<Crs> crs = MakeCrs(wkt, "--reference-dsm", path);
+  const OGRSpatialReference& dsm_srs = crs->srs;
 
   // Points in the reference CRS, and the window of the DSM they fall in (padded for the shift).
   std::vector<double> xs(points.size()), ys(points.size());
@@ -121,7 +162,7 @@ Registration RegisterToReference(const std::vector<Eigen::Vector3d>& points,
   }
   centre /= static_cast<double>(points.size());
   r.centre = centre;
-  if (!to_dsm->Transform(static_cast<int>(xs.size()), xs.data(), ys.data()))
+  if (!crs->to_ref->Transform(static_cast<int>(xs.size()), xs.data(), ys.data()))
     throw core::Error("orient: --reference-dsm " + path +
                       ": cannot transform the tie points into its CRS");
   const core::GeoTransform full = ds.geotransform();
@@ -235,26 +276,85 @@ Registration RegisterToReference(const std::vector<Eigen::Vector3d>& points,
     r.after_m = SummariseResiduals(res);
   }
 
-  // The shift at the points' centre in lon/lat/h, and east/north/up metres.
-  double cx = centre.x(), cy = centre.y();
-  to_dsm->Transform(1, &cx, &cy);
-  double mx = cx + shift.x(), my = cy + shift.y();
-  if (!to_wgs->Transform(1, &mx, &my))
-    throw core::Error("orient: --reference-dsm " + path + ": cannot transform back to WGS84");
-  const Eigen::Vector3d moved(mx, my, centre.z() + shift.z());
-  const Eigen::Vector2d mpd = core::MetresPerDegree(centre.y(), centre.z());
-  r.enu_m = {(moved.x() - centre.x()) * mpd.x(), (moved.y() - centre.y()) * mpd.y(), shift.z()};
-  // The true ground is the tie ground moved by the shift: new(g + shift) = corrected(g), so each
-  // view's pixels move by -(corrected(centre + shift) - corrected(centre)).
-  for (const core::RpcCamera& c : cams) {
-    r.image_shift_px.push_back(-(c.Project(moved.x(), moved.y(), moved.z()) -
-                                 c.Project(centre.x(), centre.y(), centre.z())));
+  ApplyGroundShift(*crs, cams, r);
+  return r;
+}
+
+Registration RegisterDsmToReference(const std::string& dsm_path, const std::string& path,
+                                    const std::vector<core::RpcCamera>& cams,
+                                    const RegistrationOptions& options) {
+  if (core::Status s = options.Validate(); !s.ok()) throw core::Error("orient: " + s.message());
+  core::InitGdal();
+  Registration r;
+  r.reference = path;
+  r.method = "dsm";
+  r.dsm = dsm_path;
+  core::Result<evaluation::DemGrid> ref = evaluation::LoadDem(path);
+  // LoadDem's messages start with the file name.
+  if (!ref.ok()) throw core::Error("orient: --reference-dsm " + ref.message());
+  core::Result<evaluation::DemGrid> dsm = evaluation::LoadDem(dsm_path);
+  if (!dsm.ok()) throw core::Error("orient: --dsm " + dsm.message());
+  if (ref->wkt.empty())
+    throw core::Error("orient: --reference-dsm " + path +
+                      " has no CRS; give a georeferenced DSM (GeoTIFF with CRS)");
+  if (dsm->wkt.empty())
+    throw core::Error("orient: --dsm " + dsm_path +
+                      " has no CRS; give a georeferenced DSM (GeoTIFF with CRS)");
+  if (core::Status s = evaluation::CheckComparable(*dsm, *ref); !s.ok())
+    throw core::Error("orient: --dsm " + s.message());
+  const std::unique_ptr<Crs> crs = MakeCrs(ref->wkt, "--reference-dsm", path);
+
+  // The evaluation's least-squares 3D shift: aligned(p) = dsm(p - shift) + dz on the reference
+  // grid, i.e. the DSM moved by the shift fits the reference (the sense of Registration's shift).
+  evaluation::AlignOptions ao;
+  ao.method = evaluation::AlignMethod::kLeastSquares;
+  ao.blunder_m = options.blunder_m;
+  ao.max_iterations = options.max_iterations;
+  ao.tolerance_m = options.tolerance_m;
+  core::Result<evaluation::Alignment> a = evaluation::Align(*dsm, *ref, ao);
+  if (!a.ok()) throw core::Error("orient: registering --dsm to --reference-dsm: " + a.message());
+  r.dx = a->shift.x, r.dy = a->shift.y, r.dz = a->dz;
+  r.iterations = a->iterations;
+  r.converged = a->converged;
+  r.threshold_m = options.blunder_m;
+
+  // |dh| within the threshold before (zero shift) and after, and the centre of the fitted cells.
+  core::Result<evaluation::DemGrid> at0 = evaluation::ResampleOnto(*dsm, *ref);
+  core::Result<evaluation::DemGrid> at1 = evaluation::ResampleOnto(*dsm, *ref, a->shift);
+  if (!at0.ok() || !at1.ok())
+    throw core::Error("orient: --dsm " + dsm_path + ": " +
+                      (at0.ok() ? at1.message() : at0.message()));
+  const core::Raster<float>& t = ref->z;
+  std::vector<double> before, after;
+  double sx = 0, sy = 0, sh = 0;
+  for (int64_t y = 0; y < t.height(); ++y) {
+    for (int64_t x = 0; x < t.width(); ++x) {
+      const double tv = t(x, y), d0 = at0->z(x, y), d1 = at1->z(x, y);
+      if (!std::isfinite(tv)) continue;
+      if (std::isfinite(d0)) {
+        ++r.points;
+        if (std::abs(d0 - tv) <= options.blunder_m) before.push_back(std::abs(d0 - tv));
+      }
+      if (!std::isfinite(d1) || std::abs(d1 + r.dz - tv) > options.blunder_m) continue;
+      after.push_back(std::abs(d1 + r.dz - tv));
+      double gx, gy;
+      ref->transform.PixelToGeo(x + 0.5, y + 0.5, gx, gy);
+      sx += gx, sy += gy, sh += tv;
+    }
   }
-  core::LogInfo("orientation",
-                "registration to {}: shift east {:.3f} m, north {:.3f} m, up {:.3f} m from {} of "
-                "{} tie points, |dh| rms {:.3f} -> {:.3f} m, {} iterations",
-                path, r.enu_m.x(), r.enu_m.y(), r.enu_m.z(), r.inliers, r.points, r.before_m.rms_px,
-                r.after_m.rms_px, r.iterations);
+  r.points_inside = r.points;
+  r.inliers = static_cast<int>(a->inliers);
+  r.before_m = SummariseResiduals(before);
+  r.after_m = SummariseResiduals(after);
+  if (after.empty())
+    throw core::Error("orient: registering --dsm " + dsm_path + " to --reference-dsm " + path +
+                      ": no cell within the blunder threshold after the shift");
+  const double n = static_cast<double>(after.size());
+  double lon = sx / n, lat = sy / n;
+  if (!crs->to_wgs->Transform(1, &lon, &lat))
+    throw core::Error("orient: --reference-dsm " + path + ": cannot transform back to WGS84");
+  r.centre = {lon, lat, sh / n};
+  ApplyGroundShift(*crs, cams, r);
   return r;
 }
 
@@ -266,13 +366,16 @@ nlohmann::json ToJson(const Registration& r) {
                           {"median", num(s.median_px)},
                           {"max", num(s.max_px)}};
   };
+  const bool dsm = r.method == "dsm";
   nlohmann::json j = {{"reference_dsm", r.reference},
+                      {"method", r.method},
+                      {"dsm", dsm ? nlohmann::json(r.dsm) : nlohmann::json()},
                       {"shift_crs", {r.dx, r.dy, r.dz}},
                       {"shift_crs_units", "x, y in the reference CRS's units; z metres"},
                       {"shift_enu_m", {r.enu_m.x(), r.enu_m.y(), r.enu_m.z()}},
                       {"centre_lon_lat_h", {r.centre.x(), r.centre.y(), r.centre.z()}},
-                      {"tie_points", r.points},
-                      {"tie_points_over_reference", r.points_inside},
+                      {dsm ? "cells_compared" : "tie_points", r.points},
+                      {dsm ? "cells_with_reference" : "tie_points_over_reference", r.points_inside},
                       {"inliers", r.inliers},
                       {"final_threshold_m", r.threshold_m},
                       {"iterations", r.iterations},

@@ -1,6 +1,7 @@
 // Registration of the adjusted image block to a reference DSM (the seed's global registration):
-// the least-squares 3D shift that fits the adjusted tie points to the reference surface, with the
-// evaluation's blunder threshold, applied back to every RPC as an image-space shift.
+// the least-squares 3D shift that fits either the adjusted tie points or a dense DSM made with the
+// adjusted RPCs to the reference surface, with the evaluation's blunder threshold, turned into one
+// image-space shift per view (the one way a ground shift is applied to the RPCs).
 #pragma once
 
 #include <Eigen/Core>
@@ -32,14 +33,20 @@ struct RegistrationOptions {
 
 struct Registration {
   std::string reference;  // the reference DSM's path
+  // What was fitted: "tie_points" (RegisterToReference) or "dsm" (RegisterDsmToReference).
+  std::string method = "tie_points";
+  std::string dsm;  // the registered DSM's path (method "dsm")
   // Moving the tie points by this shift fits them to the reference: x, y in the reference CRS's
   // units (metres for projected CRSs, degrees for geographic ones), z in metres.
   double dx = 0, dy = 0, dz = 0;
   Eigen::Vector3d enu_m = Eigen::Vector3d::Zero();   // the same shift east, north, up (metres)
   Eigen::Vector3d centre = Eigen::Vector3d::Zero();  // lon (deg), lat (deg), h (m) of the points
-  int points = 0;          // tie points on the ground (two-view intersections)
-  int points_inside = 0;   // of which over valid reference cells
-  int inliers = 0;         // used in the last fit (|residual| <= threshold_m)
+  // Method "tie_points": tie points on the ground (two-view intersections), of which over valid
+  // reference cells, used in the last fit. Method "dsm": reference cells with a DSM height (at
+  // zero shift), the same, and cells used in the last least-squares iteration.
+  int points = 0;
+  int points_inside = 0;
+  int inliers = 0;
   double threshold_m = 0;  // of the last pass (the robust refinement), metres
   int iterations = 0;
   bool converged = false;
@@ -63,6 +70,17 @@ Registration RegisterToReference(const std::vector<Eigen::Vector3d>& points,
                                  const std::string& reference_dsm,
                                  const std::vector<core::RpcCamera>& corrected,
                                  const RegistrationOptions& options);
+
+// Registers the DSM in `dsm_path` (any GDAL raster with a CRS, heights in metres; made with the
+// cameras `corrected`, e.g. by `sat2dsm dsm --orientation`) to `reference_dsm` by the evaluation's
+// least-squares 3D shift (evaluation::Align, method lsq, blunder threshold options.blunder_m; the
+// slope limit is for tie points only) on the reference's grid, and derives the per-view image
+// shift for `corrected` at the centre of the compared cells. Throws core::Error naming the files
+// when either cannot be read, has no CRS, they do not overlap, or the fit fails (too few cells
+// within the threshold, too flat).
+Registration RegisterDsmToReference(const std::string& dsm_path, const std::string& reference_dsm,
+                                    const std::vector<core::RpcCamera>& corrected,
+                                    const RegistrationOptions& options);
 
 nlohmann::json ToJson(const Registration& r);
 

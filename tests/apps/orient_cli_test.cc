@@ -1,11 +1,15 @@
 // sat2dsm orient on the real Pleiades pair: exit code, printed summary, .RPB per image and
-// orientation.json; usage errors with clear messages.
+// orientation.json; registration of a DSM made with an earlier orientation (--orientation, --dsm);
+// usage errors with clear messages.
 #include <gtest/gtest.h>
 
 #include <filesystem>
 #include <fstream>
 #include <nlohmann/json.hpp>
 
+#include "core/gdal_io.h"
+#include "core/rpc_io.h"
+#include "stages/evaluation/dem_grid.h"
 #include "tests/test_support.h"
 
 namespace sat2dsm {
@@ -35,6 +39,63 @@ TEST(OrientCli, WritesRpbAndJsonForThePair) {
   EXPECT_EQ(j["images"][0]["correction"]["b"][0].get<double>(), 0.0);  // reference fixed
 }
 
+TEST(OrientCli, RegistersADsmMadeWithAnEarlierOrientation) {
+  const std::string a = DataPath("pleiades-s2p/pair/img_01.tif");
+  const std::string b = DataPath("pleiades-s2p/pair/img_02.tif");
+  const std::string ref = DataPath("pleiades-s2p/pair/s2p_dsm.tif");
+  SAT2DSM_REQUIRE_FILE(ref);
+  testing::TempDir out1, out2, tmp;
+  testing::CommandResult r =
+      RunCli("orient " + a + " " + b + " --out " + out1.path() + " --features orb --grid 2");
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  // The "DSM made with out1": the peer's DSM displaced by (0.7 m, -0.4 m) and +0.5 m; the
+  // registration to the peer's DSM must move the block back by the opposite shift.
+  core::InitGdal();
+  evaluation::DemGrid dsm = evaluation::LoadDem(ref).value();
+  for (size_t k = 0; k < dsm.z.size(); ++k) dsm.z.data()[k] += 0.5f;
+  dsm.transform.c[0] += 0.7, dsm.transform.c[3] -= 0.4;
+  const std::string planted = tmp / "planted.tif";
+  core::GeoTiffOptions go;
+  go.wkt = dsm.wkt;
+  go.transform = dsm.transform;
+  ASSERT_TRUE(core::WriteGeoTiff(planted, dsm.z, go).ok());
+  r = RunCli("orient " + a + " " + b + " --out " + out2.path() + " --orientation " + out1.path() +
+             " --reference-dsm " + ref + " --dsm " + planted);
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  EXPECT_NE(r.out.find("registration of " + planted + " to " + ref + ": shift east -0."),
+            std::string::npos)
+      << r.out;
+  std::ifstream f1(out1 / "orientation.json"), f2(out2 / "orientation.json");
+  const nlohmann::json j1 = nlohmann::json::parse(f1), j2 = nlohmann::json::parse(f2);
+  const nlohmann::json& g = j2["registration"];
+  EXPECT_EQ(g["method"], "dsm");
+  EXPECT_EQ(g["dsm"], planted);
+  EXPECT_EQ(j2["parameters"]["orientation_from"], out1.path());
+  EXPECT_NEAR(g["shift_crs"][0].get<double>(), -0.7, 0.05);
+  EXPECT_NEAR(g["shift_crs"][1].get<double>(), 0.4, 0.05);
+  EXPECT_NEAR(g["shift_crs"][2].get<double>(), -0.5, 0.05);
+  // The earlier tie points and adjustment are kept, not redone.
+  EXPECT_EQ(j2["pairs"][0]["tie_points"], j1["pairs"][0]["tie_points"]);
+  EXPECT_EQ(j2["residual_after_px"], j1["residual_after_px"]);
+  // Each RPB is the earlier one moved by the recorded image shift (a shift folds exactly).
+  for (int i = 0; i < 2; ++i) {
+    const std::string img = i == 0 ? a : b;
+    const nlohmann::json& im2 = j2["images"][i];
+    const Eigen::Vector2d d(im2["registration_shift_px"][0].get<double>(),
+                            im2["registration_shift_px"][1].get<double>());
+    EXPECT_GT(d.norm(), 0.5) << img;  // about 0.8 m at 0.7 m GSD
+    for (int k = 0; k < 2; ++k)
+      EXPECT_NEAR(im2["correction"]["b"][k].get<double>(),
+                  j1["images"][i]["correction"]["b"][k].get<double>() + d(k), 1e-9);
+    const core::RpcCamera c1 = core::LoadRpcCamera(img, out1.path()).value();
+    const core::RpcCamera c2 = core::LoadRpcCamera(img, out2.path()).value();
+    const double h = c1.coefficients().height_off;
+    const core::LocalizeResult p = c1.Localize(500, 500, h);
+    ASSERT_TRUE(p.converged);
+    EXPECT_LT((c2.Project(p.lon, p.lat, h) - c1.Project(p.lon, p.lat, h) - d).norm(), 1e-6);
+  }
+}
+
 TEST(OrientCli, UsageErrors) {
   const std::string a = DataPath("pleiades-s2p/pair/img_01.tif");
   SAT2DSM_REQUIRE_FILE(a);
@@ -47,6 +108,22 @@ TEST(OrientCli, UsageErrors) {
              out.path() + " --model rigid");
   EXPECT_EQ(r.exit_code, 1);
   EXPECT_NE(r.out.find("error: --model: unknown bias model 'rigid'; use shift or affine"),
+            std::string::npos)
+      << r.out;
+  r = RunCli("orient " + a + " " + DataPath("pleiades-s2p/pair/img_02.tif") + " --out " +
+             out.path() + " --reference-dsm " + a + " --dsm " + a);
+  EXPECT_EQ(r.exit_code, 1);
+  EXPECT_NE(r.out.find("error: orient: --dsm needs --orientation DIR: the orientation whose RPCs "
+                       "made the DSM (sat2dsm dsm --orientation DIR); the registration shift is "
+                       "composed after its corrections"),
+            std::string::npos)
+      << r.out;
+  r = RunCli("orient " + a + " " + DataPath("pleiades-s2p/pair/img_02.tif") + " --out " +
+             out.path() + " --orientation " + out.path() + " --reference-dsm " + a);
+  EXPECT_EQ(r.exit_code, 1);
+  EXPECT_NE(r.out.find("error: orient: --orientation " + out.path() +
+                       ": no orientation.json there; give the --out folder of an earlier sat2dsm "
+                       "orient run"),
             std::string::npos)
       << r.out;
 }

@@ -9,26 +9,15 @@
 #include <cstdio>
 #include <memory>
 
+#include "core/gdal_io.h"
 #include "core/rpc.h"
 #include "stages/orientation/orientation.h"
+#include "stages/orientation/truth_check.h"
 #include "stages/simulation/simulate.h"
 #include "tests/test_support.h"
 
 namespace sat2dsm::orientation {
 namespace {
-
-// d(col, row) / d(east, north, up) in pixels per metre, by central differences at `g`.
-Eigen::Matrix<double, 2, 3> GroundJacobian(const core::RpcCamera& cam, const Eigen::Vector3d& g) {
-  const Eigen::Vector2d mpd = core::MetresPerDegree(g.y(), g.z());
-  const double step = 1.0;  // metres
-  const Eigen::Vector3d d[3] = {{step / mpd.x(), 0, 0}, {0, step / mpd.y(), 0}, {0, 0, step}};
-  Eigen::Matrix<double, 2, 3> j;
-  for (int k = 0; k < 3; ++k) {
-    const Eigen::Vector3d a = g + d[k], b = g - d[k];
-    j.col(k) = (cam.Project(a.x(), a.y(), a.z()) - cam.Project(b.x(), b.y(), b.z())) / (2 * step);
-  }
-  return j;
-}
 
 // The simulated scene and its orientation, computed once for the binary.
 struct SimScene {
@@ -67,77 +56,47 @@ const SimScene& Scene() {
   return *scene;
 }
 
+std::vector<core::RpcCamera> TrueCameras(const SimScene& s) {
+  std::vector<core::RpcCamera> cams;
+  for (const simulation::ViewPlan& v : s.plan.views) cams.emplace_back(v.rpc_true);
+  return cams;
+}
+
+// The written RPCs with `corrections` applied.
+std::vector<core::RpcCamera> FinalCameras(const SimScene& s,
+                                          const std::vector<core::ImageCorrection>& corrections) {
+  std::vector<core::RpcCamera> cams;
+  for (size_t i = 0; i < s.plan.views.size(); ++i) {
+    cams.emplace_back(s.plan.views[i].rpc_written);
+    cams.back().set_correction(corrections[i]);
+  }
+  return cams;
+}
+
+Eigen::Vector3d Centre(const SimScene& s) {
+  return {s.plan.centre.lon, s.plan.centre.lat, s.plan.centre.h};
+}
+
 TEST(Simulated, RelativeBiasesMatchTheTruthWithinATenthOfAPixel) {
   const SimScene& s = Scene();
   ASSERT_EQ(s.error, "");
-  const std::vector<simulation::ViewPlan>& views = s.plan.views;
-  const int n = static_cast<int>(views.size());
-  const int ref = s.result.bundle.reference;
-  const Eigen::Vector3d g(s.plan.centre.lon, s.plan.centre.lat, s.plan.centre.h);
-  std::vector<Eigen::Matrix<double, 2, 3>> jac(n);
-  for (int i = 0; i < n; ++i) jac[i] = GroundJacobian(core::RpcCamera(views[i].rpc_true), g);
-  // Written RPC = true + b_i; the adjustment adds c_i (c_ref = 0). The corrected set equals the
-  // true cameras seen through a ground displaced by delta with J_ref delta = b_ref, so
-  // c_i = -b_i + J_i delta. delta is known up to t * (the reference ray), which tie points cannot
-  // observe: take the minimum-norm delta and fit t over all views.
-  const Eigen::Vector2d b_ref(views[ref].bias_col, views[ref].bias_row);
-  const Eigen::Matrix<double, 2, 3>& jr = jac[ref];
-  const Eigen::Vector3d delta0 = jr.transpose() * (jr * jr.transpose()).inverse() * b_ref;
-  Eigen::JacobiSVD<Eigen::Matrix<double, 2, 3>> svd(jr, Eigen::ComputeFullV);
-  const Eigen::Vector3d ray = svd.matrixV().col(2);  // null space of J_ref
-  std::vector<Eigen::Vector2d> r(n);
-  std::vector<Eigen::Vector2d> along(n);
-  double num = 0, den = 0;
-  for (int i = 0; i < n; ++i) {
-    ASSERT_FALSE(s.result.bundle.views[i].excluded) << views[i].name;
-    const Eigen::Vector2d c = s.result.bundle.views[i].correction.b;
-    r[i] = c + Eigen::Vector2d(views[i].bias_col, views[i].bias_row) - jac[i] * delta0;
-    along[i] = jac[i] * ray;
-    num += r[i].dot(along[i]);
-    den += along[i].squaredNorm();
+  std::vector<Eigen::Vector2d> bias, correction;
+  for (size_t i = 0; i < s.plan.views.size(); ++i) {
+    ASSERT_FALSE(s.result.bundle.views[i].excluded) << s.plan.views[i].name;
+    bias.emplace_back(s.plan.views[i].bias_col, s.plan.views[i].bias_row);
+    correction.push_back(s.result.bundle.views[i].correction.b);
   }
-  const double t = num / den;
-  double worst = 0;
-  for (int i = 0; i < n; ++i) {
-    const double e = (r[i] - t * along[i]).norm();
+  const BiasTruthCheck c =
+      CompareWithTrueBiases(TrueCameras(s), bias, correction, s.result.bundle.reference, Centre(s));
+  for (size_t i = 0; i < bias.size(); ++i)
     std::printf("%s: bias (%.3f, %.3f) px, correction (%.3f, %.3f) px, error %.4f px\n",
-                views[i].name.c_str(), views[i].bias_col, views[i].bias_row,
-                s.result.bundle.views[i].correction.b.x(),
-                s.result.bundle.views[i].correction.b.y(), e);
-    worst = std::max(worst, e);
-  }
+                s.plan.views[i].name.c_str(), bias[i].x(), bias[i].y(), correction[i].x(),
+                correction[i].y(), c.error_px[i]);
   std::printf("worst relative-bias error %.4f px (unobservable slide %.3f m along the ref ray)\n",
-              worst, t);
-  EXPECT_LT(worst, 0.1);
+              c.worst_px, c.slide_m);
+  EXPECT_LT(c.worst_px, 0.1);
   // The biases are a few pixels, so the check is not trivially met by zero corrections.
-  double largest_bias = 0;
-  for (int i = 0; i < n; ++i)
-    if (i != ref)
-      largest_bias = std::max(
-          largest_bias, (Eigen::Vector2d(views[i].bias_col, views[i].bias_row) - b_ref).norm());
-  EXPECT_GT(largest_bias, 1.0);
-}
-
-// The ground displacement delta (east, north, up metres) with final_i(g) = true_i(g + delta) for
-// every view, by least squares at the scene centre: the shift of a DSM made with these cameras.
-Eigen::Vector3d BlockDisplacement(const SimScene& s, const std::vector<core::ImageCorrection>& corr,
-                                  double& misfit_px) {
-  const Eigen::Vector3d g(s.plan.centre.lon, s.plan.centre.lat, s.plan.centre.h);
-  const int n = static_cast<int>(s.plan.views.size());
-  Eigen::MatrixXd a(2 * n, 3);
-  Eigen::VectorXd d(2 * n);
-  for (int i = 0; i < n; ++i) {
-    const simulation::ViewPlan& v = s.plan.views[i];
-    const core::RpcCamera truth(v.rpc_true);
-    core::RpcCamera final_cam(v.rpc_written);
-    final_cam.set_correction(corr[i]);
-    a.middleRows(2 * i, 2) = GroundJacobian(truth, g);
-    d.segment(2 * i, 2) =
-        final_cam.Project(g.x(), g.y(), g.z()) - truth.Project(g.x(), g.y(), g.z());
-  }
-  const Eigen::Vector3d delta = a.colPivHouseholderQr().solve(d);
-  misfit_px = (a * delta - d).cwiseAbs().maxCoeff();
-  return delta;
+  EXPECT_GT(c.largest_relative_bias_px, 1.0);
 }
 
 TEST(Simulated, RegistrationToTheTruthDsmLandsTheBlockInPlace) {
@@ -148,8 +107,10 @@ TEST(Simulated, RegistrationToTheTruthDsmLandsTheBlockInPlace) {
   std::vector<core::ImageCorrection> bundle_only;
   for (const ViewResult& v : s.result.bundle.views) bundle_only.push_back(v.correction);
   double misfit_before = 0, misfit_after = 0;
-  const Eigen::Vector3d before = BlockDisplacement(s, bundle_only, misfit_before);
-  const Eigen::Vector3d after = BlockDisplacement(s, s.result.corrections, misfit_after);
+  const Eigen::Vector3d before =
+      BlockDisplacement(TrueCameras(s), FinalCameras(s, bundle_only), Centre(s), misfit_before);
+  const Eigen::Vector3d after = BlockDisplacement(
+      TrueCameras(s), FinalCameras(s, s.result.corrections), Centre(s), misfit_after);
   std::printf(
       "registration: %d/%d tie points over the reference, %d inliers, |dh| rms %.3f -> "
       "%.3f m, shift ENU (%.3f, %.3f, %.3f) m, %d iterations\n",
@@ -211,6 +172,107 @@ TEST(Registration, ClearErrors) {
   bad.blunder_m = 0;
   EXPECT_EQ(bad.Validate().message(),
             "registration blunder threshold must be > 0 metres, got 0.000000");
+}
+
+// The truth DSM displaced by `shift` (x, y in its CRS's metres, z metres), written to `path`.
+void WriteDisplacedTruth(const SimScene& s, const Eigen::Vector3d& shift, const std::string& path,
+                         bool with_crs = true) {
+  const core::Dataset truth = core::Dataset::Open(s.dir->path() + "/truth_dsm.tif").value();
+  core::Raster<float> z = truth.ReadFloat({0, 0, truth.width(), truth.height()});
+  for (int64_t y = 0; y < z.height(); ++y)
+    for (int64_t x = 0; x < z.width(); ++x) z(x, y) += static_cast<float>(shift.z());
+  core::GeoTiffOptions o;
+  o.wkt = with_crs ? truth.projection_wkt() : "";
+  core::GeoTransform t = truth.geotransform();
+  t.c[0] += shift.x(), t.c[3] += shift.y();
+  o.transform = t;
+  core::WriteGeoTiff(path, z, o).ThrowIfError();
+}
+
+TEST(Registration, DenseDsmWithAPlantedShiftAgainstTheTruthSample) {
+  const SimScene& s = Scene();
+  ASSERT_EQ(s.error, "");
+  // The DSM sits 0.7 m east, 0.4 m south and 0.5 m above the truth: moving it back fits.
+  const Eigen::Vector3d planted(0.7, -0.4, 0.5);
+  const std::string dsm = s.dir->path() + "/planted_dsm.tif";
+  WriteDisplacedTruth(s, planted, dsm);
+  std::vector<core::ImageCorrection> bundle_only;
+  for (const ViewResult& v : s.result.bundle.views) bundle_only.push_back(v.correction);
+  const std::vector<core::RpcCamera> cams = FinalCameras(s, bundle_only);
+  const std::string sample = s.dir->path() + "/truth_sample.tif";
+  const Registration r = RegisterDsmToReference(dsm, sample, cams, {});
+  std::printf(
+      "dense registration to truth_sample: shift (%.4f, %.4f, %.4f) m (truth (-0.7, 0.4, "
+      "-0.5)), ENU (%.4f, %.4f, %.4f) m, %d of %d cells, |dh| rms %.3f -> %.4f m, %d "
+      "iterations\n",
+      r.dx, r.dy, r.dz, r.enu_m.x(), r.enu_m.y(), r.enu_m.z(), r.inliers, r.points,
+      r.before_m.rms_px, r.after_m.rms_px, r.iterations);
+  EXPECT_EQ(r.method, "dsm");
+  EXPECT_TRUE(r.converged);
+  EXPECT_LT(std::abs(r.dx + planted.x()), 0.05);
+  EXPECT_LT(std::abs(r.dy + planted.y()), 0.05);
+  EXPECT_LT(std::abs(r.dz + planted.z()), 0.05);
+  // UTM grid north is within a degree of true north here: the ENU shift agrees to a few cm.
+  EXPECT_LT((r.enu_m + planted).norm(), 0.05);
+  EXPECT_GT(r.inliers, 1000);
+  EXPECT_LT(r.after_m.rms_px, 0.1 * r.before_m.rms_px);
+  // The image shifts realise the ground shift: every new camera sees g + shift where the old one
+  // saw g (at the centre exactly, 100 m away to a hundredth of a pixel).
+  ASSERT_EQ(r.image_shift_px.size(), cams.size());
+  const Eigen::Vector2d mpd = core::MetresPerDegree(r.centre.y(), r.centre.z());
+  const Eigen::Vector3d move(r.enu_m.x() / mpd.x(), r.enu_m.y() / mpd.y(), r.enu_m.z());
+  double worst = 0;
+  for (size_t i = 0; i < cams.size(); ++i) {
+    core::RpcCamera moved = cams[i];
+    moved.set_correction(bundle_only[i].Then(
+        core::ImageCorrection::Shift(r.image_shift_px[i].x(), r.image_shift_px[i].y())));
+    for (const Eigen::Vector3d& off :
+         {Eigen::Vector3d(0, 0, 0), Eigen::Vector3d(100 / mpd.x(), 100 / mpd.y(), 0)}) {
+      const Eigen::Vector3d g = r.centre + off, m = g + move;
+      const double e =
+          (moved.Project(m.x(), m.y(), m.z()) - cams[i].Project(g.x(), g.y(), g.z())).norm();
+      worst = std::max(worst, e);
+      if (off.isZero()) EXPECT_LT(e, 1e-6) << s.plan.views[i].name;
+    }
+  }
+  std::printf("image shifts vs the ground shift: worst %.2e px\n", worst);
+  EXPECT_LT(worst, 0.01);
+}
+
+TEST(Registration, DenseDsmClearErrors) {
+  const SimScene& s = Scene();
+  ASSERT_EQ(s.error, "");
+  std::vector<core::RpcCamera> cams;
+  for (const simulation::ViewPlan& v : s.plan.views) cams.emplace_back(v.rpc_written);
+  const std::string sample = s.dir->path() + "/truth_sample.tif";
+  const std::string bare = s.dir->path() + "/no_crs_dsm.tif";
+  WriteDisplacedTruth(s, Eigen::Vector3d::Zero(), bare, false);
+  try {
+    RegisterDsmToReference(bare, sample, cams, {});
+    ADD_FAILURE() << "no error for a DSM without CRS";
+  } catch (const core::Error& e) {
+    EXPECT_EQ(std::string(e.what()),
+              "orient: --dsm " + bare + " has no CRS; give a georeferenced DSM (GeoTIFF with CRS)");
+  }
+  // 5 km to the east: no overlap with the reference.
+  const std::string away = s.dir->path() + "/away_dsm.tif";
+  WriteDisplacedTruth(s, Eigen::Vector3d(5000, 0, 0), away);
+  try {
+    RegisterDsmToReference(away, sample, cams, {});
+    ADD_FAILURE() << "no error for a DSM 5 km away";
+  } catch (const core::Error& e) {
+    EXPECT_EQ(std::string(e.what()).rfind(
+                  "orient: --dsm " + away + " does not overlap " + sample + ": DSM extent", 0),
+              0u)
+        << e.what();
+  }
+  OrientOptions o;
+  o.dsm = away;
+  EXPECT_EQ(o.Validate().message(), "--dsm needs --reference-dsm: the surface to register it to");
+  o.reference_dsm = sample;
+  EXPECT_EQ(o.Validate().message(),
+            "--dsm needs --orientation DIR: the orientation whose RPCs made the DSM (sat2dsm dsm "
+            "--orientation DIR); the registration shift is composed after its corrections");
 }
 
 }  // namespace
