@@ -28,9 +28,9 @@ using core::Window;
 
 namespace {
 
-constexpr int kLanes = 16;         // disparities per SIMD step; per-pixel ranges are padded to it
-constexpr int kMaxAutoLevels = 4;  // automatic pyramid depth cap
-constexpr int kAutoCoarseRange = 24;  // automatic depth: coarsest range at most this many pixels
+constexpr int kLanes = kernels::kLanes;  // disparities per SIMD step; per-pixel ranges padded to it
+constexpr int kMaxAutoLevels = 4;        // automatic pyramid depth cap
+constexpr int kAutoCoarseRange = 24;     // automatic depth: coarsest range at most this many pixels
 
 int64_t FloorDiv(int64_t a, int64_t b) { return a >= 0 ? a / b : -((-a + b - 1) / b); }
 int64_t CeilDiv(int64_t a, int64_t b) { return -FloorDiv(-a, b); }
@@ -180,8 +180,36 @@ void RemoveSpeckles(const SgmOptions& o, Raster<float>* disp, float level_scale)
       if (m.at<int16_t>(y, x) == kInvalid) (*disp)(x, y) = std::numeric_limits<float>::quiet_NaN();
 }
 
-// One level: census, jagged cost volume, path aggregation, WTA, left-right check, sub-pixel.
-// Ranges (ctx->lo, ctx->count) are set by the caller. Writes disparities of this level.
+// kernels::kNoPartner where the census window (cw x ch, borders replicated) of a pixel touches a
+// non-finite value, else 0.
+void NodataMap(const Raster<float>& img, int cw, int ch, std::vector<uint8_t>* out) {
+  const int w = static_cast<int>(img.width()), h = static_cast<int>(img.height());
+  out->assign(static_cast<size_t>(w) * h, 0);
+  if (std::all_of(img.values().begin(), img.values().end(),
+                  [](float v) { return std::isfinite(v); }))
+    return;
+  const int rx = cw / 2, ry = ch / 2;
+  // Columns within rx of a nodata pixel, per row, then rows within ry of those.
+  std::vector<uint8_t> row_near(static_cast<size_t>(w) * h, 0);
+  for (int y = 0; y < h; ++y) {
+    const float* r = img.row(y);
+    uint8_t* o = row_near.data() + static_cast<size_t>(y) * w;
+    for (int x = 0; x < w; ++x)
+      if (!std::isfinite(r[x]))
+        std::fill(o + std::max(0, x - rx), o + std::min(w, x + rx + 1), uint8_t{1});
+  }
+  for (int y = 0; y < h; ++y) {
+    uint8_t* o = out->data() + static_cast<size_t>(y) * w;
+    for (int yy = std::max(0, y - ry); yy <= std::min(h - 1, y + ry); ++yy) {
+      const uint8_t* s = row_near.data() + static_cast<size_t>(yy) * w;
+      for (int x = 0; x < w; ++x) o[x] |= s[x] ? kernels::kNoPartner : 0;
+    }
+  }
+}
+
+// One level: census, then the fused kernels (costs + forward paths; backward paths + winners),
+// then the left-right check and sub-pixel refinement. Ranges (ctx->lo, ctx->count) are set by
+// the caller. Writes disparities of this level.
 uint64_t MatchLevel(const SgmOptions& o, const Level& lv, Raster<float>* disp, Raster<float>* conf,
                     SgmContext* ctx) {
   const Raster<float>& L = *lv.left;
@@ -196,12 +224,14 @@ uint64_t MatchLevel(const SgmOptions& o, const Level& lv, Raster<float>* disp, R
   ctx->offset.resize(np + 1);
   uint64_t total = 0;
   size_t max_row = 0;
+  int max_count = 0;
   for (int y = 0; y < h; ++y) {
     const uint64_t row_start = total;
     for (int x = 0; x < w; ++x) {
       const size_t p = static_cast<size_t>(y) * w + x;
       ctx->offset[p] = static_cast<uint32_t>(total);
       total += ctx->count[p];
+      max_count = std::max<int>(max_count, ctx->count[p]);
     }
     max_row = std::max<size_t>(max_row, total - row_start);
     if (total > std::numeric_limits<uint32_t>::max())
@@ -214,148 +244,133 @@ uint64_t MatchLevel(const SgmOptions& o, const Level& lv, Raster<float>* disp, R
     return std::chrono::duration<double, std::milli>(b - a).count();
   };
   const auto t_start = Clock::now();
-  // Census of both images.
+  // Census of both images and their nodata masks.
   const int bits = o.census_width * o.census_height - 1;
-  const uint8_t bad_cost = static_cast<uint8_t>(bits);
   ctx->census_left.resize(np);
   ctx->census_right.resize(static_cast<size_t>(wr) * h);
   kernels::Census(L.data(), w, h, o.census_width, o.census_height, ctx->census_left.data());
   kernels::Census(R.data(), wr, h, o.census_width, o.census_height, ctx->census_right.data());
+  NodataMap(L, o.census_width, o.census_height, &ctx->invalid_left);
+  NodataMap(R, o.census_width, o.census_height, &ctx->invalid_right);
 
   const auto t_census = Clock::now();
-  // Cost volume, rows in parallel.
-  ctx->cost.resize(total);
-  tbb::parallel_for(tbb::blocked_range<int>(0, h), [&](const tbb::blocked_range<int>& rows) {
-    for (int y = rows.begin(); y < rows.end(); ++y) {
-      const uint64_t* cr = ctx->census_right.data() + static_cast<size_t>(y) * wr;
-      for (int x = 0; x < w; ++x) {
-        const size_t p = static_cast<size_t>(y) * w + x;
-        const uint64_t cl = ctx->census_left[p];
-        const int lo = ctx->lo[p], n = ctx->count[p];
-        uint8_t* c = ctx->cost.data() + ctx->offset[p];
-        // Valid lanes: d in [dmin, dmax] and 0 <= x + shift - d < wr.
-        const int k0 = std::clamp(std::max(lv.dmin, x + shift - wr + 1) - lo, 0, n);
-        const int k1 = std::clamp(std::min(lv.dmax, x + shift) - lo + 1, k0, n);
-        std::fill(c, c + k0, bad_cost);
-        const int base = x + shift - lo;
-        for (int k = k0; k < k1; ++k)
-          c[k] = static_cast<uint8_t>(__builtin_popcountll(cl ^ cr[base - k]));
-        std::fill(c + k1, c + n, bad_cost);
-      }
-    }
-  });
-
-  const auto t_cost = Clock::now();
-  // Path aggregation: a forward sweep (rows down, columns right) and a backward sweep.
   const auto dirs = ForwardDirections(o.num_paths);
   const int nd = static_cast<int>(dirs.size());
+  int dir_array[8][2];
+  int rings = 0;
+  for (int k = 0; k < nd; ++k) {
+    dir_array[k][0] = dirs[k][0];
+    dir_array[k][1] = dirs[k][1];
+    rings += dirs[k][1] != 0 ? 1 : 0;
+  }
   const size_t ring_row = max_row + (2 * static_cast<size_t>(w) + 2) * kernels::kGuard;
-  ctx->sum.assign(total, 0);
-  // Ring entries are always written (with their guards) before they are read: no fill needed.
-  ctx->path_rows.resize(static_cast<size_t>(nd) * 3 * ring_row);
+  const size_t frame = static_cast<size_t>(max_count) + 2;
+  // Volumes and rings are always written before they are read: resize, no fill.
+  ctx->cost.resize(total);
+  ctx->sum.resize(total);
+  ctx->path_rows.resize(static_cast<size_t>(rings) * 3 * ring_row);
   ctx->path_min.resize(static_cast<size_t>(nd) * 3 * w);
-  ctx->framed.resize(std::numeric_limits<uint16_t>::max() + 2);
-  ctx->zeros.resize(std::numeric_limits<uint16_t>::max() + 2, 0);  // never written
+  ctx->path_line.resize(static_cast<size_t>(nd) * 2 * (max_count + 2 * kernels::kGuard));
+  ctx->framed.resize(static_cast<size_t>(nd) * frame);
+  if (ctx->zeros.size() < frame) ctx->zeros.assign(frame, 0);  // never written
+  ctx->row_total.resize(max_row + kLanes);
+  ctx->best_right.resize(static_cast<size_t>(wr) + 2 * kLanes);
+  ctx->right_row.resize(static_cast<size_t>(wr) + 2 * kLanes);
+  ctx->disp_right.resize(static_cast<size_t>(wr) * h);
+  ctx->disp_left.resize(np);
+  ctx->win_cost.resize(np);
+  ctx->win_below.resize(np);
+  ctx->win_above.resize(np);
+  const bool want_second = lv.last && conf;
+  ctx->win_second.resize(want_second ? np : 0);
   // P2 per intensity step |dI| (grey levels, clamped to 255).
   std::array<uint16_t, 256> p2_of_step;
   for (int g = 0; g < 256; ++g) {
     const float f = o.p2_gradient_scale > 0 ? 1.0f + g / o.p2_gradient_scale : 1.0f;
     p2_of_step[g] = static_cast<uint16_t>(std::max(o.p1 + 1, static_cast<int>(o.p2 / f)));
   }
-  kernels::Volume vol;
-  vol.width = w;
-  vol.height = h;
-  vol.lo = ctx->lo.data();
-  vol.count = ctx->count.data();
-  vol.offset = ctx->offset.data();
-  vol.cost = ctx->cost.data();
-  vol.sum = ctx->sum.data();
-  kernels::PathBuffers buffers;
-  buffers.rows = ctx->path_rows.data();
-  buffers.ring_row = ring_row;
-  buffers.mins = ctx->path_min.data();
-  buffers.framed = ctx->framed.data();
-  buffers.zeros = ctx->zeros.data();
-  int dir_array[8][2];
-  for (int k = 0; k < nd; ++k) {
-    dir_array[k][0] = dirs[k][0];
-    dir_array[k][1] = dirs[k][1];
-  }
-  kernels::Sweep(vol, L.data(), dir_array, nd, static_cast<uint16_t>(o.p1), p2_of_step.data(),
-                 static_cast<uint16_t>(o.p2), buffers, UsesAvx2(o.simd));
 
-  const auto t_aggregate = Clock::now();
-  // Winner takes all, left and right, over disparities inside the global range.
-  std::vector<uint16_t> best_right(static_cast<size_t>(wr) * h, kernels::kInfinity);
-  constexpr int16_t kNone = std::numeric_limits<int16_t>::min();  // |d| <= 30016 fits in int16
-  std::vector<int16_t> disp_right(static_cast<size_t>(wr) * h, kNone);
-  std::vector<int> disp_left(np, std::numeric_limits<int>::min());
-  for (int y = 0; y < h; ++y) {
-    uint16_t* br = best_right.data() + static_cast<size_t>(y) * wr;
-    int16_t* dr = disp_right.data() + static_cast<size_t>(y) * wr;
-    for (int x = 0; x < w; ++x) {
-      const size_t p = static_cast<size_t>(y) * w + x;
-      const int lo = ctx->lo[p], n = ctx->count[p];
-      const uint16_t* s = ctx->sum.data() + ctx->offset[p];
-      const int k0 = std::clamp(std::max(lv.dmin, x + shift - wr + 1) - lo, 0, n);
-      const int k1 = std::clamp(std::min(lv.dmax, x + shift) - lo + 1, k0, n);
-      // Minimum first (vectorisable), then its first position; right side branch-free.
-      uint16_t best = kernels::kInfinity;
-      for (int k = k0; k < k1; ++k) best = std::min(best, s[k]);
-      int best_k = -1;
-      for (int k = k0; k < k1; ++k)
-        if (s[k] == best) {
-          best_k = k;
-          break;
-        }
-      // Right pixels in increasing order: xr = x + shift - lo - k for k from k1 - 1 down to k0.
-      const int xr0 = x + shift - lo - (k1 - 1);
-      uint16_t* brp = br + xr0;
-      int16_t* drp = dr + xr0;
-      const uint16_t* sr = s + (k1 - 1);
-      const int16_t d_top = static_cast<int16_t>(lo + k1 - 1);
-      for (int j = 0; j < k1 - k0; ++j) {
-        const uint16_t v = sr[-j];
-        const bool better = v < brp[j];
-        brp[j] = better ? v : brp[j];
-        drp[j] = better ? static_cast<int16_t>(d_top - j) : drp[j];
-      }
-      if (best_k >= 0) disp_left[p] = lo + best_k;
-    }
-  }
+  kernels::LevelInput in;
+  in.width = w;
+  in.height = h;
+  in.right_width = wr;
+  in.shift = shift;
+  in.dmin = lv.dmin;
+  in.dmax = lv.dmax;
+  in.lo = ctx->lo.data();
+  in.count = ctx->count.data();
+  in.offset = ctx->offset.data();
+  in.max_row = max_row;
+  in.max_count = max_count;
+  in.census_left = ctx->census_left.data();
+  in.census_right = ctx->census_right.data();
+  in.left_invalid = ctx->invalid_left.data();
+  in.right_invalid = ctx->invalid_right.data();
+  in.bad_cost = static_cast<uint8_t>(bits);
+  in.image = L.data();
+  in.dirs = dir_array;
+  in.num_dirs = nd;
+  in.p1 = static_cast<uint16_t>(o.p1);
+  in.p2_of_step = p2_of_step.data();
+  in.p2_max = static_cast<uint16_t>(o.p2);
+  in.want_second = want_second;
+  in.uniform = std::all_of(ctx->lo.begin(), ctx->lo.begin() + np,
+                           [&](int32_t v) { return v == ctx->lo[0]; }) &&
+               std::all_of(ctx->count.begin(), ctx->count.begin() + np,
+                           [&](uint16_t v) { return v == ctx->count[0]; });
+  kernels::LevelScratch scratch;
+  scratch.cost = ctx->cost.data();
+  scratch.forward = ctx->sum.data();
+  scratch.rows = ctx->path_rows.data();
+  scratch.ring_row = ring_row;
+  scratch.mins = ctx->path_min.data();
+  scratch.line = ctx->path_line.data();
+  scratch.framed = ctx->framed.data();
+  scratch.zeros = ctx->zeros.data();
+  scratch.row_total = ctx->row_total.data();
+  scratch.best_right = ctx->best_right.data();
+  scratch.right_row = ctx->right_row.data();
+  ctx->census_reversed.resize(static_cast<size_t>(wr));
+  ctx->invalid_reversed.resize(static_cast<size_t>(wr));
+  scratch.census_reversed = ctx->census_reversed.data();
+  scratch.invalid_reversed = ctx->invalid_reversed.data();
+  kernels::LevelWinners win;
+  win.disparity = ctx->disp_left.data();
+  win.cost = ctx->win_cost.data();
+  win.below = ctx->win_below.data();
+  win.above = ctx->win_above.data();
+  win.second = want_second ? ctx->win_second.data() : nullptr;
+  win.right = ctx->disp_right.data();
+  kernels::SweepLevel(in, scratch, win, UsesAvx2(o.simd));
 
+  const auto t_sweeps = Clock::now();
+  // Left-right check, sub-pixel parabola, confidence.
   const float nan = std::numeric_limits<float>::quiet_NaN();
-  uint64_t evaluations = total;
   for (int y = 0; y < h; ++y) {
     for (int x = 0; x < w; ++x) {
       const size_t p = static_cast<size_t>(y) * w + x;
-      const int d = disp_left[p];
+      const int d = ctx->disp_left[p];
       float out = nan;
       float confidence = 0;
-      if (d != std::numeric_limits<int>::min()) {
+      if (d != kernels::kNoDisparity) {
         const int xr = x + shift - d;
-        const int dr = disp_right[static_cast<size_t>(y) * wr + xr];
-        const bool consistent =
-            o.lr_max_diff < 0 || (dr != kNone && std::abs(dr - d) <= o.lr_max_diff);
+        const int dr = ctx->disp_right[static_cast<size_t>(y) * wr + xr];
+        const bool consistent = o.lr_max_diff < 0 || (dr != kernels::kNoRightDisparity &&
+                                                      std::abs(dr - d) <= o.lr_max_diff);
         if (consistent) {
-          const int lo = ctx->lo[p], n = ctx->count[p];
-          const uint16_t* s = ctx->sum.data() + ctx->offset[p];
-          const int k = d - lo;
+          const int k = d - ctx->lo[p], n = ctx->count[p];
           out = static_cast<float>(d);
           if (lv.last && o.subpixel && k > 0 && k + 1 < n && d > lv.dmin && d < lv.dmax) {
-            const float a = s[k - 1], b = s[k], e = s[k + 1];
+            const float a = ctx->win_below[p], b = ctx->win_cost[p], e = ctx->win_above[p];
             const float denom = a - 2 * b + e;
             if (denom > 0) out += std::clamp((a - e) / (2 * denom), -0.5f, 0.5f);
           }
-          if (lv.last && conf) {
+          if (want_second) {
             // Peak ratio against the best cost outside the winner's +-1 neighbourhood.
-            const int k0 = std::clamp(std::max(lv.dmin, x + shift - wr + 1) - lo, 0, n);
-            const int k1 = std::clamp(std::min(lv.dmax, x + shift) - lo + 1, k0, n);
-            uint16_t second = kernels::kInfinity;
-            for (int j = k0; j < k1; ++j)
-              if (std::abs(j - k) > 1) second = std::min(second, s[j]);
+            const uint16_t second = ctx->win_second[p];
             if (second != kernels::kInfinity && second > 0)
-              confidence = std::clamp(static_cast<float>(second - s[k]) / second, 0.0f, 1.0f);
+              confidence =
+                  std::clamp(static_cast<float>(second - ctx->win_cost[p]) / second, 0.0f, 1.0f);
           }
         }
       }
@@ -365,22 +380,30 @@ uint64_t MatchLevel(const SgmOptions& o, const Level& lv, Raster<float>* disp, R
   }
   ctx->Track();
   core::LogDebug("sgm",
-                 "level {}x{}: {} evaluations ({:.1f}/px), census {:.1f} ms, cost {:.1f} ms, "
-                 "aggregation {:.1f} ms, wta {:.1f} ms",
+                 "level {}x{}: {} evaluations ({:.1f}/px), census {:.1f} ms, sweeps (cost, paths, "
+                 "winners) {:.1f} ms, checks {:.1f} ms",
                  w, h, total, static_cast<double>(total) / np, ms(t_start, t_census),
-                 ms(t_census, t_cost), ms(t_cost, t_aggregate), ms(t_aggregate, Clock::now()));
-  return evaluations;
+                 ms(t_census, t_sweeps), ms(t_sweeps, Clock::now()));
+  return total;
 }
 
 }  // namespace
 
 void SgmContext::Track() {
-  size_t b = cost.capacity() * sizeof(uint8_t) + sum.capacity() * sizeof(uint16_t) +
-             offset.capacity() * sizeof(uint32_t) + lo.capacity() * sizeof(int32_t) +
-             count.capacity() * sizeof(uint16_t) +
-             (census_left.capacity() + census_right.capacity()) * sizeof(uint64_t) +
-             (path_rows.capacity() + path_min.capacity() + framed.capacity() + zeros.capacity()) *
-                 sizeof(uint16_t);
+  size_t b =
+      cost.capacity() * sizeof(uint8_t) + sum.capacity() * sizeof(uint16_t) +
+      offset.capacity() * sizeof(uint32_t) + lo.capacity() * sizeof(int32_t) +
+      count.capacity() * sizeof(uint16_t) +
+      (census_left.capacity() + census_right.capacity()) * sizeof(uint64_t) +
+      (path_rows.capacity() + path_min.capacity() + framed.capacity() + zeros.capacity() +
+       path_line.capacity() + row_total.capacity() + best_right.capacity() + win_cost.capacity() +
+       win_below.capacity() + win_above.capacity() + win_second.capacity()) *
+          sizeof(uint16_t) +
+      (invalid_left.capacity() + invalid_right.capacity() + invalid_reversed.capacity()) *
+          sizeof(uint8_t) +
+      census_reversed.capacity() * sizeof(uint64_t) +
+      (right_row.capacity() + disp_right.capacity()) * sizeof(int16_t) +
+      disp_left.capacity() * sizeof(int32_t);
   peak_bytes_ = std::max(peak_bytes_, b);
 }
 

@@ -82,7 +82,7 @@ class SgmContext {
 
   // Internal buffers (public for the implementation file; treat as opaque).
   std::vector<uint8_t> cost;     // jagged cost volume, census-bit units
-  std::vector<uint16_t> sum;     // aggregated costs over all paths
+  std::vector<uint16_t> sum;     // aggregated costs over the forward paths
   std::vector<uint32_t> offset;  // per-pixel start in the jagged volumes
   std::vector<int32_t> lo;       // per-pixel first disparity
   std::vector<uint16_t> count;   // per-pixel number of disparities (multiple of 16)
@@ -91,6 +91,14 @@ class SgmContext {
   std::vector<uint16_t> path_min;   // per-direction ring of 3 rows of min path cost
   std::vector<uint16_t> framed;     // predecessor costs in the current pixel's disparity frame
   std::vector<uint16_t> zeros;
+  std::vector<uint8_t> invalid_left, invalid_right;  // census window touches nodata (NaN)
+  std::vector<uint16_t> path_line;                   // horizontal paths: two pixels each
+  std::vector<uint16_t> row_total, best_right;       // one row of aggregated costs / right WTA
+  std::vector<int16_t> right_row, disp_right;        // right-image winners (row, level)
+  std::vector<int32_t> disp_left;                    // left-image integer winners
+  std::vector<uint16_t> win_cost, win_below, win_above, win_second;  // costs around the winners
+  std::vector<uint64_t> census_reversed;                             // one right row, reversed
+  std::vector<uint8_t> invalid_reversed;
   void Track();
   uint64_t last_evaluations_ = 0;
   uint64_t last_full_res_evaluations_ = 0;
@@ -102,6 +110,9 @@ class SgmContext {
 // Fills `disparity` (its window() = output window in left-image pixels, NaN = invalid) and, when
 // not null, `confidence` (same window, 0..1). `left` and `right` carry their windows in image
 // coordinates and must cover Footprint(options, disparity->window(), ...) for the pair.
+// Non-finite pixels (NaN, e.g. outside the image after epipolar resampling) are nodata: a left
+// pixel whose census window touches one gets no disparity, and no disparity points to a right
+// pixel whose census window touches one.
 core::Status MatchTile(const SgmOptions& options, const core::Raster<float>& left,
                        const core::Raster<float>& right, core::Raster<float>* disparity,
                        core::Raster<float>* confidence, SgmContext* context);

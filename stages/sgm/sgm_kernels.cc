@@ -1,7 +1,10 @@
-// SGM inner loops, portable build, and the run-time dispatch to the AVX2 translation unit.
+// SGM inner loops, portable build (16-lane vectors as plain arrays, which the compiler may
+// vectorise), and the run-time dispatch to the AVX2 translation unit.
 #include "stages/sgm/sgm_kernels.h"
 
 #include <algorithm>
+#include <cstring>
+#include <stdexcept>
 #include <vector>
 
 namespace sat2dsm::stages::sgm::kernels {
@@ -53,19 +56,113 @@ uint16_t AggregateScalar(const uint8_t* cost, const uint16_t* prev, uint16_t min
 }
 
 namespace portable {
-inline uint16_t AggregatePixel(const uint8_t* cost, const uint16_t* prev, uint16_t min_prev,
-                               uint16_t p1, uint16_t p2, int n, uint16_t* out, uint16_t* sum) {
-  return AggregateScalar(cost, prev, min_prev, p1, p2, n, out, sum);
-}
+// 16 lanes of uint16_t with the semantics of the AVX2 instructions the other build uses.
+struct Ops {
+  struct V {
+    uint16_t v[kLanes];
+  };
+  static V Set1(uint16_t a) {
+    V r;
+    for (int i = 0; i < kLanes; ++i) r.v[i] = a;
+    return r;
+  }
+  static V Iota() {
+    V r;
+    for (int i = 0; i < kLanes; ++i) r.v[i] = static_cast<uint16_t>(i);
+    return r;
+  }
+  static V Load(const uint16_t* p) {
+    V r;
+    std::memcpy(r.v, p, sizeof(r.v));
+    return r;
+  }
+  static void Store(uint16_t* p, const V& a) { std::memcpy(p, a.v, sizeof(a.v)); }
+  static V LoadCost(const uint8_t* p) {
+    V r;
+    for (int i = 0; i < kLanes; ++i) r.v[i] = p[i];
+    return r;
+  }
+  static V Adds(const V& a, const V& b) {
+    V r;
+    for (int i = 0; i < kLanes; ++i) {
+      const uint32_t s = uint32_t{a.v[i]} + b.v[i];
+      r.v[i] = static_cast<uint16_t>(s > 0xFFFF ? 0xFFFF : s);
+    }
+    return r;
+  }
+  static V Subs(const V& a, const V& b) {
+    V r;
+    for (int i = 0; i < kLanes; ++i)
+      r.v[i] = static_cast<uint16_t>(a.v[i] > b.v[i] ? a.v[i] - b.v[i] : 0);
+    return r;
+  }
+  static V Add(const V& a, const V& b) {
+    V r;
+    for (int i = 0; i < kLanes; ++i) r.v[i] = static_cast<uint16_t>(a.v[i] + b.v[i]);
+    return r;
+  }
+  static V Sub(const V& a, const V& b) {
+    V r;
+    for (int i = 0; i < kLanes; ++i) r.v[i] = static_cast<uint16_t>(a.v[i] - b.v[i]);
+    return r;
+  }
+  static V Min(const V& a, const V& b) {
+    V r;
+    for (int i = 0; i < kLanes; ++i) r.v[i] = a.v[i] < b.v[i] ? a.v[i] : b.v[i];
+    return r;
+  }
+  static V Or(const V& a, const V& b) {
+    V r;
+    for (int i = 0; i < kLanes; ++i) r.v[i] = a.v[i] | b.v[i];
+    return r;
+  }
+  static V AndNot(const V& a, const V& b) {
+    V r;
+    for (int i = 0; i < kLanes; ++i) r.v[i] = static_cast<uint16_t>(~a.v[i] & b.v[i]);
+    return r;
+  }
+  static V CmpEq(const V& a, const V& b) {
+    V r;
+    for (int i = 0; i < kLanes; ++i) r.v[i] = a.v[i] == b.v[i] ? 0xFFFF : 0;
+    return r;
+  }
+  static V Blend(const V& a, const V& b, const V& m) {
+    V r;
+    for (int i = 0; i < kLanes; ++i)
+      r.v[i] = static_cast<uint16_t>((a.v[i] & ~m.v[i]) | (b.v[i] & m.v[i]));
+    return r;
+  }
+  static V Reverse(const V& a) {
+    V r;
+    for (int i = 0; i < kLanes; ++i) r.v[i] = a.v[kLanes - 1 - i];
+    return r;
+  }
+  static uint16_t HMin(const V& a) {
+    uint16_t m = a.v[0];
+    for (int i = 1; i < kLanes; ++i) m = a.v[i] < m ? a.v[i] : m;
+    return m;
+  }
+  static uint32_t Mask(const V& a) {
+    uint32_t m = 0;
+    for (int i = 0; i < kLanes; ++i) m |= static_cast<uint32_t>(a.v[i] >> 15) << i;
+    return m;
+  }
+  static void Prefetch(const void* p) { __builtin_prefetch(p); }
+  static void CostRun(uint64_t cl, const uint64_t* census, const uint8_t* invalid, int count,
+                      uint8_t* out) {
+    for (int t = 0; t < count; ++t)
+      out[t] = static_cast<uint8_t>(__builtin_popcountll(cl ^ census[t])) | invalid[t];
+  }
+};
 #include "stages/sgm/sgm_sweep.inc"
 }  // namespace portable
 
-void Sweep(const Volume& v, const float* image, const int (*dirs)[2], int nd, uint16_t p1,
-           const uint16_t* p2_of_step, uint16_t p2_max, const PathBuffers& buffers, bool avx2) {
+void SweepLevel(const LevelInput& in, const LevelScratch& scratch, const LevelWinners& winners,
+                bool avx2) {
   if (avx2 && CpuHasAvx2()) {
-    SweepAvx2(v, image, dirs, nd, p1, p2_of_step, p2_max, buffers);
+    SweepLevelAvx2(in, scratch, winners);
   } else {
-    portable::SweepImpl(v, image, dirs, nd, p1, p2_of_step, p2_max, buffers);
+    portable::SweepLevelImpl(in, scratch, winners);
   }
 }
 

@@ -1,4 +1,5 @@
-// Inner loops of SGM: census transform, jagged cost rows, path aggregation (AVX2 + portable).
+// Inner loops of SGM: census transform, path aggregation fused with the cost computation (forward
+// sweep) and the winner-take-all (backward sweep), in AVX2 and a bit-identical portable build.
 #pragma once
 
 #include <cstddef>
@@ -11,6 +12,14 @@ inline constexpr uint16_t kInfinity = 0xFFFF;
 // kInfinity entries stored before and after each pixel's path costs: a neighbour whose range is
 // shifted by less than this reads the predecessor in place instead of copying it.
 inline constexpr int kGuard = 16;
+// Disparities per SIMD step; every per-pixel range is a multiple of it.
+inline constexpr int kLanes = 16;
+// Cost byte of a candidate without a valid partner (outside the range or the right image, or a
+// census window touching nodata): aggregated as the worst census cost, never a winner.
+inline constexpr uint8_t kNoPartner = 0xFF;
+// No disparity (winner arrays).
+inline constexpr int32_t kNoDisparity = INT32_MIN;
+inline constexpr int16_t kNoRightDisparity = INT16_MIN;
 
 // Census transform of a w x h float image (row-major): bit k is set when the k-th neighbour of
 // the cw x ch window (row-major, centre skipped) is darker than the centre. Borders replicate.
@@ -19,40 +28,72 @@ void Census(const float* image, int w, int h, int cw, int ch, uint64_t* out);
 // One pixel, one path: out[k] = cost[k] + min(prev[k+1], prev[k] + p1, prev[k+2] + p1,
 // min_prev + p2) - min_prev, sum[k] += out[k] (16-bit saturating). `prev` holds n + 2 values:
 // the predecessor's path costs in this pixel's disparity frame, one guard on each side. n is a
-// multiple of 16. Returns min_k out[k].
+// multiple of 16. Returns min_k out[k]. (Reference form of the recurrence the sweeps inline.)
 uint16_t AggregateScalar(const uint8_t* cost, const uint16_t* prev, uint16_t min_prev, uint16_t p1,
                          uint16_t p2, int n, uint16_t* out, uint16_t* sum);
 uint16_t AggregateAvx2(const uint8_t* cost, const uint16_t* prev, uint16_t min_prev, uint16_t p1,
                        uint16_t p2, int n, uint16_t* out, uint16_t* sum);
 
-// One pyramid level's jagged volumes: pixel p has count[p] disparities from lo[p], stored from
-// offset[p] in `cost` (census-bit units) and `sum` (aggregated over paths).
-struct Volume {
-  int width = 0, height = 0;
+// One pyramid level. Pixel p of the left image has count[p] (multiple of kLanes) candidate
+// disparities from lo[p], stored from offset[p] in the jagged volumes.
+struct LevelInput {
+  int width = 0, height = 0;  // left image of the level, pixels
+  int right_width = 0;        // right image (same rows), pixels
+  int shift = 0;              // right column of left column x at disparity d: x + shift - d
+  int dmin = 0, dmax = 0;     // searched range of the level, pixels
   const int32_t* lo = nullptr;
   const uint16_t* count = nullptr;
-  const uint32_t* offset = nullptr;
-  const uint8_t* cost = nullptr;
-  uint16_t* sum = nullptr;
+  const uint32_t* offset = nullptr;        // width * height + 1 entries
+  size_t max_row = 0;                      // largest number of entries of one image row
+  int max_count = 0;                       // largest count
+  const uint64_t* census_left = nullptr;   // width x height
+  const uint64_t* census_right = nullptr;  // right_width x height
+  // kNoPartner where the census window touches nodata, else 0 (width x height, right_width x h).
+  const uint8_t* left_invalid = nullptr;
+  const uint8_t* right_invalid = nullptr;
+  uint8_t bad_cost = 0;            // census bits: the cost aggregated for kNoPartner candidates
+  const float* image = nullptr;    // left image of the level (grey levels) for the P2 adaptation
+  const int (*dirs)[2] = nullptr;  // forward path steps (dx, dy); the backward sweep negates them
+  int num_dirs = 0;                // 1, 2, 4 or 8
+  uint16_t p1 = 0;
+  const uint16_t* p2_of_step = nullptr;  // adapted P2 by |dI| (grey levels, clamped to 255)
+  uint16_t p2_max = 0;                   // P2 at path starts
+  bool want_second = false;              // fill LevelWinners::second (confidence)
+  bool uniform = false;                  // every pixel has lo[0] and count[0] (faster sweeps)
 };
 
-// Scratch of the sweeps: per direction a ring of 3 rows of path costs (ring_row entries each,
-// kGuard entries on each side of every pixel's range) and of per-pixel minima (width entries each).
-struct PathBuffers {
-  uint16_t* rows = nullptr;
-  size_t ring_row = 0;
-  uint16_t* mins = nullptr;
-  uint16_t* framed = nullptr;       // >= max count + 2 entries
-  const uint16_t* zeros = nullptr;  // >= max count + 2 zeros
+// Scratch of one level (sizes in entries).
+struct LevelScratch {
+  uint8_t* cost = nullptr;          // offset[np]: census costs, written by the forward sweep
+  uint16_t* forward = nullptr;      // offset[np]: sum of the forward paths
+  uint16_t* rows = nullptr;         // (non-horizontal dirs) x 3 x ring_row: rings of path-cost rows
+  size_t ring_row = 0;              // >= max_row + (2 * width + 2) * kGuard
+  uint16_t* mins = nullptr;         // num_dirs x 3 x width: per-pixel minimum path cost
+  uint16_t* line = nullptr;         // num_dirs x 2 x (max_count + 2 kGuard): horizontal paths
+  uint16_t* framed = nullptr;       // num_dirs x (max_count + 2)
+  const uint16_t* zeros = nullptr;  // >= max_count + 2 zeros
+  uint16_t* row_total = nullptr;    // max_row + kLanes: aggregated costs of one row
+  uint16_t* best_right = nullptr;   // right_width + 2 kLanes
+  int16_t* right_row = nullptr;     // right_width + 2 kLanes
+  uint64_t* census_reversed = nullptr;  // right_width: one right census row, reversed
+  uint8_t* invalid_reversed = nullptr;  // right_width: one row of right_invalid, reversed
 };
 
-// Forward sweep (rows down, columns right) over directions dirs[0..nd) and backward sweep over
-// their negatives, adding every path cost to v.sum. p2_of_step[|dI|] (|dI| clamped to 255 grey
-// levels of `image`, the level's left image) is the adapted P2; p2_max is used at path starts.
-void Sweep(const Volume& v, const float* image, const int (*dirs)[2], int nd, uint16_t p1,
-           const uint16_t* p2_of_step, uint16_t p2_max, const PathBuffers& buffers, bool avx2);
-void SweepAvx2(const Volume& v, const float* image, const int (*dirs)[2], int nd, uint16_t p1,
-               const uint16_t* p2_of_step, uint16_t p2_max, const PathBuffers& buffers);
+// Winners of one level, per left pixel (width x height) unless noted.
+struct LevelWinners {
+  int32_t* disparity = nullptr;  // integer winner, or kNoDisparity
+  uint16_t* cost = nullptr;      // aggregated cost of the winner
+  uint16_t* below = nullptr;     // aggregated cost at winner - 1 (0 outside the pixel's range)
+  uint16_t* above = nullptr;     // aggregated cost at winner + 1 (0 outside the pixel's range)
+  uint16_t* second = nullptr;    // best cost outside winner +-1 (want_second), kInfinity if none
+  int16_t* right = nullptr;      // right_width x height: right-image winner, kNoRightDisparity
+};
+
+// Both sweeps: forward (rows down, columns right) computes the costs and the forward paths,
+// backward adds the opposite paths and takes the left and right winners row by row.
+void SweepLevel(const LevelInput& in, const LevelScratch& scratch, const LevelWinners& winners,
+                bool avx2);
+void SweepLevelAvx2(const LevelInput& in, const LevelScratch& scratch, const LevelWinners& winners);
 
 // Whether this CPU runs AVX2 (checked once at run time).
 bool CpuHasAvx2();
