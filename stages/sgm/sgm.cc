@@ -547,11 +547,16 @@ Status CheckPair(const SgmOptions& o, const Raster<float>& left, const Raster<fl
                            "epipolar grid");
   if (left.empty()) return Status::Failure("left image '" + left_name + "' is empty");
   for (const auto* img : {&left, &right}) {
-    const auto [mn, mx] = std::minmax_element(img->values().begin(), img->values().end());
-    if (*mx - *mn <= 0)
-      return Status::Failure(std::string(img == &left ? "left" : "right") + " image '" +
-                             (img == &left ? left_name : right_name) +
-                             "' is flat (every pixel is " + std::to_string(*mn) +
+    // Non-finite pixels are nodata (see MatchTile).
+    float mn = std::numeric_limits<float>::infinity(), mx = -mn;
+    for (float v : img->values())
+      if (std::isfinite(v)) mn = std::min(mn, v), mx = std::max(mx, v);
+    const std::string which = std::string(img == &left ? "left" : "right") + " image '" +
+                              (img == &left ? left_name : right_name) + "'";
+    if (mn > mx)
+      return Status::Failure(which + " has no valid pixel (all NaN or infinite): nothing to match");
+    if (mx - mn <= 0)
+      return Status::Failure(which + " is flat (every pixel is " + std::to_string(mn) +
                              "): there is no texture to match");
   }
   // Some left column x must see a right column x - d inside the image.
@@ -628,7 +633,8 @@ void StretchPair(Raster<float>* left, Raster<float>* right) {
   std::vector<float> v;
   v.reserve(left->size() / 16 + right->size() / 16 + 2);
   for (const auto* img : {left, right})
-    for (size_t i = 0; i < img->size(); i += 16) v.push_back(img->data()[i]);
+    for (size_t i = 0; i < img->size(); i += 16)
+      if (std::isfinite(img->data()[i])) v.push_back(img->data()[i]);  // NaN: nodata
   if (v.empty()) return;
   auto pct = [&](double q) {
     const size_t k = std::min(v.size() - 1, static_cast<size_t>(q * (v.size() - 1)));

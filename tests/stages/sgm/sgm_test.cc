@@ -170,6 +170,82 @@ TEST(SgmSynthetic, KnownDisparityErrorStatistics) {
   EXPECT_LT(ctx.last_full_res_evaluations(), 0.5 * 320 * 256 * 48);
 }
 
+// Right pixels outside the image after epipolar resampling are NaN: no disparity may point into
+// them (nor to a right pixel whose census window touches one), and the rest keeps its accuracy.
+// Left NaN pixels (and their census neighbourhood) get no disparity.
+TEST(SgmNodata, NanPixelsNeverMatchAndTheRestStaysAccurate) {
+  SyntheticPair p = MakePair(320, 256, 7);
+  const float nan = std::numeric_limits<float>::quiet_NaN();
+  const int nx0 = 150, nx1 = 190, ny0 = 40, ny1 = 200;  // right NaN block
+  for (int y = ny0; y < ny1; ++y)
+    for (int x = nx0; x < nx1; ++x) p.right(x, y) = nan;
+  const int lx0 = 250, lx1 = 270, ly0 = 100, ly1 = 130;  // left NaN block
+  for (int y = ly0; y < ly1; ++y)
+    for (int x = lx0; x < lx1; ++x) p.left(x, y) = nan;
+  SgmOptions o = Range(0, 40);
+  const int rx = o.census_width / 2, ry = o.census_height / 2;
+  for (int levels : {0, -1}) {
+    o.pyramid_levels = levels;
+    Raster<float> d, conf;
+    auto st = MatchPair(o, p.left, p.right, 0, &d, &conf);
+    ASSERT_TRUE(st.ok()) << st.message();
+    // Distance (px) from right column xr of row y to the NaN block, over the census rows.
+    auto near_nan = [&](double xr, int y, double margin) {
+      return y + ry >= ny0 && y - ry < ny1 && xr > nx0 - margin && xr < nx1 - 1 + margin;
+    };
+    int64_t into_nan = 0, left_nan_valid = 0, truth_in_nan = 0, truth_in_nan_valid = 0;
+    Raster<float> far_mask(p.mask.window(), 0.0f);
+    for (int y = 0; y < 256; ++y)
+      for (int x = 0; x < 320; ++x) {
+        const float v = d(x, y);
+        // A valid winner's partner sits >= rx + 1 px from NaN; sub-pixel moves it by <= 0.5 px.
+        if (std::isfinite(v) && near_nan(x - v, y, rx + 0.5 - 1e-3)) ++into_nan;
+        const bool left_touch = x + rx >= lx0 && x - rx < lx1 && y + ry >= ly0 && y - ry < ly1;
+        if (left_touch && std::isfinite(v)) ++left_nan_valid;
+        if (left_touch && conf(x, y) != 0) ++left_nan_valid;
+        const double xt = x - p.truth(x, y);
+        if (near_nan(xt, y, 0.5)) {
+          ++truth_in_nan;
+          truth_in_nan_valid += std::isfinite(v) ? 1 : 0;
+        }
+        // Pixels well clear of both blocks keep the clean-pair accuracy.
+        const bool clear =
+            !near_nan(xt, y, 2 * rx + 2) &&
+            !(x + 2 * rx >= lx0 && x - 2 * rx < lx1 && y + 2 * ry >= ly0 && y - 2 * ry < ly1);
+        far_mask(x, y) = clear ? p.mask(x, y) : 0.0f;
+      }
+    const ErrorStats e = Compare(d, p.truth, far_mask);
+    std::printf(
+        "nodata levels %d: %lld valid into NaN, %lld valid on left NaN, %lld of %lld pixels "
+        "with a NaN partner valid; clear part (%lld px) bad1 %.4f valid %.4f\n",
+        levels, static_cast<long long>(into_nan), static_cast<long long>(left_nan_valid),
+        static_cast<long long>(truth_in_nan_valid), static_cast<long long>(truth_in_nan),
+        static_cast<long long>(e.n), e.bad1, e.valid);
+    EXPECT_EQ(into_nan, 0) << levels;
+    EXPECT_EQ(left_nan_valid, 0) << levels;
+    EXPECT_GT(truth_in_nan, 4000);
+    EXPECT_LT(truth_in_nan_valid, 0.02 * truth_in_nan) << levels;  // no substitute matches
+    EXPECT_GT(e.n, 50000);
+    EXPECT_LT(e.bad1, 0.02) << levels;
+    EXPECT_GT(e.valid, 0.95) << levels;
+  }
+  // Bit-identical kernels on nodata too.
+  o.pyramid_levels = -1;
+  Raster<float> a(Window{0, 0, 320, 256}), b(a.window());
+  SgmContext ctx;
+  ASSERT_TRUE(MatchTile(o, p.left, p.right, &a, nullptr, &ctx).ok());
+  o.simd = SgmOptions::Simd::kScalar;
+  ASSERT_TRUE(MatchTile(o, p.left, p.right, &b, nullptr, &ctx).ok());
+  for (size_t i = 0; i < a.size(); ++i) {
+    const float x = a.data()[i], y = b.data()[i];
+    ASSERT_TRUE((std::isnan(x) && std::isnan(y)) || x == y) << i;
+  }
+  // An image without any valid pixel is refused.
+  Raster<float> all_nan(320, 256, nan);
+  EXPECT_EQ(CheckPair(o, p.left, all_nan, "a.tif", "b.tif").message(),
+            "right image 'b.tif' has no valid pixel (all NaN or infinite): nothing to match");
+}
+
 TEST(SgmKernels, Avx2MatchesPortableBitForBit) {
   if (!kernels::CpuHasAvx2()) GTEST_SKIP() << "no AVX2 on this CPU";
   std::mt19937 rng(3);
