@@ -205,6 +205,7 @@ TEST_F(RealData, TripletVerticalParallaxBelowThreeTenthsAfterCorrection) {
           p.parallax_after.median_px, p.parallax_before.rms_px, p.parallax_after.rms_px, p.inliers);
       EXPECT_GE(p.inliers, 300);
       EXPECT_LT(p.parallax_after.rms_px, 0.3);
+      EXPECT_LT(p.parallax_after.median_px, 0.3);
     }
     EXPECT_TRUE(r.views[1].correction.IsIdentity());
     for (const ViewResult& v : r.views) EXPECT_FALSE(v.excluded);
@@ -367,7 +368,9 @@ TEST_F(RealData, OrbIsAFastAlternative) {
       p.matches.size(), p.seconds, r.pairs[0].parallax_before.median_px,
       r.pairs[0].parallax_after.median_px, r.pairs[0].parallax_after.rms_px);
   EXPECT_GE(p.matches.size(), 200u);
-  EXPECT_LT(r.pairs[0].parallax_after.median_px, 0.4);
+  // The 0.3 px holds for the fast alternative too (measured 0.220 median, 0.294 rms).
+  EXPECT_LT(r.pairs[0].parallax_after.median_px, 0.3);
+  EXPECT_LT(r.pairs[0].parallax_after.rms_px, 0.3);
 }
 
 // The outputs: <stem>.RPB that GDAL reads and that projects like the corrected camera, and
