@@ -69,6 +69,10 @@ void RegisterDsmCommand(CLI::App& app, CommandContext& ctx) {
                   "stop (the run fails naming the tile) or nodata (the tile is written as NaN "
                   "and listed in the report)")
       ->capture_default_str();
+  sub->add_option("--reference", a->o.reference,
+                  "reference DSM (LiDAR, truth): the result is aligned to it and its accuracy "
+                  "goes into the report")
+      ->check(CLI::ExistingFile);
   sub->add_option("--report", a->o.report, "run report JSON (default: <out stem>.report.json)");
   sub->add_flag("--no-progress", a->no_progress, "no progress bar or progress log lines");
 

@@ -17,6 +17,7 @@
 #include "core/gdal_io.h"
 #include "core/log.h"
 #include "core/rpc_io.h"
+#include "stages/evaluation/evaluate.h"
 #include "tiling/footprint.h"
 #include "tiling/raster_source.h"
 
@@ -177,6 +178,8 @@ core::Status DsmOptions::Validate() const {
                                  std::to_string(fill_radius) + ")");
   if (min_intersection_deg < 0 || min_intersection_deg >= 90)
     return core::Status::Failure("--min-intersection-deg must be in [0, 90) degrees");
+  if (!(rectification_block_m >= 10))
+    return core::Status::Failure("the rectification block must be >= 10 metres");
   if (lattice_step_px < 1 || lattice_step_d < 1)
     return core::Status::Failure("triangulation lattice steps must be >= 1 pixel");
   if (core::Status s = sgm.Validate(); !s.ok()) return s;
@@ -383,6 +386,7 @@ PairDsmStage::PairDsmStage(DsmPlan plan, const DsmOptions& o, int source1, int s
       exact_(o.exact_triangulation),
       step_px_(o.lattice_step_px),
       step_d_(o.lattice_step_d),
+      block_m_(o.rectification_block_m),
       source1_(source1),
       source2_(source2) {
   view1_ = {&*plan_.camera1, plan_.extent1, plan_.name1};
@@ -455,19 +459,34 @@ PairDsmStage::TileGeometry PairDsmStage::GeometryWith(const core::Window& out,
   plan_.grid.transform.PixelToGeo(static_cast<double>(out.x1()), static_cast<double>(out.y0), gx1,
                                   gy1);
   const epipolar::GroundTile tile{plan_.grid.epsg, gx0, gy0, gx1, gy1, plan_.h_min, plan_.h_max};
+  // The rectification is that of the fixed ground block (rectification_block_m, on the grid's
+  // origin, clipped to the grid) holding the tile centre: every tile of a block resamples the
+  // same epipolar pixels, so tilings differ only where SGM paths are cut.
+  const core::GeoTransform& gt = plan_.grid.transform;
+  const double ox = gt.c[0], oy = gt.c[3];
+  const double ex = ox + gt.PixelSizeX() * plan_.grid.width;
+  const double ey = oy - gt.PixelSizeY() * plan_.grid.height;
+  const double bx = std::floor((0.5 * (gx0 + gx1) - ox) / block_m_);
+  const double by = std::floor((oy - 0.5 * (gy0 + gy1)) / block_m_);
+  const epipolar::GroundTile block{plan_.grid.epsg,
+                                   std::max(ox, ox + bx * block_m_),
+                                   std::max(ey, oy - (by + 1) * block_m_),
+                                   std::min(ex, ox + (bx + 1) * block_m_),
+                                   std::min(oy, oy - by * block_m_),
+                                   plan_.h_min,
+                                   plan_.h_max};
   core::Result<epipolar::Rectification> rect =
-      epipolar::RectifyTile(plan_.pair, view1_, view2_, tile);
+      epipolar::RectifyTile(plan_.pair, view1_, view2_, block);
+  if (!rect.ok()) rect = epipolar::RectifyTile(plan_.pair, view1_, view2_, tile);
   if (!rect.ok())
     throw core::Error("pair " + plan_.name1 + " / " + plan_.name2 + ": " + rect.message());
   g.rect = *rect;
-  // Epipolar origin moved so that the SGM footprint (halo, disparity range) never leaves the
-  // virtual epipolar images [0, W) x [0, H); a multiple of the coarsest pyramid step.
-  const int64_t scale = int64_t{1} << plan_.sgm.Levels();
-  const int64_t shift_raw =
-      sgm::HaloPixels(plan_.sgm) + std::abs(plan_.sgm.dmin) + std::abs(plan_.sgm.dmax) + 64 * scale;
-  const int64_t shift = (shift_raw + 16 * scale - 1) / (16 * scale) * (16 * scale);
+  // Epipolar origin moved far from 0 so that no tile's window (the tile may reach past its
+  // block) nor its SGM footprint leaves the virtual epipolar images [0, 2^22)^2; a multiple of
+  // the coarsest pyramid step, so pyramid grids are the same for every tile.
+  const int64_t shift = int64_t{1} << 21;
   ShiftRectification(g.rect, static_cast<double>(shift));
-  const int64_t vw = g.rect.window.x1() + shift, vh = g.rect.window.y1() + shift;
+  const int64_t vw = 2 * shift, vh = 2 * shift;
   // Left pixels whose ground points can fall in the window: the box at the plan's heights.
   std::vector<double> col, row;
   for (size_t i = 0; i < x.size(); ++i)
@@ -786,6 +805,16 @@ core::Result<DsmRun> RunDsm(const DsmOptions& o, const tiling::EngineOptions& eo
     }
     run.cells = ds->width() * ds->height();
   }
+  if (!o.reference.empty()) {
+    core::Result<evaluation::DemGrid> dsm = evaluation::LoadDem(o.out);
+    if (!dsm.ok()) return dsm.status();
+    core::Result<evaluation::DemGrid> ref = evaluation::LoadDem(o.reference);
+    if (!ref.ok()) return ref.status();
+    const evaluation::EvaluateOptions eval_options;
+    core::Result<evaluation::Evaluation> e = evaluation::Evaluate(*dsm, *ref, eval_options);
+    if (!e.ok()) return core::Status::Failure("--reference " + o.reference + ": " + e.message());
+    run.reference = evaluation::ToJson(*e, *ref, eval_options);
+  }
   std::string report_path = o.report;
   if (report_path.empty())
     report_path = std::filesystem::path(o.out).replace_extension(".report.json").string();
@@ -803,6 +832,7 @@ core::Result<DsmRun> RunDsm(const DsmOptions& o, const tiling::EngineOptions& eo
   j["cells"] = run.cells;
   j["valid_fraction"] =
       run.cells > 0 ? static_cast<double>(run.valid_cells) / static_cast<double>(run.cells) : 0.0;
+  if (!run.reference.is_null()) j["reference"] = run.reference;
   run.json = j;
   std::ofstream f(report_path);
   if (!f)

@@ -53,12 +53,20 @@ struct DsmOptions {
   // column or diagonal within this many cells (linear interpolation, lowest of the directions:
   // holes are mostly occluded ground). 0 disables the fill.
   int fill_radius = 3;
+  // Side of the fixed ground blocks, metres: all tiles whose centre lies in one block share the
+  // block's local affine rectification (the RPC affine approximation stays well below 0.1 px of
+  // row error over a few hundred metres), so the result barely depends on the tile size.
+  double rectification_block_m = 512;
   // Disparities are triangulated exactly (two-ray Gauss-Newton on the RPCs, per pixel) or, by
   // default, interpolated trilinearly from exact triangulations on a (u, v, d) lattice of
   // `lattice_step_px` x `lattice_step_px` x `lattice_step_d` (validated in the tests to < 1 cm).
   bool exact_triangulation = false;
   int lattice_step_px = 32;  // epipolar pixels
   int lattice_step_d = 8;    // disparity pixels
+  // Optional reference surface (LiDAR, truth, a peer's DSM): when set, the written DSM is
+  // evaluated against it (stages/evaluation: least-squares 3D shift, then the accuracy figures)
+  // and the figures go into the report under "reference".
+  std::string reference;
   // Matcher settings; dmin/dmax are replaced by the pair plan's range.
   sgm::SgmOptions sgm;
 
@@ -125,6 +133,7 @@ class PairDsmStage : public tiling::SourceStage {
   int fill_radius_;
   bool exact_;
   int step_px_, step_d_;
+  double block_m_;
   int source1_, source2_;
   epipolar::View view1_, view2_;
   mutable std::atomic<int64_t> ns_[5] = {};  // CPU ns per step (see StepSeconds)
@@ -162,6 +171,7 @@ struct DsmRun {
   StepSeconds steps;
   int64_t valid_cells = 0, cells = 0;  // of the written DSM
   nlohmann::json json;                 // what was written to the report file
+  nlohmann::json reference;            // evaluation::ToJson against DsmOptions::reference, or null
 };
 // Everything `sat2dsm dsm` does: plan, engine run to the COG, report JSON.
 core::Result<DsmRun> RunDsm(const DsmOptions& options, const tiling::EngineOptions& engine);

@@ -1,0 +1,384 @@
+// The per-pair DSM: accuracy against the simulator's truth DSM (truth-corrected RPCs given as an
+// orientation folder), lattice vs exact triangulation, the whole-pipeline halo-seam suite (core
+// agreement within tolerance, no seam along tile borders, negative control), the real Pleiades
+// pair against the s2p DSM, bad input.
+#include "stages/dsm/dsm.h"
+
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+
+#include "core/gdal_io.h"
+#include "core/rpc_io.h"
+#include "stages/evaluation/evaluate.h"
+#include "stages/simulation/simulate.h"
+#include "tests/test_support.h"
+#include "tests/tiling/seam_suite.h"
+
+namespace sat2dsm::stages::dsm {
+namespace {
+
+// The tiny simulated scene on disk, once per test binary, with the truth RPCs (bias removed)
+// written as an orientation folder, as `sat2dsm orient` would.
+struct Scene {
+  testing::TempDir dir;
+  simulation::ScenePlan plan;
+  std::string orientation;
+  std::string Image(int i) const { return dir / ("scene/img_0" + std::to_string(i) + ".tif"); }
+  std::string truth() const { return dir / "scene/truth_dsm.tif"; }
+};
+
+const Scene& TinyScene() {
+  static const Scene* s = [] {
+    auto* sc = new Scene;
+    simulation::SimulationOptions o;
+    o.preset = "tiny";
+    o.seed = 1;
+    o.threads = 2;
+    o.out_dir = sc->dir / "scene";
+    sc->plan = std::move(simulation::PlanScene(o)).value();
+    simulation::WriteScene(sc->plan).ThrowIfError();
+    sc->orientation = sc->dir / "truth_orientation";
+    std::filesystem::create_directories(sc->orientation);
+    for (const simulation::ViewPlan& v : sc->plan.views)
+      core::WriteRpb(sc->orientation + "/" + v.name + ".RPB", v.rpc_true).ThrowIfError();
+    return sc;
+  }();
+  return *s;
+}
+
+// Pair img_02 / img_03 (26.6 degrees) on the truth grid (0.5 m, the truth's extent).
+DsmOptions TinyOptions(const Scene& s, const std::string& out) {
+  DsmOptions o;
+  o.image1 = s.Image(2);
+  o.image2 = s.Image(3);
+  o.out = out;
+  o.orientation = s.orientation;
+  const double res = s.plan.truth_res;
+  o.aoi = std::array<double, 4>{s.plan.truth_x_min, s.plan.truth_y_max - res * s.plan.truth_height,
+                                s.plan.truth_x_min + res * s.plan.truth_width, s.plan.truth_y_max};
+  o.epsg = s.plan.epsg;
+  o.resolution = res;
+  return o;
+}
+
+tiling::EngineOptions Quiet(int64_t tile_size = 512, int threads = 2) {
+  tiling::EngineOptions e;
+  e.tile_size = tile_size;
+  e.threads = threads;
+  e.progress = false;
+  return e;
+}
+
+evaluation::Evaluation Evaluate(const std::string& dsm, const std::string& truth,
+                                evaluation::AlignMethod method) {
+  evaluation::EvaluateOptions eo;
+  eo.align.method = method;
+  return std::move(evaluation::Evaluate(evaluation::LoadDem(dsm).value(),
+                                        evaluation::LoadDem(truth).value(), eo))
+      .value();
+}
+
+TEST(PairDsm, SimulatedPairAgainstTruth) {
+  const Scene& s = TinyScene();
+  testing::TempDir out;
+  DsmOptions o = TinyOptions(s, out / "dsm.tif");
+  o.reference = s.truth();
+  const DsmRun r = RunDsm(o, Quiet(128)).value();
+  EXPECT_TRUE(std::filesystem::exists(out / "dsm.report.json"));
+  EXPECT_EQ(r.plan.grid.width, s.plan.truth_width);
+  EXPECT_EQ(r.plan.grid.height, s.plan.truth_height);
+  EXPECT_NEAR(r.plan.pair.intersection_deg, 26.6, 0.1);
+  const evaluation::Evaluation raw = Evaluate(o.out, s.truth(), evaluation::AlignMethod::kNone);
+  const evaluation::Evaluation al =
+      Evaluate(o.out, s.truth(), evaluation::AlignMethod::kLeastSquares);
+  const evaluation::ErrorStats& a = raw.accuracy.all;
+  std::printf(
+      "tiny img_02/img_03 (%.1f deg, d [%d, %d]): %.1f%% valid; as is: rmse %.3f m, nmad %.3f m, "
+      "median %.3f m, |err| < 0.5 / 1 / 2 m: %.1f / %.1f / %.1f%%, nodata %.1f%%; lsq shift "
+      "(%.3f, %.3f, %.3f) m, rmse after %.3f m, nmad %.3f m\n",
+      r.plan.pair.intersection_deg, r.plan.pair.dmin, r.plan.pair.dmax,
+      100.0 * r.valid_cells / r.cells, a.rmse, a.nmad, a.median, 100 * a.completeness_05,
+      100 * a.completeness_1, 100 * a.completeness_2, 100 * a.nodata_fraction, al.alignment.shift.x,
+      al.alignment.shift.y, al.alignment.dz, al.accuracy.all.rmse, al.accuracy.all.nmad);
+  // Measured: nmad 0.314 m, median -0.054 m, rmse 2.14 m (building edges: occlusions on one
+  // side, census fattening on the other), 72.7 % within 1 m, 14.5 % no data.
+  EXPECT_LT(a.nmad, 0.4);
+  EXPECT_LT(std::abs(a.median), 0.1);
+  EXPECT_LT(a.rmse, 2.5);
+  EXPECT_GT(a.completeness_1, 0.70);
+  EXPECT_LT(a.nodata_fraction, 0.16);
+  // With the truth RPCs no vertical offset remains (measured 0.03 m). The least-squares
+  // horizontal shift (measured 1.1 m, about (−0.3, +1.1) m, the same sign for the pairs 03/02,
+  // 03/04 and 04/03) is pulled by the one-sided edge errors at building walls (all views look
+  // from the same side); the geometric chain itself (rectification + triangulation of truth
+  // points) is exact to < 1 cm in the epipolar tests. The bound guards against gross errors.
+  EXPECT_LT(std::hypot(al.alignment.shift.x, al.alignment.shift.y), 1.5);
+  EXPECT_LT(std::abs(al.alignment.dz), 0.1);
+  // The report carries the same evaluation.
+  ASSERT_TRUE(r.reference.is_object());
+  EXPECT_NEAR(r.reference["nmad"].get<double>(), al.accuracy.all.nmad, 1e-9);
+}
+
+// The lattice triangulation against the exact per-pixel one on the same disparities.
+TEST(PairDsm, LatticeTriangulationMatchesExact) {
+  const Scene& s = TinyScene();
+  testing::TempDir out;
+  DsmOptions o = TinyOptions(s, out / "lattice.tif");
+  o.fill_radius = 0;
+  RunDsm(o, Quiet(512)).value();
+  DsmOptions e = o;
+  e.out = out / "exact.tif";
+  e.exact_triangulation = true;
+  RunDsm(e, Quiet(512)).value();
+  core::Dataset a = std::move(core::Dataset::Open(o.out)).value();
+  core::Dataset b = std::move(core::Dataset::Open(e.out)).value();
+  const core::Raster<float> ra = a.ReadFloat(a.full_window(), 1, NAN);
+  const core::Raster<float> rb = b.ReadFloat(b.full_window(), 1, NAN);
+  int64_t both = 0, nan_differs = 0, over_1cm = 0;
+  std::vector<float> diff;
+  for (size_t i = 0; i < ra.size(); ++i) {
+    const float x = ra.data()[i], y = rb.data()[i];
+    if (std::isfinite(x) != std::isfinite(y)) ++nan_differs;
+    if (!std::isfinite(x) || !std::isfinite(y)) continue;
+    ++both;
+    diff.push_back(std::abs(x - y));
+    over_1cm += std::abs(x - y) > 0.01f;
+  }
+  ASSERT_GT(both, 15000);
+  std::sort(diff.begin(), diff.end());
+  std::printf(
+      "lattice vs exact triangulation: %lld cells, median |dh| %.5f m, p99 %.4f m, > 1 cm "
+      "%.3f%%, valid in one only %lld\n",
+      static_cast<long long>(both), diff[diff.size() / 2], diff[diff.size() * 99 / 100],
+      100.0 * over_1cm / both, static_cast<long long>(nan_differs));
+  // A point moved by a millimetre may change cell (median of other points): a few cells differ.
+  EXPECT_LT(diff[diff.size() / 2], 0.001);
+  EXPECT_LT(static_cast<double>(over_1cm) / both, 0.02);
+  EXPECT_LT(static_cast<double>(nan_differs) / both, 0.005);
+}
+
+// Mean |error| against truth in a band of `band` cells on either side of the tile borders and
+// in tile interiors; missing cells counted separately.
+struct BandStats {
+  double border_mae = 0, interior_mae = 0;
+  double border_missing = 0, interior_missing = 0;  // fractions of truth cells
+};
+BandStats BorderVsInterior(const core::Raster<float>& dsm, const core::Raster<float>& truth,
+                           int64_t tile, int64_t band) {
+  double s[2] = {0, 0};
+  int64_t n[2] = {0, 0}, miss[2] = {0, 0}, cells[2] = {0, 0};
+  for (int64_t y = 0; y < dsm.height(); ++y)
+    for (int64_t x = 0; x < dsm.width(); ++x) {
+      const float t = truth(x, y);
+      if (!std::isfinite(t)) continue;
+      auto near_border = [&](int64_t c, int64_t size) {
+        const int64_t m = c % tile;
+        return (c >= tile && m < band) || (m >= tile - band && c + (tile - m) < size);
+      };
+      const int k = near_border(x, dsm.width()) || near_border(y, dsm.height()) ? 0 : 1;
+      ++cells[k];
+      const float v = dsm(x, y);
+      if (!std::isfinite(v)) {
+        ++miss[k];
+        continue;
+      }
+      s[k] += std::min(std::abs(v - t), 6.0f);  // blunders capped at the seed's 6 m threshold
+      ++n[k];
+    }
+  return {s[0] / std::max<int64_t>(n[0], 1), s[1] / std::max<int64_t>(n[1], 1),
+          static_cast<double>(miss[0]) / std::max<int64_t>(cells[0], 1),
+          static_cast<double>(miss[1]) / std::max<int64_t>(cells[1], 1)};
+}
+
+TEST(PairDsm, WholePipelinePassesTheSeamSuite) {
+  const Scene& s = TinyScene();
+  testing::TempDir out;
+  const DsmOptions o = TinyOptions(s, out / "unused.tif");
+  const core::Window grid{0, 0, s.plan.truth_width, s.plan.truth_height};
+  core::Dataset td = std::move(core::Dataset::Open(s.truth())).value();
+  const core::Raster<float> truth = td.ReadFloat(td.full_window(), 1, NAN);
+  // Keeps the tiled results for the seam measurement below.
+  std::map<std::string, core::Raster<float>> tiled;
+  const testing::SeamRunner run = [&](const tiling::EngineOptions& eo, const auto& sink) {
+    DsmSetup setup = std::move(PrepareDsm(o, eo)).value();
+    return setup.engine->Run(setup.pipeline(), setup.plan.grid, sink);
+  };
+  tiling::EngineOptions base = Quiet();
+  const std::vector<testing::SeamComparison> res = testing::RunSeamSuite(run, grid, base);
+  ASSERT_EQ(res.size(), testing::DefaultSeamVariants().size());
+  // The single-tile reference, for the seam statistics.
+  tiling::EngineOptions ref_opts = base;
+  ref_opts.tile_size = 256;
+  ref_opts.threads = 1;
+  const core::Raster<float> ref = testing::RunIntoRaster(run, ref_opts, grid).value().first;
+  double worst_differing = 0, worst_nan = 0, worst_abs = 0;
+  for (const testing::SeamComparison& c : res) {
+    EXPECT_TRUE(c.error.empty()) << c.variant << ": " << c.error;
+    if (c.variant.find("tiny cache") != std::string::npos)
+      EXPECT_GT(c.evictions, 0u) << c.variant << ": the tiny cache did not evict";
+    worst_differing = std::max(worst_differing, static_cast<double>(c.differing) / c.pixels);
+    worst_abs = std::max(worst_abs, c.max_abs_diff);
+  }
+  // SGM paths have no finite support: cells may differ from the single-tile run. Per tile size,
+  // the cells differing by more than 0.5 m (or valid in one run only) stay a small fraction,
+  // and the error against truth near tile borders is no larger than inside tiles.
+  for (int64_t ts : {64, 97}) {
+    for (int threads : {1, 2}) {
+      tiling::EngineOptions eo = base;
+      eo.tile_size = ts;
+      eo.threads = threads;
+      eo.shuffle_seed = 7;
+      const core::Raster<float> t = testing::RunIntoRaster(run, eo, grid).value().first;
+      int64_t big = 0, nan_one = 0, n = 0;
+      for (size_t i = 0; i < t.size(); ++i) {
+        const float a = ref.data()[i], b = t.data()[i];
+        ++n;
+        if (std::isfinite(a) != std::isfinite(b)) {
+          ++nan_one;
+          continue;
+        }
+        if (std::isfinite(a) && std::abs(a - b) > 0.5f) ++big;
+      }
+      const BandStats bs = BorderVsInterior(t, truth, ts, 3);
+      const BandStats rs = BorderVsInterior(ref, truth, ts, 3);
+      worst_nan = std::max(worst_nan, static_cast<double>(nan_one) / n);
+      std::printf(
+          "tile %lld, %d thread(s), shuffled: %.2f%% cells differ > 0.5 m from one tile, %.2f%% "
+          "valid in one only; 3-cell border band vs interior: mae %.3f / %.3f m (one tile: %.3f "
+          "/ %.3f), missing %.2f / %.2f%%\n",
+          static_cast<long long>(ts), threads, 100.0 * big / n, 100.0 * nan_one / n, bs.border_mae,
+          bs.interior_mae, rs.border_mae, rs.interior_mae, 100 * bs.border_missing,
+          100 * bs.interior_missing);
+      // Core agreement: measured 0.00 % differing by > 0.5 m and 0.00 % valid in one run only
+      // (the tiles of a rectification block resample the same epipolar pixels).
+      EXPECT_LT(static_cast<double>(big) / n, 0.002) << "tile " << ts;
+      EXPECT_LT(static_cast<double>(nan_one) / n, 0.002) << "tile " << ts;
+      // No seam: on the same cells, the tiled run is no worse near tile borders than the
+      // single-tile run, and its border-minus-interior excess is the single tile's (the scene's
+      // own pattern: where the 64-cell lines fall on buildings) within 0.02 m / 0.5 %.
+      EXPECT_LT(bs.border_mae, rs.border_mae + 0.02) << "seam: tile " << ts;
+      EXPECT_LT((bs.border_mae - bs.interior_mae) - (rs.border_mae - rs.interior_mae), 0.02)
+          << "seam: tile " << ts;
+      EXPECT_LT(bs.border_missing, rs.border_missing + 0.005) << "seam: tile " << ts;
+    }
+  }
+  std::printf(
+      "seam suite (12 variants): worst share of cells not bit-identical %.2f%%, worst |diff| %.3f "
+      "m, worst share valid in one run only %.3f%%\n",
+      100 * worst_differing, worst_abs, 100 * worst_nan);
+  // Measured 0.261 m: the cells that are not bit-identical differ by SGM path cuts only.
+  EXPECT_LT(worst_abs, 0.5);
+
+  // Negative control: without the SGM context (halo dropped), tile borders show.
+  tiling::EngineOptions nh = base;
+  nh.drop_halo = true;
+  nh.tile_size = 64;
+  const core::Raster<float> t = testing::RunIntoRaster(run, nh, grid).value().first;
+  const BandStats bs = BorderVsInterior(t, truth, 64, 3);
+  const BandStats rs = BorderVsInterior(ref, truth, 64, 3);
+  std::printf(
+      "negative control (halo dropped, tile 64): border band mae %.3f m (one tile %.3f), "
+      "missing %.2f%% (one tile %.2f%%)\n",
+      bs.border_mae, rs.border_mae, 100 * bs.border_missing, 100 * rs.border_missing);
+  EXPECT_TRUE(bs.border_mae > rs.border_mae + 0.02 || bs.border_missing > rs.border_missing + 0.005)
+      << "the seam measurement does not notice a dropped halo";
+}
+
+TEST(PairDsm, BadInputGivesClearErrors) {
+  const Scene& s = TinyScene();
+  testing::TempDir out;
+  auto message = [&](const DsmOptions& o) {
+    core::Result<DsmPlan> p = PlanDsm(o);
+    return p.ok() ? std::string("ok") : p.message();
+  };
+  DsmOptions o = TinyOptions(s, out / "x.tif");
+  // img_02 / img_04 meet at 2.5 degrees.
+  DsmOptions narrow = o;
+  narrow.image2 = s.Image(4);
+  EXPECT_NE(message(narrow).find("pair img_02 / img_04: the lines of sight meet at 2.47 degrees "
+                                 "at the scene centre, below the minimum 5 degrees"),
+            std::string::npos)
+      << message(narrow);
+  DsmOptions far = o;
+  far.aoi = std::array<double, 4>{(*o.aoi)[0] + 5000, (*o.aoi)[1], (*o.aoi)[2] + 5000, (*o.aoi)[3]};
+  EXPECT_NE(message(far).find("lies outside the pair's common footprint"), std::string::npos)
+      << message(far);
+  DsmOptions missing = o;
+  testing::TempDir partial;
+  std::filesystem::copy_file(s.orientation + "/img_02.RPB", partial / "img_02.RPB");
+  missing.orientation = partial.path();
+  EXPECT_NE(message(missing).find("no corrected RPC " + partial.path() + "/img_03.RPB for image " +
+                                  s.Image(3)),
+            std::string::npos)
+      << message(missing);
+  DsmOptions same = o;
+  same.image2 = same.image1;
+  EXPECT_NE(message(same).find("IMG1 and IMG2 are the same file"), std::string::npos);
+  DsmOptions noepsg = o;
+  noepsg.epsg = 0;
+  EXPECT_EQ(message(noepsg), "--aoi-utm needs --epsg N (the UTM zone of the AOI, e.g. 32611)");
+  DsmOptions heights = o;
+  heights.height_range = std::array<double, 2>{400, 300};
+  EXPECT_EQ(message(heights), "--height-range 400 300: needs HMIN < HMAX (metres)");
+  // A pair of images of different places.
+  const std::string pleiades = testing::DataPath("pleiades-s2p/pair/img_01.tif");
+  if (std::filesystem::exists(pleiades)) {
+    DsmOptions apart;
+    apart.image1 = s.Image(2);
+    apart.image2 = pleiades;
+    apart.out = out / "y.tif";
+    apart.height_range = std::array<double, 2>{0, 400};
+    EXPECT_NE(message(apart).find("pair img_02 / img_01: the images do not overlap on the ground"),
+              std::string::npos)
+        << message(apart);
+  }
+}
+
+// The real Pleiades pair (Reunion, 2300 m of relief), compared with the peer's s2p DSM (a peer
+// result, not truth).
+TEST(PairDsm, PleiadesPairAgainstS2p) {
+  const std::string dir = testing::DataPath("pleiades-s2p/pair/");
+  SAT2DSM_REQUIRE_FILE(dir + "s2p_dsm.tif");
+  core::Dataset ref = std::move(core::Dataset::Open(dir + "s2p_dsm.tif")).value();
+  const core::Raster<float> z = ref.ReadFloat(ref.full_window(), 1, NAN);
+  float lo = 1e9f, hi = -1e9f;
+  for (float v : z.values())
+    if (std::isfinite(v)) lo = std::min(lo, v), hi = std::max(hi, v);
+  const core::GeoTransform gt = ref.geotransform();
+  double x0, y0, x1, y1;
+  gt.PixelToGeo(0, 0, x0, y1);
+  gt.PixelToGeo(static_cast<double>(ref.width()), static_cast<double>(ref.height()), x1, y0);
+  testing::TempDir out;
+  DsmOptions o;
+  o.image1 = dir + "img_01.tif";
+  o.image2 = dir + "img_02.tif";
+  o.out = out / "pleiades.tif";
+  o.aoi = std::array<double, 4>{x0, y0, x1, y1};
+  o.epsg = ref.epsg();
+  o.resolution = gt.PixelSizeX();
+  // The height range a user takes from a coarse DEM (here the peer's, with 50 m of margin).
+  o.height_range = std::array<double, 2>{std::floor(lo) - 50.0, std::ceil(hi) + 50.0};
+  o.reference = dir + "s2p_dsm.tif";
+  const DsmRun r = RunDsm(o, Quiet(256)).value();
+  const nlohmann::json& e = r.reference;
+  std::printf(
+      "Pleiades pair (%.1f deg, heights [%.0f, %.0f] m, d [%d, %d] px): %lld x %lld cells, %.1f%% "
+      "valid in %.1f s; vs s2p after lsq shift (%.2f, %.2f, %.2f) m: median %.3f m, nmad %.3f m, "
+      "|diff| < 1 m %.1f%%, < 2 m %.1f%%\n",
+      r.plan.pair.intersection_deg, r.plan.h_min, r.plan.h_max, r.plan.pair.dmin, r.plan.pair.dmax,
+      static_cast<long long>(r.cells / r.plan.grid.height),
+      static_cast<long long>(r.plan.grid.height), 100.0 * r.valid_cells / r.cells,
+      r.report.wall_seconds, e["dx"].get<double>(), e["dy"].get<double>(), e["dz"].get<double>(),
+      e["median"].get<double>(), e["nmad"].get<double>(), 100 * e["completeness_1m"].get<double>(),
+      100 * e["completeness_2m"].get<double>());
+  EXPECT_GT(static_cast<double>(r.valid_cells) / r.cells, 0.5);
+  EXPECT_LT(e["nmad"].get<double>(), 1.0);
+  EXPECT_GT(e["completeness_2m"].get<double>(), 0.5);
+}
+
+}  // namespace
+}  // namespace sat2dsm::stages::dsm
