@@ -31,7 +31,10 @@ void RegisterSimulateCommand(CLI::App& app, CommandContext& ctx) {
   sub->add_option("--supersampling", opt->supersampling,
                   "ray samples per pixel along each axis (1-4)")
       ->capture_default_str();
-  SetRunner(sub, ctx, [opt] {
+  auto dry_run = std::make_shared<bool>(false);
+  sub->add_flag("--dry-run", *dry_run,
+                "plan only: print every view's size, angles and RPC fit, write nothing");
+  SetRunner(sub, ctx, [opt, dry_run] {
     const auto t0 = std::chrono::steady_clock::now();
     core::Result<simulation::ScenePlan> plan = simulation::PlanScene(*opt);
     if (!plan.ok()) throw core::Error(plan.message());
@@ -40,6 +43,13 @@ void RegisterSimulateCommand(CLI::App& app, CommandContext& ctx) {
     core::LogInfo("simulate", "preset {} seed {}: {} views, truth {}x{} px, {:.1f} Mpixel in all",
                   plan->options.preset, plan->options.seed, plan->views.size(), plan->truth_width,
                   plan->truth_height, pixels * 1e-6);
+    for (const auto& v : plan->views)
+      core::LogInfo("simulate",
+                    "{}: {} x {} px, off-nadir {:.1f} deg, sun elevation {:.1f} deg, RPC check "
+                    "max {:.2g} px",
+                    v.name, v.width, v.height, v.off_nadir_deg, v.sun_elevation_deg,
+                    v.check_max_px);
+    if (*dry_run) return 0;
     int last_pct = -1;
     core::Status st = simulation::WriteScene(*plan, [&](int64_t done, int64_t total) {
       const int pct = static_cast<int>(100 * done / total);

@@ -4,6 +4,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <stdexcept>
 
 namespace sat2dsm::simulation {
 namespace {
@@ -48,11 +49,49 @@ double SurfaceParams::MaxObjectHeight() const {
 }
 
 SurfaceEvaluator::SurfaceEvaluator(const SurfaceParams& p)
-    : p_(p), cos_g_(std::cos(p.grid_angle_deg * kDeg)), sin_g_(std::sin(p.grid_angle_deg * kDeg)) {}
+    : p_(p),
+      cos_g_(std::cos(p.grid_angle_deg * kDeg)),
+      sin_g_(std::sin(p.grid_angle_deg * kDeg)),
+      terrain_seed_(Hash64(p.seed, 0x7e77a1)),
+      texture_seed_(Hash64(p.seed, 0x7e3)),
+      cars_seed_(Hash64(p.seed, 0xCA75)) {}
+
+double SurfaceEvaluator::Noise(int channel, double x, double y, uint64_t seed) {
+  // Same arithmetic as ValueNoise, corners memoised.
+  const double fx = std::floor(x), fy = std::floor(y);
+  const auto ix = static_cast<int64_t>(fx), iy = static_cast<int64_t>(fy);
+  const double sx = Smooth(x - fx), sy = Smooth(y - fy);
+  NoiseMemo& m = memo_[static_cast<size_t>(channel)];
+  if (m.ix != ix || m.iy != iy || m.seed != seed) {
+    auto v = [&](int64_t i, int64_t j) {
+      return 2.0 * Unit(Mix(seed ^ (static_cast<uint64_t>(i) * 0x9E3779B97F4A7C15ULL) ^
+                            (static_cast<uint64_t>(j) * 0xC2B2AE3D27D4EB4FULL))) -
+             1.0;
+    };
+    m.ix = ix;
+    m.iy = iy;
+    m.seed = seed;
+    m.a = v(ix, iy);
+    m.b = v(ix + 1, iy);
+    m.c = v(ix, iy + 1);
+    m.d = v(ix + 1, iy + 1);
+  }
+  const double a = m.a, b = m.b, c = m.c, d = m.d;
+  return (a + (b - a) * sx) + ((c + (d - c) * sx) - (a + (b - a) * sx)) * sy;
+}
+
+double SurfaceEvaluator::TerrainCached(double e, double n) {
+  const double de = e - p_.origin_e, dn = n - p_.origin_n;
+  const uint64_t s = terrain_seed_;
+  return p_.base_height + p_.slope_e * de + p_.slope_n * dn +
+         p_.undulation * (0.6 * Noise(0, de / 420.0, dn / 420.0, s) +
+                          0.3 * Noise(1, de / 170.0, dn / 170.0, s + 1) +
+                          0.1 * Noise(2, de / 65.0, dn / 65.0, s + 2));
+}
 
 double SurfaceEvaluator::Terrain(double e, double n) const {
   const double de = e - p_.origin_e, dn = n - p_.origin_n;
-  const uint64_t s = Hash64(p_.seed, 0x7e77a1);
+  const uint64_t s = terrain_seed_;
   return p_.base_height + p_.slope_e * de + p_.slope_n * dn +
          p_.undulation * (0.6 * ValueNoise(de / 420.0, dn / 420.0, s) +
                           0.3 * ValueNoise(de / 170.0, dn / 170.0, s + 1) +
@@ -74,7 +113,10 @@ void SurfaceEvaluator::FromGrid(double u, double v, double& e, double& n) const 
 
 const SurfaceEvaluator::Block& SurfaceEvaluator::GetBlock(int64_t bi, int64_t bj) {
   Block& slot = cache_[static_cast<size_t>(((bi & 3) << 2) | (bj & 3))];
-  if (slot.bi != bi || slot.bj != bj) BuildBlock(bi, bj, slot);
+  if (slot.bi != bi || slot.bj != bj) {
+    BuildBlock(bi, bj, slot);
+    IndexBlock(slot);
+  }
   return slot;
 }
 
@@ -217,6 +259,55 @@ void SurfaceEvaluator::BuildBlock(int64_t bi, int64_t bj, Block& b) const {
   }
 }
 
+void SurfaceEvaluator::IndexBlock(Block& b) const {
+  b.ncu = std::min(16, static_cast<int>(std::ceil(p_.pitch_u / Block::kCell)));
+  b.ncv = std::min(12, static_cast<int>(std::ceil(p_.pitch_v / Block::kCell)));
+  const int ncells = b.ncu * b.ncv;
+  // Cells touched by a local box [u0, u1] x [v0, v1] (padded: the tests below are strict).
+  auto cells = [&](double u0, double u1, double v0, double v1, int& cu0, int& cu1, int& cv0,
+                   int& cv1) {
+    cu0 = std::clamp(static_cast<int>(std::floor((u0 - 0.01) / Block::kCell)), 0, b.ncu - 1);
+    cu1 = std::clamp(static_cast<int>(std::floor((u1 + 0.01) / Block::kCell)), 0, b.ncu - 1);
+    cv0 = std::clamp(static_cast<int>(std::floor((v0 - 0.01) / Block::kCell)), 0, b.ncv - 1);
+    cv1 = std::clamp(static_cast<int>(std::floor((v1 + 0.01) / Block::kCell)), 0, b.ncv - 1);
+  };
+  std::array<std::array<int, 4>, 10> bbox{};
+  std::array<std::array<int, 4>, 112> tbox{};
+  for (int i = 0; i < b.n_buildings; ++i) {
+    const Building& bd = b.buildings[static_cast<size_t>(i)];
+    const double c = std::abs(bd.cos_r), s = std::abs(bd.sin_r);
+    const double hu = bd.a * c + bd.b * s, hv = bd.a * s + bd.b * c;
+    auto& q = bbox[static_cast<size_t>(i)];
+    cells(bd.cu - hu, bd.cu + hu, bd.cv - hv, bd.cv + hv, q[0], q[1], q[2], q[3]);
+  }
+  for (int i = 0; i < b.n_trees; ++i) {
+    const Tree& t = b.trees[static_cast<size_t>(i)];
+    auto& q = tbox[static_cast<size_t>(i)];
+    cells(t.cu - t.radius, t.cu + t.radius, t.cv - t.radius, t.cv + t.radius, q[0], q[1], q[2],
+          q[3]);
+  }
+  size_t nb = 0, nt = 0;
+  for (int cell = 0; cell < ncells; ++cell) {
+    const int cu = cell % b.ncu, cv = cell / b.ncu;
+    b.bstart[static_cast<size_t>(cell)] = static_cast<uint16_t>(nb);
+    b.tstart[static_cast<size_t>(cell)] = static_cast<uint16_t>(nt);
+    for (int i = 0; i < b.n_buildings; ++i) {
+      const auto& q = bbox[static_cast<size_t>(i)];
+      if (cu < q[0] || cu > q[1] || cv < q[2] || cv > q[3]) continue;
+      if (nb >= b.bidx.size()) throw std::logic_error("simulation: block index overflow");
+      b.bidx[nb++] = static_cast<uint8_t>(i);
+    }
+    for (int i = 0; i < b.n_trees; ++i) {
+      const auto& q = tbox[static_cast<size_t>(i)];
+      if (cu < q[0] || cu > q[1] || cv < q[2] || cv > q[3]) continue;
+      if (nt >= b.tidx.size()) throw std::logic_error("simulation: block index overflow");
+      b.tidx[nt++] = static_cast<uint8_t>(i);
+    }
+  }
+  b.bstart[static_cast<size_t>(ncells)] = static_cast<uint16_t>(nb);
+  b.tstart[static_cast<size_t>(ncells)] = static_cast<uint16_t>(nt);
+}
+
 float SurfaceEvaluator::Height(double e, double n) { return Eval<false>(e, n, nullptr).height; }
 
 SurfaceSample SurfaceEvaluator::Sample(double e, double n, const DateState& date) {
@@ -225,7 +316,7 @@ SurfaceSample SurfaceEvaluator::Sample(double e, double n, const DateState& date
 
 template <bool kWithAlbedo>
 SurfaceSample SurfaceEvaluator::Eval(double e, double n, const DateState* date) {
-  const double t = Terrain(e, n);
+  const double t = TerrainCached(e, n);
   double u, v;
   ToGrid(e, n, u, v);
   const double pu = p_.pitch_u, pv = p_.pitch_v, w2 = 0.5 * p_.street_width;
@@ -238,7 +329,7 @@ SurfaceSample SurfaceEvaluator::Eval(double e, double n, const DateState* date) 
   double alb = 0.15;
   const double du = std::min(lu, pu - lu), dv = std::min(lv, pv - lv);  // to the street axes
   const double m0 = w2 + kSidewalk;
-  const uint64_t cars_seed = Hash64(p_.seed, 0xCA75);
+  const uint64_t cars_seed = cars_seed_;
 
   if (std::min(du, dv) < w2) {
     mat = Material::kRoad;
@@ -319,8 +410,12 @@ SurfaceSample SurfaceEvaluator::Eval(double e, double n, const DateState* date) 
   }
 
   // Buildings (they never overlap each other).
-  for (int i = 0; i < blk.n_buildings; ++i) {
-    const Building& bd = blk.buildings[static_cast<size_t>(i)];
+  const int cell =
+      std::clamp(static_cast<int>(std::floor(lv / Block::kCell)), 0, blk.ncv - 1) * blk.ncu +
+      std::clamp(static_cast<int>(std::floor(lu / Block::kCell)), 0, blk.ncu - 1);
+  for (int q = blk.bstart[static_cast<size_t>(cell)]; q < blk.bstart[static_cast<size_t>(cell) + 1];
+       ++q) {
+    const Building& bd = blk.buildings[blk.bidx[static_cast<size_t>(q)]];
     const double x = bd.cos_r * (lu - bd.cu) + bd.sin_r * (lv - bd.cv);
     const double y = -bd.sin_r * (lu - bd.cu) + bd.cos_r * (lv - bd.cv);
     if (std::abs(x) >= bd.a || std::abs(y) >= bd.b) continue;
@@ -347,8 +442,9 @@ SurfaceSample SurfaceEvaluator::Eval(double e, double n, const DateState* date) 
   }
 
   // Tree crowns: an ellipsoidal cap over a bare trunk zone.
-  for (int i = 0; i < blk.n_trees; ++i) {
-    const Tree& tr = blk.trees[static_cast<size_t>(i)];
+  for (int q = blk.tstart[static_cast<size_t>(cell)]; q < blk.tstart[static_cast<size_t>(cell) + 1];
+       ++q) {
+    const Tree& tr = blk.trees[blk.tidx[static_cast<size_t>(q)]];
     const double dx = lu - tr.cu, dy = lv - tr.cv;
     const double d2 = dx * dx + dy * dy, r2 = tr.radius * tr.radius;
     if (d2 >= r2) continue;
@@ -368,12 +464,12 @@ SurfaceSample SurfaceEvaluator::Eval(double e, double n, const DateState* date) 
   if constexpr (kWithAlbedo) {
     if (mat == Material::kGrass) alb = 0.11 + 0.09 * (1.0 - date->grass_green);
     // Texture: what image matching locks on to. Coarser for roofs, strong for vegetation.
-    const uint64_t ts = Hash64(p_.seed, 0x7e3);
-    double tex = 1.0 + 0.14 * ValueNoise(e / 0.8, n / 0.8, ts) +
-                 0.10 * ValueNoise(e / 2.6, n / 2.6, ts + 1) +
-                 0.06 * ValueNoise(e / 9.0, n / 9.0, ts + 2);
+    const uint64_t ts = texture_seed_;
+    double tex = 1.0 + 0.14 * Noise(3, e / 0.8, n / 0.8, ts) +
+                 0.10 * Noise(4, e / 2.6, n / 2.6, ts + 1) +
+                 0.06 * Noise(5, e / 9.0, n / 9.0, ts + 2);
     if (mat == Material::kTree || mat == Material::kGrass)
-      tex += 0.25 * ValueNoise(e / 0.6, n / 0.6, ts + 3);
+      tex += 0.25 * Noise(6, e / 0.6, n / 0.6, ts + 3);
     out.albedo = static_cast<float>(std::clamp(alb * tex, 0.01, 0.95));
   }
   return out;

@@ -89,6 +89,14 @@ class SurfaceEvaluator {
     std::array<Building, 10> buildings;
     std::array<Tree, 112> trees;
     float asphalt = 0.11f;
+    // Spatial index over the block (cells of kCell metres in block-local u, v): the objects whose
+    // bounding boxes touch each cell, in ascending order, so a point tests only its cell's few.
+    static constexpr double kCell = 8.0;
+    static constexpr int kMaxCells = 16 * 12;  // pitches up to 128 x 96 m
+    int ncu = 0, ncv = 0;
+    std::array<uint16_t, kMaxCells + 1> bstart{}, tstart{};
+    std::array<uint8_t, 2048> bidx{};
+    std::array<uint8_t, 4096> tidx{};
   };
 
  private:
@@ -100,9 +108,22 @@ class SurfaceEvaluator {
   template <bool kWithAlbedo>
   SurfaceSample Eval(double e, double n, const DateState* date);
 
+  void IndexBlock(Block& b) const;
+  // ValueNoise with the lattice corners of the last call kept per channel: bit-identical, and the
+  // row-by-row evaluation of a ground tile mostly stays in the same lattice cell.
+  double Noise(int channel, double x, double y, uint64_t seed);
+  double TerrainCached(double e, double n);
+
+  struct NoiseMemo {
+    int64_t ix = INT64_MIN, iy = INT64_MIN;
+    uint64_t seed = 0;
+    double a = 0, b = 0, c = 0, d = 0;
+  };
   SurfaceParams p_;
   double cos_g_ = 1, sin_g_ = 0;
+  uint64_t terrain_seed_ = 0, texture_seed_ = 0, cars_seed_ = 0;
   std::array<Block, 16> cache_;
+  std::array<NoiseMemo, 8> memo_;
 };
 
 // Deterministic hashing used everywhere in the simulator (splitmix64 finaliser).
