@@ -3,6 +3,7 @@
 
 #include <fmt/format.h>
 #include <gdal.h>
+#include <malloc.h>
 #include <oneapi/tbb/enumerable_thread_specific.h>
 #include <oneapi/tbb/flow_graph.h>
 #include <oneapi/tbb/info.h>
@@ -32,6 +33,7 @@ core::Status EngineOptions::Validate() const {
   if (threads < 0) return core::Status::Failure("--threads must be 0 (all cores) or positive");
   if (block_size < 16 || block_size > 4096)
     return core::Status::Failure("internal: cache block size must be 16..4096 pixels");
+  if (band_width < 0) return core::Status::Failure("internal: band width must be >= 0 pixels");
   if (memory_budget < (size_t{64} << 20))
     return core::Status::Failure("--memory-budget " + FormatBytes(memory_budget) +
                                  ": at least 64M is needed");
@@ -45,6 +47,8 @@ nlohmann::json RunReport::ToJson() const {
   j["tile_size_px"] = tile_size;
   j["threads"] = threads;
   j["halo_px"] = halo_px;
+  j["band_tiles"] = band_tiles;
+  j["writer_pending_peak_bytes"] = writer_pending_peak_bytes;
   j["wall_seconds"] = wall_seconds;
   j["tiles_per_second"] = wall_seconds > 0 ? static_cast<double>(tiles) / wall_seconds : 0.0;
   j["peak_rss_bytes"] = peak_rss_bytes;
@@ -190,23 +194,44 @@ core::Result<RunReport> Engine::Run(
     }
     tile_bytes = std::max(tile_bytes, bytes);
   }
+  // Tile order: bands of bounded width (see EngineOptions::band_width), or shuffled (seam tests).
+  const int64_t band_tiles =
+      options_.band_width > 0
+          ? std::min(tiles.tiles_x(),
+                     std::max<int64_t>(
+                         1, (options_.band_width + options_.tile_size - 1) / options_.tile_size))
+          : tiles.tiles_x();
+  std::vector<int64_t> order = tiles.BandOrder(band_tiles);
+  if (options_.shuffle_seed != 0)
+    std::shuffle(order.begin(), order.end(), std::mt19937_64(options_.shuffle_seed));
+
   const size_t block_bytes =
       static_cast<size_t>(options_.block_size * options_.block_size) * sizeof(float) +
       BlockCache::kEntryOverhead;
+  // The writer holds the output blocks (256 px) that tiles in flight filled partly: at most two
+  // rows of them across a band (one more column for a band not aligned to the blocks).
+  constexpr int64_t kOutBlock = 256;
+  const int64_t band_px = std::min(grid.width, band_tiles * options_.tile_size);
+  const size_t writer_bytes = 2 * static_cast<size_t>((band_px + kOutBlock - 1) / kOutBlock + 1) *
+                              static_cast<size_t>(kOutBlock * kOutBlock) * sizeof(float);
   core::Result<MemoryPlan> plan =
-      PlanMemory(options_.memory_budget, tile_bytes,
-                 StreamingTiffWriter::RowBytes(grid, 256) *
-                     static_cast<size_t>((options_.tile_size + 255) / 256 + 1),
+      PlanMemory(options_.memory_budget, tile_bytes, writer_bytes,
                  4 * static_cast<size_t>(threads + 1) * block_bytes, threads);
   if (!plan.ok()) return plan.status();
   // A cache larger than the blocks the tiles in flight can still reuse only keeps dead blocks:
-  // in row-major order a block is reused within a tile row and by the next one, so cap the cache
-  // at the largest union of blocks over three consecutive tile rows (footprints give it exactly).
-  // This is what keeps memory flat when the scene grows along track.
+  // in band order a block is reused within a band row and by the next one, so cap the cache at
+  // the largest union of blocks over three consecutive band rows in processing order (the
+  // footprints give it exactly). The band bounds it, so memory stays flat whatever the scene
+  // size.
   {
-    std::vector<std::vector<uint64_t>> row_blocks(static_cast<size_t>(tiles.tiles_y()));
-    for (int64_t id = 0; id < n; ++id) {
-      auto& rb = row_blocks[static_cast<size_t>(id / tiles.tiles_x())];
+    std::vector<std::vector<uint64_t>> row_blocks;  // per band row, in processing order
+    int64_t last_key = -1;
+    for (const int64_t id : tiles.BandOrder(band_tiles)) {
+      const int64_t key =
+          (id % tiles.tiles_x()) / band_tiles * tiles.tiles_y() + id / tiles.tiles_x();
+      if (key != last_key) row_blocks.emplace_back();
+      last_key = key;
+      auto& rb = row_blocks.back();
       for (size_t b = 0; b < nb; ++b)
         for (const SourceRequest& r : requests[static_cast<size_t>(id) * nb + b]) {
           const core::Window w = r.window(options_.drop_halo);
@@ -242,16 +267,11 @@ core::Result<RunReport> Engine::Run(
   const GIntBig old_gdal_cache = GDALGetCacheMax64();
   GDALSetCacheMax64(static_cast<GIntBig>(plan->gdal_cache));
   core::LogInfo(options_.label,
-                "{} tiles of {} px (halo {} px) on {} threads; budget {}: cache {}, {} tiles in "
-                "flight x {}, GDAL cache {}",
-                n, options_.tile_size, halo, threads, FormatBytes(plan->budget),
+                "{} tiles of {} px (halo {} px, bands of {} tiles) on {} threads; budget {}: "
+                "cache {}, {} tiles in flight x {}, GDAL cache {}",
+                n, options_.tile_size, halo, band_tiles, threads, FormatBytes(plan->budget),
                 FormatBytes(plan->block_cache), plan->tokens, FormatBytes(plan->tile_bytes),
                 FormatBytes(plan->gdal_cache));
-
-  std::vector<int64_t> order(static_cast<size_t>(n));
-  std::iota(order.begin(), order.end(), 0);
-  if (options_.shuffle_seed != 0)
-    std::shuffle(order.begin(), order.end(), std::mt19937_64(options_.shuffle_seed));
 
   std::vector<std::string> clock_names = {"read"};
   for (const SourceStage* s : pipeline.branches) clock_names.push_back(s->name());
@@ -398,6 +418,11 @@ core::Result<RunReport> Engine::Run(
       core::LogDebug(options_.label, "tile {} [{},{} {}x{}] done", m->tile.id, m->tile.core.x0,
                      m->tile.core.y0, m->tile.core.width, m->tile.core.height);
       m->result = core::Raster<float>();
+      m.reset();
+      // Give the pages freed by this tile back to the system. glibc keeps freed memory in
+      // per-thread arenas (and raises its mmap threshold after the first large free), so without
+      // this RSS creeps up over a long run with fragmentation while the live bytes stay flat.
+      malloc_trim(0);
       return flow::continue_msg();
     });
     flow::make_edge(source, limiter);
@@ -425,6 +450,7 @@ core::Result<RunReport> Engine::Run(
   report.tile_size = options_.tile_size;
   report.threads = threads;
   report.halo_px = halo;
+  report.band_tiles = band_tiles;
   report.memory = *plan;
   report.cache = cache.stats();
   report.peak_rss_bytes = PeakRssBytes();
@@ -448,6 +474,7 @@ core::Result<RunReport> Engine::RunToFile(const Pipeline& pipeline, const Output
   // The COG conversion reads and writes through GDAL's cache: keep it inside the plan.
   const GIntBig old_gdal_cache = GDALGetCacheMax64();
   GDALSetCacheMax64(static_cast<GIntBig>(r->memory.gdal_cache));
+  r->writer_pending_peak_bytes = out.peak_pending_bytes();
   core::Status st = out.Finish();
   GDALSetCacheMax64(old_gdal_cache);
   if (!st.ok()) return st;

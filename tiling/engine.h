@@ -40,9 +40,14 @@ struct EngineOptions {
   int threads = 0;                         // worker threads; 0 = all hardware threads (--threads)
   size_t memory_budget = size_t{4} << 30;  // bytes: block cache + tiles in flight + GDAL cache
   TileErrorPolicy on_error = TileErrorPolicy::kStop;
-  uint64_t shuffle_seed = 0;     // != 0: tiles enter the graph in a shuffled order (seam tests)
-  bool drop_halo = false;        // negative control of the seam suite: read every window without
-                                 // its halo (the suite must then fail); never for real runs
+  uint64_t shuffle_seed = 0;  // != 0: tiles enter the graph in a shuffled order (seam tests)
+  bool drop_halo = false;     // negative control of the seam suite: read every window without
+                              // its halo (the suite must then fail); never for real runs
+  // Tiles are walked in vertical bands at most this many output pixels wide (rounded up to whole
+  // tiles), row-major inside a band (TileGrid::BandOrder): the blocks the tiles in flight share,
+  // hence the block cache and the writer's partial blocks, are bounded by the band, not by the
+  // scene width. 0 = whole rows (plain row-major).
+  int64_t band_width = 2048;
   int64_t block_size = 256;      // block cache block side, source pixels
   bool compress_cache = true;    // LZ4 second tier in the block cache
   size_t cache_bytes = 0;        // block cache budget override (tests and benchmarks that force
@@ -77,7 +82,9 @@ struct RunReport {
   std::vector<TileError> errors;  // failing tiles in tile order (kNodata policy)
   int64_t tile_size = 0;
   int threads = 0;
-  int64_t halo_px = 0;  // the largest halo any tile needed, output-grid pixels
+  int64_t halo_px = 0;     // the largest halo any tile needed, output-grid pixels
+  int64_t band_tiles = 0;  // tile columns per band of the tile order (see EngineOptions)
+  size_t writer_pending_peak_bytes = 0;  // RunToFile: most bytes of partly filled output blocks
   MemoryPlan memory;
   CacheStats cache;
   size_t peak_rss_bytes = 0;

@@ -4,6 +4,8 @@
 #include <cpl_string.h>
 #include <gdal_priv.h>
 
+#include <algorithm>
+#include <cmath>
 #include <filesystem>
 
 #include "core/gdal_io.h"
@@ -17,6 +19,9 @@ core::Result<std::unique_ptr<StreamingTiffWriter>> StreamingTiffWriter::Create(
   w->final_path_ = final_path;
   w->tmp_path_ = final_path + ".partial.tif";
   w->options_ = options;
+  if (options.block_size < 16 || options.block_size % 16 != 0)
+    return core::Status::Failure("internal: TIFF block size must be a multiple of 16 pixels");
+  w->fill_ = options.nodata ? static_cast<float>(*options.nodata) : 0.0f;
   GDALDriver* drv = GetGDALDriverManager()->GetDriverByName("GTiff");
   CPLStringList co = core::TiledFloatTiffOptions(options.block_size, options.compress, "YES");
   co.SetNameValue("SPARSE_OK", "TRUE");
@@ -31,7 +36,44 @@ core::Result<std::unique_ptr<StreamingTiffWriter>> StreamingTiffWriter::Create(
   w->ds_->SetGeoTransform(gt);
   w->ds_->SetProjection(grid.wkt.c_str());
   for (const auto& [k, v] : options.metadata) w->ds_->SetMetadataItem(k.c_str(), v.c_str());
-  if (options.nodata) w->ds_->GetRasterBand(1)->SetNoDataValue(*options.nodata);
+  GDALRasterBand* band = w->ds_->GetRasterBand(1);
+  if (options.nodata) band->SetNoDataValue(*options.nodata);
+  // Overview levels, as the COG driver would choose them: halve until a level fits in a block.
+  // "NONE" creates the (empty) overview directories; their blocks are streamed in Put.
+  if (options.cog) {
+    std::vector<int> factors;
+    for (int64_t f = 1, side = std::max(grid.width, grid.height); side > options.block_size;) {
+      f *= 2;
+      side = (side + 1) / 2;
+      factors.push_back(static_cast<int>(f));
+    }
+    if (!factors.empty()) {
+      CPLErr err = CE_None;
+      {
+        CPLConfigOptionSetter ovr_block("GDAL_TIFF_OVR_BLOCKSIZE",
+                                        std::to_string(options.block_size).c_str(), false);
+        err = w->ds_->BuildOverviews("NONE", static_cast<int>(factors.size()), factors.data(), 0,
+                                     nullptr, nullptr, nullptr, nullptr);
+      }
+      if (err != CE_None || band->GetOverviewCount() != static_cast<int>(factors.size()))
+        return core::Status::Failure(final_path + ": cannot create the overview levels (" +
+                                     std::string(CPLGetLastErrorMsg()) + ")");
+    }
+  }
+  for (int k = 0; k <= band->GetOverviewCount(); ++k) {
+    GDALRasterBand* b = k == 0 ? band : band->GetOverview(k - 1);
+    Level l;
+    l.width = b->GetXSize();
+    l.height = b->GetYSize();
+    int bw = 0, bh = 0;
+    b->GetBlockSize(&bw, &bh);
+    l.block_w = bw;
+    l.block_h = bh;
+    if (bw % 2 != 0 || bh % 2 != 0)
+      return core::Status::Failure("internal: odd TIFF block size of an overview level");
+    l.blocks_x = (l.width + bw - 1) / bw;
+    w->levels_.push_back(std::move(l));
+  }
   return w;
 }
 
@@ -44,21 +86,104 @@ StreamingTiffWriter::~StreamingTiffWriter() {
   }
 }
 
-core::Status StreamingTiffWriter::Write(const core::Raster<float>& tile) {
-  if (!ds_) return core::Status::Failure("internal: write after Finish");
-  const core::Window& w = tile.window();
-  const CPLErr err = ds_->GetRasterBand(1)->RasterIO(
-      GF_Write, static_cast<int>(w.x0), static_cast<int>(w.y0), static_cast<int>(w.width),
-      static_cast<int>(w.height), const_cast<float*>(tile.data()), static_cast<int>(w.width),
-      static_cast<int>(w.height), GDT_Float32, 0, 0, nullptr);
+size_t StreamingTiffWriter::pending_bytes() const {
+  size_t n = 0;
+  for (const Level& l : levels_)
+    n += l.pending.size() * static_cast<size_t>(l.block_w * l.block_h) * sizeof(float);
+  return n;
+}
+
+core::Status StreamingTiffWriter::Complete(size_t k, int64_t id, const std::vector<float>& pixels) {
+  const Level& l = levels_[k];
+  const int64_t bx = id % l.blocks_x, by = id / l.blocks_x;
+  GDALRasterBand* band = ds_->GetRasterBand(1);
+  if (k > 0) band = band->GetOverview(static_cast<int>(k) - 1);
+  const CPLErr err = band->WriteBlock(static_cast<int>(bx), static_cast<int>(by),
+                                      const_cast<float*>(pixels.data()));
   if (err != CE_None)
     return core::Status::Failure(final_path_ + ": write failed (" +
                                  std::string(CPLGetLastErrorMsg()) + "); is the disk full?");
+  if (k + 1 >= levels_.size()) return core::Status::Ok();
+  // 2 x 2 average into the next level, nodata (NaN or the nodata value) ignored; a cell with no
+  // valid source is nodata. Block origins are even, so each coarse cell's sources lie in this
+  // block.
+  const core::Window bw =
+      core::Window{bx * l.block_w, by * l.block_h, l.block_w, l.block_h}.Intersect(
+          {0, 0, l.width, l.height});
+  const Level& next = levels_[k + 1];
+  const core::Window cw =
+      core::Window{bw.x0 / 2, bw.y0 / 2, (bw.width + 1) / 2, (bw.height + 1) / 2}.Intersect(
+          {0, 0, next.width, next.height});
+  if (cw.empty()) return core::Status::Ok();
+  core::Raster<float> coarse(cw);
+  const bool nodata_value = options_.nodata && !std::isnan(*options_.nodata);
+  for (int64_t y = 0; y < cw.height; ++y)
+    for (int64_t x = 0; x < cw.width; ++x) {
+      double sum = 0;
+      int count = 0;
+      for (int64_t dy = 0; dy < 2; ++dy)
+        for (int64_t dx = 0; dx < 2; ++dx) {
+          const int64_t fx = 2 * (cw.x0 + x) + dx, fy = 2 * (cw.y0 + y) + dy;  // level k pixels
+          if (fx >= bw.x1() || fy >= bw.y1()) continue;
+          const float v = pixels[static_cast<size_t>((fy - bw.y0) * l.block_w + (fx - bw.x0))];
+          if (std::isnan(v) || (nodata_value && v == fill_)) continue;
+          sum += v;
+          ++count;
+        }
+      coarse(x, y) = count ? static_cast<float>(sum / count) : fill_;
+    }
+  return Put(k + 1, coarse);
+}
+
+core::Status StreamingTiffWriter::Put(size_t k, const core::Raster<float>& tile) {
+  Level& l = levels_[k];
+  const core::Window w = tile.window().Intersect({0, 0, l.width, l.height});
+  if (w.empty()) return core::Status::Ok();
+  for (int64_t by = w.y0 / l.block_h; by <= (w.y1() - 1) / l.block_h; ++by) {
+    for (int64_t bx = w.x0 / l.block_w; bx <= (w.x1() - 1) / l.block_w; ++bx) {
+      const core::Window bw =
+          core::Window{bx * l.block_w, by * l.block_h, l.block_w, l.block_h}.Intersect(
+              {0, 0, l.width, l.height});
+      const core::Window part = bw.Intersect(w);
+      const int64_t id = by * l.blocks_x + bx;
+      Pending& p = l.pending[id];
+      if (p.pixels.empty()) p.pixels.assign(static_cast<size_t>(l.block_w * l.block_h), fill_);
+      for (int64_t y = part.y0; y < part.y1(); ++y)
+        std::copy_n(
+            tile.row(y - tile.window().y0) + (part.x0 - tile.window().x0), part.width,
+            p.pixels.data() + (y - by * l.block_h) * l.block_w + (part.x0 - bx * l.block_w));
+      p.filled += part.area();
+      peak_pending_ = std::max(peak_pending_, pending_bytes());
+      if (p.filled >= bw.area()) {
+        const std::vector<float> pixels = std::move(p.pixels);
+        l.pending.erase(id);
+        core::Status st = Complete(k, id, pixels);
+        if (!st.ok()) return st;
+      }
+    }
+  }
   return core::Status::Ok();
+}
+
+core::Status StreamingTiffWriter::Write(const core::Raster<float>& tile) {
+  if (!ds_) return core::Status::Failure("internal: write after Finish");
+  return Put(0, tile);
 }
 
 core::Status StreamingTiffWriter::Finish() {
   if (!ds_) return core::Status::Failure("internal: Finish called twice");
+  // Blocks some pixels of which were never written (not the case when the tiles cover the grid),
+  // finest level first: completing one feeds the coarser levels.
+  for (size_t k = 0; k < levels_.size(); ++k) {
+    while (!levels_[k].pending.empty()) {
+      auto it = levels_[k].pending.begin();
+      const int64_t id = it->first;
+      const std::vector<float> pixels = std::move(it->second.pixels);
+      levels_[k].pending.erase(it);
+      core::Status st = Complete(k, id, pixels);
+      if (!st.ok()) return st;
+    }
+  }
   ds_->FlushCache();
   const CPLErr flush = CPLGetLastErrorType();
   GDALClose(ds_);
@@ -84,6 +209,9 @@ core::Status StreamingTiffWriter::Finish() {
   co.SetNameValue("BIGTIFF", "IF_SAFER");
   co.SetNameValue("BLOCKSIZE", std::to_string(options_.block_size).c_str());
   co.SetNameValue("NUM_THREADS", "1");
+  // The overviews were streamed: copy them, never recompute (that pass reads whole block rows
+  // of the full width and made memory grow with the scene).
+  co.SetNameValue("OVERVIEWS", "FORCE_USE_EXISTING");
   GDALDataset* out = cog->CreateCopy(cog_tmp.c_str(), src, FALSE, co.List(), nullptr, nullptr);
   GDALClose(src);
   if (!out)

@@ -3,6 +3,7 @@
 
 #include <ogr_spatialref.h>
 
+#include <algorithm>
 #include <cmath>
 
 #include "core/gdal_io.h"
@@ -78,6 +79,17 @@ std::vector<Tile> TileGrid::All() const {
   std::vector<Tile> out;
   out.reserve(static_cast<size_t>(count()));
   for (int64_t i = 0; i < count(); ++i) out.push_back(At(i));
+  return out;
+}
+
+std::vector<int64_t> TileGrid::BandOrder(int64_t band_tiles) const {
+  if (band_tiles <= 0 || band_tiles > tiles_x_) band_tiles = tiles_x_;
+  std::vector<int64_t> out;
+  out.reserve(static_cast<size_t>(count()));
+  for (int64_t b0 = 0; b0 < tiles_x_; b0 += band_tiles)
+    for (int64_t row = 0; row < tiles_y_; ++row)
+      for (int64_t col = b0; col < std::min(b0 + band_tiles, tiles_x_); ++col)
+        out.push_back(row * tiles_x_ + col);
   return out;
 }
 

@@ -58,6 +58,12 @@ class TileGrid {
   int64_t tile_size() const { return tile_size_; }
   Tile At(int64_t id) const;
   std::vector<Tile> All() const;
+  // Tile ids in band order: the grid is cut into vertical bands of `band_tiles` tile columns
+  // (the last one narrower), walked band after band, row-major inside a band. The tiles in flight
+  // then reuse the blocks of a band at most `band_tiles` wide, so the blocks worth caching (and the
+  // writer's partial blocks) are bounded whatever the scene width. band_tiles <= 0 or >= tiles_x()
+  // is plain row-major order.
+  std::vector<int64_t> BandOrder(int64_t band_tiles) const;
 
  private:
   int64_t width_, height_, tile_size_, tiles_x_, tiles_y_;

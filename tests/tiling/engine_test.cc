@@ -8,11 +8,13 @@
 #include <atomic>
 #include <cmath>
 #include <filesystem>
+#include <numeric>
 #include <thread>
 
 #include "core/gdal_io.h"
 #include "tests/test_support.h"
 #include "tests/tiling/seam_suite.h"
+#include "tests/tiling/warp_stages.h"
 #include "tiling/footprint.h"
 
 namespace sat2dsm::tiling {
@@ -35,78 +37,14 @@ std::string MakeImage(const testing::TempDir& dir) {
 }
 
 // Output pixel centre (x+0.5, y+0.5) reads the image at an affine position, bilinear.
-class WarpStage : public SourceStage {
+class WarpStage : public testing_stages::AffineWarp {
  public:
-  explicit WarpStage(core::Window extent) : extent_(extent) {}
-  std::string name() const override { return "warp"; }
-  static void Map(double x, double y, double& c, double& r) {
-    c = 0.8 * x + 0.1 * y + 7.3;
-    r = -0.05 * x + 0.9 * y + 4.6;
-  }
-  std::vector<SourceRequest> Footprint(const core::Window& out) const override {
-    std::vector<double> cs, rs;
-    for (double x : {out.x0 + 0.5, out.x1() - 0.5})
-      for (double y : {out.y0 + 0.5, out.y1() - 0.5}) {
-        double c, r;
-        Map(x, y, c, r);
-        cs.push_back(c);
-        rs.push_back(r);
-      }
-    SourceRequest req;
-    req.source = 0;
-    req.core = BoundingWindow(cs, rs);
-    req.halo = 1;  // bilinear
-    req.bounds = extent_;
-    return {req};
-  }
-  void Process(std::span<const core::Raster<float>> in, core::Raster<float>& out,
-               Scratch&) const override {
-    const core::Raster<float>& img = in[0];
-    const core::Window& iw = img.window();
-    auto at = [&](int64_t x, int64_t y) {
-      return iw.Contains(x, y) ? img(x - iw.x0, y - iw.y0) : kNan;
-    };
-    for (int64_t y = 0; y < out.height(); ++y)
-      for (int64_t x = 0; x < out.width(); ++x) {
-        double c, r;
-        Map(out.window().x0 + x + 0.5, out.window().y0 + y + 0.5, c, r);
-        const double u = c - 0.5, v = r - 0.5;
-        const int64_t x0 = static_cast<int64_t>(std::floor(u)),
-                      y0 = static_cast<int64_t>(std::floor(v));
-        const double ax = u - x0, ay = v - y0;
-        out(x, y) = static_cast<float>((1 - ay) * ((1 - ax) * at(x0, y0) + ax * at(x0 + 1, y0)) +
-                                       ay * ((1 - ax) * at(x0, y0 + 1) + ax * at(x0 + 1, y0 + 1)));
-      }
-  }
-
- private:
-  core::Window extent_;
+  explicit WarpStage(core::Window extent)
+      : AffineWarp("warp", 0, extent, {0.8, 0.1, 7.3, -0.05, 0.9, 4.6}) {}
 };
 
-// Mean over a (2r+1)^2 box: a grid stage whose footprint gives the tiles a halo of r.
-class BoxFilter : public GridStage {
- public:
-  explicit BoxFilter(int64_t r) : r_(r) {}
-  std::string name() const override { return "box"; }
-  SourceRequest Footprint(const core::Window& out) const override { return {0, out, r_, {}}; }
-  void Process(const core::Raster<float>& in, core::Raster<float>& out, Scratch&) const override {
-    const core::Window& iw = in.window();
-    for (int64_t y = 0; y < out.height(); ++y)
-      for (int64_t x = 0; x < out.width(); ++x) {
-        const int64_t gx = out.window().x0 + x, gy = out.window().y0 + y;
-        double s = 0;
-        for (int64_t dy = -r_; dy <= r_; ++dy)
-          for (int64_t dx = -r_; dx <= r_; ++dx) {
-            const int64_t ix = gx + dx, iy = gy + dy;
-            s += iw.Contains(ix, iy) ? in(ix - iw.x0, iy - iw.y0) : kNan;
-          }
-        out(x, y) = static_cast<float>(s);
-      }
-  }
-
- private:
-  int64_t r_;
-};
+// Sum over a (2r+1)^2 box: a grid stage whose footprint gives the tiles a halo of r.
+using BoxFilter = testing_stages::BoxSum;
 
 // Throws for the tile containing output pixel (200, 10).
 class FailingStage : public WarpStage {
@@ -120,23 +58,13 @@ class FailingStage : public WarpStage {
   }
 };
 
-OutputGrid TestGrid() {
-  OutputGrid g;
-  g.transform = core::GeoTransform::NorthUp(500000, 4800000, 1.0);
-  g.width = 333;
-  g.height = 270;
-  g.epsg = 32631;
-  g.wkt = *WktFromEpsg(32631);
-  return g;
-}
-
 struct Fixture {
   testing::TempDir dir;
   std::string image = MakeImage(dir);
   core::Window extent{0, 0, 300, 260};
   WarpStage warp{extent};
   BoxFilter box{2};
-  OutputGrid grid = TestGrid();
+  OutputGrid grid = testing_stages::TestGrid();
 
   // Options for the direct engine tests: 64-px tiles on 2 threads, quiet.
   static EngineOptions Small(int64_t tile_size = 64) {
@@ -309,6 +237,35 @@ TEST(Engine, RunToFileWritesACogAndNoPartialFiles) {
   ASSERT_TRUE(mem.ok());
   const core::Raster<float> disk = ds.ReadFloat(f.grid.full_window());
   EXPECT_EQ(testing::CompareRasters(mem->first, disk).differing, 0);
+  // The overview was streamed by the writer: each cell is the NaN-aware mean of its 2 x 2 cells.
+  ASSERT_EQ(ds.get()->GetRasterBand(1)->GetOverviewCount(), 1);  // 333 px -> 167 fits a block
+  GDALRasterBand* ovr = ds.get()->GetRasterBand(1)->GetOverview(0);
+  ASSERT_EQ(ovr->GetXSize(), 167);
+  ASSERT_EQ(ovr->GetYSize(), 135);
+  std::vector<float> ov(167 * 135);
+  ASSERT_EQ(ovr->RasterIO(GF_Read, 0, 0, 167, 135, ov.data(), 167, 135, GDT_Float32, 0, 0, nullptr),
+            CE_None);
+  int64_t wrong = 0, nan_cells = 0;
+  for (int64_t y = 0; y < 135; ++y)
+    for (int64_t x = 0; x < 167; ++x) {
+      double sum = 0;
+      int n = 0;
+      for (int64_t fy = 2 * y; fy < std::min<int64_t>(2 * y + 2, 270); ++fy)
+        for (int64_t fx = 2 * x; fx < std::min<int64_t>(2 * x + 2, 333); ++fx)
+          if (!std::isnan(disk(fx, fy))) {
+            sum += disk(fx, fy);
+            ++n;
+          }
+      const float want = n ? static_cast<float>(sum / n) : kNan;
+      const float got = ov[static_cast<size_t>(y * 167 + x)];
+      nan_cells += std::isnan(got);
+      wrong += !((std::isnan(want) && std::isnan(got)) || want == got);
+    }
+  EXPECT_EQ(wrong, 0);
+  EXPECT_GT(nan_cells, 0);  // the warp leaves the image: some cells have no value
+  // The writer held only partly filled blocks: a few 256 x 256 blocks, never the grid.
+  EXPECT_GT(r->writer_pending_peak_bytes, 0u);
+  EXPECT_LE(r->writer_pending_peak_bytes, size_t{4} * 256 * 256 * sizeof(float));
   // The report carries the plan and the cache statistics.
   const nlohmann::json j = r->ToJson();
   EXPECT_EQ(j["memory"]["budget_bytes"], size_t{256} << 20);
@@ -348,6 +305,23 @@ TEST(TileGrid, CoresPartitionTheGrid) {
       for (int64_t x = t.core.x0; x < t.core.x1(); ++x) ++hits[static_cast<size_t>(y * 333 + x)];
   for (int h : hits) ASSERT_EQ(h, 1);
   EXPECT_EQ(tg.At(11).core, (core::Window{291, 194, 42, 76}));
+}
+
+TEST(TileGrid, BandOrderWalksBandsOfBoundedWidth) {
+  const TileGrid tg(333, 270, 64);  // 6 x 5 tiles
+  const std::vector<int64_t> o = tg.BandOrder(4);
+  // Band 1: columns 0-3 row by row; band 2: columns 4-5.
+  const std::vector<int64_t> head = {0, 1, 2, 3, 6, 7, 8, 9, 12};
+  EXPECT_EQ(std::vector<int64_t>(o.begin(), o.begin() + 9), head);
+  const std::vector<int64_t> band2 = {4, 5, 10, 11, 16, 17, 22, 23, 28, 29};
+  EXPECT_EQ(std::vector<int64_t>(o.end() - 10, o.end()), band2);
+  std::vector<int64_t> sorted = o;
+  std::sort(sorted.begin(), sorted.end());
+  for (int64_t i = 0; i < 30; ++i) ASSERT_EQ(sorted[static_cast<size_t>(i)], i);
+  std::vector<int64_t> row_major(30);
+  std::iota(row_major.begin(), row_major.end(), 0);
+  EXPECT_EQ(tg.BandOrder(0), row_major);
+  EXPECT_EQ(tg.BandOrder(6), row_major);
 }
 
 TEST(TileGrid, AoiGridIsSnappedToTheResolution) {
