@@ -8,6 +8,7 @@
 #include <vector>
 
 #include "apps/commands.h"
+#include "apps/engine_cli.h"
 #include "core/log.h"
 #include "tiling/memory.h"
 
@@ -19,10 +20,7 @@ void RegisterDsmCommand(CLI::App& app, CommandContext& ctx) {
   struct Args {
     stages::dsm::DsmOptions o;
     std::vector<double> aoi, heights;
-    std::string memory_budget = "4G", on_error = "stop";
-    int threads = 0;
-    int64_t tile_size = 512;
-    bool no_progress = false;
+    EngineCliArgs engine;
   };
   auto a = std::make_shared<Args>();
   sub->add_option("img1", a->o.image1, "left (reference) image with an RPC")
@@ -59,41 +57,18 @@ void RegisterDsmCommand(CLI::App& app, CommandContext& ctx) {
       ->capture_default_str();
   sub->add_option("--sgm-paths", a->o.sgm.num_paths, "SGM aggregation paths: 4, 8 or 16")
       ->capture_default_str();
-  sub->add_option("--memory-budget", a->memory_budget,
-                  "memory for the block cache, the tiles in flight and GDAL's cache (e.g. 4G, "
-                  "512M)")
-      ->capture_default_str();
-  sub->add_option("--threads", a->threads, "worker threads; 0 = all cores")->capture_default_str();
-  sub->add_option("--tile-size", a->tile_size, "output tile side, cells")->capture_default_str();
-  sub->add_option("--on-tile-error", a->on_error,
-                  "stop (the run fails naming the tile) or nodata (the tile is written as NaN "
-                  "and listed in the report)")
-      ->capture_default_str();
+  AddEngineOptions(sub, a->engine);
   sub->add_option("--reference", a->o.reference,
                   "reference DSM (LiDAR, truth): the result is aligned to it and its accuracy "
                   "goes into the report")
       ->check(CLI::ExistingFile);
   sub->add_option("--report", a->o.report, "run report JSON (default: <out stem>.report.json)");
-  sub->add_flag("--no-progress", a->no_progress, "no progress bar or progress log lines");
 
   SetRunner(sub, ctx, [a] {
     stages::dsm::DsmOptions o = a->o;
     if (!a->aoi.empty()) o.aoi = std::array<double, 4>{a->aoi[0], a->aoi[1], a->aoi[2], a->aoi[3]};
     if (!a->heights.empty()) o.height_range = std::array<double, 2>{a->heights[0], a->heights[1]};
-    tiling::EngineOptions e;
-    e.memory_budget = tiling::ParseByteSize(a->memory_budget, "--memory-budget").value();
-    e.threads = a->threads;
-    e.tile_size = a->tile_size;
-    e.progress = !a->no_progress;
-    e.label = "dsm";
-    if (a->on_error == "stop") {
-      e.on_error = tiling::TileErrorPolicy::kStop;
-    } else if (a->on_error == "nodata") {
-      e.on_error = tiling::TileErrorPolicy::kNodata;
-    } else {
-      throw core::Error("--on-tile-error '" + a->on_error + "': use stop or nodata");
-    }
-    if (core::Status s = e.Validate(); !s.ok()) throw core::Error("dsm: " + s.message());
+    const tiling::EngineOptions e = ToEngineOptions(a->engine, "dsm");
     const stages::dsm::DsmRun r = stages::dsm::RunDsm(o, e).value();
     std::printf(
         "%s: %lld x %lld cells at %.2f m, %.1f%% valid; pair %s / %s at %.1f deg, disparities "
@@ -107,6 +82,13 @@ void RegisterDsmCommand(CLI::App& app, CommandContext& ctx) {
         static_cast<long long>(r.report.tiles_failed), r.report.wall_seconds,
         tiling::FormatBytes(r.report.peak_rss_bytes).c_str(),
         tiling::FormatBytes(r.report.memory.budget).c_str());
+    if (r.reference.is_object())
+      std::printf(
+          "against %s after a (%.2f, %.2f, %.2f) m shift: rmse %.3f m, nmad %.3f m, |error| < 1 m "
+          "%.1f%%\n",
+          o.reference.c_str(), r.reference["dx"].get<double>(), r.reference["dy"].get<double>(),
+          r.reference["dz"].get<double>(), r.reference["rmse"].get<double>(),
+          r.reference["nmad"].get<double>(), 100 * r.reference["completeness_1m"].get<double>());
     if (r.report.tiles_failed > 0)
       core::LogWarn("dsm", "{} tiles failed and were written as nodata (see the report)",
                     r.report.tiles_failed);

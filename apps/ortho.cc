@@ -10,6 +10,7 @@
 #include <vector>
 
 #include "apps/commands.h"
+#include "apps/engine_cli.h"
 #include "core/log.h"
 #include "tiling/memory.h"
 
@@ -21,10 +22,8 @@ void RegisterOrthoCommand(CLI::App& app, CommandContext& ctx) {
   struct Args {
     stages::ortho::OrthoOptions o;
     std::vector<double> aoi;
-    std::string memory_budget = "4G", resampling = "bilinear", on_error = "stop";
-    int threads = 0;
-    int64_t tile_size = 512;
-    bool no_progress = false;
+    std::string resampling = "bilinear";
+    EngineCliArgs engine;
   };
   auto a = std::make_shared<Args>();
   sub->add_option("image", a->o.image, "image with an RPC (GeoTIFF tags, .RPB or _RPC.TXT)")
@@ -45,37 +44,17 @@ void RegisterOrthoCommand(CLI::App& app, CommandContext& ctx) {
   sub->add_option("--band", a->o.band, "band of IMAGE (1-based)")->capture_default_str();
   sub->add_option("--resampling", a->resampling, "image kernel: bilinear or nearest")
       ->capture_default_str();
-  sub->add_option("--memory-budget", a->memory_budget,
-                  "memory for the block cache, the tiles in flight and GDAL's cache (e.g. 4G, "
-                  "512M)")
-      ->capture_default_str();
-  sub->add_option("--threads", a->threads, "worker threads; 0 = all cores")->capture_default_str();
-  sub->add_option("--tile-size", a->tile_size, "output tile side, pixels")->capture_default_str();
-  sub->add_option("--on-tile-error", a->on_error,
-                  "stop (the run fails naming the tile) or nodata (the tile is written as NaN "
-                  "and listed in the report)")
-      ->capture_default_str();
+  sub->add_option("--orientation", a->o.orientation,
+                  "folder written by 'sat2dsm orient': use its <image stem>.RPB (corrected RPC) "
+                  "instead of the image's own");
+  AddEngineOptions(sub, a->engine);
   sub->add_option("--report", a->o.report, "run report JSON (default: <out stem>.report.json)");
-  sub->add_flag("--no-progress", a->no_progress, "no progress bar or progress log lines");
 
   SetRunner(sub, ctx, [a] {
     stages::ortho::OrthoOptions o = a->o;
     if (!a->aoi.empty()) o.aoi = std::array<double, 4>{a->aoi[0], a->aoi[1], a->aoi[2], a->aoi[3]};
     o.resampling = stages::ortho::ParseResampling(a->resampling).value();
-    tiling::EngineOptions e;
-    e.memory_budget = tiling::ParseByteSize(a->memory_budget, "--memory-budget").value();
-    e.threads = a->threads;
-    e.tile_size = a->tile_size;
-    e.progress = !a->no_progress;
-    e.label = "ortho";
-    if (a->on_error == "stop") {
-      e.on_error = tiling::TileErrorPolicy::kStop;
-    } else if (a->on_error == "nodata") {
-      e.on_error = tiling::TileErrorPolicy::kNodata;
-    } else {
-      throw core::Error("--on-tile-error '" + a->on_error + "': use stop or nodata");
-    }
-    if (core::Status s = e.Validate(); !s.ok()) throw core::Error("ortho: " + s.message());
+    const tiling::EngineOptions e = ToEngineOptions(a->engine, "ortho");
     const tiling::RunReport r = stages::ortho::RunOrtho(o, e).value();
     std::printf(
         "%s: %lld tiles (%lld failed) in %.2f s, peak RSS %s (budget %s), cache hit rate "

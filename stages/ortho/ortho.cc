@@ -188,7 +188,7 @@ void OrthoStage::Process(std::span<const core::Raster<float>> inputs, core::Rast
 core::Result<OrthoSetup> PrepareOrtho(const OrthoOptions& o, const tiling::EngineOptions& eo) {
   core::Status st = o.Validate();
   if (!st.ok()) return st;
-  core::Result<core::RpcCamera> camera = core::LoadRpcCamera(o.image);
+  core::Result<core::RpcCamera> camera = core::LoadRpcCamera(o.image, o.orientation);
   if (!camera.ok()) return camera.status();
   core::Result<std::unique_ptr<tiling::RasterSource>> image =
       tiling::RasterSource::Open(o.image, o.band, eo.block_size);

@@ -38,6 +38,9 @@ struct OrthoOptions {
   int epsg = 0;  // output CRS; 0 = the DEM's (which must then be projected)
   Resampling resampling = Resampling::kBilinear;
   std::string report;  // run report JSON path; empty = next to `out` (.report.json)
+  // Folder with <image stem>.RPB (`sat2dsm orient --out DIR`): the corrected RPC is used instead
+  // of the image's own. Empty = the image's own RPC.
+  std::string orientation;
 
   core::Status Validate() const;
 };
