@@ -283,13 +283,6 @@ uint64_t MatchLevel(const SgmOptions& o, const Level& lv, Raster<float>* disp, R
   ctx->win_above.resize(np);
   const bool want_second = lv.last && conf;
   ctx->win_second.resize(want_second ? np : 0);
-  // P2 per intensity step |dI| (grey levels, clamped to 255).
-  std::array<uint16_t, 256> p2_of_step;
-  for (int g = 0; g < 256; ++g) {
-    const float f = o.p2_gradient_scale > 0 ? 1.0f + g / o.p2_gradient_scale : 1.0f;
-    p2_of_step[g] = static_cast<uint16_t>(std::max(o.p1 + 1, static_cast<int>(o.p2 / f)));
-  }
-
   kernels::LevelInput in;
   in.width = w;
   in.height = h;
@@ -311,8 +304,8 @@ uint64_t MatchLevel(const SgmOptions& o, const Level& lv, Raster<float>* disp, R
   in.dirs = dir_array;
   in.num_dirs = nd;
   in.p1 = static_cast<uint16_t>(o.p1);
-  in.p2_of_step = p2_of_step.data();
   in.p2_max = static_cast<uint16_t>(o.p2);
+  in.p2_gradient_scale = o.p2_gradient_scale;
   in.want_second = want_second;
   in.uniform = std::all_of(ctx->lo.begin(), ctx->lo.begin() + np,
                            [&](int32_t v) { return v == ctx->lo[0]; }) &&
@@ -333,6 +326,8 @@ uint64_t MatchLevel(const SgmOptions& o, const Level& lv, Raster<float>* disp, R
   ctx->census_reversed.resize(static_cast<size_t>(wr));
   ctx->invalid_reversed.resize(static_cast<size_t>(wr));
   scratch.census_reversed = ctx->census_reversed.data();
+  ctx->p2_rows.resize(static_cast<size_t>(nd) * w);
+  scratch.p2_rows = ctx->p2_rows.data();
   scratch.invalid_reversed = ctx->invalid_reversed.data();
   kernels::LevelWinners win;
   win.disparity = ctx->disp_left.data();
@@ -397,7 +392,7 @@ void SgmContext::Track() {
       (census_left.capacity() + census_right.capacity()) * sizeof(uint64_t) +
       (path_rows.capacity() + path_min.capacity() + framed.capacity() + zeros.capacity() +
        path_line.capacity() + row_total.capacity() + best_right.capacity() + win_cost.capacity() +
-       win_below.capacity() + win_above.capacity() + win_second.capacity()) *
+       win_below.capacity() + win_above.capacity() + win_second.capacity() + p2_rows.capacity()) *
           sizeof(uint16_t) +
       (invalid_left.capacity() + invalid_right.capacity() + invalid_reversed.capacity()) *
           sizeof(uint8_t) +

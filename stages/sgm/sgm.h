@@ -99,6 +99,7 @@ class SgmContext {
   std::vector<uint16_t> win_cost, win_below, win_above, win_second;  // costs around the winners
   std::vector<uint64_t> census_reversed;                             // one right row, reversed
   std::vector<uint8_t> invalid_reversed;
+  std::vector<uint16_t> p2_rows;  // adapted P2 per direction of the current row
   void Track();
   uint64_t last_evaluations_ = 0;
   uint64_t last_full_res_evaluations_ = 0;

@@ -56,10 +56,12 @@ struct LevelInput {
   const int (*dirs)[2] = nullptr;  // forward path steps (dx, dy); the backward sweep negates them
   int num_dirs = 0;                // 1, 2, 4 or 8
   uint16_t p1 = 0;
-  const uint16_t* p2_of_step = nullptr;  // adapted P2 by |dI| (grey levels, clamped to 255)
-  uint16_t p2_max = 0;                   // P2 at path starts
-  bool want_second = false;              // fill LevelWinners::second (confidence)
-  bool uniform = false;                  // every pixel has lo[0] and count[0] (faster sweeps)
+  uint16_t p2_max = 0;  // P2 at path starts and on flat intensity
+  // Adapted P2 = max(p1 + 1, P2 / (1 + g / scale)), g = |dI| in whole grey levels clamped to 255;
+  // scale 0 = constant P2.
+  float p2_gradient_scale = 0;
+  bool want_second = false;  // fill LevelWinners::second (confidence)
+  bool uniform = false;      // every pixel has lo[0] and count[0] (faster sweeps)
 };
 
 // Scratch of one level (sizes in entries).
@@ -75,6 +77,7 @@ struct LevelScratch {
   uint16_t* row_total = nullptr;    // max_row + kLanes: aggregated costs of one row
   uint16_t* best_right = nullptr;   // right_width + 2 kLanes
   int16_t* right_row = nullptr;     // right_width + 2 kLanes
+  uint16_t* p2_rows = nullptr;      // num_dirs x width: adapted P2 of the current row
   uint64_t* census_reversed = nullptr;  // right_width: one right census row, reversed
   uint8_t* invalid_reversed = nullptr;  // right_width: one row of right_invalid, reversed
 };

@@ -41,6 +41,23 @@ inline void CostRow(const LevelInput& in, const LevelScratch& b, int y) {
   }
 }
 
+// Forward path steps (dx, dy) for 2, 4 and 8 forward directions (4, 8, 16 paths); compile-time so
+// that each direction's addressing folds into the unrolled loops. sgm.cc passes the same set.
+template <int ND>
+struct PathSet;
+template <>
+struct PathSet<2> {
+  static constexpr int dx[2] = {1, 0}, dy[2] = {0, 1};
+};
+template <>
+struct PathSet<4> {
+  static constexpr int dx[4] = {1, 1, 0, -1}, dy[4] = {0, 1, 1, 1};
+};
+template <>
+struct PathSet<8> {
+  static constexpr int dx[8] = {1, 1, 0, -1, 2, 1, -1, -2}, dy[8] = {0, 1, 1, 1, 1, 2, 2, 1};
+};
+
 // kUniform: every pixel has the same range (single level, or a coarsest level), so pixels sit at a
 // fixed stride in the rings with one shared guard between neighbours, guards are written once and
 // predecessors are always read in place.
@@ -58,19 +75,19 @@ void SweepLevelT(const LevelInput& in, const LevelScratch& b, const LevelWinners
   const V vtwo = Ops::Set1(2);
   const V iota = Ops::Iota();
   // Horizontal paths keep two pixels (ping-pong by column parity), the others rings of 3 rows.
-  bool horizontal[ND];
+  using P = PathSet<ND>;
+  auto horizontal = [](int k) constexpr { return P::dy[k] == 0; };
   uint16_t* ring_of[ND];
   uint16_t* line_of[ND];
   for (int k = 0, r = 0; k < ND; ++k) {
-    horizontal[k] = in.dirs[k][1] == 0;
-    ring_of[k] = horizontal[k] ? nullptr : b.rows + static_cast<size_t>(r++) * 3 * b.ring_row;
+    ring_of[k] = horizontal(k) ? nullptr : b.rows + static_cast<size_t>(r++) * 3 * b.ring_row;
     line_of[k] = b.line + static_cast<size_t>(k) * 2 * slot + kGuard;
   }
   const int un = in.count[0];                       // kUniform: the common count
   const size_t stride = static_cast<size_t>(un) + kGuard;  // kUniform: pixel pitch in the rings
   if constexpr (kUniform) {
     int r = 0;
-    for (int k = 0; k < ND; ++k) r += horizontal[k] ? 0 : 1;
+    for (int k = 0; k < ND; ++k) r += horizontal(k) ? 0 : 1;
     std::fill(b.rows, b.rows + static_cast<size_t>(r) * 3 * b.ring_row, kInfinity);
     std::fill(b.line, b.line + static_cast<size_t>(ND) * 2 * slot, kInfinity);
   }
@@ -82,13 +99,14 @@ void SweepLevelT(const LevelInput& in, const LevelScratch& b, const LevelWinners
   uint32_t q_row_off[ND] = {};
   int step_x[ND] = {};
   bool has_q_row[ND] = {};
-  for (int sign : {1, -1}) {
-    const bool forward = sign > 0;
+  auto pass = [&](auto direction) {
+    constexpr bool forward = decltype(direction)::value;
+    constexpr int sign = forward ? 1 : -1;
     for (int iy = 0; iy < h; ++iy) {
       const int y = forward ? iy : h - 1 - iy;
       const int64_t row = static_cast<int64_t>(y) * w;
       const uint32_t row_off = in.offset[row];
-      if (forward) {
+      if constexpr (forward) {
         CostRow(in, b, y);
       } else {
         std::fill(b.best_right, b.best_right + wr + 2 * kLanes, kInfinity);
@@ -97,16 +115,31 @@ void SweepLevelT(const LevelInput& in, const LevelScratch& b, const LevelWinners
       for (int k = 0; k < ND; ++k) {
         uint16_t* mins = b.mins + static_cast<size_t>(k) * 3 * w;
         cur_min[k] = mins + static_cast<size_t>(y % 3) * w;
-        cur_ring[k] = horizontal[k] ? nullptr : ring_of[k] + static_cast<size_t>(y % 3) * b.ring_row;
-        const int qy = y - sign * in.dirs[k][1];
-        step_x[k] = sign * in.dirs[k][0];
+        cur_ring[k] = horizontal(k) ? nullptr : ring_of[k] + static_cast<size_t>(y % 3) * b.ring_row;
+        const int qy = y - sign * P::dy[k];
+        step_x[k] = sign * P::dx[k];
         has_q_row[k] = qy >= 0 && qy < h;
         if (has_q_row[k]) {
           q_ring[k] =
-              horizontal[k] ? nullptr : ring_of[k] + static_cast<size_t>(qy % 3) * b.ring_row;
+              horizontal(k) ? nullptr : ring_of[k] + static_cast<size_t>(qy % 3) * b.ring_row;
           q_min[k] = mins + static_cast<size_t>(qy % 3) * w;
           q_row[k] = static_cast<int64_t>(qy) * w;
           q_row_off[k] = in.offset[q_row[k]];
+          // Adapted P2 of the whole row for this direction (independent iterations, no chain).
+          uint16_t* p2r = b.p2_rows + static_cast<size_t>(k) * w;
+          const float* iy_row = in.image + row;
+          const float* iq_row = in.image + q_row[k] - step_x[k];
+          const int x0 = std::max(0, step_x[k]), x1 = std::min(w, w + step_x[k]);
+          // Evaluated per pixel rather than looked up: vectorises without gathers.
+          const float scale = in.p2_gradient_scale, p2f = static_cast<float>(in.p2_max);
+          const int p2_floor = in.p1 + 1;
+          for (int x = x0; x < x1; ++x) {
+            const float a = iy_row[x], c = iq_row[x];
+            const float step = a > c ? a - c : c - a;
+            const float g = step < 255.0f ? static_cast<float>(static_cast<int>(step)) : 255.0f;
+            const float f = scale > 0 ? 1.0f + g / scale : 1.0f;
+            p2r[x] = static_cast<uint16_t>(std::max(p2_floor, static_cast<int>(p2f / f)));
+          }
         }
       }
       for (int ix = 0; ix < w; ++ix) {
@@ -116,7 +149,6 @@ void SweepLevelT(const LevelInput& in, const LevelScratch& b, const LevelWinners
         const int n = kUniform ? un : in.count[p];
         const uint8_t* c = b.cost + in.offset[p];
         uint16_t* fw = b.forward + in.offset[p];
-        const float ip = in.image[p];
         const size_t pos = kUniform ? kGuard + static_cast<size_t>(x) * stride
                                     : in.offset[p] - row_off + (2 * static_cast<size_t>(x) + 1) * kGuard;
         const uint16_t* prev[ND];
@@ -124,30 +156,25 @@ void SweepLevelT(const LevelInput& in, const LevelScratch& b, const LevelWinners
         V vmin_prev[ND], vjump[ND], vbest[ND];
         for (int k = 0; k < ND; ++k) {
           const int qx = x - step_x[k];
-          out[k] = horizontal[k] ? line_of[k] + static_cast<size_t>(x & 1) * slot : cur_ring[k] + pos;
+          out[k] = horizontal(k) ? line_of[k] + static_cast<size_t>(x & 1) * slot : cur_ring[k] + pos;
           prev[k] = b.zeros;  // path start: L = C
           uint16_t min_prev = 0, p2 = in.p2_max;
           if (kUniform && has_q_row[k] && qx >= 0 && qx < w) {
-            const int64_t q = q_row[k] + qx;
-            prev[k] = (horizontal[k] ? line_of[k] + static_cast<size_t>(qx & 1) * slot
+            prev[k] = (horizontal(k) ? line_of[k] + static_cast<size_t>(qx & 1) * slot
                                      : q_ring[k] + kGuard + static_cast<size_t>(qx) * stride) -
                       1;
             min_prev = q_min[k][qx];
-            const float iq = in.image[q];
-            const float step = ip > iq ? ip - iq : iq - ip;
-            p2 = in.p2_of_step[step < 255.0f ? static_cast<int>(step) : 255];
+            p2 = b.p2_rows[static_cast<size_t>(k) * w + x];
           } else if (!kUniform && has_q_row[k] && qx >= 0 && qx < w) {
             const int64_t q = q_row[k] + qx;
             const int qlo = in.lo[q], qn = in.count[q];
             const uint16_t* lq =
-                horizontal[k]
+                horizontal(k)
                     ? line_of[k] + static_cast<size_t>(qx & 1) * slot
                     : q_ring[k] + (in.offset[q] - q_row_off[k] +
                                    (2 * static_cast<size_t>(qx) + 1) * kGuard);
             min_prev = q_min[k][qx];
-            const float iq = in.image[q];
-            const float step = ip > iq ? ip - iq : iq - ip;
-            p2 = in.p2_of_step[step < 255.0f ? static_cast<int>(step) : 255];
+            p2 = b.p2_rows[static_cast<size_t>(k) * w + x];
             if (lo >= qlo - kGuard + 1 && lo + n <= qlo + qn + kGuard - 1) {
               // This pixel's frame lies within q's range plus its kInfinity guards: read in place.
               prev[k] = lq + (lo - qlo) - 1;
@@ -256,7 +283,9 @@ void SweepLevelT(const LevelInput& in, const LevelScratch& b, const LevelWinners
         std::copy(b.right_row + kLanes, b.right_row + kLanes + wr,
                   win.right + static_cast<size_t>(y) * wr);
     }
-  }
+  };
+  pass(std::true_type{});
+  pass(std::false_type{});
 }
 
 template <bool kUniform>
@@ -276,7 +305,19 @@ void SweepLevelU(const LevelInput& in, const LevelScratch& b, const LevelWinners
   }
 }
 
+template <int ND>
+bool IsPathSet(const LevelInput& in) {
+  for (int k = 0; k < ND; ++k)
+    if (in.dirs[k][0] != PathSet<ND>::dx[k] || in.dirs[k][1] != PathSet<ND>::dy[k]) return false;
+  return true;
+}
+
 inline void SweepLevelImpl(const LevelInput& in, const LevelScratch& b, const LevelWinners& win) {
+  const bool known = in.num_dirs == 2   ? IsPathSet<2>(in)
+                     : in.num_dirs == 4 ? IsPathSet<4>(in)
+                     : in.num_dirs == 8 ? IsPathSet<8>(in)
+                                        : false;
+  if (!known) throw std::invalid_argument("sgm kernels: unknown path set");
   if (in.uniform)
     SweepLevelU<true>(in, b, win);
   else
