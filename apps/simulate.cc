@@ -17,7 +17,10 @@ void RegisterSimulateCommand(CLI::App& app, CommandContext& ctx) {
       "truth_dsm.tif, truth_sample.tif, scene.json");
   std::string presets;
   for (const auto& n : simulation::PresetNames()) presets += (presets.empty() ? "" : ", ") + n;
-  sub->add_option("--preset", opt->preset, "scene preset: " + presets)->capture_default_str();
+  sub->add_option(
+         "--preset", opt->preset,
+         "scene preset: " + presets + ", or FILE.json in the format of configs/simulate/*.json")
+      ->capture_default_str();
   sub->add_option("--seed", opt->seed, "random seed (same seed and preset, same bytes)")
       ->capture_default_str();
   sub->add_option("--out", opt->out_dir, "output folder (created when missing)")->required();

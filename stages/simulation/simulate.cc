@@ -16,6 +16,7 @@
 #include <filesystem>
 #include <fstream>
 #include <nlohmann/json.hpp>
+#include <sstream>
 
 #include "core/gdal_io.h"
 #include "core/log.h"
@@ -31,31 +32,6 @@ constexpr int kNodeStep = 16;                 // pixels between exactly localise
 constexpr int kHalo = 2;                      // PSF kernel radius, pixels
 constexpr int kMaxDn = 2047;                  // 11-bit sensor
 constexpr double kLon = -118.5, kLat = 34.3;  // near San Fernando, California (UTM 11N)
-
-struct PresetDef {
-  std::string name;
-  double size_m;
-  int views;
-  double slope;       // terrain gradient magnitude, metres per metre
-  double undulation;  // metres
-  double midrise;     // share of 4-7 storey buildings
-  double towers;      // share of built blocks with a 30-45 m tower
-};
-
-const std::vector<PresetDef>& Presets() {
-  static const std::vector<PresetDef> kPresets = {
-      {"tiny", 100, 4, 0.02, 1.5, 0.15, 0.0},      {"small", 200, 6, 0.02, 2.5, 0.15, 0.0},
-      {"region1", 1000, 12, 0.02, 4.0, 0.15, 0.0}, {"region2", 1000, 12, 0.015, 4.0, 0.2, 0.15},
-      {"scene", 20000, 3, 0.004, 6.0, 0.15, 0.03},
-  };
-  return kPresets;
-}
-
-const PresetDef* FindPreset(const std::string& name) {
-  for (const auto& p : Presets())
-    if (p.name == name) return &p;
-  return nullptr;
-}
 
 // Counter-based random numbers: value k of stream (seed, tag) never depends on call order
 // elsewhere.
@@ -413,22 +389,119 @@ double FacadeRadiance(const ScenePlan& plan, const ViewPlan& vp, const GroundTil
 
 }  // namespace
 
+const std::vector<ScenePreset>& BuiltInPresets() {
+  // name, size_m, views, terrain_slope, undulation_m, midrise_fraction, tower_fraction
+  static const std::vector<ScenePreset> kPresets = {
+      {"tiny", 100, 4, 0.02, 1.5, 0.15, 0.0},      {"small", 200, 6, 0.02, 2.5, 0.15, 0.0},
+      {"region1", 1000, 12, 0.02, 4.0, 0.15, 0.0}, {"region2", 1000, 12, 0.015, 4.0, 0.2, 0.15},
+      {"scene", 20000, 3, 0.004, 6.0, 0.15, 0.03},
+  };
+  return kPresets;
+}
+
 const std::vector<std::string>& PresetNames() {
   static const std::vector<std::string> kNames = [] {
     std::vector<std::string> v;
-    for (const auto& p : Presets()) v.push_back(p.name);
+    for (const auto& p : BuiltInPresets()) v.push_back(p.name);
     return v;
   }();
   return kNames;
 }
 
-Status SimulationOptions::Validate() const {
-  if (!FindPreset(preset)) {
-    std::string names;
-    for (const auto& n : PresetNames()) names += (names.empty() ? "" : ", ") + n;
-    return Status::Failure("simulate: unknown --preset '" + preset + "' (use one of: " + names +
-                           ")");
+Status ScenePreset::Validate(const std::string& where) const {
+  auto bad = [&](const std::string& key, const std::string& range, double got) {
+    return Status::Failure(
+        fmt::format("simulate: {}: '{}' must be {} (got {})", where, key, range, got));
+  };
+  if (name.empty()) return Status::Failure("simulate: " + where + ": 'name' must not be empty");
+  if (!(size_m >= 20 && size_m <= 50000)) return bad("size_m", "20 to 50000 metres", size_m);
+  if (views < 1 || views > 99) return bad("views", "1 to 99", views);
+  if (!(terrain_slope >= 0 && terrain_slope <= 0.3))
+    return bad("terrain_slope", "0 to 0.3 metres per metre", terrain_slope);
+  if (!(undulation_m >= 0 && undulation_m <= 50))
+    return bad("undulation_m", "0 to 50 metres", undulation_m);
+  if (!(midrise_fraction >= 0 && midrise_fraction <= 1))
+    return bad("midrise_fraction", "0 to 1", midrise_fraction);
+  if (!(tower_fraction >= 0 && tower_fraction <= 1))
+    return bad("tower_fraction", "0 to 1", tower_fraction);
+  return Status::Ok();
+}
+
+Result<ScenePreset> ParsePresetJson(const std::string& text, const std::string& where) {
+  nlohmann::json j;
+  try {
+    j = nlohmann::json::parse(text);
+  } catch (const std::exception& e) {
+    return Status::Failure("simulate: " + where + ": not valid JSON (" + e.what() + ")");
   }
+  if (!j.is_object())
+    return Status::Failure("simulate: " + where + ": a preset file holds one JSON object");
+  static const std::vector<std::string> kKeys = {
+      "name",         "size_m",           "views",         "terrain_slope",
+      "undulation_m", "midrise_fraction", "tower_fraction"};
+  std::string known;
+  for (const auto& k : kKeys) known += (known.empty() ? "" : ", ") + k;
+  for (const auto& [k, v] : j.items())
+    if (std::find(kKeys.begin(), kKeys.end(), k) == kKeys.end())
+      return Status::Failure("simulate: " + where + ": unknown key '" + k + "' (known: " + known +
+                             ")");
+  for (const auto& k : kKeys)
+    if (!j.contains(k)) return Status::Failure("simulate: " + where + ": missing key '" + k + "'");
+  ScenePreset p;
+  try {
+    p.name = j.at("name").get<std::string>();
+    p.size_m = j.at("size_m").get<double>();
+    const double views = j.at("views").get<double>();
+    if (views != std::floor(views))
+      return Status::Failure("simulate: " + where + ": 'views' must be a whole number");
+    p.views = static_cast<int>(views);
+    p.terrain_slope = j.at("terrain_slope").get<double>();
+    p.undulation_m = j.at("undulation_m").get<double>();
+    p.midrise_fraction = j.at("midrise_fraction").get<double>();
+    p.tower_fraction = j.at("tower_fraction").get<double>();
+  } catch (const std::exception& e) {
+    return Status::Failure("simulate: " + where + ": wrong value type (" + e.what() + ")");
+  }
+  Status st = p.Validate(where);
+  if (!st.ok()) return st;
+  return p;
+}
+
+Result<ScenePreset> ResolvePreset(const std::string& name_or_file) {
+  const std::string ext = ".json";
+  if (name_or_file.size() > ext.size() &&
+      name_or_file.compare(name_or_file.size() - ext.size(), ext.size(), ext) == 0) {
+    std::ifstream f(name_or_file);
+    if (!f)
+      return Status::Failure("simulate: cannot read --preset file " + name_or_file +
+                             " (check the path)");
+    std::stringstream ss;
+    ss << f.rdbuf();
+    return ParsePresetJson(ss.str(), name_or_file);
+  }
+  for (const auto& p : BuiltInPresets())
+    if (p.name == name_or_file) return p;
+  std::string names;
+  for (const auto& n : PresetNames()) names += (names.empty() ? "" : ", ") + n;
+  return Status::Failure("simulate: unknown --preset '" + name_or_file + "' (use one of: " + names +
+                         ", or a FILE.json)");
+}
+
+std::string PresetToJson(const ScenePreset& p) {
+  nlohmann::ordered_json j;
+  j["name"] = p.name;
+  j["size_m"] = p.size_m;
+  j["views"] = p.views;
+  j["terrain_slope"] = p.terrain_slope;
+  j["undulation_m"] = p.undulation_m;
+  j["midrise_fraction"] = p.midrise_fraction;
+  j["tower_fraction"] = p.tower_fraction;
+  return j.dump(2) + "\n";
+}
+
+Status SimulationOptions::Validate() const {
+  Result<ScenePreset> p = ResolvePreset(preset);
+  if (!p.ok()) return p.status();
   if (out_dir.empty()) return Status::Failure("simulate: --out DIR is required");
   if (views < 0 || views > 99)
     return Status::Failure("simulate: --views must be between 1 and 99 (got " +
@@ -450,8 +523,9 @@ Status SimulationOptions::Validate() const {
 Result<ScenePlan> PlanScene(const SimulationOptions& options) {
   Status st = options.Validate();
   if (!st.ok()) return st;
-  const PresetDef& pd = *FindPreset(options.preset);
+  const ScenePreset pd = *ResolvePreset(options.preset);
   ScenePlan plan;
+  plan.preset = pd;
   plan.options = options;
   if (plan.options.views == 0) plan.options.views = pd.views;
   if (plan.options.size_m == 0) plan.options.size_m = pd.size_m;
@@ -469,15 +543,15 @@ Result<ScenePlan> PlanScene(const SimulationOptions& options) {
   sp.origin_n = c.y();
   sp.base_height = 290.0 + rng.U(0, 40);
   const double slope_dir = rng.U(0, 2 * M_PI);
-  sp.slope_e = pd.slope * std::cos(slope_dir);
-  sp.slope_n = pd.slope * std::sin(slope_dir);
-  sp.undulation = pd.undulation;
+  sp.slope_e = pd.terrain_slope * std::cos(slope_dir);
+  sp.slope_n = pd.terrain_slope * std::sin(slope_dir);
+  sp.undulation = pd.undulation_m;
   sp.grid_angle_deg = rng.U(5, 35);
   sp.pitch_u = rng.U(95, 125);
   sp.pitch_v = rng.U(75, 95);
   sp.street_width = rng.U(12, 16);
-  sp.midrise_fraction = pd.midrise;
-  sp.tower_fraction = pd.towers;
+  sp.midrise_fraction = pd.midrise_fraction;
+  sp.tower_fraction = pd.tower_fraction;
 
   const Eigen::Vector2d ll = utm.ToLonLat(sp.origin_e, sp.origin_n);
   plan.centre = {ll.x(), ll.y(), sp.base_height};
@@ -1045,6 +1119,7 @@ void WriteSceneJson(const std::string& path, const ScenePlan& plan) {
   J j;
   j["generator"] = "sat2dsm simulate";
   j["preset"] = o.preset;
+  j["preset_values"] = nlohmann::ordered_json::parse(PresetToJson(plan.preset));
   j["seed"] = o.seed;
   j["options"] = {{"views", o.views},
                   {"size_m", o.size_m},

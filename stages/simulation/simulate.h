@@ -22,7 +22,7 @@ using core::Result;
 using core::Status;
 
 struct SimulationOptions {
-  std::string preset = "tiny";  // tiny, small, region1, region2, scene
+  std::string preset = "tiny";  // tiny, small, region1, region2, scene, or a FILE.json
   uint64_t seed = 1;
   std::string out_dir;    // created when missing
   int views = 0;          // number of images; 0 = the preset's default
@@ -37,6 +37,28 @@ struct SimulationOptions {
 
 // Preset names in the order they are documented.
 const std::vector<std::string>& PresetNames();
+
+// A scene preset: the size of the world and its character. The built-in ones are also shipped as
+// configs/simulate/<name>.json; `--preset FILE.json` reads one in the same format (every key
+// required, unknown keys rejected).
+struct ScenePreset {
+  std::string name;
+  double size_m = 100;             // side of the square truth area, metres
+  int views = 4;                   // number of images
+  double terrain_slope = 0.02;     // terrain gradient magnitude, metres per metre
+  double undulation_m = 1.5;       // amplitude of the terrain undulation, metres
+  double midrise_fraction = 0.15;  // share of 4-7 storey buildings
+  double tower_fraction = 0;       // share of built blocks holding one 30-45 m tower
+
+  Status Validate(const std::string& where) const;
+};
+
+const std::vector<ScenePreset>& BuiltInPresets();
+// A built-in preset by name, or the preset file when `name_or_file` ends in ".json".
+Result<ScenePreset> ResolvePreset(const std::string& name_or_file);
+Result<ScenePreset> ParsePresetJson(const std::string& text, const std::string& where);
+// The preset in the file format (what configs/simulate/<name>.json holds).
+std::string PresetToJson(const ScenePreset& preset);
 
 struct Radiometry {
   double gain = 1600;          // DN per unit reflectance
@@ -73,6 +95,7 @@ struct ViewPlan {
 
 struct ScenePlan {
   SimulationOptions options;
+  ScenePreset preset;  // what options.preset resolved to
   SurfaceParams surface;
   int epsg = 32611;
   Geodetic centre;                                           // scene centre (lon, lat, base height)

@@ -74,13 +74,89 @@ TEST(SimulationOptions, RejectsBadInput) {
   SimulationOptions o = Tiny("/tmp/x", 1);
   o.preset = "huge";
   EXPECT_EQ(o.Validate().message(),
-            "simulate: unknown --preset 'huge' (use one of: tiny, small, region1, region2, scene)");
+            "simulate: unknown --preset 'huge' (use one of: tiny, small, region1, region2, scene, "
+            "or a FILE.json)");
   o = Tiny("", 1);
   EXPECT_EQ(o.Validate().message(), "simulate: --out DIR is required");
   o = Tiny("/tmp/x", 1);
   o.gsd = 0;
   EXPECT_EQ(o.Validate().message(), "simulate: --gsd must be between 0.1 and 5 metres (got 0)");
   EXPECT_TRUE(Tiny("/tmp/x", 1).Validate().ok());
+}
+
+// configs/simulate/<name>.json hold exactly the compiled-in presets, and a preset file plans
+// the same scene as the built-in of that name.
+TEST(ScenePresets, ConfigFilesMatchTheBuiltIns) {
+  ASSERT_EQ(BuiltInPresets().size(), 5u);
+  for (const ScenePreset& b : BuiltInPresets()) {
+    const std::string path = sat2dsm::testing::SourcePath("configs/simulate/" + b.name + ".json");
+    Result<ScenePreset> f = ResolvePreset(path);
+    ASSERT_TRUE(f.ok()) << f.message();
+    EXPECT_EQ(f->name, b.name);
+    EXPECT_EQ(f->size_m, b.size_m) << b.name;
+    EXPECT_EQ(f->views, b.views) << b.name;
+    EXPECT_EQ(f->terrain_slope, b.terrain_slope) << b.name;
+    EXPECT_EQ(f->undulation_m, b.undulation_m) << b.name;
+    EXPECT_EQ(f->midrise_fraction, b.midrise_fraction) << b.name;
+    EXPECT_EQ(f->tower_fraction, b.tower_fraction) << b.name;
+    // The writer's format reads back to the same values.
+    Result<ScenePreset> round = ParsePresetJson(PresetToJson(b), "round trip");
+    ASSERT_TRUE(round.ok()) << round.message();
+    EXPECT_EQ(round->views, b.views);
+    EXPECT_EQ(round->tower_fraction, b.tower_fraction);
+  }
+  SimulationOptions by_name = Tiny("/tmp/unused", 1);
+  SimulationOptions by_file = by_name;
+  by_file.preset = sat2dsm::testing::SourcePath("configs/simulate/tiny.json");
+  Result<ScenePlan> a = PlanScene(by_name), b = PlanScene(by_file);
+  ASSERT_TRUE(a.ok() && b.ok()) << b.message();
+  ASSERT_EQ(a->views.size(), b->views.size());
+  EXPECT_EQ(a->surface.slope_e, b->surface.slope_e);
+  EXPECT_EQ(a->truth_width, b->truth_width);
+  for (size_t i = 0; i < a->views.size(); ++i) {
+    EXPECT_EQ(a->views[i].width, b->views[i].width);
+    EXPECT_EQ(a->views[i].rpc_written.samp_num, b->views[i].rpc_written.samp_num);
+  }
+}
+
+TEST(ScenePresets, OwnPresetFileAndBadFiles) {
+  TempDir dir;
+  auto write = [&](const std::string& name, const std::string& text) {
+    std::ofstream(dir / name) << text;
+    return dir / name;
+  };
+  // A custom world: 150 m, 3 views, towers.
+  const std::string own = write("towers.json", R"({"name": "towers", "size_m": 150, "views": 3,
+      "terrain_slope": 0.01, "undulation_m": 2, "midrise_fraction": 0.3, "tower_fraction": 0.5})");
+  SimulationOptions o = Tiny("/tmp/unused", 1);
+  o.preset = own;
+  Result<ScenePlan> plan = PlanScene(o);
+  ASSERT_TRUE(plan.ok()) << plan.message();
+  EXPECT_EQ(plan->views.size(), 3u);
+  EXPECT_EQ(plan->truth_width, 300);
+  EXPECT_EQ(plan->surface.tower_fraction, 0.5);
+  EXPECT_NEAR(std::hypot(plan->surface.slope_e, plan->surface.slope_n), 0.01, 1e-12);
+  EXPECT_EQ(plan->preset.name, "towers");
+
+  const std::string unknown =
+      write("u.json", R"({"name": "x", "size_m": 150, "views": 3, "terrain_slope": 0.01,
+      "undulation_m": 2, "midrise_fraction": 0.3, "tower_fraction": 0.5, "colour": 1})");
+  EXPECT_EQ(ResolvePreset(unknown).message(),
+            "simulate: " + unknown +
+                ": unknown key 'colour' (known: name, size_m, views, terrain_slope, "
+                "undulation_m, midrise_fraction, tower_fraction)");
+  const std::string missing = write("m.json", R"({"name": "x", "size_m": 150, "views": 3})");
+  EXPECT_EQ(ResolvePreset(missing).message(),
+            "simulate: " + missing + ": missing key 'terrain_slope'");
+  const std::string range =
+      write("r.json", R"({"name": "x", "size_m": 150, "views": 3, "terrain_slope": 0.01,
+      "undulation_m": 2, "midrise_fraction": 1.5, "tower_fraction": 0})");
+  EXPECT_EQ(ResolvePreset(range).message(),
+            "simulate: " + range + ": 'midrise_fraction' must be 0 to 1 (got 1.5)");
+  EXPECT_EQ(ResolvePreset(dir / "none.json").message(),
+            "simulate: cannot read --preset file " + (dir / "none.json") + " (check the path)");
+  o.preset = range;
+  EXPECT_FALSE(o.Validate().ok());
 }
 
 TEST(PushbroomCamera, LocalizeThenProjectIsIdentity) {
