@@ -313,6 +313,14 @@ Registration RegisterDsmToReference(const std::string& dsm_path, const std::stri
   ao.tolerance_m = options.tolerance_m;
   core::Result<evaluation::Alignment> a = evaluation::Align(*dsm, *ref, ao);
   if (!a.ok()) throw core::Error("orient: registering --dsm to --reference-dsm: " + a.message());
+  // A shift that has not settled is no measurement: applying it would move every RPC by an
+  // arbitrary amount (noisy DSMs over a small reference can oscillate or run away).
+  if (!a->converged)
+    throw core::Error(fmt::format(
+        "orient: registering --dsm {} to --reference-dsm {}: the least-squares shift did not "
+        "converge in {} iterations (last ({:.3f}, {:.3f}, {:.3f}) m over {} cells); nothing was "
+        "applied. Give a larger reference or a cleaner DSM",
+        dsm_path, path, a->iterations, a->shift.x, a->shift.y, a->dz, a->inliers));
   r.dx = a->shift.x, r.dy = a->shift.y, r.dz = a->dz;
   r.iterations = a->iterations;
   r.converged = a->converged;

@@ -77,7 +77,7 @@ Registration RegisterToReference(const std::vector<Eigen::Vector3d>& points,
 // slope limit is for tie points only) on the reference's grid, and derives the per-view image
 // shift for `corrected` at the centre of the compared cells. Throws core::Error naming the files
 // when either cannot be read, has no CRS, they do not overlap, or the fit fails (too few cells
-// within the threshold, too flat).
+// within the threshold, too flat, not converged within options.max_iterations).
 Registration RegisterDsmToReference(const std::string& dsm_path, const std::string& reference_dsm,
                                     const std::vector<core::RpcCamera>& corrected,
                                     const RegistrationOptions& options);

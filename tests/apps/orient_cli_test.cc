@@ -1,6 +1,7 @@
 // sat2dsm orient on the real Pleiades pair: exit code, printed summary, .RPB per image and
 // orientation.json; registration of a DSM made with an earlier orientation (--orientation, --dsm);
 // usage errors with clear messages.
+#include <fmt/format.h>
 #include <gtest/gtest.h>
 
 #include <filesystem>
@@ -10,6 +11,7 @@
 #include "core/gdal_io.h"
 #include "core/rpc_io.h"
 #include "stages/evaluation/dem_grid.h"
+#include "stages/evaluation/evaluate.h"
 #include "tests/test_support.h"
 
 namespace sat2dsm {
@@ -94,6 +96,59 @@ TEST(OrientCli, RegistersADsmMadeWithAnEarlierOrientation) {
     ASSERT_TRUE(p.converged);
     EXPECT_LT((c2.Project(p.lon, p.lat, h) - c1.Project(p.lon, p.lat, h) - d).norm(), 1e-6);
   }
+}
+
+// Issue 7's end-to-end figure on a simulated scene: orient -> dsm --orientation -> register that
+// DSM to truth_sample.tif -> dsm again; the second DSM's shift against the truth DSM (the
+// evaluation's least-squares alignment) must be below 0.25 m horizontally and 0.1 m vertically.
+// DISABLED until the per-pair DSM is in place with true cameras: at 8cf1d67 + the dsm stage of
+// 50c29da, tests/stages/dsm's own truth test measures a 0.92 m shift with the true RPCs, the
+// evaluation's alignment of these DSMs does not converge in 30 iterations, and the registration
+// to the 40 m truth sample is therefore refused (not converged). Run with
+// --gtest_also_run_disabled_tests.
+TEST(OrientCli, DISABLED_EndToEndRegistrationLandsTheDsmInPlace) {
+  testing::TempDir d;
+  testing::CommandResult r = RunCli("simulate --preset tiny --seed 1 --out " + (d / "scene"));
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  std::string images;
+  for (int i = 1; i <= 4; ++i) images += " " + (d / ("scene/img_0" + std::to_string(i) + ".tif"));
+  const std::string pair = d / "scene/img_02.tif" + " " + d / "scene/img_03.tif";
+  const std::string truth = d / "scene/truth_dsm.tif", sample = d / "scene/truth_sample.tif";
+  // The truth grid: 100 m square at 0.5 m (scene.json "truth").
+  std::ifstream sj(d / "scene/scene.json");
+  const nlohmann::json scene = nlohmann::json::parse(sj);
+  const double x0 = scene["truth"]["x_min"], y1 = scene["truth"]["y_max"];
+  const double res = scene["truth"]["resolution_m"];
+  const double x1 = x0 + res * scene["truth"]["width"].get<double>();
+  const double y0 = y1 - res * scene["truth"]["height"].get<double>();
+  const std::string grid = fmt::format(" --aoi-utm {} {} {} {} --epsg {} --resolution {}", x0, y0,
+                                       x1, y1, scene["crs"]["epsg"].get<int>(), res);
+  r = RunCli("orient" + images + " --out " + (d / "o1"));
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  r = RunCli("dsm " + pair + " --orientation " + (d / "o1") + " --out " + (d / "dsm1.tif") + grid +
+             " --no-progress");
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  r = RunCli("orient" + images + " --out " + (d / "o2") + " --orientation " + (d / "o1") +
+             " --reference-dsm " + sample + " --dsm " + (d / "dsm1.tif"));
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  r = RunCli("dsm " + pair + " --orientation " + (d / "o2") + " --out " + (d / "dsm2.tif") + grid +
+             " --no-progress");
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  auto shift = [&](const std::string& dsm) {
+    const evaluation::Evaluation e =
+        evaluation::Evaluate(evaluation::LoadDem(dsm).value(), evaluation::LoadDem(truth).value(),
+                             evaluation::EvaluateOptions{})
+            .value();
+    return Eigen::Vector3d(e.alignment.shift.x, e.alignment.shift.y, e.alignment.dz);
+  };
+  const Eigen::Vector3d before = shift(d / "dsm1.tif"), after = shift(d / "dsm2.tif");
+  std::printf(
+      "[measured] DSM shift vs truth: before (%.3f, %.3f, %.3f) m, after (%.3f, %.3f, "
+      "%.3f) m\n",
+      before.x(), before.y(), before.z(), after.x(), after.y(), after.z());
+  EXPECT_GT(before.head<2>().norm(), 0.5);  // the relative orientation alone leaves it displaced
+  EXPECT_LT(after.head<2>().norm(), 0.25);
+  EXPECT_LT(std::abs(after.z()), 0.1);
 }
 
 TEST(OrientCli, UsageErrors) {

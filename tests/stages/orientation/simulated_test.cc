@@ -266,6 +266,25 @@ TEST(Registration, DenseDsmClearErrors) {
               0u)
         << e.what();
   }
+  // One Gauss-Newton iteration does not settle the planted shift: refused, not applied.
+  const std::string planted = s.dir->path() + "/planted_dsm.tif";
+  WriteDisplacedTruth(s, Eigen::Vector3d(0.7, -0.4, 0.5), planted);
+  RegistrationOptions one;
+  one.max_iterations = 1;
+  try {
+    RegisterDsmToReference(planted, sample, cams, one);
+    ADD_FAILURE() << "no error for a shift that did not converge";
+  } catch (const core::Error& e) {
+    const std::string m = e.what();
+    EXPECT_EQ(m.rfind("orient: registering --dsm " + planted + " to --reference-dsm " + sample +
+                          ": the least-squares shift did not converge in 1 iterations (last (",
+                      0),
+              0u)
+        << m;
+    EXPECT_NE(m.find("nothing was applied. Give a larger reference or a cleaner DSM"),
+              std::string::npos)
+        << m;
+  }
   OrientOptions o;
   o.dsm = away;
   EXPECT_EQ(o.Validate().message(), "--dsm needs --reference-dsm: the surface to register it to");
