@@ -478,8 +478,13 @@ PairDsmStage::TileGeometry PairDsmStage::GeometryWith(const core::Window& out,
   core::Result<epipolar::Rectification> rect =
       epipolar::RectifyTile(plan_.pair, view1_, view2_, block);
   if (!rect.ok()) rect = epipolar::RectifyTile(plan_.pair, view1_, view2_, tile);
-  if (!rect.ok())
-    throw core::Error("pair " + plan_.name1 + " / " + plan_.name2 + ": " + rect.message());
+  if (!rect.ok()) {
+    // At the edges of the common footprint a window seen by both views at a few samples may
+    // still be refused (too little overlap to rectify): no value there, as outside the overlap.
+    core::LogDebug("dsm", "window {},{} {}x{}: {}", out.x0, out.y0, out.width, out.height,
+                   rect.message());
+    return g;
+  }
   g.rect = *rect;
   // Epipolar origin moved far from 0 so that no tile's window (the tile may reach past its
   // block) nor its SGM footprint leaves the virtual epipolar images [0, 2^22)^2; a multiple of

@@ -1,0 +1,136 @@
+// sat2dsm dsm: the CLI end to end on the tiny simulated scene (COG + report, corrected RPCs from
+// an orientation folder, evaluation against the truth), defaults, and its errors.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <nlohmann/json.hpp>
+
+#include "core/gdal_io.h"
+#include "core/rpc_io.h"
+#include "stages/simulation/simulate.h"
+#include "tests/test_support.h"
+
+namespace sat2dsm {
+namespace {
+
+// The tiny scene on disk plus its truth RPCs as an orientation folder (once per binary).
+struct Scene {
+  testing::TempDir dir;
+  simulation::ScenePlan plan;
+  std::string img(int i) const { return dir / ("scene/img_0" + std::to_string(i) + ".tif"); }
+  std::string orientation() const { return dir / "orient"; }
+  std::string truth() const { return dir / "scene/truth_dsm.tif"; }
+};
+
+const Scene& Tiny() {
+  static const Scene* s = [] {
+    auto* sc = new Scene;
+    simulation::SimulationOptions o;
+    o.preset = "tiny";
+    o.threads = 2;
+    o.out_dir = sc->dir / "scene";
+    sc->plan = std::move(simulation::PlanScene(o)).value();
+    simulation::WriteScene(sc->plan).ThrowIfError();
+    std::filesystem::create_directories(sc->orientation());
+    for (const auto& v : sc->plan.views)
+      core::WriteRpb(sc->orientation() + "/" + v.name + ".RPB", v.rpc_true).ThrowIfError();
+    return sc;
+  }();
+  return *s;
+}
+
+TEST(DsmCli, WritesACogAndAReport) {
+  const Scene& s = Tiny();
+  testing::TempDir out;
+  const std::string dsm = out / "pair.tif";
+  const testing::CommandResult r = testing::RunCli(
+      "dsm " + s.img(2) + " " + s.img(3) + " --orientation " + s.orientation() + " --out " + dsm +
+      " --aoi-utm 361950 3796350 362050 3796450 --epsg 32611 --resolution 0.5 --tile-size 128 "
+      "--threads 2 --memory-budget 512M --no-progress --reference " +
+      s.truth());
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  EXPECT_NE(r.out.find(dsm + ": 200 x 200 cells at 0.50 m"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("pair img_02 / img_03 at 26.6 deg"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("4 tiles (0 failed)"), std::string::npos) << r.out;
+  EXPECT_FALSE(std::filesystem::exists(dsm + ".partial.tif"));
+  core::Dataset d = std::move(core::Dataset::Open(dsm)).value();
+  EXPECT_EQ(d.metadata("IMAGE_STRUCTURE")["LAYOUT"], "COG");
+  EXPECT_EQ(d.data_type(), "Float32");
+  EXPECT_EQ(d.epsg(), 32611);
+  EXPECT_EQ(d.metadata()["SAT2DSM_PRODUCT"], "dsm");
+  ASSERT_TRUE(d.nodata().has_value());
+  EXPECT_TRUE(std::isnan(*d.nodata()));
+  std::ifstream f(out / "pair.report.json");
+  ASSERT_TRUE(f.good());
+  const nlohmann::json j = nlohmann::json::parse(f);
+  EXPECT_EQ(j["command"], "dsm");
+  EXPECT_EQ(j["tiles"], 4);
+  EXPECT_EQ(j["pair"]["dmin"], -40);
+  EXPECT_EQ(j["pair"]["dmax"], 40);
+  EXPECT_NEAR(j["pair"]["intersection_deg"].get<double>(), 26.6, 0.1);
+  EXPECT_NE(j["pair"]["rpc1"].get<std::string>().find("orient/img_02.RPB"), std::string::npos);
+  EXPECT_GT(j["dsm_step_cpu_seconds"]["match"].get<double>(), 0.0);
+  EXPECT_TRUE(j["stage_seconds"].contains("pair_dsm"));
+  EXPECT_GT(j["peak_rss_bytes"].get<double>(), 0.0);
+  EXPECT_GT(j["valid_fraction"].get<double>(), 0.8);
+  // The same accuracy as the stage test (measured nmad 0.27 m after alignment).
+  EXPECT_LT(j["reference"]["nmad"].get<double>(), 0.35);
+}
+
+TEST(DsmCli, DefaultsFromThePair) {
+  const Scene& s = Tiny();
+  testing::TempDir out;
+  const std::string dsm = out / "d.tif";
+  const testing::CommandResult r =
+      testing::RunCli("dsm " + s.img(2) + " " + s.img(3) + " --orientation " + s.orientation() +
+                      " --out " + dsm + " --no-progress");
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  const nlohmann::json j = nlohmann::json::parse(std::ifstream(out / "d.report.json"));
+  // UTM zone of the scene, resolution = mean GSD of the two off-nadir views, heights from the
+  // RPCs' validity range (the simulator fitted them over [297, 376] m).
+  EXPECT_EQ(j["pair"]["grid"]["epsg"], 32611);
+  EXPECT_NEAR(j["pair"]["grid"]["resolution_m"].get<double>(), 0.63, 0.011);
+  EXPECT_NEAR(j["pair"]["height_range_m"][0].get<double>(), 297.0, 1e-6);
+  EXPECT_NEAR(j["pair"]["height_range_m"][1].get<double>(), 376.0, 1e-6);
+}
+
+TEST(DsmCli, BadInputGivesClearErrors) {
+  const Scene& s = Tiny();
+  testing::TempDir out;
+  const std::string dsm = out / "x.tif";
+  auto run = [&](const std::string& args) { return testing::RunCli("dsm " + args); };
+  testing::CommandResult r =
+      run(s.img(2) + " " + s.img(4) + " --orientation " + s.orientation() + " --out " + dsm);
+  EXPECT_EQ(r.exit_code, 1);
+  EXPECT_NE(r.out.find("error: pair img_02 / img_04: the lines of sight meet at 2.47 degrees at "
+                       "the scene centre, below the minimum 5 degrees (--min-intersection-deg)"),
+            std::string::npos)
+      << r.out;
+  testing::TempDir empty;
+  r = run(s.img(2) + " " + s.img(3) + " --orientation " + empty.path() + " --out " + dsm);
+  EXPECT_EQ(r.exit_code, 1);
+  EXPECT_NE(r.out.find("error: --orientation " + empty.path() + ": no corrected RPC " +
+                       empty.path() + "/img_02.RPB for image " + s.img(2) +
+                       " (run 'sat2dsm orient' with this image and --out " + empty.path() +
+                       ", or drop --orientation)"),
+            std::string::npos)
+      << r.out;
+  r = run(s.img(2) + " " + s.img(3) + " --out " + dsm + " --aoi-utm 0 0 1 1");
+  EXPECT_EQ(r.exit_code, 1);
+  EXPECT_NE(r.out.find("error: --aoi-utm needs --epsg N (the UTM zone of the AOI, e.g. 32611)"),
+            std::string::npos)
+      << r.out;
+  r = run(s.img(2) + " " + s.img(3) + " --out " + dsm + " --on-tile-error maybe");
+  EXPECT_EQ(r.exit_code, 1);
+  EXPECT_NE(r.out.find("error: --on-tile-error 'maybe': use stop or nodata"), std::string::npos)
+      << r.out;
+  r = run(s.img(2) + " " + s.img(2) + " --out " + dsm);
+  EXPECT_EQ(r.exit_code, 1);
+  EXPECT_NE(r.out.find("error: dsm: IMG1 and IMG2 are the same file"), std::string::npos) << r.out;
+  EXPECT_FALSE(std::filesystem::exists(dsm));
+}
+
+}  // namespace
+}  // namespace sat2dsm
