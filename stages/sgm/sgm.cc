@@ -305,7 +305,13 @@ uint64_t MatchLevel(const SgmOptions& o, const Level& lv, Raster<float>* disp, R
   in.num_dirs = nd;
   in.p1 = static_cast<uint16_t>(o.p1);
   in.p2_max = static_cast<uint16_t>(o.p2);
-  in.p2_gradient_scale = o.p2_gradient_scale;
+  // P2 per intensity step |dI| (grey levels, clamped to 255).
+  std::array<uint16_t, 256> p2_of_step;
+  for (int g = 0; g < 256; ++g) {
+    const float f = o.p2_gradient_scale > 0 ? 1.0f + g / o.p2_gradient_scale : 1.0f;
+    p2_of_step[g] = static_cast<uint16_t>(std::max(o.p1 + 1, static_cast<int>(o.p2 / f)));
+  }
+  in.p2_of_step = p2_of_step.data();
   in.want_second = want_second;
   in.uniform = std::all_of(ctx->lo.begin(), ctx->lo.begin() + np,
                            [&](int32_t v) { return v == ctx->lo[0]; }) &&

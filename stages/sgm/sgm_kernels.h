@@ -56,12 +56,10 @@ struct LevelInput {
   const int (*dirs)[2] = nullptr;  // forward path steps (dx, dy); the backward sweep negates them
   int num_dirs = 0;                // 1, 2, 4 or 8
   uint16_t p1 = 0;
-  uint16_t p2_max = 0;  // P2 at path starts and on flat intensity
-  // Adapted P2 = max(p1 + 1, P2 / (1 + g / scale)), g = |dI| in whole grey levels clamped to 255;
-  // scale 0 = constant P2.
-  float p2_gradient_scale = 0;
-  bool want_second = false;  // fill LevelWinners::second (confidence)
-  bool uniform = false;      // every pixel has lo[0] and count[0] (faster sweeps)
+  uint16_t p2_max = 0;                   // P2 at path starts and on flat intensity
+  const uint16_t* p2_of_step = nullptr;  // adapted P2 by |dI| (grey levels, clamped to 255)
+  bool want_second = false;              // fill LevelWinners::second (confidence)
+  bool uniform = false;                  // every pixel has lo[0] and count[0] (faster sweeps)
 };
 
 // Scratch of one level (sizes in entries).

@@ -41,6 +41,19 @@ inline void CostRow(const LevelInput& in, const LevelScratch& b, int y) {
   }
 }
 
+// Adapted P2 of pixels x0..x1-1 of a row: p2_of_step[|a[x] - c[x]|] (whole grey levels, clamped to
+// 255). Scalar on purpose: a vectorised version needs gathers, slower than this loop on AVX2 CPUs.
+#if defined(__GNUC__) && !defined(__clang__)
+__attribute__((optimize("no-tree-vectorize")))
+#endif
+inline void P2Row(const uint16_t* p2_of_step, const float* a, const float* c, int x0, int x1,
+                  uint16_t* out) {
+  for (int x = x0; x < x1; ++x) {
+    const float step = a[x] > c[x] ? a[x] - c[x] : c[x] - a[x];
+    out[x] = p2_of_step[step < 255.0f ? static_cast<int>(step) : 255];
+  }
+}
+
 // Forward path steps (dx, dy) for 2, 4 and 8 forward directions (4, 8, 16 paths); compile-time so
 // that each direction's addressing folds into the unrolled loops. sgm.cc passes the same set.
 template <int ND>
@@ -130,16 +143,7 @@ void SweepLevelT(const LevelInput& in, const LevelScratch& b, const LevelWinners
           const float* iy_row = in.image + row;
           const float* iq_row = in.image + q_row[k] - step_x[k];
           const int x0 = std::max(0, step_x[k]), x1 = std::min(w, w + step_x[k]);
-          // Evaluated per pixel rather than looked up: vectorises without gathers.
-          const float scale = in.p2_gradient_scale, p2f = static_cast<float>(in.p2_max);
-          const int p2_floor = in.p1 + 1;
-          for (int x = x0; x < x1; ++x) {
-            const float a = iy_row[x], c = iq_row[x];
-            const float step = a > c ? a - c : c - a;
-            const float g = step < 255.0f ? static_cast<float>(static_cast<int>(step)) : 255.0f;
-            const float f = scale > 0 ? 1.0f + g / scale : 1.0f;
-            p2r[x] = static_cast<uint16_t>(std::max(p2_floor, static_cast<int>(p2f / f)));
-          }
+          P2Row(in.p2_of_step, iy_row, iq_row, x0, x1, p2r);
         }
       }
       for (int ix = 0; ix < w; ++ix) {
