@@ -253,11 +253,25 @@ Registration RegisterToReference(const std::vector<Eigen::Vector3d>& points,
       ++r.iterations;
       Eigen::Vector3d step_m = step;
       step_m.x() *= unit_m, step_m.y() *= unit_m;
+      core::LogDebug("orientation",
+                     "registration pass {} iteration {}: shift ({:.4f}, {:.4f}, {:.4f}), step "
+                     "{:.2e} m, {} inliers",
+                     pass, it + 1, shift.x(), shift.y(), shift.z(), step_m.norm(), r.inliers);
       if (step_m.norm() < options.tolerance_m) {
         r.converged = true;
         break;
       }
     }
+  }
+  // As for a DSM: a shift that has not settled is no measurement, and is not applied.
+  if (!r.converged) {
+    Eigen::Vector3d m = shift;
+    m.x() *= unit_m, m.y() *= unit_m;
+    throw core::Error(fmt::format(
+        "orient: --reference-dsm {}: the least-squares shift of the {} tie points over it did "
+        "not converge in {} iterations (last ({:.3f}, {:.3f}, {:.3f}) m); nothing was applied. "
+        "Use more tie points (--features sift, a larger --grid) or register a DSM (--dsm)",
+        path, r.inliers, options.max_iterations, m.x(), m.y(), m.z()));
   }
   r.threshold_m = threshold;
   r.dx = shift.x(), r.dy = shift.y(), r.dz = shift.z();

@@ -96,6 +96,22 @@ TEST(OrientCli, RegistersADsmMadeWithAnEarlierOrientation) {
     ASSERT_TRUE(p.converged);
     EXPECT_LT((c2.Project(p.lon, p.lat, h) - c1.Project(p.lon, p.lat, h) - d).norm(), 1e-6);
   }
+  // Without --dsm the earlier orientation's own tie points are registered (no new matching):
+  // the 574 ORB tie points on this steep relief leave the shift wandering by ~0.15 m per
+  // iteration, and an unsettled shift is refused rather than applied.
+  testing::TempDir out3;
+  r = RunCli("orient " + a + " " + b + " --out " + out3.path() + " --orientation " + out1.path() +
+             " --reference-dsm " + ref);
+  EXPECT_EQ(r.exit_code, 1) << r.out;
+  EXPECT_NE(
+      r.out.find("error: orient: --reference-dsm " + ref + ": the least-squares shift of the "),
+      std::string::npos)
+      << r.out;
+  EXPECT_NE(r.out.find("nothing was applied. Use more tie points (--features sift, a larger "
+                       "--grid) or register a DSM (--dsm)"),
+            std::string::npos)
+      << r.out;
+  EXPECT_FALSE(std::filesystem::exists(out3 / "orientation.json"));
 }
 
 // Issue 7's end-to-end figure on a simulated scene: orient -> dsm --orientation -> register that
