@@ -22,9 +22,54 @@
 #include "core/log.h"
 #include "tiling/progress.h"
 
+#if defined(__SANITIZE_THREAD__)
+#include <sanitizer/tsan_interface.h>
+#endif
+
 namespace sat2dsm::tiling {
 
 namespace flow = oneapi::tbb::flow;
+
+namespace {
+
+// ThreadSanitizer cannot see the synchronisation inside libtbb (it is not instrumented). These
+// annotations state to TSan exactly what oneTBB guarantees and nothing more: a node body finishes
+// before the message it returns is handed to the next node, the input node's body is serialised,
+// and wait_for_all() returns after every body finished. Bodies are never ordered against each
+// other by them, so races between our concurrent bodies are still reported. No-ops otherwise.
+inline void TsanRelease(const void* p) {
+#if defined(__SANITIZE_THREAD__)
+  __tsan_release(const_cast<void*>(p));
+#else
+  (void)p;
+#endif
+}
+inline void TsanAcquire(const void* p) {
+#if defined(__SANITIZE_THREAD__)
+  __tsan_acquire(const_cast<void*>(p));
+#else
+  (void)p;
+#endif
+}
+// In a node body: acquires the incoming message, releases it and the run at the end.
+class NodeSync {
+ public:
+  NodeSync(const void* message, const void* run) : message_(message), run_(run) {
+    TsanAcquire(message_);
+  }
+  ~NodeSync() {
+    TsanRelease(message_);
+    TsanRelease(run_);
+  }
+  NodeSync(const NodeSync&) = delete;
+  NodeSync& operator=(const NodeSync&) = delete;
+
+ private:
+  const void* message_;
+  const void* run_;
+};
+
+}  // namespace
 
 core::Status EngineOptions::Validate() const {
   if (tile_size < 16 || tile_size > 16384)
@@ -292,7 +337,18 @@ core::Result<RunReport> Engine::Run(
   arena.execute([&] {
     flow::graph g;
     int64_t next = 0;
+    const int run_sync = 0,
+              writer_sync = 0;  // TSan: the address every body releases, acquired at the end
     flow::input_node<Msg> source(g, [&](oneapi::tbb::flow_control& fc) -> Msg {
+      TsanAcquire(&next);
+      struct Done {
+        const void* next;
+        const void* run;
+        ~Done() {
+          TsanRelease(next);
+          TsanRelease(run);
+        }
+      } done{&next, &run_sync};
       if (next >= n || stop.load()) {
         fc.stop();
         return {};
@@ -305,6 +361,7 @@ core::Result<RunReport> Engine::Run(
       m->branch_out.resize(nb);
       m->pending = static_cast<int>(nb);
       ++next;
+      TsanRelease(m.get());
       return m;
     });
     flow::limiter_node<Msg> limiter(g, static_cast<size_t>(plan->tokens));
@@ -314,6 +371,7 @@ core::Result<RunReport> Engine::Run(
     for (size_t b = 0; b < nb; ++b) {
       branch_nodes.push_back(
           std::make_unique<flow::function_node<Msg, Msg>>(g, flow::unlimited, [&, b](Msg m) -> Msg {
+            const NodeSync sync(m.get(), &run_sync);
             const SourceStage* stage = pipeline.branches[b];
             try {
               if (stop.load() && policy == TileErrorPolicy::kStop) return m;
@@ -340,11 +398,14 @@ core::Result<RunReport> Engine::Run(
     // Waits for all branches of a tile (they finish in any order).
     flow::multifunction_node<Msg, std::tuple<Msg>> gather(
         g, flow::unlimited,
-        [](const Msg& m, flow::multifunction_node<Msg, std::tuple<Msg>>::output_ports_type& ports) {
+        [&](const Msg& m,
+            flow::multifunction_node<Msg, std::tuple<Msg>>::output_ports_type& ports) {
+          const NodeSync sync(m.get(), &run_sync);
           if (--m->pending == 0) std::get<0>(ports).try_put(m);
         });
     const size_t fuse_clock = 1 + nb;
     flow::function_node<Msg, Msg> fuse(g, flow::unlimited, [&](Msg m) -> Msg {
+      const NodeSync sync(m.get(), &run_sync);
       std::string stage = pipeline.fuse_name;
       try {
         if (m->failed() || (stop.load() && policy == TileErrorPolicy::kStop)) return m;
@@ -390,6 +451,8 @@ core::Result<RunReport> Engine::Run(
                                         [](const Msg& m) { return static_cast<size_t>(m->seq); });
     const size_t write_clock = clock_names.size() - 1;
     flow::function_node<Msg, flow::continue_msg> writer(g, flow::serial, [&](Msg m) {
+      TsanAcquire(m.get());
+      TsanAcquire(&writer_sync);  // serial node: each call follows the previous one
       const bool skipped = m->result.empty() && !m->failed();  // stopped before it ran
       if (m->failed()) {
         std::string err;
@@ -418,6 +481,9 @@ core::Result<RunReport> Engine::Run(
       core::LogDebug(options_.label, "tile {} [{},{} {}x{}] done", m->tile.id, m->tile.core.x0,
                      m->tile.core.y0, m->tile.core.width, m->tile.core.height);
       m->result = core::Raster<float>();
+      TsanRelease(m.get());
+      TsanRelease(&writer_sync);
+      TsanRelease(&run_sync);
       m.reset();
       // Give the pages freed by this tile back to the system. glibc keeps freed memory in
       // per-thread arenas (and raises its mmap threshold after the first large free), so without
@@ -437,6 +503,7 @@ core::Result<RunReport> Engine::Run(
     flow::make_edge(writer, limiter.decrementer());
     source.activate();
     g.wait_for_all();
+    TsanAcquire(&run_sync);
   });
   GDALSetCacheMax64(old_gdal_cache);
   progress.Finish();

@@ -154,5 +154,70 @@ TEST(BlockCache, ConcurrentAccessKeepsContentsAndBudget) {
   EXPECT_EQ(s.misses, static_cast<uint64_t>(loads.load()));  // one load per miss, never two
 }
 
+// Stress (the TSan target): 8 threads pin up to two blocks at once, hold them while others load,
+// demote and evict in a budget of 19 blocks; a monitor samples the accounted bytes; the main
+// thread keeps one block pinned throughout. Budget never exceeded, pinned blocks never move or
+// change, one load per miss.
+TEST(BlockCache, StressManyThreadsPinEvictWithinATinyBudget) {
+  constexpr int kThreads = 8;
+  const size_t budget = (2 * kThreads + 3) * kBlockBytes;
+  BlockCache cache(budget);
+  const BlockKey sentinel{7, 0, 0};
+  BlockCache::Handle held = cache.Get(sentinel, BlockWindow(0, 0), Fill(sentinel));
+  const float* held_data = held.raster().data();
+  std::atomic<int> loads{1}, bad{0}, moved{0};
+  std::atomic<bool> done{false};
+  std::atomic<size_t> max_seen{0};
+  std::thread monitor([&] {
+    while (!done.load()) {
+      const size_t b = cache.stats().bytes;
+      size_t prev = max_seen.load();
+      while (b > prev && !max_seen.compare_exchange_weak(prev, b)) {
+      }
+      std::this_thread::yield();
+    }
+  });
+  std::vector<std::thread> threads;
+  for (int t = 0; t < kThreads; ++t) {
+    threads.emplace_back([&, t] {
+      std::mt19937 rng(1000 + t);
+      for (int i = 0; i < 400; ++i) {
+        // 3 sources x 8 x 4 blocks = 96 distinct blocks for 19 blocks of room.
+        auto key = [&] {
+          return BlockKey{static_cast<int>(rng() % 3), static_cast<int64_t>(rng() % 8),
+                          static_cast<int64_t>(rng() % 4)};
+        };
+        const BlockKey k1 = key();
+        BlockCache::Handle h1 = cache.Get(k1, BlockWindow(k1.bx, k1.by), Fill(k1, &loads));
+        const float* p1 = h1.raster().data();
+        if (rng() % 2) {  // a second pin while the first is held (a window spanning two blocks)
+          const BlockKey k2 = key();
+          BlockCache::Handle h2 = cache.Get(k2, BlockWindow(k2.bx, k2.by), Fill(k2, &loads));
+          if (!Correct(k2, h2.raster())) ++bad;
+          std::this_thread::yield();
+        }
+        if (h1.raster().data() != p1) ++moved;
+        if (!Correct(k1, h1.raster())) ++bad;
+      }
+    });
+  }
+  for (auto& th : threads) th.join();
+  done = true;
+  monitor.join();
+  const CacheStats s = cache.stats();
+  EXPECT_EQ(bad.load(), 0);
+  EXPECT_EQ(moved.load(), 0);
+  EXPECT_LE(s.peak_bytes, budget);
+  EXPECT_LE(max_seen.load(), budget);
+  EXPECT_EQ(s.misses, static_cast<uint64_t>(loads.load()));
+  EXPECT_GT(s.evictions + s.demotions, 100u);  // the budget really was tight
+  // The block pinned by the main thread all along is untouched and still resident.
+  EXPECT_EQ(held.raster().data(), held_data);
+  EXPECT_TRUE(Correct(sentinel, held.raster()));
+  std::atomic<int> reloads{0};
+  cache.Get(sentinel, BlockWindow(0, 0), Fill(sentinel, &reloads));
+  EXPECT_EQ(reloads.load(), 0);
+}
+
 }  // namespace
 }  // namespace sat2dsm::tiling
