@@ -79,6 +79,43 @@ TEST(DsmCli, WritesACogAndAReport) {
   EXPECT_LT(j["reference"]["nmad"].get<double>(), 0.35);
 }
 
+// The chain a user runs: orient the images (relative biases, img_01 held fixed), then the pair
+// DSM on the corrected RPCs. The remaining absolute offset is img_01's own bias (unobservable
+// without a reference), so the accuracy is taken after the least-squares shift.
+TEST(DsmCli, AfterOrient) {
+  const Scene& s = Tiny();
+  testing::TempDir out;
+  testing::CommandResult r =
+      testing::RunCli("orient " + s.img(1) + " " + s.img(2) + " " + s.img(3) + " " + s.img(4) +
+                      " --out " + (out / "orient"));
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  const std::string dsm = out / "o.tif";
+  r = testing::RunCli("dsm " + s.img(2) + " " + s.img(3) + " --orientation " + (out / "orient") +
+                      " --out " + dsm +
+                      " --aoi-utm 361950 3796350 362050 3796450 --epsg 32611 --resolution 0.5 "
+                      "--no-progress --reference " +
+                      s.truth());
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  const nlohmann::json j = nlohmann::json::parse(std::ifstream(out / "o.report.json"));
+  std::printf(
+      "orient + dsm on tiny img_02/img_03: nmad %.3f m, rmse %.3f m, shift (%.2f, %.2f, "
+      "%.2f) m\n",
+      j["reference"]["nmad"].get<double>(), j["reference"]["rmse"].get<double>(),
+      j["reference"]["dx"].get<double>(), j["reference"]["dy"].get<double>(),
+      j["reference"]["dz"].get<double>());
+  // Measured 0.31 m with the adjusted RPCs (0.27 m with the truth RPCs); 1.90 m without.
+  EXPECT_LT(j["reference"]["nmad"].get<double>(), 0.4);
+  // Without the orientation the biased RPCs leave vertical parallax: far worse.
+  r = testing::RunCli("dsm " + s.img(2) + " " + s.img(3) + " --out " + (out / "raw.tif") +
+                      " --aoi-utm 361950 3796350 362050 3796450 --epsg 32611 --resolution 0.5 "
+                      "--no-progress --reference " +
+                      s.truth());
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  const nlohmann::json raw = nlohmann::json::parse(std::ifstream(out / "raw.report.json"));
+  std::printf("dsm on the biased RPCs: nmad %.3f m\n", raw["reference"]["nmad"].get<double>());
+  EXPECT_GT(raw["reference"]["nmad"].get<double>(), 1.0);
+}
+
 TEST(DsmCli, DefaultsFromThePair) {
   const Scene& s = Tiny();
   testing::TempDir out;
