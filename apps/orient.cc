@@ -86,6 +86,9 @@ void RegisterOrientCommand(CLI::App& app, CommandContext& ctx) {
       ->capture_default_str();
   sub->add_option("--max-features", t.max_features, "features per window and image")
       ->capture_default_str();
+  sub->add_option("--threads", a->o.threads,
+                  "worker threads for the tie points (pairs in parallel); 0 = all cores")
+      ->capture_default_str();
   sub->add_option("--prior-height", t.prior_height,
                   "expected mean scene height, metres (default: the RPC height offset)");
 

@@ -2,12 +2,15 @@
 #include "stages/orientation/orientation.h"
 
 #include <fmt/format.h>
+#include <tbb/parallel_for.h>
+#include <tbb/task_arena.h>
 
 #include <chrono>
 #include <filesystem>
 #include <fstream>
 #include <map>
 #include <set>
+#include <utility>
 
 #include "core/gdal_io.h"
 #include "core/log.h"
@@ -135,6 +138,7 @@ core::Status OrientOptions::Validate() const {
     return core::Status::Failure(
         "--dsm needs --orientation DIR: the orientation whose RPCs made the DSM (sat2dsm dsm "
         "--orientation DIR); the registration shift is composed after its corrections");
+  if (threads < 0) return core::Status::Failure("threads must be >= 0 (0 = all cores)");
   if (!orientation_dir.empty() && reference_dsm.empty())
     return core::Status::Failure(
         "--orientation DIR re-registers an earlier orientation: give --reference-dsm (and "
@@ -231,19 +235,31 @@ OrientResult Orient(const std::vector<std::string>& images, const OrientOptions&
     LoadPreviousOrientation(options.orientation_dir, r);
   } else {
     const auto t0 = std::chrono::steady_clock::now();
-    for (size_t i = 0; i < images.size(); ++i) {
-      for (size_t j = i + 1; j < images.size(); ++j) {
-        PairTiePoints p = MatchPair(ds[i], cams[i], ds[j], cams[j], options.tie_points);
-        p.image1 = static_cast<int>(i);
-        p.image2 = static_cast<int>(j);
+    std::vector<std::pair<int, int>> jobs;
+    for (size_t i = 0; i < images.size(); ++i)
+      for (size_t j = i + 1; j < images.size(); ++j)
+        jobs.emplace_back(static_cast<int>(i), static_cast<int>(j));
+    r.pairs.resize(jobs.size());
+    // One pair per task; each task opens its own GDAL handles (a dataset is not safe to read
+    // from two threads at once). Pairs are independent, so the result is the same for any
+    // number of threads.
+    tbb::task_arena arena(options.threads > 0 ? options.threads : tbb::task_arena::automatic);
+    arena.execute([&] {
+      tbb::parallel_for(size_t{0}, jobs.size(), [&](size_t k) {
+        const auto [i, j] = jobs[k];
+        const core::Dataset a = core::Dataset::Open(images[i]).value();
+        const core::Dataset b = core::Dataset::Open(images[j]).value();
+        PairTiePoints p = MatchPair(a, cams[i], b, cams[j], options.tie_points);
+        p.image1 = i;
+        p.image2 = j;
         core::LogInfo("orientation",
                       "pair {} - {}: {} tie points from {}/{} windows, median cross-epipolar "
                       "{:.3f} px, {:.2f} s",
                       r.stems[i], r.stems[j], p.matches.size(), p.windows_matched, p.windows,
                       p.median_cross_px, p.seconds);
-        r.pairs.push_back(std::move(p));
-      }
-    }
+        r.pairs[k] = std::move(p);
+      });
+    });
     r.tie_point_seconds = Seconds(t0);
 
     std::vector<ViewInput> views;

@@ -32,6 +32,9 @@ struct OrientOptions {
   // taken instead of matching and adjusting again; only the registration runs, and its shift is
   // composed after those corrections.
   std::string orientation_dir;
+  // Worker threads for the tie points (pairs are matched in parallel, one pair per task; the
+  // result does not depend on it); 0 = all cores.
+  int threads = 0;
 
   core::Status Validate() const;
   nlohmann::json ToJson() const;
