@@ -163,7 +163,9 @@ struct TileWork {
     return !error.empty();
   }
 };
-using Msg = std::shared_ptr<TileWork>;
+// Messages are plain pointers: each TileWork is owned by the run (Run's `works`), made by the
+// source and freed by the writer in our code, never by whichever oneTBB task drops the last copy.
+using Msg = TileWork*;
 
 // Per-stage CPU time, summed over threads.
 class StageClock {
@@ -339,8 +341,10 @@ core::Result<RunReport> Engine::Run(
     int64_t next = 0;
     const int run_sync = 0,
               writer_sync = 0;  // TSan: the address every body releases, acquired at the end
+    std::vector<std::unique_ptr<TileWork>> works(static_cast<size_t>(n));
     flow::input_node<Msg> source(g, [&](oneapi::tbb::flow_control& fc) -> Msg {
       TsanAcquire(&next);
+      TsanAcquire(&writer_sync);  // a token comes back only after the writer freed its tile
       struct Done {
         const void* next;
         const void* run;
@@ -351,9 +355,10 @@ core::Result<RunReport> Engine::Run(
       } done{&next, &run_sync};
       if (next >= n || stop.load()) {
         fc.stop();
-        return {};
+        return nullptr;
       }
-      auto m = std::make_shared<TileWork>();
+      works[static_cast<size_t>(next)] = std::make_unique<TileWork>();
+      TileWork* m = works[static_cast<size_t>(next)].get();
       m->seq = next;
       m->tile = tiles.At(order[static_cast<size_t>(next)]);
       m->needed = needed[static_cast<size_t>(m->tile.id)];
@@ -361,7 +366,7 @@ core::Result<RunReport> Engine::Run(
       m->branch_out.resize(nb);
       m->pending = static_cast<int>(nb);
       ++next;
-      TsanRelease(m.get());
+      TsanRelease(m);
       return m;
     });
     flow::limiter_node<Msg> limiter(g, static_cast<size_t>(plan->tokens));
@@ -371,7 +376,7 @@ core::Result<RunReport> Engine::Run(
     for (size_t b = 0; b < nb; ++b) {
       branch_nodes.push_back(
           std::make_unique<flow::function_node<Msg, Msg>>(g, flow::unlimited, [&, b](Msg m) -> Msg {
-            const NodeSync sync(m.get(), &run_sync);
+            const NodeSync sync(m, &run_sync);
             const SourceStage* stage = pipeline.branches[b];
             try {
               if (stop.load() && policy == TileErrorPolicy::kStop) return m;
@@ -400,12 +405,12 @@ core::Result<RunReport> Engine::Run(
         g, flow::unlimited,
         [&](const Msg& m,
             flow::multifunction_node<Msg, std::tuple<Msg>>::output_ports_type& ports) {
-          const NodeSync sync(m.get(), &run_sync);
+          const NodeSync sync(m, &run_sync);
           if (--m->pending == 0) std::get<0>(ports).try_put(m);
         });
     const size_t fuse_clock = 1 + nb;
     flow::function_node<Msg, Msg> fuse(g, flow::unlimited, [&](Msg m) -> Msg {
-      const NodeSync sync(m.get(), &run_sync);
+      const NodeSync sync(m, &run_sync);
       std::string stage = pipeline.fuse_name;
       try {
         if (m->failed() || (stop.load() && policy == TileErrorPolicy::kStop)) return m;
@@ -451,7 +456,7 @@ core::Result<RunReport> Engine::Run(
                                         [](const Msg& m) { return static_cast<size_t>(m->seq); });
     const size_t write_clock = clock_names.size() - 1;
     flow::function_node<Msg, flow::continue_msg> writer(g, flow::serial, [&](Msg m) {
-      TsanAcquire(m.get());
+      TsanAcquire(m);
       TsanAcquire(&writer_sync);  // serial node: each call follows the previous one
       const bool skipped = m->result.empty() && !m->failed();  // stopped before it ran
       if (m->failed()) {
@@ -481,10 +486,10 @@ core::Result<RunReport> Engine::Run(
       core::LogDebug(options_.label, "tile {} [{},{} {}x{}] done", m->tile.id, m->tile.core.x0,
                      m->tile.core.y0, m->tile.core.width, m->tile.core.height);
       m->result = core::Raster<float>();
-      TsanRelease(m.get());
+      TsanRelease(m);
+      works[static_cast<size_t>(m->seq)].reset();
       TsanRelease(&writer_sync);
       TsanRelease(&run_sync);
-      m.reset();
       // Give the pages freed by this tile back to the system. glibc keeps freed memory in
       // per-thread arenas (and raises its mmap threshold after the first large free), so without
       // this RSS creeps up over a long run with fragmentation while the live bytes stay flat.
