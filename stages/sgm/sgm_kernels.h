@@ -54,7 +54,7 @@ struct LevelInput {
   uint8_t bad_cost = 0;            // census bits: the cost aggregated for kNoPartner candidates
   const float* image = nullptr;    // left image of the level (grey levels) for the P2 adaptation
   const int (*dirs)[2] = nullptr;  // forward path steps (dx, dy); the backward sweep negates them
-  int num_dirs = 0;                // 1, 2, 4 or 8
+  int num_dirs = 0;  // 2, 4 or 8 (4, 8, 16 paths); dirs must be the kernels' fixed set for it
   uint16_t p1 = 0;
   uint16_t p2_max = 0;                   // P2 at path starts and on flat intensity
   const uint16_t* p2_of_step = nullptr;  // adapted P2 by |dI| (grey levels, clamped to 255)
