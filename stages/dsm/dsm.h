@@ -1,8 +1,10 @@
 // The per-pair DSM: one stereo pair (two images with RPCs) to a DSM on a UTM grid, tile by tile
 // through the tiling engine. Per output tile: ground box over the scene height range -> local
-// epipolar rectification under the pair plan -> bicubic resampling of both views (image windows
-// read through the engine's block cache) -> coarse-to-fine SGM with its halo -> triangulation of
-// every valid disparity -> per-cell median of the 3D points -> small hole fill (a grid stage).
+// epipolar rectification under the pair plan (that of the fixed ground block holding the tile
+// centre, so tiles of a block share their epipolar pixels) -> bicubic resampling of both views
+// (image windows read through the engine's block cache) -> coarse-to-fine SGM with its halo ->
+// triangulation of every valid disparity -> per-cell median of the 3D points -> small hole fill (a
+// grid stage).
 //
 // API for other stages (e.g. registration to a reference DSM, fusion):
 //   DsmOptions o; o.image1 = ...; o.image2 = ...; o.out = "dsm.tif";
