@@ -103,7 +103,8 @@ TEST(DsmCli, AfterOrient) {
       j["reference"]["nmad"].get<double>(), j["reference"]["rmse"].get<double>(),
       j["reference"]["dx"].get<double>(), j["reference"]["dy"].get<double>(),
       j["reference"]["dz"].get<double>());
-  // Measured 0.31 m with the adjusted RPCs (0.27 m with the truth RPCs); 1.90 m without.
+  // Measured 0.31-0.33 m with the adjusted RPCs (0.27-0.29 m with the truth RPCs); 1.83-1.90 m
+  // without.
   EXPECT_LT(j["reference"]["nmad"].get<double>(), 0.4);
   // Without the orientation the biased RPCs leave vertical parallax: far worse.
   r = testing::RunCli("dsm " + s.img(2) + " " + s.img(3) + " --out " + (out / "raw.tif") +
