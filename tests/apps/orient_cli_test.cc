@@ -119,13 +119,19 @@ TEST(OrientCli, RegistersADsmMadeWithAnEarlierOrientation) {
 // (the evaluation's least-squares alignment) must be below 0.25 m horizontally and 0.1 m
 // vertically. The registration to the sample absorbs the DSM's own matching bias too (both views
 // of the pair look from the north; SGM fattens roofs into the occluded ground south of them).
-// The `tiny` scene's sample is 40 x 40 m, too small for the DSM fit to converge; at --size-m 200
-// the sample is 50 x 50 m. The figure depends on the scene: measured at a5dce23 with
-// the pair img_02 / img_03 (seeds 1-5, 200 m), seed 2 gives (-0.058, -0.186, +0.004) m after
-// (0.194 m horizontal; before (-0.610, -0.158, -1.527) m); seed 3 leaves 0.572 m horizontal
-// (the 50 m sample's fit disagrees with the whole scene's by that much); on seeds 1, 4 and 5
-// the sample fit does not converge and the registration is refused (seed 4 ends in a two-cycle
-// of 0.013 px, seeds 1 and 5 run away). This test runs seed 2.
+// The sample is the scene's most built-up corner, a quarter of its side (at least 40 m): `tiny`'s
+// 40 x 40 m sample is too small for the DSM fit to converge. The figure depends on the scene;
+// measured at a5dce23 with the pair img_02 / img_03 (4 views oriented), shift after registration
+// (x, y, z) m:
+//   --size-m 200 (50 m sample): seed 2 (-0.058, -0.186, +0.004) [this test; before (-0.610,
+//     -0.158, -1.527)]; seed 3 leaves 0.572 m horizontal; seeds 1, 4, 5: the sample fit does not
+//     converge and is refused (seed 4 ends in a two-cycle of 0.013 px; seeds 1 and 5 run away).
+//   --size-m 400 (100 m sample): seed 1 (+0.021, +0.192, -0.089) (0.323 m horizontal with orient
+//     --grid 2, 0.362 m orienting the pair alone), seed 3 (-0.026, +0.012, +0.093), seed 4
+//     (+0.259, -0.095, -0.095): 0.276 m horizontal; seed 5: not converged (refused). 400 m takes
+//     ~60 s here (orient 34 s, simulate 17 s), so the test runs the 200 m scene.
+// What remains is the disagreement between the sample's fit and the whole scene's (the matching
+// bias varies over the scene).
 TEST(OrientCli, EndToEndRegistrationLandsTheDsmInPlace) {
   testing::TempDir d;
   testing::CommandResult r =
