@@ -2,6 +2,7 @@
 // and tiles/s and cache hit rate against tile size; gdalwarp -rpc on the same input as the peer.
 //
 //   bench_tiling [--dir DIR] [--budget 256M] [--areas 1,4,16] [--tiles 128,256,512,1024]
+//   bench_tiling --make-input DIR [--size W[xH]]   (only the input, e.g. 40000 for a full scene)
 //
 // The input (made once in DIR, default /tmp/sat2dsm_bench_tiling): a 10000 x 10000 UInt16 image
 // at 0.5 m with an RPC fitted (core/rpc_fit.h) to a pushbroom-like geometry (off-nadir view,
@@ -211,6 +212,14 @@ int main(int argc, char** argv) {
       g_strip = true;
       g_width = 3000;
       g_height = 34000;
+    }
+  for (int i = 1; i + 1 < argc; ++i)
+    if (std::string(argv[i]) == "--size") {
+      // W or WxH pixels: the image size (the DEM covers it less 300 m on each side).
+      const std::string v = argv[i + 1];
+      const size_t x = v.find('x');
+      g_width = std::stoll(v.substr(0, x));
+      g_height = x == std::string::npos ? g_width : std::stoll(v.substr(x + 1));
     }
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];

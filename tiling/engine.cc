@@ -125,6 +125,8 @@ nlohmann::json RunReport::ToJson() const {
 
 Engine::Engine(EngineOptions options) : options_(std::move(options)) {
   options_.Validate().ThrowIfError();
+  core::InitGdal();
+  gdal_cache_limit_ = std::make_unique<GdalCacheLimit>(kMinGdalCacheBytes);
 }
 
 int Engine::AddSource(std::unique_ptr<RasterSource> source) {

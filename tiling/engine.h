@@ -95,7 +95,11 @@ struct RunReport {
 
 class Engine {
  public:
-  explicit Engine(EngineOptions options);  // throws core::Error when the options do not validate
+  // Throws core::Error when the options do not validate. From construction to destruction the
+  // engine holds GDAL's block cache at kMinGdalCacheBytes (a run raises it to its plan's
+  // gdal_cache, then lowers it back): construct the engine BEFORE opening or scanning any
+  // dataset (planning passes included), so no read grows GDAL's cache beyond the memory plan.
+  explicit Engine(EngineOptions options);
 
   const EngineOptions& options() const { return options_; }
   // Registers a source; the returned id is what footprints put in SourceRequest::source.
@@ -116,6 +120,7 @@ class Engine {
 
  private:
   EngineOptions options_;
+  std::unique_ptr<GdalCacheLimit> gdal_cache_limit_;
   std::vector<std::unique_ptr<RasterSource>> sources_;
 };
 

@@ -2,6 +2,7 @@
 #include "tiling/memory.h"
 
 #include <fmt/format.h>
+#include <gdal.h>
 
 #include <algorithm>
 #include <cctype>
@@ -70,6 +71,12 @@ size_t StatusField(const char* key) {
 }
 }  // namespace
 
+GdalCacheLimit::GdalCacheLimit(size_t bytes) : previous_(GDALGetCacheMax64()) {
+  GDALSetCacheMax64(static_cast<GIntBig>(bytes));
+}
+
+GdalCacheLimit::~GdalCacheLimit() { GDALSetCacheMax64(static_cast<GIntBig>(previous_)); }
+
 size_t PeakRssBytes() { return StatusField("VmHWM"); }
 size_t CurrentRssBytes() { return StatusField("VmRSS"); }
 
@@ -81,8 +88,8 @@ core::Result<MemoryPlan> PlanMemory(size_t budget, size_t tile_bytes, size_t wri
   constexpr size_t kMiB = 1024 * 1024;
   // GDAL's cache only serves the streaming writer (and the COG copy): sources bypass it (see
   // RasterSource). Bigger would just fill with written blocks and make RSS grow with the scene.
-  p.gdal_cache = std::clamp<size_t>(writer_row_bytes + 8 * kMiB, 16 * kMiB,
-                                    std::max<size_t>(budget / 8, 16 * kMiB));
+  p.gdal_cache = std::clamp<size_t>(writer_row_bytes + 8 * kMiB, kMinGdalCacheBytes,
+                                    std::max<size_t>(budget / 8, kMinGdalCacheBytes));
   if (budget <= p.gdal_cache + min_cache_bytes + p.tile_bytes)
     return core::Status::Failure(fmt::format(
         "--memory-budget {} is too small: one tile needs {}, the caches at least {}; raise "

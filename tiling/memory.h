@@ -36,6 +36,24 @@ struct MemoryPlan {
                            // block cache is capped to it: more would only hold dead blocks)
 };
 
+// The least GDAL block cache any plan assigns (PlanMemory's floor).
+inline constexpr size_t kMinGdalCacheBytes = size_t{16} << 20;
+
+// Holds GDAL's process-wide block cache limit (GDALSetCacheMax64) at `bytes` for the object's
+// lifetime and restores the previous limit on destruction. GDAL's default (5% of RAM, or
+// GDAL_CACHEMAX) would otherwise let any read through GDAL's cache (a whole-DEM min/max scan, a
+// decimated overview read) grow the process by up to that much, outside --memory-budget.
+class GdalCacheLimit {
+ public:
+  explicit GdalCacheLimit(size_t bytes);
+  ~GdalCacheLimit();
+  GdalCacheLimit(const GdalCacheLimit&) = delete;
+  GdalCacheLimit& operator=(const GdalCacheLimit&) = delete;
+
+ private:
+  int64_t previous_ = 0;
+};
+
 // Splits `budget`: GDAL's cache gets what the writer holds (`writer_row_bytes`: the partly
 // filled output blocks of the tiles in flight) plus 8 MiB (at least 16 MiB, at most 1/8 of the
 // budget); up to 2 * threads + 1 tiles in

@@ -758,6 +758,10 @@ tiling::Pipeline DsmSetup::pipeline() const {
 }
 
 core::Result<DsmSetup> PrepareDsm(const DsmOptions& o, const tiling::EngineOptions& eo) {
+  DsmSetup setup;
+  // First: the engine holds GDAL's block cache within the memory plan from here on (the
+  // planning pass reads decimated image samples through it).
+  setup.engine = std::make_unique<tiling::Engine>(eo);
   core::Result<DsmPlan> plan = PlanDsm(o);
   if (!plan.ok()) return plan.status();
   core::Result<std::unique_ptr<tiling::RasterSource>> s1 =
@@ -766,8 +770,6 @@ core::Result<DsmSetup> PrepareDsm(const DsmOptions& o, const tiling::EngineOptio
   core::Result<std::unique_ptr<tiling::RasterSource>> s2 =
       tiling::RasterSource::Open(o.image2, o.band, eo.block_size);
   if (!s2.ok()) return s2.status();
-  DsmSetup setup;
-  setup.engine = std::make_unique<tiling::Engine>(eo);
   const int id1 = setup.engine->AddSource(std::move(s1).value());
   const int id2 = setup.engine->AddSource(std::move(s2).value());
   setup.plan = *plan;

@@ -188,6 +188,10 @@ void OrthoStage::Process(std::span<const core::Raster<float>> inputs, core::Rast
 core::Result<OrthoSetup> PrepareOrtho(const OrthoOptions& o, const tiling::EngineOptions& eo) {
   core::Status st = o.Validate();
   if (!st.ok()) return st;
+  OrthoSetup setup;
+  // First: the engine holds GDAL's block cache within the memory plan from here on (the DEM's
+  // min/max scan below reads through it).
+  setup.engine = std::make_unique<tiling::Engine>(eo);
   core::Result<core::RpcCamera> camera = core::LoadRpcCamera(o.image, o.orientation);
   if (!camera.ok()) return camera.status();
   core::Result<std::unique_ptr<tiling::RasterSource>> image =
@@ -256,9 +260,7 @@ core::Result<OrthoSetup> PrepareOrtho(const OrthoOptions& o, const tiling::Engin
   if (band->ComputeRasterMinMax(FALSE, minmax) != CE_None || !std::isfinite(minmax[0]))
     return core::Status::Failure(o.dem + ": the DEM has no valid height");
 
-  OrthoSetup setup;
   setup.grid = grid;
-  setup.engine = std::make_unique<tiling::Engine>(eo);
   const core::Window image_extent = (*image)->extent(), dem_extent = (*dem)->extent();
   const int image_id = setup.engine->AddSource(std::move(image).value());
   const int dem_id = setup.engine->AddSource(std::move(dem).value());

@@ -359,5 +359,40 @@ TEST(Memory, ByteSizesAndPlan) {
   EXPECT_LE(q->gdal_cache + q->block_cache + q->tokens * q->tile_bytes, size_t{200} << 20);
 }
 
+// The bug this guards against: a whole-raster scan (ortho's DEM min/max) before the run filled
+// GDAL's default cache (5% of RAM), 467 MiB peak RSS at --memory-budget 4G on a 10000 px view.
+TEST(Memory, EngineHoldsGdalCacheWithinThePlanFromConstruction) {
+  core::InitGdal();
+  testing::TempDir dir;
+  const std::string path = dir / "big.tif";
+  core::Raster<float> r(3000, 3000);  // 34.3 MiB decoded
+  for (int64_t y = 0; y < r.height(); ++y)
+    for (int64_t x = 0; x < r.width(); ++x) r(x, y) = static_cast<float>(x + 2 * y);
+  ASSERT_TRUE(core::WriteGeoTiff(path, r, {}).ok());
+  // Scans the whole raster through GDAL's cache; returns the cache bytes in use at the end.
+  auto scan = [&](double* minmax) {
+    GDALDataset* ds = GDALDataset::Open(path.c_str(), GDAL_OF_RASTER | GDAL_OF_READONLY);
+    EXPECT_EQ(ds->GetRasterBand(1)->ComputeRasterMinMax(FALSE, minmax), CE_None);
+    const GIntBig used = GDALGetCacheUsed64();
+    GDALClose(ds);
+    return used;
+  };
+  const GIntBig before = GDALGetCacheMax64();
+  const GIntBig big = GIntBig{1} << 30;
+  GDALSetCacheMax64(big);
+  double mm[2] = {0, 0};
+  // Negative control: without an engine the scan keeps the whole raster in GDAL's cache.
+  EXPECT_GT(scan(mm), GIntBig{30} << 20);
+  {
+    Engine engine(EngineOptions{});
+    EXPECT_EQ(GDALGetCacheMax64(), static_cast<GIntBig>(kMinGdalCacheBytes));
+    EXPECT_LE(scan(mm), static_cast<GIntBig>(kMinGdalCacheBytes + (1 << 20)));
+    EXPECT_EQ(mm[0], 0.0);
+    EXPECT_EQ(mm[1], 2999.0 + 2 * 2999.0);
+  }
+  EXPECT_EQ(GDALGetCacheMax64(), big);  // restored when the engine goes
+  GDALSetCacheMax64(before);
+}
+
 }  // namespace
 }  // namespace sat2dsm::tiling
