@@ -135,6 +135,20 @@ TEST(SgmCones, BeatsOpenCvHhOnNonOccludedPixels) {
 
 SyntheticPair MakePair(int w, int h, unsigned seed) { return MakeSyntheticPair(w, h, seed); }
 
+// The AVX2 and the portable kernels give bit-identical disparities on `p` with options `o`.
+void ExpectKernelsAgree(SgmOptions o, const SyntheticPair& p) {
+  Raster<float> a(p.left.window()), b(a.window());
+  SgmContext ctx;
+  o.simd = SgmOptions::Simd::kAuto;
+  ASSERT_TRUE(MatchTile(o, p.left, p.right, &a, nullptr, &ctx).ok());
+  o.simd = SgmOptions::Simd::kScalar;
+  ASSERT_TRUE(MatchTile(o, p.left, p.right, &b, nullptr, &ctx).ok());
+  for (size_t i = 0; i < a.size(); ++i) {
+    const float x = a.data()[i], y = b.data()[i];
+    ASSERT_TRUE((std::isnan(x) && std::isnan(y)) || x == y) << i;
+  }
+}
+
 TEST(SgmSynthetic, KnownDisparityErrorStatistics) {
   const SyntheticPair p = MakePair(320, 256, 7);
   SgmOptions o = Range(0, 40);
@@ -231,15 +245,7 @@ TEST(SgmNodata, NanPixelsNeverMatchAndTheRestStaysAccurate) {
   }
   // Bit-identical kernels on nodata too.
   o.pyramid_levels = -1;
-  Raster<float> a(Window{0, 0, 320, 256}), b(a.window());
-  SgmContext ctx;
-  ASSERT_TRUE(MatchTile(o, p.left, p.right, &a, nullptr, &ctx).ok());
-  o.simd = SgmOptions::Simd::kScalar;
-  ASSERT_TRUE(MatchTile(o, p.left, p.right, &b, nullptr, &ctx).ok());
-  for (size_t i = 0; i < a.size(); ++i) {
-    const float x = a.data()[i], y = b.data()[i];
-    ASSERT_TRUE((std::isnan(x) && std::isnan(y)) || x == y) << i;
-  }
+  ExpectKernelsAgree(o, p);
   // An image without any valid pixel is refused.
   Raster<float> all_nan(320, 256, nan);
   EXPECT_EQ(CheckPair(o, p.left, all_nan, "a.tif", "b.tif").message(),
@@ -272,15 +278,7 @@ TEST(SgmKernels, Avx2MatchesPortableBitForBit) {
   const SyntheticPair p = MakePair(160, 96, 11);
   SgmOptions o = Range(0, 40);
   o.num_paths = 16;
-  Raster<float> a(Window{0, 0, 160, 96}), b(a.window());
-  SgmContext ctx;
-  ASSERT_TRUE(MatchTile(o, p.left, p.right, &a, nullptr, &ctx).ok());
-  o.simd = SgmOptions::Simd::kScalar;
-  ASSERT_TRUE(MatchTile(o, p.left, p.right, &b, nullptr, &ctx).ok());
-  for (size_t i = 0; i < a.size(); ++i) {
-    const float x = a.data()[i], y = b.data()[i];
-    ASSERT_TRUE((std::isnan(x) && std::isnan(y)) || x == y) << i;
-  }
+  ExpectKernelsAgree(o, p);
 }
 
 TEST(SgmPaths, FourEightSixteenAllAccurate) {
