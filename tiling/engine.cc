@@ -181,11 +181,8 @@ class StageClock {
   }
   template <typename F>
   void Time(size_t i, F&& f) {
-    const auto t0 = std::chrono::steady_clock::now();
+    CpuTimer t(ns_[i]);
     f();
-    ns_[i] +=
-        std::chrono::duration_cast<std::chrono::nanoseconds>(std::chrono::steady_clock::now() - t0)
-            .count();
   }
   std::map<std::string, double> Seconds() const {
     std::map<std::string, double> out;

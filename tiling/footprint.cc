@@ -15,8 +15,11 @@ CrsTransform::CrsTransform(const std::string& from_wkt, const std::string& to_wk
   OGRSpatialReference from, to;
   from.SetAxisMappingStrategy(OAMS_TRADITIONAL_GIS_ORDER);
   to.SetAxisMappingStrategy(OAMS_TRADITIONAL_GIS_ORDER);
-  if (from.importFromWkt(from_wkt.c_str()) != OGRERR_NONE)
+  if (from_wkt.empty()) {
+    from.SetWellKnownGeogCS("WGS84");
+  } else if (from.importFromWkt(from_wkt.c_str()) != OGRERR_NONE) {
     throw core::Error("cannot read the output CRS (WKT): " + from_wkt.substr(0, 80));
+  }
   if (to_wkt.empty()) {
     to.SetWellKnownGeogCS("WGS84");
   } else if (to.importFromWkt(to_wkt.c_str()) != OGRERR_NONE) {

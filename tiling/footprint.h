@@ -17,8 +17,9 @@ class OGRCoordinateTransformation;
 
 namespace sat2dsm::tiling {
 
-// Projected CRS -> another CRS (WGS84 lon/lat degrees by default), x/y order in both. Not
-// thread-safe (PROJ contexts): keep one per thread, e.g. in Scratch::Object.
+// One CRS -> another, x/y order in both; an empty WKT on either side is WGS84 lon/lat degrees
+// (the default target). Not thread-safe (PROJ contexts): keep one per thread, e.g. in
+// Scratch::Object.
 class CrsTransform {
  public:
   // Throws core::Error naming the CRS when PROJ cannot build the transformation.

@@ -7,8 +7,10 @@
 // that knows the stage's support: the tile halo and the image windows are computed from it.
 #pragma once
 
+#include <atomic>
 #include <cstddef>
 #include <cstdint>
+#include <ctime>
 #include <deque>
 #include <memory>
 #include <span>
@@ -40,6 +42,26 @@ struct SourceRequest {
     const core::Window w = core.Expanded(drop_halo ? 0 : halo);
     return bounds.empty() ? w : w.Intersect(bounds);
   }
+};
+
+// CPU time of the calling thread, nanoseconds (what per-stage CPU figures are summed from).
+inline int64_t ThreadCpuNs() {
+  timespec ts{};
+  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
+  return static_cast<int64_t>(ts.tv_sec) * 1000000000 + ts.tv_nsec;
+}
+
+// Adds the calling thread's CPU time over its lifetime to `sink` (nanoseconds).
+class CpuTimer {
+ public:
+  explicit CpuTimer(std::atomic<int64_t>& sink) : sink_(sink), t0_(ThreadCpuNs()) {}
+  ~CpuTimer() { sink_ += ThreadCpuNs() - t0_; }
+  CpuTimer(const CpuTimer&) = delete;
+  CpuTimer& operator=(const CpuTimer&) = delete;
+
+ private:
+  std::atomic<int64_t>& sink_;
+  int64_t t0_;
 };
 
 // Per-thread scratch memory. A stage keeps buffers and thread-unsafe helpers (e.g. a PROJ

@@ -3,8 +3,6 @@
 
 #include <fmt/format.h>
 #include <gdal_priv.h>
-#include <ogr_spatialref.h>
-#include <time.h>
 
 #include <Eigen/Dense>
 #include <algorithm>
@@ -28,22 +26,7 @@ namespace {
 constexpr float kNanF = std::numeric_limits<float>::quiet_NaN();
 constexpr double kNan = std::numeric_limits<double>::quiet_NaN();
 
-int64_t ThreadCpuNs() {
-  timespec ts{};
-  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
-  return static_cast<int64_t>(ts.tv_sec) * 1000000000 + ts.tv_nsec;
-}
-
-// Adds the thread CPU time of its lifetime to a counter.
-class CpuTimer {
- public:
-  explicit CpuTimer(std::atomic<int64_t>& sink) : sink_(sink), t0_(ThreadCpuNs()) {}
-  ~CpuTimer() { sink_ += ThreadCpuNs() - t0_; }
-
- private:
-  std::atomic<int64_t>& sink_;
-  int64_t t0_;
-};
+using tiling::CpuTimer;
 
 std::string Stem(const std::string& path) { return std::filesystem::path(path).stem().string(); }
 
@@ -137,19 +120,6 @@ void ShiftRectification(epipolar::Rectification& r, double s) {
 int64_t Margin(const core::Window& inner, const core::Window& outer) {
   return std::max<int64_t>({0, inner.x0 - outer.x0, inner.y0 - outer.y0, outer.x1() - inner.x1(),
                             outer.y1() - inner.y1()});
-}
-
-const std::string& Wgs84Wkt() {
-  static const std::string wkt = [] {
-    OGRSpatialReference srs;
-    srs.SetWellKnownGeogCS("WGS84");
-    char* text = nullptr;
-    srs.exportToWkt(&text);
-    std::string s = text ? text : "";
-    CPLFree(text);
-    return s;
-  }();
-  return wkt;
 }
 
 }  // namespace
@@ -278,7 +248,7 @@ core::Result<DsmPlan> PlanDsm(const DsmOptions& o) {
       o.aoi ? o.epsg : (o.epsg ? o.epsg : tiling::UtmEpsgForLonLat(centre.x(), centre.y()));
   core::Result<std::string> wkt = tiling::WktFromEpsg(epsg);
   if (!wkt.ok()) return wkt.status();
-  tiling::CrsTransform to_grid(Wgs84Wkt(), *wkt);
+  tiling::CrsTransform to_grid("", *wkt);  // WGS84 -> grid
   auto bbox = [&](const std::vector<Eigen::Vector2d>& f) {
     std::vector<double> x, y;
     for (const auto& q : f) x.push_back(q.x()), y.push_back(q.y());
@@ -598,7 +568,7 @@ void PairDsmStage::Process(std::span<const core::Raster<float>> inputs, core::Ra
   ph.clear();
   Transforms& tr = scratch.Object<Transforms>(&ns_[3], [&] {
     auto t = std::make_unique<Transforms>();
-    t->to_grid = std::make_unique<tiling::CrsTransform>(Wgs84Wkt(), plan_.grid.wkt);
+    t->to_grid = std::make_unique<tiling::CrsTransform>("", plan_.grid.wkt);  // WGS84 -> grid
     return t;
   });
   {
