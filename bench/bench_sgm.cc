@@ -98,14 +98,17 @@ void Throughput(const Pair& p, int repeats) {
                                                               : "opencv MODE_SGBM (5 paths)",
                     s, Bad1(d, p)});
   }
+  using Simd = sgm::SgmOptions::Simd;
   for (int levels : {0, -1}) {
-    for (bool avx2 : {true, false}) {
+    // The best kernels of this CPU (kAuto), then AVX2 and portable where they differ from it.
+    for (Simd simd : {Simd::kAuto, Simd::kAvx2, Simd::kScalar}) {
       sgm::SgmOptions o;
       o.dmin = p.dmin;
       o.dmax = p.dmax;
       o.pyramid_levels = levels;
-      o.simd = avx2 ? sgm::SgmOptions::Simd::kAuto : sgm::SgmOptions::Simd::kScalar;
-      if (!avx2 && levels != 0) continue;
+      o.simd = simd;
+      if (simd != Simd::kAuto && sgm::KernelIsa(simd) == sgm::KernelIsa(Simd::kAuto)) continue;
+      if (simd == Simd::kScalar && levels != 0) continue;
       Raster<float> d;
       sgm::SgmContexts warm;  // scratch reused across repeats, as across the tiles of a scene
       const Timing s = Best(
@@ -114,7 +117,7 @@ void Throughput(const Pair& p, int repeats) {
                           (levels == 0 ? "single level (full range)"
                                        : "coarse-to-fine " + std::to_string(o.Levels()) +
                                              " levels (effective rate)") +
-                          (avx2 ? "" : ", portable kernels"),
+                          ", " + sgm::KernelIsa(simd) + " kernels",
                       s, Bad1(d, p)});
     }
   }
@@ -176,7 +179,8 @@ int main(int argc, char** argv) {
   if (argc > 2 && std::string(argv[2]) == "debug")
     sat2dsm::core::SetLogLevel(sat2dsm::core::LogLevel::kDebug);
   tbb::global_control one(tbb::global_control::max_allowed_parallelism, 1);
-  std::printf("AVX2 kernels: %s\n", sgm::UsesAvx2(sgm::SgmOptions::Simd::kAuto) ? "yes" : "no");
+  std::printf("kernels: %s (best of this CPU), OpenCV: Debian's build with its own dispatch\n",
+              sgm::KernelIsa(sgm::SgmOptions::Simd::kAuto));
   std::vector<Pair> pairs;
   const char* env = std::getenv("SAT2DSM_TEST_DATA");
   const std::string dir = std::string(env ? env : SAT2DSM_TEST_DATA_DEFAULT) + "/middlebury-cones/";

@@ -1,11 +1,14 @@
 # sgm: coarse-to-fine semi-global matching of rectified pairs, plus the OpenCV StereoSGBM peer.
 # OpenCV is public: tests and benchmarks of this stage build synthetic pairs with it.
-add_library(sat2dsm_stage_sgm sgm.cc sgm_kernels.cc sgm_kernels_avx2.cc opencv_sgbm.cc
-                              synthetic_pair.cc)
+add_library(sat2dsm_stage_sgm sgm.cc sgm_kernels.cc sgm_kernels_avx2.cc sgm_kernels_avx512.cc
+                              opencv_sgbm.cc synthetic_pair.cc)
 target_link_libraries(sat2dsm_stage_sgm
   PUBLIC sat2dsm_core TBB::tbb opencv_core opencv_imgproc opencv_calib3d)
 target_include_directories(sat2dsm_stage_sgm SYSTEM PUBLIC ${OpenCV_INCLUDE_DIRS})
-# Only the AVX2 kernels get AVX2 code generation (run-time dispatch keeps other CPUs working).
+# Only the AVX2 / AVX-512 kernels get that code generation (run-time dispatch keeps other CPUs
+# working).
 if(CMAKE_SYSTEM_PROCESSOR MATCHES "x86_64|AMD64|amd64|i.86")
   set_source_files_properties(sgm_kernels_avx2.cc PROPERTIES COMPILE_OPTIONS "-mavx2;-mpopcnt")
+  set_source_files_properties(sgm_kernels_avx512.cc PROPERTIES COMPILE_OPTIONS
+    "-mavx2;-mpopcnt;-mavx512f;-mavx512bw;-mavx512vl;-mavx512vpopcntdq")
 endif()

@@ -32,6 +32,18 @@ constexpr int kLanes = kernels::kLanes;  // disparities per SIMD step; per-pixel
 constexpr int kMaxAutoLevels = 4;        // automatic pyramid depth cap
 constexpr int kAutoCoarseRange = 24;     // automatic depth: coarsest range at most this many pixels
 
+// Kernels run on this CPU under `simd`.
+kernels::Isa IsaOf(SgmOptions::Simd simd) {
+  switch (simd) {
+    case SgmOptions::Simd::kScalar:
+      return kernels::BestIsa(kernels::Isa::kPortable);
+    case SgmOptions::Simd::kAvx2:
+      return kernels::BestIsa(kernels::Isa::kAvx2);
+    case SgmOptions::Simd::kAuto:
+      break;
+  }
+  return kernels::BestIsa(kernels::Isa::kAvx512);
+}
 int64_t FloorDiv(int64_t a, int64_t b) { return a >= 0 ? a / b : -((-a + b - 1) / b); }
 int64_t CeilDiv(int64_t a, int64_t b) { return -FloorDiv(-a, b); }
 
@@ -73,6 +85,14 @@ Raster<float> Downsample(const Raster<float>& in) {
 template <typename T>
 void Reserve(std::vector<T>& v, size_t n, T fill) {
   v.assign(n, fill);
+}
+
+// Grows `v` to at least n entries and never shrinks it: a context's buffers are reused by every
+// level and tile, and std::vector::resize would zero-fill them again each time a finer level
+// regrows them (every entry used is written before it is read).
+template <typename T>
+void AtLeast(std::vector<T>& v, size_t n) {
+  if (v.size() < n) v.resize(n);
 }
 
 // Everything one pyramid level needs besides the context buffers.
@@ -221,7 +241,7 @@ uint64_t MatchLevel(const SgmOptions& o, const Level& lv, Raster<float>* disp, R
   const int shift = static_cast<int>(L.window().x0 - R.window().x0);
 
   // Offsets of each pixel's range in the jagged volumes.
-  ctx->offset.resize(np + 1);
+  AtLeast(ctx->offset, np + 1);
   uint64_t total = 0;
   size_t max_row = 0;
   int max_count = 0;
@@ -246,8 +266,8 @@ uint64_t MatchLevel(const SgmOptions& o, const Level& lv, Raster<float>* disp, R
   const auto t_start = Clock::now();
   // Census of both images and their nodata masks.
   const int bits = o.census_width * o.census_height - 1;
-  ctx->census_left.resize(np);
-  ctx->census_right.resize(static_cast<size_t>(wr) * h);
+  AtLeast(ctx->census_left, np);
+  AtLeast(ctx->census_right, static_cast<size_t>(wr) * h);
   kernels::Census(L.data(), w, h, o.census_width, o.census_height, ctx->census_left.data());
   kernels::Census(R.data(), wr, h, o.census_width, o.census_height, ctx->census_right.data());
   NodataMap(L, o.census_width, o.census_height, &ctx->invalid_left);
@@ -265,22 +285,22 @@ uint64_t MatchLevel(const SgmOptions& o, const Level& lv, Raster<float>* disp, R
   }
   const size_t ring_row = max_row + (2 * static_cast<size_t>(w) + 2) * kernels::kGuard;
   const size_t frame = static_cast<size_t>(max_count) + 2;
-  // Volumes and rings are always written before they are read: resize, no fill.
-  ctx->cost.resize(total);
-  ctx->sum.resize(total);
-  ctx->path_rows.resize(static_cast<size_t>(rings) * 3 * ring_row);
-  ctx->path_min.resize(static_cast<size_t>(nd) * 3 * w);
-  ctx->path_line.resize(static_cast<size_t>(nd) * 2 * (max_count + 2 * kernels::kGuard));
-  ctx->framed.resize(static_cast<size_t>(nd) * frame);
+  // Volumes and rings are always written before they are read: grown, never filled.
+  AtLeast(ctx->cost, total);
+  AtLeast(ctx->sum, total);
+  AtLeast(ctx->path_rows, static_cast<size_t>(rings) * 3 * ring_row);
+  AtLeast(ctx->path_min, static_cast<size_t>(nd) * 3 * w);
+  AtLeast(ctx->path_line, static_cast<size_t>(nd) * 2 * (max_count + 2 * kernels::kGuard));
+  AtLeast(ctx->framed, static_cast<size_t>(nd) * frame);
   if (ctx->zeros.size() < frame) ctx->zeros.assign(frame, 0);  // never written
-  ctx->row_total.resize(max_row + kLanes);
-  ctx->best_right.resize(static_cast<size_t>(wr) + 2 * kLanes);
-  ctx->right_row.resize(static_cast<size_t>(wr) + 2 * kLanes);
-  ctx->disp_right.resize(static_cast<size_t>(wr) * h);
-  ctx->disp_left.resize(np);
-  ctx->win_cost.resize(np);
-  ctx->win_below.resize(np);
-  ctx->win_above.resize(np);
+  AtLeast(ctx->row_total, max_row + kLanes);
+  AtLeast(ctx->best_right, static_cast<size_t>(wr) + 2 * kernels::kRightPad);
+  AtLeast(ctx->right_row, static_cast<size_t>(wr) + 2 * kernels::kRightPad);
+  AtLeast(ctx->disp_right, static_cast<size_t>(wr) * h);
+  AtLeast(ctx->disp_left, np);
+  AtLeast(ctx->win_cost, np);
+  AtLeast(ctx->win_below, np);
+  AtLeast(ctx->win_above, np);
   const bool want_second = lv.last && conf;
   ctx->win_second.resize(want_second ? np : 0);
   kernels::LevelInput in;
@@ -329,8 +349,8 @@ uint64_t MatchLevel(const SgmOptions& o, const Level& lv, Raster<float>* disp, R
   scratch.row_total = ctx->row_total.data();
   scratch.best_right = ctx->best_right.data();
   scratch.right_row = ctx->right_row.data();
-  ctx->census_reversed.resize(static_cast<size_t>(wr));
-  ctx->invalid_reversed.resize(static_cast<size_t>(wr));
+  AtLeast(ctx->census_reversed, static_cast<size_t>(wr));
+  AtLeast(ctx->invalid_reversed, static_cast<size_t>(wr));
   scratch.census_reversed = ctx->census_reversed.data();
   ctx->p2_rows.resize(static_cast<size_t>(nd) * w);
   scratch.p2_rows = ctx->p2_rows.data();
@@ -342,7 +362,7 @@ uint64_t MatchLevel(const SgmOptions& o, const Level& lv, Raster<float>* disp, R
   win.above = ctx->win_above.data();
   win.second = want_second ? ctx->win_second.data() : nullptr;
   win.right = ctx->disp_right.data();
-  kernels::SweepLevel(in, scratch, win, UsesAvx2(o.simd));
+  kernels::SweepLevel(in, scratch, win, IsaOf(o.simd));
 
   const auto t_sweeps = Clock::now();
   // Left-right check, sub-pixel parabola, confidence.
@@ -408,9 +428,18 @@ void SgmContext::Track() {
   peak_bytes_ = std::max(peak_bytes_, b);
 }
 
-bool UsesAvx2(SgmOptions::Simd simd) {
-  if (simd == SgmOptions::Simd::kScalar) return false;
-  return kernels::CpuHasAvx2();
+bool UsesAvx2(SgmOptions::Simd simd) { return IsaOf(simd) != kernels::Isa::kPortable; }
+
+const char* KernelIsa(SgmOptions::Simd simd) {
+  switch (IsaOf(simd)) {
+    case kernels::Isa::kAvx512:
+      return "avx512";
+    case kernels::Isa::kAvx2:
+      return "avx2";
+    case kernels::Isa::kPortable:
+      break;
+  }
+  return "portable";
 }
 
 Status SgmOptions::Validate() const {
@@ -495,28 +524,32 @@ Status MatchTile(const SgmOptions& o, const Raster<float>& left, const Raster<fl
   if (right.width() < 1) return Status::Failure("sgm: empty right tile");
 
   const int levels = o.Levels();
-  std::vector<Raster<float>> lp{left}, rp{right};
+  // Level l images; level 0 is the input itself (no copy).
+  std::vector<Raster<float>> down_l, down_r;
+  down_l.reserve(levels);
+  down_r.reserve(levels);
+  std::vector<const Raster<float>*> lp{&left}, rp{&right};
   for (int l = 1; l <= levels; ++l) {
-    lp.push_back(Downsample(lp.back()));
-    rp.push_back(Downsample(rp.back()));
+    lp.push_back(&down_l.emplace_back(Downsample(*lp.back())));
+    rp.push_back(&down_r.emplace_back(Downsample(*rp.back())));
   }
   Raster<float> disp, conf;
   uint64_t evaluations = 0;
   for (int l = levels; l >= 0; --l) {
     const int64_t scale = int64_t{1} << l;
     Level lv;
-    lv.left = &lp[l];
-    lv.right = &rp[l];
+    lv.left = lp[l];
+    lv.right = rp[l];
     lv.dmin = static_cast<int>(FloorDiv(o.dmin, scale));
     lv.dmax = static_cast<int>(CeilDiv(o.dmax, scale));
     lv.last = l == 0;
-    const int w = static_cast<int>(lp[l].width()), h = static_cast<int>(lp[l].height());
+    const int w = static_cast<int>(lp[l]->width()), h = static_cast<int>(lp[l]->height());
     if (l == levels)
       UniformRanges(w, h, lv.dmin, lv.dmax, ctx);
     else
       RangesFromCoarse(disp, w, h, lv.dmin, lv.dmax, o.refine_radius, ctx);
-    Raster<float> level_disp(lp[l].window());
-    if (lv.last && confidence) conf = Raster<float>(lp[l].window());
+    Raster<float> level_disp(lp[l]->window());
+    if (lv.last && confidence) conf = Raster<float>(lp[l]->window());
     const uint64_t e = MatchLevel(o, lv, &level_disp, lv.last && confidence ? &conf : nullptr, ctx);
     evaluations += e;
     if (lv.last) ctx->last_full_res_evaluations_ = e;
@@ -604,10 +637,14 @@ Result<MatchStats> MatchPair(const SgmOptions& o, const Raster<float>& left,
     try {
       const Window& t = tiles[i];
       const SgmFootprint f = Footprint(o, t, W, H, right.width(), right.height());
-      const Raster<float> lt = Crop(left, f.left), rt = Crop(right, f.right);
+      // A footprint covering a whole image matches that image in place (no copy).
+      const bool whole_l = f.left == left.window(), whole_r = f.right == right.window();
+      const Raster<float> lt = whole_l ? Raster<float>() : Crop(left, f.left);
+      const Raster<float> rt = whole_r ? Raster<float>() : Crop(right, f.right);
       Raster<float> d(t), c(t);
       SgmContext& ctx = contexts.local();
-      status[i] = MatchTile(o, lt, rt, &d, confidence ? &c : nullptr, &ctx);
+      status[i] = MatchTile(o, whole_l ? left : lt, whole_r ? right : rt, &d,
+                            confidence ? &c : nullptr, &ctx);
       if (!status[i].ok()) return;
       evals[i] = ctx.last_evaluations();
       for (int64_t y = 0; y < t.height; ++y) {

@@ -45,8 +45,10 @@ struct SgmOptions {
   int speckle_window = 100;    // max area of a removed disparity blob, pixels; 0 disables
   float speckle_range = 2.0f;  // max disparity step inside one blob, pixels
 
+  // kAuto: the best kernels of this CPU (AVX-512, else AVX2, else portable); kAvx2: at most AVX2;
+  // kScalar: the portable kernels. All give bit-identical results (tests compare them).
   enum class Simd { kAuto, kScalar, kAvx2 };
-  Simd simd = Simd::kAuto;  // kScalar forces the portable kernels (tests compare both)
+  Simd simd = Simd::kAuto;
 
   // Clear message naming the option and the accepted values.
   core::Status Validate() const;
@@ -147,7 +149,9 @@ core::Result<MatchStats> MatchPair(const SgmOptions& options, const core::Raster
 // that P2's gradient scale means the same for 8-bit, 12-bit and 16-bit inputs).
 void StretchPair(core::Raster<float>* left, core::Raster<float>* right);
 
-// Whether the AVX2 kernels are used on this CPU under `simd`.
+// Whether the AVX2 (or wider) kernels are used on this CPU under `simd`.
 bool UsesAvx2(SgmOptions::Simd simd);
+// Instruction set of the kernels used on this CPU under `simd`: "avx512", "avx2" or "portable".
+const char* KernelIsa(SgmOptions::Simd simd);
 
 }  // namespace sat2dsm::stages::sgm

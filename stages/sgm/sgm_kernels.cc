@@ -1,5 +1,5 @@
 // SGM inner loops, portable build (16-lane vectors as plain arrays, which the compiler may
-// vectorise), and the run-time dispatch to the AVX2 translation unit.
+// vectorise), and the run-time dispatch to the AVX2 and AVX-512 translation units.
 #include "stages/sgm/sgm_kernels.h"
 
 #include <algorithm>
@@ -61,6 +61,11 @@ struct Ops {
   struct V {
     uint16_t v[kLanes];
   };
+  static constexpr int kWidth = kLanes;
+  static constexpr uint32_t kAllLanes = 0xFFFF;
+  using Half = Ops;
+  static V Low(const V& a) { return a; }
+  static V MinLow(const V& a, const V& b) { return Min(a, b); }
   static V Set1(uint16_t a) {
     V r;
     for (int i = 0; i < kLanes; ++i) r.v[i] = a;
@@ -157,13 +162,30 @@ struct Ops {
 #include "stages/sgm/sgm_sweep.inc"
 }  // namespace portable
 
+Isa BestIsa(Isa isa) {
+  if (isa == Isa::kAvx512 && CpuHasAvx512()) return Isa::kAvx512;
+  if (isa != Isa::kPortable && CpuHasAvx2()) return Isa::kAvx2;
+  return Isa::kPortable;
+}
+
+void SweepLevel(const LevelInput& in, const LevelScratch& scratch, const LevelWinners& winners,
+                Isa isa) {
+  switch (BestIsa(isa)) {
+    case Isa::kAvx512:
+      SweepLevelAvx512(in, scratch, winners);
+      return;
+    case Isa::kAvx2:
+      SweepLevelAvx2(in, scratch, winners);
+      return;
+    case Isa::kPortable:
+      portable::SweepLevelImpl(in, scratch, winners);
+      return;
+  }
+}
+
 void SweepLevel(const LevelInput& in, const LevelScratch& scratch, const LevelWinners& winners,
                 bool avx2) {
-  if (avx2 && CpuHasAvx2()) {
-    SweepLevelAvx2(in, scratch, winners);
-  } else {
-    portable::SweepLevelImpl(in, scratch, winners);
-  }
+  SweepLevel(in, scratch, winners, avx2 ? Isa::kAvx2 : Isa::kPortable);
 }
 
 }  // namespace sat2dsm::stages::sgm::kernels

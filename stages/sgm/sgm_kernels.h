@@ -1,5 +1,6 @@
 // Inner loops of SGM: census transform, path aggregation fused with the cost computation (forward
-// sweep) and the winner-take-all (backward sweep), in AVX2 and a bit-identical portable build.
+// sweep) and the winner-take-all (backward sweep), in AVX-512, AVX2 and a bit-identical portable
+// build.
 #pragma once
 
 #include <cstddef>
@@ -17,6 +18,9 @@ inline constexpr int kLanes = 16;
 // Cost byte of a candidate without a valid partner (outside the range or the right image, or a
 // census window touching nodata): aggregated as the worst census cost, never a winner.
 inline constexpr uint8_t kNoPartner = 0xFF;
+// Entries of LevelScratch::best_right and right_row before and after the right row: a step of 32
+// lanes with at least one valid right column reaches at most 31 columns outside the image.
+inline constexpr int kRightPad = 32;
 // No disparity (winner arrays).
 inline constexpr int32_t kNoDisparity = INT32_MIN;
 inline constexpr int16_t kNoRightDisparity = INT16_MIN;
@@ -73,8 +77,8 @@ struct LevelScratch {
   uint16_t* framed = nullptr;       // num_dirs x (max_count + 2)
   const uint16_t* zeros = nullptr;  // >= max_count + 2 zeros
   uint16_t* row_total = nullptr;    // max_row + kLanes: aggregated costs of one row
-  uint16_t* best_right = nullptr;   // right_width + 2 kLanes
-  int16_t* right_row = nullptr;     // right_width + 2 kLanes
+  uint16_t* best_right = nullptr;   // right_width + 2 kRightPad
+  int16_t* right_row = nullptr;     // right_width + 2 kRightPad
   uint16_t* p2_rows = nullptr;      // num_dirs x width: adapted P2 of the current row
   uint64_t* census_reversed = nullptr;  // right_width: one right census row, reversed
   uint8_t* invalid_reversed = nullptr;  // right_width: one row of right_invalid, reversed
@@ -90,13 +94,26 @@ struct LevelWinners {
   int16_t* right = nullptr;      // right_width x height: right-image winner, kNoRightDisparity
 };
 
+// Instruction sets of the sweep kernels; all give bit-identical results.
+enum class Isa { kPortable, kAvx2, kAvx512 };
+
 // Both sweeps: forward (rows down, columns right) computes the costs and the forward paths,
-// backward adds the opposite paths and takes the left and right winners row by row.
+// backward adds the opposite paths and takes the left and right winners row by row. Runs the
+// best kernels this CPU has, at most `isa`.
+void SweepLevel(const LevelInput& in, const LevelScratch& scratch, const LevelWinners& winners,
+                Isa isa);
+// Same, with `avx2` = at most AVX2, else portable.
 void SweepLevel(const LevelInput& in, const LevelScratch& scratch, const LevelWinners& winners,
                 bool avx2);
 void SweepLevelAvx2(const LevelInput& in, const LevelScratch& scratch, const LevelWinners& winners);
+// 32 disparities per step (AVX-512 F, BW, VL and VPOPCNTDQ).
+void SweepLevelAvx512(const LevelInput& in, const LevelScratch& scratch,
+                      const LevelWinners& winners);
 
-// Whether this CPU runs AVX2 (checked once at run time).
+// Whether this CPU runs AVX2 / the AVX-512 kernels (checked once at run time).
 bool CpuHasAvx2();
+bool CpuHasAvx512();
+// The kernels SweepLevel(..., isa) runs on this CPU.
+Isa BestIsa(Isa isa);
 
 }  // namespace sat2dsm::stages::sgm::kernels

@@ -1,14 +1,29 @@
-// Body of the fused SGM sweeps, included by sgm_kernels.cc (portable 16-lane vectors) and
-// sgm_kernels_avx2.cc (AVX2) so that each build inlines its own vector operations; both compute
-// exactly the same integers. Expects in scope `Ops` with: V, Set1, Load, Store, LoadCost (16
-// bytes zero-extended to 16 bits), Adds/Subs (unsigned saturating), Min, Or, AndNot(a, b) = ~a & b,
-// CmpEq (all-ones lanes), Add/Sub (wrapping), Blend(a, b, mask) = mask ? b : a, Reverse (lane t
-// <-> 15 - t), HMin, Mask (bit t = lane t), Iota (lane t = t), Prefetch (a hint), CostRun (see
-// CostRow).
+// Body of the fused SGM sweeps, included by sgm_kernels.cc (portable 16-lane vectors),
+// sgm_kernels_avx2.cc (AVX2, 16 lanes) and sgm_kernels_avx512.cc (AVX-512BW, 32 lanes) so that
+// each build inlines its own vector operations; all compute exactly the same integers. Expects in
+// scope `Ops` with: V, kWidth (lanes of V: 16 or 32), kAllLanes (Mask of all lanes), Half (the
+// 16-lane ops of the build; Ops itself when kWidth = 16), Low (the first 16 lanes as Half::V),
+// MinLow(a, h) (a with its first 16 lanes min'ed with h, the others unchanged; only HMin of the
+// result is used), Set1, Load, Store, LoadCost (kWidth bytes zero-extended to 16 bits), Adds/Subs
+// (unsigned saturating), Min, Or, AndNot(a, b) = ~a & b, CmpEq (all-ones lanes), Add/Sub
+// (wrapping), Blend(a, b, mask) = mask ? b : a, Reverse (lane t <-> kWidth - 1 - t), HMin, Mask
+// (bit t = lane t), Iota (lane t = t), Prefetch (a hint), CostRun (see CostRow).
 //
 // The volume is read twice in total: the forward sweep computes each row's census costs, runs the
 // forward paths (L->R, TL, T, TR for 8 paths) in one pass and stores their sum; the backward sweep
 // runs the opposite paths, adds the forward sum and takes the left and right winners per row.
+
+// Loops over the paths of a pixel are unrolled so that their per-path state (predecessor
+// pointers, broadcast minima, running minima) stays in registers instead of indexed stack arrays.
+#ifndef SAT2DSM_UNROLL_PATHS
+#if defined(__GNUC__) && !defined(__clang__)
+#define SAT2DSM_UNROLL_PATHS _Pragma("GCC unroll 8")
+#elif defined(__clang__)
+#define SAT2DSM_UNROLL_PATHS _Pragma("unroll")
+#else
+#define SAT2DSM_UNROLL_PATHS
+#endif
+#endif
 
 inline uint16_t AddSat16(uint32_t a, uint32_t b) {
   return static_cast<uint16_t>(std::min<uint32_t>(a + b, 0xFFFF));
@@ -32,12 +47,12 @@ inline void CostRow(const LevelInput& in, const LevelScratch& b, int y) {
     const int k0 = std::clamp(std::max(in.dmin, x + in.shift - wr + 1) - lo, 0, n);
     const int k1 =
         in.left_invalid[p] ? k0 : std::clamp(std::min(in.dmax, x + in.shift) - lo + 1, k0, n);
-    std::fill(c, c + k0, kNoPartner);
+    if (k0 > 0) std::fill(c, c + k0, kNoPartner);
     // Lane k's right column x + shift - lo - k is reversed entry wr - 1 - x - shift + lo + k.
     const int r0 = wr - 1 - x - in.shift + lo + k0;
     Ops::CostRun(in.census_left[p], b.census_reversed + r0, b.invalid_reversed + r0, k1 - k0,
                  c + k0);
-    std::fill(c + k1, c + n, kNoPartner);
+    if (k1 < n) std::fill(c + k1, c + n, kNoPartner);
   }
 }
 
@@ -52,6 +67,16 @@ inline void P2Row(const uint16_t* p2_of_step, const float* a, const float* c, in
     const float step = a[x] > c[x] ? a[x] - c[x] : c[x] - a[x];
     out[x] = p2_of_step[step < 255.0f ? static_cast<int>(step) : 255];
   }
+}
+
+// P2Row through Ops::P2Row where the build has one (kVectorP2: AVX-512 table lookups, same values).
+template <class O>
+inline void RowP2(const uint16_t* p2_of_step, const float* a, const float* c, int x0, int x1,
+                  uint16_t* out) {
+  if constexpr (requires { O::kVectorP2; })
+    O::P2Row(p2_of_step, a, c, x0, x1, out);
+  else
+    P2Row(p2_of_step, a, c, x0, x1, out);
 }
 
 // Forward path steps (dx, dy) for 2, 4 and 8 forward directions (4, 8, 16 paths); compile-time so
@@ -77,21 +102,21 @@ struct PathSet<8> {
 template <int ND, bool kUniform>
 void SweepLevelT(const LevelInput& in, const LevelScratch& b, const LevelWinners& win) {
   using V = typename Ops::V;
+  using H = typename Ops::Half;  // 16 lanes (Ops itself in the 16-lane builds)
+  using HV = typename H::V;
   const int w = in.width, h = in.height, wr = in.right_width;
   const size_t slot = static_cast<size_t>(in.max_count) + 2 * kGuard;  // horizontal path buffer
   const size_t frame = static_cast<size_t>(in.max_count) + 2;
-  const V vp1 = Ops::Set1(in.p1);
   const V vinf = Ops::Set1(kInfinity);
-  const V vbad = Ops::Set1(in.bad_cost);
-  const V vnone = Ops::Set1(kNoPartner);
-  const V vzero = Ops::Set1(0);
-  const V vtwo = Ops::Set1(2);
-  const V iota = Ops::Iota();
+  const HV hnone = H::Set1(kNoPartner);
+  const HV htwo = H::Set1(2);
+  const HV hiota = H::Iota();
   // Horizontal paths keep two pixels (ping-pong by column parity), the others rings of 3 rows.
   using P = PathSet<ND>;
   auto horizontal = [](int k) constexpr { return P::dy[k] == 0; };
   uint16_t* ring_of[ND];
   uint16_t* line_of[ND];
+  SAT2DSM_UNROLL_PATHS
   for (int k = 0, r = 0; k < ND; ++k) {
     ring_of[k] = horizontal(k) ? nullptr : b.rows + static_cast<size_t>(r++) * 3 * b.ring_row;
     line_of[k] = b.line + static_cast<size_t>(k) * 2 * slot + kGuard;
@@ -100,6 +125,7 @@ void SweepLevelT(const LevelInput& in, const LevelScratch& b, const LevelWinners
   const size_t stride = static_cast<size_t>(un) + kGuard;  // kUniform: pixel pitch in the rings
   if constexpr (kUniform) {
     int r = 0;
+    SAT2DSM_UNROLL_PATHS
     for (int k = 0; k < ND; ++k) r += horizontal(k) ? 0 : 1;
     std::fill(b.rows, b.rows + static_cast<size_t>(r) * 3 * b.ring_row, kInfinity);
     std::fill(b.line, b.line + static_cast<size_t>(ND) * 2 * slot, kInfinity);
@@ -122,9 +148,10 @@ void SweepLevelT(const LevelInput& in, const LevelScratch& b, const LevelWinners
       if constexpr (forward) {
         CostRow(in, b, y);
       } else {
-        std::fill(b.best_right, b.best_right + wr + 2 * kLanes, kInfinity);
-        std::fill(b.right_row, b.right_row + wr + 2 * kLanes, kNoRightDisparity);
+        std::fill(b.best_right, b.best_right + wr + 2 * kRightPad, kInfinity);
+        std::fill(b.right_row, b.right_row + wr + 2 * kRightPad, kNoRightDisparity);
       }
+      SAT2DSM_UNROLL_PATHS
       for (int k = 0; k < ND; ++k) {
         uint16_t* mins = b.mins + static_cast<size_t>(k) * 3 * w;
         cur_min[k] = mins + static_cast<size_t>(y % 3) * w;
@@ -143,7 +170,7 @@ void SweepLevelT(const LevelInput& in, const LevelScratch& b, const LevelWinners
           const float* iy_row = in.image + row;
           const float* iq_row = in.image + q_row[k] - step_x[k];
           const int x0 = std::max(0, step_x[k]), x1 = std::min(w, w + step_x[k]);
-          P2Row(in.p2_of_step, iy_row, iq_row, x0, x1, p2r);
+          RowP2<Ops>(in.p2_of_step, iy_row, iq_row, x0, x1, p2r);
         }
       }
       for (int ix = 0; ix < w; ++ix) {
@@ -158,6 +185,7 @@ void SweepLevelT(const LevelInput& in, const LevelScratch& b, const LevelWinners
         const uint16_t* prev[ND];
         uint16_t* out[ND];
         V vmin_prev[ND], vjump[ND], vbest[ND];
+        SAT2DSM_UNROLL_PATHS
         for (int k = 0; k < ND; ++k) {
           const int qx = x - step_x[k];
           out[k] = horizontal(k) ? line_of[k] + static_cast<size_t>(x & 1) * slot : cur_ring[k] + pos;
@@ -201,55 +229,82 @@ void SweepLevelT(const LevelInput& in, const LevelScratch& b, const LevelWinners
           vbest[k] = vinf;
           static_assert(kGuard == kLanes, "one vector of guards on each side");
           if constexpr (!kUniform) {
-            Ops::Store(out[k] - kGuard, vinf);
-            Ops::Store(out[k] + n, vinf);
+            H::Store(out[k] - kGuard, H::Set1(kInfinity));
+            H::Store(out[k] + n, H::Set1(kInfinity));
           }
         }
         V vtot_best = vinf;
         uint16_t* tot = b.row_total + (in.offset[p] - row_off);
-        // Right column of lane 15 of the first step; lane t of step j is column xr_top - j + 15 - t.
-        const int xr_top = x + in.shift - lo - (kLanes - 1);
         // The backward sweep walks the volumes downwards: fetch a few pixels ahead.
         if (!forward && p >= 4) {
           const uint32_t ahead = in.offset[p - 4];
           for (int j = 0; j < n; j += 32) Ops::Prefetch(b.forward + ahead + j);
           for (int j = 0; j < n; j += 64) Ops::Prefetch(b.cost + ahead + j);
         }
-        for (int j = 0; j < n; j += kLanes) {
-          const V c16 = Ops::LoadCost(c + j);
-          const V invalid = Ops::CmpEq(c16, vnone);
-          const V cv = Ops::Min(c16, vbad);
-          V acc = vzero;
+        // One step of O::kWidth disparities from candidate j (O = Ops, or its 16-lane Half for the
+        // last 16 candidates of a wide build when n is an odd multiple of 16).
+        auto step = [&]<class O>(int j, const typename O::V* min_prev, const typename O::V* jump,
+                                 typename O::V* best, typename O::V& tot_best) {
+          using W = typename O::V;
+          constexpr int kW = O::kWidth;
+          const W p1v = O::Set1(in.p1);
+          const W c16 = O::LoadCost(c + j);
+          const W invalid = O::CmpEq(c16, O::Set1(kNoPartner));
+          const W cv = O::Min(c16, O::Set1(in.bad_cost));
+          W acc = O::Set1(0);
+          SAT2DSM_UNROLL_PATHS
           for (int k = 0; k < ND; ++k) {
             const uint16_t* pk = prev[k] + j;
-            const V m = Ops::Min(Ops::Min(Ops::Load(pk + 1), Ops::Adds(Ops::Load(pk), vp1)),
-                                 Ops::Min(Ops::Adds(Ops::Load(pk + 2), vp1), vjump[k]));
-            const V l = Ops::Adds(cv, Ops::Subs(m, vmin_prev[k]));
-            Ops::Store(out[k] + j, l);
-            vbest[k] = Ops::Min(vbest[k], l);
-            acc = Ops::Adds(acc, l);
+            // min(a + p1, b + p1) == min(a, b) + p1 under saturation (one add instead of two).
+            const W m = O::Min(O::Min(O::Load(pk + 1), jump[k]),
+                               O::Adds(O::Min(O::Load(pk), O::Load(pk + 2)), p1v));
+            const W l = O::Adds(cv, O::Subs(m, min_prev[k]));
+            O::Store(out[k] + j, l);
+            best[k] = O::Min(best[k], l);
+            acc = O::Adds(acc, l);
           }
-          if (forward) {
-            Ops::Store(fw + j, acc);
-            continue;
+          if constexpr (forward) {
+            O::Store(fw + j, acc);
+          } else {
+            const W total = O::Adds(O::Load(fw + j), acc);
+            O::Store(tot + j, total);
+            const W masked = O::Or(total, invalid);  // kInfinity: never a winner
+            tot_best = O::Min(tot_best, masked);
+            if (O::Mask(invalid) == O::kAllLanes) return;  // no right partner in this step
+            // Right winner (reversed lanes are consecutive right columns from xr0: lane t is
+            // column x + shift - lo - j - t). Ties go to the smallest left column, i.e. the last
+            // one in this right-to-left sweep: `<=`.
+            const int xr0 = x + in.shift - lo - j - (kW - 1);
+            uint16_t* br = b.best_right + kRightPad + xr0;
+            uint16_t* dr = reinterpret_cast<uint16_t*>(b.right_row + kRightPad + xr0);
+            const W rev = O::Reverse(masked);
+            const W nb = O::Min(rev, O::Load(br));
+            const W take = O::AndNot(O::Reverse(invalid), O::CmpEq(nb, rev));
+            O::Store(br, nb);
+            const W dv = O::Sub(O::Set1(static_cast<uint16_t>(lo + j + kW - 1)), O::Iota());
+            O::Store(dr, O::Blend(O::Load(dr), dv, take));
           }
-          const V total = Ops::Adds(Ops::Load(fw + j), acc);
-          Ops::Store(tot + j, total);
-          const V masked = Ops::Or(total, invalid);  // kInfinity: never a winner
-          vtot_best = Ops::Min(vtot_best, masked);
-          if (Ops::Mask(invalid) == 0xFFFF) continue;  // no right partner in this step
-          // Right winner (reversed lanes are consecutive right columns from xr0). Ties go to the
-          // smallest left column, i.e. the last one in this right-to-left sweep: `<=`.
-          const int xr0 = xr_top - j;
-          uint16_t* br = b.best_right + kLanes + xr0;
-          uint16_t* dr = reinterpret_cast<uint16_t*>(b.right_row + kLanes + xr0);
-          const V rev = Ops::Reverse(masked);
-          const V nb = Ops::Min(rev, Ops::Load(br));
-          const V take = Ops::AndNot(Ops::Reverse(invalid), Ops::CmpEq(nb, rev));
-          Ops::Store(br, nb);
-          const V dv = Ops::Sub(Ops::Set1(static_cast<uint16_t>(lo + j + kLanes - 1)), iota);
-          Ops::Store(dr, Ops::Blend(Ops::Load(dr), dv, take));
+        };
+        int j = 0;
+        for (; j + Ops::kWidth <= n; j += Ops::kWidth)
+          step.template operator()<Ops>(j, vmin_prev, vjump, vbest, vtot_best);
+        if constexpr (Ops::kWidth > kLanes) {
+          if (j < n) {
+            HV hmin_prev[ND], hjump[ND], hbest[ND];
+            SAT2DSM_UNROLL_PATHS
+            for (int k = 0; k < ND; ++k) {
+              hmin_prev[k] = Ops::Low(vmin_prev[k]);
+              hjump[k] = Ops::Low(vjump[k]);
+              hbest[k] = H::Set1(kInfinity);
+            }
+            HV htot_best = H::Set1(kInfinity);
+            step.template operator()<H>(j, hmin_prev, hjump, hbest, htot_best);
+            SAT2DSM_UNROLL_PATHS
+            for (int k = 0; k < ND; ++k) vbest[k] = Ops::MinLow(vbest[k], hbest[k]);
+            vtot_best = Ops::MinLow(vtot_best, htot_best);
+          }
         }
+        SAT2DSM_UNROLL_PATHS
         for (int k = 0; k < ND; ++k) cur_min[k][x] = Ops::HMin(vbest[k]);
         if (forward) continue;
         // Left winner: the first (smallest) disparity with the least aggregated cost.
@@ -258,11 +313,11 @@ void SweepLevelT(const LevelInput& in, const LevelScratch& b, const LevelWinners
           win.disparity[p] = kNoDisparity;
           continue;
         }
-        const V vb = Ops::Set1(best);
+        const HV vb = H::Set1(best);
         int kb = 0;
         for (int j = 0; j < n; j += kLanes) {
-          const V masked = Ops::Or(Ops::Load(tot + j), Ops::CmpEq(Ops::LoadCost(c + j), vnone));
-          const uint32_t m = Ops::Mask(Ops::CmpEq(masked, vb));
+          const HV masked = H::Or(H::Load(tot + j), H::CmpEq(H::LoadCost(c + j), hnone));
+          const uint32_t m = H::Mask(H::CmpEq(masked, vb));
           if (m) {
             kb = j + __builtin_ctz(m);
             break;
@@ -274,17 +329,17 @@ void SweepLevelT(const LevelInput& in, const LevelScratch& b, const LevelWinners
         win.above[p] = kb + 1 < n ? tot[kb + 1] : 0;
         if (in.want_second) {
           // Best cost outside the winner's +-1 neighbourhood (lane index - (kb - 1) <= 2 excluded).
-          V vs = vinf;
+          HV vs = H::Set1(kInfinity);
           for (int j = 0; j < n; j += kLanes) {
-            const V masked = Ops::Or(Ops::Load(tot + j), Ops::CmpEq(Ops::LoadCost(c + j), vnone));
-            const V t = Ops::Add(Ops::Set1(static_cast<uint16_t>(j - kb + 1)), iota);
-            vs = Ops::Min(vs, Ops::Or(masked, Ops::CmpEq(Ops::Min(t, vtwo), t)));
+            const HV masked = H::Or(H::Load(tot + j), H::CmpEq(H::LoadCost(c + j), hnone));
+            const HV t = H::Add(H::Set1(static_cast<uint16_t>(j - kb + 1)), hiota);
+            vs = H::Min(vs, H::Or(masked, H::CmpEq(H::Min(t, htwo), t)));
           }
-          win.second[p] = Ops::HMin(vs);
+          win.second[p] = H::HMin(vs);
         }
       }
       if (!forward)
-        std::copy(b.right_row + kLanes, b.right_row + kLanes + wr,
+        std::copy(b.right_row + kRightPad, b.right_row + kRightPad + wr,
                   win.right + static_cast<size_t>(y) * wr);
     }
   };

@@ -135,18 +135,26 @@ TEST(SgmCones, BeatsOpenCvHhOnNonOccludedPixels) {
 
 SyntheticPair MakePair(int w, int h, unsigned seed) { return MakeSyntheticPair(w, h, seed); }
 
-// The AVX2 and the portable kernels give bit-identical disparities on `p` with options `o`.
+// The best kernels of this CPU (AVX-512 where present), the AVX2 and the portable kernels give
+// bit-identical disparities and confidences on `p` with options `o`.
 void ExpectKernelsAgree(SgmOptions o, const SyntheticPair& p) {
-  Raster<float> a(p.left.window()), b(a.window());
   SgmContext ctx;
-  o.simd = SgmOptions::Simd::kAuto;
-  ASSERT_TRUE(MatchTile(o, p.left, p.right, &a, nullptr, &ctx).ok());
-  o.simd = SgmOptions::Simd::kScalar;
-  ASSERT_TRUE(MatchTile(o, p.left, p.right, &b, nullptr, &ctx).ok());
-  for (size_t i = 0; i < a.size(); ++i) {
-    const float x = a.data()[i], y = b.data()[i];
-    ASSERT_TRUE((std::isnan(x) && std::isnan(y)) || x == y) << i;
+  Raster<float> d[3], c[3];
+  const SgmOptions::Simd simd[3] = {SgmOptions::Simd::kAuto, SgmOptions::Simd::kAvx2,
+                                    SgmOptions::Simd::kScalar};
+  for (int i = 0; i < 3; ++i) {
+    o.simd = simd[i];
+    d[i] = Raster<float>(p.left.window());
+    c[i] = Raster<float>(p.left.window());
+    ASSERT_TRUE(MatchTile(o, p.left, p.right, &d[i], &c[i], &ctx).ok());
   }
+  for (int i = 1; i < 3; ++i)
+    for (size_t k = 0; k < d[0].size(); ++k) {
+      const float x = d[0].data()[k], y = d[i].data()[k];
+      ASSERT_TRUE((std::isnan(x) && std::isnan(y)) || x == y)
+          << KernelIsa(simd[0]) << " vs " << KernelIsa(simd[i]) << " at " << k;
+      ASSERT_EQ(c[0].data()[k], c[i].data()[k]) << KernelIsa(simd[i]) << " at " << k;
+    }
 }
 
 TEST(SgmSynthetic, KnownDisparityErrorStatistics) {
@@ -252,7 +260,7 @@ TEST(SgmNodata, NanPixelsNeverMatchAndTheRestStaysAccurate) {
             "right image 'b.tif' has no valid pixel (all NaN or infinite): nothing to match");
 }
 
-TEST(SgmKernels, Avx2MatchesPortableBitForBit) {
+TEST(SgmKernels, Avx512Avx2AndPortableBitForBit) {
   if (!kernels::CpuHasAvx2()) GTEST_SKIP() << "no AVX2 on this CPU";
   std::mt19937 rng(3);
   const int n = 64;
@@ -274,11 +282,18 @@ TEST(SgmKernels, Avx2MatchesPortableBitForBit) {
     ASSERT_EQ(out_a, out_b);
     ASSERT_EQ(sum_a, sum_b);
   }
-  // Whole matcher: identical disparities with both kernels, 16 paths.
+  // Whole matcher: identical disparities with all kernels for 4, 8 and 16 paths, a single level
+  // (one range for all pixels: 48 candidates, i.e. one 32-lane and one 16-lane AVX-512 step) and
+  // coarse-to-fine (jagged ranges) with a negative dmin.
   const SyntheticPair p = MakePair(160, 96, 11);
-  SgmOptions o = Range(0, 40);
-  o.num_paths = 16;
-  ExpectKernelsAgree(o, p);
+  for (int paths : {4, 8, 16})
+    for (int levels : {0, 2}) {
+      SgmOptions o = levels == 0 ? Range(0, 40) : Range(-12, 75);
+      o.num_paths = paths;
+      o.pyramid_levels = levels;
+      SCOPED_TRACE(::testing::Message() << paths << " paths, " << levels << " levels");
+      ExpectKernelsAgree(o, p);
+    }
 }
 
 TEST(SgmPaths, FourEightSixteenAllAccurate) {
