@@ -2,6 +2,7 @@
 // This file alone is compiled with -mavx2 on x86; callers dispatch on CpuHasAvx2() at run time.
 #include <algorithm>
 #include <stdexcept>
+#include <type_traits>
 
 #include "stages/sgm/sgm_kernels.h"
 

@@ -3,6 +3,7 @@
 // CpuHasAvx512() at run time. Results are bit-identical to the AVX2 and portable kernels.
 #include <algorithm>
 #include <stdexcept>
+#include <type_traits>
 
 #include "stages/sgm/sgm_kernels.h"
 

@@ -25,6 +25,14 @@
 #endif
 #endif
 
+#ifndef SAT2DSM_ALWAYS_INLINE
+#if defined(__GNUC__)
+#define SAT2DSM_ALWAYS_INLINE __attribute__((always_inline))
+#else
+#define SAT2DSM_ALWAYS_INLINE
+#endif
+#endif
+
 inline uint16_t AddSat16(uint32_t a, uint32_t b) {
   return static_cast<uint16_t>(std::min<uint32_t>(a + b, 0xFFFF));
 }
@@ -96,6 +104,19 @@ struct PathSet<8> {
   static constexpr int dx[8] = {1, 1, 0, -1, 2, 1, -1, -2}, dy[8] = {0, 1, 1, 1, 1, 2, 2, 1};
 };
 
+// Vectors the path steps of one width use (set once per level: the portable build does not hoist
+// its Set1 loops out of the pixel loop by itself).
+template <class O>
+struct StepConstants {
+  explicit StepConstants(const LevelInput& in)
+      : p1(O::Set1(in.p1)),
+        none(O::Set1(kNoPartner)),
+        bad(O::Set1(in.bad_cost)),
+        zero(O::Set1(0)),
+        iota(O::Iota()) {}
+  typename O::V p1, none, bad, zero, iota;
+};
+
 // kUniform: every pixel has the same range (single level, or a coarsest level), so pixels sit at a
 // fixed stride in the rings with one shared guard between neighbours, guards are written once and
 // predecessors are always read in place.
@@ -108,6 +129,8 @@ void SweepLevelT(const LevelInput& in, const LevelScratch& b, const LevelWinners
   const size_t slot = static_cast<size_t>(in.max_count) + 2 * kGuard;  // horizontal path buffer
   const size_t frame = static_cast<size_t>(in.max_count) + 2;
   const V vinf = Ops::Set1(kInfinity);
+  const StepConstants<Ops> wide(in);
+  const StepConstants<H> narrow(in);
   const HV hnone = H::Set1(kNoPartner);
   const HV htwo = H::Set1(2);
   const HV hiota = H::Iota();
@@ -244,14 +267,21 @@ void SweepLevelT(const LevelInput& in, const LevelScratch& b, const LevelWinners
         // One step of O::kWidth disparities from candidate j (O = Ops, or its 16-lane Half for the
         // last 16 candidates of a wide build when n is an odd multiple of 16).
         auto step = [&]<class O>(int j, const typename O::V* min_prev, const typename O::V* jump,
-                                 typename O::V* best, typename O::V& tot_best) {
+                                 typename O::V* best, typename O::V& tot_best)
+                        SAT2DSM_ALWAYS_INLINE {
           using W = typename O::V;
           constexpr int kW = O::kWidth;
-          const W p1v = O::Set1(in.p1);
+          const StepConstants<O>& kc = [&]() -> const StepConstants<O>& {
+            if constexpr (std::is_same_v<O, Ops>)
+              return wide;
+            else
+              return narrow;
+          }();
+          const W p1v = kc.p1;
           const W c16 = O::LoadCost(c + j);
-          const W invalid = O::CmpEq(c16, O::Set1(kNoPartner));
-          const W cv = O::Min(c16, O::Set1(in.bad_cost));
-          W acc = O::Set1(0);
+          const W invalid = O::CmpEq(c16, kc.none);
+          const W cv = O::Min(c16, kc.bad);
+          W acc = kc.zero;
           SAT2DSM_UNROLL_PATHS
           for (int k = 0; k < ND; ++k) {
             const uint16_t* pk = prev[k] + j;
@@ -271,17 +301,17 @@ void SweepLevelT(const LevelInput& in, const LevelScratch& b, const LevelWinners
             const W masked = O::Or(total, invalid);  // kInfinity: never a winner
             tot_best = O::Min(tot_best, masked);
             if (O::Mask(invalid) == O::kAllLanes) return;  // no right partner in this step
-            // Right winner (reversed lanes are consecutive right columns from xr0: lane t is
-            // column x + shift - lo - j - t). Ties go to the smallest left column, i.e. the last
-            // one in this right-to-left sweep: `<=`.
-            const int xr0 = x + in.shift - lo - j - (kW - 1);
-            uint16_t* br = b.best_right + kRightPad + xr0;
-            uint16_t* dr = reinterpret_cast<uint16_t*>(b.right_row + kRightPad + xr0);
-            const W rev = O::Reverse(masked);
-            const W nb = O::Min(rev, O::Load(br));
-            const W take = O::AndNot(O::Reverse(invalid), O::CmpEq(nb, rev));
+            // Right winner. best_right and right_row hold the row's right columns in reverse
+            // order (entry i is column wr - 1 - i), so lane t of this step (column x + shift - lo
+            // - j - t) is entry r0 + t: consecutive lanes, no permutes. Ties go to the smallest
+            // left column, i.e. the last one in this right-to-left sweep: `<=`.
+            const int r0 = wr - 1 - x - in.shift + lo + j;
+            uint16_t* br = b.best_right + kRightPad + r0;
+            uint16_t* dr = reinterpret_cast<uint16_t*>(b.right_row + kRightPad + r0);
+            const W nb = O::Min(masked, O::Load(br));
+            const W take = O::AndNot(invalid, O::CmpEq(nb, masked));
             O::Store(br, nb);
-            const W dv = O::Sub(O::Set1(static_cast<uint16_t>(lo + j + kW - 1)), O::Iota());
+            const W dv = O::Add(O::Set1(static_cast<uint16_t>(lo + j)), kc.iota);
             O::Store(dr, O::Blend(O::Load(dr), dv, take));
           }
         };
@@ -339,8 +369,8 @@ void SweepLevelT(const LevelInput& in, const LevelScratch& b, const LevelWinners
         }
       }
       if (!forward)
-        std::copy(b.right_row + kRightPad, b.right_row + kRightPad + wr,
-                  win.right + static_cast<size_t>(y) * wr);
+        std::reverse_copy(b.right_row + kRightPad, b.right_row + kRightPad + wr,
+                          win.right + static_cast<size_t>(y) * wr);
     }
   };
   pass(std::true_type{});
