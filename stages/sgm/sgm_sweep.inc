@@ -33,10 +33,6 @@
 #endif
 #endif
 
-inline uint16_t AddSat16(uint32_t a, uint32_t b) {
-  return static_cast<uint16_t>(std::min<uint32_t>(a + b, 0xFFFF));
-}
-
 // Census costs of row y: kNoPartner outside the searched range or the right image, or where either
 // census window touches nodata. The right row is reversed first so that each pixel's candidates
 // read consecutive entries (Ops::CostRun, out[t] = popcount(cl ^ census[t]) | invalid[t]).
@@ -212,14 +208,18 @@ void SweepLevelT(const LevelInput& in, const LevelScratch& b, const LevelWinners
         for (int k = 0; k < ND; ++k) {
           const int qx = x - step_x[k];
           out[k] = horizontal(k) ? line_of[k] + static_cast<size_t>(x & 1) * slot : cur_ring[k] + pos;
-          prev[k] = b.zeros;  // path start: L = C
-          uint16_t min_prev = 0, p2 = in.p2_max;
+          // Path start: L = C (zero predecessor, minimum 0, P2 = p2_max). The minimum and P2 are
+          // broadcast straight from memory and added in vector registers (fewer uops than
+          // scalar loads, a scalar saturating add and two register broadcasts).
+          prev[k] = b.zeros;
+          const uint16_t* min_prev = b.zeros;
+          const uint16_t* p2 = &in.p2_max;
           if (kUniform && has_q_row[k] && qx >= 0 && qx < w) {
             prev[k] = (horizontal(k) ? line_of[k] + static_cast<size_t>(qx & 1) * slot
                                      : q_ring[k] + kGuard + static_cast<size_t>(qx) * stride) -
                       1;
-            min_prev = q_min[k][qx];
-            p2 = b.p2_rows[static_cast<size_t>(k) * w + x];
+            min_prev = q_min[k] + qx;
+            p2 = b.p2_rows + static_cast<size_t>(k) * w + x;
           } else if (!kUniform && has_q_row[k] && qx >= 0 && qx < w) {
             const int64_t q = q_row[k] + qx;
             const int qlo = in.lo[q], qn = in.count[q];
@@ -228,8 +228,8 @@ void SweepLevelT(const LevelInput& in, const LevelScratch& b, const LevelWinners
                     ? line_of[k] + static_cast<size_t>(qx & 1) * slot
                     : q_ring[k] + (in.offset[q] - q_row_off[k] +
                                    (2 * static_cast<size_t>(qx) + 1) * kGuard);
-            min_prev = q_min[k][qx];
-            p2 = b.p2_rows[static_cast<size_t>(k) * w + x];
+            min_prev = q_min[k] + qx;
+            p2 = b.p2_rows + static_cast<size_t>(k) * w + x;
             if (lo >= qlo - kGuard + 1 && lo + n <= qlo + qn + kGuard - 1) {
               // This pixel's frame lies within q's range plus its kInfinity guards: read in place.
               prev[k] = lq + (lo - qlo) - 1;
@@ -247,8 +247,8 @@ void SweepLevelT(const LevelInput& in, const LevelScratch& b, const LevelWinners
               prev[k] = f;
             }
           }
-          vmin_prev[k] = Ops::Set1(min_prev);
-          vjump[k] = Ops::Set1(AddSat16(min_prev, p2));
+          vmin_prev[k] = Ops::Set1(*min_prev);
+          vjump[k] = Ops::Adds(vmin_prev[k], Ops::Set1(*p2));  // min(mp + p2, 0xFFFF)
           vbest[k] = vinf;
           static_assert(kGuard == kLanes, "one vector of guards on each side");
           if constexpr (!kUniform) {
@@ -318,6 +318,8 @@ void SweepLevelT(const LevelInput& in, const LevelScratch& b, const LevelWinners
         int j = 0;
         for (; j + Ops::kWidth <= n; j += Ops::kWidth)
           step.template operator()<Ops>(j, vmin_prev, vjump, vbest, vtot_best);
+        uint16_t best = kInfinity;  // least aggregated cost (backward sweep)
+        bool reduced = false;       // minima already taken from the 16-lane registers
         if constexpr (Ops::kWidth > kLanes) {
           if (j < n) {
             HV hmin_prev[ND], hjump[ND], hbest[ND];
@@ -329,16 +331,26 @@ void SweepLevelT(const LevelInput& in, const LevelScratch& b, const LevelWinners
             }
             HV htot_best = H::Set1(kInfinity);
             step.template operator()<H>(j, hmin_prev, hjump, hbest, htot_best);
-            SAT2DSM_UNROLL_PATHS
-            for (int k = 0; k < ND; ++k) vbest[k] = Ops::MinLow(vbest[k], hbest[k]);
-            vtot_best = Ops::MinLow(vtot_best, htot_best);
+            if (j == 0) {
+              // n = 16: the wide registers were never used; reduce the 16-lane ones directly.
+              SAT2DSM_UNROLL_PATHS
+              for (int k = 0; k < ND; ++k) cur_min[k][x] = H::HMin(hbest[k]);
+              if constexpr (!forward) best = H::HMin(htot_best);
+              reduced = true;
+            } else {
+              SAT2DSM_UNROLL_PATHS
+              for (int k = 0; k < ND; ++k) vbest[k] = Ops::MinLow(vbest[k], hbest[k]);
+              vtot_best = Ops::MinLow(vtot_best, htot_best);
+            }
           }
         }
-        SAT2DSM_UNROLL_PATHS
-        for (int k = 0; k < ND; ++k) cur_min[k][x] = Ops::HMin(vbest[k]);
+        if (!reduced) {
+          SAT2DSM_UNROLL_PATHS
+          for (int k = 0; k < ND; ++k) cur_min[k][x] = Ops::HMin(vbest[k]);
+          if constexpr (!forward) best = Ops::HMin(vtot_best);
+        }
         if (forward) continue;
         // Left winner: the first (smallest) disparity with the least aggregated cost.
-        const uint16_t best = Ops::HMin(vtot_best);
         if (best == kInfinity) {
           win.disparity[p] = kNoDisparity;
           continue;
