@@ -15,6 +15,7 @@
 #include "core/gdal_io.h"
 #include "core/log.h"
 #include "core/rpc_io.h"
+#include "stages/dsm/discontinuity.h"
 #include "stages/evaluation/evaluate.h"
 #include "tiling/footprint.h"
 #include "tiling/raster_source.h"
@@ -146,6 +147,16 @@ core::Status DsmOptions::Validate() const {
   if (fill_radius < 0 || fill_radius > 32)
     return core::Status::Failure("--fill-radius must be 0..32 cells (got " +
                                  std::to_string(fill_radius) + ")");
+  if (!(fill_step_m >= 0))
+    return core::Status::Failure("--fill-step-m must be >= 0 metres (0 interpolates across steps)");
+  if (edge_band_px < 0 || edge_band_px > 16)
+    return core::Status::Failure("--edge-band must be 0..16 epipolar pixels (got " +
+                                 std::to_string(edge_band_px) + ")");
+  if (edge_max_gap_px < 0 || edge_max_gap_px > 24)
+    return core::Status::Failure("--edge-max-gap must be 0..24 epipolar pixels (got " +
+                                 std::to_string(edge_max_gap_px) + ")");
+  if (!(edge_step_m > 0))
+    return core::Status::Failure("--edge-step-m must be a positive number of metres");
   if (min_intersection_deg < 0 || min_intersection_deg >= 90)
     return core::Status::Failure("--min-intersection-deg must be in [0, 90) degrees");
   if (!(rectification_block_m >= 10))
@@ -353,6 +364,19 @@ core::Result<DsmPlan> PlanDsm(const DsmOptions& o) {
 PairDsmStage::PairDsmStage(DsmPlan plan, const DsmOptions& o, int source1, int source2)
     : plan_(std::move(plan)),
       fill_radius_(o.fill_radius),
+      edge_band_px_(o.edge_band_px),
+      edge_step_m_(o.edge_step_m),
+      edge_max_gap_px_(o.edge_max_gap_px),
+      wall_slope_m_(o.wall_slope_m),
+      min_confidence_(o.min_confidence),
+      guided_radius_(o.guided_radius),
+      spread_m_(o.cell_spread_m),
+      ramp_radius_px_(o.ramp_radius_px),
+      ramp_tolerance_px_(o.ramp_tolerance_px),
+      upper_quantile_(o.cell_upper_quantile),
+      guided_sigma_grey_(o.guided_sigma_grey),
+      wall_radius_px_(o.wall_radius_px),
+      edge_occluded_side_only_(o.edge_occluded_side_only),
       exact_(o.exact_triangulation),
       step_px_(o.lattice_step_px),
       step_d_(o.lattice_step_d),
@@ -550,14 +574,51 @@ void PairDsmStage::Process(std::span<const core::Raster<float>> inputs, core::Ra
       v = ok ? (v - lo) * gain : 0.0f;
     }
 
-  core::Raster<float> disp(g.left_out);
+  // Disparities over the left window plus the fattening band's context (inside SGM's halo).
+  core::Raster<float> disp(
+      g.left_out
+          .Expanded((edge_band_px_ > 0 ? edge_band_px_ + edge_max_gap_px_ + 1 : 0) +
+                    (wall_slope_m_ > 0 ? wall_radius_px_ : 0) + guided_radius_ + ramp_radius_px_)
+          .Intersect(g.sgm.left));
   {
     CpuTimer t(ns_[2]);
     sgm::SgmContext& ctx =
         scratch.Object<sgm::SgmContext>(this, [] { return std::make_unique<sgm::SgmContext>(); });
-    if (core::Status s = sgm::MatchTile(plan_.sgm, left, right, &disp, nullptr, &ctx); !s.ok())
+    core::Raster<float> conf;
+    if (min_confidence_ > 0) conf = core::Raster<float>(disp.window());
+    if (core::Status s = sgm::MatchTile(plan_.sgm, left, right, &disp,
+                                        min_confidence_ > 0 ? &conf : nullptr, &ctx);
+        !s.ok())
       throw core::Error(s.message());
+    if (min_confidence_ > 0)
+      for (size_t i = 0; i < disp.size(); ++i)
+        if (conf.data()[i] < min_confidence_) disp.data()[i] = kNanF;
+    if (guided_radius_ > 0)
+      GuidedMedian(disp, left, guided_radius_, static_cast<float>(guided_sigma_grey_));
+    if (ramp_radius_px_ > 0) {
+      const double k = std::min(std::abs(plan_.pair.k_min), std::abs(plan_.pair.k_max));
+      RemoveRamps(disp, ramp_radius_px_, static_cast<float>(edge_step_m_ * k),
+                  static_cast<float>(ramp_tolerance_px_));
+    }
+    if (edge_band_px_ > 0) {
+      // Step threshold in disparity pixels: the smaller |disparity per metre| over the scene.
+      const double k = std::min(std::abs(plan_.pair.k_min), std::abs(plan_.pair.k_max));
+      FatteningOptions f;
+      f.band = edge_band_px_;
+      f.step_px = static_cast<float>(edge_step_m_ * k);
+      f.max_gap = edge_max_gap_px_;
+      f.occluded_side_only = edge_occluded_side_only_;
+      f.higher_is_larger = plan_.pair.k_min + plan_.pair.k_max > 0;
+      RemoveFatteningBand(disp, f);
+    }
+    if (wall_slope_m_ > 0) {
+      // Metres per pixel to disparity pixels per pixel: the larger |disparity per metre|, so
+      // that nowhere in the scene a wall passes the limit.
+      const double k = std::max(std::abs(plan_.pair.k_min), std::abs(plan_.pair.k_max));
+      RemoveSteepDisparities(disp, wall_radius_px_, static_cast<float>(wall_slope_m_ * k));
+    }
   }
+  const core::Window& dw = disp.window();
 
   // Valid disparities -> ground points (grid CRS x, y and height).
   std::vector<double>& px = scratch.Doubles(0);
@@ -584,7 +645,7 @@ void PairDsmStage::Process(std::span<const core::Raster<float>> inputs, core::Ra
     if (exact_) {
       for (int64_t v = lw.y0; v < lw.y1(); ++v)
         for (int64_t u = lw.x0; u < lw.x1(); ++u) {
-          const float d = disp(u - lw.x0, v - lw.y0);
+          const float d = disp(u - dw.x0, v - dw.y0);
           if (!valid_at(u, v, d)) continue;
           const epipolar::GroundPoint q =
               epipolar::Triangulate(rect, *plan_.camera1, *plan_.camera2, u + 0.5, v + 0.5, d);
@@ -627,7 +688,7 @@ void PairDsmStage::Process(std::span<const core::Raster<float>> inputs, core::Ra
         const int j = std::min(static_cast<int>(fv), std::max(nv - 2, 0));
         const double bv = nv > 1 ? fv - j : 0;
         for (int64_t u = lw.x0; u < lw.x1(); ++u) {
-          const float d = disp(u - lw.x0, v - lw.y0);
+          const float d = disp(u - dw.x0, v - dw.y0);
           if (!valid_at(u, v, d)) continue;
           const double fu = (u + 0.5 - u0) / step_px_;
           const int i = std::min(static_cast<int>(fu), std::max(nu - 2, 0));
@@ -654,7 +715,7 @@ void PairDsmStage::Process(std::span<const core::Raster<float>> inputs, core::Ra
     }
   }
 
-  // Rasterisation: the median height of the points falling in each cell.
+  // Rasterisation: per cell, the median height of its points (RasterizeCells).
   {
     CpuTimer t(ns_[4]);
     const core::Window& w = out.window();
@@ -669,16 +730,25 @@ void PairDsmStage::Process(std::span<const core::Raster<float>> inputs, core::Ra
       if (ci < 0 || ri < 0 || ci >= w.width || ri >= w.height) continue;
       cells.emplace_back(ri * w.width + ci, static_cast<float>(ph[i]));
     }
-    std::sort(cells.begin(), cells.end());
-    for (size_t a = 0; a < cells.size();) {
-      size_t b = a;
-      while (b < cells.size() && cells[b].first == cells[a].first) ++b;
-      const size_t n = b - a;
-      const float m = n % 2 ? cells[a + n / 2].second
-                            : 0.5f * (cells[a + n / 2 - 1].second + cells[a + n / 2].second);
-      out.data()[cells[a].first] = m;
-      a = b;
-    }
+    RasterizeCells(cells, spread_m_, upper_quantile_, out.data());
+  }
+}
+
+void RasterizeCells(std::vector<std::pair<int64_t, float>>& cells, double spread_m,
+                    double upper_quantile, float* out) {
+  std::sort(cells.begin(), cells.end());
+  for (size_t a = 0; a < cells.size();) {
+    size_t b = a;
+    while (b < cells.size() && cells[b].first == cells[a].first) ++b;
+    const size_t n = b - a;
+    float m = n % 2 ? cells[a + n / 2].second
+                    : 0.5f * (cells[a + n / 2 - 1].second + cells[a + n / 2].second);
+    // A cell whose points spread over a step holds a wall (points down its face) or a roof
+    // edge with points pulled down: its surface is the top, the upper quantile.
+    if (spread_m > 0 && cells[b - 1].second - cells[a].second > spread_m)
+      m = cells[a + std::min(n - 1, static_cast<size_t>(upper_quantile * n))].second;
+    out[cells[a].first] = m;
+    a = b;
   }
 }
 
@@ -712,7 +782,10 @@ void HoleFillStage::Process(const core::Raster<float>& in, core::Raster<float>& 
           for (int k = 1; k <= radius_ && kb == 0; ++k)
             if (float s = at(x - k * d[0], y - k * d[1]); !std::isnan(s)) kb = k, b = s;
           if (ka == 0 || kb == 0) continue;
-          best = std::min(best, (a * kb + b * ka) / static_cast<float>(ka + kb));
+          // Across a step the hole is the lower side's (occluded or fattened ground).
+          const bool step = step_m_ > 0 && std::abs(a - b) > step_m_;
+          best = std::min(best,
+                          step ? std::min(a, b) : (a * kb + b * ka) / static_cast<float>(ka + kb));
         }
         if (std::isfinite(best)) v = best;
       }
@@ -751,7 +824,8 @@ core::Result<DsmSetup> PrepareDsm(const DsmOptions& o, const tiling::EngineOptio
                 plan->pair.dmin, plan->pair.dmax, plan->pair.intersection_deg);
   setup.stage = std::make_unique<PairDsmStage>(std::move(plan).value(), o, id1, id2);
   if (o.fill_radius > 0)
-    setup.fill = std::make_unique<HoleFillStage>(o.fill_radius, setup.plan.grid.full_window());
+    setup.fill = std::make_unique<HoleFillStage>(o.fill_radius, setup.plan.grid.full_window(),
+                                                 o.fill_step_m);
   return setup;
 }
 

@@ -55,6 +55,37 @@ struct DsmOptions {
   // column or diagonal within this many cells (linear interpolation, lowest of the directions:
   // holes are mostly occluded ground). 0 disables the fill.
   int fill_radius = 3;
+  // A hole between two cells whose heights differ by more than this (metres) is a step (a wall
+  // with the occluded or removed strip beside it): it is filled with the LOWER side's height,
+  // never with a ramp toward the roof. 0 interpolates across steps too.
+  double fill_step_m = 0;
+  // Foreground fattening at walls (discontinuity.h): disparities within `edge_band_px` epipolar
+  // pixels of a step down by more than `edge_step_m` metres are removed before triangulation
+  // (their cells then come from the lower neighbour through the hole fill). 0 disables it.
+  int edge_band_px = 0;
+  double edge_step_m = 2.0;
+  int edge_max_gap_px = 16;             // longest occluded run between the sides, epipolar pixels
+  bool edge_occluded_side_only = true;  // only the side facing the right view's occlusions
+  // Walls (discontinuity.h RemoveSteepDisparities): disparities whose local slope over
+  // +-`wall_radius_px` epipolar pixels exceeds `wall_slope_m` metres of height per epipolar
+  // pixel are not triangulated. 0 disables it.
+  double wall_slope_m = 0;
+  int wall_radius_px = 2;
+  // Disparities whose SGM confidence (peak ratio, 0..1, sgm.h MatchTile) is below this are not
+  // triangulated. 0 keeps every disparity that passed the matcher's checks.
+  double min_confidence = 0;
+  // Guided weighted median of the disparities (discontinuity.h GuidedMedian): radius in
+  // epipolar pixels (0 disables it) and the grey-level scale of the weights (stretched 0..255).
+  int guided_radius = 0;
+  double guided_sigma_grey = 8;
+  // Cell value: the median of the cell's points, or, when they spread over more than
+  // `cell_spread_m` metres (a wall or a roof edge), their `cell_upper_quantile`. 0 = median always.
+  double cell_spread_m = 0;
+  // Ramps (discontinuity.h RemoveRamps): radius in epipolar pixels (0 disables), the step in
+  // metres (edge_step_m) and the tolerance in disparity pixels.
+  int ramp_radius_px = 0;
+  double ramp_tolerance_px = 1.0;
+  double cell_upper_quantile = 0.75;
   // Side of the fixed ground blocks, metres: all tiles whose centre lies in one block share the
   // block's local affine rectification (the RPC affine approximation stays well below 0.1 px of
   // row error over a few hundred metres), so the result barely depends on the tile size.
@@ -133,6 +164,18 @@ class PairDsmStage : public tiling::SourceStage {
 
   DsmPlan plan_;
   int fill_radius_;
+  int edge_band_px_;
+  double edge_step_m_;
+  int edge_max_gap_px_;
+  double wall_slope_m_;
+  double min_confidence_;
+  int guided_radius_;
+  double spread_m_, upper_quantile_;
+  int ramp_radius_px_;
+  double ramp_tolerance_px_;
+  double guided_sigma_grey_;
+  int wall_radius_px_;
+  bool edge_occluded_side_only_;
   bool exact_;
   int step_px_, step_d_;
   double block_m_;
@@ -144,10 +187,18 @@ class PairDsmStage : public tiling::SourceStage {
   std::unique_ptr<tiling::CrsTransform> plan_lonlat_;
 };
 
+// The cell rule of the rasterisation: `cells` holds (cell index, point height) pairs (sorted
+// here); every cell index gets the median of its heights, or their `upper_quantile` when they
+// spread over more than `spread_m` metres (0 = median always), written to out[cell index].
+void RasterizeCells(std::vector<std::pair<int64_t, float>>& cells, double spread_m,
+                    double upper_quantile, float* out);
+
 // Fills small holes (see DsmOptions::fill_radius); a grid stage, so the tile halo follows.
 class HoleFillStage : public tiling::GridStage {
  public:
-  HoleFillStage(int radius, core::Window grid) : radius_(radius), grid_(grid) {}
+  // `step_m`: see DsmOptions::fill_step_m (0 = interpolate across steps).
+  HoleFillStage(int radius, core::Window grid, double step_m = 0)
+      : radius_(radius), grid_(grid), step_m_(step_m) {}
   std::string name() const override { return "hole_fill"; }
   tiling::SourceRequest Footprint(const core::Window& out) const override;
   void Process(const core::Raster<float>& input, core::Raster<float>& out,
@@ -156,6 +207,7 @@ class HoleFillStage : public tiling::GridStage {
  private:
   int radius_;
   core::Window grid_;
+  double step_m_;
 };
 
 struct DsmSetup {
