@@ -8,15 +8,17 @@
 // wall=M (wall_slope_m), wr=N (wall_radius_px), conf=C (min_confidence),
 // gm=R (guided_radius), gs=S (guided_sigma_grey), spread=M (cell_spread_m),
 // uq=Q (cell_upper_quantile), ramp=R (ramp_radius_px), rtol=T (ramp_tolerance_px),
-// levels=N (sgm pyramid_levels), refine=N (sgm refine_radius), views=I/J; names diag* and oracle*
-// are the diagnostics below); without variants: the built-in table. Scenes are simulated (preset
-// tiny) into /tmp/bench_dsm_walls/<size>m_s<seed> when missing. Error maps of every run:
+// vis=M (visibility_tolerance_m), tile=N (engine tile size), levels=N (sgm pyramid_levels),
+// refine=N (sgm refine_radius), views=I/J; names diag* and oracle* are the diagnostics below);
+// without variants: the built-in table. Scenes are simulated (preset tiny) into
+// /tmp/bench_dsm_walls/<size>m_s<seed> when missing. Error maps of every run:
 // <scene>/<variant>_eval/error_map.png (+-3 m).
 #include <time.h>
 
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
+#include <cstdlib>
 #include <filesystem>
 #include <sstream>
 #include <string>
@@ -68,7 +70,7 @@ Variant ParseVariant(const std::string& spec) {
 }
 
 // Applies a variant's keys to the options (starting from the defaults of `sat2dsm dsm`).
-void Apply(const Variant& v, stages::dsm::DsmOptions& o, Variant& views) {
+void Apply(const Variant& v, stages::dsm::DsmOptions& o, Variant& views, int64_t& tile_size) {
   for (const auto& [k, val] : v.keys) {
     if (k == "census") {
       const std::vector<std::string> wh = Split(val, 'x');
@@ -118,6 +120,10 @@ void Apply(const Variant& v, stages::dsm::DsmOptions& o, Variant& views) {
       o.sgm.pyramid_levels = std::stoi(val);
     } else if (k == "refine") {
       o.sgm.refine_radius = std::stoi(val);
+    } else if (k == "vis") {
+      o.visibility_tolerance_m = std::stod(val);
+    } else if (k == "tile") {
+      tile_size = std::stoll(val);
     } else if (k == "fstep") {
       o.fill_step_m = std::stod(val);
     } else if (k == "views") {
@@ -256,6 +262,16 @@ void DiagnoseEdges(const stages::dsm::DsmOptions& o, const evaluation::DemGrid& 
   stages::sgm::MatchTile(plan.sgm, left, right, &disp, nullptr, &ctx).ThrowIfError();
   if (o.guided_radius > 0)
     stages::dsm::GuidedMedian(disp, left, o.guided_radius, static_cast<float>(o.guided_sigma_grey));
+  if (const char* dump = std::getenv("BENCH_DSM_WALLS_DUMP")) {  // debugging aid: the rasters
+    const std::string d = dump;
+    std::printf("dump: left window %lld,%lld, disparity window %lld,%lld %lldx%lld\n",
+                static_cast<long long>(left.window().x0), static_cast<long long>(left.window().y0),
+                static_cast<long long>(lw.x0), static_cast<long long>(lw.y0),
+                static_cast<long long>(lw.width), static_cast<long long>(lw.height));
+    core::WriteGeoTiff(d + "/left.tif", left, {}).ThrowIfError();
+    core::WriteGeoTiff(d + "/sgm.tif", disp, {}).ThrowIfError();
+    core::WriteGeoTiff(d + "/true.tif", truth_d, {}).ThrowIfError();
+  }
   const double k = plan.pair.k_min;  // disparity px per metre
   const float step = static_cast<float>(2.0 * std::abs(k));
   const char* names[9] = {"flat",
@@ -337,7 +353,8 @@ int main(int argc, char** argv) {
     for (const Variant& var : variants) {
       stages::dsm::DsmOptions o;
       Variant views;
-      Apply(var, o, views);
+      int64_t tile_size = 256;
+      Apply(var, o, views, tile_size);
       o.image1 = dir + "/" + plan.views[views.view1 - 1].name + ".tif";
       o.image2 = dir + "/" + plan.views[views.view2 - 1].name + ".tif";
       o.orientation = orient;
@@ -349,7 +366,7 @@ int main(int argc, char** argv) {
       o.out = dir + "/" + var.name + ".tif";
       tiling::EngineOptions e;
       e.threads = 1;
-      e.tile_size = 256;
+      e.tile_size = tile_size;
       e.progress = false;
       if (var.name.rfind("diag", 0) == 0) {
         std::printf("| %d | %s: SGM vs true disparities in the left epipolar image |\n", seed,

@@ -372,6 +372,7 @@ PairDsmStage::PairDsmStage(DsmPlan plan, const DsmOptions& o, int source1, int s
       guided_radius_(o.guided_radius),
       spread_m_(o.cell_spread_m),
       ramp_radius_px_(o.ramp_radius_px),
+      visibility_tol_(o.visibility_tolerance_m),
       ramp_tolerance_px_(o.ramp_tolerance_px),
       upper_quantile_(o.cell_upper_quantile),
       guided_sigma_grey_(o.guided_sigma_grey),
@@ -386,6 +387,26 @@ PairDsmStage::PairDsmStage(DsmPlan plan, const DsmOptions& o, int source1, int s
   view1_ = {&*plan_.camera1, plan_.extent1, plan_.name1};
   view2_ = {&*plan_.camera2, plan_.extent2, plan_.name2};
   plan_lonlat_ = std::make_unique<tiling::CrsTransform>(plan_.grid.wkt);
+  // Lines of sight at the grid centre: the ground point seen at the same pixel 10 m higher.
+  const tiling::CrsTransform to_grid("", plan_.grid.wkt);
+  const double h0 = 0.5 * (plan_.h_min + plan_.h_max);
+  for (int k = 0; k < 2; ++k) {
+    const core::RpcCamera& cam = k == 0 ? *plan_.camera1 : *plan_.camera2;
+    double gx, gy;
+    plan_.grid.PixelCentre(plan_.grid.width / 2, plan_.grid.height / 2, gx, gy);
+    double x[2] = {gx, 0}, y[2] = {gy, 0};
+    plan_lonlat_->Transform(1, x, y);
+    const Eigen::Vector2d p = cam.Project(x[0], y[0], h0);
+    const core::LocalizeResult q = cam.Localize(p.x(), p.y(), h0 + 10);
+    x[1] = q.lon;
+    y[1] = q.lat;
+    x[0] = gx;
+    y[0] = gy;
+    to_grid.Transform(1, x + 1, y + 1);
+    toward_sat_[k] = Eigen::Vector2d((x[1] - x[0]) / 10 / plan_.grid.transform.PixelSizeX(),
+                                     -(y[1] - y[0]) / 10 / plan_.grid.transform.PixelSizeY());
+    if (!toward_sat_[k].allFinite()) toward_sat_[k].setZero();
+  }
 }
 
 StepSeconds PairDsmStage::step_seconds() const {
@@ -729,6 +750,54 @@ void PairDsmStage::Process(std::span<const core::Raster<float>> inputs, core::Ra
       const int64_t ri = static_cast<int64_t>(std::floor(r)) - w.y0;
       if (ci < 0 || ri < 0 || ci >= w.width || ri >= w.height) continue;
       cells.emplace_back(ri * w.width + ci, static_cast<float>(ph[i]));
+    }
+    if (visibility_tol_ > 0) {
+      // First DSM of the tile, then every point whose line of sight to a satellite passes more
+      // than the tolerance under it is dropped.
+      std::vector<std::pair<int64_t, float>> first_cells = cells;
+      std::vector<float> first(static_cast<size_t>(w.width * w.height), kNanF);
+      RasterizeCells(first_cells, spread_m_, upper_quantile_, first.data());
+      float top = -std::numeric_limits<float>::infinity();
+      for (float v : first)
+        if (std::isfinite(v)) top = std::max(top, v);
+      std::vector<std::pair<int64_t, float>> seen;
+      seen.reserve(cells.size());
+      size_t i = 0;
+      for (size_t k = 0; k < px.size(); ++k) {
+        if (!std::isfinite(px[k]) || !std::isfinite(py[k]) || !std::isfinite(ph[k])) continue;
+        double c, r;
+        plan_.grid.transform.GeoToPixel(px[k], py[k], c, r);
+        c -= static_cast<double>(w.x0);
+        r -= static_cast<double>(w.y0);
+        if (c < 0 || r < 0 || c >= static_cast<double>(w.width) ||
+            r >= static_cast<double>(w.height))
+          continue;
+        const std::pair<int64_t, float> cell = cells[i++];
+        bool hidden = false;
+        for (int view = 0; view < 2 && !hidden; ++view) {
+          const Eigen::Vector2d& t = toward_sat_[view];
+          const double per_cell = std::max(std::abs(t.x()), std::abs(t.y()));
+          if (per_cell <= 0) continue;
+          const double dh = 0.5 / per_cell;  // metres of height per half-cell step
+          for (int s = 1;; ++s) {
+            const double h = ph[k] + s * dh;
+            if (h > top) break;
+            const double cc = c + t.x() * s * dh, rr = r + t.y() * s * dh;
+            if (cc < 0 || rr < 0 || cc >= static_cast<double>(w.width) ||
+                rr >= static_cast<double>(w.height))
+              break;
+            const int64_t idx = static_cast<int64_t>(rr) * w.width + static_cast<int64_t>(cc);
+            if (idx == cell.first) continue;
+            const float v = first[static_cast<size_t>(idx)];
+            if (std::isfinite(v) && v > h + visibility_tol_) {
+              hidden = true;
+              break;
+            }
+          }
+        }
+        if (!hidden) seen.push_back(cell);
+      }
+      cells.swap(seen);
     }
     RasterizeCells(cells, spread_m_, upper_quantile_, out.data());
   }

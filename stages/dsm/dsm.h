@@ -14,6 +14,7 @@
 //   s->engine->Run(s->pipeline(), s->plan.grid, sink);
 #pragma once
 
+#include <Eigen/Core>
 #include <array>
 #include <atomic>
 #include <memory>
@@ -85,6 +86,11 @@ struct DsmOptions {
   // metres (edge_step_m) and the tolerance in disparity pixels.
   int ramp_radius_px = 0;
   double ramp_tolerance_px = 1.0;
+  // Visibility: a point lying more than this many metres below the tile's first (median) DSM
+  // somewhere along its line of sight to either satellite cannot have been seen (e.g. a wall
+  // pixel matched at the ground's disparity lands inside the building, under the roof) and is
+  // dropped before the final rasterisation. 0 disables the test.
+  double visibility_tolerance_m = 0;
   double cell_upper_quantile = 0.75;
   // Side of the fixed ground blocks, metres: all tiles whose centre lies in one block share the
   // block's local affine rectification (the RPC affine approximation stays well below 0.1 px of
@@ -172,6 +178,10 @@ class PairDsmStage : public tiling::SourceStage {
   int guided_radius_;
   double spread_m_, upper_quantile_;
   int ramp_radius_px_;
+  double visibility_tol_;
+  // Horizontal motion along each view's line of sight toward the satellite, output-grid pixels
+  // (columns, rows) per metre of height, at the scene centre.
+  Eigen::Vector2d toward_sat_[2];
   double ramp_tolerance_px_;
   double guided_sigma_grey_;
   int wall_radius_px_;

@@ -123,6 +123,41 @@ TEST(PairDsm, SimulatedPairAgainstTruth) {
   EXPECT_NEAR(r.reference["nmad"].get<double>(), al.accuracy.all.nmad, 1e-9);
 }
 
+// Wall bias with exact cameras: wall pixels matched at the ground's disparity land inside the
+// building, under its roof, and pull the roof margin facing the left view down, which moves the
+// DSM away from that view (about 1 m south here). The visibility test plus the upper-quartile
+// cell rule take out part of it. Negative control: the defaults keep the full shift.
+TEST(PairDsm, VisibilityTestReducesTheWallShift) {
+  const Scene& s = TinyScene();
+  testing::TempDir out;
+  DsmOptions o = TinyOptions(s, out / "default.tif");
+  RunDsm(o, Quiet(512)).value();
+  DsmOptions v = o;
+  v.out = out / "visibility.tif";
+  v.visibility_tolerance_m = 1;
+  v.cell_spread_m = 2;
+  RunDsm(v, Quiet(512)).value();
+  const evaluation::Evaluation a =
+      Evaluate(o.out, s.truth(), evaluation::AlignMethod::kLeastSquares);
+  const evaluation::Evaluation b =
+      Evaluate(v.out, s.truth(), evaluation::AlignMethod::kLeastSquares);
+  const double shift_a = std::hypot(a.alignment.shift.x, a.alignment.shift.y);
+  const double shift_b = std::hypot(b.alignment.shift.x, b.alignment.shift.y);
+  std::printf(
+      "wall shift, defaults: %.3f m (%.3f, %.3f), nmad %.3f m, <1 m %.1f%%; visibility + upper "
+      "quartile: %.3f m (%.3f, %.3f), nmad %.3f m, <1 m %.1f%%\n",
+      shift_a, a.alignment.shift.x, a.alignment.shift.y, a.accuracy.all.nmad,
+      100 * a.accuracy.all.completeness_1, shift_b, b.alignment.shift.x, b.alignment.shift.y,
+      b.accuracy.all.nmad, 100 * b.accuracy.all.completeness_1);
+  // Measured: 0.964 m (-0.05, +0.96), nmad 0.290 m, 70.2 %; 0.586 m (+0.12, +0.57), nmad
+  // 0.261 m, 71.0 %. Issue 7's bound (0.25 m) is NOT reached (bench/RESULTS.md, dsm).
+  EXPECT_GT(shift_a, 0.8);
+  EXPECT_LT(shift_b, 0.7);
+  EXPECT_LT(std::abs(b.alignment.dz), 0.1);
+  EXPECT_LE(b.accuracy.all.nmad, a.accuracy.all.nmad + 0.005);
+  EXPECT_GE(b.accuracy.all.completeness_1, a.accuracy.all.completeness_1 - 0.005);
+}
+
 // The lattice triangulation against the exact per-pixel one on the same disparities.
 TEST(PairDsm, LatticeTriangulationMatchesExact) {
   const Scene& s = TinyScene();
