@@ -57,6 +57,14 @@ void RegisterDsmCommand(CLI::App& app, CommandContext& ctx) {
       ->capture_default_str();
   sub->add_option("--sgm-paths", a->o.sgm.num_paths, "SGM aggregation paths: 4, 8 or 16")
       ->capture_default_str();
+  sub->add_option("--visibility-tolerance", a->o.visibility_tolerance_m,
+                  "metres: drop points lying this far below the first DSM along a line of sight "
+                  "(walls matched at the ground's disparity; 0 = off)")
+      ->capture_default_str();
+  sub->add_option("--cell-spread", a->o.cell_spread_m,
+                  "metres: a cell whose points spread over more takes their upper quartile, not "
+                  "the median (0 = median always)")
+      ->capture_default_str();
   AddEngineOptions(sub, a->engine);
   sub->add_option("--reference", a->o.reference,
                   "reference DSM (LiDAR, truth): the result is aligned to it and its accuracy "

@@ -26,6 +26,9 @@ namespace {
 
 constexpr float kNanF = std::numeric_limits<float>::quiet_NaN();
 constexpr double kNan = std::numeric_limits<double>::quiet_NaN();
+// Height above a point up to which the visibility test follows its lines of sight, metres (walls
+// up to this height are handled; it sets the stage's rasterisation halo).
+constexpr double kVisibilityHeightM = 25;
 
 using tiling::CpuTimer;
 
@@ -147,6 +150,13 @@ core::Status DsmOptions::Validate() const {
   if (fill_radius < 0 || fill_radius > 32)
     return core::Status::Failure("--fill-radius must be 0..32 cells (got " +
                                  std::to_string(fill_radius) + ")");
+  if (!(visibility_tolerance_m >= 0))
+    return core::Status::Failure(
+        "--visibility-tolerance must be >= 0 metres (0 disables the visibility test)");
+  if (!(cell_spread_m >= 0))
+    return core::Status::Failure("--cell-spread must be >= 0 metres (0 = median always)");
+  if (!(cell_upper_quantile >= 0.5 && cell_upper_quantile <= 1))
+    return core::Status::Failure("the cell upper quantile must be in [0.5, 1]");
   if (!(fill_step_m >= 0))
     return core::Status::Failure("--fill-step-m must be >= 0 metres (0 interpolates across steps)");
   if (edge_band_px < 0 || edge_band_px > 16)
@@ -407,6 +417,12 @@ PairDsmStage::PairDsmStage(DsmPlan plan, const DsmOptions& o, int source1, int s
                                      -(y[1] - y[0]) / 10 / plan_.grid.transform.PixelSizeY());
     if (!toward_sat_[k].allFinite()) toward_sat_[k].setZero();
   }
+  if (visibility_tol_ > 0)
+    vis_margin_ = static_cast<int64_t>(std::ceil(
+                      kVisibilityHeightM *
+                      std::max({std::abs(toward_sat_[0].x()), std::abs(toward_sat_[0].y()),
+                                std::abs(toward_sat_[1].x()), std::abs(toward_sat_[1].y())}))) +
+                  1;
 }
 
 StepSeconds PairDsmStage::step_seconds() const {
@@ -456,8 +472,11 @@ PairDsmStage::TileGeometry PairDsmStage::Geometry(const core::Window& out) const
   return GeometryWith(out, *plan_lonlat_);
 }
 
-PairDsmStage::TileGeometry PairDsmStage::GeometryWith(const core::Window& out,
+PairDsmStage::TileGeometry PairDsmStage::GeometryWith(const core::Window& tile_window,
                                                       const tiling::CrsTransform& lonlat) const {
+  // The visibility test's context: points are made for the tile plus the margin its lines of
+  // sight cross (the only place that knows this halo).
+  const core::Window out = tile_window.Expanded(vis_margin_).Intersect(plan_.grid.full_window());
   std::vector<double> x, y;
   BoxSamples(plan_.grid, out, lonlat, x, y);
   TileGeometry g;
@@ -554,8 +573,8 @@ size_t PairDsmStage::ScratchBytes(const core::Window& out) const {
   // Epipolar pair, disparity, points, and SGM's jagged volumes (pyramid-narrowed ranges of about
   // 16 + 2 * refine_radius disparities per pixel, costs and sums) over the left window.
   const int64_t halo = sgm::HaloPixels(plan_.sgm);
-  const size_t w = static_cast<size_t>(out.width + 2 * halo + 16);
-  const size_t h = static_cast<size_t>(out.height + 2 * halo + 16);
+  const size_t w = static_cast<size_t>(out.width + 2 * (halo + vis_margin_) + 16);
+  const size_t h = static_cast<size_t>(out.height + 2 * (halo + vis_margin_) + 16);
   const size_t range = static_cast<size_t>(plan_.sgm.dmax - plan_.sgm.dmin + 1);
   const size_t px = w * h;
   const size_t per_px_d = 32 + 2 * static_cast<size_t>(plan_.sgm.refine_radius);
@@ -736,24 +755,30 @@ void PairDsmStage::Process(std::span<const core::Raster<float>> inputs, core::Ra
     }
   }
 
-  // Rasterisation: per cell, the median height of its points (RasterizeCells).
+  // Rasterisation: per cell, the median height of its points (RasterizeCells), over the tile
+  // plus the visibility margin; the tile's cells are written.
   {
     CpuTimer t(ns_[4]);
-    const core::Window& w = out.window();
+    const core::Window& tw = out.window();
+    const core::Window w = tw.Expanded(vis_margin_).Intersect(plan_.grid.full_window());
     std::vector<std::pair<int64_t, float>> cells;
+    std::vector<Eigen::Vector2d> at;  // cell-relative column, row of each entry of `cells`
     cells.reserve(px.size());
     for (size_t i = 0; i < px.size(); ++i) {
       if (!std::isfinite(px[i]) || !std::isfinite(py[i]) || !std::isfinite(ph[i])) continue;
       double c, r;
       plan_.grid.transform.GeoToPixel(px[i], py[i], c, r);
-      const int64_t ci = static_cast<int64_t>(std::floor(c)) - w.x0;
-      const int64_t ri = static_cast<int64_t>(std::floor(r)) - w.y0;
+      c -= static_cast<double>(w.x0);
+      r -= static_cast<double>(w.y0);
+      const int64_t ci = static_cast<int64_t>(std::floor(c));
+      const int64_t ri = static_cast<int64_t>(std::floor(r));
       if (ci < 0 || ri < 0 || ci >= w.width || ri >= w.height) continue;
       cells.emplace_back(ri * w.width + ci, static_cast<float>(ph[i]));
+      at.emplace_back(c, r);
     }
     if (visibility_tol_ > 0) {
-      // First DSM of the tile, then every point whose line of sight to a satellite passes more
-      // than the tolerance under it is dropped.
+      // First DSM, then every point whose line of sight to a satellite passes more than the
+      // tolerance under it is dropped.
       std::vector<std::pair<int64_t, float>> first_cells = cells;
       std::vector<float> first(static_cast<size_t>(w.width * w.height), kNanF);
       RasterizeCells(first_cells, spread_m_, upper_quantile_, first.data());
@@ -762,32 +787,25 @@ void PairDsmStage::Process(std::span<const core::Raster<float>> inputs, core::Ra
         if (std::isfinite(v)) top = std::max(top, v);
       std::vector<std::pair<int64_t, float>> seen;
       seen.reserve(cells.size());
-      size_t i = 0;
-      for (size_t k = 0; k < px.size(); ++k) {
-        if (!std::isfinite(px[k]) || !std::isfinite(py[k]) || !std::isfinite(ph[k])) continue;
-        double c, r;
-        plan_.grid.transform.GeoToPixel(px[k], py[k], c, r);
-        c -= static_cast<double>(w.x0);
-        r -= static_cast<double>(w.y0);
-        if (c < 0 || r < 0 || c >= static_cast<double>(w.width) ||
-            r >= static_cast<double>(w.height))
-          continue;
-        const std::pair<int64_t, float> cell = cells[i++];
+      for (size_t k = 0; k < cells.size(); ++k) {
+        const double c = at[k].x(), r = at[k].y();
+        const int64_t ci = static_cast<int64_t>(c) + w.x0, ri = static_cast<int64_t>(r) + w.y0;
+        if (ci < tw.x0 || ri < tw.y0 || ci >= tw.x1() || ri >= tw.y1()) continue;  // context
         bool hidden = false;
         for (int view = 0; view < 2 && !hidden; ++view) {
           const Eigen::Vector2d& t = toward_sat_[view];
           const double per_cell = std::max(std::abs(t.x()), std::abs(t.y()));
           if (per_cell <= 0) continue;
           const double dh = 0.5 / per_cell;  // metres of height per half-cell step
-          for (int s = 1;; ++s) {
-            const double h = ph[k] + s * dh;
+          for (int s = 1; s * dh <= kVisibilityHeightM; ++s) {
+            const double h = cells[k].second + s * dh;
             if (h > top) break;
             const double cc = c + t.x() * s * dh, rr = r + t.y() * s * dh;
             if (cc < 0 || rr < 0 || cc >= static_cast<double>(w.width) ||
                 rr >= static_cast<double>(w.height))
               break;
             const int64_t idx = static_cast<int64_t>(rr) * w.width + static_cast<int64_t>(cc);
-            if (idx == cell.first) continue;
+            if (idx == cells[k].first) continue;
             const float v = first[static_cast<size_t>(idx)];
             if (std::isfinite(v) && v > h + visibility_tol_) {
               hidden = true;
@@ -795,11 +813,19 @@ void PairDsmStage::Process(std::span<const core::Raster<float>> inputs, core::Ra
             }
           }
         }
-        if (!hidden) seen.push_back(cell);
+        if (!hidden) seen.push_back(cells[k]);
       }
       cells.swap(seen);
     }
-    RasterizeCells(cells, spread_m_, upper_quantile_, out.data());
+    // Keep the tile's cells, indexed in the tile.
+    std::vector<std::pair<int64_t, float>> own;
+    own.reserve(cells.size());
+    for (const auto& [idx, h] : cells) {
+      const int64_t ci = idx % w.width + w.x0 - tw.x0, ri = idx / w.width + w.y0 - tw.y0;
+      if (ci < 0 || ri < 0 || ci >= tw.width || ri >= tw.height) continue;
+      own.emplace_back(ri * tw.width + ci, h);
+    }
+    RasterizeCells(own, spread_m_, upper_quantile_, out.data());
   }
 }
 
@@ -945,7 +971,12 @@ core::Result<DsmRun> RunDsm(const DsmOptions& o, const tiling::EngineOptions& eo
   j["out"] = o.out;
   j["pair"] = run.plan.ToJson();
   j["dsm_step_cpu_seconds"] = run.steps.ToJson();
-  j["rasterization"] = {{"cell_value", "median of the triangulated points in the cell"},
+  j["rasterization"] = {{"cell_value",
+                         "median of the triangulated points in the cell; their upper quantile "
+                         "when they spread over more than cell_spread_m"},
+                        {"cell_spread_m", o.cell_spread_m},
+                        {"cell_upper_quantile", o.cell_upper_quantile},
+                        {"visibility_tolerance_m", o.visibility_tolerance_m},
                         {"fill_radius_cells", o.fill_radius},
                         {"triangulation", o.exact_triangulation ? "exact" : "lattice"}};
   j["valid_cells"] = run.valid_cells;

@@ -81,7 +81,7 @@ struct DsmOptions {
   double guided_sigma_grey = 8;
   // Cell value: the median of the cell's points, or, when they spread over more than
   // `cell_spread_m` metres (a wall or a roof edge), their `cell_upper_quantile`. 0 = median always.
-  double cell_spread_m = 0;
+  double cell_spread_m = 2;
   // Ramps (discontinuity.h RemoveRamps): radius in epipolar pixels (0 disables), the step in
   // metres (edge_step_m) and the tolerance in disparity pixels.
   int ramp_radius_px = 0;
@@ -89,8 +89,9 @@ struct DsmOptions {
   // Visibility: a point lying more than this many metres below the tile's first (median) DSM
   // somewhere along its line of sight to either satellite cannot have been seen (e.g. a wall
   // pixel matched at the ground's disparity lands inside the building, under the roof) and is
-  // dropped before the final rasterisation. 0 disables the test.
-  double visibility_tolerance_m = 0;
+  // dropped before the final rasterisation (lines of sight followed up to 25 m above the point:
+  // the stage's rasterisation halo). 0 disables the test.
+  double visibility_tolerance_m = 1;
   double cell_upper_quantile = 0.75;
   // Side of the fixed ground blocks, metres: all tiles whose centre lies in one block share the
   // block's local affine rectification (the RPC affine approximation stays well below 0.1 px of
@@ -154,8 +155,8 @@ class PairDsmStage : public tiling::SourceStage {
   const DsmPlan& plan() const { return plan_; }
   StepSeconds step_seconds() const;
 
-  // The tile geometry of an output window (pure). `seen` is false when no ground point of the
-  // window is seen by both views (the window is then all NaN).
+  // The tile geometry of an output window (pure), widened by the visibility test's margin. `seen`
+  // is false when no ground point of the window is seen by both views (the window is then all NaN).
   struct TileGeometry {
     bool seen = false;
     epipolar::Rectification rect;  // shifted so that the SGM footprint never leaves the grid
@@ -182,6 +183,7 @@ class PairDsmStage : public tiling::SourceStage {
   // Horizontal motion along each view's line of sight toward the satellite, output-grid pixels
   // (columns, rows) per metre of height, at the scene centre.
   Eigen::Vector2d toward_sat_[2];
+  int64_t vis_margin_ = 0;  // output cells of context the visibility test needs
   double ramp_tolerance_px_;
   double guided_sigma_grey_;
   int wall_radius_px_;

@@ -182,7 +182,9 @@ TEST(OrientCli, EndToEndRegistrationLandsTheDsmInPlace) {
       "%.3f, %.3f) m, after (%.3f, %.3f, %.3f) m\n",
       before.x(), before.y(), before.z(), applied.x(), applied.y(), applied.z(), after.x(),
       after.y(), after.z());
-  EXPECT_GT(before.head<2>().norm(), 0.5);  // the relative orientation alone leaves it displaced
+  // The relative orientation alone leaves it displaced (measured (-0.393, -0.052, -1.532) m with
+  // the dsm stage's visibility test, after (-0.109, -0.074, +0.028) m).
+  EXPECT_GT(before.head<2>().norm(), 0.3);
   EXPECT_GT(std::abs(before.z()), 1.0);
   // The second DSM is the first moved by the applied shift: what remains is the sample's fit
   // against the whole scene's.

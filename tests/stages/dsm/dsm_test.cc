@@ -104,18 +104,21 @@ TEST(PairDsm, SimulatedPairAgainstTruth) {
       100.0 * r.valid_cells / r.cells, a.rmse, a.nmad, a.median, 100 * a.completeness_05,
       100 * a.completeness_1, 100 * a.completeness_2, 100 * a.nodata_fraction, al.alignment.shift.x,
       al.alignment.shift.y, al.alignment.dz, al.accuracy.all.rmse, al.accuracy.all.nmad);
-  // Measured: nmad 0.319 m, median -0.060 m, rmse 2.28 m (building edges: occlusions on one
-  // side, census fattening on the other), 72.6 % within 1 m, 14.0 % no data.
+  // Measured: nmad 0.310 m, median -0.052 m, rmse 2.14 m (building edges: walls matched at the
+  // ground's disparity on one side, occlusions on the other), 73.4 % within 1 m, 14.5 % no data
+  // (plain median without the visibility test: 0.319, -0.060, 2.28 m, 72.6 %, 14.0 %).
   EXPECT_LT(a.nmad, 0.4);
   EXPECT_LT(std::abs(a.median), 0.1);
   EXPECT_LT(a.rmse, 2.5);
   EXPECT_GT(a.completeness_1, 0.70);
   EXPECT_LT(a.nodata_fraction, 0.16);
   // With the truth RPCs no vertical offset remains (measured 0.03-0.05 m). The least-squares
-  // horizontal shift (measured 0.96-1.1 m, about (0, +1) m, the same sign for the pairs 03/02,
-  // 03/04 and 04/03) is pulled by the one-sided edge errors at building walls (all views look
-  // from the same side); the geometric chain itself (rectification + triangulation of truth
-  // points) is exact to < 1 cm in the epipolar tests. The bound guards against gross errors.
+  // horizontal shift (measured 0.59 m, (0.12, 0.57); 0.96-1.1 m before the visibility test,
+  // about (0, +1) m, the same sign for the pairs 03/02, 03/04 and 04/03) is pulled by the
+  // one-sided edge errors at building walls (all views look from the same side; see
+  // VisibilityTestReducesTheWallShift); the geometric chain itself (rectification +
+  // triangulation of truth points) is exact to < 1 cm in the epipolar tests. The bound guards
+  // against gross errors.
   EXPECT_LT(std::hypot(al.alignment.shift.x, al.alignment.shift.y), 1.5);
   EXPECT_LT(std::abs(al.alignment.dz), 0.1);
   // The report carries the same evaluation.
@@ -126,16 +129,15 @@ TEST(PairDsm, SimulatedPairAgainstTruth) {
 // Wall bias with exact cameras: wall pixels matched at the ground's disparity land inside the
 // building, under its roof, and pull the roof margin facing the left view down, which moves the
 // DSM away from that view (about 1 m south here). The visibility test plus the upper-quartile
-// cell rule take out part of it. Negative control: the defaults keep the full shift.
+// cell rule (the defaults) take out part of it. Negative control: without them the full shift.
 TEST(PairDsm, VisibilityTestReducesTheWallShift) {
   const Scene& s = TinyScene();
   testing::TempDir out;
-  DsmOptions o = TinyOptions(s, out / "default.tif");
+  DsmOptions o = TinyOptions(s, out / "before.tif");
+  o.visibility_tolerance_m = 0;  // the rasterisation before: plain median, no visibility test
+  o.cell_spread_m = 0;
   RunDsm(o, Quiet(512)).value();
-  DsmOptions v = o;
-  v.out = out / "visibility.tif";
-  v.visibility_tolerance_m = 1;
-  v.cell_spread_m = 2;
+  DsmOptions v = TinyOptions(s, out / "defaults.tif");
   RunDsm(v, Quiet(512)).value();
   const evaluation::Evaluation a =
       Evaluate(o.out, s.truth(), evaluation::AlignMethod::kLeastSquares);
@@ -144,8 +146,8 @@ TEST(PairDsm, VisibilityTestReducesTheWallShift) {
   const double shift_a = std::hypot(a.alignment.shift.x, a.alignment.shift.y);
   const double shift_b = std::hypot(b.alignment.shift.x, b.alignment.shift.y);
   std::printf(
-      "wall shift, defaults: %.3f m (%.3f, %.3f), nmad %.3f m, <1 m %.1f%%; visibility + upper "
-      "quartile: %.3f m (%.3f, %.3f), nmad %.3f m, <1 m %.1f%%\n",
+      "wall shift, plain median: %.3f m (%.3f, %.3f), nmad %.3f m, <1 m %.1f%%; defaults "
+      "(visibility + upper quartile): %.3f m (%.3f, %.3f), nmad %.3f m, <1 m %.1f%%\n",
       shift_a, a.alignment.shift.x, a.alignment.shift.y, a.accuracy.all.nmad,
       100 * a.accuracy.all.completeness_1, shift_b, b.alignment.shift.x, b.alignment.shift.y,
       b.accuracy.all.nmad, 100 * b.accuracy.all.completeness_1);
