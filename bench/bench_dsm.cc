@@ -1,7 +1,7 @@
 // Per-pair DSM throughput on a simulated pair through the tiling engine: km2/s of output, output
 // Mcells/s and left-image Mpx/s, per-stage CPU split, peak RSS, accuracy against the truth DSM.
 // Plain main (one-shot timings): bench_dsm [preset=small] [view1=2] [view2=3] [tile=256]
-// [size_m=preset's] [views=preset's].
+// [size_m=preset's] [views=preset's] [plain (no visibility test, plain median)].
 // The scene is simulated into /tmp/bench_dsm/<preset> when missing (run twice for a peak RSS
 // without the simulator in it); the truth RPCs are used as the orientation folder.
 #include <time.h>
@@ -34,6 +34,8 @@ int main(int argc, char** argv) {
   const int64_t tile = argc > 4 ? std::stoll(argv[4]) : 256;
   const double size_m = argc > 5 ? std::stod(argv[5]) : 0;  // 0 = the preset's
   const int views = argc > 6 ? std::stoi(argv[6]) : 0;      // 0 = the preset's
+  // "plain": the rasterisation before the visibility test (plain median) for comparison.
+  const bool plain = argc > 7 && std::string(argv[7]) == "plain";
   const std::string dir = "/tmp/bench_dsm/" + preset +
                           (size_m > 0 ? "_" + std::to_string(static_cast<int>(size_m)) + "m" : "") +
                           (views > 0 ? "_" + std::to_string(views) + "v" : "");
@@ -58,6 +60,10 @@ int main(int argc, char** argv) {
   o.image1 = img(i1);
   o.image2 = img(i2);
   o.orientation = orient;
+  if (plain) {
+    o.visibility_tolerance_m = 0;
+    o.cell_spread_m = 0;
+  }
   const double res = plan.truth_res;
   o.aoi = std::array<double, 4>{plan.truth_x_min, plan.truth_y_max - res * plan.truth_height,
                                 plan.truth_x_min + res * plan.truth_width, plan.truth_y_max};
@@ -73,7 +79,7 @@ int main(int argc, char** argv) {
   // with the truth as reference for the accuracy line.
   for (int threads : {1, 2, 0}) {
     if (threads == 0) o.reference = dir + "/truth_dsm.tif";
-    o.out = dir + "_dsm_t" + std::to_string(threads) + ".tif";
+    o.out = dir + (plain ? "_plain" : "") + "_dsm_t" + std::to_string(threads) + ".tif";
     tiling::EngineOptions e;
     e.threads = threads == 0 ? 2 : threads;
     e.tile_size = tile;
@@ -105,10 +111,11 @@ int main(int argc, char** argv) {
         r.steps.rectify, r.steps.resample, r.steps.match, r.steps.triangulate, r.steps.rasterize);
     if (threads != 0) continue;
     std::printf(
-        "  vs truth (after lsq shift): rmse %.3f m, nmad %.3f m, |err| < 1 m %.1f%%, "
-        "valid %.1f%%\n",
-        r.reference["rmse"].get<double>(), r.reference["nmad"].get<double>(),
-        100 * r.reference["completeness_1m"].get<double>(),
+        "  vs truth (after lsq shift (%.3f, %.3f, %.3f) m): rmse %.3f m, nmad %.3f m, |err| < 1 m "
+        "%.1f%%, valid %.1f%%\n",
+        r.reference["dx"].get<double>(), r.reference["dy"].get<double>(),
+        r.reference["dz"].get<double>(), r.reference["rmse"].get<double>(),
+        r.reference["nmad"].get<double>(), 100 * r.reference["completeness_1m"].get<double>(),
         100.0 * static_cast<double>(r.valid_cells) / cells);
   }
   return 0;
