@@ -15,6 +15,7 @@
 #include "core/gdal_io.h"
 #include "core/log.h"
 #include "core/rpc_io.h"
+#include "stages/dsm/discontinuity.h"
 #include "stages/evaluation/evaluate.h"
 #include "tiling/footprint.h"
 #include "tiling/raster_source.h"
@@ -25,6 +26,9 @@ namespace {
 
 constexpr float kNanF = std::numeric_limits<float>::quiet_NaN();
 constexpr double kNan = std::numeric_limits<double>::quiet_NaN();
+// Height above a point up to which the visibility test follows its lines of sight, metres (walls
+// up to this height are handled; it sets the stage's rasterisation halo).
+constexpr double kVisibilityHeightM = 25;
 
 using tiling::CpuTimer;
 
@@ -146,6 +150,23 @@ core::Status DsmOptions::Validate() const {
   if (fill_radius < 0 || fill_radius > 32)
     return core::Status::Failure("--fill-radius must be 0..32 cells (got " +
                                  std::to_string(fill_radius) + ")");
+  if (!(visibility_tolerance_m >= 0))
+    return core::Status::Failure(
+        "--visibility-tolerance must be >= 0 metres (0 disables the visibility test)");
+  if (!(cell_spread_m >= 0))
+    return core::Status::Failure("--cell-spread must be >= 0 metres (0 = median always)");
+  if (!(cell_upper_quantile >= 0.5 && cell_upper_quantile <= 1))
+    return core::Status::Failure("the cell upper quantile must be in [0.5, 1]");
+  if (!(fill_step_m >= 0))
+    return core::Status::Failure("--fill-step-m must be >= 0 metres (0 interpolates across steps)");
+  if (edge_band_px < 0 || edge_band_px > 16)
+    return core::Status::Failure("--edge-band must be 0..16 epipolar pixels (got " +
+                                 std::to_string(edge_band_px) + ")");
+  if (edge_max_gap_px < 0 || edge_max_gap_px > 24)
+    return core::Status::Failure("--edge-max-gap must be 0..24 epipolar pixels (got " +
+                                 std::to_string(edge_max_gap_px) + ")");
+  if (!(edge_step_m > 0))
+    return core::Status::Failure("--edge-step-m must be a positive number of metres");
   if (min_intersection_deg < 0 || min_intersection_deg >= 90)
     return core::Status::Failure("--min-intersection-deg must be in [0, 90) degrees");
   if (!(rectification_block_m >= 10))
@@ -353,6 +374,20 @@ core::Result<DsmPlan> PlanDsm(const DsmOptions& o) {
 PairDsmStage::PairDsmStage(DsmPlan plan, const DsmOptions& o, int source1, int source2)
     : plan_(std::move(plan)),
       fill_radius_(o.fill_radius),
+      edge_band_px_(o.edge_band_px),
+      edge_step_m_(o.edge_step_m),
+      edge_max_gap_px_(o.edge_max_gap_px),
+      wall_slope_m_(o.wall_slope_m),
+      min_confidence_(o.min_confidence),
+      guided_radius_(o.guided_radius),
+      spread_m_(o.cell_spread_m),
+      ramp_radius_px_(o.ramp_radius_px),
+      visibility_tol_(o.visibility_tolerance_m),
+      ramp_tolerance_px_(o.ramp_tolerance_px),
+      upper_quantile_(o.cell_upper_quantile),
+      guided_sigma_grey_(o.guided_sigma_grey),
+      wall_radius_px_(o.wall_radius_px),
+      edge_occluded_side_only_(o.edge_occluded_side_only),
       exact_(o.exact_triangulation),
       step_px_(o.lattice_step_px),
       step_d_(o.lattice_step_d),
@@ -362,6 +397,32 @@ PairDsmStage::PairDsmStage(DsmPlan plan, const DsmOptions& o, int source1, int s
   view1_ = {&*plan_.camera1, plan_.extent1, plan_.name1};
   view2_ = {&*plan_.camera2, plan_.extent2, plan_.name2};
   plan_lonlat_ = std::make_unique<tiling::CrsTransform>(plan_.grid.wkt);
+  // Lines of sight at the grid centre: the ground point seen at the same pixel 10 m higher.
+  const tiling::CrsTransform to_grid("", plan_.grid.wkt);
+  const double h0 = 0.5 * (plan_.h_min + plan_.h_max);
+  for (int k = 0; k < 2; ++k) {
+    const core::RpcCamera& cam = k == 0 ? *plan_.camera1 : *plan_.camera2;
+    double gx, gy;
+    plan_.grid.PixelCentre(plan_.grid.width / 2, plan_.grid.height / 2, gx, gy);
+    double x[2] = {gx, 0}, y[2] = {gy, 0};
+    plan_lonlat_->Transform(1, x, y);
+    const Eigen::Vector2d p = cam.Project(x[0], y[0], h0);
+    const core::LocalizeResult q = cam.Localize(p.x(), p.y(), h0 + 10);
+    x[1] = q.lon;
+    y[1] = q.lat;
+    x[0] = gx;
+    y[0] = gy;
+    to_grid.Transform(1, x + 1, y + 1);
+    toward_sat_[k] = Eigen::Vector2d((x[1] - x[0]) / 10 / plan_.grid.transform.PixelSizeX(),
+                                     -(y[1] - y[0]) / 10 / plan_.grid.transform.PixelSizeY());
+    if (!toward_sat_[k].allFinite()) toward_sat_[k].setZero();
+  }
+  if (visibility_tol_ > 0)
+    vis_margin_ = static_cast<int64_t>(std::ceil(
+                      kVisibilityHeightM *
+                      std::max({std::abs(toward_sat_[0].x()), std::abs(toward_sat_[0].y()),
+                                std::abs(toward_sat_[1].x()), std::abs(toward_sat_[1].y())}))) +
+                  1;
 }
 
 StepSeconds PairDsmStage::step_seconds() const {
@@ -411,8 +472,11 @@ PairDsmStage::TileGeometry PairDsmStage::Geometry(const core::Window& out) const
   return GeometryWith(out, *plan_lonlat_);
 }
 
-PairDsmStage::TileGeometry PairDsmStage::GeometryWith(const core::Window& out,
+PairDsmStage::TileGeometry PairDsmStage::GeometryWith(const core::Window& tile_window,
                                                       const tiling::CrsTransform& lonlat) const {
+  // The visibility test's context: points are made for the tile plus the margin its lines of
+  // sight cross (the only place that knows this halo).
+  const core::Window out = tile_window.Expanded(vis_margin_).Intersect(plan_.grid.full_window());
   std::vector<double> x, y;
   BoxSamples(plan_.grid, out, lonlat, x, y);
   TileGeometry g;
@@ -509,8 +573,8 @@ size_t PairDsmStage::ScratchBytes(const core::Window& out) const {
   // Epipolar pair, disparity, points, and SGM's jagged volumes (pyramid-narrowed ranges of about
   // 16 + 2 * refine_radius disparities per pixel, costs and sums) over the left window.
   const int64_t halo = sgm::HaloPixels(plan_.sgm);
-  const size_t w = static_cast<size_t>(out.width + 2 * halo + 16);
-  const size_t h = static_cast<size_t>(out.height + 2 * halo + 16);
+  const size_t w = static_cast<size_t>(out.width + 2 * (halo + vis_margin_) + 16);
+  const size_t h = static_cast<size_t>(out.height + 2 * (halo + vis_margin_) + 16);
   const size_t range = static_cast<size_t>(plan_.sgm.dmax - plan_.sgm.dmin + 1);
   const size_t px = w * h;
   const size_t per_px_d = 32 + 2 * static_cast<size_t>(plan_.sgm.refine_radius);
@@ -550,14 +614,51 @@ void PairDsmStage::Process(std::span<const core::Raster<float>> inputs, core::Ra
       v = ok ? (v - lo) * gain : 0.0f;
     }
 
-  core::Raster<float> disp(g.left_out);
+  // Disparities over the left window plus the fattening band's context (inside SGM's halo).
+  core::Raster<float> disp(
+      g.left_out
+          .Expanded((edge_band_px_ > 0 ? edge_band_px_ + edge_max_gap_px_ + 1 : 0) +
+                    (wall_slope_m_ > 0 ? wall_radius_px_ : 0) + guided_radius_ + ramp_radius_px_)
+          .Intersect(g.sgm.left));
   {
     CpuTimer t(ns_[2]);
     sgm::SgmContext& ctx =
         scratch.Object<sgm::SgmContext>(this, [] { return std::make_unique<sgm::SgmContext>(); });
-    if (core::Status s = sgm::MatchTile(plan_.sgm, left, right, &disp, nullptr, &ctx); !s.ok())
+    core::Raster<float> conf;
+    if (min_confidence_ > 0) conf = core::Raster<float>(disp.window());
+    if (core::Status s = sgm::MatchTile(plan_.sgm, left, right, &disp,
+                                        min_confidence_ > 0 ? &conf : nullptr, &ctx);
+        !s.ok())
       throw core::Error(s.message());
+    if (min_confidence_ > 0)
+      for (size_t i = 0; i < disp.size(); ++i)
+        if (conf.data()[i] < min_confidence_) disp.data()[i] = kNanF;
+    if (guided_radius_ > 0)
+      GuidedMedian(disp, left, guided_radius_, static_cast<float>(guided_sigma_grey_));
+    if (ramp_radius_px_ > 0) {
+      const double k = std::min(std::abs(plan_.pair.k_min), std::abs(plan_.pair.k_max));
+      RemoveRamps(disp, ramp_radius_px_, static_cast<float>(edge_step_m_ * k),
+                  static_cast<float>(ramp_tolerance_px_));
+    }
+    if (edge_band_px_ > 0) {
+      // Step threshold in disparity pixels: the smaller |disparity per metre| over the scene.
+      const double k = std::min(std::abs(plan_.pair.k_min), std::abs(plan_.pair.k_max));
+      FatteningOptions f;
+      f.band = edge_band_px_;
+      f.step_px = static_cast<float>(edge_step_m_ * k);
+      f.max_gap = edge_max_gap_px_;
+      f.occluded_side_only = edge_occluded_side_only_;
+      f.higher_is_larger = plan_.pair.k_min + plan_.pair.k_max > 0;
+      RemoveFatteningBand(disp, f);
+    }
+    if (wall_slope_m_ > 0) {
+      // Metres per pixel to disparity pixels per pixel: the larger |disparity per metre|, so
+      // that nowhere in the scene a wall passes the limit.
+      const double k = std::max(std::abs(plan_.pair.k_min), std::abs(plan_.pair.k_max));
+      RemoveSteepDisparities(disp, wall_radius_px_, static_cast<float>(wall_slope_m_ * k));
+    }
   }
+  const core::Window& dw = disp.window();
 
   // Valid disparities -> ground points (grid CRS x, y and height).
   std::vector<double>& px = scratch.Doubles(0);
@@ -584,7 +685,7 @@ void PairDsmStage::Process(std::span<const core::Raster<float>> inputs, core::Ra
     if (exact_) {
       for (int64_t v = lw.y0; v < lw.y1(); ++v)
         for (int64_t u = lw.x0; u < lw.x1(); ++u) {
-          const float d = disp(u - lw.x0, v - lw.y0);
+          const float d = disp(u - dw.x0, v - dw.y0);
           if (!valid_at(u, v, d)) continue;
           const epipolar::GroundPoint q =
               epipolar::Triangulate(rect, *plan_.camera1, *plan_.camera2, u + 0.5, v + 0.5, d);
@@ -627,7 +728,7 @@ void PairDsmStage::Process(std::span<const core::Raster<float>> inputs, core::Ra
         const int j = std::min(static_cast<int>(fv), std::max(nv - 2, 0));
         const double bv = nv > 1 ? fv - j : 0;
         for (int64_t u = lw.x0; u < lw.x1(); ++u) {
-          const float d = disp(u - lw.x0, v - lw.y0);
+          const float d = disp(u - dw.x0, v - dw.y0);
           if (!valid_at(u, v, d)) continue;
           const double fu = (u + 0.5 - u0) / step_px_;
           const int i = std::min(static_cast<int>(fu), std::max(nu - 2, 0));
@@ -654,31 +755,95 @@ void PairDsmStage::Process(std::span<const core::Raster<float>> inputs, core::Ra
     }
   }
 
-  // Rasterisation: the median height of the points falling in each cell.
+  // Rasterisation: per cell, the median height of its points (RasterizeCells), over the tile
+  // plus the visibility margin; the tile's cells are written.
   {
     CpuTimer t(ns_[4]);
-    const core::Window& w = out.window();
+    const core::Window& tw = out.window();
+    const core::Window w = tw.Expanded(vis_margin_).Intersect(plan_.grid.full_window());
     std::vector<std::pair<int64_t, float>> cells;
+    std::vector<Eigen::Vector2d> at;  // cell-relative column, row of each entry of `cells`
     cells.reserve(px.size());
     for (size_t i = 0; i < px.size(); ++i) {
       if (!std::isfinite(px[i]) || !std::isfinite(py[i]) || !std::isfinite(ph[i])) continue;
       double c, r;
       plan_.grid.transform.GeoToPixel(px[i], py[i], c, r);
-      const int64_t ci = static_cast<int64_t>(std::floor(c)) - w.x0;
-      const int64_t ri = static_cast<int64_t>(std::floor(r)) - w.y0;
+      c -= static_cast<double>(w.x0);
+      r -= static_cast<double>(w.y0);
+      const int64_t ci = static_cast<int64_t>(std::floor(c));
+      const int64_t ri = static_cast<int64_t>(std::floor(r));
       if (ci < 0 || ri < 0 || ci >= w.width || ri >= w.height) continue;
       cells.emplace_back(ri * w.width + ci, static_cast<float>(ph[i]));
+      at.emplace_back(c, r);
     }
-    std::sort(cells.begin(), cells.end());
-    for (size_t a = 0; a < cells.size();) {
-      size_t b = a;
-      while (b < cells.size() && cells[b].first == cells[a].first) ++b;
-      const size_t n = b - a;
-      const float m = n % 2 ? cells[a + n / 2].second
-                            : 0.5f * (cells[a + n / 2 - 1].second + cells[a + n / 2].second);
-      out.data()[cells[a].first] = m;
-      a = b;
+    if (visibility_tol_ > 0) {
+      // First DSM, then every point whose line of sight to a satellite passes more than the
+      // tolerance under it is dropped.
+      std::vector<std::pair<int64_t, float>> first_cells = cells;
+      std::vector<float> first(static_cast<size_t>(w.width * w.height), kNanF);
+      RasterizeCells(first_cells, spread_m_, upper_quantile_, first.data());
+      float top = -std::numeric_limits<float>::infinity();
+      for (float v : first)
+        if (std::isfinite(v)) top = std::max(top, v);
+      std::vector<std::pair<int64_t, float>> seen;
+      seen.reserve(cells.size());
+      for (size_t k = 0; k < cells.size(); ++k) {
+        const double c = at[k].x(), r = at[k].y();
+        const int64_t ci = static_cast<int64_t>(c) + w.x0, ri = static_cast<int64_t>(r) + w.y0;
+        if (ci < tw.x0 || ri < tw.y0 || ci >= tw.x1() || ri >= tw.y1()) continue;  // context
+        bool hidden = false;
+        for (int view = 0; view < 2 && !hidden; ++view) {
+          const Eigen::Vector2d& t = toward_sat_[view];
+          const double per_cell = std::max(std::abs(t.x()), std::abs(t.y()));
+          if (per_cell <= 0) continue;
+          const double dh = 0.5 / per_cell;  // metres of height per half-cell step
+          for (int s = 1; s * dh <= kVisibilityHeightM; ++s) {
+            const double h = cells[k].second + s * dh;
+            if (h > top) break;
+            const double cc = c + t.x() * s * dh, rr = r + t.y() * s * dh;
+            if (cc < 0 || rr < 0 || cc >= static_cast<double>(w.width) ||
+                rr >= static_cast<double>(w.height))
+              break;
+            const int64_t idx = static_cast<int64_t>(rr) * w.width + static_cast<int64_t>(cc);
+            if (idx == cells[k].first) continue;
+            const float v = first[static_cast<size_t>(idx)];
+            if (std::isfinite(v) && v > h + visibility_tol_) {
+              hidden = true;
+              break;
+            }
+          }
+        }
+        if (!hidden) seen.push_back(cells[k]);
+      }
+      cells.swap(seen);
     }
+    // Keep the tile's cells, indexed in the tile.
+    std::vector<std::pair<int64_t, float>> own;
+    own.reserve(cells.size());
+    for (const auto& [idx, h] : cells) {
+      const int64_t ci = idx % w.width + w.x0 - tw.x0, ri = idx / w.width + w.y0 - tw.y0;
+      if (ci < 0 || ri < 0 || ci >= tw.width || ri >= tw.height) continue;
+      own.emplace_back(ri * tw.width + ci, h);
+    }
+    RasterizeCells(own, spread_m_, upper_quantile_, out.data());
+  }
+}
+
+void RasterizeCells(std::vector<std::pair<int64_t, float>>& cells, double spread_m,
+                    double upper_quantile, float* out) {
+  std::sort(cells.begin(), cells.end());
+  for (size_t a = 0; a < cells.size();) {
+    size_t b = a;
+    while (b < cells.size() && cells[b].first == cells[a].first) ++b;
+    const size_t n = b - a;
+    float m = n % 2 ? cells[a + n / 2].second
+                    : 0.5f * (cells[a + n / 2 - 1].second + cells[a + n / 2].second);
+    // A cell whose points spread over a step holds a wall (points down its face) or a roof
+    // edge with points pulled down: its surface is the top, the upper quantile.
+    if (spread_m > 0 && cells[b - 1].second - cells[a].second > spread_m)
+      m = cells[a + std::min(n - 1, static_cast<size_t>(upper_quantile * n))].second;
+    out[cells[a].first] = m;
+    a = b;
   }
 }
 
@@ -712,7 +877,10 @@ void HoleFillStage::Process(const core::Raster<float>& in, core::Raster<float>& 
           for (int k = 1; k <= radius_ && kb == 0; ++k)
             if (float s = at(x - k * d[0], y - k * d[1]); !std::isnan(s)) kb = k, b = s;
           if (ka == 0 || kb == 0) continue;
-          best = std::min(best, (a * kb + b * ka) / static_cast<float>(ka + kb));
+          // Across a step the hole is the lower side's (occluded or fattened ground).
+          const bool step = step_m_ > 0 && std::abs(a - b) > step_m_;
+          best = std::min(best,
+                          step ? std::min(a, b) : (a * kb + b * ka) / static_cast<float>(ka + kb));
         }
         if (std::isfinite(best)) v = best;
       }
@@ -751,7 +919,8 @@ core::Result<DsmSetup> PrepareDsm(const DsmOptions& o, const tiling::EngineOptio
                 plan->pair.dmin, plan->pair.dmax, plan->pair.intersection_deg);
   setup.stage = std::make_unique<PairDsmStage>(std::move(plan).value(), o, id1, id2);
   if (o.fill_radius > 0)
-    setup.fill = std::make_unique<HoleFillStage>(o.fill_radius, setup.plan.grid.full_window());
+    setup.fill = std::make_unique<HoleFillStage>(o.fill_radius, setup.plan.grid.full_window(),
+                                                 o.fill_step_m);
   return setup;
 }
 
@@ -802,7 +971,12 @@ core::Result<DsmRun> RunDsm(const DsmOptions& o, const tiling::EngineOptions& eo
   j["out"] = o.out;
   j["pair"] = run.plan.ToJson();
   j["dsm_step_cpu_seconds"] = run.steps.ToJson();
-  j["rasterization"] = {{"cell_value", "median of the triangulated points in the cell"},
+  j["rasterization"] = {{"cell_value",
+                         "median of the triangulated points in the cell; their upper quantile "
+                         "when they spread over more than cell_spread_m"},
+                        {"cell_spread_m", o.cell_spread_m},
+                        {"cell_upper_quantile", o.cell_upper_quantile},
+                        {"visibility_tolerance_m", o.visibility_tolerance_m},
                         {"fill_radius_cells", o.fill_radius},
                         {"triangulation", o.exact_triangulation ? "exact" : "lattice"}};
   j["valid_cells"] = run.valid_cells;
