@@ -17,7 +17,7 @@ void RegisterOrientCommand(CLI::App& app, CommandContext& ctx) {
   struct Args {
     std::vector<std::string> images;
     std::string out, model = "shift", features = "sift", loss = "huber", gauge = "reference";
-    std::string reference, on_weak_view = "exclude";
+    std::string reference, on_weak_view = "exclude", registration_loss = "truncated-lsq";
     orientation::OrientOptions o;
   };
   auto a = std::make_shared<Args>();
@@ -74,6 +74,11 @@ void RegisterOrientCommand(CLI::App& app, CommandContext& ctx) {
                   "registration: tie points whose height differs from the reference by more "
                   "than this (metres) are not fitted")
       ->capture_default_str();
+  sub->add_option("--registration-loss", a->registration_loss,
+                  "registration of a DSM (--dsm): truncated-lsq (the evaluation's least squares, "
+                  "cells beyond --blunder left out) or tukey (Tukey's biweight reaching zero at "
+                  "--blunder); both with a line search on a fixed cell set")
+      ->capture_default_str();
   sub->add_option("--max-slope", a->o.registration.max_slope,
                   "registration: tie points where the reference is steeper than this (metres "
                   "per metre) are not fitted (tie-point registration only)")
@@ -100,6 +105,8 @@ void RegisterOrientCommand(CLI::App& app, CommandContext& ctx) {
     o.bundle.gauge = orientation::ParseGauge(a->gauge, "--gauge");
     o.bundle.on_weak_view = orientation::ParseWeakViewPolicy(a->on_weak_view, "--on-weak-view");
     o.reference = a->reference;
+    o.registration.loss =
+        orientation::ParseRegistrationLoss(a->registration_loss, "--registration-loss");
     if (core::Status s = o.Validate(); !s.ok()) throw core::Error("orient: " + s.message());
     const orientation::OrientResult r = orientation::Orient(a->images, o);
     orientation::WriteOrientation(r, o, a->out);

@@ -6,8 +6,9 @@ add_library(sat2dsm_stage_evaluation
   evaluate.cc
   metrics.cc
   render.cc
+  robust_shift.cc
 )
 target_link_libraries(sat2dsm_stage_evaluation
-  PUBLIC sat2dsm_core nlohmann_json::nlohmann_json
-  PRIVATE GDAL::GDAL Eigen3::Eigen
+  PUBLIC sat2dsm_core nlohmann_json::nlohmann_json Eigen3::Eigen
+  PRIVATE GDAL::GDAL
 )

@@ -33,10 +33,12 @@ struct SearchScore {
   double nmad = INFINITY;
   double median = 0;
   int64_t count = 0;
+  double loss = INFINITY;  // line search: mean loss of dh - median, missing cells at rho(c)
 };
 SearchScore ScoreIntegerShift(const core::Raster<float>& w0, const core::Raster<float>& t, int i,
-                              int j, int64_t stride) {
+                              int j, int64_t stride, const AlignOptions& o) {
   std::vector<float> dh;
+  int64_t missing = 0;
   const int64_t w = t.width(), h = t.height();
   for (int64_t y = 0; y < h; y += stride) {
     const int64_t sy = y - j;
@@ -46,13 +48,19 @@ SearchScore ScoreIntegerShift(const core::Raster<float>& w0, const core::Raster<
       if (sx < 0 || sx >= w) continue;
       const float tv = t(x, y), dv = w0(sx, sy);
       if (Valid(tv) && Valid(dv)) dh.push_back(tv - dv);
+      if (Valid(tv) && !Valid(dv)) ++missing;
     }
   }
   SearchScore s;
   s.count = static_cast<int64_t>(dh.size());
   if (dh.empty()) return s;
   s.median = Quantile(dh, 0.5);
-  for (float& v : dh) v = static_cast<float>(std::fabs(v - s.median));
+  double rho = static_cast<double>(missing) * LossRho(o.loss, o.blunder_m, o.blunder_m);
+  for (float& v : dh) {
+    v = static_cast<float>(std::fabs(v - s.median));
+    rho += LossRho(o.loss, v, o.blunder_m);
+  }
+  s.loss = rho / static_cast<double>(dh.size() + missing);
   s.nmad = 1.4826 * Quantile(dh, 0.5);
   return s;
 }
@@ -134,6 +142,112 @@ core::Result<Alignment> LeastSquares(const DemGrid& dsm, const DemGrid& truth,
     }
   }
   a.converged = false;
+  return a;
+}
+
+// AlignOptions::line_search: RobustShiftFit on s = (dx_px, dy_px, dz), residual
+// dsm(p - s) + dz - truth(p) with the DSM's central-difference gradient, trusted by the smallest
+// weight of its four neighbours (next to a blunder it means nothing). The cells are fixed at the
+// start shift: truth cells whose resampled DSM has a value over the 5 x 5 cells around them, so
+// that within two pixels of the start no cell loses its value or gradient as the bilinear
+// footprint crosses a DSM hole (which made the cost jump at every non-integer shift). A fixed
+// cell that does lose it costs as a blunder.
+// One fit from a's shift on the cells fixed there.
+core::Result<Alignment> LineSearchFromStart(const DemGrid& dsm, const DemGrid& truth,
+                                            const AlignOptions& o, Alignment a) {
+  const auto& t = truth.z;
+  const int64_t w = t.width(), h = t.height();
+  const double c = o.blunder_m;
+  auto at_start = Shifted(dsm, truth, a.dx_px, a.dy_px);
+  if (!at_start.ok()) return at_start.status();
+  std::vector<int64_t> cells;
+  for (int64_t y = 2; y + 2 < h; ++y)
+    for (int64_t x = 2; x + 2 < w; ++x) {
+      bool ok = Valid(t(x, y));
+      for (int64_t v = -2; v <= 2 && ok; ++v)
+        for (int64_t u = -2; u <= 2 && ok; ++u) ok = Valid(at_start->z(x + u, y + v));
+      if (ok) cells.push_back(y * w + x);
+    }
+  core::Status failure;
+  ShiftEvaluator evaluate = [&](const Eigen::Vector3d& s, bool jacobian, ShiftObservations& out) {
+    out.e.clear(), out.j.clear(), out.trust.clear(), out.missing = 0;
+    auto moved = Shifted(dsm, truth, s.x(), s.y());
+    if (!moved.ok()) {
+      failure = moved.status();
+      return;
+    }
+    const float* d = moved->z.data();
+    const float* tv = t.data();
+    for (int64_t k : cells) {
+      if (!Valid(d[k])) {
+        ++out.missing;
+        continue;
+      }
+      out.e.push_back(d[k] + s.z() - tv[k]);
+      if (!jacobian) continue;
+      const int64_t nb[4] = {k - 1, k + 1, k - w, k + w};
+      double trust = 1;
+      for (int n = 0; n < 4 && trust > 0; ++n)
+        trust = Valid(d[nb[n]])
+                    ? std::min(trust, LossWeight(o.loss, d[nb[n]] + s.z() - tv[nb[n]], c))
+                    : 0;
+      // aligned(p) = dsm(p - s) + dz, so d(residual)/d(s) = -gradient (metres per pixel).
+      out.j.push_back(trust > 0 ? Eigen::Vector3d(-0.5 * (d[k + 1] - d[k - 1]),
+                                                  -0.5 * (d[k + w] - d[k - w]), 1.0)
+                                : Eigen::Vector3d::Zero());
+      out.trust.push_back(trust);
+    }
+  };
+  RobustShiftOptions ro;
+  ro.loss = o.loss;
+  ro.c_m = c;
+  ro.max_iterations = o.max_iterations;
+  ro.tolerance_h = o.tolerance_px;
+  ro.tolerance_z_m = o.tolerance_m;
+  ro.min_observations = kMinFitCells;
+  const PixelMetres pm = GroundPixelSize(truth, truth.height() / 2.0);
+  ro.metres_per_unit = std::sqrt(pm.x * pm.y);
+  ro.min_relief = o.min_relief;
+  RobustShiftResult r = RobustShiftFit(Eigen::Vector3d(a.dx_px, a.dy_px, a.dz), evaluate, ro);
+  if (!failure.ok()) return failure;
+  a.dx_px = r.s.x(), a.dy_px = r.s.y(), a.dz = r.s.z();
+  a.iterations = r.iterations;
+  a.inliers = r.used;
+  a.converged = r.converged;
+  if (r.stop == "too few observations") return TooFewCells(dsm, truth, r.used, o.blunder_m);
+  a.robust = std::move(r);
+  return a;
+}
+
+// The cell set is valid within two pixels of its start: a fit that ends more than a pixel away
+// is run again from where it ended, on the cells valid there (at most kRestarts times).
+core::Result<Alignment> LineSearchLeastSquares(const DemGrid& dsm, const DemGrid& truth,
+                                               const AlignOptions& o, Alignment a) {
+  constexpr int kRestarts = 5;
+  int iterations = 0;
+  std::vector<RobustShiftIteration> history;
+  for (int k = 0;; ++k) {
+    const double x0 = a.dx_px, y0 = a.dy_px;
+    auto r = LineSearchFromStart(dsm, truth, o, a);
+    if (!r.ok()) return r;
+    a = std::move(r).value();
+    iterations += a.iterations;
+    history.insert(history.end(), a.robust.history.begin(), a.robust.history.end());
+    const bool moved = std::hypot(a.dx_px - x0, a.dy_px - y0) > 1.0;
+    if (!moved || !a.converged || k == kRestarts) {
+      if (moved && a.converged) {
+        a.converged = false;
+        a.robust.converged = false;
+        a.robust.stop = "max iterations";
+      }
+      break;
+    }
+    core::LogDebug(kLog, "line search ended {:.2f} px from its start: again from there",
+                   std::hypot(a.dx_px - x0, a.dy_px - y0));
+  }
+  a.iterations = iterations;
+  a.robust.iterations = iterations;
+  a.robust.history = std::move(history);
   return a;
 }
 
@@ -269,14 +383,18 @@ core::Result<Alignment> Align(const DemGrid& dsm, const DemGrid& truth,
   if (options.search_radius_px > 0) {
     const int64_t stride = std::max<int64_t>(
         1, static_cast<int64_t>(std::sqrt(static_cast<double>(truth.z.size()) / kSearchSamples)));
-    const SearchScore zero = ScoreIntegerShift(w0->z, truth.z, 0, 0, stride);
+    const SearchScore zero = ScoreIntegerShift(w0->z, truth.z, 0, 0, stride, options);
     SearchScore best = zero;
     const int r = options.search_radius_px;
     for (int j = -r; j <= r; ++j)
       for (int i = -r; i <= r; ++i) {
         // Require most of the zero-shift overlap so that a tiny overlap cannot win by luck.
-        const SearchScore s = ScoreIntegerShift(w0->z, truth.z, i, j, stride);
-        if (s.count * 2 >= zero.count && s.nmad < best.nmad) {
+        const SearchScore s = ScoreIntegerShift(w0->z, truth.z, i, j, stride, options);
+        // Line search: the loss over every truth cell. The NMAD sees only the core of the
+        // differences, mostly flat ground that does not depend on the horizontal shift; over a
+        // small built-up truth it picks a wrong basin metres away.
+        if (s.count * 2 >= zero.count &&
+            (options.line_search ? s.loss < best.loss : s.nmad < best.nmad)) {
           best = s;
           a.dx_px = i;
           a.dy_px = j;
@@ -291,8 +409,10 @@ core::Result<Alignment> Align(const DemGrid& dsm, const DemGrid& truth,
   a.start_dy_px = a.dy_px;
   core::LogDebug(kLog, "start shift {} px, {} px, dz {:.3f} m", a.dx_px, a.dy_px, a.dz);
 
-  auto result = options.method == AlignMethod::kLeastSquares ? LeastSquares(dsm, truth, options, a)
-                                                             : NuthKaab(dsm, truth, options, a);
+  auto result = options.method != AlignMethod::kLeastSquares
+                    ? NuthKaab(dsm, truth, options, a)
+                    : (options.line_search ? LineSearchLeastSquares(dsm, truth, options, a)
+                                           : LeastSquares(dsm, truth, options, a));
   if (!result.ok()) return result;
   Alignment out = std::move(result).value();
   out.shift = PixelsToGeo(truth.transform, out.dx_px, out.dy_px);

@@ -7,6 +7,7 @@
 
 #include "core/status.h"
 #include "stages/evaluation/dem_grid.h"
+#include "stages/evaluation/robust_shift.h"
 
 namespace sat2dsm::evaluation {
 
@@ -34,6 +35,15 @@ struct AlignOptions {
   // height increment below tolerance_m (metres).
   double tolerance_px = 1e-3;
   double tolerance_m = 1e-4;
+  // The registration's least squares (method kLeastSquares; false: issue 4's metric, the
+  // hard-cut iteration, which can cycle between two cell sets on a noisy DSM over a small
+  // truth): RobustShiftFit with `loss` (constant blunder_m) on a cell set fixed at the start
+  // shift, with a line search, so the cost only decreases; the integer start search is scored by
+  // the same loss with cells losing their DSM value costed as blunders; relief below min_relief
+  // (m/m, weakest horizontal direction) is reported in `robust` as not determined.
+  bool line_search = false;
+  ShiftLoss loss = ShiftLoss::kTruncated;
+  double min_relief = 0.01;
 
   core::Status Validate() const;
 };
@@ -49,6 +59,8 @@ struct Alignment {
   int64_t inliers = 0;     // cells used in the last fit (|residual| <= blunder threshold)
   double start_dx_px = 0;  // the integer-pixel search result the iterations started from
   double start_dy_px = 0;
+  // line_search only: why it stopped, standard errors (truth px, m), relief, outliers, history.
+  RobustShiftResult robust;
 };
 
 // Truth-pixel offsets to a shift in the truth CRS (the geotransform's linear part).

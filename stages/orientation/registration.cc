@@ -8,12 +8,14 @@
 #include <Eigen/Dense>
 #include <algorithm>
 #include <cmath>
+#include <limits>
 #include <memory>
 
 #include "core/gdal_io.h"
 #include "core/log.h"
 #include "stages/evaluation/alignment.h"
 #include "stages/evaluation/dem_grid.h"
+#include "stages/evaluation/robust_shift.h"
 #include "stages/orientation/epipolar.h"
 
 namespace sat2dsm::orientation {
@@ -106,6 +108,10 @@ core::Status RegistrationOptions::Validate() const {
                                  std::to_string(blunder_m));
   if (max_iterations < 1) return core::Status::Failure("registration max_iterations must be >= 1");
   if (!(tolerance_m > 0)) return core::Status::Failure("registration tolerance must be > 0 metres");
+  if (!(tolerance_px > 0))
+    return core::Status::Failure("registration tolerance_px must be > 0 reference cells");
+  if (!(min_relief >= 0))
+    return core::Status::Failure("registration min_relief must be >= 0 (metres per metre)");
   if (!(max_slope > 0))
     return core::Status::Failure("registration max_slope must be > 0 (metres per metre)");
   if (min_points < 3) return core::Status::Failure("registration min_points must be >= 3");
@@ -139,6 +145,7 @@ Registration RegisterToReference(const std::vector<Eigen::Vector3d>& points,
   core::InitGdal();
   Registration r;
   r.reference = path;
+  r.estimator = "hard-cut-lsq";
   r.points = static_cast<int>(points.size());
   if (points.empty())
     throw core::Error("orient: --reference-dsm " + path +
@@ -318,27 +325,59 @@ Registration RegisterDsmToReference(const std::string& dsm_path, const std::stri
     throw core::Error("orient: --dsm " + s.message());
   const std::unique_ptr<Crs> crs = MakeCrs(ref->wkt, "--reference-dsm", path);
 
-  // The evaluation's least-squares 3D shift: aligned(p) = dsm(p - shift) + dz on the reference
-  // grid, i.e. the DSM moved by the shift fits the reference (the sense of Registration's shift).
+  // The evaluation's least-squares 3D shift on the reference grid (the metric the result is
+  // judged by: aligned(p) = dsm(p - shift) + dz, the DSM moved by the shift fits the reference),
+  // as the registration's variant: options.loss with the blunder threshold as its constant, on a
+  // fixed cell set with a line search (the metric's hard-cut iteration cycles or runs off on a
+  // small reference), the start search scored by the same loss.
   evaluation::AlignOptions ao;
   ao.method = evaluation::AlignMethod::kLeastSquares;
+  ao.line_search = true;
+  ao.loss = options.loss == RegistrationOptions::Loss::kTukey ? evaluation::ShiftLoss::kTukey
+                                                              : evaluation::ShiftLoss::kTruncated;
   ao.blunder_m = options.blunder_m;
   ao.max_iterations = options.max_iterations;
+  ao.tolerance_px = options.tolerance_px;
   ao.tolerance_m = options.tolerance_m;
+  ao.min_relief = options.min_relief;
   core::Result<evaluation::Alignment> a = evaluation::Align(*dsm, *ref, ao);
   if (!a.ok()) throw core::Error("orient: registering --dsm to --reference-dsm: " + a.message());
-  // A shift that has not settled is no measurement: applying it would move every RPC by an
-  // arbitrary amount (noisy DSMs over a small reference can oscillate or run away).
-  if (!a->converged)
-    throw core::Error(fmt::format(
-        "orient: registering --dsm {} to --reference-dsm {}: the least-squares shift did not "
-        "converge in {} iterations (last ({:.3f}, {:.3f}, {:.3f}) m over {} cells); nothing was "
-        "applied. Give a larger reference or a cleaner DSM",
-        dsm_path, path, a->iterations, a->shift.x, a->shift.y, a->dz, a->inliers));
-  r.dx = a->shift.x, r.dy = a->shift.y, r.dz = a->dz;
+  const evaluation::RobustShiftResult& fit = a->robust;
+  const evaluation::PixelMetres pm = evaluation::GroundPixelSize(*ref, ref->height() / 2.0);
+  // Truth pixels run east along columns and south along rows on a north-up grid.
+  const double row_sign = ref->transform.c[5] < 0 ? -1.0 : 1.0;
+  r.estimator = evaluation::ShiftLossName(ao.loss);
+  r.stop = fit.stop;
   r.iterations = a->iterations;
   r.converged = a->converged;
   r.threshold_m = options.blunder_m;
+  r.outlier_fraction = fit.outlier_fraction;
+  r.sigma_m = fit.sigma_m;
+  r.std_error_enu_m = {fit.std_error.x() * pm.x, fit.std_error.y() * pm.y, fit.std_error.z()};
+  r.relief_min = fit.relief_min, r.relief_max = fit.relief_max;
+  r.weakest_direction_en = {fit.weakest_direction.x(), row_sign * fit.weakest_direction.y()};
+  for (const evaluation::RobustShiftIteration& h : fit.history) {
+    const evaluation::GeoShift g = evaluation::PixelsToGeo(ref->transform, h.s.x(), h.s.y());
+    r.history.push_back({Eigen::Vector3d(g.x, g.y, h.s.z()), h.cost, h.used, h.outliers});
+  }
+  if (fit.stop == "horizontal shift not determined")
+    throw core::Error(fmt::format(
+        "orient: registering --dsm {} to --reference-dsm {}: the horizontal shift is not "
+        "determined: the {} cells fitted have an rms slope of {:.2f}% along {} (the weakest "
+        "direction), below {:g}%; nothing was applied. Give a reference with relief (buildings, "
+        "terrain) in both directions",
+        dsm_path, path, fit.used, 100 * fit.relief_min,
+        evaluation::DescribeDirection(r.weakest_direction_en, "east-west (x)", "north-south (y)"),
+        100 * options.min_relief));
+  // A shift that has not settled is no measurement: applying it would move every RPC by an
+  // arbitrary amount.
+  if (!a->converged)
+    throw core::Error(fmt::format(
+        "orient: registering --dsm {} to --reference-dsm {}: the {} shift did not converge in {} "
+        "iterations (last ({:.3f}, {:.3f}, {:.3f}) m over {} cells); nothing was applied. Give a "
+        "larger reference or a cleaner DSM",
+        dsm_path, path, r.estimator, a->iterations, a->shift.x, a->shift.y, a->dz, a->inliers));
+  r.dx = a->shift.x, r.dy = a->shift.y, r.dz = a->dz;
 
   // |dh| within the threshold before (zero shift) and after, and the centre of the fitted cells.
   core::Result<evaluation::DemGrid> at0 = evaluation::ResampleOnto(*dsm, *ref);
@@ -380,6 +419,14 @@ Registration RegisterDsmToReference(const std::string& dsm_path, const std::stri
   return r;
 }
 
+RegistrationOptions::Loss ParseRegistrationLoss(const std::string& name,
+                                                const std::string& option) {
+  if (name == "truncated-lsq") return RegistrationOptions::Loss::kTruncated;
+  if (name == "tukey") return RegistrationOptions::Loss::kTukey;
+  throw core::Error(option + ": unknown registration loss '" + name +
+                    "'; use truncated-lsq or tukey");
+}
+
 nlohmann::json ToJson(const Registration& r) {
   auto stats = [](const ResidualStats& s) {
     auto num = [](double v) { return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(); };
@@ -389,21 +436,43 @@ nlohmann::json ToJson(const Registration& r) {
                           {"max", num(s.max_px)}};
   };
   const bool dsm = r.method == "dsm";
-  nlohmann::json j = {{"reference_dsm", r.reference},
-                      {"method", r.method},
-                      {"dsm", dsm ? nlohmann::json(r.dsm) : nlohmann::json()},
-                      {"shift_crs", {r.dx, r.dy, r.dz}},
-                      {"shift_crs_units", "x, y in the reference CRS's units; z metres"},
-                      {"shift_enu_m", {r.enu_m.x(), r.enu_m.y(), r.enu_m.z()}},
-                      {"centre_lon_lat_h", {r.centre.x(), r.centre.y(), r.centre.z()}},
-                      {dsm ? "cells_compared" : "tie_points", r.points},
-                      {dsm ? "cells_with_reference" : "tie_points_over_reference", r.points_inside},
-                      {"inliers", r.inliers},
-                      {"final_threshold_m", r.threshold_m},
-                      {"iterations", r.iterations},
-                      {"converged", r.converged},
-                      {"abs_dh_before_m", stats(r.before_m)},
-                      {"abs_dh_after_m", stats(r.after_m)}};
+  nlohmann::json history = nlohmann::json::array();
+  for (const Registration::Iteration& h : r.history)
+    history.push_back({{"shift_crs", {h.shift.x(), h.shift.y(), h.shift.z()}},
+                       {"cost_m2", h.cost_m2},
+                       {"used", h.used},
+                       {"outlier_fraction", h.outliers}});
+  nlohmann::json j = {
+      {"reference_dsm", r.reference},
+      {"method", r.method},
+      {"dsm", dsm ? nlohmann::json(r.dsm) : nlohmann::json()},
+      {"shift_crs", {r.dx, r.dy, r.dz}},
+      {"shift_crs_units", "x, y in the reference CRS's units; z metres"},
+      {"shift_enu_m", {r.enu_m.x(), r.enu_m.y(), r.enu_m.z()}},
+      {"centre_lon_lat_h", {r.centre.x(), r.centre.y(), r.centre.z()}},
+      {dsm ? "cells_compared" : "tie_points", r.points},
+      {dsm ? "cells_with_reference" : "tie_points_over_reference", r.points_inside},
+      {"inliers", r.inliers},
+      {"final_threshold_m", r.threshold_m},
+      {"iterations", r.iterations},
+      {"converged", r.converged},
+      {"estimator", r.estimator},
+      {"estimator_note",
+       r.estimator == "hard-cut-lsq"
+           ? "Gauss-Newton, points beyond final_threshold_m or the slope limit left out"
+           : (r.estimator == "tukey" ? "Tukey biweight, zero weight beyond final_threshold_m"
+                                     : "least squares, cells beyond final_threshold_m left out") +
+                 std::string("; Gauss-Newton with a line search on cells fixed at the start")},
+      {"stop", r.stop},
+      {"outlier_fraction", r.outlier_fraction},
+      {"sigma_m", r.sigma_m},
+      {"std_error_enu_m", {r.std_error_enu_m.x(), r.std_error_enu_m.y(), r.std_error_enu_m.z()}},
+      {"relief_min_m_per_m", r.relief_min},
+      {"relief_max_m_per_m", r.relief_max},
+      {"weakest_direction_en", {r.weakest_direction_en.x(), r.weakest_direction_en.y()}},
+      {"history", history},
+      {"abs_dh_before_m", stats(r.before_m)},
+      {"abs_dh_after_m", stats(r.after_m)}};
   return j;
 }
 

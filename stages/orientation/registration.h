@@ -25,8 +25,20 @@ struct RegistrationOptions {
   // point across the edge.
   double max_slope = 1.0;
   int max_iterations = 30;
-  double tolerance_m = 1e-4;  // converged when the shift increment is below this, metres
-  int min_points = 10;        // inliers needed to fit the three unknowns
+  // A DSM's registration has converged when the accepted step is below tolerance_px cells of the
+  // reference horizontally (0.01 cell: 5 mm on a 0.5 m grid, far below what the data determine)
+  // and tolerance_m vertically (metres); the tie points' when the step's norm is below
+  // tolerance_m.
+  double tolerance_px = 0.01;
+  double tolerance_m = 1e-3;
+  int min_points = 10;  // inliers needed to fit the three unknowns
+  // The horizontal shift is refused as not determined when the rms slope of the fitted points or
+  // cells in the weakest horizontal direction is below this (metres per metre; 0.01 = 1%).
+  double min_relief = 0.01;
+  // Registration of a DSM (--dsm): the loss of its least squares, with the blunder threshold as
+  // constant: kTruncated (the evaluation's objective, cells beyond it left out) or kTukey.
+  enum class Loss { kTruncated, kTukey };
+  Loss loss = Loss::kTruncated;
 
   core::Status Validate() const;
 };
@@ -50,6 +62,28 @@ struct Registration {
   double threshold_m = 0;  // of the last pass (the robust refinement), metres
   int iterations = 0;
   bool converged = false;
+  // The estimator and why it stopped. Method "dsm": "truncated-lsq" (the evaluation's least
+  // squares, cells beyond threshold_m left out) or "tukey" (Tukey's biweight, zero weight beyond
+  // threshold_m), both by evaluation::RobustShiftFit (Gauss-Newton with a line search on a fixed
+  // cell set). Method "tie_points": "hard-cut-lsq" (Gauss-Newton, blunder and slope cuts).
+  std::string estimator;
+  std::string stop;
+  double outlier_fraction = 0;  // of the points / cells with a value, beyond the threshold
+  double sigma_m = 0;           // robust rms of the weighted height residuals, metres
+  Eigen::Vector3d std_error_enu_m = Eigen::Vector3d::Zero();  // lower bounds (cells correlate)
+  // Rms slope (m/m) of the weighted points in the weakest / strongest horizontal direction, and
+  // the weakest one as a unit vector (east, north).
+  double relief_min = 0, relief_max = 0;
+  Eigen::Vector2d weakest_direction_en = Eigen::Vector2d::UnitX();
+  // Per iteration: shift (x, y in the reference CRS's units, z metres), mean Tukey cost (m^2),
+  // points used, fraction beyond the threshold.
+  struct Iteration {
+    Eigen::Vector3d shift = Eigen::Vector3d::Zero();
+    double cost_m2 = 0;
+    int64_t used = 0;
+    double outliers = 0;
+  };
+  std::vector<Iteration> history;
   ResidualStats before_m, after_m;  // |height residual| of the inliers, metres
   // Per view: the image-space shift (pixels) composed after the bundle correction.
   std::vector<Eigen::Vector2d> image_shift_px;
@@ -83,5 +117,8 @@ Registration RegisterDsmToReference(const std::string& dsm_path, const std::stri
                                     const RegistrationOptions& options);
 
 nlohmann::json ToJson(const Registration& r);
+
+// "truncated-lsq" or "tukey" (--registration-loss); the error names the option.
+RegistrationOptions::Loss ParseRegistrationLoss(const std::string& name, const std::string& option);
 
 }  // namespace sat2dsm::orientation

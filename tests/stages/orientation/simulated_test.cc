@@ -266,7 +266,8 @@ TEST(Registration, DenseDsmClearErrors) {
               0u)
         << e.what();
   }
-  // One Gauss-Newton iteration does not settle the planted shift: refused, not applied.
+  // One Gauss-Newton iteration does not settle the planted shift (it ends 0.04 m short): refused,
+  // not applied.
   const std::string planted = s.dir->path() + "/planted_dsm.tif";
   WriteDisplacedTruth(s, Eigen::Vector3d(0.7, -0.4, 0.5), planted);
   RegistrationOptions one;
@@ -277,13 +278,46 @@ TEST(Registration, DenseDsmClearErrors) {
   } catch (const core::Error& e) {
     const std::string m = e.what();
     EXPECT_EQ(m.rfind("orient: registering --dsm " + planted + " to --reference-dsm " + sample +
-                          ": the least-squares shift did not converge in 1 iterations (last (",
+                          ": the truncated-lsq shift did not converge in 1 iterations (last (",
                       0),
               0u)
         << m;
     EXPECT_NE(m.find("nothing was applied. Give a larger reference or a cleaner DSM"),
               std::string::npos)
         << m;
+  }
+  // A flat reference (the sample's heights replaced by a plane sloping 0.5% to the east): the
+  // horizontal shift is not determined, and the message names the component and the figure.
+  const std::string flat = s.dir->path() + "/flat_sample.tif";
+  {
+    const core::Dataset ds = core::Dataset::Open(sample).value();
+    core::Raster<float> z(ds.width(), ds.height(), 0.0f);
+    for (int64_t y = 0; y < z.height(); ++y)
+      for (int64_t x = 0; x < z.width(); ++x) z(x, y) = 100.0f + 0.0025f * x;  // 0.5 m cells
+    core::GeoTiffOptions go;
+    go.wkt = ds.projection_wkt();
+    go.transform = ds.geotransform();
+    core::WriteGeoTiff(flat, z, go).ThrowIfError();
+  }
+  const std::string flat_dsm = s.dir->path() + "/flat_dsm.tif";
+  {
+    const core::Dataset ds = core::Dataset::Open(flat).value();
+    core::Raster<float> z = ds.ReadFloat({0, 0, ds.width(), ds.height()});
+    core::GeoTiffOptions go;
+    go.wkt = ds.projection_wkt();
+    go.transform = ds.geotransform();
+    core::WriteGeoTiff(flat_dsm, z, go).ThrowIfError();
+  }
+  try {
+    RegisterDsmToReference(flat_dsm, flat, cams, {});
+    ADD_FAILURE() << "no error for a flat reference";
+  } catch (const core::Error& e) {
+    EXPECT_EQ(std::string(e.what()),
+              "orient: registering --dsm " + flat_dsm + " to --reference-dsm " + flat +
+                  ": the horizontal shift is not determined: the 9216 cells fitted have an rms "
+                  "slope of 0.00% along north-south (y) (the weakest direction), below 1%; "
+                  "nothing was applied. Give a reference with relief (buildings, terrain) in "
+                  "both directions");
   }
   OrientOptions o;
   o.dsm = away;
