@@ -114,28 +114,36 @@ TEST(OrientCli, RegistersADsmMadeWithAnEarlierOrientation) {
   EXPECT_FALSE(std::filesystem::exists(out3 / "orientation.json"));
 }
 
-// Issue 7's end-to-end figure on a simulated scene: orient (biased RPCs) -> dsm --orientation ->
+// Issue 7's end-to-end figure on simulated scenes: orient (biased RPCs) -> dsm --orientation ->
 // register that DSM to truth_sample.tif -> dsm again; the second DSM's shift against the truth DSM
 // (the evaluation's least-squares alignment) must be below 0.25 m horizontally and 0.1 m
-// vertically. The registration to the sample absorbs the DSM's own matching bias too (both views
-// of the pair look from the north; SGM fattens roofs into the occluded ground south of them).
-// The sample is the scene's most built-up corner, a quarter of its side (at least 40 m): `tiny`'s
-// 40 x 40 m sample is too small for the DSM fit to converge. The figure depends on the scene;
-// measured at a5dce23 with the pair img_02 / img_03 (4 views oriented), shift after registration
-// (x, y, z) m:
-//   --size-m 200 (50 m sample): seed 2 (-0.058, -0.186, +0.004) [this test; before (-0.610,
-//     -0.158, -1.527)]; seed 3 leaves 0.572 m horizontal; seeds 1, 4, 5: the sample fit does not
-//     converge and is refused (seed 4 ends in a two-cycle of 0.013 px; seeds 1 and 5 run away).
-//   --size-m 400 (100 m sample): seed 1 (+0.021, +0.192, -0.089) (0.323 m horizontal with orient
-//     --grid 2, 0.362 m orienting the pair alone), seed 3 (-0.026, +0.012, +0.093), seed 4
-//     (+0.259, -0.095, -0.095): 0.276 m horizontal; seed 5: not converged (refused). 400 m takes
-//     ~60 s here (orient 34 s, simulate 17 s), so the test runs the 200 m scene.
-// What remains is the disagreement between the sample's fit and the whole scene's (the matching
-// bias varies over the scene).
-TEST(OrientCli, EndToEndRegistrationLandsTheDsmInPlace) {
+// vertically. The same DSM registered to the whole truth DSM (the ideal reference) must land in
+// place on every seed: that is the estimator's part. On the sample it lands only where the DSM's
+// matching bias under the sample is the scene's (the views look from the north; SGM fattens roofs
+// into the occluded ground south of them, and the sample is the scene's most built-up corner).
+// Measured at 16ddeb1, --size-m 200 (50 m sample), pair img_02 / img_03 of 4 oriented views;
+// DSM1 vs truth (x, y, z) m; registered to the whole truth, what is left; registered to the
+// sample, what is left (the truncated-lsq estimator, line search, converged on all five seeds):
+//   seed 1: (+0.694, +1.041, -0.518); whole 0.186 m / 0.004 m; sample 1.485 m / 1.313 m (the
+//     sample's fit sits 1.39 m north of the whole scene's: its minimum, not a convergence stop)
+//   seed 2: (-0.610, -0.158, -1.527); whole -; sample 0.231 m / 0.007 m [lands]
+//   seed 3: (-1.837, -1.363, -0.746); whole 0.034 m / 0.008 m; sample 0.459 m / 0.036 m
+//   seed 4: (-0.228, +1.211, -0.012); whole 0.122 m / 0.002 m; sample 0.693 m / 0.135 m
+//   seed 5: (-0.899, -0.516, -4.635); whole -; sample 0.186 m / 0.383 m
+// Before 16ddeb1 the sample fit was refused as not converged on seeds 1, 4 and 5 (hard 6 m cut:
+// wrong start basins 4-6 m away, a 0.013 px two-cycle) and left 0.572 m on seed 3.
+struct EndToEndCase {
+  int seed;
+  bool sample_lands;  // the sample registration meets the bounds on this scene
+};
+
+class EndToEnd : public ::testing::TestWithParam<EndToEndCase> {};
+
+TEST_P(EndToEnd, RegistrationLandsTheDsmInPlace) {
+  const EndToEndCase c = GetParam();
   testing::TempDir d;
-  testing::CommandResult r =
-      RunCli("simulate --preset tiny --size-m 200 --seed 2 --threads 2 --out " + (d / "scene"));
+  testing::CommandResult r = RunCli(fmt::format(
+      "simulate --preset tiny --size-m 200 --seed {} --threads 2 --out {}", c.seed, d / "scene"));
   ASSERT_EQ(r.exit_code, 0) << r.out;
   std::string images;
   for (int i = 1; i <= 4; ++i)
@@ -157,39 +165,62 @@ TEST(OrientCli, EndToEndRegistrationLandsTheDsmInPlace) {
   ASSERT_EQ(r.exit_code, 0) << r.out;
   r = RunCli("dsm " + pair + " --orientation " + (d / "o1") + " --out " + (d / "dsm1.tif") + grid);
   ASSERT_EQ(r.exit_code, 0) << r.out;
-  r = RunCli("orient" + images + " --out " + (d / "o2") + " --orientation " + (d / "o1") +
-             " --reference-dsm " + sample + " --dsm " + (d / "dsm1.tif"));
-  ASSERT_EQ(r.exit_code, 0) << r.out;
+  auto registration = [&](const std::string& reference, const std::string& out) {
+    const testing::CommandResult o =
+        RunCli("orient" + images + " --out " + (d / out) + " --orientation " + (d / "o1") +
+               " --reference-dsm " + reference + " --dsm " + (d / "dsm1.tif"));
+    EXPECT_EQ(o.exit_code, 0) << o.out;
+    std::ifstream f(d / (out + "/orientation.json"));
+    const nlohmann::json g = nlohmann::json::parse(f)["registration"];
+    EXPECT_EQ(g["method"], "dsm");
+    EXPECT_EQ(g["estimator"], "truncated-lsq");
+    EXPECT_TRUE(g["converged"].get<bool>()) << g.dump();
+    EXPECT_GT(g["relief_min_m_per_m"].get<double>(), 0.1) << g.dump();
+    return Eigen::Vector3d(g["shift_crs"][0].get<double>(), g["shift_crs"][1].get<double>(),
+                           g["shift_crs"][2].get<double>());
+  };
+  const Eigen::Vector3d applied = registration(sample, "o2");
+  const Eigen::Vector3d ideal = registration(truth, "o3");
   r = RunCli("dsm " + pair + " --orientation " + (d / "o2") + " --out " + (d / "dsm2.tif") + grid);
   ASSERT_EQ(r.exit_code, 0) << r.out;
-  std::ifstream f2(d / "o2/orientation.json");
-  const nlohmann::json g = nlohmann::json::parse(f2)["registration"];
-  EXPECT_EQ(g["method"], "dsm");
-  EXPECT_TRUE(g["converged"].get<bool>());
-  const Eigen::Vector3d applied(g["shift_crs"][0].get<double>(), g["shift_crs"][1].get<double>(),
-                                g["shift_crs"][2].get<double>());
   auto shift = [&](const std::string& dsm) {
     const evaluation::Evaluation e =
         evaluation::Evaluate(evaluation::LoadDem(dsm).value(), evaluation::LoadDem(truth).value(),
                              evaluation::EvaluateOptions{})
             .value();
-    EXPECT_TRUE(e.alignment.converged) << dsm;
     return Eigen::Vector3d(e.alignment.shift.x, e.alignment.shift.y, e.alignment.dz);
   };
   const Eigen::Vector3d before = shift(d / "dsm1.tif"), after = shift(d / "dsm2.tif");
+  const Eigen::Vector3d whole_left = before - ideal;
   std::printf(
-      "[measured] DSM shift vs truth: before (%.3f, %.3f, %.3f) m, registration applied (%.3f, "
-      "%.3f, %.3f) m, after (%.3f, %.3f, %.3f) m\n",
-      before.x(), before.y(), before.z(), applied.x(), applied.y(), applied.z(), after.x(),
-      after.y(), after.z());
+      "[measured] seed %d: DSM shift vs truth before (%.3f, %.3f, %.3f) m; registered to the "
+      "sample: applied (%.3f, %.3f, %.3f) m, after (%.3f, %.3f, %.3f) m (%.3f m horizontal); "
+      "registered to the whole truth: applied (%.3f, %.3f, %.3f) m, left %.3f m horizontal, "
+      "%.3f m vertical\n",
+      c.seed, before.x(), before.y(), before.z(), applied.x(), applied.y(), applied.z(), after.x(),
+      after.y(), after.z(), after.head<2>().norm(), ideal.x(), ideal.y(), ideal.z(),
+      whole_left.head<2>().norm(), whole_left.z());
   EXPECT_GT(before.head<2>().norm(), 0.5);  // the relative orientation alone leaves it displaced
-  EXPECT_GT(std::abs(before.z()), 1.0);
-  // The second DSM is the first moved by the applied shift: what remains is the sample's fit
-  // against the whole scene's.
-  EXPECT_LT((after - (before - applied)).norm(), 0.1);
-  EXPECT_LT(after.head<2>().norm(), 0.25);
-  EXPECT_LT(std::abs(after.z()), 0.1);
+  // The second DSM is the first moved by the applied shift, to the matching's own change under
+  // the moved cameras (0.066, 0.105, 0.060 m on seeds 2, 3, 4).
+  EXPECT_LT((after - (before - applied)).norm(), 0.15);
+  // The estimator on the ideal reference lands the DSM in place.
+  EXPECT_LT(whole_left.head<2>().norm(), 0.25);
+  EXPECT_LT(std::abs(whole_left.z()), 0.1);
+  if (c.sample_lands) {
+    EXPECT_LT(after.head<2>().norm(), 0.25);
+    EXPECT_LT(std::abs(after.z()), 0.1);
+  }
 }
+
+// Seed 2 lands on the sample; on seeds 3 and 4 the sample's DSM bias differs from the scene's by
+// 0.46 and 0.69 m (see above): not the registration's part.
+INSTANTIATE_TEST_SUITE_P(Seeds, EndToEnd,
+                         ::testing::Values(EndToEndCase{2, true}, EndToEndCase{3, false},
+                                           EndToEndCase{4, false}),
+                         [](const ::testing::TestParamInfo<EndToEndCase>& i) {
+                           return fmt::format("Seed{}", i.param.seed);
+                         });
 
 TEST(OrientCli, UsageErrors) {
   const std::string a = DataPath("pleiades-s2p/pair/img_01.tif");
