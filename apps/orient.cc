@@ -79,6 +79,10 @@ void RegisterOrientCommand(CLI::App& app, CommandContext& ctx) {
                   "cells beyond --blunder left out) or tukey (Tukey's biweight reaching zero at "
                   "--blunder); both with a line search on a fixed cell set")
       ->capture_default_str();
+  sub->add_option("--max-std-error", a->o.registration.max_std_error_m,
+                  "registration: refuse (apply nothing) when the shift's standard error east or "
+                  "north exceeds this, metres")
+      ->capture_default_str();
   sub->add_option("--max-slope", a->o.registration.max_slope,
                   "registration: tie points where the reference is steeper than this (metres "
                   "per metre) are not fitted (tie-point registration only)")

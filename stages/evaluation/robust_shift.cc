@@ -154,7 +154,9 @@ RobustShiftResult RobustShiftFit(const Eigen::Vector3d& start, const ShiftEvalua
                    ShiftLossName(o.loss), it, r.s.x(), r.s.y(), r.s.z(), t, cur.cost, used,
                    h.missing, 100 * h.outliers, c);
     evaluate(r.s, true, obs);
-    if ((t * delta).head<2>().norm() < o.tolerance_h && std::abs(t * delta.z()) < o.tolerance_z_m) {
+    // Converged when the full Gauss-Newton step is below the tolerance (a stationary point); a
+    // line-search fraction below it only says the cost is rough there: go on.
+    if (delta.head<2>().norm() < o.tolerance_h && std::abs(delta.z()) < o.tolerance_z_m) {
       r.converged = true;
       r.stop = "step below tolerance";
       break;

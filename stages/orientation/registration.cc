@@ -47,6 +47,20 @@ struct Surface {
   }
 };
 
+// Throws when the fitted shift's standard error east or north exceeds options.max_std_error_m;
+// `what` starts the message ("orient: ...: the 305 tie points over it").
+void CheckDetermined(const Registration& r, const RegistrationOptions& options,
+                     const std::string& what, const std::string& remedy) {
+  if (r.std_error_enu_m.x() <= options.max_std_error_m &&
+      r.std_error_enu_m.y() <= options.max_std_error_m)
+    return;
+  throw core::Error(fmt::format(
+      "{} do not determine the horizontal shift: standard error {:.3f} m east, {:.3f} m north "
+      "(above {:g} m; residual sigma {:.2f} m, rms slopes {:.1f}-{:.1f}%); nothing was applied. {}",
+      what, r.std_error_enu_m.x(), r.std_error_enu_m.y(), options.max_std_error_m, r.sigma_m,
+      100 * r.relief_min, 100 * r.relief_max, remedy));
+}
+
 // A reference CRS and the transformations between it and WGS84 (lon, lat in degrees).
 struct Crs {
   OGRSpatialReference srs;
@@ -115,6 +129,8 @@ core::Status RegistrationOptions::Validate() const {
   if (!(max_slope > 0))
     return core::Status::Failure("registration max_slope must be > 0 (metres per metre)");
   if (min_points < 3) return core::Status::Failure("registration min_points must be >= 3");
+  if (!(max_std_error_m > 0))
+    return core::Status::Failure("registration max_std_error_m must be > 0 metres");
   return core::Status::Ok();
 }
 
@@ -218,6 +234,7 @@ Registration RegisterToReference(const std::vector<Eigen::Vector3d>& points,
       Eigen::Vector3d rhs = Eigen::Vector3d::Zero();
       Eigen::Matrix2d gg = Eigen::Matrix2d::Zero();
       std::vector<double> res;
+      double sum_e2 = 0;
       int inside = 0;
       for (size_t k = 0; k < points.size(); ++k) {
         double h;
@@ -233,6 +250,7 @@ Registration RegisterToReference(const std::vector<Eigen::Vector3d>& points,
         rhs -= a * e;
         gg += g * g.transpose();
         res.push_back(std::abs(e));
+        sum_e2 += e * e;
       }
       if (it == 0 && pass == 0) {
         r.points_inside = inside;
@@ -255,9 +273,27 @@ Registration RegisterToReference(const std::vector<Eigen::Vector3d>& points,
             "orient: --reference-dsm {} is too flat under the {} tie points over it (rms slope "
             "{:.2f}% in the weakest direction, below 1%) to fix a horizontal shift",
             path, r.inliers, 100 * weakest));
+      // What the points determine: standard errors (sigma^2 N^-1) and the relief with the dz
+      // column eliminated, for the "not determined" refusal and orientation.json.
+      {
+        const double sigma2 = sum_e2 / std::max(1, r.inliers - 3);
+        const Eigen::Matrix3d cov = sigma2 * n.ldlt().solve(Eigen::Matrix3d::Identity());
+        r.sigma_m = std::sqrt(sigma2);
+        r.std_error_enu_m = {std::sqrt(std::max(0.0, cov(0, 0))) * unit_m,
+                             std::sqrt(std::max(0.0, cov(1, 1))) * unit_m,
+                             std::sqrt(std::max(0.0, cov(2, 2)))};
+        const Eigen::Matrix2d nh = n.topLeftCorner<2, 2>() -
+                                   n.topRightCorner<2, 1>() * n.bottomLeftCorner<1, 2>() / n(2, 2);
+        const Eigen::SelfAdjointEigenSolver<Eigen::Matrix2d> relief(nh);
+        r.relief_min = std::sqrt(std::max(0.0, relief.eigenvalues()(0)) / r.inliers) / unit_m;
+        r.relief_max = std::sqrt(std::max(0.0, relief.eigenvalues()(1)) / r.inliers) / unit_m;
+        r.weakest_direction_en = relief.eigenvectors().col(0);
+      }
       const Eigen::Vector3d step = n.ldlt().solve(rhs);
       shift += step;
       ++r.iterations;
+      r.history.push_back({shift, 0.5 * sum_e2 / std::max(1, r.inliers), r.inliers,
+                           1.0 - static_cast<double>(r.inliers) / std::max(1, inside)});
       Eigen::Vector3d step_m = step;
       step_m.x() *= unit_m, step_m.y() *= unit_m;
       core::LogDebug("orientation",
@@ -270,6 +306,13 @@ Registration RegisterToReference(const std::vector<Eigen::Vector3d>& points,
       }
     }
   }
+  r.stop = r.converged ? "step below tolerance" : "max iterations";
+  // The points may leave the shift undetermined (few of them, large residuals on steep relief):
+  // that is the cause to name, whether or not the iteration settled.
+  CheckDetermined(
+      r, options,
+      fmt::format("orient: --reference-dsm {}: the {} tie points over it", path, r.inliers),
+      "Use more tie points (--features sift, a larger --grid) or register a DSM (--dsm)");
   // As for a DSM: a shift that has not settled is no measurement, and is not applied.
   if (!r.converged) {
     Eigen::Vector3d m = shift;
@@ -377,6 +420,10 @@ Registration RegisterDsmToReference(const std::string& dsm_path, const std::stri
         "iterations (last ({:.3f}, {:.3f}, {:.3f}) m over {} cells); nothing was applied. Give a "
         "larger reference or a cleaner DSM",
         dsm_path, path, r.estimator, a->iterations, a->shift.x, a->shift.y, a->dz, a->inliers));
+  CheckDetermined(r, options,
+                  fmt::format("orient: registering --dsm {} to --reference-dsm {}: the {} cells",
+                              dsm_path, path, fit.used),
+                  "Give a larger reference or a cleaner DSM");
   r.dx = a->shift.x, r.dy = a->shift.y, r.dz = a->dz;
 
   // |dh| within the threshold before (zero shift) and after, and the centre of the fitted cells.
@@ -458,11 +505,9 @@ nlohmann::json ToJson(const Registration& r) {
       {"converged", r.converged},
       {"estimator", r.estimator},
       {"estimator_note",
-       r.estimator == "hard-cut-lsq"
-           ? "Gauss-Newton, points beyond final_threshold_m or the slope limit left out"
-           : (r.estimator == "tukey" ? "Tukey biweight, zero weight beyond final_threshold_m"
-                                     : "least squares, cells beyond final_threshold_m left out") +
-                 std::string("; Gauss-Newton with a line search on cells fixed at the start")},
+       (r.estimator == "tukey" ? "Tukey biweight, zero weight beyond final_threshold_m"
+                               : "least squares, residuals beyond final_threshold_m left out") +
+           std::string("; Gauss-Newton with a line search")},
       {"stop", r.stop},
       {"outlier_fraction", r.outlier_fraction},
       {"sigma_m", r.sigma_m},

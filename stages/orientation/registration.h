@@ -27,8 +27,7 @@ struct RegistrationOptions {
   int max_iterations = 30;
   // A DSM's registration has converged when the accepted step is below tolerance_px cells of the
   // reference horizontally (0.01 cell: 5 mm on a 0.5 m grid, far below what the data determine)
-  // and tolerance_m vertically (metres); the tie points' when the step's norm is below
-  // tolerance_m.
+  // and tolerance_m vertically (metres).
   double tolerance_px = 0.01;
   double tolerance_m = 1e-3;
   int min_points = 10;  // inliers needed to fit the three unknowns
@@ -37,6 +36,11 @@ struct RegistrationOptions {
   double min_relief = 0.01;
   // Registration of a DSM (--dsm): the loss of its least squares, with the blunder threshold as
   // constant: kTruncated (the evaluation's objective, cells beyond it left out) or kTukey.
+  // The shift is refused as not determined when its standard error east or north exceeds this
+  // (metres; from the residuals and the normal matrix, a lower bound since neighbouring residuals
+  // correlate). 0.2 m: a shift whose error may exceed that cannot be trusted to meet issue 7's
+  // 0.25 m.
+  double max_std_error_m = 0.2;
   enum class Loss { kTruncated, kTukey };
   Loss loss = Loss::kTruncated;
 
@@ -65,7 +69,8 @@ struct Registration {
   // The estimator and why it stopped. Method "dsm": "truncated-lsq" (the evaluation's least
   // squares, cells beyond threshold_m left out) or "tukey" (Tukey's biweight, zero weight beyond
   // threshold_m), both by evaluation::RobustShiftFit (Gauss-Newton with a line search on a fixed
-  // cell set). Method "tie_points": "hard-cut-lsq" (Gauss-Newton, blunder and slope cuts).
+  // cell set). Method "tie_points": "truncated-lsq" (points beyond threshold_m or over the slope
+  // limit at the trial shift cost as blunders).
   std::string estimator;
   std::string stop;
   double outlier_fraction = 0;  // of the points / cells with a value, beyond the threshold

@@ -96,17 +96,21 @@ TEST(OrientCli, RegistersADsmMadeWithAnEarlierOrientation) {
     ASSERT_TRUE(p.converged);
     EXPECT_LT((c2.Project(p.lon, p.lat, h) - c1.Project(p.lon, p.lat, h) - d).norm(), 1e-6);
   }
-  // Without --dsm the earlier orientation's own tie points are registered (no new matching):
-  // the 574 ORB tie points on this steep relief leave the shift wandering by ~0.15 m per
-  // iteration, and an unsettled shift is refused rather than applied.
+  // Without --dsm the earlier orientation's own tie points are registered (no new matching).
+  // The 574 ORB tie points on this steep relief (314 below the slope limit, residual sigma
+  // 1.25 m) leave the shift wandering by 0.1-0.3 m per iteration: it is not determined (standard
+  // errors 0.206 m east, 0.249 m north, above the 0.2 m limit), and the refusal says so.
   testing::TempDir out3;
   r = RunCli("orient " + a + " " + b + " --out " + out3.path() + " --orientation " + out1.path() +
              " --reference-dsm " + ref);
   EXPECT_EQ(r.exit_code, 1) << r.out;
-  EXPECT_NE(
-      r.out.find("error: orient: --reference-dsm " + ref + ": the least-squares shift of the "),
-      std::string::npos)
+  EXPECT_NE(r.out.find("error: orient: --reference-dsm " + ref + ": the "), std::string::npos)
       << r.out;
+  EXPECT_NE(r.out.find(" tie points over it do not determine the horizontal shift: standard "
+                       "error 0."),
+            std::string::npos)
+      << r.out;
+  EXPECT_NE(r.out.find("(above 0.2 m; residual sigma 1."), std::string::npos) << r.out;
   EXPECT_NE(r.out.find("nothing was applied. Use more tie points (--features sift, a larger "
                        "--grid) or register a DSM (--dsm)"),
             std::string::npos)
