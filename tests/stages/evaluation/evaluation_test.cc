@@ -260,6 +260,69 @@ TEST(Synthetic, LeastSquaresRecoversShiftWithNoiseAndBlunders) {
   EXPECT_GT(fit_fraction, 0.6);
 }
 
+// The registration's least squares (AlignOptions::line_search) on a DSM with holes: bilinear
+// footprints crossing the holes used to make the cost jump at every non-integer shift; on the
+// fixed cell set the fit recovers the planted shift, its cost never rises, and it reports
+// standard errors and the relief.
+TEST(LineSearch, RecoversTheShiftThroughDsmHoles) {
+  const DemGrid truth = MakeTruth();
+  Planted p = MakeDsm(5.3, -3.1, -1.7, 0.3, 0.05, 11);
+  std::mt19937 rng(5);
+  std::uniform_real_distribution<double> u01(0, 1);
+  int64_t holes = 0;
+  for (float& z : p.dsm.z.values())
+    if (u01(rng) < 0.02) z = kNaN, ++holes;
+  ASSERT_GT(holes, 700);
+  for (const ShiftLoss loss : {ShiftLoss::kTruncated, ShiftLoss::kTukey}) {
+    AlignOptions o;
+    o.line_search = true;
+    o.loss = loss;
+    o.tolerance_px = 0.01;
+    o.tolerance_m = 1e-3;
+    const Alignment a = Align(p.dsm, truth, o).value();
+    const std::string name = ShiftLossName(loss);
+    std::printf(
+        "%s: shift (%.4f, %.4f) m, dz %.4f m, %d iterations, %s, std error (%.4f, %.4f) "
+        "px, relief %.3f-%.3f m/m, %.1f%% beyond 6 m\n",
+        name.c_str(), a.shift.x, a.shift.y, a.dz, a.iterations, a.robust.stop.c_str(),
+        a.robust.std_error.x(), a.robust.std_error.y(), a.robust.relief_min, a.robust.relief_max,
+        100 * a.robust.outlier_fraction);
+    EXPECT_TRUE(a.converged) << name;
+    EXPECT_NEAR(a.shift.x, 5.3, 0.05) << name;  // metres (UTM)
+    EXPECT_NEAR(a.shift.y, -3.1, 0.05) << name;
+    EXPECT_NEAR(a.dz, -1.7, 0.03) << name;
+    // 0.3 m noise over ~40000 cells with slopes of ~0.3: errors of a few thousandths of a pixel.
+    EXPECT_LT(a.robust.std_error.head<2>().maxCoeff(), 0.01) << name;
+    EXPECT_GT(a.robust.relief_min, 0.1) << name;
+    // The planted 20 m blunders (5%, spread by the resampling) are beyond the constant.
+    EXPECT_GT(a.robust.outlier_fraction, 0.04) << name;
+    EXPECT_LT(a.robust.outlier_fraction, 0.25) << name;
+    ASSERT_FALSE(a.robust.history.empty());
+    for (size_t k = 1; k < a.robust.history.size(); ++k)
+      EXPECT_LT(a.robust.history[k].cost, a.robust.history[k - 1].cost) << name << " " << k;
+  }
+}
+
+// Ridges running north-south fix x but not y: the line-searched fit refuses with the weakest
+// direction along the rows. (A plane fixes neither: its constant slope trades against dz.)
+TEST(LineSearch, NorthSouthRidgesDoNotDetermineNorth) {
+  DemGrid truth = MakeTruth();
+  for (int64_t r = 0; r < truth.height(); ++r)
+    for (int64_t c = 0; c < truth.width(); ++c)  // 5 m ridges every 126 m: rms slope 0.177
+      truth.z(c, r) = static_cast<float>(100 + 5 * std::sin(c / 10.0));
+  DemGrid dsm = truth;
+  dsm.name = "dsm";
+  AlignOptions o;
+  o.line_search = true;
+  const Alignment a = Align(dsm, truth, o).value();
+  EXPECT_FALSE(a.converged);
+  EXPECT_EQ(a.robust.stop, "horizontal shift not determined");
+  EXPECT_LT(a.robust.relief_min, 1e-4);
+  EXPECT_NEAR(a.robust.relief_max, 0.177, 0.01);  // m/m
+  EXPECT_GT(std::abs(a.robust.weakest_direction.y()), 0.999);
+  EXPECT_EQ(DescribeDirection(a.robust.weakest_direction, "x", "y"), "y");
+}
+
 TEST(Synthetic, BlundersAreCountedInTheRmse) {
   const DemGrid truth = MakeTruth();
   // Whole-pixel grid phase and shift (6 m, -4 m = 3 px, 2 px) so that the aligned DSM is the

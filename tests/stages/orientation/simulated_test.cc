@@ -286,14 +286,16 @@ TEST(Registration, DenseDsmClearErrors) {
               std::string::npos)
         << m;
   }
-  // A flat reference (the sample's heights replaced by a plane sloping 0.5% to the east): the
-  // horizontal shift is not determined, and the message names the component and the figure.
+  // A reference with ridges running north-south only (the sample's heights replaced by 2 m
+  // ridges every 31 m): north is not determined, and the message names the component and the
+  // figure.
   const std::string flat = s.dir->path() + "/flat_sample.tif";
   {
     const core::Dataset ds = core::Dataset::Open(sample).value();
     core::Raster<float> z(ds.width(), ds.height(), 0.0f);
     for (int64_t y = 0; y < z.height(); ++y)
-      for (int64_t x = 0; x < z.width(); ++x) z(x, y) = 100.0f + 0.0025f * x;  // 0.5 m cells
+      for (int64_t x = 0; x < z.width(); ++x)
+        z(x, y) = static_cast<float>(100 + 2 * std::sin(x / 10.0));  // 0.5 m cells
     core::GeoTiffOptions go;
     go.wkt = ds.projection_wkt();
     go.transform = ds.geotransform();
