@@ -415,6 +415,29 @@ core::Result<Alignment> Align(const DemGrid& dsm, const DemGrid& truth,
                                            : LeastSquares(dsm, truth, options, a));
   if (!result.ok()) return result;
   Alignment out = std::move(result).value();
+  // The line search finds the truncated cost's minimum; the metric (issue 4's hard-cut
+  // iteration, DSM-gradient Jacobian, five-inlier mask) has its fixed point up to ~0.6 px away on
+  // steep built-up scenes. From the line search's minimum the metric's iteration is in its basin:
+  // when it settles there (within two pixels), that is the answer, so that a registered DSM is
+  // in place by the measure it is judged by; when it cycles or runs off, the line search's stands.
+  if (options.method == AlignMethod::kLeastSquares && options.line_search && out.converged &&
+      options.loss == ShiftLoss::kTruncated) {
+    auto polished = LeastSquares(dsm, truth, options, out);
+    if (polished.ok() && polished->converged &&
+        std::hypot(polished->dx_px - out.dx_px, polished->dy_px - out.dy_px) < 2.0) {
+      core::LogDebug(kLog, "metric polish: ({:.4f}, {:.4f}, {:.4f}) -> ({:.4f}, {:.4f}, {:.4f})",
+                     out.dx_px, out.dy_px, out.dz, polished->dx_px, polished->dy_px, polished->dz);
+      out.robust.polished = true;
+      out.robust.polish_shift = {polished->dx_px - out.dx_px, polished->dy_px - out.dy_px,
+                                 polished->dz - out.dz};
+      out.dx_px = polished->dx_px, out.dy_px = polished->dy_px, out.dz = polished->dz;
+      out.iterations += polished->iterations;
+      out.inliers = polished->inliers;
+    } else {
+      core::LogDebug(kLog, "metric polish did not settle from ({:.4f}, {:.4f}, {:.4f})", out.dx_px,
+                     out.dy_px, out.dz);
+    }
+  }
   out.shift = PixelsToGeo(truth.transform, out.dx_px, out.dy_px);
   return out;
 }

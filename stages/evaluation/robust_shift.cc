@@ -120,16 +120,18 @@ RobustShiftResult RobustShiftFit(const Eigen::Vector3d& start, const ShiftEvalua
     double t = 1;
     bool accepted = false;
     Summary next;
-    for (int k = 0; k <= kMaxHalvings; ++k, t *= 0.5) {
-      evaluate(r.s + t * delta, false, trial);
-      next = Cost(trial, o.loss, c);
-      if (next.cost < cur.cost) {
-        accepted = true;
-        break;
+    auto search = [&](const Eigen::Vector3d& dir) {
+      t = 1;
+      for (int k = 0; k <= kMaxHalvings; ++k, t *= 0.5) {
+        evaluate(r.s + t * dir, false, trial);
+        next = Cost(trial, o.loss, c);
+        if (next.cost < cur.cost) return true;
+        if ((t * dir).head<2>().norm() < o.tolerance_h && std::abs(t * dir.z()) < o.tolerance_z_m)
+          return false;
       }
-      if ((t * delta).head<2>().norm() < o.tolerance_h && std::abs(t * delta.z()) < o.tolerance_z_m)
-        break;
-    }
+      return false;
+    };
+    accepted = search(delta);
     r.iterations = it;
     if (!accepted) {
       // No fraction of the step down to the tolerance lowers the cost: s is the minimum to

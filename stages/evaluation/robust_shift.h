@@ -74,6 +74,10 @@ struct RobustShiftResult {
   double relief_min = 0, relief_max = 0;
   Eigen::Vector2d weakest_direction = Eigen::Vector2d::UnitX();
   std::vector<RobustShiftIteration> history;
+  // Align only: the metric's hard-cut iteration settled from s and its answer was taken;
+  // polish_shift is its change (caller's unit, metres).
+  bool polished = false;
+  Eigen::Vector3d polish_shift = Eigen::Vector3d::Zero();
 };
 
 double TukeyRho(double e, double c);

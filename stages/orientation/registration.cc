@@ -391,6 +391,7 @@ Registration RegisterDsmToReference(const std::string& dsm_path, const std::stri
   const double row_sign = ref->transform.c[5] < 0 ? -1.0 : 1.0;
   r.estimator = evaluation::ShiftLossName(ao.loss);
   r.stop = fit.stop;
+  r.polished_by_metric = fit.polished;
   r.iterations = a->iterations;
   r.converged = a->converged;
   r.threshold_m = options.blunder_m;
@@ -505,10 +506,16 @@ nlohmann::json ToJson(const Registration& r) {
       {"converged", r.converged},
       {"estimator", r.estimator},
       {"estimator_note",
-       (r.estimator == "tukey" ? "Tukey biweight, zero weight beyond final_threshold_m"
-                               : "least squares, residuals beyond final_threshold_m left out") +
-           std::string("; Gauss-Newton with a line search")},
+       r.estimator == "hard-cut-lsq"
+           ? std::string("Gauss-Newton, tie points beyond final_threshold_m or the slope limit "
+                         "left out")
+           : (r.estimator == "tukey" ? "Tukey biweight, zero weight beyond final_threshold_m"
+                                     : "least squares, residuals beyond final_threshold_m left "
+                                       "out") +
+                 std::string("; Gauss-Newton with a line search on cells fixed at the start; "
+                             "polished_by_metric: then the evaluation's own iteration")},
       {"stop", r.stop},
+      {"polished_by_metric", r.polished_by_metric},
       {"outlier_fraction", r.outlier_fraction},
       {"sigma_m", r.sigma_m},
       {"std_error_enu_m", {r.std_error_enu_m.x(), r.std_error_enu_m.y(), r.std_error_enu_m.z()}},

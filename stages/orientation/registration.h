@@ -73,6 +73,9 @@ struct Registration {
   // limit at the trial shift cost as blunders).
   std::string estimator;
   std::string stop;
+  // Method "dsm": the metric's hard-cut iteration settled from the estimator's minimum and its
+  // answer was taken (evaluation::Align, line_search).
+  bool polished_by_metric = false;
   double outlier_fraction = 0;  // of the points / cells with a value, beyond the threshold
   double sigma_m = 0;           // robust rms of the weighted height residuals, metres
   Eigen::Vector3d std_error_enu_m = Eigen::Vector3d::Zero();  // lower bounds (cells correlate)

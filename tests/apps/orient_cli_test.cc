@@ -125,15 +125,17 @@ TEST(OrientCli, RegistersADsmMadeWithAnEarlierOrientation) {
 // place on every seed: that is the estimator's part. On the sample it lands only where the DSM's
 // matching bias under the sample is the scene's (the views look from the north; SGM fattens roofs
 // into the occluded ground south of them, and the sample is the scene's most built-up corner).
-// Measured at 16ddeb1, --size-m 200 (50 m sample), pair img_02 / img_03 of 4 oriented views;
-// DSM1 vs truth (x, y, z) m; registered to the whole truth, what is left; registered to the
-// sample, what is left (the truncated-lsq estimator, line search, converged on all five seeds):
-//   seed 1: (+0.694, +1.041, -0.518); whole 0.186 m / 0.004 m; sample 1.485 m / 1.313 m (the
-//     sample's fit sits 1.39 m north of the whole scene's: its minimum, not a convergence stop)
-//   seed 2: (-0.610, -0.158, -1.527); whole -; sample 0.231 m / 0.007 m [lands]
-//   seed 3: (-1.837, -1.363, -0.746); whole 0.034 m / 0.008 m; sample 0.459 m / 0.036 m
-//   seed 4: (-0.228, +1.211, -0.012); whole 0.122 m / 0.002 m; sample 0.693 m / 0.135 m
-//   seed 5: (-0.899, -0.516, -4.635); whole -; sample 0.186 m / 0.383 m
+// Measured at the commit adding polished_by_metric, --size-m 200 (50 m sample), pair img_02 /
+// img_03 of 4 oriented views; DSM1 vs truth (x, y, z) m; registered to the whole truth, what the
+// re-run DSM leaves (horizontal / vertical); registered to the sample, the same:
+//   seed 1: (+0.694, +1.041, -0.518); whole 0.142 / 0.001 m; sample 1.485 / 1.313 m (the
+//     sample's minimum sits 1.39 m north of the scene's; the metric's iteration does not settle
+//     there)
+//   seed 2: (-0.610, -0.158, -1.527); whole 0.006 m predicted; sample 0.185 / 0.005 m [lands]
+//   seed 3: (-1.837, -1.363, -0.746); whole 0.079 / 0.001 m; sample 0.546 / 0.020 m
+//   seed 4: (-0.228, +1.211, -0.012); whole 0.060 / 0.000 m; sample 0.693 / 0.135 m
+//   seed 5: (-0.899, -0.516, -4.635); sample 0.186 / 0.383 m (the sample's dz -5.02 m)
+//   --size-m 400, seed 4 (100 m sample): whole 0.040 / 0.002 m; sample 0.279 / 0.095 m
 // Before 16ddeb1 the sample fit was refused as not converged on seeds 1, 4 and 5 (hard 6 m cut:
 // wrong start basins 4-6 m away, a 0.013 px two-cycle) and left 0.572 m on seed 3.
 struct EndToEndCase {
@@ -218,7 +220,7 @@ TEST_P(EndToEnd, RegistrationLandsTheDsmInPlace) {
 }
 
 // Seed 2 lands on the sample; on seeds 3 and 4 the sample's DSM bias differs from the scene's by
-// 0.46 and 0.69 m (see above): not the registration's part.
+// 0.55 and 0.69 m (see above): not the registration's part.
 INSTANTIATE_TEST_SUITE_P(Seeds, EndToEnd,
                          ::testing::Values(EndToEndCase{2, true}, EndToEndCase{3, false},
                                            EndToEndCase{4, false}),
