@@ -243,6 +243,13 @@ TEST(OrientCli, UsageErrors) {
             std::string::npos)
       << r.out;
   r = RunCli("orient " + a + " " + DataPath("pleiades-s2p/pair/img_02.tif") + " --out " +
+             out.path() + " --registration-loss huber");
+  EXPECT_EQ(r.exit_code, 1);
+  EXPECT_NE(r.out.find("error: --registration-loss: unknown registration loss 'huber'; use "
+                       "truncated-lsq or tukey"),
+            std::string::npos)
+      << r.out;
+  r = RunCli("orient " + a + " " + DataPath("pleiades-s2p/pair/img_02.tif") + " --out " +
              out.path() + " --reference-dsm " + a + " --dsm " + a);
   EXPECT_EQ(r.exit_code, 1);
   EXPECT_NE(r.out.find("error: orient: --dsm needs --orientation DIR: the orientation whose RPCs "
