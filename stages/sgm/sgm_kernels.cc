@@ -1,10 +1,11 @@
 // SGM inner loops, portable build (16-lane vectors as plain arrays, which the compiler may
-// vectorise), and the run-time dispatch to the AVX2 translation unit.
+// vectorise), and the run-time dispatch to the AVX2 and AVX-512 translation units.
 #include "stages/sgm/sgm_kernels.h"
 
 #include <algorithm>
 #include <cstring>
 #include <stdexcept>
+#include <type_traits>
 #include <vector>
 
 namespace sat2dsm::stages::sgm::kernels {
@@ -61,6 +62,11 @@ struct Ops {
   struct V {
     uint16_t v[kLanes];
   };
+  static constexpr int kWidth = kLanes;
+  static constexpr uint32_t kAllLanes = 0xFFFF;
+  using Half = Ops;
+  static V Low(const V& a) { return a; }
+  static V MinLow(const V& a, const V& b) { return Min(a, b); }
   static V Set1(uint16_t a) {
     V r;
     for (int i = 0; i < kLanes; ++i) r.v[i] = a;
@@ -154,16 +160,37 @@ struct Ops {
       out[t] = static_cast<uint8_t>(__builtin_popcountll(cl ^ census[t])) | invalid[t];
   }
 };
+// Unrolling the path loops makes GCC keep these 32-byte structs in memory and stop vectorising
+// them (2.7x slower, measured); the SIMD builds unroll.
+#define SAT2DSM_UNROLL_PATHS
 #include "stages/sgm/sgm_sweep.inc"
+#undef SAT2DSM_UNROLL_PATHS
 }  // namespace portable
+
+Isa BestIsa(Isa isa) {
+  if (isa == Isa::kAvx512 && CpuHasAvx512()) return Isa::kAvx512;
+  if (isa != Isa::kPortable && CpuHasAvx2()) return Isa::kAvx2;
+  return Isa::kPortable;
+}
+
+void SweepLevel(const LevelInput& in, const LevelScratch& scratch, const LevelWinners& winners,
+                Isa isa) {
+  switch (BestIsa(isa)) {
+    case Isa::kAvx512:
+      SweepLevelAvx512(in, scratch, winners);
+      return;
+    case Isa::kAvx2:
+      SweepLevelAvx2(in, scratch, winners);
+      return;
+    case Isa::kPortable:
+      portable::SweepLevelImpl(in, scratch, winners);
+      return;
+  }
+}
 
 void SweepLevel(const LevelInput& in, const LevelScratch& scratch, const LevelWinners& winners,
                 bool avx2) {
-  if (avx2 && CpuHasAvx2()) {
-    SweepLevelAvx2(in, scratch, winners);
-  } else {
-    portable::SweepLevelImpl(in, scratch, winners);
-  }
+  SweepLevel(in, scratch, winners, avx2 ? Isa::kAvx2 : Isa::kPortable);
 }
 
 }  // namespace sat2dsm::stages::sgm::kernels

@@ -206,7 +206,9 @@ TEST_P(EndToEnd, RegistrationLandsTheDsmInPlace) {
       c.seed, before.x(), before.y(), before.z(), applied.x(), applied.y(), applied.z(), after.x(),
       after.y(), after.z(), after.head<2>().norm(), ideal.x(), ideal.y(), ideal.z(),
       whole_left.head<2>().norm(), whole_left.z());
-  EXPECT_GT(before.head<2>().norm(), 0.5);  // the relative orientation alone leaves it displaced
+  // The relative orientation alone leaves it displaced (seed 2 with the dsm stage's visibility
+  // test: 0.396 m).
+  EXPECT_GT(before.head<2>().norm(), 0.3);
   // The second DSM is the first moved by the applied shift, to the matching's own change under
   // the moved cameras (0.066, 0.105, 0.060 m on seeds 2, 3, 4).
   EXPECT_LT((after - (before - applied)).norm(), 0.15);
