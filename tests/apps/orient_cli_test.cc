@@ -125,17 +125,17 @@ TEST(OrientCli, RegistersADsmMadeWithAnEarlierOrientation) {
 // place on every seed: that is the estimator's part. On the sample it lands only where the DSM's
 // matching bias under the sample is the scene's (the views look from the north; SGM fattens roofs
 // into the occluded ground south of them, and the sample is the scene's most built-up corner).
-// Measured at the commit adding polished_by_metric, --size-m 200 (50 m sample), pair img_02 /
-// img_03 of 4 oriented views; DSM1 vs truth (x, y, z) m; registered to the whole truth, what the
-// re-run DSM leaves (horizontal / vertical); registered to the sample, the same:
-//   seed 1: (+0.694, +1.041, -0.518); whole 0.142 / 0.001 m; sample 1.485 / 1.313 m (the
-//     sample's minimum sits 1.39 m north of the scene's; the metric's iteration does not settle
-//     there)
-//   seed 2: (-0.610, -0.158, -1.527); whole 0.006 m predicted; sample 0.185 / 0.005 m [lands]
-//   seed 3: (-1.837, -1.363, -0.746); whole 0.079 / 0.001 m; sample 0.546 / 0.020 m
-//   seed 4: (-0.228, +1.211, -0.012); whole 0.060 / 0.000 m; sample 0.693 / 0.135 m
-//   seed 5: (-0.899, -0.516, -4.635); sample 0.186 / 0.383 m (the sample's dz -5.02 m)
-//   --size-m 400, seed 4 (100 m sample): whole 0.040 / 0.002 m; sample 0.279 / 0.095 m
+// Measured at 85255c1 (main's dsm stage with its visibility test), --size-m 200 (50 m sample),
+// pair img_02 / img_03 of 4 oriented views; DSM1 vs truth (x, y, z) m; registered to the whole
+// truth, what is left (predicted: DSM1 minus the applied shift); registered to the sample, what the
+// re-run DSM leaves (horizontal / vertical):
+//   seed 2: (-0.393, -0.052, -1.532); whole 0.002 / 0.000 m; sample 0.138 / 0.028 m [lands]
+//   seed 3: (-1.882, -1.349, -0.747); whole 0.000 / 0.000 m; sample 0.627 / 0.021 m
+//   seed 4: (-0.269, +1.263, -0.019); whole 0.002 / 0.000 m; sample 0.696 / 0.131 m
+// Before the merge (6d6eb1e, DSM without the visibility test), re-running the DSM after the
+// whole-truth registration: seed 1 0.142 m, seed 3 0.079 m, seed 4 0.060 m; on the sample seed 1
+// 1.485 m (its minimum sits 1.39 m north of the scene's), seed 5 0.186 m / 0.383 m (the sample's
+// dz -5.02 m against the scene's -4.64 m); --size-m 400 seed 4: whole 0.040 m, sample 0.279 m.
 // Before 16ddeb1 the sample fit was refused as not converged on seeds 1, 4 and 5 (hard 6 m cut:
 // wrong start basins 4-6 m away, a 0.013 px two-cycle) and left 0.572 m on seed 3.
 struct EndToEndCase {
@@ -210,7 +210,7 @@ TEST_P(EndToEnd, RegistrationLandsTheDsmInPlace) {
   // test: 0.396 m).
   EXPECT_GT(before.head<2>().norm(), 0.3);
   // The second DSM is the first moved by the applied shift, to the matching's own change under
-  // the moved cameras (0.066, 0.105, 0.060 m on seeds 2, 3, 4).
+  // the moved cameras (up to 0.105 m on seeds 2, 3, 4).
   EXPECT_LT((after - (before - applied)).norm(), 0.15);
   // The estimator on the ideal reference lands the DSM in place.
   EXPECT_LT(whole_left.head<2>().norm(), 0.25);
@@ -222,7 +222,7 @@ TEST_P(EndToEnd, RegistrationLandsTheDsmInPlace) {
 }
 
 // Seed 2 lands on the sample; on seeds 3 and 4 the sample's DSM bias differs from the scene's by
-// 0.55 and 0.69 m (see above): not the registration's part.
+// 0.63 and 0.70 m (see above): not the registration's part.
 INSTANTIATE_TEST_SUITE_P(Seeds, EndToEnd,
                          ::testing::Values(EndToEndCase{2, true}, EndToEndCase{3, false},
                                            EndToEndCase{4, false}),
