@@ -8,12 +8,14 @@
 #include <Eigen/Dense>
 #include <algorithm>
 #include <cmath>
+#include <limits>
 #include <memory>
 
 #include "core/gdal_io.h"
 #include "core/log.h"
 #include "stages/evaluation/alignment.h"
 #include "stages/evaluation/dem_grid.h"
+#include "stages/evaluation/robust_shift.h"
 #include "stages/orientation/epipolar.h"
 
 namespace sat2dsm::orientation {
@@ -44,6 +46,20 @@ struct Surface {
     return true;
   }
 };
+
+// Throws when the fitted shift's standard error east or north exceeds options.max_std_error_m;
+// `what` starts the message ("orient: ...: the 305 tie points over it").
+void CheckDetermined(const Registration& r, const RegistrationOptions& options,
+                     const std::string& what, const std::string& remedy) {
+  if (r.std_error_enu_m.x() <= options.max_std_error_m &&
+      r.std_error_enu_m.y() <= options.max_std_error_m)
+    return;
+  throw core::Error(fmt::format(
+      "{} do not determine the horizontal shift: standard error {:.3f} m east, {:.3f} m north "
+      "(above {:g} m; residual sigma {:.2f} m, rms slopes {:.1f}-{:.1f}%); nothing was applied. {}",
+      what, r.std_error_enu_m.x(), r.std_error_enu_m.y(), options.max_std_error_m, r.sigma_m,
+      100 * r.relief_min, 100 * r.relief_max, remedy));
+}
 
 // A reference CRS and the transformations between it and WGS84 (lon, lat in degrees).
 struct Crs {
@@ -106,9 +122,15 @@ core::Status RegistrationOptions::Validate() const {
                                  std::to_string(blunder_m));
   if (max_iterations < 1) return core::Status::Failure("registration max_iterations must be >= 1");
   if (!(tolerance_m > 0)) return core::Status::Failure("registration tolerance must be > 0 metres");
+  if (!(tolerance_px > 0))
+    return core::Status::Failure("registration tolerance_px must be > 0 reference cells");
+  if (!(min_relief >= 0))
+    return core::Status::Failure("registration min_relief must be >= 0 (metres per metre)");
   if (!(max_slope > 0))
     return core::Status::Failure("registration max_slope must be > 0 (metres per metre)");
   if (min_points < 3) return core::Status::Failure("registration min_points must be >= 3");
+  if (!(max_std_error_m > 0))
+    return core::Status::Failure("registration max_std_error_m must be > 0 metres");
   return core::Status::Ok();
 }
 
@@ -139,6 +161,7 @@ Registration RegisterToReference(const std::vector<Eigen::Vector3d>& points,
   core::InitGdal();
   Registration r;
   r.reference = path;
+  r.estimator = "hard-cut-lsq";
   r.points = static_cast<int>(points.size());
   if (points.empty())
     throw core::Error("orient: --reference-dsm " + path +
@@ -211,6 +234,7 @@ Registration RegisterToReference(const std::vector<Eigen::Vector3d>& points,
       Eigen::Vector3d rhs = Eigen::Vector3d::Zero();
       Eigen::Matrix2d gg = Eigen::Matrix2d::Zero();
       std::vector<double> res;
+      double sum_e2 = 0;
       int inside = 0;
       for (size_t k = 0; k < points.size(); ++k) {
         double h;
@@ -226,6 +250,7 @@ Registration RegisterToReference(const std::vector<Eigen::Vector3d>& points,
         rhs -= a * e;
         gg += g * g.transpose();
         res.push_back(std::abs(e));
+        sum_e2 += e * e;
       }
       if (it == 0 && pass == 0) {
         r.points_inside = inside;
@@ -248,9 +273,27 @@ Registration RegisterToReference(const std::vector<Eigen::Vector3d>& points,
             "orient: --reference-dsm {} is too flat under the {} tie points over it (rms slope "
             "{:.2f}% in the weakest direction, below 1%) to fix a horizontal shift",
             path, r.inliers, 100 * weakest));
+      // What the points determine: standard errors (sigma^2 N^-1) and the relief with the dz
+      // column eliminated, for the "not determined" refusal and orientation.json.
+      {
+        const double sigma2 = sum_e2 / std::max(1, r.inliers - 3);
+        const Eigen::Matrix3d cov = sigma2 * n.ldlt().solve(Eigen::Matrix3d::Identity());
+        r.sigma_m = std::sqrt(sigma2);
+        r.std_error_enu_m = {std::sqrt(std::max(0.0, cov(0, 0))) * unit_m,
+                             std::sqrt(std::max(0.0, cov(1, 1))) * unit_m,
+                             std::sqrt(std::max(0.0, cov(2, 2)))};
+        const Eigen::Matrix2d nh = n.topLeftCorner<2, 2>() -
+                                   n.topRightCorner<2, 1>() * n.bottomLeftCorner<1, 2>() / n(2, 2);
+        const Eigen::SelfAdjointEigenSolver<Eigen::Matrix2d> relief(nh);
+        r.relief_min = std::sqrt(std::max(0.0, relief.eigenvalues()(0)) / r.inliers) / unit_m;
+        r.relief_max = std::sqrt(std::max(0.0, relief.eigenvalues()(1)) / r.inliers) / unit_m;
+        r.weakest_direction_en = relief.eigenvectors().col(0);
+      }
       const Eigen::Vector3d step = n.ldlt().solve(rhs);
       shift += step;
       ++r.iterations;
+      r.history.push_back({shift, 0.5 * sum_e2 / std::max(1, r.inliers), r.inliers,
+                           1.0 - static_cast<double>(r.inliers) / std::max(1, inside)});
       Eigen::Vector3d step_m = step;
       step_m.x() *= unit_m, step_m.y() *= unit_m;
       core::LogDebug("orientation",
@@ -263,6 +306,13 @@ Registration RegisterToReference(const std::vector<Eigen::Vector3d>& points,
       }
     }
   }
+  r.stop = r.converged ? "step below tolerance" : "max iterations";
+  // The points may leave the shift undetermined (few of them, large residuals on steep relief):
+  // that is the cause to name, whether or not the iteration settled.
+  CheckDetermined(
+      r, options,
+      fmt::format("orient: --reference-dsm {}: the {} tie points over it", path, r.inliers),
+      "Use more tie points (--features sift, a larger --grid) or register a DSM (--dsm)");
   // As for a DSM: a shift that has not settled is no measurement, and is not applied.
   if (!r.converged) {
     Eigen::Vector3d m = shift;
@@ -318,27 +368,64 @@ Registration RegisterDsmToReference(const std::string& dsm_path, const std::stri
     throw core::Error("orient: --dsm " + s.message());
   const std::unique_ptr<Crs> crs = MakeCrs(ref->wkt, "--reference-dsm", path);
 
-  // The evaluation's least-squares 3D shift: aligned(p) = dsm(p - shift) + dz on the reference
-  // grid, i.e. the DSM moved by the shift fits the reference (the sense of Registration's shift).
+  // The evaluation's least-squares 3D shift on the reference grid (the metric the result is
+  // judged by: aligned(p) = dsm(p - shift) + dz, the DSM moved by the shift fits the reference),
+  // as the registration's variant: options.loss with the blunder threshold as its constant, on a
+  // fixed cell set with a line search (the metric's hard-cut iteration cycles or runs off on a
+  // small reference), the start search scored by the same loss.
   evaluation::AlignOptions ao;
   ao.method = evaluation::AlignMethod::kLeastSquares;
+  ao.line_search = true;
+  ao.loss = options.loss == RegistrationOptions::Loss::kTukey ? evaluation::ShiftLoss::kTukey
+                                                              : evaluation::ShiftLoss::kTruncated;
   ao.blunder_m = options.blunder_m;
   ao.max_iterations = options.max_iterations;
+  ao.tolerance_px = options.tolerance_px;
   ao.tolerance_m = options.tolerance_m;
+  ao.min_relief = options.min_relief;
   core::Result<evaluation::Alignment> a = evaluation::Align(*dsm, *ref, ao);
   if (!a.ok()) throw core::Error("orient: registering --dsm to --reference-dsm: " + a.message());
-  // A shift that has not settled is no measurement: applying it would move every RPC by an
-  // arbitrary amount (noisy DSMs over a small reference can oscillate or run away).
-  if (!a->converged)
-    throw core::Error(fmt::format(
-        "orient: registering --dsm {} to --reference-dsm {}: the least-squares shift did not "
-        "converge in {} iterations (last ({:.3f}, {:.3f}, {:.3f}) m over {} cells); nothing was "
-        "applied. Give a larger reference or a cleaner DSM",
-        dsm_path, path, a->iterations, a->shift.x, a->shift.y, a->dz, a->inliers));
-  r.dx = a->shift.x, r.dy = a->shift.y, r.dz = a->dz;
+  const evaluation::RobustShiftResult& fit = a->robust;
+  const evaluation::PixelMetres pm = evaluation::GroundPixelSize(*ref, ref->height() / 2.0);
+  // Truth pixels run east along columns and south along rows on a north-up grid.
+  const double row_sign = ref->transform.c[5] < 0 ? -1.0 : 1.0;
+  r.estimator = evaluation::ShiftLossName(ao.loss);
+  r.stop = fit.stop;
+  r.polished_by_metric = fit.polished;
   r.iterations = a->iterations;
   r.converged = a->converged;
   r.threshold_m = options.blunder_m;
+  r.outlier_fraction = fit.outlier_fraction;
+  r.sigma_m = fit.sigma_m;
+  r.std_error_enu_m = {fit.std_error.x() * pm.x, fit.std_error.y() * pm.y, fit.std_error.z()};
+  r.relief_min = fit.relief_min, r.relief_max = fit.relief_max;
+  r.weakest_direction_en = {fit.weakest_direction.x(), row_sign * fit.weakest_direction.y()};
+  for (const evaluation::RobustShiftIteration& h : fit.history) {
+    const evaluation::GeoShift g = evaluation::PixelsToGeo(ref->transform, h.s.x(), h.s.y());
+    r.history.push_back({Eigen::Vector3d(g.x, g.y, h.s.z()), h.cost, h.used, h.outliers});
+  }
+  if (fit.stop == "horizontal shift not determined")
+    throw core::Error(fmt::format(
+        "orient: registering --dsm {} to --reference-dsm {}: the horizontal shift is not "
+        "determined: the {} cells fitted have an rms slope of {:.2f}% along {} (the weakest "
+        "direction), below {:g}%; nothing was applied. Give a reference with relief (buildings, "
+        "terrain) in both directions",
+        dsm_path, path, fit.used, 100 * fit.relief_min,
+        evaluation::DescribeDirection(r.weakest_direction_en, "east-west (x)", "north-south (y)"),
+        100 * options.min_relief));
+  // A shift that has not settled is no measurement: applying it would move every RPC by an
+  // arbitrary amount.
+  if (!a->converged)
+    throw core::Error(fmt::format(
+        "orient: registering --dsm {} to --reference-dsm {}: the {} shift did not converge in {} "
+        "iterations (last ({:.3f}, {:.3f}, {:.3f}) m over {} cells); nothing was applied. Give a "
+        "larger reference or a cleaner DSM",
+        dsm_path, path, r.estimator, a->iterations, a->shift.x, a->shift.y, a->dz, a->inliers));
+  CheckDetermined(r, options,
+                  fmt::format("orient: registering --dsm {} to --reference-dsm {}: the {} cells",
+                              dsm_path, path, fit.used),
+                  "Give a larger reference or a cleaner DSM");
+  r.dx = a->shift.x, r.dy = a->shift.y, r.dz = a->dz;
 
   // |dh| within the threshold before (zero shift) and after, and the centre of the fitted cells.
   core::Result<evaluation::DemGrid> at0 = evaluation::ResampleOnto(*dsm, *ref);
@@ -380,6 +467,14 @@ Registration RegisterDsmToReference(const std::string& dsm_path, const std::stri
   return r;
 }
 
+RegistrationOptions::Loss ParseRegistrationLoss(const std::string& name,
+                                                const std::string& option) {
+  if (name == "truncated-lsq") return RegistrationOptions::Loss::kTruncated;
+  if (name == "tukey") return RegistrationOptions::Loss::kTukey;
+  throw core::Error(option + ": unknown registration loss '" + name +
+                    "'; use truncated-lsq or tukey");
+}
+
 nlohmann::json ToJson(const Registration& r) {
   auto stats = [](const ResidualStats& s) {
     auto num = [](double v) { return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(); };
@@ -389,21 +484,47 @@ nlohmann::json ToJson(const Registration& r) {
                           {"max", num(s.max_px)}};
   };
   const bool dsm = r.method == "dsm";
-  nlohmann::json j = {{"reference_dsm", r.reference},
-                      {"method", r.method},
-                      {"dsm", dsm ? nlohmann::json(r.dsm) : nlohmann::json()},
-                      {"shift_crs", {r.dx, r.dy, r.dz}},
-                      {"shift_crs_units", "x, y in the reference CRS's units; z metres"},
-                      {"shift_enu_m", {r.enu_m.x(), r.enu_m.y(), r.enu_m.z()}},
-                      {"centre_lon_lat_h", {r.centre.x(), r.centre.y(), r.centre.z()}},
-                      {dsm ? "cells_compared" : "tie_points", r.points},
-                      {dsm ? "cells_with_reference" : "tie_points_over_reference", r.points_inside},
-                      {"inliers", r.inliers},
-                      {"final_threshold_m", r.threshold_m},
-                      {"iterations", r.iterations},
-                      {"converged", r.converged},
-                      {"abs_dh_before_m", stats(r.before_m)},
-                      {"abs_dh_after_m", stats(r.after_m)}};
+  nlohmann::json history = nlohmann::json::array();
+  for (const Registration::Iteration& h : r.history)
+    history.push_back({{"shift_crs", {h.shift.x(), h.shift.y(), h.shift.z()}},
+                       {"cost_m2", h.cost_m2},
+                       {"used", h.used},
+                       {"outlier_fraction", h.outliers}});
+  nlohmann::json j = {
+      {"reference_dsm", r.reference},
+      {"method", r.method},
+      {"dsm", dsm ? nlohmann::json(r.dsm) : nlohmann::json()},
+      {"shift_crs", {r.dx, r.dy, r.dz}},
+      {"shift_crs_units", "x, y in the reference CRS's units; z metres"},
+      {"shift_enu_m", {r.enu_m.x(), r.enu_m.y(), r.enu_m.z()}},
+      {"centre_lon_lat_h", {r.centre.x(), r.centre.y(), r.centre.z()}},
+      {dsm ? "cells_compared" : "tie_points", r.points},
+      {dsm ? "cells_with_reference" : "tie_points_over_reference", r.points_inside},
+      {"inliers", r.inliers},
+      {"final_threshold_m", r.threshold_m},
+      {"iterations", r.iterations},
+      {"converged", r.converged},
+      {"estimator", r.estimator},
+      {"estimator_note",
+       r.estimator == "hard-cut-lsq"
+           ? std::string("Gauss-Newton, tie points beyond final_threshold_m or the slope limit "
+                         "left out")
+           : (r.estimator == "tukey" ? "Tukey biweight, zero weight beyond final_threshold_m"
+                                     : "least squares, residuals beyond final_threshold_m left "
+                                       "out") +
+                 std::string("; Gauss-Newton with a line search on cells fixed at the start; "
+                             "polished_by_metric: then the evaluation's own iteration")},
+      {"stop", r.stop},
+      {"polished_by_metric", r.polished_by_metric},
+      {"outlier_fraction", r.outlier_fraction},
+      {"sigma_m", r.sigma_m},
+      {"std_error_enu_m", {r.std_error_enu_m.x(), r.std_error_enu_m.y(), r.std_error_enu_m.z()}},
+      {"relief_min_m_per_m", r.relief_min},
+      {"relief_max_m_per_m", r.relief_max},
+      {"weakest_direction_en", {r.weakest_direction_en.x(), r.weakest_direction_en.y()}},
+      {"history", history},
+      {"abs_dh_before_m", stats(r.before_m)},
+      {"abs_dh_after_m", stats(r.after_m)}};
   return j;
 }
 
