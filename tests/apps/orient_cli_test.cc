@@ -123,8 +123,9 @@ TEST(OrientCli, RegistersADsmMadeWithAnEarlierOrientation) {
 // (the evaluation's least-squares alignment) must be below 0.25 m horizontally and 0.1 m
 // vertically. The same DSM registered to the whole truth DSM (the ideal reference) must land in
 // place on every seed: that is the estimator's part. On the sample it lands only where the DSM's
-// matching bias under the sample is the scene's (the views look from the north; SGM fattens roofs
-// into the occluded ground south of them, and the sample is the scene's most built-up corner).
+// matching bias under the sample is the scene's (SGM gives the walls the left view sees the
+// ground's disparity, which pulls roof margins down on that side: bench/RESULTS.md, dsm; the sample
+// is the scene's most built-up corner).
 // Measured at 85255c1 (main's dsm stage with its visibility test), --size-m 200 (50 m sample),
 // pair img_02 / img_03 of 4 oriented views; DSM1 vs truth (x, y, z) m; registered to the whole
 // truth, what is left (predicted: DSM1 minus the applied shift); registered to the sample, what the
