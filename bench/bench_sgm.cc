@@ -12,6 +12,8 @@
 #include <ctime>
 #include <filesystem>
 #include <functional>
+#include <limits>
+#include <opencv2/calib3d.hpp>
 #include <string>
 #include <vector>
 
@@ -19,6 +21,7 @@
 #include "core/log.h"
 #include "stages/sgm/opencv_sgbm.h"
 #include "stages/sgm/sgm.h"
+#include "stages/sgm/sgm_kernels.h"
 #include "stages/sgm/synthetic_pair.h"
 
 namespace {
@@ -131,6 +134,71 @@ void Throughput(const Pair& p, int repeats) {
                 hh.wall / rows[i].t.wall, sg.wall / rows[i].t.wall);
 }
 
+// Non-sweep parts in isolation, ns per pixel (CPU, best of 4 x repeats): the census of the left
+// image per kernel set, and speckle removal on this pair's raw single-level disparities (speckle
+// filter off) by RemoveSpeckles against the route it replaced (16x fixed point through
+// cv::filterSpeckles); both include the same copy of the map.
+void Components(const Pair& p, int repeats) {
+  const int w = static_cast<int>(p.left.width()), h = static_cast<int>(p.left.height());
+  const double px = static_cast<double>(w) * h;
+  std::printf("\n%s, parts outside the sweeps (ns per pixel, CPU, one thread):\n", p.name.c_str());
+  std::printf("| part | implementation | ns / px | vs first row |\n|---|---|---|---|\n");
+  sgm::SgmOptions o;
+  std::vector<uint64_t> census(static_cast<size_t>(w) * h);
+  double first = 0;
+  // (Isa::kAvx2 runs the portable census: there is no AVX2 census kernel.)
+  for (auto isa : {sgm::kernels::Isa::kPortable, sgm::kernels::Isa::kAvx512}) {
+    if (sgm::kernels::BestIsa(isa) != isa) continue;
+    const Timing t = Best(4 * repeats, [&] {
+      sgm::kernels::Census(p.left.data(), w, h, o.census_width, o.census_height, census.data(),
+                           isa);
+    });
+    const double ns = t.cpu / px * 1e9;
+    if (first == 0) first = ns;
+    std::printf("| census %dx%d | %s | %.2f | %.2fx |\n", o.census_width, o.census_height,
+                isa == sgm::kernels::Isa::kPortable ? "portable" : "avx512", ns, first / ns);
+  }
+  o.dmin = p.dmin;
+  o.dmax = p.dmax;
+  o.pyramid_levels = 0;
+  sgm::SgmOptions raw = o;
+  raw.speckle_window = 0;
+  Raster<float> d0, d;
+  sgm::MatchPair(raw, p.left, p.right, 0, &d0, nullptr, "l", "r");
+  const float fixed = (std::max(std::abs(o.dmin), std::abs(o.dmax)) + 2) * 16 < 32000 ? 16 : 1;
+  const int16_t kInvalid = std::numeric_limits<int16_t>::min();
+  const Timing cv_t = Best(4 * repeats, [&] {
+    d = d0;
+    cv::Mat m(h, w, CV_16S);
+    for (int y = 0; y < h; ++y)
+      for (int x = 0; x < w; ++x)
+        m.at<int16_t>(y, x) =
+            std::isfinite(d(x, y)) ? static_cast<int16_t>(std::lround(d(x, y) * fixed)) : kInvalid;
+    cv::filterSpeckles(m, kInvalid, o.speckle_window,
+                       std::max(1.0, static_cast<double>(o.speckle_range * fixed)));
+    for (int y = 0; y < h; ++y)
+      for (int x = 0; x < w; ++x)
+        if (m.at<int16_t>(y, x) == kInvalid) d(x, y) = std::numeric_limits<float>::quiet_NaN();
+  });
+  int removed_cv = 0;
+  for (size_t i = 0; i < d.size(); ++i)
+    removed_cv += std::isfinite(d0.data()[i]) != std::isfinite(d.data()[i]);
+  sgm::SgmContext ctx;
+  const Timing ours = Best(4 * repeats, [&] {
+    d = d0;
+    sgm::RemoveSpeckles(o, &d, 1.0f, &ctx);
+  });
+  int removed = 0;
+  for (size_t i = 0; i < d.size(); ++i)
+    removed += std::isfinite(d0.data()[i]) != std::isfinite(d.data()[i]);
+  std::printf(
+      "| speckle removal (%d px, %.0f px range; %d / %d px removed) | cv::filterSpeckles "
+      "route | %.2f | 1x |\n",
+      o.speckle_window, o.speckle_range, removed_cv, static_cast<int>(px), cv_t.cpu / px * 1e9);
+  std::printf("| same (%d px removed) | RemoveSpeckles (run union-find) | %.2f | %.2fx |\n",
+              removed, ours.cpu / px * 1e9, cv_t.cpu / ours.cpu);
+}
+
 void Memory() {
   std::printf(
       "\nScratch memory of one tile (SgmContext peak, MiB; tile + halo matched) vs a full "
@@ -205,6 +273,7 @@ int main(int argc, char** argv) {
   pairs.push_back({"synthetic 1024x768", std::move(s.left), std::move(s.right), std::move(s.truth),
                    std::move(s.mask), 0, 127});
   for (const Pair& p : pairs) Throughput(p, repeats);
+  for (const Pair& p : pairs) Components(p, repeats);
   Memory();
   return 0;
 }

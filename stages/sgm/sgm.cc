@@ -11,7 +11,6 @@
 #include <chrono>
 #include <cmath>
 #include <limits>
-#include <opencv2/calib3d.hpp>
 #include <opencv2/core.hpp>
 #include <opencv2/imgproc.hpp>
 #include <string>
@@ -178,27 +177,83 @@ void RangesFromCoarse(const Raster<float>& coarse, int w, int h, int dmin, int d
   }
 }
 
-// Speckle removal on a float disparity map (NaN invalid), through OpenCV's 16x fixed point.
-void RemoveSpeckles(const SgmOptions& o, Raster<float>* disp, float level_scale) {
+}  // namespace
+
+// cv::filterSpeckles grows each blob by a flood fill; the same blobs (hence the same output) come
+// from one pass of run labelling: each row's horizontal runs are union-find nodes joined to the
+// runs above them, with no per-call label buffer (1.6x the cv::filterSpeckles route, bench_sgm).
+void RemoveSpeckles(const SgmOptions& o, Raster<float>* disp, float level_scale, SgmContext* ctx) {
   if (o.speckle_window <= 0) return;
   const int w = static_cast<int>(disp->width()), h = static_cast<int>(disp->height());
+  const size_t np = static_cast<size_t>(w) * h;
   const int bound = std::max(std::abs(o.dmin), std::abs(o.dmax)) + 2;
   const float fixed = bound * 16 < 32000 ? 16.0f : 1.0f;  // int16 fixed point must hold |d|
-  const int16_t kInvalid = std::numeric_limits<int16_t>::min();
-  cv::Mat m(h, w, CV_16S);
-  for (int y = 0; y < h; ++y)
-    for (int x = 0; x < w; ++x) {
-      const float d = (*disp)(x, y);
-      m.at<int16_t>(y, x) =
-          std::isfinite(d) ? static_cast<int16_t>(std::lround(d * fixed)) : kInvalid;
-    }
   const int area = std::max(1, static_cast<int>(o.speckle_window / (level_scale * level_scale)));
-  const double diff = std::max(1.0, static_cast<double>(o.speckle_range * fixed / level_scale));
-  cv::filterSpeckles(m, kInvalid, area, diff);
-  for (int y = 0; y < h; ++y)
-    for (int x = 0; x < w; ++x)
-      if (m.at<int16_t>(y, x) == kInvalid) (*disp)(x, y) = std::numeric_limits<float>::quiet_NaN();
+  // cv::filterSpeckles rounds its double tolerance (cvRound: half to even).
+  const int diff = static_cast<int>(
+      std::nearbyint(std::max(1.0, static_cast<double>(o.speckle_range * fixed / level_scale))));
+  AtLeast(ctx->speckle_value, np);
+  AtLeast(ctx->speckle_run, np);
+  int16_t* q = ctx->speckle_value.data();
+  int32_t* run = ctx->speckle_run.data();
+  const float* d = disp->data();
+  for (size_t p = 0; p < np; ++p) {
+    // std::lround without the libm call: halves away from zero; |d| * fixed < 2^15, so adding
+    // 0.5 in double is exact.
+    const float v = d[p] * fixed;
+    const int r = static_cast<int>(std::fabs(static_cast<double>(v)) + 0.5);
+    q[p] = static_cast<int16_t>(std::isfinite(v) ? (v < 0 ? -r : r) : 0);
+  }
+  std::vector<int32_t>& parent = ctx->run_parent;
+  std::vector<int32_t>& size = ctx->run_size;  // pixels, valid at roots
+  parent.clear();
+  size.clear();
+  auto find = [&](int32_t r) {
+    while (parent[r] != r) r = parent[r] = parent[parent[r]];  // path halving
+    return r;
+  };
+  auto joined = [&](size_t a, size_t b) { return std::abs(q[a] - q[b]) <= diff; };
+  for (int y = 0; y < h; ++y) {
+    const size_t row = static_cast<size_t>(y) * w;
+    for (int x = 0; x < w; ++x) {
+      const size_t p = row + x;
+      if (!std::isfinite(d[p])) {
+        run[p] = -1;
+      } else if (x > 0 && run[p - 1] >= 0 && joined(p, p - 1)) {
+        run[p] = run[p - 1];
+        ++size[run[p]];
+      } else {
+        run[p] = static_cast<int32_t>(parent.size());
+        parent.push_back(run[p]);
+        size.push_back(1);
+      }
+    }
+    if (y == 0) continue;
+    int32_t last_a = -1, last_b = -1;  // the pair joined last (runs repeat along a row)
+    for (int x = 0; x < w; ++x) {
+      const size_t p = row + x;
+      const int32_t a = run[p], b = run[p - w];
+      if (a < 0 || b < 0 || (a == last_a && b == last_b) || !joined(p, p - w)) continue;
+      last_a = a;
+      last_b = b;
+      int32_t ra = find(a), rb = find(b);
+      if (ra == rb) continue;
+      if (size[ra] < size[rb]) std::swap(ra, rb);
+      parent[rb] = ra;
+      size[ra] += size[rb];
+    }
+  }
+  // Per run: removed or kept (its root's area), then per pixel.
+  const int32_t runs = static_cast<int32_t>(parent.size());
+  for (int32_t r = 0; r < runs; ++r) size[r] = size[find(r)];
+  const float nan = std::numeric_limits<float>::quiet_NaN();
+  float* out = disp->data();
+  for (size_t p = 0; p < np; ++p)
+    if (run[p] >= 0 && size[run[p]] <= area) out[p] = nan;
+  ctx->Track();
 }
+
+namespace {
 
 // kernels::kNoPartner where the census window (cw x ch, borders replicated) of a pixel touches a
 // non-finite value, else 0.
@@ -268,8 +323,10 @@ uint64_t MatchLevel(const SgmOptions& o, const Level& lv, Raster<float>* disp, R
   const int bits = o.census_width * o.census_height - 1;
   AtLeast(ctx->census_left, np);
   AtLeast(ctx->census_right, static_cast<size_t>(wr) * h);
-  kernels::Census(L.data(), w, h, o.census_width, o.census_height, ctx->census_left.data());
-  kernels::Census(R.data(), wr, h, o.census_width, o.census_height, ctx->census_right.data());
+  kernels::Census(L.data(), w, h, o.census_width, o.census_height, ctx->census_left.data(),
+                  IsaOf(o.simd));
+  kernels::Census(R.data(), wr, h, o.census_width, o.census_height, ctx->census_right.data(),
+                  IsaOf(o.simd));
   NodataMap(L, o.census_width, o.census_height, &ctx->invalid_left);
   NodataMap(R, o.census_width, o.census_height, &ctx->invalid_right);
 
@@ -365,38 +422,47 @@ uint64_t MatchLevel(const SgmOptions& o, const Level& lv, Raster<float>* disp, R
   kernels::SweepLevel(in, scratch, win, IsaOf(o.simd));
 
   const auto t_sweeps = Clock::now();
-  // Left-right check, sub-pixel parabola, confidence.
+  // Left-right check, sub-pixel parabola, confidence: computed for every pixel and selected
+  // without branches (which pixels fail the check is data-dependent and mispredicted often).
   const float nan = std::numeric_limits<float>::quiet_NaN();
+  const bool refine = lv.last && o.subpixel;
+  const int lr = o.lr_max_diff;
   for (int y = 0; y < h; ++y) {
+    const size_t row = static_cast<size_t>(y) * w;
+    const int32_t* left_d = ctx->disp_left.data() + row;
+    const int16_t* right_d = ctx->disp_right.data() + static_cast<size_t>(y) * wr + shift;
+    const int32_t* lo = ctx->lo.data() + row;
+    const uint16_t* count = ctx->count.data() + row;
+    const uint16_t* below = ctx->win_below.data() + row;
+    const uint16_t* cost = ctx->win_cost.data() + row;
+    const uint16_t* above = ctx->win_above.data() + row;
+    const uint16_t* second = want_second ? ctx->win_second.data() + row : nullptr;
+    float* out = disp->row(y);
+    float* conf_out = conf ? conf->row(y) : nullptr;
     for (int x = 0; x < w; ++x) {
-      const size_t p = static_cast<size_t>(y) * w + x;
-      const int d = ctx->disp_left[p];
-      float out = nan;
-      float confidence = 0;
-      if (d != kernels::kNoDisparity) {
-        const int xr = x + shift - d;
-        const int dr = ctx->disp_right[static_cast<size_t>(y) * wr + xr];
-        const bool consistent = o.lr_max_diff < 0 || (dr != kernels::kNoRightDisparity &&
-                                                      std::abs(dr - d) <= o.lr_max_diff);
-        if (consistent) {
-          const int k = d - ctx->lo[p], n = ctx->count[p];
-          out = static_cast<float>(d);
-          if (lv.last && o.subpixel && k > 0 && k + 1 < n && d > lv.dmin && d < lv.dmax) {
-            const float a = ctx->win_below[p], b = ctx->win_cost[p], e = ctx->win_above[p];
-            const float denom = a - 2 * b + e;
-            if (denom > 0) out += std::clamp((a - e) / (2 * denom), -0.5f, 0.5f);
-          }
-          if (want_second) {
-            // Peak ratio against the best cost outside the winner's +-1 neighbourhood.
-            const uint16_t second = ctx->win_second[p];
-            if (second != kernels::kInfinity && second > 0)
-              confidence =
-                  std::clamp(static_cast<float>(second - ctx->win_cost[p]) / second, 0.0f, 1.0f);
-          }
-        }
+      const bool has = left_d[x] != kernels::kNoDisparity;
+      const int d = has ? left_d[x] : 0;
+      const int dr = has ? right_d[x - d] : kernels::kNoRightDisparity;  // right x = x + shift - d
+      const bool consistent =
+          has && (lr < 0 || (dr != kernels::kNoRightDisparity && std::abs(dr - d) <= lr));
+      float v = static_cast<float>(d);
+      if (refine) {
+        const int k = d - lo[x];
+        const float a = below[x], b = cost[x], e = above[x];
+        const float denom = a - 2 * b + e;
+        const bool fit = k > 0 && k + 1 < count[x] && d > lv.dmin && d < lv.dmax && denom > 0;
+        const float t = std::clamp((a - e) / (2 * denom), -0.5f, 0.5f);
+        v += fit ? t : 0.0f;
       }
-      (*disp)(x, y) = out;
-      if (conf) (*conf)(x, y) = confidence;
+      out[x] = consistent ? v : nan;
+      if (want_second) {
+        // Peak ratio against the best cost outside the winner's +-1 neighbourhood.
+        const uint16_t s2 = second[x];
+        const float ratio = std::clamp(static_cast<float>(s2 - cost[x]) / s2, 0.0f, 1.0f);
+        conf_out[x] = consistent && s2 != kernels::kInfinity && s2 > 0 ? ratio : 0.0f;
+      } else if (conf_out) {
+        conf_out[x] = 0.0f;
+      }
     }
   }
   ctx->Track();
@@ -423,8 +489,10 @@ void SgmContext::Track() {
       (invalid_left.capacity() + invalid_right.capacity() + invalid_reversed.capacity()) *
           sizeof(uint8_t) +
       census_reversed.capacity() * sizeof(uint64_t) +
-      (right_row.capacity() + disp_right.capacity()) * sizeof(int16_t) +
-      disp_left.capacity() * sizeof(int32_t);
+      (right_row.capacity() + disp_right.capacity() + speckle_value.capacity()) * sizeof(int16_t) +
+      (disp_left.capacity() + speckle_run.capacity() + run_parent.capacity() +
+       run_size.capacity()) *
+          sizeof(int32_t);
   peak_bytes_ = std::max(peak_bytes_, b);
 }
 
@@ -553,7 +621,7 @@ Status MatchTile(const SgmOptions& o, const Raster<float>& left, const Raster<fl
     const uint64_t e = MatchLevel(o, lv, &level_disp, lv.last && confidence ? &conf : nullptr, ctx);
     evaluations += e;
     if (lv.last) ctx->last_full_res_evaluations_ = e;
-    RemoveSpeckles(o, &level_disp, static_cast<float>(scale));
+    RemoveSpeckles(o, &level_disp, static_cast<float>(scale), ctx);
     disp = std::move(level_disp);
   }
   ctx->last_evaluations_ = evaluations;

@@ -101,7 +101,10 @@ class SgmContext {
   std::vector<uint16_t> win_cost, win_below, win_above, win_second;  // costs around the winners
   std::vector<uint64_t> census_reversed;                             // one right row, reversed
   std::vector<uint8_t> invalid_reversed;
-  std::vector<uint16_t> p2_rows;  // adapted P2 per direction of the current row
+  std::vector<uint16_t> p2_rows;              // adapted P2 per direction of the current row
+  std::vector<int16_t> speckle_value;         // speckle filter: fixed-point disparities
+  std::vector<int32_t> speckle_run;           // speckle filter: run of each pixel (-1 invalid)
+  std::vector<int32_t> run_parent, run_size;  // speckle filter: union-find over runs
   void Track();
   uint64_t last_evaluations_ = 0;
   uint64_t last_full_res_evaluations_ = 0;
@@ -109,6 +112,13 @@ class SgmContext {
  private:
   size_t peak_bytes_ = 0;
 };
+
+// Speckle removal as MatchTile applies it to each level (level_scale = 2^level): removes every
+// 4-connected blob of valid (finite) disparities, neighbours within speckle_range / level_scale
+// px, of at most speckle_window / level_scale^2 pixels (set to NaN). Disparities are compared in
+// cv::filterSpeckles' 16x fixed point and the result equals that function's; scratch from `ctx`.
+void RemoveSpeckles(const SgmOptions& options, core::Raster<float>* disparity, float level_scale,
+                    SgmContext* ctx);
 
 // Fills `disparity` (its window() = output window in left-image pixels, NaN = invalid) and, when
 // not null, `confidence` (same window, 0..1). `left` and `right` carry their windows in image

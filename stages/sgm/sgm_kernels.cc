@@ -33,6 +33,25 @@ void Census(const float* image, int w, int h, int cw, int ch, uint64_t* out) {
   }
 }
 
+void Census(const float* image, int w, int h, int cw, int ch, uint64_t* out, Isa isa) {
+  if (BestIsa(isa) != Isa::kAvx512) {
+    Census(image, w, h, cw, ch, out);
+    return;
+  }
+  // Rows extended by replication once, so the kernels' vector loads need no bounds checks.
+  const int rx = cw / 2;
+  const size_t stride = static_cast<size_t>(w) + 2 * rx + kCensusSlack;
+  std::vector<float> padded(stride * h);
+  for (int y = 0; y < h; ++y) {
+    const float* src = image + static_cast<size_t>(y) * w;
+    float* dst = padded.data() + stride * y;
+    std::fill(dst, dst + rx, src[0]);
+    std::copy(src, src + w, dst + rx);
+    std::fill(dst + rx + w, dst + stride, src[w - 1]);
+  }
+  CensusPaddedAvx512(padded.data() + rx, stride, w, h, cw, ch, out);
+}
+
 namespace {
 inline uint16_t AddSat(uint32_t a, uint32_t b) {
   return static_cast<uint16_t>(std::min<uint32_t>(a + b, 0xFFFF));

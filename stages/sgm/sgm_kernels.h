@@ -29,6 +29,21 @@ inline constexpr int16_t kNoRightDisparity = INT16_MIN;
 // the cw x ch window (row-major, centre skipped) is darker than the centre. Borders replicate.
 void Census(const float* image, int w, int h, int cw, int ch, uint64_t* out);
 
+// Instruction sets of the kernels; all give bit-identical results.
+enum class Isa { kPortable, kAvx2, kAvx512 };
+
+// Census with the best kernels this CPU has, at most `isa` (bit-identical to the one above):
+// the AVX-512 kernel, else the portable loop (which compilers vectorise well; an AVX2 kernel
+// with 64-bit lane widening measured 0.7x of it).
+void Census(const float* image, int w, int h, int cw, int ch, uint64_t* out, Isa isa);
+// Columns of the padded image of CensusPaddedAvx512 on each side of a row: left `rx`, right
+// rx + kCensusSlack (the kernel reads whole vectors past the last pixel).
+inline constexpr int kCensusSlack = 16;
+// The AVX-512 census on an image whose rows (stride floats apart, `padded` pointing at pixel
+// (0, 0)) are extended by replication as above; rows are clamped by the kernel.
+void CensusPaddedAvx512(const float* padded, size_t stride, int w, int h, int cw, int ch,
+                        uint64_t* out);
+
 // One pixel, one path: out[k] = cost[k] + min(prev[k+1], prev[k] + p1, prev[k+2] + p1,
 // min_prev + p2) - min_prev, sum[k] += out[k] (16-bit saturating). `prev` holds n + 2 values:
 // the predecessor's path costs in this pixel's disparity frame, one guard on each side. n is a
@@ -93,9 +108,6 @@ struct LevelWinners {
   uint16_t* second = nullptr;    // best cost outside winner +-1 (want_second), kInfinity if none
   int16_t* right = nullptr;      // right_width x height: right-image winner, kNoRightDisparity
 };
-
-// Instruction sets of the sweep kernels; all give bit-identical results.
-enum class Isa { kPortable, kAvx2, kAvx512 };
 
 // Both sweeps: forward (rows down, columns right) computes the costs and the forward paths,
 // backward adds the opposite paths and takes the left and right winners row by row. Runs the

@@ -8,6 +8,7 @@
 #include <algorithm>
 #include <cmath>
 #include <limits>
+#include <opencv2/calib3d.hpp>
 #include <random>
 #include <vector>
 
@@ -293,6 +294,88 @@ TEST(SgmKernels, Avx512Avx2AndPortableBitForBit) {
       o.pyramid_levels = levels;
       SCOPED_TRACE(::testing::Message() << paths << " paths, " << levels << " levels");
       ExpectKernelsAgree(o, p);
+    }
+}
+
+// The census transform: a hand-computed 3x3 code, and the AVX-512, AVX2 and portable kernels
+// bit for bit on random images with ties, NaN and widths that leave partial vectors.
+TEST(SgmKernels, CensusKnownCodeAndAllIsasAgree) {
+  const kernels::Isa isas[3] = {kernels::Isa::kPortable, kernels::Isa::kAvx2,
+                                kernels::Isa::kAvx512};
+  const float tiny[9] = {1, 9, 2, 8, 5, 7, 3, 6, 4};
+  for (kernels::Isa isa : isas) {
+    uint64_t code[9];
+    kernels::Census(tiny, 3, 3, 3, 3, code, isa);
+    EXPECT_EQ(code[4], 0xA5u) << static_cast<int>(isa);  // 1 . 2 . . 3 . 4 darker than 5
+    // Corner (0, 0) with replicated borders: neighbours 1 1 9 1 9 8 8 5 against 1 -> none darker.
+    EXPECT_EQ(code[0], 0u) << static_cast<int>(isa);
+  }
+  std::mt19937 rng(17);
+  int64_t ones = 0;
+  for (int w : {1, 5, 8, 13, 16, 17, 37})
+    for (int h : {1, 4, 9})
+      for (auto [cw, ch] : {std::pair{9, 7}, {5, 5}, {3, 3}, {7, 9}}) {
+        std::vector<float> img(static_cast<size_t>(w) * h);
+        for (float& v : img)
+          v = rng() % 11 == 0 ? std::numeric_limits<float>::quiet_NaN()
+                              : static_cast<float>(rng() % 8);  // few levels: many ties
+        std::vector<uint64_t> ref(img.size()), got(img.size());
+        kernels::Census(img.data(), w, h, cw, ch, ref.data());
+        for (uint64_t c : ref) ones += __builtin_popcountll(c);
+        for (kernels::Isa isa : isas) {
+          std::fill(got.begin(), got.end(), ~uint64_t{0});
+          kernels::Census(img.data(), w, h, cw, ch, got.data(), isa);
+          ASSERT_EQ(ref, got) << w << "x" << h << " window " << cw << "x" << ch << " isa "
+                              << static_cast<int>(isa);
+        }
+      }
+  EXPECT_GT(ones, 10000);  // the codes are not trivially zero
+}
+
+// RemoveSpeckles removes exactly what cv::filterSpeckles removes on the same fixed-point map
+// (random blobs of 1..400 pixels on a sloped plane with NaN holes), at pyramid scales 1, 2, 4 and
+// for a range so wide that the fixed point is 1x.
+TEST(SgmSpeckles, SameAsOpenCvFilterSpeckles) {
+  std::mt19937 rng(23);
+  const int w = 203, h = 151;
+  for (auto [dmin, dmax] : {std::pair{0, 63}, {-3000, 3000}})
+    for (float scale : {1.0f, 2.0f, 4.0f}) {
+      Raster<float> d(w, h);
+      for (int y = 0; y < h; ++y)
+        for (int x = 0; x < w; ++x) d(x, y) = 10.0f + 0.01f * x + 0.003f * y;
+      for (int b = 0; b < 120; ++b) {
+        const int bw = 1 + rng() % 20, bh = 1 + rng() % 20, x0 = rng() % w, y0 = rng() % h;
+        const float v = rng() % 5 == 0 ? std::numeric_limits<float>::quiet_NaN()
+                                       : static_cast<float>(rng() % 6000) / 100.0f;
+        for (int y = y0; y < std::min(h, y0 + bh); ++y)
+          for (int x = x0; x < std::min(w, x0 + bw); ++x) d(x, y) = v + 0.05f * (rng() % 3);
+      }
+      SgmOptions o = Range(dmin, dmax);
+      // Reference: the fixed-point conversion MatchTile used before, then OpenCV.
+      const float fixed = (std::max(std::abs(dmin), std::abs(dmax)) + 2) * 16 < 32000 ? 16 : 1;
+      const int16_t kInvalid = std::numeric_limits<int16_t>::min();
+      cv::Mat m(h, w, CV_16S);
+      for (int y = 0; y < h; ++y)
+        for (int x = 0; x < w; ++x)
+          m.at<int16_t>(y, x) = std::isfinite(d(x, y))
+                                    ? static_cast<int16_t>(std::lround(d(x, y) * fixed))
+                                    : kInvalid;
+      cv::filterSpeckles(m, kInvalid,
+                         std::max(1, static_cast<int>(o.speckle_window / (scale * scale))),
+                         std::max(1.0, static_cast<double>(o.speckle_range * fixed / scale)));
+      SgmContext ctx;
+      const Raster<float> before = d;
+      RemoveSpeckles(o, &d, scale, &ctx);
+      int removed = 0;
+      for (int y = 0; y < h; ++y)
+        for (int x = 0; x < w; ++x) {
+          const bool gone = std::isfinite(before(x, y)) && !std::isfinite(d(x, y));
+          removed += gone ? 1 : 0;
+          ASSERT_EQ(m.at<int16_t>(y, x) == kInvalid, !std::isfinite(d(x, y)))
+              << "scale " << scale << " range " << dmin << ".." << dmax << " at " << x << "," << y;
+          if (!gone && std::isfinite(d(x, y))) ASSERT_EQ(before(x, y), d(x, y));
+        }
+      EXPECT_GT(removed, scale == 1 ? 200 : 10) << "scale " << scale;  // blobs were removed
     }
 }
 
