@@ -6,9 +6,10 @@ target_link_libraries(sat2dsm_stage_sgm
   PUBLIC sat2dsm_core TBB::tbb opencv_core opencv_imgproc opencv_calib3d)
 target_include_directories(sat2dsm_stage_sgm SYSTEM PUBLIC ${OpenCV_INCLUDE_DIRS})
 # Only the AVX2 / AVX-512 kernels get that code generation (run-time dispatch keeps other CPUs
-# working).
+# working). GCC 12 warns inside its own avx512fintrin.h (`__Y` of _mm512_undefined_*): silenced
+# for that file only.
 if(CMAKE_SYSTEM_PROCESSOR MATCHES "x86_64|AMD64|amd64|i.86")
   set_source_files_properties(sgm_kernels_avx2.cc PROPERTIES COMPILE_OPTIONS "-mavx2;-mpopcnt")
   set_source_files_properties(sgm_kernels_avx512.cc PROPERTIES COMPILE_OPTIONS
-    "-mavx2;-mpopcnt;-mavx512f;-mavx512bw;-mavx512vl;-mavx512vpopcntdq")
+    "-mavx2;-mpopcnt;-mavx512f;-mavx512bw;-mavx512vl;-mavx512vpopcntdq;-Wno-maybe-uninitialized")
 endif()
