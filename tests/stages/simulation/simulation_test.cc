@@ -253,7 +253,7 @@ TEST(SunPosition, SolsticeAndEquinoxNoon) {
     }
     return best_el;
   };
-  double t;
+  double t = 0;
   EXPECT_NEAR(noon(6, 21, t), 90 - 34.3 + 23.44, 0.05);
   EXPECT_NEAR(SunAzimuthElevation(t, -118.5, 34.3).x(), 180.0, 1.0);
   EXPECT_NEAR(std::fmod(t, 86400.0) / 60.0, 19 * 60 + 56.2, 2.0);
