@@ -11,22 +11,13 @@
 #include <filesystem>
 #include <string>
 
+#include "bench/bench_support.h"
 #include "core/rpc_io.h"
 #include "stages/dsm/dsm.h"
 #include "stages/simulation/simulate.h"
 #include "tiling/memory.h"
 
 using namespace sat2dsm;
-
-namespace {
-
-double CpuNow() {
-  timespec t;
-  clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &t);
-  return t.tv_sec + 1e-9 * t.tv_nsec;
-}
-
-}  // namespace
 
 int main(int argc, char** argv) {
   const std::string preset = argc > 1 ? argv[1] : "small";
@@ -84,12 +75,12 @@ int main(int argc, char** argv) {
     e.threads = threads == 0 ? 2 : threads;
     e.tile_size = tile;
     e.progress = false;
-    const double c0 = CpuNow();
+    const double c0 = bench::ProcessCpuSeconds();
     const auto w0 = std::chrono::steady_clock::now();
     const stages::dsm::DsmRun r = std::move(stages::dsm::RunDsm(o, e)).value();
     const double wall =
         std::chrono::duration<double>(std::chrono::steady_clock::now() - w0).count();
-    const double cpu = CpuNow() - c0;
+    const double cpu = bench::ProcessCpuSeconds() - c0;
     const double cells = static_cast<double>(r.cells);
     const double km2 = cells * res * res * 1e-6;
     const double left_mpx = cells * res * res / (r.plan.gsd1 * r.plan.gsd1) * 1e-6;

@@ -24,6 +24,7 @@
 #include <string>
 #include <vector>
 
+#include "bench/bench_support.h"
 #include "core/gdal_io.h"
 #include "core/rpc_io.h"
 #include "stages/dsm/discontinuity.h"
@@ -35,12 +36,6 @@
 using namespace sat2dsm;
 
 namespace {
-
-double CpuNow() {
-  timespec t;
-  clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &t);
-  return t.tv_sec + 1e-9 * t.tv_nsec;
-}
 
 std::vector<std::string> Split(const std::string& s, char sep) {
   std::vector<std::string> out;
@@ -374,7 +369,7 @@ int main(int argc, char** argv) {
         DiagnoseEdges(o, truth);
         continue;
       }
-      const double c0 = CpuNow();
+      const double c0 = bench::ProcessCpuSeconds();
       const bool oracle = var.name.rfind("oracle", 0) == 0;
       stages::dsm::DsmRun r;
       evaluation::DemGrid dsm;
@@ -386,7 +381,7 @@ int main(int argc, char** argv) {
         r = std::move(stages::dsm::RunDsm(o, e)).value();
         dsm = std::move(evaluation::LoadDem(o.out)).value();
       }
-      const double cpu = CpuNow() - c0;
+      const double cpu = bench::ProcessCpuSeconds() - c0;
       evaluation::EvaluateOptions eo;
       const evaluation::Evaluation ev = std::move(evaluation::Evaluate(dsm, truth, eo)).value();
       evaluation::WriteReportImages(ev, truth, dir + "/" + var.name + "_eval", 3.0).ThrowIfError();

@@ -9,6 +9,7 @@
 #include <functional>
 #include <string>
 
+#include "bench/bench_support.h"
 #include "stages/epipolar/rectify.h"
 #include "stages/sgm/opencv_sgbm.h"
 #include "stages/sgm/sgm.h"
@@ -17,32 +18,8 @@
 using namespace sat2dsm;
 using stages::epipolar::Affine23;
 
-namespace {
-
-struct Timing {
-  double wall = 1e30, cpu = 1e30;
-};
-
-double CpuNow() {
-  timespec t;
-  clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &t);
-  return t.tv_sec + 1e-9 * t.tv_nsec;
-}
-
-Timing Best(int repeats, const std::function<void()>& f) {
-  Timing best;
-  for (int i = 0; i < repeats; ++i) {
-    const auto w0 = std::chrono::steady_clock::now();
-    const double c0 = CpuNow();
-    f();
-    best.cpu = std::min(best.cpu, CpuNow() - c0);
-    best.wall = std::min(
-        best.wall, std::chrono::duration<double>(std::chrono::steady_clock::now() - w0).count());
-  }
-  return best;
-}
-
-}  // namespace
+using bench::Best;
+using bench::Timing;
 
 int main(int argc, char** argv) {
   const std::string preset = argc > 1 ? argv[1] : "small";

@@ -13,6 +13,7 @@
 #include <string>
 #include <vector>
 
+#include "bench/bench_support.h"
 #include "core/gdal_io.h"
 #include "core/log.h"
 #include "core/rpc_io.h"
@@ -30,8 +31,6 @@ std::string Data(const std::string& rel) {
   const char* env = std::getenv("SAT2DSM_TEST_DATA");
   return (env ? std::string(env) : std::string(SAT2DSM_TEST_DATA_DEFAULT)) + "/" + rel;
 }
-
-double Cpu() { return static_cast<double>(std::clock()) / CLOCKS_PER_SEC; }
 
 // Per-view truth of a simulated scene: true cameras and written-RPC biases (pixels).
 struct Truth {
@@ -57,9 +56,9 @@ void RunScene(const std::string& label, const std::vector<std::string>& paths,
     size_t matches_total = 0;
     for (size_t i = 0; i < paths.size(); ++i) {
       for (size_t j = i + 1; j < paths.size(); ++j) {
-        const double c0 = Cpu();
+        const double c0 = bench::ProcessCpuSeconds();
         orientation::PairTiePoints p = orientation::MatchPair(ds[i], cams[i], ds[j], cams[j], o);
-        const double cpu = Cpu() - c0;
+        const double cpu = bench::ProcessCpuSeconds() - c0;
         p.image1 = static_cast<int>(i);
         p.image2 = static_cast<int>(j);
         std::printf(
@@ -85,9 +84,9 @@ void RunScene(const std::string& label, const std::vector<std::string>& paths,
          {orientation::BiasModel::kShift, orientation::BiasModel::kAffine}) {
       orientation::BundleOptions bo;
       bo.model = m;
-      const double c0 = Cpu();
+      const double c0 = bench::ProcessCpuSeconds();
       const orientation::BundleResult r = orientation::AdjustBundle(views, pairs, bo);
-      const double cpu = Cpu() - c0;
+      const double cpu = bench::ProcessCpuSeconds() - c0;
       std::printf(
           "%s %s adjustment %s: %d tie points, %d rejected, %d iterations, wall %.3f s, cpu "
           "%.3f s, residual rms %.3f -> %.3f px, median %.3f -> %.3f px; total cpu (tie "
@@ -125,10 +124,10 @@ int RunSimulated(const std::string& dir, const std::string& preset, int views) {
     return 1;
   }
   if (!std::filesystem::exists(std::filesystem::path(dir) / "scene.json")) {
-    const double c0 = Cpu();
+    const double c0 = bench::ProcessCpuSeconds();
     simulation::WriteScene(*plan).ThrowIfError();
     std::printf("simulated %s with %d views into %s: cpu %.1f s\n", preset.c_str(), views,
-                dir.c_str(), Cpu() - c0);
+                dir.c_str(), bench::ProcessCpuSeconds() - c0);
   }
   Truth t;
   std::vector<std::string> paths;
