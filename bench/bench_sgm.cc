@@ -17,6 +17,7 @@
 #include <string>
 #include <vector>
 
+#include "bench/bench_support.h"
 #include "core/gdal_io.h"
 #include "core/log.h"
 #include "stages/sgm/opencv_sgbm.h"
@@ -36,30 +37,8 @@ struct Pair {
   int dmin = 0, dmax = 0;
 };
 
-// Best wall and process-CPU seconds over `repeats` runs. CPU time is what one core spent, which
-// stays meaningful when the machine is shared (wall time then includes waiting for a core).
-struct Timing {
-  double wall = 1e30, cpu = 1e30;
-};
-
-double CpuNow() {
-  timespec t{};
-  clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &t);
-  return t.tv_sec + t.tv_nsec * 1e-9;
-}
-
-Timing Best(int repeats, const std::function<void()>& f) {
-  Timing best;
-  for (int i = 0; i < repeats; ++i) {
-    const auto t0 = std::chrono::steady_clock::now();
-    const double c0 = CpuNow();
-    f();
-    best.cpu = std::min(best.cpu, CpuNow() - c0);
-    best.wall = std::min(
-        best.wall, std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
-  }
-  return best;
-}
+using sat2dsm::bench::Best;
+using sat2dsm::bench::Timing;
 
 // Fraction of evaluated pixels with error > 1 px (invalid counts as an error).
 double Bad1(const Raster<float>& d, const Pair& p) {
