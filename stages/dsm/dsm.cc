@@ -372,28 +372,7 @@ core::Result<DsmPlan> PlanDsm(const DsmOptions& o) {
 }
 
 PairDsmStage::PairDsmStage(DsmPlan plan, const DsmOptions& o, int source1, int source2)
-    : plan_(std::move(plan)),
-      fill_radius_(o.fill_radius),
-      edge_band_px_(o.edge_band_px),
-      edge_step_m_(o.edge_step_m),
-      edge_max_gap_px_(o.edge_max_gap_px),
-      wall_slope_m_(o.wall_slope_m),
-      min_confidence_(o.min_confidence),
-      guided_radius_(o.guided_radius),
-      spread_m_(o.cell_spread_m),
-      upper_quantile_(o.cell_upper_quantile),
-      ramp_radius_px_(o.ramp_radius_px),
-      visibility_tol_(o.visibility_tolerance_m),
-      ramp_tolerance_px_(o.ramp_tolerance_px),
-      guided_sigma_grey_(o.guided_sigma_grey),
-      wall_radius_px_(o.wall_radius_px),
-      edge_occluded_side_only_(o.edge_occluded_side_only),
-      exact_(o.exact_triangulation),
-      step_px_(o.lattice_step_px),
-      step_d_(o.lattice_step_d),
-      block_m_(o.rectification_block_m),
-      source1_(source1),
-      source2_(source2) {
+    : plan_(std::move(plan)), options_(o), source1_(source1), source2_(source2) {
   view1_ = {&*plan_.camera1, plan_.extent1, plan_.name1};
   view2_ = {&*plan_.camera2, plan_.extent2, plan_.name2};
   plan_lonlat_ = std::make_unique<tiling::CrsTransform>(plan_.grid.wkt);
@@ -417,7 +396,7 @@ PairDsmStage::PairDsmStage(DsmPlan plan, const DsmOptions& o, int source1, int s
                                      -(y[1] - y[0]) / 10 / plan_.grid.transform.PixelSizeY());
     if (!toward_sat_[k].allFinite()) toward_sat_[k].setZero();
   }
-  if (visibility_tol_ > 0)
+  if (options_.visibility_tolerance_m > 0)
     vis_margin_ = static_cast<int64_t>(std::ceil(
                       kVisibilityHeightM *
                       std::max({std::abs(toward_sat_[0].x()), std::abs(toward_sat_[0].y()),
@@ -500,13 +479,13 @@ PairDsmStage::TileGeometry PairDsmStage::GeometryWith(const core::Window& tile_w
   const double ox = gt.c[0], oy = gt.c[3];
   const double ex = ox + gt.PixelSizeX() * plan_.grid.width;
   const double ey = oy - gt.PixelSizeY() * plan_.grid.height;
-  const double bx = std::floor((0.5 * (gx0 + gx1) - ox) / block_m_);
-  const double by = std::floor((oy - 0.5 * (gy0 + gy1)) / block_m_);
+  const double bx = std::floor((0.5 * (gx0 + gx1) - ox) / options_.rectification_block_m);
+  const double by = std::floor((oy - 0.5 * (gy0 + gy1)) / options_.rectification_block_m);
   const epipolar::GroundTile block{plan_.grid.epsg,
-                                   std::max(ox, ox + bx * block_m_),
-                                   std::max(ey, oy - (by + 1) * block_m_),
-                                   std::min(ex, ox + (bx + 1) * block_m_),
-                                   std::min(oy, oy - by * block_m_),
+                                   std::max(ox, ox + bx * options_.rectification_block_m),
+                                   std::max(ey, oy - (by + 1) * options_.rectification_block_m),
+                                   std::min(ex, ox + (bx + 1) * options_.rectification_block_m),
+                                   std::min(oy, oy - by * options_.rectification_block_m),
                                    plan_.h_min,
                                    plan_.h_max};
   core::Result<epipolar::Rectification> rect =
@@ -615,47 +594,51 @@ void PairDsmStage::Process(std::span<const core::Raster<float>> inputs, core::Ra
     }
 
   // Disparities over the left window plus the fattening band's context (inside SGM's halo).
-  core::Raster<float> disp(
-      g.left_out
-          .Expanded((edge_band_px_ > 0 ? edge_band_px_ + edge_max_gap_px_ + 1 : 0) +
-                    (wall_slope_m_ > 0 ? wall_radius_px_ : 0) + guided_radius_ + ramp_radius_px_)
-          .Intersect(g.sgm.left));
+  core::Raster<float> disp(g.left_out
+                               .Expanded((options_.edge_band_px > 0
+                                              ? options_.edge_band_px + options_.edge_max_gap_px + 1
+                                              : 0) +
+                                         (options_.wall_slope_m > 0 ? options_.wall_radius_px : 0) +
+                                         options_.guided_radius + options_.ramp_radius_px)
+                               .Intersect(g.sgm.left));
   {
     CpuTimer t(ns_[2]);
     sgm::SgmContext& ctx =
         scratch.Object<sgm::SgmContext>(this, [] { return std::make_unique<sgm::SgmContext>(); });
     core::Raster<float> conf;
-    if (min_confidence_ > 0) conf = core::Raster<float>(disp.window());
+    if (options_.min_confidence > 0) conf = core::Raster<float>(disp.window());
     if (core::Status s = sgm::MatchTile(plan_.sgm, left, right, &disp,
-                                        min_confidence_ > 0 ? &conf : nullptr, &ctx);
+                                        options_.min_confidence > 0 ? &conf : nullptr, &ctx);
         !s.ok())
       throw core::Error(s.message());
-    if (min_confidence_ > 0)
+    if (options_.min_confidence > 0)
       for (size_t i = 0; i < disp.size(); ++i)
-        if (conf.data()[i] < min_confidence_) disp.data()[i] = kNanF;
-    if (guided_radius_ > 0)
-      GuidedMedian(disp, left, guided_radius_, static_cast<float>(guided_sigma_grey_));
-    if (ramp_radius_px_ > 0) {
+        if (conf.data()[i] < options_.min_confidence) disp.data()[i] = kNanF;
+    if (options_.guided_radius > 0)
+      GuidedMedian(disp, left, options_.guided_radius,
+                   static_cast<float>(options_.guided_sigma_grey));
+    if (options_.ramp_radius_px > 0) {
       const double k = std::min(std::abs(plan_.pair.k_min), std::abs(plan_.pair.k_max));
-      RemoveRamps(disp, ramp_radius_px_, static_cast<float>(edge_step_m_ * k),
-                  static_cast<float>(ramp_tolerance_px_));
+      RemoveRamps(disp, options_.ramp_radius_px, static_cast<float>(options_.edge_step_m * k),
+                  static_cast<float>(options_.ramp_tolerance_px));
     }
-    if (edge_band_px_ > 0) {
+    if (options_.edge_band_px > 0) {
       // Step threshold in disparity pixels: the smaller |disparity per metre| over the scene.
       const double k = std::min(std::abs(plan_.pair.k_min), std::abs(plan_.pair.k_max));
       FatteningOptions f;
-      f.band = edge_band_px_;
-      f.step_px = static_cast<float>(edge_step_m_ * k);
-      f.max_gap = edge_max_gap_px_;
-      f.occluded_side_only = edge_occluded_side_only_;
+      f.band = options_.edge_band_px;
+      f.step_px = static_cast<float>(options_.edge_step_m * k);
+      f.max_gap = options_.edge_max_gap_px;
+      f.occluded_side_only = options_.edge_occluded_side_only;
       f.higher_is_larger = plan_.pair.k_min + plan_.pair.k_max > 0;
       RemoveFatteningBand(disp, f);
     }
-    if (wall_slope_m_ > 0) {
+    if (options_.wall_slope_m > 0) {
       // Metres per pixel to disparity pixels per pixel: the larger |disparity per metre|, so
       // that nowhere in the scene a wall passes the limit.
       const double k = std::max(std::abs(plan_.pair.k_min), std::abs(plan_.pair.k_max));
-      RemoveSteepDisparities(disp, wall_radius_px_, static_cast<float>(wall_slope_m_ * k));
+      RemoveSteepDisparities(disp, options_.wall_radius_px,
+                             static_cast<float>(options_.wall_slope_m * k));
     }
   }
   const core::Window& dw = disp.window();
@@ -682,7 +665,7 @@ void PairDsmStage::Process(std::span<const core::Raster<float>> inputs, core::Ra
       const int64_t xr = static_cast<int64_t>(std::floor(u + 0.5 - d));
       return xr >= rw.x0 && xr < rw.x1() && right_valid(xr - rw.x0, v - rw.y0);
     };
-    if (exact_) {
+    if (options_.exact_triangulation) {
       for (int64_t v = lw.y0; v < lw.y1(); ++v)
         for (int64_t u = lw.x0; u < lw.x1(); ++u) {
           const float d = disp(u - dw.x0, v - dw.y0);
@@ -696,12 +679,19 @@ void PairDsmStage::Process(std::span<const core::Raster<float>> inputs, core::Ra
         }
       tr.to_grid->Transform(px.size(), px.data(), py.data());
     } else {
-      // Lattice of exact triangulations, trilinear in between: nodes every step_px_ epipolar
-      // pixels (u, v, on pixel centres) and step_d_ disparities spanning [dmin, dmax].
+      // Lattice of exact triangulations, trilinear in between: nodes every options_.lattice_step_px
+      // epipolar pixels (u, v, on pixel centres) and options_.lattice_step_d disparities spanning
+      // [dmin, dmax].
       const double u0 = lw.x0 + 0.5, v0 = lw.y0 + 0.5;
-      const int nu = static_cast<int>((lw.width - 1 + step_px_ - 1) / step_px_) + 1;
-      const int nv = static_cast<int>((lw.height - 1 + step_px_ - 1) / step_px_) + 1;
-      const int nd = (plan_.sgm.dmax - plan_.sgm.dmin + step_d_ - 1) / step_d_ + 1;
+      const int nu = static_cast<int>((lw.width - 1 + options_.lattice_step_px - 1) /
+                                      options_.lattice_step_px) +
+                     1;
+      const int nv = static_cast<int>((lw.height - 1 + options_.lattice_step_px - 1) /
+                                      options_.lattice_step_px) +
+                     1;
+      const int nd = (plan_.sgm.dmax - plan_.sgm.dmin + options_.lattice_step_d - 1) /
+                         options_.lattice_step_d +
+                     1;
       const size_t nn = static_cast<size_t>(nu) * nv * nd;
       std::vector<double>& nx = scratch.Doubles(3);
       std::vector<double>& ny = scratch.Doubles(4);
@@ -713,9 +703,9 @@ void PairDsmStage::Process(std::span<const core::Raster<float>> inputs, core::Ra
       for (int j = 0; j < nv; ++j)
         for (int i = 0; i < nu; ++i)
           for (int k = 0; k < nd; ++k) {
-            const epipolar::GroundPoint q =
-                epipolar::Triangulate(rect, *plan_.camera1, *plan_.camera2, u0 + i * step_px_,
-                                      v0 + j * step_px_, plan_.sgm.dmin + k * step_d_);
+            const epipolar::GroundPoint q = epipolar::Triangulate(
+                rect, *plan_.camera1, *plan_.camera2, u0 + i * options_.lattice_step_px,
+                v0 + j * options_.lattice_step_px, plan_.sgm.dmin + k * options_.lattice_step_d);
             if (!q.ok) continue;
             const size_t n = node(i, j, k);
             nx[n] = q.lon;
@@ -724,16 +714,16 @@ void PairDsmStage::Process(std::span<const core::Raster<float>> inputs, core::Ra
           }
       tr.to_grid->Transform(nn, nx.data(), ny.data());
       for (int64_t v = lw.y0; v < lw.y1(); ++v) {
-        const double fv = (v + 0.5 - v0) / step_px_;
+        const double fv = (v + 0.5 - v0) / options_.lattice_step_px;
         const int j = std::min(static_cast<int>(fv), std::max(nv - 2, 0));
         const double bv = nv > 1 ? fv - j : 0;
         for (int64_t u = lw.x0; u < lw.x1(); ++u) {
           const float d = disp(u - dw.x0, v - dw.y0);
           if (!valid_at(u, v, d)) continue;
-          const double fu = (u + 0.5 - u0) / step_px_;
+          const double fu = (u + 0.5 - u0) / options_.lattice_step_px;
           const int i = std::min(static_cast<int>(fu), std::max(nu - 2, 0));
           const double bu = nu > 1 ? fu - i : 0;
-          const double fd = (d - plan_.sgm.dmin) / step_d_;
+          const double fd = (d - plan_.sgm.dmin) / options_.lattice_step_d;
           const int k = std::clamp(static_cast<int>(std::floor(fd)), 0, std::max(nd - 2, 0));
           const double bd = nd > 1 ? fd - k : 0;
           double acc[3] = {0, 0, 0};
@@ -776,12 +766,13 @@ void PairDsmStage::Process(std::span<const core::Raster<float>> inputs, core::Ra
       cells.emplace_back(ri * w.width + ci, static_cast<float>(ph[i]));
       at.emplace_back(c, r);
     }
-    if (visibility_tol_ > 0) {
+    if (options_.visibility_tolerance_m > 0) {
       // First DSM, then every point whose line of sight to a satellite passes more than the
       // tolerance under it is dropped.
       std::vector<std::pair<int64_t, float>> first_cells = cells;
       std::vector<float> first(static_cast<size_t>(w.width * w.height), kNanF);
-      RasterizeCells(first_cells, spread_m_, upper_quantile_, first.data());
+      RasterizeCells(first_cells, options_.cell_spread_m, options_.cell_upper_quantile,
+                     first.data());
       float top = -std::numeric_limits<float>::infinity();
       for (float v : first)
         if (std::isfinite(v)) top = std::max(top, v);
@@ -807,7 +798,7 @@ void PairDsmStage::Process(std::span<const core::Raster<float>> inputs, core::Ra
             const int64_t idx = static_cast<int64_t>(rr) * w.width + static_cast<int64_t>(cc);
             if (idx == cells[k].first) continue;
             const float v = first[static_cast<size_t>(idx)];
-            if (std::isfinite(v) && v > h + visibility_tol_) {
+            if (std::isfinite(v) && v > h + options_.visibility_tolerance_m) {
               hidden = true;
               break;
             }
@@ -825,7 +816,7 @@ void PairDsmStage::Process(std::span<const core::Raster<float>> inputs, core::Ra
       if (ci < 0 || ri < 0 || ci >= tw.width || ri >= tw.height) continue;
       own.emplace_back(ri * tw.width + ci, h);
     }
-    RasterizeCells(own, spread_m_, upper_quantile_, out.data());
+    RasterizeCells(own, options_.cell_spread_m, options_.cell_upper_quantile, out.data());
   }
 }
 

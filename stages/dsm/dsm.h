@@ -170,27 +170,11 @@ class PairDsmStage : public tiling::SourceStage {
   TileGeometry GeometryWith(const core::Window& out, const tiling::CrsTransform& lonlat) const;
 
   DsmPlan plan_;
-  int fill_radius_;
-  int edge_band_px_;
-  double edge_step_m_;
-  int edge_max_gap_px_;
-  double wall_slope_m_;
-  double min_confidence_;
-  int guided_radius_;
-  double spread_m_, upper_quantile_;
-  int ramp_radius_px_;
-  double visibility_tol_;
+  DsmOptions options_;  // the run's settings (options_.sgm: use plan_.sgm, which has the range)
   // Horizontal motion along each view's line of sight toward the satellite, output-grid pixels
   // (columns, rows) per metre of height, at the scene centre.
   Eigen::Vector2d toward_sat_[2];
   int64_t vis_margin_ = 0;  // output cells of context the visibility test needs
-  double ramp_tolerance_px_;
-  double guided_sigma_grey_;
-  int wall_radius_px_;
-  bool edge_occluded_side_only_;
-  bool exact_;
-  int step_px_, step_d_;
-  double block_m_;
   int source1_, source2_;
   epipolar::View view1_, view2_;
   mutable std::atomic<int64_t> ns_[5] = {};  // CPU ns per step (see StepSeconds)
