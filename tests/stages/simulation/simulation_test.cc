@@ -240,6 +240,34 @@ TEST(RegionPresets, BuildingHeights) {
   }
 }
 
+// The evaluator caches 4 x 4 blocks and rebuilds a slot when a point falls in another block: a
+// point's height and material must not depend on which block held its slot before (a reused
+// building slot once kept an earlier building's gable ridge, so the images showed a ridge the
+// truth DSM did not have). Points visited in raster order over 400 m and each one again by a
+// fresh evaluator (an empty cache) must agree exactly.
+TEST(SurfaceEvaluator, SampleDoesNotDependOnTheCacheHistory) {
+  for (const uint64_t seed : {1, 2, 3}) {
+    SimulationOptions o = Tiny("/tmp/unused", 1, seed);
+    o.size_m = 200;
+    Result<ScenePlan> plan = PlanScene(o);
+    ASSERT_TRUE(plan.ok()) << plan.message();
+    SurfaceEvaluator ev(plan->surface);
+    int64_t n = 0, differ = 0, roofs = 0;
+    for (double y = -100; y < 300; y += 5)
+      for (double x = -100; x < 300; x += 5, ++n) {
+        const double e = plan->truth_x_min + x, nn = plan->truth_y_max - y;
+        const SurfaceSample warm = ev.Sample(e, nn, DateState{});
+        SurfaceEvaluator fresh(plan->surface);
+        const SurfaceSample cold = fresh.Sample(e, nn, DateState{});
+        differ += warm.height != cold.height || warm.material != cold.material ||
+                  warm.albedo != cold.albedo;
+        roofs += cold.material == Material::kFlatRoof || cold.material == Material::kGableRoof;
+      }
+    EXPECT_EQ(differ, 0) << "seed " << seed << ": " << differ << " of " << n << " points";
+    EXPECT_GT(roofs, n / 20) << "seed " << seed;  // the scene has buildings to get wrong
+  }
+}
+
 TEST(SunPosition, SolsticeAndEquinoxNoon) {
   // At local solar noon the sun is due south at elevation 90 - lat + declination. At 118.5 W
   // solar noon is 12:00 + 118.5 * 4 min - equation of time: ~19:56 UTC on 2015-06-21
