@@ -5,13 +5,16 @@
 // VARIANT = name:key=value,key=value (keys: census=WxH, lr=N, subpixel=0|1, speckle=N,
 // p1=N, p2=N, p2g=F, fill=R, band=K (edge_band_px), step=M (edge_step_m), fstep=M
 // (fill_step_m), gap=N (edge_max_gap_px), both=1 (both sides of steps),
-// wall=M (wall_slope_m), wr=N (wall_radius_px), conf=C (min_confidence),
+// wall=M (wall_slope_m), wr=N (wall_radius_px), conf=C (min_confidence), cr=N
+// (confidence_radius_px),
 // gm=R (guided_radius), gs=S (guided_sigma_grey), spread=M (cell_spread_m),
 // uq=Q (cell_upper_quantile), ramp=R (ramp_radius_px), rtol=T (ramp_tolerance_px),
-// vis=M (visibility_tolerance_m), tile=N (engine tile size), levels=N (sgm pyramid_levels),
+// vis=M (visibility_tolerance_m), vq=Q (visibility_quantile), vd=N (visibility_dilate_cells),
+// vp=N (visibility_passes), tile=N (engine tile size), levels=N (sgm pyramid_levels),
 // refine=N (sgm refine_radius), views=I/J; names diag* and oracle* are the diagnostics below);
 // without variants: the built-in table. Scenes are simulated (preset tiny) into
-// /tmp/bench_dsm_walls/<size>m_s<seed> when missing. Error maps of every run:
+// /tmp/bench_dsm_walls/<size>m_s<seed> ($BENCH_DSM_WALLS_DIR instead of /tmp/bench_dsm_walls)
+// when missing. Error maps of every run:
 // <scene>/<variant>_eval/error_map.png (+-3 m).
 #include <time.h>
 
@@ -99,6 +102,8 @@ void Apply(const Variant& v, stages::dsm::DsmOptions& o, Variant& views, int64_t
       o.wall_radius_px = std::stoi(val);
     } else if (k == "conf") {
       o.min_confidence = std::stod(val);
+    } else if (k == "cr") {
+      o.confidence_radius_px = std::stoi(val);
     } else if (k == "gm") {
       o.guided_radius = std::stoi(val);
     } else if (k == "gs") {
@@ -117,6 +122,12 @@ void Apply(const Variant& v, stages::dsm::DsmOptions& o, Variant& views, int64_t
       o.sgm.refine_radius = std::stoi(val);
     } else if (k == "vis") {
       o.visibility_tolerance_m = std::stod(val);
+    } else if (k == "vq") {
+      o.visibility_quantile = std::stod(val);
+    } else if (k == "vd") {
+      o.visibility_dilate_cells = std::stoi(val);
+    } else if (k == "vp") {
+      o.visibility_passes = std::stoi(val);
     } else if (k == "tile") {
       tile_size = std::stoll(val);
     } else if (k == "fstep") {
@@ -129,6 +140,43 @@ void Apply(const Variant& v, stages::dsm::DsmOptions& o, Variant& views, int64_t
       throw std::runtime_error("unknown variant key: " + k);
     }
   }
+}
+
+// The tiny scene in `dir` (simulated there when missing) with the simulator's exact RPCs written
+// to <dir>/truth_orientation.
+simulation::ScenePlan TinyScene(const std::string& dir, double size_m, int seed) {
+  simulation::SimulationOptions so;
+  so.preset = "tiny";
+  so.seed = static_cast<uint64_t>(seed);
+  so.out_dir = dir;
+  so.size_m = size_m;
+  so.threads = 1;
+  simulation::ScenePlan plan = std::move(simulation::PlanScene(so)).value();
+  if (!std::filesystem::exists(dir + "/truth_dsm.tif")) simulation::WriteScene(plan).ThrowIfError();
+  const std::string orient = dir + "/truth_orientation";
+  std::filesystem::create_directories(orient);
+  for (const auto& v : plan.views)
+    core::WriteRpb(orient + "/" + v.name + ".RPB", v.rpc_true).ThrowIfError();
+  return plan;
+}
+
+// The variant's options for the scene's pair on its truth grid, and the engine's tile size.
+stages::dsm::DsmOptions VariantOptions(const Variant& var, const simulation::ScenePlan& plan,
+                                       const std::string& dir, const std::string& orientation,
+                                       const std::string& out, int64_t& tile_size) {
+  stages::dsm::DsmOptions o;
+  Variant views;
+  Apply(var, o, views, tile_size);
+  o.image1 = dir + "/" + plan.views[views.view1 - 1].name + ".tif";
+  o.image2 = dir + "/" + plan.views[views.view2 - 1].name + ".tif";
+  o.orientation = orientation;
+  const double res = plan.truth_res;
+  o.aoi = std::array<double, 4>{plan.truth_x_min, plan.truth_y_max - res * plan.truth_height,
+                                plan.truth_x_min + res * plan.truth_width, plan.truth_y_max};
+  o.epsg = plan.epsg;
+  o.resolution = res;
+  o.out = out;
+  return o;
 }
 
 // The geometric oracle: the truth DSM's own disparities (truth points splatted into the left
@@ -259,11 +307,15 @@ void DiagnoseEdges(const stages::dsm::DsmOptions& o, const evaluation::DemGrid& 
     stages::dsm::GuidedMedian(disp, left, o.guided_radius, static_cast<float>(o.guided_sigma_grey));
   if (const char* dump = std::getenv("BENCH_DSM_WALLS_DUMP")) {  // debugging aid: the rasters
     const std::string d = dump;
-    std::printf("dump: left window %lld,%lld, disparity window %lld,%lld %lldx%lld\n",
-                static_cast<long long>(left.window().x0), static_cast<long long>(left.window().y0),
-                static_cast<long long>(lw.x0), static_cast<long long>(lw.y0),
-                static_cast<long long>(lw.width), static_cast<long long>(lw.height));
+    std::printf(
+        "dump: left window %lld,%lld, right window %lld,%lld, disparity window "
+        "%lld,%lld %lldx%lld\n",
+        static_cast<long long>(left.window().x0), static_cast<long long>(left.window().y0),
+        static_cast<long long>(right.window().x0), static_cast<long long>(right.window().y0),
+        static_cast<long long>(lw.x0), static_cast<long long>(lw.y0),
+        static_cast<long long>(lw.width), static_cast<long long>(lw.height));
     core::WriteGeoTiff(d + "/left.tif", left, {}).ThrowIfError();
+    core::WriteGeoTiff(d + "/right.tif", right, {}).ThrowIfError();
     core::WriteGeoTiff(d + "/sgm.tif", disp, {}).ThrowIfError();
     core::WriteGeoTiff(d + "/true.tif", truth_d, {}).ThrowIfError();
   }
@@ -311,9 +363,46 @@ void DiagnoseEdges(const stages::dsm::DsmOptions& o, const evaluation::DemGrid& 
         sum[c] / std::max(1.0, n[c]), 100 * bad[c] / std::max(1.0, n[c]));
 }
 
+// One DSM of the end-to-end chain (issue 7): `bench_dsm_walls e2e SCENE_DIR SIZE SEED ORIENT_DIR
+// OUT [VARIANT]` runs the pair img_02 / img_03 of the tiny scene in SCENE_DIR (simulated there
+// when missing) with the corrected RPCs of ORIENT_DIR (what `sat2dsm orient` wrote; `truth` = the
+// simulator's exact RPCs) on the truth grid, as `sat2dsm dsm ... --orientation ORIENT_DIR` with
+// the variant's keys, and prints its shift against the truth DSM:
+// "e2e <variant> dx dy dz nmad rmse <1m% valid%".
+int EndToEnd(int argc, char** argv) {
+  if (argc < 7) {
+    std::fprintf(stderr,
+                 "usage: bench_dsm_walls e2e SCENE_DIR SIZE SEED ORIENT_DIR|truth OUT [VARIANT]\n");
+    return 2;
+  }
+  const std::string dir = argv[2];
+  const simulation::ScenePlan plan = TinyScene(dir, std::stod(argv[3]), std::stoi(argv[4]));
+  std::string orient = argv[5];
+  if (orient == "truth") orient = dir + "/truth_orientation";
+  const Variant var = ParseVariant(argc > 7 ? argv[7] : "default");
+  int64_t tile_size = tiling::EngineOptions{}.tile_size;  // as `sat2dsm dsm`
+  const stages::dsm::DsmOptions o = VariantOptions(var, plan, dir, orient, argv[6], tile_size);
+  tiling::EngineOptions e;
+  e.threads = 1;
+  e.tile_size = tile_size;
+  e.progress = false;
+  const stages::dsm::DsmRun r = std::move(stages::dsm::RunDsm(o, e)).value();
+  const evaluation::DemGrid truth = std::move(evaluation::LoadDem(dir + "/truth_dsm.tif")).value();
+  const evaluation::DemGrid dsm = std::move(evaluation::LoadDem(o.out)).value();
+  const evaluation::Evaluation ev =
+      std::move(evaluation::Evaluate(dsm, truth, evaluation::EvaluateOptions{})).value();
+  const evaluation::ErrorStats& a = ev.accuracy.all;
+  std::printf("e2e %s %+.3f %+.3f %+.3f %.3f %.3f %.1f %.1f\n", var.name.c_str(),
+              ev.alignment.shift.x, ev.alignment.shift.y, ev.alignment.dz, a.nmad, a.rmse,
+              100 * a.completeness_1,
+              100.0 * static_cast<double>(r.valid_cells) / static_cast<double>(r.cells));
+  return 0;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
+  if (argc > 1 && std::string(argv[1]) == "e2e") return EndToEnd(argc, argv);
   const double size_m = argc > 1 ? std::stod(argv[1]) : 200;
   std::vector<int> seeds;
   for (const std::string& s : Split(argc > 2 ? argv[2] : "1,2,3,4,5", ','))
@@ -328,37 +417,16 @@ int main(int argc, char** argv) {
       "| seed | variant | dx m | dy m | dz m | NMAD m | RMSE m | <1 m %% | valid %% | CPU s |\n");
   std::printf("|---|---|---|---|---|---|---|---|---|---|\n");
   for (int seed : seeds) {
-    const std::string dir = "/tmp/bench_dsm_walls/" + std::to_string(static_cast<int>(size_m)) +
-                            "m_s" + std::to_string(seed);
-    simulation::SimulationOptions so;
-    so.preset = "tiny";
-    so.seed = static_cast<uint64_t>(seed);
-    so.out_dir = dir;
-    so.size_m = size_m;
-    so.threads = 1;
-    const simulation::ScenePlan plan = std::move(simulation::PlanScene(so)).value();
-    if (!std::filesystem::exists(dir + "/truth_dsm.tif"))
-      simulation::WriteScene(plan).ThrowIfError();
-    const std::string orient = dir + "/truth_orientation";
-    std::filesystem::create_directories(orient);
-    for (const auto& v : plan.views)
-      core::WriteRpb(orient + "/" + v.name + ".RPB", v.rpc_true).ThrowIfError();
+    const char* base = std::getenv("BENCH_DSM_WALLS_DIR");
+    const std::string dir = std::string(base ? base : "/tmp/bench_dsm_walls") + "/" +
+                            std::to_string(static_cast<int>(size_m)) + "m_s" + std::to_string(seed);
+    const simulation::ScenePlan plan = TinyScene(dir, size_m, seed);
     const evaluation::DemGrid truth =
         std::move(evaluation::LoadDem(dir + "/truth_dsm.tif")).value();
     for (const Variant& var : variants) {
-      stages::dsm::DsmOptions o;
-      Variant views;
       int64_t tile_size = 256;
-      Apply(var, o, views, tile_size);
-      o.image1 = dir + "/" + plan.views[views.view1 - 1].name + ".tif";
-      o.image2 = dir + "/" + plan.views[views.view2 - 1].name + ".tif";
-      o.orientation = orient;
-      const double res = plan.truth_res;
-      o.aoi = std::array<double, 4>{plan.truth_x_min, plan.truth_y_max - res * plan.truth_height,
-                                    plan.truth_x_min + res * plan.truth_width, plan.truth_y_max};
-      o.epsg = plan.epsg;
-      o.resolution = res;
-      o.out = dir + "/" + var.name + ".tif";
+      const stages::dsm::DsmOptions o = VariantOptions(var, plan, dir, dir + "/truth_orientation",
+                                                       dir + "/" + var.name + ".tif", tile_size);
       tiling::EngineOptions e;
       e.threads = 1;
       e.tile_size = tile_size;

@@ -59,37 +59,59 @@ void RemoveSteepDisparities(core::Raster<float>& disparity, int radius, float ma
     }
 }
 
-void RemoveRamps(core::Raster<float>& disparity, int radius, float step_px, float tolerance_px) {
-  if (radius <= 0 || disparity.empty()) return;
+namespace {
+
+// Extremes of the valid disparities in the (2 radius + 1)^2 square around every pixel (separable:
+// rows, then columns); +inf / -inf where the square holds none.
+void LocalExtremes(const core::Raster<float>& disparity, int radius, std::vector<float>& lo,
+                   std::vector<float>& hi) {
   const int64_t w = disparity.width(), h = disparity.height();
   const float inf = std::numeric_limits<float>::infinity();
   std::vector<float> lo_row(static_cast<size_t>(w * h)), hi_row(lo_row.size());
   for (int64_t y = 0; y < h; ++y)
     for (int64_t x = 0; x < w; ++x) {
-      float lo = inf, hi = -inf;
+      float l = inf, u = -inf;
       for (int64_t k = std::max<int64_t>(0, x - radius); k <= std::min(w - 1, x + radius); ++k) {
         const float d = disparity(k, y);
         if (!std::isfinite(d)) continue;
-        lo = std::min(lo, d);
-        hi = std::max(hi, d);
+        l = std::min(l, d);
+        u = std::max(u, d);
       }
-      lo_row[y * w + x] = lo;
-      hi_row[y * w + x] = hi;
+      lo_row[y * w + x] = l;
+      hi_row[y * w + x] = u;
     }
-  std::vector<uint8_t> drop(lo_row.size(), 0);
+  lo.assign(lo_row.size(), inf);
+  hi.assign(lo_row.size(), -inf);
   for (int64_t y = 0; y < h; ++y)
-    for (int64_t x = 0; x < w; ++x) {
-      const float d = disparity(x, y);
-      if (!std::isfinite(d)) continue;
-      float lo = inf, hi = -inf;
+    for (int64_t x = 0; x < w; ++x)
       for (int64_t k = std::max<int64_t>(0, y - radius); k <= std::min(h - 1, y + radius); ++k) {
-        lo = std::min(lo, lo_row[k * w + x]);
-        hi = std::max(hi, hi_row[k * w + x]);
+        lo[y * w + x] = std::min(lo[y * w + x], lo_row[k * w + x]);
+        hi[y * w + x] = std::max(hi[y * w + x], hi_row[k * w + x]);
       }
-      drop[y * w + x] = hi - lo > step_px && d - lo > tolerance_px && hi - d > tolerance_px;
-    }
-  for (int64_t i = 0; i < w * h; ++i)
-    if (drop[i]) disparity.data()[i] = std::numeric_limits<float>::quiet_NaN();
+}
+
+}  // namespace
+
+void RemoveRamps(core::Raster<float>& disparity, int radius, float step_px, float tolerance_px) {
+  if (radius <= 0 || disparity.empty()) return;
+  std::vector<float> lo, hi;
+  LocalExtremes(disparity, radius, lo, hi);
+  for (size_t i = 0; i < disparity.size(); ++i) {
+    float& d = disparity.data()[i];
+    if (std::isfinite(d) && hi[i] - lo[i] > step_px && d - lo[i] > tolerance_px &&
+        hi[i] - d > tolerance_px)
+      d = std::numeric_limits<float>::quiet_NaN();
+  }
+}
+
+void RemoveUnconfident(core::Raster<float>& disparity, const core::Raster<float>& confidence,
+                       float min_confidence, int radius, float step_px) {
+  if (!(min_confidence > 0) || disparity.empty()) return;
+  std::vector<float> lo, hi;
+  if (radius > 0) LocalExtremes(disparity, radius, lo, hi);
+  for (size_t i = 0; i < disparity.size(); ++i)
+    if (confidence.data()[i] < min_confidence && (radius <= 0 || hi[i] - lo[i] > step_px))
+      disparity.data()[i] = std::numeric_limits<float>::quiet_NaN();
 }
 
 void GuidedMedian(core::Raster<float>& disparity, const core::Raster<float>& guide, int radius,

@@ -45,6 +45,15 @@ void RemoveSteepDisparities(core::Raster<float>& disparity, int radius, float ma
 // edge (or a wall): it is removed (NaN).
 void RemoveRamps(core::Raster<float>& disparity, int radius, float step_px, float tolerance_px);
 
+// Low-confidence disparities: those whose `confidence` (same window, SGM's peak ratio 0..1) is
+// below `min_confidence` are removed (NaN); with `radius` > 0 only near a step, i.e. where the
+// extremes of the valid disparities in the (2 radius + 1)^2 square around the pixel differ by
+// more than `step_px` (walls, roof edges, occlusions: where a wrong disparity moves the DSM),
+// keeping the flat areas complete. Pixels within `radius` of the raster's border see only part
+// of their neighbourhood: give the raster that context.
+void RemoveUnconfident(core::Raster<float>& disparity, const core::Raster<float>& confidence,
+                       float min_confidence, int radius, float step_px);
+
 // Edge-preserving clean-up: every valid disparity becomes the weighted median of the valid
 // disparities in the (2 radius + 1)^2 square around it, a neighbour weighing
 // exp(-(dI / sigma_grey)^2 / 2) by its grey-level difference dI to the centre in `guide` (the

@@ -153,6 +153,15 @@ core::Status DsmOptions::Validate() const {
   if (!(visibility_tolerance_m >= 0))
     return core::Status::Failure(
         "--visibility-tolerance must be >= 0 metres (0 disables the visibility test)");
+  if (confidence_radius_px < 0 || confidence_radius_px > 16)
+    return core::Status::Failure("the confidence radius must be 0..16 epipolar pixels");
+  if (!(visibility_quantile == 0 || (visibility_quantile >= 0.5 && visibility_quantile <= 1)))
+    return core::Status::Failure(
+        "the visibility quantile must be 0 (the cell rule) or in [0.5, 1]");
+  if (visibility_dilate_cells < 0 || visibility_dilate_cells > 3)
+    return core::Status::Failure("the visibility dilation must be 0..3 cells");
+  if (visibility_passes < 1 || visibility_passes > 4)
+    return core::Status::Failure("the visibility passes must be 1..4");
   if (!(cell_spread_m >= 0))
     return core::Status::Failure("--cell-spread must be >= 0 metres (0 = median always)");
   if (!(cell_upper_quantile >= 0.5 && cell_upper_quantile <= 1))
@@ -397,11 +406,12 @@ PairDsmStage::PairDsmStage(DsmPlan plan, const DsmOptions& o, int source1, int s
     if (!toward_sat_[k].allFinite()) toward_sat_[k].setZero();
   }
   if (options_.visibility_tolerance_m > 0)
-    vis_margin_ = static_cast<int64_t>(std::ceil(
-                      kVisibilityHeightM *
-                      std::max({std::abs(toward_sat_[0].x()), std::abs(toward_sat_[0].y()),
-                                std::abs(toward_sat_[1].x()), std::abs(toward_sat_[1].y())}))) +
-                  1;
+    vis_margin_ = options_.visibility_passes *
+                      static_cast<int64_t>(std::ceil(
+                          kVisibilityHeightM *
+                          std::max({std::abs(toward_sat_[0].x()), std::abs(toward_sat_[0].y()),
+                                    std::abs(toward_sat_[1].x()), std::abs(toward_sat_[1].y())}))) +
+                  options_.visibility_passes + options_.visibility_dilate_cells;
 }
 
 StepSeconds PairDsmStage::step_seconds() const {
@@ -594,13 +604,15 @@ void PairDsmStage::Process(std::span<const core::Raster<float>> inputs, core::Ra
     }
 
   // Disparities over the left window plus the fattening band's context (inside SGM's halo).
-  core::Raster<float> disp(g.left_out
-                               .Expanded((options_.edge_band_px > 0
-                                              ? options_.edge_band_px + options_.edge_max_gap_px + 1
-                                              : 0) +
-                                         (options_.wall_slope_m > 0 ? options_.wall_radius_px : 0) +
-                                         options_.guided_radius + options_.ramp_radius_px)
-                               .Intersect(g.sgm.left));
+  core::Raster<float> disp(
+      g.left_out
+          .Expanded((options_.edge_band_px > 0
+                         ? options_.edge_band_px + options_.edge_max_gap_px + 1
+                         : 0) +
+                    (options_.wall_slope_m > 0 ? options_.wall_radius_px : 0) +
+                    options_.guided_radius + options_.ramp_radius_px +
+                    (options_.min_confidence > 0 ? options_.confidence_radius_px : 0))
+          .Intersect(g.sgm.left));
   {
     CpuTimer t(ns_[2]);
     sgm::SgmContext& ctx =
@@ -611,9 +623,12 @@ void PairDsmStage::Process(std::span<const core::Raster<float>> inputs, core::Ra
                                         options_.min_confidence > 0 ? &conf : nullptr, &ctx);
         !s.ok())
       throw core::Error(s.message());
-    if (options_.min_confidence > 0)
-      for (size_t i = 0; i < disp.size(); ++i)
-        if (conf.data()[i] < options_.min_confidence) disp.data()[i] = kNanF;
+    if (options_.min_confidence > 0) {
+      const double k = std::min(std::abs(plan_.pair.k_min), std::abs(plan_.pair.k_max));
+      RemoveUnconfident(disp, conf, static_cast<float>(options_.min_confidence),
+                        options_.confidence_radius_px,
+                        static_cast<float>(options_.edge_step_m * k));
+    }
     if (options_.guided_radius > 0)
       GuidedMedian(disp, left, options_.guided_radius,
                    static_cast<float>(options_.guided_sigma_grey));
@@ -767,45 +782,84 @@ void PairDsmStage::Process(std::span<const core::Raster<float>> inputs, core::Ra
       at.emplace_back(c, r);
     }
     if (options_.visibility_tolerance_m > 0) {
-      // First DSM, then every point whose line of sight to a satellite passes more than the
-      // tolerance under it is dropped.
-      std::vector<std::pair<int64_t, float>> first_cells = cells;
-      std::vector<float> first(static_cast<size_t>(w.width * w.height), kNanF);
-      RasterizeCells(first_cells, options_.cell_spread_m, options_.cell_upper_quantile,
-                     first.data());
-      float top = -std::numeric_limits<float>::infinity();
-      for (float v : first)
-        if (std::isfinite(v)) top = std::max(top, v);
-      std::vector<std::pair<int64_t, float>> seen;
-      seen.reserve(cells.size());
-      for (size_t k = 0; k < cells.size(); ++k) {
-        const double c = at[k].x(), r = at[k].y();
-        const int64_t ci = static_cast<int64_t>(c) + w.x0, ri = static_cast<int64_t>(r) + w.y0;
-        if (ci < tw.x0 || ri < tw.y0 || ci >= tw.x1() || ri >= tw.y1()) continue;  // context
-        bool hidden = false;
-        for (int view = 0; view < 2 && !hidden; ++view) {
-          const Eigen::Vector2d& t = toward_sat_[view];
-          const double per_cell = std::max(std::abs(t.x()), std::abs(t.y()));
-          if (per_cell <= 0) continue;
-          const double dh = 0.5 / per_cell;  // metres of height per half-cell step
-          for (int s = 1; s * dh <= kVisibilityHeightM; ++s) {
-            const double h = cells[k].second + s * dh;
-            if (h > top) break;
-            const double cc = c + t.x() * s * dh, rr = r + t.y() * s * dh;
-            if (cc < 0 || rr < 0 || cc >= static_cast<double>(w.width) ||
-                rr >= static_cast<double>(w.height))
-              break;
-            const int64_t idx = static_cast<int64_t>(rr) * w.width + static_cast<int64_t>(cc);
-            if (idx == cells[k].first) continue;
-            const float v = first[static_cast<size_t>(idx)];
-            if (std::isfinite(v) && v > h + options_.visibility_tolerance_m) {
-              hidden = true;
-              break;
+      // Occluding surface (the first DSM, or an upper envelope), then every point whose line of
+      // sight to a satellite passes more than the tolerance under it is dropped; repeated against
+      // the surface of the kept points. A pass tests the points within `margin` cells of the tile
+      // (the last pass the tile's only): each pass's lines of sight then stay inside the context.
+      const int64_t npx = w.width * w.height;
+      const int64_t pass_margin =
+          options_.visibility_passes > 0 ? vis_margin_ / options_.visibility_passes : 0;
+      std::vector<float> surface(static_cast<size_t>(npx)), dilated;
+      std::vector<uint8_t> keep(cells.size(), 1);
+      for (int pass = 0; pass < options_.visibility_passes; ++pass) {
+        std::vector<std::pair<int64_t, float>> kept;
+        kept.reserve(cells.size());
+        for (size_t k = 0; k < cells.size(); ++k)
+          if (keep[k]) kept.push_back(cells[k]);
+        std::fill(surface.begin(), surface.end(), kNanF);
+        if (options_.visibility_quantile > 0)
+          RasterizeCells(kept, 1e-9, options_.visibility_quantile, surface.data());
+        else
+          RasterizeCells(kept, options_.cell_spread_m, options_.cell_upper_quantile,
+                         surface.data());
+        if (const int dr = options_.visibility_dilate_cells; dr > 0) {
+          dilated.assign(static_cast<size_t>(npx), kNanF);
+          for (int64_t r = 0; r < w.height; ++r)
+            for (int64_t c = 0; c < w.width; ++c) {
+              float m = kNanF;
+              for (int64_t rr = std::max<int64_t>(0, r - dr); rr <= std::min(w.height - 1, r + dr);
+                   ++rr)
+                for (int64_t cc = std::max<int64_t>(0, c - dr); cc <= std::min(w.width - 1, c + dr);
+                     ++cc) {
+                  const float v = surface[static_cast<size_t>(rr * w.width + cc)];
+                  if (std::isfinite(v) && !(v <= m)) m = v;
+                }
+              dilated[static_cast<size_t>(r * w.width + c)] = m;
+            }
+          surface.swap(dilated);
+        }
+        float top = -std::numeric_limits<float>::infinity();
+        for (float v : surface)
+          if (std::isfinite(v)) top = std::max(top, v);
+        const core::Window tested =
+            tw.Expanded(pass_margin * (options_.visibility_passes - 1 - pass));
+        for (size_t k = 0; k < cells.size(); ++k) {
+          if (!keep[k]) continue;
+          const double c = at[k].x(), r = at[k].y();
+          const int64_t ci = static_cast<int64_t>(c) + w.x0, ri = static_cast<int64_t>(r) + w.y0;
+          if (ci < tested.x0 || ri < tested.y0 || ci >= tested.x1() || ri >= tested.y1()) {
+            keep[k] = 0;  // context the next passes' lines of sight do not reach
+            continue;
+          }
+          bool hidden = false;
+          for (int view = 0; view < 2 && !hidden; ++view) {
+            const Eigen::Vector2d& t = toward_sat_[view];
+            const double per_cell = std::max(std::abs(t.x()), std::abs(t.y()));
+            if (per_cell <= 0) continue;
+            const double dh = 0.5 / per_cell;  // metres of height per half-cell step
+            for (int s = 1; s * dh <= kVisibilityHeightM; ++s) {
+              const double h = cells[k].second + s * dh;
+              if (h > top) break;
+              const double cc = c + t.x() * s * dh, rr = r + t.y() * s * dh;
+              if (cc < 0 || rr < 0 || cc >= static_cast<double>(w.width) ||
+                  rr >= static_cast<double>(w.height))
+                break;
+              const int64_t idx = static_cast<int64_t>(rr) * w.width + static_cast<int64_t>(cc);
+              if (idx == cells[k].first) continue;
+              const float v = surface[static_cast<size_t>(idx)];
+              if (std::isfinite(v) && v > h + options_.visibility_tolerance_m) {
+                hidden = true;
+                break;
+              }
             }
           }
+          if (hidden) keep[k] = 0;
         }
-        if (!hidden) seen.push_back(cells[k]);
       }
+      std::vector<std::pair<int64_t, float>> seen;
+      seen.reserve(cells.size());
+      for (size_t k = 0; k < cells.size(); ++k)
+        if (keep[k]) seen.push_back(cells[k]);
       cells.swap(seen);
     }
     // Keep the tile's cells, indexed in the tile.

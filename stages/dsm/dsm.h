@@ -75,6 +75,9 @@ struct DsmOptions {
   // Disparities whose SGM confidence (peak ratio, 0..1, sgm.h MatchTile) is below this are not
   // triangulated. 0 keeps every disparity that passed the matcher's checks.
   double min_confidence = 0;
+  // With `confidence_radius_px` > 0 the threshold applies only within that many epipolar pixels
+  // of a disparity step of more than `edge_step_m` metres (discontinuity.h RemoveUnconfident).
+  int confidence_radius_px = 0;
   // Guided weighted median of the disparities (discontinuity.h GuidedMedian): radius in
   // epipolar pixels (0 disables it) and the grey-level scale of the weights (stretched 0..255).
   int guided_radius = 0;
@@ -92,6 +95,15 @@ struct DsmOptions {
   // dropped before the final rasterisation (lines of sight followed up to 25 m above the point:
   // the stage's rasterisation halo). 0 disables the test.
   double visibility_tolerance_m = 1;
+  // The occluding surface of the visibility test: per cell, the `visibility_quantile` of its
+  // points (0 = the cell rule above, i.e. the first DSM; e.g. 0.75 = the upper quartile, an upper
+  // envelope that a roof margin keeps even when wall points pulled its median down), then the
+  // maximum over the (2 `visibility_dilate_cells` + 1)^2 square around the cell. The test runs
+  // `visibility_passes` times, each against the surface of the points the previous pass kept (the
+  // stage's context grows with the passes).
+  double visibility_quantile = 0;
+  int visibility_dilate_cells = 0;
+  int visibility_passes = 1;
   double cell_upper_quantile = 0.75;
   // Side of the fixed ground blocks, metres: all tiles whose centre lies in one block share the
   // block's local affine rectification (the RPC affine approximation stays well below 0.1 px of

@@ -127,6 +127,24 @@ TEST(Ramps, RemovesValuesBetweenTheTwoSurfaces) {
   EXPECT_EQ(Invalid(slope).size(), 0u);
 }
 
+TEST(Unconfident, RemovedEverywhereOrOnlyNearSteps) {
+  // Ground d = 0 (x 0..9), roof d = 10 (x 10..19); confidence 0.1 at x = 2, 8, 11 and 17.
+  std::vector<float> d(20, 10.0f), c(20, 0.9f);
+  for (int x = 0; x < 10; ++x) d[x] = 0.0f;
+  for (int x : {2, 8, 11, 17}) c[x] = 0.1f;
+  core::Raster<float> all = Row(d), conf = Row(c);
+  RemoveUnconfident(all, conf, 0.3f, 0, 4.0f);
+  EXPECT_EQ(Invalid(all), (std::vector<int>{2, 8, 11, 17}));
+  // Radius 3: only those within 3 px of the 10-px step (x 8 and 11) go.
+  core::Raster<float> near = Row(d);
+  RemoveUnconfident(near, conf, 0.3f, 3, 4.0f);
+  EXPECT_EQ(Invalid(near), (std::vector<int>{8, 11}));
+  // A step below step_px is no step: nothing goes.
+  core::Raster<float> small = Row(d);
+  RemoveUnconfident(small, conf, 0.3f, 3, 12.0f);
+  EXPECT_EQ(Invalid(small).size(), 0u);
+}
+
 TEST(GuidedMedianFilter, SnapsASmearedEdgeToTheImageEdge) {
   // Image edge between x = 7 and x = 8 (grey 50 | 200); the disparity edge smeared 2 px into the
   // bright side (x = 8, 9 carry the dark side's d = 0); further right d = 10.

@@ -10,6 +10,7 @@
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
+#include <tuple>
 
 #include "core/gdal_io.h"
 #include "core/rpc_io.h"
@@ -126,6 +127,28 @@ TEST(PairDsm, SimulatedPairAgainstTruth) {
   EXPECT_NEAR(r.reference["nmad"].get<double>(), al.accuracy.all.nmad, 1e-9);
 }
 
+// Two DSMs of the tiny pair (one 512-px tile) and their least-squares alignments to the truth,
+// the horizontal shift lengths and a one-line summary printed under `label_a` / `label_b`.
+struct WallShifts {
+  evaluation::Evaluation a, b;
+  double shift_a = 0, shift_b = 0;
+};
+WallShifts CompareWallShifts(const Scene& s, const DsmOptions& oa, const DsmOptions& ob,
+                             const char* label_a, const char* label_b) {
+  RunDsm(oa, Quiet(512)).value();
+  RunDsm(ob, Quiet(512)).value();
+  WallShifts w{Evaluate(oa.out, s.truth(), evaluation::AlignMethod::kLeastSquares),
+               Evaluate(ob.out, s.truth(), evaluation::AlignMethod::kLeastSquares)};
+  w.shift_a = std::hypot(w.a.alignment.shift.x, w.a.alignment.shift.y);
+  w.shift_b = std::hypot(w.b.alignment.shift.x, w.b.alignment.shift.y);
+  for (const auto& [label, e, shift] :
+       {std::tuple{label_a, &w.a, w.shift_a}, std::tuple{label_b, &w.b, w.shift_b}})
+    std::printf("wall shift, %s: %.3f m (%.3f, %.3f), nmad %.3f m, rmse %.3f m, <1 m %.1f%%\n",
+                label, shift, e->alignment.shift.x, e->alignment.shift.y, e->accuracy.all.nmad,
+                e->accuracy.all.rmse, 100 * e->accuracy.all.completeness_1);
+  return w;
+}
+
 // Wall bias with exact cameras: wall pixels matched at the ground's disparity land inside the
 // building, under its roof, and pull the roof margin facing the left view down, which moves the
 // DSM away from that view (about 1 m south here). The visibility test plus the upper-quartile
@@ -136,21 +159,10 @@ TEST(PairDsm, VisibilityTestReducesTheWallShift) {
   DsmOptions o = TinyOptions(s, out / "before.tif");
   o.visibility_tolerance_m = 0;  // the rasterisation before: plain median, no visibility test
   o.cell_spread_m = 0;
-  RunDsm(o, Quiet(512)).value();
-  DsmOptions v = TinyOptions(s, out / "defaults.tif");
-  RunDsm(v, Quiet(512)).value();
-  const evaluation::Evaluation a =
-      Evaluate(o.out, s.truth(), evaluation::AlignMethod::kLeastSquares);
-  const evaluation::Evaluation b =
-      Evaluate(v.out, s.truth(), evaluation::AlignMethod::kLeastSquares);
-  const double shift_a = std::hypot(a.alignment.shift.x, a.alignment.shift.y);
-  const double shift_b = std::hypot(b.alignment.shift.x, b.alignment.shift.y);
-  std::printf(
-      "wall shift, plain median: %.3f m (%.3f, %.3f), nmad %.3f m, <1 m %.1f%%; defaults "
-      "(visibility + upper quartile): %.3f m (%.3f, %.3f), nmad %.3f m, <1 m %.1f%%\n",
-      shift_a, a.alignment.shift.x, a.alignment.shift.y, a.accuracy.all.nmad,
-      100 * a.accuracy.all.completeness_1, shift_b, b.alignment.shift.x, b.alignment.shift.y,
-      b.accuracy.all.nmad, 100 * b.accuracy.all.completeness_1);
+  const WallShifts w = CompareWallShifts(s, o, TinyOptions(s, out / "defaults.tif"), "plain median",
+                                         "defaults (visibility + upper quartile)");
+  const evaluation::Evaluation &a = w.a, &b = w.b;
+  const double shift_a = w.shift_a, shift_b = w.shift_b;
   // Measured: 0.964 m (-0.05, +0.96), nmad 0.290 m, 70.2 %; 0.586 m (+0.12, +0.57), nmad
   // 0.261 m, 71.0 %. Issue 7's bound (0.25 m) is NOT reached (bench/RESULTS.md, dsm).
   EXPECT_GT(shift_a, 0.8);
@@ -158,6 +170,53 @@ TEST(PairDsm, VisibilityTestReducesTheWallShift) {
   EXPECT_LT(std::abs(b.alignment.dz), 0.1);
   EXPECT_LE(b.accuracy.all.nmad, a.accuracy.all.nmad + 0.005);
   EXPECT_GE(b.accuracy.all.completeness_1, a.accuracy.all.completeness_1 - 0.005);
+}
+
+// The visibility test against an upper envelope (DsmOptions::visibility_dilate_cells: the 3 x 3
+// maximum of the first DSM) still hides the wall points under a roof margin whose median they
+// pulled down: the wall shift drops further than with the defaults (seed 1 here). Two passes
+// and the upper quartile as the occluder, tiled into 97-cell tiles, give the single tile's DSM
+// (the stage's context grows with the passes).
+TEST(PairDsm, VisibilityEnvelopeReducesTheWallShiftFurther) {
+  const Scene& s = TinyScene();
+  testing::TempDir out;
+  DsmOptions v = TinyOptions(s, out / "envelope.tif");
+  v.visibility_dilate_cells = 1;
+  const WallShifts w =
+      CompareWallShifts(s, TinyOptions(s, out / "defaults.tif"), v, "defaults", "3x3 envelope");
+  const evaluation::Evaluation &a = w.a, &b = w.b;
+  const double shift_a = w.shift_a, shift_b = w.shift_b;
+  // Measured: 0.587 m (0.12, 0.57), nmad 0.261 m, rmse 1.742 m, 71.0 %; envelope 0.500 m (0.13,
+  // 0.48), nmad 0.264 m, rmse 1.757 m, 69.8 % (1.2 points of completeness: why it is not the
+  // default; bench/RESULTS.md, dsm).
+  EXPECT_LT(shift_b, shift_a - 0.05);
+  EXPECT_LT(std::abs(b.alignment.dz), 0.1);
+  EXPECT_LE(b.accuracy.all.nmad, a.accuracy.all.nmad + 0.005);
+
+  DsmOptions p = TinyOptions(s, out / "unused.tif");
+  p.visibility_dilate_cells = 1;
+  p.visibility_quantile = 0.75;
+  p.visibility_passes = 2;
+  const core::Window grid{0, 0, s.plan.truth_width, s.plan.truth_height};
+  const testing::SeamRunner run = [&](const tiling::EngineOptions& eo, const auto& sink) {
+    DsmSetup setup = std::move(PrepareDsm(p, eo)).value();
+    return setup.engine->Run(setup.pipeline(), setup.plan.grid, sink);
+  };
+  const core::Raster<float> one = testing::RunIntoRaster(run, Quiet(512, 1), grid).value().first;
+  const core::Raster<float> tiled = testing::RunIntoRaster(run, Quiet(97, 2), grid).value().first;
+  int64_t big = 0, nan_one = 0;
+  for (size_t i = 0; i < one.size(); ++i) {
+    const float x = one.data()[i], y = tiled.data()[i];
+    if (std::isfinite(x) != std::isfinite(y))
+      ++nan_one;
+    else if (std::isfinite(x) && std::abs(x - y) > 0.5f)
+      ++big;
+  }
+  std::printf("two passes, tile 97 vs one tile: %.2f%% cells differ > 0.5 m, %.2f%% valid in one\n",
+              100.0 * big / one.size(), 100.0 * nan_one / one.size());
+  // Measured: 0.01 % / 0.00 %.
+  EXPECT_LT(static_cast<double>(big) / one.size(), 0.002);
+  EXPECT_LT(static_cast<double>(nan_one) / one.size(), 0.002);
 }
 
 // The lattice triangulation against the exact per-pixel one on the same disparities.
@@ -362,6 +421,15 @@ TEST(PairDsm, BadInputGivesClearErrors) {
   DsmOptions heights = o;
   heights.height_range = std::array<double, 2>{400, 300};
   EXPECT_EQ(message(heights), "--height-range 400 300: needs HMIN < HMAX (metres)");
+  DsmOptions quantile = o;
+  quantile.visibility_quantile = 0.3;
+  EXPECT_EQ(message(quantile), "the visibility quantile must be 0 (the cell rule) or in [0.5, 1]");
+  DsmOptions passes = o;
+  passes.visibility_passes = 0;
+  EXPECT_EQ(message(passes), "the visibility passes must be 1..4");
+  DsmOptions dilate = o;
+  dilate.visibility_dilate_cells = 4;
+  EXPECT_EQ(message(dilate), "the visibility dilation must be 0..3 cells");
   // A pair of images of different places.
   const std::string pleiades = testing::DataPath("pleiades-s2p/pair/img_01.tif");
   if (std::filesystem::exists(pleiades)) {
