@@ -229,7 +229,9 @@ TEST_P(EndToEnd, RegistrationLandsTheDsmInPlace) {
 // more than three seeds (min_confidence 0.45 near steps: seeds 2, 3, 4), and every one that
 // lowers the mean residual by more than 0.1 m loses 1.1-8.9 points of <1 m completeness, so the
 // defaults and this list stay (bench/RESULTS.md, dsm, "Issue 7's end-to-end chain per seed"). Seed
-// 1's sample holds a roof SGM puts ~4 m too high.
+// 1's sample holds a roof rendered with a gable ridge that its truth DSM does not have (the
+// simulator's block cache leaks a building's ridge into the next block's: RESULTS, same place);
+// with that fixed locally, seed 1 gives 0.483 / 0.093 m.
 INSTANTIATE_TEST_SUITE_P(Seeds, EndToEnd,
                          ::testing::Values(EndToEndCase{2, true}, EndToEndCase{3, false},
                                            EndToEndCase{4, false}),
