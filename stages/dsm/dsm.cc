@@ -1022,6 +1022,11 @@ core::Result<DsmRun> RunDsm(const DsmOptions& o, const tiling::EngineOptions& eo
                         {"cell_spread_m", o.cell_spread_m},
                         {"cell_upper_quantile", o.cell_upper_quantile},
                         {"visibility_tolerance_m", o.visibility_tolerance_m},
+                        {"visibility_quantile", o.visibility_quantile},
+                        {"visibility_dilate_cells", o.visibility_dilate_cells},
+                        {"visibility_passes", o.visibility_passes},
+                        {"min_confidence", o.min_confidence},
+                        {"confidence_radius_px", o.confidence_radius_px},
                         {"fill_radius_cells", o.fill_radius},
                         {"triangulation", o.exact_triangulation ? "exact" : "lattice"}};
   j["valid_cells"] = run.valid_cells;

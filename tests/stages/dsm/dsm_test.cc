@@ -122,7 +122,10 @@ TEST(PairDsm, SimulatedPairAgainstTruth) {
   // against gross errors.
   EXPECT_LT(std::hypot(al.alignment.shift.x, al.alignment.shift.y), 1.5);
   EXPECT_LT(std::abs(al.alignment.dz), 0.1);
-  // The report carries the same evaluation.
+  // The report carries the settings and the same evaluation.
+  EXPECT_EQ(r.json["rasterization"]["visibility_tolerance_m"].get<double>(), 1.0);
+  EXPECT_EQ(r.json["rasterization"]["visibility_passes"].get<int>(), 1);
+  EXPECT_EQ(r.json["rasterization"]["min_confidence"].get<double>(), 0.0);
   ASSERT_TRUE(r.reference.is_object());
   EXPECT_NEAR(r.reference["nmad"].get<double>(), al.accuracy.all.nmad, 1e-9);
 }
