@@ -223,14 +223,13 @@ TEST_P(EndToEnd, RegistrationLandsTheDsmInPlace) {
 }
 
 // Seed 2 lands on the sample; on seeds 3 and 4 the sample's DSM bias differs from the scene's by
-// 0.63 and 0.70 m (see above): not the registration's part. Re-measured at 42b0253 (branch walls5,
-// same defaults) for seeds 1-5: 1.968 / 1.317, 0.138 / 0.028, 0.628 / 0.021, 0.696 / 0.131,
-// 0.954 / 0.474 m (horizontal / vertical); of 26 matcher and rasterisation variants none lands
-// more than three seeds (min_confidence 0.45 near steps: seeds 2, 3, 4, at 7-12 points of
-// completeness), so the defaults and this list stay (bench/RESULTS.md, dsm, "Issue 7's end-to-end
-// chain per seed"). Seed 1's sample holds a roof rendered with a gable ridge that its truth DSM
-// does not have (the simulator's block cache leaks a building's ridge into the next block's:
-// RESULTS, same place); with that fixed locally, seed 1 gives 0.483 / 0.093 m.
+// 0.62 and 0.73 m (see above): not the registration's part. Measured after the simulator fix of
+// 804ce6c (a reused block slot leaked a gable ridge into a flat roof of seed 1's sample: images
+// and truth disagreed there) for seeds 1-5: 0.483 / 0.093, 0.138 / 0.028, 0.618 / 0.014,
+// 0.734 / 0.126, 0.954 / 0.474 m (horizontal / vertical). Of 26 matcher and rasterisation
+// variants none lands more than three seeds on the scenes before the fix, and on the fixed scenes
+// the best (min_confidence 0.45 near steps) lands seed 2 only at 7-12 points of completeness, so
+// the defaults and this list stay (bench/RESULTS.md, dsm, "Issue 7's end-to-end chain per seed").
 INSTANTIATE_TEST_SUITE_P(Seeds, EndToEnd,
                          ::testing::Values(EndToEndCase{2, true}, EndToEndCase{3, false},
                                            EndToEndCase{4, false}),
