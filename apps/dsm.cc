@@ -65,6 +65,14 @@ void RegisterDsmCommand(CLI::App& app, CommandContext& ctx) {
                   "metres: a cell whose points spread over more takes their upper quartile, not "
                   "the median (0 = median always)")
       ->capture_default_str();
+  sub->add_option("--min-confidence", a->o.min_confidence,
+                  "0..1: disparities whose SGM confidence (peak ratio) is below this are not "
+                  "triangulated (0 = keep all; fewer cells, fewer wall errors)")
+      ->capture_default_str();
+  sub->add_option("--confidence-radius", a->o.confidence_radius_px,
+                  "epipolar px: apply --min-confidence only this close to a height step (0 = "
+                  "everywhere)")
+      ->capture_default_str();
   AddEngineOptions(sub, a->engine);
   sub->add_option("--reference", a->o.reference,
                   "reference DSM (LiDAR, truth): the result is aligned to it and its accuracy "

@@ -153,8 +153,15 @@ core::Status DsmOptions::Validate() const {
   if (!(visibility_tolerance_m >= 0))
     return core::Status::Failure(
         "--visibility-tolerance must be >= 0 metres (0 disables the visibility test)");
+  if (!(min_confidence >= 0 && min_confidence < 1))
+    return core::Status::Failure(fmt::format(
+        "--min-confidence {}: must be in [0, 1) (0 keeps every disparity the matcher passed)",
+        min_confidence));
   if (confidence_radius_px < 0 || confidence_radius_px > 16)
-    return core::Status::Failure("the confidence radius must be 0..16 epipolar pixels");
+    return core::Status::Failure(fmt::format(
+        "--confidence-radius {}: must be 0..16 epipolar pixels (0 applies --min-confidence "
+        "everywhere)",
+        confidence_radius_px));
   if (!(visibility_quantile == 0 || (visibility_quantile >= 0.5 && visibility_quantile <= 1)))
     return core::Status::Failure(
         "the visibility quantile must be 0 (the cell rule) or in [0.5, 1]");

@@ -77,6 +77,25 @@ TEST(DsmCli, WritesACogAndAReport) {
   EXPECT_GT(j["valid_fraction"].get<double>(), 0.8);
   // The same accuracy as the stage test (measured nmad 0.27 m after alignment).
   EXPECT_LT(j["reference"]["nmad"].get<double>(), 0.35);
+
+  // A confidence threshold near height steps: the same cells minus unconfident ones by walls.
+  const std::string strict = out / "strict.tif";
+  const testing::CommandResult r2 = testing::RunCli(
+      "dsm " + s.img(2) + " " + s.img(3) + " --orientation " + s.orientation() + " --out " +
+      strict +
+      " --aoi-utm 361950 3796350 362050 3796450 --epsg 32611 --resolution 0.5 --tile-size 128 "
+      "--threads 2 --no-progress --min-confidence 0.45 --confidence-radius 4");
+  ASSERT_EQ(r2.exit_code, 0) << r2.out;
+  std::ifstream f2(out / "strict.report.json");
+  const nlohmann::json j2 = nlohmann::json::parse(f2);
+  EXPECT_EQ(j2["rasterization"]["min_confidence"].get<double>(), 0.45);
+  EXPECT_EQ(j2["rasterization"]["confidence_radius_px"].get<int>(), 4);
+  std::printf(
+      "[measured] valid cells: %lld default, %lld with --min-confidence 0.45 "
+      "--confidence-radius 4\n",
+      j["valid_cells"].get<long long>(), j2["valid_cells"].get<long long>());
+  EXPECT_LT(j2["valid_cells"].get<int64_t>(), j["valid_cells"].get<int64_t>());
+  EXPECT_GT(j2["valid_cells"].get<int64_t>(), j["valid_cells"].get<int64_t>() / 2);
 }
 
 // The chain a user runs: orient the images (relative biases, img_01 held fixed), then the pair
@@ -163,6 +182,18 @@ TEST(DsmCli, BadInputGivesClearErrors) {
   r = run(s.img(2) + " " + s.img(3) + " --out " + dsm + " --on-tile-error maybe");
   EXPECT_EQ(r.exit_code, 1);
   EXPECT_NE(r.out.find("error: --on-tile-error 'maybe': use stop or nodata"), std::string::npos)
+      << r.out;
+  r = run(s.img(2) + " " + s.img(3) + " --out " + dsm + " --min-confidence 1.5");
+  EXPECT_EQ(r.exit_code, 1);
+  EXPECT_NE(r.out.find("error: --min-confidence 1.5: must be in [0, 1) (0 keeps every disparity "
+                       "the matcher passed)"),
+            std::string::npos)
+      << r.out;
+  r = run(s.img(2) + " " + s.img(3) + " --out " + dsm + " --confidence-radius 20");
+  EXPECT_EQ(r.exit_code, 1);
+  EXPECT_NE(r.out.find("error: --confidence-radius 20: must be 0..16 epipolar pixels (0 applies "
+                       "--min-confidence everywhere)"),
+            std::string::npos)
       << r.out;
   r = run(s.img(2) + " " + s.img(2) + " --out " + dsm);
   EXPECT_EQ(r.exit_code, 1);
