@@ -100,6 +100,7 @@ struct Level {
   const Raster<float>* right = nullptr;
   int dmin = 0, dmax = 0;  // global range at this level (pixels of this level)
   bool last = false;       // full resolution: sub-pixel and confidence
+  bool uniform = false;    // ranges set by UniformRanges (no need to scan them)
 };
 
 // Sets the per-pixel ranges (lo, count) for the coarsest level: the whole range everywhere.
@@ -324,9 +325,9 @@ uint64_t MatchLevel(const SgmOptions& o, const Level& lv, Raster<float>* disp, R
   AtLeast(ctx->census_left, np);
   AtLeast(ctx->census_right, static_cast<size_t>(wr) * h);
   kernels::Census(L.data(), w, h, o.census_width, o.census_height, ctx->census_left.data(),
-                  IsaOf(o.simd));
+                  IsaOf(o.simd), &ctx->census_padded);
   kernels::Census(R.data(), wr, h, o.census_width, o.census_height, ctx->census_right.data(),
-                  IsaOf(o.simd));
+                  IsaOf(o.simd), &ctx->census_padded);
   NodataMap(L, o.census_width, o.census_height, &ctx->invalid_left);
   NodataMap(R, o.census_width, o.census_height, &ctx->invalid_right);
 
@@ -390,10 +391,10 @@ uint64_t MatchLevel(const SgmOptions& o, const Level& lv, Raster<float>* disp, R
   }
   in.p2_of_step = p2_of_step.data();
   in.want_second = want_second;
-  in.uniform = std::all_of(ctx->lo.begin(), ctx->lo.begin() + np,
-                           [&](int32_t v) { return v == ctx->lo[0]; }) &&
-               std::all_of(ctx->count.begin(), ctx->count.begin() + np,
-                           [&](uint16_t v) { return v == ctx->count[0]; });
+  in.uniform = lv.uniform || (std::all_of(ctx->lo.begin(), ctx->lo.begin() + np,
+                                          [&](int32_t v) { return v == ctx->lo[0]; }) &&
+                              std::all_of(ctx->count.begin(), ctx->count.begin() + np,
+                                          [&](uint16_t v) { return v == ctx->count[0]; }));
   kernels::LevelScratch scratch;
   scratch.cost = ctx->cost.data();
   scratch.forward = ctx->sum.data();
@@ -411,6 +412,8 @@ uint64_t MatchLevel(const SgmOptions& o, const Level& lv, Raster<float>* disp, R
   scratch.census_reversed = ctx->census_reversed.data();
   ctx->p2_rows.resize(static_cast<size_t>(nd) * w);
   scratch.p2_rows = ctx->p2_rows.data();
+  AtLeast(ctx->row_best, static_cast<size_t>(w));
+  scratch.row_best = ctx->row_best.data();
   scratch.invalid_reversed = ctx->invalid_reversed.data();
   kernels::LevelWinners win;
   win.disparity = ctx->disp_left.data();
@@ -482,9 +485,11 @@ void SgmContext::Track() {
       offset.capacity() * sizeof(uint32_t) + lo.capacity() * sizeof(int32_t) +
       count.capacity() * sizeof(uint16_t) +
       (census_left.capacity() + census_right.capacity()) * sizeof(uint64_t) +
+      census_padded.capacity() * sizeof(float) +
       (path_rows.capacity() + path_min.capacity() + framed.capacity() + zeros.capacity() +
-       path_line.capacity() + row_total.capacity() + best_right.capacity() + win_cost.capacity() +
-       win_below.capacity() + win_above.capacity() + win_second.capacity() + p2_rows.capacity()) *
+       path_line.capacity() + row_total.capacity() + best_right.capacity() + row_best.capacity() +
+       win_cost.capacity() + win_below.capacity() + win_above.capacity() + win_second.capacity() +
+       p2_rows.capacity()) *
           sizeof(uint16_t) +
       (invalid_left.capacity() + invalid_right.capacity() + invalid_reversed.capacity()) *
           sizeof(uint8_t) +
@@ -601,6 +606,10 @@ Status MatchTile(const SgmOptions& o, const Raster<float>& left, const Raster<fl
     lp.push_back(&down_l.emplace_back(Downsample(*lp.back())));
     rp.push_back(&down_r.emplace_back(Downsample(*rp.back())));
   }
+  // An output window covering the whole left input (one tile per image) receives the last level
+  // in place (MatchLevel writes every pixel); otherwise the level is matched into scratch rasters
+  // and the output window copied out.
+  const bool in_place = out == left.window();
   Raster<float> disp, conf;
   uint64_t evaluations = 0;
   for (int l = levels; l >= 0; --l) {
@@ -611,30 +620,78 @@ Status MatchTile(const SgmOptions& o, const Raster<float>& left, const Raster<fl
     lv.dmin = static_cast<int>(FloorDiv(o.dmin, scale));
     lv.dmax = static_cast<int>(CeilDiv(o.dmax, scale));
     lv.last = l == 0;
+    lv.uniform = l == levels;
     const int w = static_cast<int>(lp[l]->width()), h = static_cast<int>(lp[l]->height());
     if (l == levels)
       UniformRanges(w, h, lv.dmin, lv.dmax, ctx);
     else
       RangesFromCoarse(disp, w, h, lv.dmin, lv.dmax, o.refine_radius, ctx);
-    Raster<float> level_disp(lp[l]->window());
-    if (lv.last && confidence) conf = Raster<float>(lp[l]->window());
-    const uint64_t e = MatchLevel(o, lv, &level_disp, lv.last && confidence ? &conf : nullptr, ctx);
+    Raster<float> level_disp;
+    Raster<float>* level_out = in_place && lv.last ? disparity : &level_disp;
+    if (level_out == &level_disp) level_disp = Raster<float>(lp[l]->window());
+    Raster<float>* level_conf = nullptr;
+    if (lv.last && confidence) {
+      if (!in_place) conf = Raster<float>(lp[l]->window());
+      level_conf = in_place ? confidence : &conf;
+    }
+    const uint64_t e = MatchLevel(o, lv, level_out, level_conf, ctx);
     evaluations += e;
     if (lv.last) ctx->last_full_res_evaluations_ = e;
-    RemoveSpeckles(o, &level_disp, static_cast<float>(scale), ctx);
-    disp = std::move(level_disp);
+    RemoveSpeckles(o, level_out, static_cast<float>(scale), ctx);
+    if (level_out == &level_disp) disp = std::move(level_disp);
   }
   ctx->last_evaluations_ = evaluations;
 
-  const int64_t ox = out.x0 - left.window().x0, oy = out.y0 - left.window().y0;
-  for (int64_t y = 0; y < out.height; ++y)
-    for (int64_t x = 0; x < out.width; ++x) {
-      (*disparity)(x, y) = disp(ox + x, oy + y);
-      if (confidence)
-        (*confidence)(x, y) = std::isfinite(disp(ox + x, oy + y)) ? conf(ox + x, oy + y) : 0.0f;
+  if (in_place) {
+    if (confidence) {
+      // Pixels removed as speckles have no confidence.
+      const float* d = disparity->data();
+      float* c = confidence->data();
+      for (size_t p = 0; p < disparity->size(); ++p) c[p] = std::isfinite(d[p]) ? c[p] : 0.0f;
     }
+    return Status::Ok();
+  }
+  const int64_t ox = out.x0 - left.window().x0, oy = out.y0 - left.window().y0;
+  for (int64_t y = 0; y < out.height; ++y) {
+    const float* d = disp.row(oy + y) + ox;
+    std::copy(d, d + out.width, disparity->row(y));
+    if (confidence) {
+      const float* c = conf.row(oy + y) + ox;
+      float* co = confidence->row(y);
+      for (int64_t x = 0; x < out.width; ++x) co[x] = std::isfinite(d[x]) ? c[x] : 0.0f;
+    }
+  }
   return Status::Ok();
 }
+
+namespace {
+// Least and largest finite value (mn > mx when there is none), in 16 independent lanes without
+// branches so that the compiler vectorises it (the branchy loop was ~1% of a Cones match).
+void FiniteRange(const std::vector<float>& v, float* lo, float* hi) {
+  constexpr int kN = 16;
+  const float inf = std::numeric_limits<float>::infinity();
+  float mn[kN], mx[kN];
+  std::fill(mn, mn + kN, inf);
+  std::fill(mx, mx + kN, -inf);
+  const size_t n = v.size();
+  size_t i = 0;
+  for (; i + kN <= n; i += kN)
+    for (int k = 0; k < kN; ++k) {
+      const float x = v[i + k];
+      const bool finite = std::fabs(x) < inf;  // false for NaN and +-inf
+      mn[k] = finite && x < mn[k] ? x : mn[k];
+      mx[k] = finite && x > mx[k] ? x : mx[k];
+    }
+  for (; i < n; ++i) {
+    const float x = v[i];
+    const bool finite = std::fabs(x) < inf;
+    mn[0] = finite && x < mn[0] ? x : mn[0];
+    mx[0] = finite && x > mx[0] ? x : mx[0];
+  }
+  *lo = *std::min_element(mn, mn + kN);
+  *hi = *std::max_element(mx, mx + kN);
+}
+}  // namespace
 
 Status CheckPair(const SgmOptions& o, const Raster<float>& left, const Raster<float>& right,
                  const std::string& left_name, const std::string& right_name) {
@@ -650,9 +707,8 @@ Status CheckPair(const SgmOptions& o, const Raster<float>& left, const Raster<fl
   if (left.empty()) return Status::Failure("left image '" + left_name + "' is empty");
   for (const auto* img : {&left, &right}) {
     // Non-finite pixels are nodata (see MatchTile).
-    float mn = std::numeric_limits<float>::infinity(), mx = -mn;
-    for (float v : img->values())
-      if (std::isfinite(v)) mn = std::min(mn, v), mx = std::max(mx, v);
+    float mn = 0, mx = 0;
+    FiniteRange(img->values(), &mn, &mx);
     const std::string which = std::string(img == &left ? "left" : "right") + " image '" +
                               (img == &left ? left_name : right_name) + "'";
     if (mn > mx)
@@ -690,8 +746,12 @@ Result<MatchStats> MatchPair(const SgmOptions& o, const Raster<float>& left,
   const auto t0 = std::chrono::steady_clock::now();
   const int64_t W = left.width(), H = left.height();
   const int64_t ts = tile_size > 0 ? tile_size : std::max(W, H);
-  *disparity = Raster<float>(W, H, std::numeric_limits<float>::quiet_NaN());
-  if (confidence) *confidence = Raster<float>(W, H, 0.0f);
+  // Tiles cover the image and write every pixel: outputs of the right size are reused unfilled
+  // (a caller matching pair after pair keeps its buffers, as the contexts keep theirs).
+  const Window whole{0, 0, W, H};
+  if (disparity->window() != whole)
+    *disparity = Raster<float>(W, H, std::numeric_limits<float>::quiet_NaN());
+  if (confidence && confidence->window() != whole) *confidence = Raster<float>(W, H, 0.0f);
   std::vector<Window> tiles;
   for (int64_t y = 0; y < H; y += ts)
     for (int64_t x = 0; x < W; x += ts)
@@ -699,6 +759,19 @@ Result<MatchStats> MatchPair(const SgmOptions& o, const Raster<float>& left,
 
   SgmContexts local_contexts;
   SgmContexts& contexts = pool ? *pool : local_contexts;
+  const SgmFootprint whole_f = Footprint(o, whole, W, H, right.width(), right.height());
+  if (tiles.size() == 1 && whole_f.left == left.window() && whole_f.right == right.window()) {
+    // One tile: the whole images in place, the outputs written directly (no tile copies).
+    SgmContext& ctx = contexts.local();
+    if (Status s = MatchTile(o, left, right, disparity, confidence, &ctx); !s.ok()) return s;
+    MatchStats stats;
+    stats.tiles = 1;
+    stats.evaluations = ctx.last_evaluations();
+    for (const SgmContext& c : contexts)
+      stats.peak_tile_bytes = std::max(stats.peak_tile_bytes, c.peak_bytes());
+    stats.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    return stats;
+  }
   std::vector<Status> status(tiles.size());
   std::vector<uint64_t> evals(tiles.size(), 0);
   tbb::parallel_for(size_t{0}, tiles.size(), [&](size_t i) {
@@ -709,7 +782,7 @@ Result<MatchStats> MatchPair(const SgmOptions& o, const Raster<float>& left,
       const bool whole_l = f.left == left.window(), whole_r = f.right == right.window();
       const Raster<float> lt = whole_l ? Raster<float>() : Crop(left, f.left);
       const Raster<float> rt = whole_r ? Raster<float>() : Crop(right, f.right);
-      Raster<float> d(t), c(t);
+      Raster<float> d(t), c(confidence ? t : Window{});
       SgmContext& ctx = contexts.local();
       status[i] = MatchTile(o, whole_l ? left : lt, whole_r ? right : rt, &d,
                             confidence ? &c : nullptr, &ctx);

@@ -89,13 +89,15 @@ class SgmContext {
   std::vector<int32_t> lo;       // per-pixel first disparity
   std::vector<uint16_t> count;   // per-pixel number of disparities (multiple of 16)
   std::vector<uint64_t> census_left, census_right;
-  std::vector<uint16_t> path_rows;  // per-direction ring of 3 rows of path costs
-  std::vector<uint16_t> path_min;   // per-direction ring of 3 rows of min path cost
-  std::vector<uint16_t> framed;     // predecessor costs in the current pixel's disparity frame
+  std::vector<float> census_padded;  // image rows extended for the AVX-512 census
+  std::vector<uint16_t> path_rows;   // per-direction ring of 3 rows of path costs
+  std::vector<uint16_t> path_min;    // per-direction ring of 3 rows of min path cost
+  std::vector<uint16_t> framed;      // predecessor costs in the current pixel's disparity frame
   std::vector<uint16_t> zeros;
   std::vector<uint8_t> invalid_left, invalid_right;  // census window touches nodata (NaN)
   std::vector<uint16_t> path_line;                   // horizontal paths: two pixels each
   std::vector<uint16_t> row_total, best_right;       // one row of aggregated costs / right WTA
+  std::vector<uint16_t> row_best;                    // one row of least aggregated costs
   std::vector<int16_t> right_row, disp_right;        // right-image winners (row, level)
   std::vector<int32_t> disp_left;                    // left-image integer winners
   std::vector<uint16_t> win_cost, win_below, win_above, win_second;  // costs around the winners

@@ -34,6 +34,12 @@ void Census(const float* image, int w, int h, int cw, int ch, uint64_t* out) {
 }
 
 void Census(const float* image, int w, int h, int cw, int ch, uint64_t* out, Isa isa) {
+  std::vector<float> padded;
+  Census(image, w, h, cw, ch, out, isa, &padded);
+}
+
+void Census(const float* image, int w, int h, int cw, int ch, uint64_t* out, Isa isa,
+            std::vector<float>* padded) {
   if (BestIsa(isa) != Isa::kAvx512) {
     Census(image, w, h, cw, ch, out);
     return;
@@ -41,15 +47,15 @@ void Census(const float* image, int w, int h, int cw, int ch, uint64_t* out, Isa
   // Rows extended by replication once, so the kernels' vector loads need no bounds checks.
   const int rx = cw / 2;
   const size_t stride = static_cast<size_t>(w) + 2 * rx + kCensusSlack;
-  std::vector<float> padded(stride * h);
+  if (padded->size() < stride * h) padded->resize(stride * h);
   for (int y = 0; y < h; ++y) {
     const float* src = image + static_cast<size_t>(y) * w;
-    float* dst = padded.data() + stride * y;
+    float* dst = padded->data() + stride * y;
     std::fill(dst, dst + rx, src[0]);
     std::copy(src, src + w, dst + rx);
     std::fill(dst + rx + w, dst + stride, src[w - 1]);
   }
-  CensusPaddedAvx512(padded.data() + rx, stride, w, h, cw, ch, out);
+  CensusPaddedAvx512(padded->data() + rx, stride, w, h, cw, ch, out);
 }
 
 namespace {

@@ -5,6 +5,7 @@
 
 #include <cstddef>
 #include <cstdint>
+#include <vector>
 
 namespace sat2dsm::stages::sgm::kernels {
 
@@ -36,6 +37,10 @@ enum class Isa { kPortable, kAvx2, kAvx512 };
 // the AVX-512 kernel, else the portable loop (which compilers vectorise well; an AVX2 kernel
 // with 64-bit lane widening measured 0.7x of it).
 void Census(const float* image, int w, int h, int cw, int ch, uint64_t* out, Isa isa);
+// Same, with the AVX-512 kernel's padded copy of the image in `padded` (grown, never shrunk or
+// zero-filled: a per-call vector cost a zero fill and fresh pages of 2 x 0.7 MB per Cones call).
+void Census(const float* image, int w, int h, int cw, int ch, uint64_t* out, Isa isa,
+            std::vector<float>* padded);
 // Columns of the padded image of CensusPaddedAvx512 on each side of a row: left `rx`, right
 // rx + kCensusSlack (the kernel reads whole vectors past the last pixel).
 inline constexpr int kCensusSlack = 16;
@@ -95,6 +100,7 @@ struct LevelScratch {
   uint16_t* best_right = nullptr;   // right_width + 2 kRightPad
   int16_t* right_row = nullptr;     // right_width + 2 kRightPad
   uint16_t* p2_rows = nullptr;      // num_dirs x width: adapted P2 of the current row
+  uint16_t* row_best = nullptr;     // width: least aggregated cost per pixel of the current row
   uint64_t* census_reversed = nullptr;  // right_width: one right census row, reversed
   uint8_t* invalid_reversed = nullptr;  // right_width: one row of right_invalid, reversed
 };

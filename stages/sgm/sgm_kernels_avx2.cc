@@ -1,6 +1,7 @@
 // SGM inner loops with AVX2 intrinsics (16 disparities of 16-bit saturating costs per step).
 // This file alone is compiled with -mavx2 on x86; callers dispatch on CpuHasAvx2() at run time.
 #include <algorithm>
+#include <cstring>
 #include <stdexcept>
 #include <type_traits>
 

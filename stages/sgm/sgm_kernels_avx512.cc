@@ -2,6 +2,7 @@
 // census costs). This file alone is compiled with the AVX-512 flags on x86; callers dispatch on
 // CpuHasAvx512() at run time. Results are bit-identical to the AVX2 and portable kernels.
 #include <algorithm>
+#include <cstring>
 #include <stdexcept>
 #include <type_traits>
 

@@ -51,12 +51,20 @@ inline void CostRow(const LevelInput& in, const LevelScratch& b, int y) {
     const int k0 = std::clamp(std::max(in.dmin, x + in.shift - wr + 1) - lo, 0, n);
     const int k1 =
         in.left_invalid[p] ? k0 : std::clamp(std::min(in.dmax, x + in.shift) - lo + 1, k0, n);
-    if (k0 > 0) std::fill(c, c + k0, kNoPartner);
+    if (k0 > 0 || k1 < n) {
+      // Whole 16-byte stores (n is a multiple of kLanes) instead of two short memset calls per
+      // pixel near the image edges; the run below overwrites the valid lanes.
+      static_assert(kLanes == 16);
+      static constexpr uint8_t kNone[kLanes] = {kNoPartner, kNoPartner, kNoPartner, kNoPartner,
+                                                kNoPartner, kNoPartner, kNoPartner, kNoPartner,
+                                                kNoPartner, kNoPartner, kNoPartner, kNoPartner,
+                                                kNoPartner, kNoPartner, kNoPartner, kNoPartner};
+      for (int t = 0; t < n; t += kLanes) std::memcpy(c + t, kNone, kLanes);
+    }
     // Lane k's right column x + shift - lo - k is reversed entry wr - 1 - x - shift + lo + k.
     const int r0 = wr - 1 - x - in.shift + lo + k0;
     Ops::CostRun(in.census_left[p], b.census_reversed + r0, b.invalid_reversed + r0, k1 - k0,
                  c + k0);
-    if (k1 < n) std::fill(c + k1, c + n, kNoPartner);
   }
 }
 
@@ -143,10 +151,17 @@ void SweepLevelT(const LevelInput& in, const LevelScratch& b, const LevelWinners
   const int un = in.count[0];                       // kUniform: the common count
   const size_t stride = static_cast<size_t>(un) + kGuard;  // kUniform: pixel pitch in the rings
   if constexpr (kUniform) {
+    // Only the guards are ever read without being written first: pixel x's costs sit at
+    // kGuard + x * stride, so the guards are the kGuard entries from x * stride, x = 0..w
+    // (filling the whole rings wrote 6x as many entries at D = 64, 0.8 MB per call on Cones).
     int r = 0;
     SAT2DSM_UNROLL_PATHS
     for (int k = 0; k < ND; ++k) r += horizontal(k) ? 0 : 1;
-    std::fill(b.rows, b.rows + static_cast<size_t>(r) * 3 * b.ring_row, kInfinity);
+    for (int i = 0; i < 3 * r; ++i) {
+      uint16_t* ring = b.rows + static_cast<size_t>(i) * b.ring_row;
+      for (int x = 0; x <= w; ++x)
+        std::fill(ring + x * stride, ring + x * stride + kGuard, kInfinity);
+    }
     std::fill(b.line, b.line + static_cast<size_t>(ND) * 2 * slot, kInfinity);
   }
   uint16_t* cur_ring[ND];
@@ -270,7 +285,6 @@ void SweepLevelT(const LevelInput& in, const LevelScratch& b, const LevelWinners
                                  typename O::V* best, typename O::V& tot_best)
                         SAT2DSM_ALWAYS_INLINE {
           using W = typename O::V;
-          constexpr int kW = O::kWidth;
           const StepConstants<O>& kc = [&]() -> const StepConstants<O>& {
             if constexpr (std::is_same_v<O, Ops>)
               return wide;
@@ -349,35 +363,49 @@ void SweepLevelT(const LevelInput& in, const LevelScratch& b, const LevelWinners
           for (int k = 0; k < ND; ++k) cur_min[k][x] = Ops::HMin(vbest[k]);
           if constexpr (!forward) best = Ops::HMin(vtot_best);
         }
-        if (forward) continue;
-        // Left winner: the first (smallest) disparity with the least aggregated cost.
-        if (best == kInfinity) {
-          win.disparity[p] = kNoDisparity;
-          continue;
-        }
-        const HV vb = H::Set1(best);
-        int kb = 0;
-        for (int j = 0; j < n; j += kLanes) {
-          const HV masked = H::Or(H::Load(tot + j), H::CmpEq(H::LoadCost(c + j), hnone));
-          const uint32_t m = H::Mask(H::CmpEq(masked, vb));
-          if (m) {
-            kb = j + __builtin_ctz(m);
-            break;
+        if constexpr (!forward) b.row_best[x] = best;
+      }
+      // Left winners of the row, after the row: the aggregated costs they read back were stored
+      // by the steps just before, and reading them back per pixel had to wait for those stores
+      // (a whole-vector store read in halves and single entries); a row later they are in cache.
+      if constexpr (!forward) {
+        for (int x = 0; x < w; ++x) {
+          const int64_t p = row + x;
+          const uint16_t best = b.row_best[x];
+          // Left winner: the first (smallest) disparity with the least aggregated cost.
+          if (best == kInfinity) {
+            win.disparity[p] = kNoDisparity;
+            continue;
           }
-        }
-        win.disparity[p] = lo + kb;
-        win.cost[p] = best;
-        win.below[p] = kb > 0 ? tot[kb - 1] : 0;
-        win.above[p] = kb + 1 < n ? tot[kb + 1] : 0;
-        if (in.want_second) {
-          // Best cost outside the winner's +-1 neighbourhood (lane index - (kb - 1) <= 2 excluded).
-          HV vs = H::Set1(kInfinity);
+          const int lo = kUniform ? in.lo[0] : in.lo[p];
+          const int n = kUniform ? un : in.count[p];
+          const uint8_t* c = b.cost + in.offset[p];
+          const uint16_t* tot = b.row_total + (in.offset[p] - row_off);
+          const HV vb = H::Set1(best);
+          int kb = 0;
           for (int j = 0; j < n; j += kLanes) {
             const HV masked = H::Or(H::Load(tot + j), H::CmpEq(H::LoadCost(c + j), hnone));
-            const HV t = H::Add(H::Set1(static_cast<uint16_t>(j - kb + 1)), hiota);
-            vs = H::Min(vs, H::Or(masked, H::CmpEq(H::Min(t, htwo), t)));
+            const uint32_t m = H::Mask(H::CmpEq(masked, vb));
+            if (m) {
+              kb = j + __builtin_ctz(m);
+              break;
+            }
           }
-          win.second[p] = H::HMin(vs);
+          win.disparity[p] = lo + kb;
+          win.cost[p] = best;
+          win.below[p] = kb > 0 ? tot[kb - 1] : 0;
+          win.above[p] = kb + 1 < n ? tot[kb + 1] : 0;
+          if (in.want_second) {
+            // Best cost outside the winner's +-1 neighbourhood (lane index - (kb - 1) <= 2
+            // excluded).
+            HV vs = H::Set1(kInfinity);
+            for (int j = 0; j < n; j += kLanes) {
+              const HV masked = H::Or(H::Load(tot + j), H::CmpEq(H::LoadCost(c + j), hnone));
+              const HV t = H::Add(H::Set1(static_cast<uint16_t>(j - kb + 1)), hiota);
+              vs = H::Min(vs, H::Or(masked, H::CmpEq(H::Min(t, htwo), t)));
+            }
+            win.second[p] = H::HMin(vs);
+          }
         }
       }
       if (!forward)

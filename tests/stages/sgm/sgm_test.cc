@@ -284,15 +284,19 @@ TEST(SgmKernels, Avx512Avx2AndPortableBitForBit) {
     ASSERT_EQ(sum_a, sum_b);
   }
   // Whole matcher: identical disparities with all kernels for 4, 8 and 16 paths, a single level
-  // (one range for all pixels: 48 candidates, i.e. one 32-lane and one 16-lane AVX-512 step) and
-  // coarse-to-fine (jagged ranges) with a negative dmin.
+  // (one range for all pixels: 48 candidates, i.e. one 32-lane and one 16-lane AVX-512 step; 64
+  // candidates, two 32-lane steps) and coarse-to-fine (jagged ranges) with a negative dmin.
   const SyntheticPair p = MakePair(160, 96, 11);
+  struct Case {
+    int dmin, dmax, levels;
+  };
   for (int paths : {4, 8, 16})
-    for (int levels : {0, 2}) {
-      SgmOptions o = levels == 0 ? Range(0, 40) : Range(-12, 75);
+    for (const Case& k : {Case{0, 40, 0}, Case{0, 63, 0}, Case{-12, 75, 2}}) {
+      SgmOptions o = Range(k.dmin, k.dmax);
       o.num_paths = paths;
-      o.pyramid_levels = levels;
-      SCOPED_TRACE(::testing::Message() << paths << " paths, " << levels << " levels");
+      o.pyramid_levels = k.levels;
+      SCOPED_TRACE(::testing::Message() << paths << " paths, " << k.levels << " levels, d in ["
+                                        << k.dmin << ", " << k.dmax << "]");
       ExpectKernelsAgree(o, p);
     }
 }
@@ -441,6 +445,30 @@ TEST(SgmTiling, TiledEqualsUntiledWithoutSeams) {
       EXPECT_LT(c.mismatch, 0.002) << tile;
       EXPECT_LE(c.band_bad1, c.interior_bad1 + 0.005) << tile;
     }
+  }
+}
+
+// MatchPair reuses outputs that already have the image's size without filling them: every pixel
+// must still be written (disparity and confidence, one tile in place and 97-px tiles).
+TEST(SgmPair, ReusedOutputsAreFullyOverwritten) {
+  const SyntheticPair p = MakePair(200, 150, 5);
+  const SgmOptions o = Range(0, 40);
+  for (int tile : {0, 97}) {
+    Raster<float> d, c;
+    ASSERT_TRUE(MatchPair(o, p.left, p.right, tile, &d, &c).ok());
+    Raster<float> stale_d(200, 150, 123.0f), stale_c(200, 150, 7.0f);
+    ASSERT_TRUE(MatchPair(o, p.left, p.right, tile, &stale_d, &stale_c).ok());
+    int64_t nan = 0, zero_conf = 0;
+    for (size_t k = 0; k < d.size(); ++k) {
+      const float x = d.data()[k], y = stale_d.data()[k];
+      ASSERT_TRUE((std::isnan(x) && std::isnan(y)) || x == y) << "tile " << tile << " at " << k;
+      ASSERT_EQ(c.data()[k], stale_c.data()[k]) << "tile " << tile << " at " << k;
+      nan += std::isnan(x) ? 1 : 0;
+      zero_conf += c.data()[k] == 0.0f ? 1 : 0;
+    }
+    // Invalid pixels exist (left border, occlusions) and have zero confidence.
+    EXPECT_GT(nan, 200) << tile;
+    EXPECT_GE(zero_conf, nan) << tile;
   }
 }
 
