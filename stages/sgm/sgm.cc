@@ -107,8 +107,12 @@ struct Level {
 void UniformRanges(int w, int h, int dmin, int dmax, SgmContext* ctx) {
   const int need = dmax - dmin + 1;
   const int n = (need + kLanes - 1) / kLanes * kLanes;
-  ctx->lo.assign(static_cast<size_t>(w) * h, dmin - (n - need) / 2);
+  const SgmContext::UniformShape shape{w, h, dmin - (n - need) / 2, n};
+  if (ctx->uniform_shape == shape) return;  // already there
+  ctx->lo.assign(static_cast<size_t>(w) * h, shape.lo);
   ctx->count.assign(static_cast<size_t>(w) * h, static_cast<uint16_t>(n));
+  ctx->uniform_shape = shape;
+  ctx->uniform_offsets = false;
 }
 
 // Per-pixel ranges of a level from the disparities of the next coarser level (pixels of that
@@ -116,6 +120,8 @@ void UniformRanges(int w, int h, int dmin, int dmax, SgmContext* ctx) {
 // valid ones), doubled, widened by `radius`, padded to whole SIMD steps.
 void RangesFromCoarse(const Raster<float>& coarse, int w, int h, int dmin, int dmax, int radius,
                       SgmContext* ctx) {
+  ctx->uniform_shape = SgmContext::UniformShape{};  // lo, count and offset are rewritten
+  ctx->uniform_offsets = false;
   const int cw = static_cast<int>(coarse.width()), ch = static_cast<int>(coarse.height());
   const float kBig = std::numeric_limits<float>::max();
   cv::Mat lo_map(ch, cw, CV_32F), hi_map(ch, cw, CV_32F);
@@ -258,12 +264,17 @@ namespace {
 
 // kernels::kNoPartner where the census window (cw x ch, borders replicated) of a pixel touches a
 // non-finite value, else 0.
-void NodataMap(const Raster<float>& img, int cw, int ch, std::vector<uint8_t>* out) {
+// `zeros`: leading entries of `out` known to be 0, kept up to date (an image without nodata
+// leaves a map that is already all 0 untouched).
+void NodataMap(const Raster<float>& img, int cw, int ch, std::vector<uint8_t>* out, size_t* zeros) {
   const int w = static_cast<int>(img.width()), h = static_cast<int>(img.height());
-  out->assign(static_cast<size_t>(w) * h, 0);
-  if (std::all_of(img.values().begin(), img.values().end(),
-                  [](float v) { return std::isfinite(v); }))
-    return;
+  const size_t np = static_cast<size_t>(w) * h;
+  const bool clean = std::all_of(img.values().begin(), img.values().end(),
+                                 [](float v) { return std::isfinite(v); });
+  if (clean && *zeros >= np) return;
+  out->assign(std::max(np, out->size()), 0);
+  *zeros = clean ? out->size() : 0;
+  if (clean) return;
   const int rx = cw / 2, ry = ch / 2;
   // Columns within rx of a nodata pixel, per row, then rows within ry of those.
   std::vector<uint8_t> row_near(static_cast<size_t>(w) * h, 0);
@@ -296,12 +307,19 @@ uint64_t MatchLevel(const SgmOptions& o, const Level& lv, Raster<float>* disp, R
   // Right-local column of left-local column x at disparity d is x + shift - d.
   const int shift = static_cast<int>(L.window().x0 - R.window().x0);
 
-  // Offsets of each pixel's range in the jagged volumes.
+  // Offsets of each pixel's range in the jagged volumes (uniform ranges: p * n, kept from the
+  // previous level of the same shape).
   AtLeast(ctx->offset, np + 1);
   uint64_t total = 0;
   size_t max_row = 0;
   int max_count = 0;
-  for (int y = 0; y < h; ++y) {
+  const bool keep_offsets = lv.uniform && ctx->uniform_offsets;
+  if (keep_offsets) {
+    max_count = ctx->count[0];
+    max_row = static_cast<size_t>(w) * max_count;
+    total = static_cast<uint64_t>(np) * max_count;
+  }
+  for (int y = 0; y < (keep_offsets ? 0 : h); ++y) {
     const uint64_t row_start = total;
     for (int x = 0; x < w; ++x) {
       const size_t p = static_cast<size_t>(y) * w + x;
@@ -314,6 +332,7 @@ uint64_t MatchLevel(const SgmOptions& o, const Level& lv, Raster<float>* disp, R
       throw core::Error("sgm: tile cost volume over 4 G entries; use smaller tiles");
   }
   ctx->offset[np] = static_cast<uint32_t>(total);
+  if (lv.uniform) ctx->uniform_offsets = true;
 
   using Clock = std::chrono::steady_clock;
   auto ms = [](Clock::time_point a, Clock::time_point b) {
@@ -328,8 +347,8 @@ uint64_t MatchLevel(const SgmOptions& o, const Level& lv, Raster<float>* disp, R
                   IsaOf(o.simd), &ctx->census_padded);
   kernels::Census(R.data(), wr, h, o.census_width, o.census_height, ctx->census_right.data(),
                   IsaOf(o.simd), &ctx->census_padded);
-  NodataMap(L, o.census_width, o.census_height, &ctx->invalid_left);
-  NodataMap(R, o.census_width, o.census_height, &ctx->invalid_right);
+  NodataMap(L, o.census_width, o.census_height, &ctx->invalid_left, &ctx->valid_left);
+  NodataMap(R, o.census_width, o.census_height, &ctx->invalid_right, &ctx->valid_right);
 
   const auto t_census = Clock::now();
   const auto dirs = ForwardDirections(o.num_paths);

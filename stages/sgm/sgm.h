@@ -107,6 +107,17 @@ class SgmContext {
   std::vector<int16_t> speckle_value;         // speckle filter: fixed-point disparities
   std::vector<int32_t> speckle_run;           // speckle filter: run of each pixel (-1 invalid)
   std::vector<int32_t> run_parent, run_size;  // speckle filter: union-find over runs
+  // Shape (w, h, first disparity, count) of the uniform ranges and offsets now held in lo, count
+  // and offset (w = -1: none), so that the next uniform level of the same shape (the next call,
+  // or the coarsest level of the next tile) does not rewrite them (10 bytes per pixel).
+  struct UniformShape {
+    int w = -1, h = 0, lo = 0, n = 0;
+    bool operator==(const UniformShape&) const = default;
+  };
+  UniformShape uniform_shape;
+  bool uniform_offsets = false;  // offset matches uniform_shape
+  // Leading entries of invalid_left / invalid_right known to be 0 (images without nodata).
+  size_t valid_left = 0, valid_right = 0;
   void Track();
   uint64_t last_evaluations_ = 0;
   uint64_t last_full_res_evaluations_ = 0;

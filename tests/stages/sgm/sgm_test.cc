@@ -472,6 +472,40 @@ TEST(SgmPair, ReusedOutputsAreFullyOverwritten) {
   }
 }
 
+// A context keeps state between calls (uniform ranges and offsets, all-zero nodata maps): one
+// context through nodata / clean / pyramid / other-range / single-level calls gives exactly what
+// fresh contexts give.
+TEST(SgmPair, ReusedContextEqualsFreshContexts) {
+  const SyntheticPair p = MakePair(200, 150, 9);
+  Raster<float> holed = p.left;
+  for (int y = 40; y < 70; ++y)
+    for (int x = 90; x < 130; ++x) holed(x, y) = std::numeric_limits<float>::quiet_NaN();
+  struct Call {
+    const Raster<float>* left;
+    int dmin, dmax, levels, tile;
+  };
+  const Call calls[] = {{&holed, 0, 40, 0, 0},   {&p.left, 0, 40, 0, 0},  {&p.left, 0, 40, 2, 0},
+                        {&p.left, 0, 40, 0, 0},  {&p.left, -8, 40, 0, 0}, {&holed, 0, 40, 0, 97},
+                        {&p.left, 0, 40, 0, 97}, {&p.left, 0, 40, 0, 0}};
+  SgmContexts shared;
+  int64_t nan_total = 0;
+  for (const Call& c : calls) {
+    SgmOptions o = Range(c.dmin, c.dmax);
+    o.pyramid_levels = c.levels;
+    Raster<float> d0, c0, d1, c1;
+    ASSERT_TRUE(MatchPair(o, *c.left, p.right, c.tile, &d0, &c0).ok());
+    ASSERT_TRUE(MatchPair(o, *c.left, p.right, c.tile, &d1, &c1, "l", "r", &shared).ok());
+    for (size_t k = 0; k < d0.size(); ++k) {
+      const float x = d0.data()[k], y = d1.data()[k];
+      ASSERT_TRUE((std::isnan(x) && std::isnan(y)) || x == y)
+          << c.dmin << " " << c.levels << " " << c.tile << " at " << k;
+      ASSERT_EQ(c0.data()[k], c1.data()[k]) << k;
+      nan_total += std::isnan(x) ? 1 : 0;
+    }
+  }
+  EXPECT_GT(nan_total, 8 * 200);  // the holes and borders are invalid
+}
+
 TEST(SgmTiling, NegativeControlZeroHaloShowsSeams) {
   const SyntheticPair p = MakePair(300, 280, 21);
   SgmOptions o = Range(0, 40);
