@@ -13,3 +13,9 @@ if(CMAKE_SYSTEM_PROCESSOR MATCHES "x86_64|AMD64|amd64|i.86")
   set_source_files_properties(sgm_kernels_avx512.cc PROPERTIES COMPILE_OPTIONS
     "-mavx2;-mpopcnt;-mavx512f;-mavx512bw;-mavx512vl;-mavx512vpopcntdq;-Wno-maybe-uninitialized")
 endif()
+# GCC vectorises sgm.cc's left-right check loop only if it may convert integers to floats in
+# every lane (with -ftrapping-math it keeps them behind the selects); no FP trap is ever
+# enabled, so every value is unchanged.
+if(CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
+  set_source_files_properties(sgm.cc PROPERTIES COMPILE_OPTIONS "-fno-trapping-math")
+endif()

@@ -445,48 +445,76 @@ uint64_t MatchLevel(const SgmOptions& o, const Level& lv, Raster<float>* disp, R
 
   const auto t_sweeps = Clock::now();
   // Left-right check, sub-pixel parabola, confidence: computed for every pixel and selected
-  // without branches (which pixels fail the check is data-dependent and mispredicted often).
+  // without branches (which pixels fail the check is data-dependent and mispredicted often); the
+  // row of right winners is widened to 32 bits and indexed in range for every pixel so that the
+  // compiler vectorises the loop (gathers on AVX-512; this loop was ~4% of a single-level call).
   const float nan = std::numeric_limits<float>::quiet_NaN();
   const bool refine = lv.last && o.subpixel;
   const int lr = o.lr_max_diff;
-  for (int y = 0; y < h; ++y) {
-    const size_t row = static_cast<size_t>(y) * w;
-    const int32_t* left_d = ctx->disp_left.data() + row;
-    const int16_t* right_d = ctx->disp_right.data() + static_cast<size_t>(y) * wr + shift;
-    const int32_t* lo = ctx->lo.data() + row;
-    const uint16_t* count = ctx->count.data() + row;
-    const uint16_t* below = ctx->win_below.data() + row;
-    const uint16_t* cost = ctx->win_cost.data() + row;
-    const uint16_t* above = ctx->win_above.data() + row;
-    const uint16_t* second = want_second ? ctx->win_second.data() + row : nullptr;
-    float* out = disp->row(y);
-    float* conf_out = conf ? conf->row(y) : nullptr;
-    for (int x = 0; x < w; ++x) {
-      const bool has = left_d[x] != kernels::kNoDisparity;
-      const int d = has ? left_d[x] : 0;
-      const int dr = has ? right_d[x - d] : kernels::kNoRightDisparity;  // right x = x + shift - d
-      const bool consistent =
-          has && (lr < 0 || (dr != kernels::kNoRightDisparity && std::abs(dr - d) <= lr));
-      float v = static_cast<float>(d);
-      if (refine) {
-        const int k = d - lo[x];
-        const float a = below[x], b = cost[x], e = above[x];
-        const float denom = a - 2 * b + e;
-        const bool fit = k > 0 && k + 1 < count[x] && d > lv.dmin && d < lv.dmax && denom > 0;
-        const float t = std::clamp((a - e) / (2 * denom), -0.5f, 0.5f);
-        v += fit ? t : 0.0f;
-      }
-      out[x] = consistent ? v : nan;
-      if (want_second) {
-        // Peak ratio against the best cost outside the winner's +-1 neighbourhood.
-        const uint16_t s2 = second[x];
-        const float ratio = std::clamp(static_cast<float>(s2 - cost[x]) / s2, 0.0f, 1.0f);
-        conf_out[x] = consistent && s2 != kernels::kInfinity && s2 > 0 ? ratio : 0.0f;
-      } else if (conf_out) {
-        conf_out[x] = 0.0f;
+  AtLeast(ctx->right_wide, static_cast<size_t>(wr));
+  int32_t* right_wide = ctx->right_wide.data();
+  // One loop per combination of the loop-invariant options (the compiler does not vectorise a
+  // loop with branches in it).
+  auto check = [&](auto refine_c, auto second_c, auto conf_c) {
+    constexpr bool kRefine = decltype(refine_c)::value, kSecond = decltype(second_c)::value;
+    constexpr bool kConf = decltype(conf_c)::value;  // confidence output without second costs
+    for (int y = 0; y < h; ++y) {
+      const size_t row = static_cast<size_t>(y) * w;
+      const int32_t* left_d = ctx->disp_left.data() + row;
+      const int16_t* right_d = ctx->disp_right.data() + static_cast<size_t>(y) * wr;
+      std::copy(right_d, right_d + wr, right_wide);
+      const int32_t* lo = ctx->lo.data() + row;
+      const uint16_t* count = ctx->count.data() + row;
+      const uint16_t* below = ctx->win_below.data() + row;
+      const uint16_t* cost = ctx->win_cost.data() + row;
+      const uint16_t* above = ctx->win_above.data() + row;
+      const uint16_t* second = kSecond ? ctx->win_second.data() + row : nullptr;
+      float* out = disp->row(y);
+      float* conf_out = kSecond || kConf ? conf->row(y) : nullptr;
+      for (int x = 0; x < w; ++x) {
+        const bool has = left_d[x] != kernels::kNoDisparity;
+        const int d = has ? left_d[x] : 0;
+        // Right x = x + shift - d (in the image for every pixel with a disparity).
+        const int at = x + shift - d;
+        const int dr = right_wide[at < 0 ? 0 : (at > wr - 1 ? wr - 1 : at)];
+        const bool consistent =
+            has & ((lr < 0) | ((dr != kernels::kNoRightDisparity) & (std::abs(dr - d) <= lr)));
+        float v = static_cast<float>(d);
+        if constexpr (kRefine) {
+          const int k = d - lo[x];
+          const float a = below[x], b = cost[x], e = above[x];
+          const float denom = a - 2 * b + e;
+          const bool fit =
+              (k > 0) & (k + 1 < count[x]) & (d > lv.dmin) & (d < lv.dmax) & (denom > 0);
+          // std::clamp by value (it returns a reference, which the vectoriser does not take);
+          // the same for every finite quotient, and only those are used (denom > 0).
+          const float q = (a - e) / (2 * denom);
+          const float below_half = q > 0.5f ? 0.5f : q;  // comparisons unconditional
+          const float t = q < -0.5f ? -0.5f : below_half;
+          v += fit ? t : 0.0f;
+        }
+        out[x] = consistent ? v : nan;
+        if constexpr (kSecond) {
+          // Peak ratio against the best cost outside the winner's +-1 neighbourhood.
+          const uint16_t s2 = second[x];
+          const float q = static_cast<float>(s2 - cost[x]) / s2;  // finite where used (s2 > 0)
+          const float below_one = q > 1.0f ? 1.0f : q;
+          const float ratio = q < 0.0f ? 0.0f : below_one;
+          conf_out[x] = consistent & (s2 != kernels::kInfinity) & (s2 > 0) ? ratio : 0.0f;
+        } else if constexpr (kConf) {
+          conf_out[x] = 0.0f;
+        }
       }
     }
-  }
+  };
+  using T = std::true_type;
+  using F = std::false_type;
+  if (want_second)
+    refine ? check(T{}, T{}, F{}) : check(F{}, T{}, F{});
+  else if (conf)
+    refine ? check(T{}, F{}, T{}) : check(F{}, F{}, T{});
+  else
+    refine ? check(T{}, F{}, F{}) : check(F{}, F{}, F{});
   ctx->Track();
   core::LogDebug("sgm",
                  "level {}x{}: {} evaluations ({:.1f}/px), census {:.1f} ms, sweeps (cost, paths, "
@@ -514,8 +542,8 @@ void SgmContext::Track() {
           sizeof(uint8_t) +
       census_reversed.capacity() * sizeof(uint64_t) +
       (right_row.capacity() + disp_right.capacity() + speckle_value.capacity()) * sizeof(int16_t) +
-      (disp_left.capacity() + speckle_run.capacity() + run_parent.capacity() +
-       run_size.capacity()) *
+      (disp_left.capacity() + right_wide.capacity() + speckle_run.capacity() +
+       run_parent.capacity() + run_size.capacity()) *
           sizeof(int32_t);
   peak_bytes_ = std::max(peak_bytes_, b);
 }

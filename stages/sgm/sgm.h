@@ -100,6 +100,7 @@ class SgmContext {
   std::vector<uint16_t> row_best;                    // one row of least aggregated costs
   std::vector<int16_t> right_row, disp_right;        // right-image winners (row, level)
   std::vector<int32_t> disp_left;                    // left-image integer winners
+  std::vector<int32_t> right_wide;                   // one row of disp_right, 32-bit
   std::vector<uint16_t> win_cost, win_below, win_above, win_second;  // costs around the winners
   std::vector<uint64_t> census_reversed;                             // one right row, reversed
   std::vector<uint8_t> invalid_reversed;
