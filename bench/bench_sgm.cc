@@ -103,6 +103,22 @@ void Throughput(const Pair& p, int repeats) {
                       s, Bad1(d, p)});
     }
   }
+  // The other path counts, single level, best kernels: speed and accuracy of each against
+  // MODE_SGBM (5 paths) and MODE_HH (8 paths); the targets are for 8 paths.
+  for (int paths : {4, 16}) {
+    sgm::SgmOptions o;
+    o.dmin = p.dmin;
+    o.dmax = p.dmax;
+    o.pyramid_levels = 0;
+    o.num_paths = paths;
+    Raster<float> d;
+    sgm::SgmContexts warm;
+    const Timing s =
+        Best(repeats, [&] { sgm::MatchPair(o, p.left, p.right, 0, &d, nullptr, "l", "r", &warm); });
+    rows.push_back({"sat2dsm sgm " + std::to_string(paths) + " paths, single level (full range), " +
+                        sgm::KernelIsa(Simd::kAuto) + " kernels",
+                    s, Bad1(d, p)});
+  }
   for (const Row& r : rows)
     std::printf("| %s | %.3f | %.3f | %.1f | %.1f | %.4f |\n", r.name.c_str(), r.t.wall, r.t.cpu,
                 evals / r.t.cpu / 1e6, evals / r.t.wall / 1e6, r.bad1);

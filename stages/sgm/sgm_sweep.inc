@@ -51,16 +51,7 @@ inline void CostRow(const LevelInput& in, const LevelScratch& b, int y) {
     const int k0 = std::clamp(std::max(in.dmin, x + in.shift - wr + 1) - lo, 0, n);
     const int k1 =
         in.left_invalid[p] ? k0 : std::clamp(std::min(in.dmax, x + in.shift) - lo + 1, k0, n);
-    if (k0 > 0 || k1 < n) {
-      // Whole 16-byte stores (n is a multiple of kLanes) instead of two short memset calls per
-      // pixel near the image edges; the run below overwrites the valid lanes.
-      static_assert(kLanes == 16);
-      static constexpr uint8_t kNone[kLanes] = {kNoPartner, kNoPartner, kNoPartner, kNoPartner,
-                                                kNoPartner, kNoPartner, kNoPartner, kNoPartner,
-                                                kNoPartner, kNoPartner, kNoPartner, kNoPartner,
-                                                kNoPartner, kNoPartner, kNoPartner, kNoPartner};
-      for (int t = 0; t < n; t += kLanes) std::memcpy(c + t, kNone, kLanes);
-    }
+    if (k0 > 0 || k1 < n) std::fill(c, c + n, kNoPartner);  // the run overwrites valid lanes
     // Lane k's right column x + shift - lo - k is reversed entry wr - 1 - x - shift + lo + k.
     const int r0 = wr - 1 - x - in.shift + lo + k0;
     Ops::CostRun(in.census_left[p], b.census_reversed + r0, b.invalid_reversed + r0, k1 - k0,
