@@ -126,33 +126,36 @@ void SweepLevelAvx512(const LevelInput& in, const LevelScratch& scratch,
                       const LevelWinners& winners) {
   avx512::SweepLevelImpl(in, scratch, winners);
 }
-// 16 pixels per step: each neighbour's comparisons are a 16-bit mask whose halves set bit 0 of
-// two 8-pixel codes after they shift (masked OR). Each window row builds its own partial codes
-// (independent dependency chains), shifted into the full codes at the end of the row.
+// 16 pixels per step: each neighbour's comparisons are a 16-bit mask whose halves OR that
+// neighbour's bit into two 8-pixel codes (masked OR with a broadcast constant: the k-th neighbour,
+// row-major with the centre skipped, is bit nb - 1 - k). Each window row ORs into its own partial
+// codes (independent dependency chains), merged at the end of the row. Setting bits directly
+// takes 5 operations per neighbour where shifting the codes took 7.
 void CensusPaddedAvx512(const float* padded, size_t stride, int w, int h, int cw, int ch,
                         uint64_t* out) {
   const int rx = cw / 2, ry = ch / 2;
-  const __m512i one = _mm512_set1_epi64(1);
+  const int nb = cw * ch - 1;
+  uint64_t bit_of[64];
+  for (int k = 0; k < nb; ++k) bit_of[k] = uint64_t{1} << (nb - 1 - k);
   for (int y = 0; y < h; ++y) {
     const float* centre = padded + stride * y;
     uint64_t* o = out + static_cast<size_t>(y) * w;
     for (int x = 0; x < w; x += 16) {
       const __m512 c = _mm512_loadu_ps(centre + x);
-      __m512i lo = _mm512_set1_epi64(0), hi = lo;
+      __m512i lo = _mm512_setzero_si512(), hi = lo;
+      int k = 0;
       for (int dy = -ry; dy <= ry; ++dy) {
         const float* row = padded + stride * std::clamp(y + dy, 0, h - 1) + x;
-        __m512i row_lo = _mm512_set1_epi64(0), row_hi = row_lo;
+        __m512i row_lo = _mm512_setzero_si512(), row_hi = row_lo;
         for (int dx = -rx; dx <= rx; ++dx) {
           if (dx == 0 && dy == 0) continue;
           const __mmask16 m = _mm512_cmp_ps_mask(_mm512_loadu_ps(row + dx), c, _CMP_LT_OQ);
-          row_lo = _mm512_add_epi64(row_lo, row_lo);  // << 1
-          row_hi = _mm512_add_epi64(row_hi, row_hi);
-          row_lo = _mm512_mask_or_epi64(row_lo, static_cast<__mmask8>(m), row_lo, one);
-          row_hi = _mm512_mask_or_epi64(row_hi, static_cast<__mmask8>(m >> 8), row_hi, one);
+          const __m512i bit = _mm512_set1_epi64(static_cast<long long>(bit_of[k++]));
+          row_lo = _mm512_mask_or_epi64(row_lo, static_cast<__mmask8>(m), row_lo, bit);
+          row_hi = _mm512_mask_or_epi64(row_hi, static_cast<__mmask8>(m >> 8), row_hi, bit);
         }
-        const __m128i bits = _mm_cvtsi32_si128(dy == 0 ? cw - 1 : cw);
-        lo = _mm512_or_si512(_mm512_sll_epi64(lo, bits), row_lo);
-        hi = _mm512_or_si512(_mm512_sll_epi64(hi, bits), row_hi);
+        lo = _mm512_or_si512(lo, row_lo);
+        hi = _mm512_or_si512(hi, row_hi);
       }
       const int left = w - x;
       _mm512_mask_storeu_epi64(o + x, left >= 8 ? 0xFF : static_cast<__mmask8>((1u << left) - 1),
