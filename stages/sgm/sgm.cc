@@ -100,14 +100,19 @@ struct Level {
   const Raster<float>* right = nullptr;
   int dmin = 0, dmax = 0;  // global range at this level (pixels of this level)
   bool last = false;       // full resolution: sub-pixel and confidence
+  bool uniform = false;    // ranges set by UniformRanges (no need to scan them)
 };
 
 // Sets the per-pixel ranges (lo, count) for the coarsest level: the whole range everywhere.
 void UniformRanges(int w, int h, int dmin, int dmax, SgmContext* ctx) {
   const int need = dmax - dmin + 1;
   const int n = (need + kLanes - 1) / kLanes * kLanes;
-  ctx->lo.assign(static_cast<size_t>(w) * h, dmin - (n - need) / 2);
+  const SgmContext::UniformShape shape{w, h, dmin - (n - need) / 2, n};
+  if (ctx->uniform_shape == shape) return;  // already there
+  ctx->lo.assign(static_cast<size_t>(w) * h, shape.lo);
   ctx->count.assign(static_cast<size_t>(w) * h, static_cast<uint16_t>(n));
+  ctx->uniform_shape = shape;
+  ctx->uniform_offsets = false;
 }
 
 // Per-pixel ranges of a level from the disparities of the next coarser level (pixels of that
@@ -115,6 +120,8 @@ void UniformRanges(int w, int h, int dmin, int dmax, SgmContext* ctx) {
 // valid ones), doubled, widened by `radius`, padded to whole SIMD steps.
 void RangesFromCoarse(const Raster<float>& coarse, int w, int h, int dmin, int dmax, int radius,
                       SgmContext* ctx) {
+  ctx->uniform_shape = SgmContext::UniformShape{};  // lo, count and offset are rewritten
+  ctx->uniform_offsets = false;
   const int cw = static_cast<int>(coarse.width()), ch = static_cast<int>(coarse.height());
   const float kBig = std::numeric_limits<float>::max();
   cv::Mat lo_map(ch, cw, CV_32F), hi_map(ch, cw, CV_32F);
@@ -257,12 +264,17 @@ namespace {
 
 // kernels::kNoPartner where the census window (cw x ch, borders replicated) of a pixel touches a
 // non-finite value, else 0.
-void NodataMap(const Raster<float>& img, int cw, int ch, std::vector<uint8_t>* out) {
+// `zeros`: leading entries of `out` known to be 0, kept up to date (an image without nodata
+// leaves a map that is already all 0 untouched).
+void NodataMap(const Raster<float>& img, int cw, int ch, std::vector<uint8_t>* out, size_t* zeros) {
   const int w = static_cast<int>(img.width()), h = static_cast<int>(img.height());
-  out->assign(static_cast<size_t>(w) * h, 0);
-  if (std::all_of(img.values().begin(), img.values().end(),
-                  [](float v) { return std::isfinite(v); }))
-    return;
+  const size_t np = static_cast<size_t>(w) * h;
+  const bool clean = std::all_of(img.values().begin(), img.values().end(),
+                                 [](float v) { return std::isfinite(v); });
+  if (clean && *zeros >= np) return;
+  out->assign(std::max(np, out->size()), 0);
+  *zeros = clean ? out->size() : 0;
+  if (clean) return;
   const int rx = cw / 2, ry = ch / 2;
   // Columns within rx of a nodata pixel, per row, then rows within ry of those.
   std::vector<uint8_t> row_near(static_cast<size_t>(w) * h, 0);
@@ -295,12 +307,19 @@ uint64_t MatchLevel(const SgmOptions& o, const Level& lv, Raster<float>* disp, R
   // Right-local column of left-local column x at disparity d is x + shift - d.
   const int shift = static_cast<int>(L.window().x0 - R.window().x0);
 
-  // Offsets of each pixel's range in the jagged volumes.
+  // Offsets of each pixel's range in the jagged volumes (uniform ranges: p * n, kept from the
+  // previous level of the same shape).
   AtLeast(ctx->offset, np + 1);
   uint64_t total = 0;
   size_t max_row = 0;
   int max_count = 0;
-  for (int y = 0; y < h; ++y) {
+  const bool keep_offsets = lv.uniform && ctx->uniform_offsets;
+  if (keep_offsets) {
+    max_count = ctx->count[0];
+    max_row = static_cast<size_t>(w) * max_count;
+    total = static_cast<uint64_t>(np) * max_count;
+  }
+  for (int y = 0; y < (keep_offsets ? 0 : h); ++y) {
     const uint64_t row_start = total;
     for (int x = 0; x < w; ++x) {
       const size_t p = static_cast<size_t>(y) * w + x;
@@ -313,6 +332,7 @@ uint64_t MatchLevel(const SgmOptions& o, const Level& lv, Raster<float>* disp, R
       throw core::Error("sgm: tile cost volume over 4 G entries; use smaller tiles");
   }
   ctx->offset[np] = static_cast<uint32_t>(total);
+  if (lv.uniform) ctx->uniform_offsets = true;
 
   using Clock = std::chrono::steady_clock;
   auto ms = [](Clock::time_point a, Clock::time_point b) {
@@ -324,11 +344,11 @@ uint64_t MatchLevel(const SgmOptions& o, const Level& lv, Raster<float>* disp, R
   AtLeast(ctx->census_left, np);
   AtLeast(ctx->census_right, static_cast<size_t>(wr) * h);
   kernels::Census(L.data(), w, h, o.census_width, o.census_height, ctx->census_left.data(),
-                  IsaOf(o.simd));
+                  IsaOf(o.simd), &ctx->census_padded);
   kernels::Census(R.data(), wr, h, o.census_width, o.census_height, ctx->census_right.data(),
-                  IsaOf(o.simd));
-  NodataMap(L, o.census_width, o.census_height, &ctx->invalid_left);
-  NodataMap(R, o.census_width, o.census_height, &ctx->invalid_right);
+                  IsaOf(o.simd), &ctx->census_padded);
+  NodataMap(L, o.census_width, o.census_height, &ctx->invalid_left, &ctx->valid_left);
+  NodataMap(R, o.census_width, o.census_height, &ctx->invalid_right, &ctx->valid_right);
 
   const auto t_census = Clock::now();
   const auto dirs = ForwardDirections(o.num_paths);
@@ -390,10 +410,10 @@ uint64_t MatchLevel(const SgmOptions& o, const Level& lv, Raster<float>* disp, R
   }
   in.p2_of_step = p2_of_step.data();
   in.want_second = want_second;
-  in.uniform = std::all_of(ctx->lo.begin(), ctx->lo.begin() + np,
-                           [&](int32_t v) { return v == ctx->lo[0]; }) &&
-               std::all_of(ctx->count.begin(), ctx->count.begin() + np,
-                           [&](uint16_t v) { return v == ctx->count[0]; });
+  in.uniform = lv.uniform || (std::all_of(ctx->lo.begin(), ctx->lo.begin() + np,
+                                          [&](int32_t v) { return v == ctx->lo[0]; }) &&
+                              std::all_of(ctx->count.begin(), ctx->count.begin() + np,
+                                          [&](uint16_t v) { return v == ctx->count[0]; }));
   kernels::LevelScratch scratch;
   scratch.cost = ctx->cost.data();
   scratch.forward = ctx->sum.data();
@@ -411,6 +431,8 @@ uint64_t MatchLevel(const SgmOptions& o, const Level& lv, Raster<float>* disp, R
   scratch.census_reversed = ctx->census_reversed.data();
   ctx->p2_rows.resize(static_cast<size_t>(nd) * w);
   scratch.p2_rows = ctx->p2_rows.data();
+  AtLeast(ctx->row_best, static_cast<size_t>(w));
+  scratch.row_best = ctx->row_best.data();
   scratch.invalid_reversed = ctx->invalid_reversed.data();
   kernels::LevelWinners win;
   win.disparity = ctx->disp_left.data();
@@ -423,48 +445,76 @@ uint64_t MatchLevel(const SgmOptions& o, const Level& lv, Raster<float>* disp, R
 
   const auto t_sweeps = Clock::now();
   // Left-right check, sub-pixel parabola, confidence: computed for every pixel and selected
-  // without branches (which pixels fail the check is data-dependent and mispredicted often).
+  // without branches (which pixels fail the check is data-dependent and mispredicted often); the
+  // row of right winners is widened to 32 bits and indexed in range for every pixel so that the
+  // compiler vectorises the loop (gathers on AVX-512; this loop was ~4% of a single-level call).
   const float nan = std::numeric_limits<float>::quiet_NaN();
   const bool refine = lv.last && o.subpixel;
   const int lr = o.lr_max_diff;
-  for (int y = 0; y < h; ++y) {
-    const size_t row = static_cast<size_t>(y) * w;
-    const int32_t* left_d = ctx->disp_left.data() + row;
-    const int16_t* right_d = ctx->disp_right.data() + static_cast<size_t>(y) * wr + shift;
-    const int32_t* lo = ctx->lo.data() + row;
-    const uint16_t* count = ctx->count.data() + row;
-    const uint16_t* below = ctx->win_below.data() + row;
-    const uint16_t* cost = ctx->win_cost.data() + row;
-    const uint16_t* above = ctx->win_above.data() + row;
-    const uint16_t* second = want_second ? ctx->win_second.data() + row : nullptr;
-    float* out = disp->row(y);
-    float* conf_out = conf ? conf->row(y) : nullptr;
-    for (int x = 0; x < w; ++x) {
-      const bool has = left_d[x] != kernels::kNoDisparity;
-      const int d = has ? left_d[x] : 0;
-      const int dr = has ? right_d[x - d] : kernels::kNoRightDisparity;  // right x = x + shift - d
-      const bool consistent =
-          has && (lr < 0 || (dr != kernels::kNoRightDisparity && std::abs(dr - d) <= lr));
-      float v = static_cast<float>(d);
-      if (refine) {
-        const int k = d - lo[x];
-        const float a = below[x], b = cost[x], e = above[x];
-        const float denom = a - 2 * b + e;
-        const bool fit = k > 0 && k + 1 < count[x] && d > lv.dmin && d < lv.dmax && denom > 0;
-        const float t = std::clamp((a - e) / (2 * denom), -0.5f, 0.5f);
-        v += fit ? t : 0.0f;
-      }
-      out[x] = consistent ? v : nan;
-      if (want_second) {
-        // Peak ratio against the best cost outside the winner's +-1 neighbourhood.
-        const uint16_t s2 = second[x];
-        const float ratio = std::clamp(static_cast<float>(s2 - cost[x]) / s2, 0.0f, 1.0f);
-        conf_out[x] = consistent && s2 != kernels::kInfinity && s2 > 0 ? ratio : 0.0f;
-      } else if (conf_out) {
-        conf_out[x] = 0.0f;
+  AtLeast(ctx->right_wide, static_cast<size_t>(wr));
+  int32_t* right_wide = ctx->right_wide.data();
+  // One loop per combination of the loop-invariant options (the compiler does not vectorise a
+  // loop with branches in it).
+  auto check = [&](auto refine_c, auto second_c, auto conf_c) {
+    constexpr bool kRefine = decltype(refine_c)::value, kSecond = decltype(second_c)::value;
+    constexpr bool kConf = decltype(conf_c)::value;  // confidence output without second costs
+    for (int y = 0; y < h; ++y) {
+      const size_t row = static_cast<size_t>(y) * w;
+      const int32_t* left_d = ctx->disp_left.data() + row;
+      const int16_t* right_d = ctx->disp_right.data() + static_cast<size_t>(y) * wr;
+      std::copy(right_d, right_d + wr, right_wide);
+      const int32_t* lo = ctx->lo.data() + row;
+      const uint16_t* count = ctx->count.data() + row;
+      const uint16_t* below = ctx->win_below.data() + row;
+      const uint16_t* cost = ctx->win_cost.data() + row;
+      const uint16_t* above = ctx->win_above.data() + row;
+      const uint16_t* second = kSecond ? ctx->win_second.data() + row : nullptr;
+      float* out = disp->row(y);
+      float* conf_out = kSecond || kConf ? conf->row(y) : nullptr;
+      for (int x = 0; x < w; ++x) {
+        const bool has = left_d[x] != kernels::kNoDisparity;
+        const int d = has ? left_d[x] : 0;
+        // Right x = x + shift - d (in the image for every pixel with a disparity).
+        const int at = x + shift - d;
+        const int dr = right_wide[at < 0 ? 0 : (at > wr - 1 ? wr - 1 : at)];
+        const bool consistent =
+            has & ((lr < 0) | ((dr != kernels::kNoRightDisparity) & (std::abs(dr - d) <= lr)));
+        float v = static_cast<float>(d);
+        if constexpr (kRefine) {
+          const int k = d - lo[x];
+          const float a = below[x], b = cost[x], e = above[x];
+          const float denom = a - 2 * b + e;
+          const bool fit =
+              (k > 0) & (k + 1 < count[x]) & (d > lv.dmin) & (d < lv.dmax) & (denom > 0);
+          // std::clamp by value (it returns a reference, which the vectoriser does not take);
+          // the same for every finite quotient, and only those are used (denom > 0).
+          const float q = (a - e) / (2 * denom);
+          const float below_half = q > 0.5f ? 0.5f : q;  // comparisons unconditional
+          const float t = q < -0.5f ? -0.5f : below_half;
+          v += fit ? t : 0.0f;
+        }
+        out[x] = consistent ? v : nan;
+        if constexpr (kSecond) {
+          // Peak ratio against the best cost outside the winner's +-1 neighbourhood.
+          const uint16_t s2 = second[x];
+          const float q = static_cast<float>(s2 - cost[x]) / s2;  // finite where used (s2 > 0)
+          const float below_one = q > 1.0f ? 1.0f : q;
+          const float ratio = q < 0.0f ? 0.0f : below_one;
+          conf_out[x] = consistent & (s2 != kernels::kInfinity) & (s2 > 0) ? ratio : 0.0f;
+        } else if constexpr (kConf) {
+          conf_out[x] = 0.0f;
+        }
       }
     }
-  }
+  };
+  using T = std::true_type;
+  using F = std::false_type;
+  if (want_second)
+    refine ? check(T{}, T{}, F{}) : check(F{}, T{}, F{});
+  else if (conf)
+    refine ? check(T{}, F{}, T{}) : check(F{}, F{}, T{});
+  else
+    refine ? check(T{}, F{}, F{}) : check(F{}, F{}, F{});
   ctx->Track();
   core::LogDebug("sgm",
                  "level {}x{}: {} evaluations ({:.1f}/px), census {:.1f} ms, sweeps (cost, paths, "
@@ -482,16 +532,18 @@ void SgmContext::Track() {
       offset.capacity() * sizeof(uint32_t) + lo.capacity() * sizeof(int32_t) +
       count.capacity() * sizeof(uint16_t) +
       (census_left.capacity() + census_right.capacity()) * sizeof(uint64_t) +
+      census_padded.capacity() * sizeof(float) +
       (path_rows.capacity() + path_min.capacity() + framed.capacity() + zeros.capacity() +
-       path_line.capacity() + row_total.capacity() + best_right.capacity() + win_cost.capacity() +
-       win_below.capacity() + win_above.capacity() + win_second.capacity() + p2_rows.capacity()) *
+       path_line.capacity() + row_total.capacity() + best_right.capacity() + row_best.capacity() +
+       win_cost.capacity() + win_below.capacity() + win_above.capacity() + win_second.capacity() +
+       p2_rows.capacity()) *
           sizeof(uint16_t) +
       (invalid_left.capacity() + invalid_right.capacity() + invalid_reversed.capacity()) *
           sizeof(uint8_t) +
       census_reversed.capacity() * sizeof(uint64_t) +
       (right_row.capacity() + disp_right.capacity() + speckle_value.capacity()) * sizeof(int16_t) +
-      (disp_left.capacity() + speckle_run.capacity() + run_parent.capacity() +
-       run_size.capacity()) *
+      (disp_left.capacity() + right_wide.capacity() + speckle_run.capacity() +
+       run_parent.capacity() + run_size.capacity()) *
           sizeof(int32_t);
   peak_bytes_ = std::max(peak_bytes_, b);
 }
@@ -601,6 +653,10 @@ Status MatchTile(const SgmOptions& o, const Raster<float>& left, const Raster<fl
     lp.push_back(&down_l.emplace_back(Downsample(*lp.back())));
     rp.push_back(&down_r.emplace_back(Downsample(*rp.back())));
   }
+  // An output window covering the whole left input (one tile per image) receives the last level
+  // in place (MatchLevel writes every pixel); otherwise the level is matched into scratch rasters
+  // and the output window copied out.
+  const bool in_place = out == left.window();
   Raster<float> disp, conf;
   uint64_t evaluations = 0;
   for (int l = levels; l >= 0; --l) {
@@ -611,30 +667,78 @@ Status MatchTile(const SgmOptions& o, const Raster<float>& left, const Raster<fl
     lv.dmin = static_cast<int>(FloorDiv(o.dmin, scale));
     lv.dmax = static_cast<int>(CeilDiv(o.dmax, scale));
     lv.last = l == 0;
+    lv.uniform = l == levels;
     const int w = static_cast<int>(lp[l]->width()), h = static_cast<int>(lp[l]->height());
     if (l == levels)
       UniformRanges(w, h, lv.dmin, lv.dmax, ctx);
     else
       RangesFromCoarse(disp, w, h, lv.dmin, lv.dmax, o.refine_radius, ctx);
-    Raster<float> level_disp(lp[l]->window());
-    if (lv.last && confidence) conf = Raster<float>(lp[l]->window());
-    const uint64_t e = MatchLevel(o, lv, &level_disp, lv.last && confidence ? &conf : nullptr, ctx);
+    Raster<float> level_disp;
+    Raster<float>* level_out = in_place && lv.last ? disparity : &level_disp;
+    if (level_out == &level_disp) level_disp = Raster<float>(lp[l]->window());
+    Raster<float>* level_conf = nullptr;
+    if (lv.last && confidence) {
+      if (!in_place) conf = Raster<float>(lp[l]->window());
+      level_conf = in_place ? confidence : &conf;
+    }
+    const uint64_t e = MatchLevel(o, lv, level_out, level_conf, ctx);
     evaluations += e;
     if (lv.last) ctx->last_full_res_evaluations_ = e;
-    RemoveSpeckles(o, &level_disp, static_cast<float>(scale), ctx);
-    disp = std::move(level_disp);
+    RemoveSpeckles(o, level_out, static_cast<float>(scale), ctx);
+    if (level_out == &level_disp) disp = std::move(level_disp);
   }
   ctx->last_evaluations_ = evaluations;
 
-  const int64_t ox = out.x0 - left.window().x0, oy = out.y0 - left.window().y0;
-  for (int64_t y = 0; y < out.height; ++y)
-    for (int64_t x = 0; x < out.width; ++x) {
-      (*disparity)(x, y) = disp(ox + x, oy + y);
-      if (confidence)
-        (*confidence)(x, y) = std::isfinite(disp(ox + x, oy + y)) ? conf(ox + x, oy + y) : 0.0f;
+  if (in_place) {
+    if (confidence) {
+      // Pixels removed as speckles have no confidence.
+      const float* d = disparity->data();
+      float* c = confidence->data();
+      for (size_t p = 0; p < disparity->size(); ++p) c[p] = std::isfinite(d[p]) ? c[p] : 0.0f;
     }
+    return Status::Ok();
+  }
+  const int64_t ox = out.x0 - left.window().x0, oy = out.y0 - left.window().y0;
+  for (int64_t y = 0; y < out.height; ++y) {
+    const float* d = disp.row(oy + y) + ox;
+    std::copy(d, d + out.width, disparity->row(y));
+    if (confidence) {
+      const float* c = conf.row(oy + y) + ox;
+      float* co = confidence->row(y);
+      for (int64_t x = 0; x < out.width; ++x) co[x] = std::isfinite(d[x]) ? c[x] : 0.0f;
+    }
+  }
   return Status::Ok();
 }
+
+namespace {
+// Least and largest finite value (mn > mx when there is none), in 16 independent lanes without
+// branches so that the compiler vectorises it (the branchy loop was ~1% of a Cones match).
+void FiniteRange(const std::vector<float>& v, float* lo, float* hi) {
+  constexpr int kN = 16;
+  const float inf = std::numeric_limits<float>::infinity();
+  float mn[kN], mx[kN];
+  std::fill(mn, mn + kN, inf);
+  std::fill(mx, mx + kN, -inf);
+  const size_t n = v.size();
+  size_t i = 0;
+  for (; i + kN <= n; i += kN)
+    for (int k = 0; k < kN; ++k) {
+      const float x = v[i + k];
+      const bool finite = std::fabs(x) < inf;  // false for NaN and +-inf
+      mn[k] = finite && x < mn[k] ? x : mn[k];
+      mx[k] = finite && x > mx[k] ? x : mx[k];
+    }
+  for (; i < n; ++i) {
+    const float x = v[i];
+    const bool finite = std::fabs(x) < inf;
+    mn[0] = finite && x < mn[0] ? x : mn[0];
+    mx[0] = finite && x > mx[0] ? x : mx[0];
+  }
+  *lo = *std::min_element(mn, mn + kN);
+  *hi = *std::max_element(mx, mx + kN);
+}
+}  // namespace
 
 Status CheckPair(const SgmOptions& o, const Raster<float>& left, const Raster<float>& right,
                  const std::string& left_name, const std::string& right_name) {
@@ -650,9 +754,8 @@ Status CheckPair(const SgmOptions& o, const Raster<float>& left, const Raster<fl
   if (left.empty()) return Status::Failure("left image '" + left_name + "' is empty");
   for (const auto* img : {&left, &right}) {
     // Non-finite pixels are nodata (see MatchTile).
-    float mn = std::numeric_limits<float>::infinity(), mx = -mn;
-    for (float v : img->values())
-      if (std::isfinite(v)) mn = std::min(mn, v), mx = std::max(mx, v);
+    float mn = 0, mx = 0;
+    FiniteRange(img->values(), &mn, &mx);
     const std::string which = std::string(img == &left ? "left" : "right") + " image '" +
                               (img == &left ? left_name : right_name) + "'";
     if (mn > mx)
@@ -690,8 +793,12 @@ Result<MatchStats> MatchPair(const SgmOptions& o, const Raster<float>& left,
   const auto t0 = std::chrono::steady_clock::now();
   const int64_t W = left.width(), H = left.height();
   const int64_t ts = tile_size > 0 ? tile_size : std::max(W, H);
-  *disparity = Raster<float>(W, H, std::numeric_limits<float>::quiet_NaN());
-  if (confidence) *confidence = Raster<float>(W, H, 0.0f);
+  // Tiles cover the image and write every pixel: outputs of the right size are reused unfilled
+  // (a caller matching pair after pair keeps its buffers, as the contexts keep theirs).
+  const Window whole{0, 0, W, H};
+  if (disparity->window() != whole)
+    *disparity = Raster<float>(W, H, std::numeric_limits<float>::quiet_NaN());
+  if (confidence && confidence->window() != whole) *confidence = Raster<float>(W, H, 0.0f);
   std::vector<Window> tiles;
   for (int64_t y = 0; y < H; y += ts)
     for (int64_t x = 0; x < W; x += ts)
@@ -699,6 +806,19 @@ Result<MatchStats> MatchPair(const SgmOptions& o, const Raster<float>& left,
 
   SgmContexts local_contexts;
   SgmContexts& contexts = pool ? *pool : local_contexts;
+  const SgmFootprint whole_f = Footprint(o, whole, W, H, right.width(), right.height());
+  if (tiles.size() == 1 && whole_f.left == left.window() && whole_f.right == right.window()) {
+    // One tile: the whole images in place, the outputs written directly (no tile copies).
+    SgmContext& ctx = contexts.local();
+    if (Status s = MatchTile(o, left, right, disparity, confidence, &ctx); !s.ok()) return s;
+    MatchStats stats;
+    stats.tiles = 1;
+    stats.evaluations = ctx.last_evaluations();
+    for (const SgmContext& c : contexts)
+      stats.peak_tile_bytes = std::max(stats.peak_tile_bytes, c.peak_bytes());
+    stats.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    return stats;
+  }
   std::vector<Status> status(tiles.size());
   std::vector<uint64_t> evals(tiles.size(), 0);
   tbb::parallel_for(size_t{0}, tiles.size(), [&](size_t i) {
@@ -709,7 +829,7 @@ Result<MatchStats> MatchPair(const SgmOptions& o, const Raster<float>& left,
       const bool whole_l = f.left == left.window(), whole_r = f.right == right.window();
       const Raster<float> lt = whole_l ? Raster<float>() : Crop(left, f.left);
       const Raster<float> rt = whole_r ? Raster<float>() : Crop(right, f.right);
-      Raster<float> d(t), c(t);
+      Raster<float> d(t), c(confidence ? t : Window{});
       SgmContext& ctx = contexts.local();
       status[i] = MatchTile(o, whole_l ? left : lt, whole_r ? right : rt, &d,
                             confidence ? &c : nullptr, &ctx);

@@ -89,15 +89,18 @@ class SgmContext {
   std::vector<int32_t> lo;       // per-pixel first disparity
   std::vector<uint16_t> count;   // per-pixel number of disparities (multiple of 16)
   std::vector<uint64_t> census_left, census_right;
-  std::vector<uint16_t> path_rows;  // per-direction ring of 3 rows of path costs
-  std::vector<uint16_t> path_min;   // per-direction ring of 3 rows of min path cost
-  std::vector<uint16_t> framed;     // predecessor costs in the current pixel's disparity frame
+  std::vector<float> census_padded;  // image rows extended for the AVX-512 census
+  std::vector<uint16_t> path_rows;   // per-direction ring of 3 rows of path costs
+  std::vector<uint16_t> path_min;    // per-direction ring of 3 rows of min path cost
+  std::vector<uint16_t> framed;      // predecessor costs in the current pixel's disparity frame
   std::vector<uint16_t> zeros;
   std::vector<uint8_t> invalid_left, invalid_right;  // census window touches nodata (NaN)
   std::vector<uint16_t> path_line;                   // horizontal paths: two pixels each
   std::vector<uint16_t> row_total, best_right;       // one row of aggregated costs / right WTA
+  std::vector<uint16_t> row_best;                    // one row of least aggregated costs
   std::vector<int16_t> right_row, disp_right;        // right-image winners (row, level)
   std::vector<int32_t> disp_left;                    // left-image integer winners
+  std::vector<int32_t> right_wide;                   // one row of disp_right, 32-bit
   std::vector<uint16_t> win_cost, win_below, win_above, win_second;  // costs around the winners
   std::vector<uint64_t> census_reversed;                             // one right row, reversed
   std::vector<uint8_t> invalid_reversed;
@@ -105,6 +108,17 @@ class SgmContext {
   std::vector<int16_t> speckle_value;         // speckle filter: fixed-point disparities
   std::vector<int32_t> speckle_run;           // speckle filter: run of each pixel (-1 invalid)
   std::vector<int32_t> run_parent, run_size;  // speckle filter: union-find over runs
+  // Shape (w, h, first disparity, count) of the uniform ranges and offsets now held in lo, count
+  // and offset (w = -1: none), so that the next uniform level of the same shape (the next call,
+  // or the coarsest level of the next tile) does not rewrite them (10 bytes per pixel).
+  struct UniformShape {
+    int w = -1, h = 0, lo = 0, n = 0;
+    bool operator==(const UniformShape&) const = default;
+  };
+  UniformShape uniform_shape;
+  bool uniform_offsets = false;  // offset matches uniform_shape
+  // Leading entries of invalid_left / invalid_right known to be 0 (images without nodata).
+  size_t valid_left = 0, valid_right = 0;
   void Track();
   uint64_t last_evaluations_ = 0;
   uint64_t last_full_res_evaluations_ = 0;
