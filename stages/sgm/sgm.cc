@@ -8,6 +8,7 @@
 
 #include <algorithm>
 #include <array>
+#include <bit>
 #include <chrono>
 #include <cmath>
 #include <limits>
@@ -187,8 +188,10 @@ void RangesFromCoarse(const Raster<float>& coarse, int w, int h, int dmin, int d
 }  // namespace
 
 // cv::filterSpeckles grows each blob by a flood fill; the same blobs (hence the same output) come
-// from one pass of run labelling: each row's horizontal runs are union-find nodes joined to the
-// runs above them, with no per-call label buffer (1.6x the cv::filterSpeckles route, bench_sgm).
+// from one pass of run labelling: each row's horizontal runs are union-find nodes, joined to the
+// runs above them that they overlap (two pointers over the runs of both rows; an overlap is only
+// scanned for a joining pixel while the two runs are in different blobs), and removed blobs are
+// cleared run by run. No per-pixel label buffer and no per-call allocation.
 void RemoveSpeckles(const SgmOptions& o, Raster<float>* disp, float level_scale, SgmContext* ctx) {
   if (o.speckle_window <= 0) return;
   const int w = static_cast<int>(disp->width()), h = static_cast<int>(disp->height());
@@ -200,9 +203,7 @@ void RemoveSpeckles(const SgmOptions& o, Raster<float>* disp, float level_scale,
   const int diff = static_cast<int>(
       std::nearbyint(std::max(1.0, static_cast<double>(o.speckle_range * fixed / level_scale))));
   AtLeast(ctx->speckle_value, np);
-  AtLeast(ctx->speckle_run, np);
   int16_t* q = ctx->speckle_value.data();
-  int32_t* run = ctx->speckle_run.data();
   const float* d = disp->data();
   for (size_t p = 0; p < np; ++p) {
     // std::lround without the libm call: halves away from zero; |d| * fixed < 2^15, so adding
@@ -212,55 +213,81 @@ void RemoveSpeckles(const SgmOptions& o, Raster<float>* disp, float level_scale,
     q[p] = static_cast<int16_t>(std::isfinite(v) ? (v < 0 ? -r : r) : 0);
   }
   std::vector<int32_t>& parent = ctx->run_parent;
-  std::vector<int32_t>& size = ctx->run_size;  // pixels, valid at roots
+  std::vector<int32_t>& size = ctx->run_size;       // pixels, valid at roots
+  std::vector<int32_t>& bounds = ctx->speckle_run;  // per run: first and one-past-last column
+  std::vector<int32_t>& row_first = ctx->run_row;   // per row: its first run (h + 1 entries)
   parent.clear();
   size.clear();
+  bounds.clear();
+  row_first.resize(static_cast<size_t>(h) + 1);
   auto find = [&](int32_t r) {
     while (parent[r] != r) r = parent[r] = parent[parent[r]];  // path halving
     return r;
   };
-  auto joined = [&](size_t a, size_t b) { return std::abs(q[a] - q[b]) <= diff; };
   for (int y = 0; y < h; ++y) {
     const size_t row = static_cast<size_t>(y) * w;
-    for (int x = 0; x < w; ++x) {
-      const size_t p = row + x;
-      if (!std::isfinite(d[p])) {
-        run[p] = -1;
-      } else if (x > 0 && run[p - 1] >= 0 && joined(p, p - 1)) {
-        run[p] = run[p - 1];
-        ++size[run[p]];
-      } else {
-        run[p] = static_cast<int32_t>(parent.size());
-        parent.push_back(run[p]);
-        size.push_back(1);
-      }
+    const float* dr = d + row;
+    const int16_t* qr = q + row;
+    const int32_t first = static_cast<int32_t>(parent.size());
+    row_first[y] = first;
+    for (int x = 0;;) {
+      while (x < w && !std::isfinite(dr[x])) ++x;
+      if (x == w) break;
+      const int start = x++;
+      while (x < w && std::isfinite(dr[x]) && std::abs(qr[x] - qr[x - 1]) <= diff) ++x;
+      parent.push_back(static_cast<int32_t>(parent.size()));
+      size.push_back(x - start);
+      bounds.push_back(start);
+      bounds.push_back(x);
     }
     if (y == 0) continue;
-    int32_t last_a = -1, last_b = -1;  // the pair joined last (runs repeat along a row)
-    for (int x = 0; x < w; ++x) {
-      const size_t p = row + x;
-      const int32_t a = run[p], b = run[p - w];
-      if (a < 0 || b < 0 || (a == last_a && b == last_b) || !joined(p, p - w)) continue;
-      last_a = a;
-      last_b = b;
-      int32_t ra = find(a), rb = find(b);
-      if (ra == rb) continue;
-      if (size[ra] < size[rb]) std::swap(ra, rb);
-      parent[rb] = ra;
-      size[ra] += size[rb];
+    const int16_t* qa = qr - w;
+    const int32_t above_end = first, below_end = static_cast<int32_t>(parent.size());
+    for (int32_t i = row_first[y - 1], j = first; i < above_end && j < below_end;) {
+      const int32_t ea = bounds[2 * i + 1], eb = bounds[2 * j + 1];
+      const int32_t lo = std::max(bounds[2 * i], bounds[2 * j]), hi = std::min(ea, eb);
+      if (lo < hi) {
+        int32_t ra = find(i), rb = find(j);
+        if (ra != rb) {
+          int32_t x = lo;
+          while (x < hi && std::abs(qr[x] - qa[x]) > diff) ++x;
+          if (x < hi) {
+            if (size[ra] < size[rb]) std::swap(ra, rb);
+            parent[rb] = ra;
+            size[ra] += size[rb];
+          }
+        }
+      }
+      const bool next_above = ea <= eb, next_below = eb <= ea;
+      i += next_above;
+      j += next_below;
     }
   }
-  // Per run: removed or kept (its root's area), then per pixel.
   const int32_t runs = static_cast<int32_t>(parent.size());
-  for (int32_t r = 0; r < runs; ++r) size[r] = size[find(r)];
+  row_first[h] = runs;
   const float nan = std::numeric_limits<float>::quiet_NaN();
   float* out = disp->data();
-  for (size_t p = 0; p < np; ++p)
-    if (run[p] >= 0 && size[run[p]] <= area) out[p] = nan;
+  for (int y = 0; y < h; ++y) {
+    float* orow = out + static_cast<size_t>(y) * w;
+    for (int32_t r = row_first[y]; r < row_first[y + 1]; ++r)
+      if (size[find(r)] <= area) std::fill(orow + bounds[2 * r], orow + bounds[2 * r + 1], nan);
+  }
   ctx->Track();
 }
 
 namespace {
+
+// No NaN or infinity among v[0, n): exponent bits tested per block of 256 values without a
+// branch (vectorised; std::all_of's early exit is a scalar loop).
+bool AllFinite(const float* v, size_t n) {
+  for (size_t i = 0; i < n; i += 256) {
+    uint32_t bad = 0;
+    for (size_t k = i, e = std::min(n, i + 256); k < e; ++k)
+      bad |= (std::bit_cast<uint32_t>(v[k]) & 0x7f800000u) == 0x7f800000u;
+    if (bad) return false;
+  }
+  return true;
+}
 
 // kernels::kNoPartner where the census window (cw x ch, borders replicated) of a pixel touches a
 // non-finite value, else 0.
@@ -269,8 +296,7 @@ namespace {
 void NodataMap(const Raster<float>& img, int cw, int ch, std::vector<uint8_t>* out, size_t* zeros) {
   const int w = static_cast<int>(img.width()), h = static_cast<int>(img.height());
   const size_t np = static_cast<size_t>(w) * h;
-  const bool clean = std::all_of(img.values().begin(), img.values().end(),
-                                 [](float v) { return std::isfinite(v); });
+  const bool clean = AllFinite(img.data(), np);
   if (clean && *zeros >= np) return;
   out->assign(std::max(np, out->size()), 0);
   *zeros = clean ? out->size() : 0;
@@ -543,7 +569,7 @@ void SgmContext::Track() {
       census_reversed.capacity() * sizeof(uint64_t) +
       (right_row.capacity() + disp_right.capacity() + speckle_value.capacity()) * sizeof(int16_t) +
       (disp_left.capacity() + right_wide.capacity() + speckle_run.capacity() +
-       run_parent.capacity() + run_size.capacity()) *
+       run_parent.capacity() + run_size.capacity() + run_row.capacity()) *
           sizeof(int32_t);
   peak_bytes_ = std::max(peak_bytes_, b);
 }

@@ -106,8 +106,9 @@ class SgmContext {
   std::vector<uint8_t> invalid_reversed;
   std::vector<uint16_t> p2_rows;              // adapted P2 per direction of the current row
   std::vector<int16_t> speckle_value;         // speckle filter: fixed-point disparities
-  std::vector<int32_t> speckle_run;           // speckle filter: run of each pixel (-1 invalid)
+  std::vector<int32_t> speckle_run;           // speckle filter: column bounds of each run
   std::vector<int32_t> run_parent, run_size;  // speckle filter: union-find over runs
+  std::vector<int32_t> run_row;               // speckle filter: first run of each row
   // Shape (w, h, first disparity, count) of the uniform ranges and offsets now held in lo, count
   // and offset (w = -1: none), so that the next uniform level of the same shape (the next call,
   // or the coarsest level of the next tile) does not rewrite them (10 bytes per pixel).

@@ -336,6 +336,21 @@ TEST(SgmKernels, CensusKnownCodeAndAllIsasAgree) {
   EXPECT_GT(ones, 10000);  // the codes are not trivially zero
 }
 
+constexpr int16_t kInvalid = std::numeric_limits<int16_t>::min();
+
+// The reference: `d` in `fixed` point (the conversion MatchTile used before; NaN = kInvalid)
+// through cv::filterSpeckles.
+cv::Mat OpenCvSpeckles(const Raster<float>& d, float fixed, int area, double range) {
+  const int w = static_cast<int>(d.width()), h = static_cast<int>(d.height());
+  cv::Mat m(h, w, CV_16S);
+  for (int y = 0; y < h; ++y)
+    for (int x = 0; x < w; ++x)
+      m.at<int16_t>(y, x) =
+          std::isfinite(d(x, y)) ? static_cast<int16_t>(std::lround(d(x, y) * fixed)) : kInvalid;
+  cv::filterSpeckles(m, kInvalid, area, range);
+  return m;
+}
+
 // RemoveSpeckles removes exactly what cv::filterSpeckles removes on the same fixed-point map
 // (random blobs of 1..400 pixels on a sloped plane with NaN holes), at pyramid scales 1, 2, 4 and
 // for a range so wide that the fixed point is 1x.
@@ -357,16 +372,9 @@ TEST(SgmSpeckles, SameAsOpenCvFilterSpeckles) {
       SgmOptions o = Range(dmin, dmax);
       // Reference: the fixed-point conversion MatchTile used before, then OpenCV.
       const float fixed = (std::max(std::abs(dmin), std::abs(dmax)) + 2) * 16 < 32000 ? 16 : 1;
-      const int16_t kInvalid = std::numeric_limits<int16_t>::min();
-      cv::Mat m(h, w, CV_16S);
-      for (int y = 0; y < h; ++y)
-        for (int x = 0; x < w; ++x)
-          m.at<int16_t>(y, x) = std::isfinite(d(x, y))
-                                    ? static_cast<int16_t>(std::lround(d(x, y) * fixed))
-                                    : kInvalid;
-      cv::filterSpeckles(m, kInvalid,
-                         std::max(1, static_cast<int>(o.speckle_window / (scale * scale))),
-                         std::max(1.0, static_cast<double>(o.speckle_range * fixed / scale)));
+      const cv::Mat m = OpenCvSpeckles(
+          d, fixed, std::max(1, static_cast<int>(o.speckle_window / (scale * scale))),
+          std::max(1.0, static_cast<double>(o.speckle_range * fixed / scale)));
       SgmContext ctx;
       const Raster<float> before = d;
       RemoveSpeckles(o, &d, scale, &ctx);
@@ -381,6 +389,47 @@ TEST(SgmSpeckles, SameAsOpenCvFilterSpeckles) {
         }
       EXPECT_GT(removed, scale == 1 ? 200 : 10) << "scale " << scale;  // blobs were removed
     }
+}
+
+// The same on noisy maps of many shapes (single pixels, rows and columns, thin strips) with one
+// context reused by all calls in turn (larger maps before smaller ones): blobs that wind through
+// several runs per row, disparity steps at and around the tolerance, NaN fractions 0..60%.
+TEST(SgmSpeckles, SameAsOpenCvOnNoisyMapsOfManyShapes) {
+  std::mt19937 rng(29);
+  SgmContext ctx;
+  int removed = 0, kept = 0;
+  for (auto [w, h] : {std::pair{97, 120}, {1, 1}, {1, 50}, {50, 1}, {2, 2}, {160, 9}, {37, 23}})
+    for (int variant = 0; variant < 6; ++variant) {
+      const float nan_fraction = 0.12f * variant, step = 0.0625f * (1 + variant % 3);
+      const int block = 1 + variant % 4;
+      Raster<float> d(w, h);
+      for (int y = 0; y < h; ++y)
+        for (int x = 0; x < w; ++x) {
+          const int bx = x / block, by = y / block;
+          d(x, y) = rng() % 1000 < 1000 * nan_fraction
+                        ? std::numeric_limits<float>::quiet_NaN()
+                        : 20.0f + step * static_cast<float>((bx * 7 + by * 3) % 5 + rng() % 3);
+        }
+      SgmOptions o = Range(0, 63);
+      o.speckle_window = 1 + static_cast<int>(rng() % 60);
+      o.speckle_range = 0.125f * (variant % 4);
+      const float fixed = 16;
+      const cv::Mat m = OpenCvSpeckles(d, fixed, o.speckle_window,
+                                       std::max(1.0, static_cast<double>(o.speckle_range * fixed)));
+      const Raster<float> before = d;
+      RemoveSpeckles(o, &d, 1.0f, &ctx);
+      for (int y = 0; y < h; ++y)
+        for (int x = 0; x < w; ++x) {
+          ASSERT_EQ(m.at<int16_t>(y, x) == kInvalid, !std::isfinite(d(x, y)))
+              << w << "x" << h << " variant " << variant << " at " << x << "," << y;
+          if (std::isfinite(d(x, y))) ASSERT_EQ(before(x, y), d(x, y));
+          removed += std::isfinite(before(x, y)) && !std::isfinite(d(x, y));
+          kept += std::isfinite(d(x, y));
+        }
+    }
+  std::printf("noisy speckle maps: %d px removed, %d kept\n", removed, kept);
+  EXPECT_GT(removed, 5000);  // both outcomes are common
+  EXPECT_GT(kept, 5000);
 }
 
 TEST(SgmPaths, FourEightSixteenAllAccurate) {
