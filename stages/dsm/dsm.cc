@@ -11,6 +11,7 @@
 #include <fstream>
 #include <limits>
 #include <mutex>
+#include <opencv2/imgproc.hpp>
 
 #include "core/gdal_io.h"
 #include "core/log.h"
@@ -810,19 +811,17 @@ void PairDsmStage::Process(std::span<const core::Raster<float>> inputs, core::Ra
           RasterizeCells(kept, options_.cell_spread_m, options_.cell_upper_quantile,
                          surface.data());
         if (const int dr = options_.visibility_dilate_cells; dr > 0) {
-          dilated.assign(static_cast<size_t>(npx), kNanF);
-          for (int64_t r = 0; r < w.height; ++r)
-            for (int64_t c = 0; c < w.width; ++c) {
-              float m = kNanF;
-              for (int64_t rr = std::max<int64_t>(0, r - dr); rr <= std::min(w.height - 1, r + dr);
-                   ++rr)
-                for (int64_t cc = std::max<int64_t>(0, c - dr); cc <= std::min(w.width - 1, c + dr);
-                     ++cc) {
-                  const float v = surface[static_cast<size_t>(rr * w.width + cc)];
-                  if (std::isfinite(v) && !(v <= m)) m = v;
-                }
-              dilated[static_cast<size_t>(r * w.width + c)] = m;
-            }
+          // Upper envelope: the (2 dr + 1)^2 maximum, no-data cells (as -inf) taking no part.
+          constexpr float kLow = -std::numeric_limits<float>::infinity();
+          for (float& v : surface)
+            if (!std::isfinite(v)) v = kLow;
+          dilated.resize(static_cast<size_t>(npx));
+          const int rows = static_cast<int>(w.height), cols = static_cast<int>(w.width);
+          cv::dilate(cv::Mat(rows, cols, CV_32F, surface.data()),
+                     cv::Mat(rows, cols, CV_32F, dilated.data()),
+                     cv::getStructuringElement(cv::MORPH_RECT, cv::Size(2 * dr + 1, 2 * dr + 1)));
+          for (float& v : dilated)
+            if (v == kLow) v = kNanF;
           surface.swap(dilated);
         }
         float top = -std::numeric_limits<float>::infinity();
