@@ -157,47 +157,32 @@ TEST(DsmCli, BadInputGivesClearErrors) {
   const Scene& s = Tiny();
   testing::TempDir out;
   const std::string dsm = out / "x.tif";
-  auto run = [&](const std::string& args) { return testing::RunCli("dsm " + args); };
-  testing::CommandResult r =
-      run(s.img(2) + " " + s.img(4) + " --orientation " + s.orientation() + " --out " + dsm);
-  EXPECT_EQ(r.exit_code, 1);
-  EXPECT_NE(r.out.find("error: pair img_02 / img_04: the lines of sight meet at 2.47 degrees at "
-                       "the scene centre, below the minimum 5 degrees (--min-intersection-deg)"),
-            std::string::npos)
-      << r.out;
+  // Runs `dsm ARGS` and expects exit code 1 with this error line.
+  auto expect_error = [&](const std::string& args, const std::string& message) {
+    const testing::CommandResult r = testing::RunCli("dsm " + args);
+    EXPECT_EQ(r.exit_code, 1) << args;
+    EXPECT_NE(r.out.find("error: " + message), std::string::npos) << r.out;
+  };
+  const std::string pair = s.img(2) + " " + s.img(3) + " --out " + dsm;
+  expect_error(s.img(2) + " " + s.img(4) + " --orientation " + s.orientation() + " --out " + dsm,
+               "pair img_02 / img_04: the lines of sight meet at 2.47 degrees at the scene "
+               "centre, below the minimum 5 degrees (--min-intersection-deg)");
   testing::TempDir empty;
-  r = run(s.img(2) + " " + s.img(3) + " --orientation " + empty.path() + " --out " + dsm);
-  EXPECT_EQ(r.exit_code, 1);
-  EXPECT_NE(r.out.find("error: --orientation " + empty.path() + ": no corrected RPC " +
-                       empty.path() + "/img_02.RPB for image " + s.img(2) +
-                       " (run 'sat2dsm orient' with this image and --out " + empty.path() +
-                       ", or drop --orientation)"),
-            std::string::npos)
-      << r.out;
-  r = run(s.img(2) + " " + s.img(3) + " --out " + dsm + " --aoi-utm 0 0 1 1");
-  EXPECT_EQ(r.exit_code, 1);
-  EXPECT_NE(r.out.find("error: --aoi-utm needs --epsg N (the UTM zone of the AOI, e.g. 32611)"),
-            std::string::npos)
-      << r.out;
-  r = run(s.img(2) + " " + s.img(3) + " --out " + dsm + " --on-tile-error maybe");
-  EXPECT_EQ(r.exit_code, 1);
-  EXPECT_NE(r.out.find("error: --on-tile-error 'maybe': use stop or nodata"), std::string::npos)
-      << r.out;
-  r = run(s.img(2) + " " + s.img(3) + " --out " + dsm + " --min-confidence 1.5");
-  EXPECT_EQ(r.exit_code, 1);
-  EXPECT_NE(r.out.find("error: --min-confidence 1.5: must be in [0, 1) (0 keeps every disparity "
-                       "the matcher passed)"),
-            std::string::npos)
-      << r.out;
-  r = run(s.img(2) + " " + s.img(3) + " --out " + dsm + " --confidence-radius 20");
-  EXPECT_EQ(r.exit_code, 1);
-  EXPECT_NE(r.out.find("error: --confidence-radius 20: must be 0..16 epipolar pixels (0 applies "
-                       "--min-confidence everywhere)"),
-            std::string::npos)
-      << r.out;
-  r = run(s.img(2) + " " + s.img(2) + " --out " + dsm);
-  EXPECT_EQ(r.exit_code, 1);
-  EXPECT_NE(r.out.find("error: dsm: IMG1 and IMG2 are the same file"), std::string::npos) << r.out;
+  expect_error(pair + " --orientation " + empty.path(),
+               "--orientation " + empty.path() + ": no corrected RPC " + empty.path() +
+                   "/img_02.RPB for image " + s.img(2) +
+                   " (run 'sat2dsm orient' with this image and --out " + empty.path() +
+                   ", or drop --orientation)");
+  expect_error(pair + " --aoi-utm 0 0 1 1",
+               "--aoi-utm needs --epsg N (the UTM zone of the AOI, e.g. 32611)");
+  expect_error(pair + " --on-tile-error maybe", "--on-tile-error 'maybe': use stop or nodata");
+  expect_error(pair + " --min-confidence 1.5",
+               "--min-confidence 1.5: must be in [0, 1) (0 keeps every disparity the matcher "
+               "passed)");
+  expect_error(pair + " --confidence-radius 20",
+               "--confidence-radius 20: must be 0..16 epipolar pixels (0 applies "
+               "--min-confidence everywhere)");
+  expect_error(s.img(2) + " " + s.img(2) + " --out " + dsm, "dsm: IMG1 and IMG2 are the same file");
   EXPECT_FALSE(std::filesystem::exists(dsm));
 }
 
