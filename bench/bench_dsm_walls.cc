@@ -1,7 +1,8 @@
 // Bias of the per-pair DSM near walls: seeds x matcher/post-processing variants on simulated
 // scenes with exact cameras (the simulator's truth RPCs as the orientation folder), each DSM
 // evaluated against the truth DSM (least-squares 3D shift, then NMAD / RMSE / completeness).
-// Plain main: bench_dsm_walls [size_m=200] [seeds=1,2,3,4,5] [VARIANT...]
+// Plain main: bench_dsm_walls [size_m=200] [seeds=1,2,3,4,5] [VARIANT...]; modes `e2e` and `block`
+// below.
 // VARIANT = name:key=value,key=value (keys: census=WxH, lr=N, subpixel=0|1, speckle=N,
 // p1=N, p2=N, p2g=F, fill=R, band=K (edge_band_px), step=M (edge_step_m), fstep=M
 // (fill_step_m), gap=N (edge_max_gap_px), both=1 (both sides of steps),
@@ -12,7 +13,8 @@
 // vis=M (visibility_tolerance_m), vq=Q (visibility_quantile), vd=N (visibility_dilate_cells),
 // vp=N (visibility_passes), tile=N (engine tile size), levels=N (sgm pyramid_levels),
 // refine=N (sgm refine_radius), views=I/J; names diag* and oracle* are the diagnostics below);
-// without variants: the built-in table. Scenes are simulated (preset tiny) into
+// without variants: the built-in table. The oracle's DSM is written as <scene>/<variant>.tif
+// like the others'. Scenes are simulated (preset tiny) into
 // /tmp/bench_dsm_walls/<size>m_s<seed> ($BENCH_DSM_WALLS_DIR instead of /tmp/bench_dsm_walls)
 // when missing. Error maps of every run:
 // <scene>/<variant>_eval/error_map.png (+-3 m).
@@ -33,6 +35,7 @@
 #include "stages/dsm/discontinuity.h"
 #include "stages/dsm/dsm.h"
 #include "stages/evaluation/evaluate.h"
+#include "stages/orientation/truth_check.h"
 #include "stages/simulation/simulate.h"
 #include "tiling/footprint.h"
 
@@ -399,10 +402,38 @@ int EndToEnd(int argc, char** argv) {
   return 0;
 }
 
+// Where an orientation puts the block (issue 7): `bench_dsm_walls block SCENE_DIR SIZE SEED
+// ORIENT_DIR...` prints, per folder of corrected RPCs (what `sat2dsm orient --out` wrote), the
+// ground displacement of the whole block against the simulator's true cameras
+// (orientation::BlockDisplacement at the scene centre, east / north / up metres): the shift a DSM
+// made with those RPCs would have with perfect matching. "block <dir> dx dy dz misfit_px".
+int Block(int argc, char** argv) {
+  if (argc < 6) {
+    std::fprintf(stderr, "usage: bench_dsm_walls block SCENE_DIR SIZE SEED ORIENT_DIR...\n");
+    return 2;
+  }
+  const std::string dir = argv[2];
+  const simulation::ScenePlan plan = TinyScene(dir, std::stod(argv[3]), std::stoi(argv[4]));
+  std::vector<core::RpcCamera> truth;
+  for (const simulation::ViewPlan& v : plan.views) truth.emplace_back(v.rpc_true);
+  const Eigen::Vector3d centre(plan.centre.lon, plan.centre.lat, plan.centre.h);
+  for (int a = 5; a < argc; ++a) {
+    std::vector<core::RpcCamera> final_cameras;
+    for (const simulation::ViewPlan& v : plan.views)
+      final_cameras.push_back(
+          std::move(core::LoadRpcCamera(dir + "/" + v.name + ".tif", argv[a])).value());
+    double misfit = 0;
+    const Eigen::Vector3d d = orientation::BlockDisplacement(truth, final_cameras, centre, misfit);
+    std::printf("block %s %+.3f %+.3f %+.3f %.3f\n", argv[a], d.x(), d.y(), d.z(), misfit);
+  }
+  return 0;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
   if (argc > 1 && std::string(argv[1]) == "e2e") return EndToEnd(argc, argv);
+  if (argc > 1 && std::string(argv[1]) == "block") return Block(argc, argv);
   const double size_m = argc > 1 ? std::stod(argv[1]) : 200;
   std::vector<int> seeds;
   for (const std::string& s : Split(argc > 2 ? argv[2] : "1,2,3,4,5", ','))
@@ -443,6 +474,10 @@ int main(int argc, char** argv) {
       evaluation::DemGrid dsm;
       if (oracle) {
         dsm = OracleDsm(o, truth);
+        core::GeoTiffOptions go;
+        go.wkt = dsm.wkt;
+        go.transform = dsm.transform;
+        core::WriteGeoTiff(o.out, dsm.z, go).ThrowIfError();
         r.cells = static_cast<int64_t>(dsm.z.size());
         for (float v : dsm.z.values()) r.valid_cells += std::isfinite(v);
       } else {

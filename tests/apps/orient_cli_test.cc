@@ -230,6 +230,10 @@ TEST_P(EndToEnd, RegistrationLandsTheDsmInPlace) {
 // variants none lands more than three seeds on the scenes before the fix, and on the fixed scenes
 // the best (min_confidence 0.45 near steps) lands seed 2 only at 7-12 points of completeness, so
 // the defaults and this list stay (bench/RESULTS.md, dsm, "Issue 7's end-to-end chain per seed").
+// With the truth's own disparities through the same pipeline (bench_dsm_walls oracle) the sample
+// lands on seeds 1, 2, 3 and 5 (0.03-0.13 / 0.00-0.06 m) and not on 4 (0.63 m: one long rotated
+// building); other pairs, a median of several pairs and references without the tree cells do not
+// land more seeds (RESULTS, "Where issue 7's sample gap comes from").
 INSTANTIATE_TEST_SUITE_P(Seeds, EndToEnd,
                          ::testing::Values(EndToEndCase{2, true}, EndToEndCase{3, false},
                                            EndToEndCase{4, false}),
