@@ -95,6 +95,20 @@ void AtLeast(std::vector<T>& v, size_t n) {
   if (v.size() < n) v.resize(n);
 }
 
+// AtLeast with 64 bytes of slack, so that Aligned64(v) holds n entries: the sweeps' volumes,
+// rings and rows start on a cache line (whole-line vector stores; the forward sums are streamed
+// with aligned non-temporal stores).
+template <typename T>
+void AtLeast64(std::vector<T>& v, size_t n) {
+  AtLeast(v, n + 64 / sizeof(T));
+}
+// v.data() rounded up to 64 bytes.
+template <typename T>
+T* Aligned64(std::vector<T>& v) {
+  const uintptr_t a = reinterpret_cast<uintptr_t>(v.data());
+  return reinterpret_cast<T*>((a + 63) & ~uintptr_t{63});
+}
+
 // Everything one pyramid level needs besides the context buffers.
 struct Level {
   const Raster<float>* left = nullptr;
@@ -386,17 +400,22 @@ uint64_t MatchLevel(const SgmOptions& o, const Level& lv, Raster<float>* disp, R
     dir_array[k][1] = dirs[k][1];
     rings += dirs[k][1] != 0 ? 1 : 0;
   }
-  const size_t ring_row = max_row + (2 * static_cast<size_t>(w) + 2) * kernels::kGuard;
+  // Whole cache lines per ring row (kernels::kLineEntries entries) so that every row starts on one.
+  const size_t ring_row =
+      kernels::RoundUpToLine(max_row + (2 * static_cast<size_t>(w) + 2) * kernels::kGuard);
+  // Rows per ring: the current row and the largest dy of the forward steps before it.
+  int ring_rows = 1;
+  for (int k = 0; k < nd; ++k) ring_rows = std::max(ring_rows, 1 + dirs[k][1]);
   const size_t frame = static_cast<size_t>(max_count) + 2;
   // Volumes and rings are always written before they are read: grown, never filled.
-  AtLeast(ctx->cost, total);
-  AtLeast(ctx->sum, total);
-  AtLeast(ctx->path_rows, static_cast<size_t>(rings) * 3 * ring_row);
+  AtLeast64(ctx->cost, total);
+  AtLeast64(ctx->sum, total);
+  AtLeast64(ctx->path_rows, static_cast<size_t>(rings) * ring_rows * ring_row);
   AtLeast(ctx->path_min, static_cast<size_t>(nd) * 3 * w);
-  AtLeast(ctx->path_line, static_cast<size_t>(nd) * 2 * (max_count + 2 * kernels::kGuard));
+  AtLeast64(ctx->path_line, static_cast<size_t>(nd) * 2 * kernels::LineSlot(max_count));
   AtLeast(ctx->framed, static_cast<size_t>(nd) * frame);
   if (ctx->zeros.size() < frame) ctx->zeros.assign(frame, 0);  // never written
-  AtLeast(ctx->row_total, max_row + kLanes);
+  AtLeast64(ctx->row_total, max_row + kLanes);
   AtLeast(ctx->best_right, static_cast<size_t>(wr) + 2 * kernels::kRightPad);
   AtLeast(ctx->right_row, static_cast<size_t>(wr) + 2 * kernels::kRightPad);
   AtLeast(ctx->disp_right, static_cast<size_t>(wr) * h);
@@ -441,15 +460,15 @@ uint64_t MatchLevel(const SgmOptions& o, const Level& lv, Raster<float>* disp, R
                               std::all_of(ctx->count.begin(), ctx->count.begin() + np,
                                           [&](uint16_t v) { return v == ctx->count[0]; }));
   kernels::LevelScratch scratch;
-  scratch.cost = ctx->cost.data();
-  scratch.forward = ctx->sum.data();
-  scratch.rows = ctx->path_rows.data();
+  scratch.cost = Aligned64(ctx->cost);
+  scratch.forward = Aligned64(ctx->sum);
+  scratch.rows = Aligned64(ctx->path_rows);
   scratch.ring_row = ring_row;
   scratch.mins = ctx->path_min.data();
-  scratch.line = ctx->path_line.data();
+  scratch.line = Aligned64(ctx->path_line);
   scratch.framed = ctx->framed.data();
   scratch.zeros = ctx->zeros.data();
-  scratch.row_total = ctx->row_total.data();
+  scratch.row_total = Aligned64(ctx->row_total);
   scratch.best_right = ctx->best_right.data();
   scratch.right_row = ctx->right_row.data();
   AtLeast(ctx->census_reversed, static_cast<size_t>(wr));

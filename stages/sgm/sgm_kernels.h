@@ -16,6 +16,17 @@ inline constexpr uint16_t kInfinity = 0xFFFF;
 inline constexpr int kGuard = 16;
 // Disparities per SIMD step; every per-pixel range is a multiple of it.
 inline constexpr int kLanes = 16;
+// 16-bit path costs in one 64-byte cache line. The scratch buffers of LevelScratch start on a
+// line; uniform levels keep each pixel's path costs on a line boundary in the rings and lines.
+inline constexpr int kLineEntries = 32;
+inline constexpr size_t RoundUpToLine(size_t n) {
+  return (n + kLineEntries - 1) / kLineEntries * kLineEntries;
+}
+// Entries of one pixel's slot in the horizontal-path buffers: its costs start kLineEntries in,
+// after the guards of the slot's start, and are followed by guards.
+inline constexpr size_t LineSlot(int max_count) {
+  return static_cast<size_t>(max_count) + 2 * kLineEntries;
+}
 // Cost byte of a candidate without a valid partner (outside the range or the right image, or a
 // census window touching nodata): aggregated as the worst census cost, never a winner.
 inline constexpr uint8_t kNoPartner = 0xFF;
@@ -86,14 +97,15 @@ struct LevelInput {
   bool uniform = false;                  // every pixel has lo[0] and count[0] (faster sweeps)
 };
 
-// Scratch of one level (sizes in entries).
+// Scratch of one level (sizes in entries). cost, forward, rows, line and row_total start on a
+// 64-byte boundary (the sweeps stream the forward sums of uniform levels with aligned stores).
 struct LevelScratch {
   uint8_t* cost = nullptr;          // offset[np]: census costs, written by the forward sweep
   uint16_t* forward = nullptr;      // offset[np]: sum of the forward paths
-  uint16_t* rows = nullptr;         // (non-horizontal dirs) x 3 x ring_row: rings of path-cost rows
-  size_t ring_row = 0;              // >= max_row + (2 * width + 2) * kGuard
+  uint16_t* rows = nullptr;         // (non-horizontal dirs) x (1 + max dy) x ring_row: path rings
+  size_t ring_row = 0;              // RoundUpToLine(max_row + (2 * width + 2) * kGuard)
   uint16_t* mins = nullptr;         // num_dirs x 3 x width: per-pixel minimum path cost
-  uint16_t* line = nullptr;         // num_dirs x 2 x (max_count + 2 kGuard): horizontal paths
+  uint16_t* line = nullptr;         // num_dirs x 2 x LineSlot(max_count): horizontal paths
   uint16_t* framed = nullptr;       // num_dirs x (max_count + 2)
   const uint16_t* zeros = nullptr;  // >= max_count + 2 zeros
   uint16_t* row_total = nullptr;    // max_row + kLanes: aggregated costs of one row

@@ -13,6 +13,9 @@ struct Ops {
   }
   static V Load(const uint16_t* p) { return _mm256_loadu_si256(reinterpret_cast<const V*>(p)); }
   static void Store(uint16_t* p, V a) { _mm256_storeu_si256(reinterpret_cast<V*>(p), a); }
+  // Non-temporal store (p 32-byte aligned); Fence after the last one.
+  static void StreamStore(uint16_t* p, V a) { _mm256_stream_si256(reinterpret_cast<V*>(p), a); }
+  static void Fence() { _mm_sfence(); }
   static V LoadCost(const uint8_t* p) {
     return _mm256_cvtepu8_epi16(_mm_loadu_si128(reinterpret_cast<const __m128i*>(p)));
   }

@@ -40,6 +40,9 @@ struct Ops {
   }
   static V Load(const uint16_t* p) { return _mm512_loadu_si512(p); }
   static void Store(uint16_t* p, V a) { _mm512_storeu_si512(p, a); }
+  // Non-temporal store of a whole line (p 64-byte aligned); Fence after the last one.
+  static void StreamStore(uint16_t* p, V a) { _mm512_stream_si512(reinterpret_cast<V*>(p), a); }
+  static void Fence() { _mm_sfence(); }
   static V LoadCost(const uint8_t* p) {
     return _mm512_cvtepu8_epi16(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(p)));
   }

@@ -7,7 +7,8 @@
 // result is used), Set1, Load, Store, LoadCost (kWidth bytes zero-extended to 16 bits), Adds/Subs
 // (unsigned saturating), Min, Or, AndNot(a, b) = ~a & b, CmpEq (all-ones lanes), Add/Sub
 // (wrapping), Blend(a, b, mask) = mask ? b : a, Reverse (lane t <-> kWidth - 1 - t), HMin, Mask
-// (bit t = lane t), Iota (lane t = t), Prefetch (a hint), CostRun (see CostRow).
+// (bit t = lane t), Iota (lane t = t), Prefetch (a hint), CostRun (see CostRow); optionally
+// StreamStore (non-temporal, kWidth * 2-byte aligned) with Fence, and P2Row (kVectorP2).
 //
 // The volume is read twice in total: the forward sweep computes each row's census costs, runs the
 // forward paths (L->R, TL, T, TR for 8 paths) in one pass and stores their sum; the backward sweep
@@ -64,8 +65,8 @@ inline void CostRow(const LevelInput& in, const LevelScratch& b, int y) {
 #if defined(__GNUC__) && !defined(__clang__)
 __attribute__((optimize("no-tree-vectorize")))
 #endif
-inline void P2Row(const uint16_t* p2_of_step, const float* a, const float* c, int x0, int x1,
-                  uint16_t* out) {
+inline void
+P2Row(const uint16_t* p2_of_step, const float* a, const float* c, int x0, int x1, uint16_t* out) {
   for (int x = x0; x < x1; ++x) {
     const float step = a[x] > c[x] ? a[x] - c[x] : c[x] - a[x];
     out[x] = p2_of_step[step < 255.0f ? static_cast<int>(step) : 255];
@@ -80,6 +81,20 @@ inline void RowP2(const uint16_t* p2_of_step, const float* a, const float* c, in
     O::P2Row(p2_of_step, a, c, x0, x1, out);
   else
     P2Row(p2_of_step, a, c, x0, x1, out);
+}
+
+// Non-temporal stores where the build has them (Ops::StreamStore to a kWidth * 2-byte aligned
+// address, Ops::Fence after the last one), else ordinary stores.
+template <class O>
+inline void StoreStreamed(uint16_t* p, typename O::V a) {
+  if constexpr (requires { O::StreamStore(p, a); })
+    O::StreamStore(p, a);
+  else
+    O::Store(p, a);
+}
+template <class O>
+inline void FenceStreams() {
+  if constexpr (requires { O::Fence(); }) O::Fence();
 }
 
 // Forward path steps (dx, dy) for 2, 4 and 8 forward directions (4, 8, 16 paths); compile-time so
@@ -121,7 +136,7 @@ void SweepLevelT(const LevelInput& in, const LevelScratch& b, const LevelWinners
   using H = typename Ops::Half;  // 16 lanes (Ops itself in the 16-lane builds)
   using HV = typename H::V;
   const int w = in.width, h = in.height, wr = in.right_width;
-  const size_t slot = static_cast<size_t>(in.max_count) + 2 * kGuard;  // horizontal path buffer
+  const size_t slot = LineSlot(in.max_count);  // horizontal path buffer of one pixel
   const size_t frame = static_cast<size_t>(in.max_count) + 2;
   const V vinf = Ops::Set1(kInfinity);
   const StepConstants<Ops> wide(in);
@@ -129,32 +144,46 @@ void SweepLevelT(const LevelInput& in, const LevelScratch& b, const LevelWinners
   const HV hnone = H::Set1(kNoPartner);
   const HV htwo = H::Set1(2);
   const HV hiota = H::Iota();
-  // Horizontal paths keep two pixels (ping-pong by column parity), the others rings of 3 rows.
+  // Horizontal paths keep two pixels (ping-pong by column parity), the others rings of kRing
+  // rows: the current one and the largest dy before it (2 rows for 4 and 8 paths, 3 for 16;
+  // sgm.cc allocates as many).
   using P = PathSet<ND>;
   auto horizontal = [](int k) constexpr { return P::dy[k] == 0; };
+  constexpr int kRing = 1 + *std::max_element(P::dy, P::dy + ND);
   uint16_t* ring_of[ND];
   uint16_t* line_of[ND];
   SAT2DSM_UNROLL_PATHS
   for (int k = 0, r = 0; k < ND; ++k) {
-    ring_of[k] = horizontal(k) ? nullptr : b.rows + static_cast<size_t>(r++) * 3 * b.ring_row;
-    line_of[k] = b.line + static_cast<size_t>(k) * 2 * slot + kGuard;
+    ring_of[k] = horizontal(k) ? nullptr : b.rows + static_cast<size_t>(r++) * kRing * b.ring_row;
+    line_of[k] = b.line + static_cast<size_t>(k) * 2 * slot + kLineEntries;
   }
-  const int un = in.count[0];                       // kUniform: the common count
-  const size_t stride = static_cast<size_t>(un) + kGuard;  // kUniform: pixel pitch in the rings
+  const int un = in.count[0];  // kUniform: the common count
+  // kUniform: pixel pitch in the rings, whole lines with at least one guard entry between pixels,
+  // so that every step's store and its predecessor vector start on a line (80 -> 96 entries at
+  // D = 64). Pitch <= un + kLineEntries and the lead of kLineEntries fit in sgm.cc's ring_row
+  // (max_row + (2 w + 2) kGuard).
+  const size_t stride = RoundUpToLine(static_cast<size_t>(un) + 1);
+  static_assert(kLineEntries <= 2 * kGuard, "uniform rings fit in ring_row");
   if constexpr (kUniform) {
     // Only the guards are ever read without being written first: pixel x's costs sit at
-    // kGuard + x * stride, so the guards are the kGuard entries from x * stride, x = 0..w
+    // kLineEntries + x * stride, so the guards are the stride - un entries before that, x = 0..w
     // (filling the whole rings wrote 6x as many entries at D = 64, 0.8 MB per call on Cones).
     int r = 0;
     SAT2DSM_UNROLL_PATHS
     for (int k = 0; k < ND; ++k) r += horizontal(k) ? 0 : 1;
-    for (int i = 0; i < 3 * r; ++i) {
+    for (int i = 0; i < kRing * r; ++i) {
       uint16_t* ring = b.rows + static_cast<size_t>(i) * b.ring_row;
       for (int x = 0; x <= w; ++x)
-        std::fill(ring + x * stride, ring + x * stride + kGuard, kInfinity);
+        std::fill(ring + kLineEntries + x * stride - (stride - un),
+                  ring + kLineEntries + x * stride, kInfinity);
     }
     std::fill(b.line, b.line + static_cast<size_t>(ND) * 2 * slot, kInfinity);
   }
+  // Uniform levels with whole steps stream the forward sums to the volume with non-temporal
+  // stores: whole aligned lines that the backward sweep reads a long time later, so no read for
+  // ownership of lines from memory and no eviction of the rings from the caches.
+  const bool stream = kUniform && un % Ops::kWidth == 0 &&
+                      reinterpret_cast<uintptr_t>(b.forward) % (2 * Ops::kWidth) == 0;
   uint16_t* cur_ring[ND];
   uint16_t* cur_min[ND];
   const uint16_t* q_ring[ND] = {};
@@ -179,15 +208,16 @@ void SweepLevelT(const LevelInput& in, const LevelScratch& b, const LevelWinners
       SAT2DSM_UNROLL_PATHS
       for (int k = 0; k < ND; ++k) {
         uint16_t* mins = b.mins + static_cast<size_t>(k) * 3 * w;
-        cur_min[k] = mins + static_cast<size_t>(y % 3) * w;
-        cur_ring[k] = horizontal(k) ? nullptr : ring_of[k] + static_cast<size_t>(y % 3) * b.ring_row;
+        cur_min[k] = mins + static_cast<size_t>(y % kRing) * w;
+        cur_ring[k] =
+            horizontal(k) ? nullptr : ring_of[k] + static_cast<size_t>(y % kRing) * b.ring_row;
         const int qy = y - sign * P::dy[k];
         step_x[k] = sign * P::dx[k];
         has_q_row[k] = qy >= 0 && qy < h;
         if (has_q_row[k]) {
           q_ring[k] =
-              horizontal(k) ? nullptr : ring_of[k] + static_cast<size_t>(qy % 3) * b.ring_row;
-          q_min[k] = mins + static_cast<size_t>(qy % 3) * w;
+              horizontal(k) ? nullptr : ring_of[k] + static_cast<size_t>(qy % kRing) * b.ring_row;
+          q_min[k] = mins + static_cast<size_t>(qy % kRing) * w;
           q_row[k] = static_cast<int64_t>(qy) * w;
           q_row_off[k] = in.offset[q_row[k]];
           // Adapted P2 of the whole row for this direction (independent iterations, no chain).
@@ -205,15 +235,17 @@ void SweepLevelT(const LevelInput& in, const LevelScratch& b, const LevelWinners
         const int n = kUniform ? un : in.count[p];
         const uint8_t* c = b.cost + in.offset[p];
         uint16_t* fw = b.forward + in.offset[p];
-        const size_t pos = kUniform ? kGuard + static_cast<size_t>(x) * stride
-                                    : in.offset[p] - row_off + (2 * static_cast<size_t>(x) + 1) * kGuard;
+        const size_t pos = kUniform
+                               ? kLineEntries + static_cast<size_t>(x) * stride
+                               : in.offset[p] - row_off + (2 * static_cast<size_t>(x) + 1) * kGuard;
         const uint16_t* prev[ND];
         uint16_t* out[ND];
         V vmin_prev[ND], vjump[ND], vbest[ND];
         SAT2DSM_UNROLL_PATHS
         for (int k = 0; k < ND; ++k) {
           const int qx = x - step_x[k];
-          out[k] = horizontal(k) ? line_of[k] + static_cast<size_t>(x & 1) * slot : cur_ring[k] + pos;
+          out[k] =
+              horizontal(k) ? line_of[k] + static_cast<size_t>(x & 1) * slot : cur_ring[k] + pos;
           // Path start: L = C (zero predecessor, minimum 0, P2 = p2_max). The minimum and P2 are
           // broadcast straight from memory and added in vector registers (fewer uops than
           // scalar loads, a scalar saturating add and two register broadcasts).
@@ -221,19 +253,19 @@ void SweepLevelT(const LevelInput& in, const LevelScratch& b, const LevelWinners
           const uint16_t* min_prev = b.zeros;
           const uint16_t* p2 = &in.p2_max;
           if (kUniform && has_q_row[k] && qx >= 0 && qx < w) {
-            prev[k] = (horizontal(k) ? line_of[k] + static_cast<size_t>(qx & 1) * slot
-                                     : q_ring[k] + kGuard + static_cast<size_t>(qx) * stride) -
-                      1;
+            prev[k] =
+                (horizontal(k) ? line_of[k] + static_cast<size_t>(qx & 1) * slot
+                               : q_ring[k] + kLineEntries + static_cast<size_t>(qx) * stride) -
+                1;
             min_prev = q_min[k] + qx;
             p2 = b.p2_rows + static_cast<size_t>(k) * w + x;
           } else if (!kUniform && has_q_row[k] && qx >= 0 && qx < w) {
             const int64_t q = q_row[k] + qx;
             const int qlo = in.lo[q], qn = in.count[q];
-            const uint16_t* lq =
-                horizontal(k)
-                    ? line_of[k] + static_cast<size_t>(qx & 1) * slot
-                    : q_ring[k] + (in.offset[q] - q_row_off[k] +
-                                   (2 * static_cast<size_t>(qx) + 1) * kGuard);
+            const uint16_t* lq = horizontal(k)
+                                     ? line_of[k] + static_cast<size_t>(qx & 1) * slot
+                                     : q_ring[k] + (in.offset[q] - q_row_off[k] +
+                                                    (2 * static_cast<size_t>(qx) + 1) * kGuard);
             min_prev = q_min[k] + qx;
             p2 = b.p2_rows + static_cast<size_t>(k) * w + x;
             if (lo >= qlo - kGuard + 1 && lo + n <= qlo + qn + kGuard - 1) {
@@ -271,10 +303,11 @@ void SweepLevelT(const LevelInput& in, const LevelScratch& b, const LevelWinners
           for (int j = 0; j < n; j += 64) Ops::Prefetch(b.cost + ahead + j);
         }
         // One step of O::kWidth disparities from candidate j (O = Ops, or its 16-lane Half for the
-        // last 16 candidates of a wide build when n is an odd multiple of 16).
-        auto step = [&]<class O>(int j, const typename O::V* min_prev, const typename O::V* jump,
-                                 typename O::V* best, typename O::V& tot_best)
-                        SAT2DSM_ALWAYS_INLINE {
+        // last 16 candidates of a wide build when n is an odd multiple of 16). kFirst: the first
+        // step of the pixel, which sets the running minima instead of min'ing into them.
+        auto step = [&]<class O, bool kFirst>(int j, const typename O::V* min_prev,
+                                              const typename O::V* jump, typename O::V* best,
+                                              typename O::V& tot_best) SAT2DSM_ALWAYS_INLINE {
           using W = typename O::V;
           const StepConstants<O>& kc = [&]() -> const StepConstants<O>& {
             if constexpr (std::is_same_v<O, Ops>)
@@ -295,16 +328,20 @@ void SweepLevelT(const LevelInput& in, const LevelScratch& b, const LevelWinners
                                O::Adds(O::Min(O::Load(pk), O::Load(pk + 2)), p1v));
             const W l = O::Adds(cv, O::Subs(m, min_prev[k]));
             O::Store(out[k] + j, l);
-            best[k] = O::Min(best[k], l);
-            acc = O::Adds(acc, l);
+            // min(kInfinity, l) = l and 0 + l = l: no operation for a first step or path.
+            best[k] = kFirst ? l : O::Min(best[k], l);
+            acc = k == 0 ? l : O::Adds(acc, l);
           }
           if constexpr (forward) {
-            O::Store(fw + j, acc);
+            if (stream)
+              StoreStreamed<O>(fw + j, acc);
+            else
+              O::Store(fw + j, acc);
           } else {
             const W total = O::Adds(O::Load(fw + j), acc);
             O::Store(tot + j, total);
             const W masked = O::Or(total, invalid);  // kInfinity: never a winner
-            tot_best = O::Min(tot_best, masked);
+            tot_best = kFirst ? masked : O::Min(tot_best, masked);
             if (O::Mask(invalid) == O::kAllLanes) return;  // no right partner in this step
             // Right winner. best_right and right_row hold the row's right columns in reverse
             // order (entry i is column wr - 1 - i), so lane t of this step (column x + shift - lo
@@ -321,8 +358,11 @@ void SweepLevelT(const LevelInput& in, const LevelScratch& b, const LevelWinners
           }
         };
         int j = 0;
-        for (; j + Ops::kWidth <= n; j += Ops::kWidth)
-          step.template operator()<Ops>(j, vmin_prev, vjump, vbest, vtot_best);
+        if (n >= Ops::kWidth) {
+          step.template operator()<Ops, true>(0, vmin_prev, vjump, vbest, vtot_best);
+          for (j = Ops::kWidth; j + Ops::kWidth <= n; j += Ops::kWidth)
+            step.template operator()<Ops, false>(j, vmin_prev, vjump, vbest, vtot_best);
+        }
         uint16_t best = kInfinity;  // least aggregated cost (backward sweep)
         bool reduced = false;       // minima already taken from the 16-lane registers
         if constexpr (Ops::kWidth > kLanes) {
@@ -335,7 +375,10 @@ void SweepLevelT(const LevelInput& in, const LevelScratch& b, const LevelWinners
               hbest[k] = H::Set1(kInfinity);
             }
             HV htot_best = H::Set1(kInfinity);
-            step.template operator()<H>(j, hmin_prev, hjump, hbest, htot_best);
+            if (j == 0)
+              step.template operator()<H, true>(j, hmin_prev, hjump, hbest, htot_best);
+            else
+              step.template operator()<H, false>(j, hmin_prev, hjump, hbest, htot_best);
             if (j == 0) {
               // n = 16: the wide registers were never used; reduce the 16-lane ones directly.
               SAT2DSM_UNROLL_PATHS
@@ -405,6 +448,7 @@ void SweepLevelT(const LevelInput& in, const LevelScratch& b, const LevelWinners
     }
   };
   pass(std::true_type{});
+  if (stream) FenceStreams<Ops>();
   pass(std::false_type{});
 }
 
