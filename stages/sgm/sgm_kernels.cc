@@ -89,6 +89,7 @@ struct Ops {
   };
   static constexpr int kWidth = kLanes;
   static constexpr uint32_t kAllLanes = 0xFFFF;
+  static constexpr bool kPlainArrays = true;  // see PeelsFirstStep in sgm_sweep.inc
   using Half = Ops;
   static V Low(const V& a) { return a; }
   static V MinLow(const V& a, const V& b) { return Min(a, b); }

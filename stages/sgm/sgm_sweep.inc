@@ -92,6 +92,13 @@ inline void StoreStreamed(uint16_t* p, typename O::V a) {
   else
     O::Store(p, a);
 }
+// Whether the first step of a pixel and its first path skip the min with kInfinity and the add
+// of 0. Not in builds whose lanes are plain arrays (Ops::kPlainArrays, the portable build): GCC
+// stops vectorising their loops when the step has two forms (5x slower, measured).
+template <class O>
+constexpr bool PeelsFirstStep() {
+  return !requires { O::kPlainArrays; };
+}
 template <class O>
 inline void FenceStreams() {
   if constexpr (requires { O::Fence(); }) O::Fence();
@@ -330,7 +337,7 @@ void SweepLevelT(const LevelInput& in, const LevelScratch& b, const LevelWinners
             O::Store(out[k] + j, l);
             // min(kInfinity, l) = l and 0 + l = l: no operation for a first step or path.
             best[k] = kFirst ? l : O::Min(best[k], l);
-            acc = k == 0 ? l : O::Adds(acc, l);
+            acc = PeelsFirstStep<Ops>() && k == 0 ? l : O::Adds(acc, l);
           }
           if constexpr (forward) {
             if (stream)
@@ -358,11 +365,12 @@ void SweepLevelT(const LevelInput& in, const LevelScratch& b, const LevelWinners
           }
         };
         int j = 0;
-        if (n >= Ops::kWidth) {
+        if (PeelsFirstStep<Ops>() && n >= Ops::kWidth) {
           step.template operator()<Ops, true>(0, vmin_prev, vjump, vbest, vtot_best);
-          for (j = Ops::kWidth; j + Ops::kWidth <= n; j += Ops::kWidth)
-            step.template operator()<Ops, false>(j, vmin_prev, vjump, vbest, vtot_best);
+          j = Ops::kWidth;
         }
+        for (; j + Ops::kWidth <= n; j += Ops::kWidth)
+          step.template operator()<Ops, false>(j, vmin_prev, vjump, vbest, vtot_best);
         uint16_t best = kInfinity;  // least aggregated cost (backward sweep)
         bool reduced = false;       // minima already taken from the 16-lane registers
         if constexpr (Ops::kWidth > kLanes) {
