@@ -10,6 +10,7 @@
 #include <limits>
 #include <opencv2/calib3d.hpp>
 #include <random>
+#include <type_traits>
 #include <vector>
 
 #include "core/gdal_io.h"
@@ -284,14 +285,16 @@ TEST(SgmKernels, Avx512Avx2AndPortableBitForBit) {
     ASSERT_EQ(sum_a, sum_b);
   }
   // Whole matcher: identical disparities with all kernels for 4, 8 and 16 paths, a single level
-  // (one range for all pixels: 48 candidates, i.e. one 32-lane and one 16-lane AVX-512 step; 64
-  // candidates, two 32-lane steps) and coarse-to-fine (jagged ranges) with a negative dmin.
+  // (one range for all pixels: 16 and 32 candidates, ring pitches of one and two cache lines; 48
+  // candidates, i.e. one 32-lane and one 16-lane AVX-512 step, not streamed; 64 candidates, two
+  // 32-lane steps, streamed) and coarse-to-fine (jagged ranges) with a negative dmin.
   const SyntheticPair p = MakePair(160, 96, 11);
   struct Case {
     int dmin, dmax, levels;
   };
   for (int paths : {4, 8, 16})
-    for (const Case& k : {Case{0, 40, 0}, Case{0, 63, 0}, Case{-12, 75, 2}}) {
+    for (const Case& k :
+         {Case{0, 15, 0}, Case{0, 31, 0}, Case{0, 40, 0}, Case{0, 63, 0}, Case{-12, 75, 2}}) {
       SgmOptions o = Range(k.dmin, k.dmax);
       o.num_paths = paths;
       o.pyramid_levels = k.levels;
@@ -299,6 +302,56 @@ TEST(SgmKernels, Avx512Avx2AndPortableBitForBit) {
                                         << k.dmin << ", " << k.dmax << "]");
       ExpectKernelsAgree(o, p);
     }
+}
+
+// Every scratch entry the sweeps read is written earlier in the same call (the kInfinity guards
+// between pixels included), so a context whose sweep buffers hold arbitrary values gives a fresh
+// context's result, for every ISA, path count, uniform ring pitch (16 / 32 / 48 / 64 candidates)
+// and jagged levels.
+TEST(SgmKernels, ResultIndependentOfStaleScratch) {
+  const SyntheticPair p = MakePair(120, 72, 13);
+  std::mt19937 rng(17);
+  auto poison = [&](auto& v) {
+    for (auto& e : v) e = static_cast<std::remove_reference_t<decltype(e)>>(rng());
+  };
+  struct Case {
+    int dmin, dmax, levels;
+  };
+  for (SgmOptions::Simd simd :
+       {SgmOptions::Simd::kAuto, SgmOptions::Simd::kAvx2, SgmOptions::Simd::kScalar})
+    for (int paths : {4, 8, 16})
+      for (const Case& k :
+           {Case{0, 15, 0}, Case{0, 31, 0}, Case{0, 40, 0}, Case{0, 63, 0}, Case{-12, 75, 2}}) {
+        SgmOptions o = Range(k.dmin, k.dmax);
+        o.num_paths = paths;
+        o.pyramid_levels = k.levels;
+        o.simd = simd;
+        SCOPED_TRACE(::testing::Message()
+                     << KernelIsa(simd) << ", " << paths << " paths, " << k.levels
+                     << " levels, d in [" << k.dmin << ", " << k.dmax << "]");
+        SgmContext fresh, stale;
+        Raster<float> d0(p.left.window()), c0(p.left.window());
+        Raster<float> d1(p.left.window()), c1(p.left.window());
+        ASSERT_TRUE(MatchTile(o, p.left, p.right, &d0, &c0, &fresh).ok());
+        ASSERT_TRUE(MatchTile(o, p.left, p.right, &d1, &c1, &stale).ok());
+        poison(stale.cost);
+        poison(stale.sum);
+        poison(stale.path_rows);
+        poison(stale.path_min);
+        poison(stale.path_line);
+        poison(stale.framed);
+        poison(stale.row_total);
+        poison(stale.best_right);
+        poison(stale.right_row);
+        poison(stale.row_best);
+        poison(stale.p2_rows);
+        ASSERT_TRUE(MatchTile(o, p.left, p.right, &d1, &c1, &stale).ok());
+        for (size_t i = 0; i < d0.size(); ++i) {
+          const float x = d0.data()[i], y = d1.data()[i];
+          ASSERT_TRUE((std::isnan(x) && std::isnan(y)) || x == y) << "pixel " << i;
+          ASSERT_EQ(c0.data()[i], c1.data()[i]) << "pixel " << i;
+        }
+      }
 }
 
 // The census transform: a hand-computed 3x3 code, and the AVX-512, AVX2 and portable kernels
