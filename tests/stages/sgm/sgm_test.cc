@@ -159,6 +159,28 @@ void ExpectKernelsAgree(SgmOptions o, const SyntheticPair& p) {
     }
 }
 
+// The matcher configurations of the kernel tests, f(options) under a trace naming each: 4, 8 and
+// 16 paths; a single level (one range for all pixels) of 16 and 32 candidates (uniform ring
+// pitches of one and two cache lines), 48 (one 32-lane and one 16-lane AVX-512 step, not
+// streamed) and 64 (two 32-lane steps, streamed forward sums); coarse-to-fine (jagged ranges)
+// with a negative dmin.
+template <class F>
+void ForKernelConfigs(F f) {
+  struct Case {
+    int dmin, dmax, levels;
+  };
+  for (int paths : {4, 8, 16})
+    for (const Case& k :
+         {Case{0, 15, 0}, Case{0, 31, 0}, Case{0, 40, 0}, Case{0, 63, 0}, Case{-12, 75, 2}}) {
+      SgmOptions o = Range(k.dmin, k.dmax);
+      o.num_paths = paths;
+      o.pyramid_levels = k.levels;
+      SCOPED_TRACE(::testing::Message() << paths << " paths, " << k.levels << " levels, d in ["
+                                        << k.dmin << ", " << k.dmax << "]");
+      f(o);
+    }
+}
+
 TEST(SgmSynthetic, KnownDisparityErrorStatistics) {
   const SyntheticPair p = MakePair(320, 256, 7);
   SgmOptions o = Range(0, 40);
@@ -284,24 +306,9 @@ TEST(SgmKernels, Avx512Avx2AndPortableBitForBit) {
     ASSERT_EQ(out_a, out_b);
     ASSERT_EQ(sum_a, sum_b);
   }
-  // Whole matcher: identical disparities with all kernels for 4, 8 and 16 paths, a single level
-  // (one range for all pixels: 16 and 32 candidates, ring pitches of one and two cache lines; 48
-  // candidates, i.e. one 32-lane and one 16-lane AVX-512 step, not streamed; 64 candidates, two
-  // 32-lane steps, streamed) and coarse-to-fine (jagged ranges) with a negative dmin.
+  // Whole matcher: identical disparities with all kernels.
   const SyntheticPair p = MakePair(160, 96, 11);
-  struct Case {
-    int dmin, dmax, levels;
-  };
-  for (int paths : {4, 8, 16})
-    for (const Case& k :
-         {Case{0, 15, 0}, Case{0, 31, 0}, Case{0, 40, 0}, Case{0, 63, 0}, Case{-12, 75, 2}}) {
-      SgmOptions o = Range(k.dmin, k.dmax);
-      o.num_paths = paths;
-      o.pyramid_levels = k.levels;
-      SCOPED_TRACE(::testing::Message() << paths << " paths, " << k.levels << " levels, d in ["
-                                        << k.dmin << ", " << k.dmax << "]");
-      ExpectKernelsAgree(o, p);
-    }
+  ForKernelConfigs([&](const SgmOptions& o) { ExpectKernelsAgree(o, p); });
 }
 
 // Every scratch entry the sweeps read is written earlier in the same call (the kInfinity guards
@@ -314,44 +321,34 @@ TEST(SgmKernels, ResultIndependentOfStaleScratch) {
   auto poison = [&](auto& v) {
     for (auto& e : v) e = static_cast<std::remove_reference_t<decltype(e)>>(rng());
   };
-  struct Case {
-    int dmin, dmax, levels;
-  };
   for (SgmOptions::Simd simd :
        {SgmOptions::Simd::kAuto, SgmOptions::Simd::kAvx2, SgmOptions::Simd::kScalar})
-    for (int paths : {4, 8, 16})
-      for (const Case& k :
-           {Case{0, 15, 0}, Case{0, 31, 0}, Case{0, 40, 0}, Case{0, 63, 0}, Case{-12, 75, 2}}) {
-        SgmOptions o = Range(k.dmin, k.dmax);
-        o.num_paths = paths;
-        o.pyramid_levels = k.levels;
-        o.simd = simd;
-        SCOPED_TRACE(::testing::Message()
-                     << KernelIsa(simd) << ", " << paths << " paths, " << k.levels
-                     << " levels, d in [" << k.dmin << ", " << k.dmax << "]");
-        SgmContext fresh, stale;
-        Raster<float> d0(p.left.window()), c0(p.left.window());
-        Raster<float> d1(p.left.window()), c1(p.left.window());
-        ASSERT_TRUE(MatchTile(o, p.left, p.right, &d0, &c0, &fresh).ok());
-        ASSERT_TRUE(MatchTile(o, p.left, p.right, &d1, &c1, &stale).ok());
-        poison(stale.cost);
-        poison(stale.sum);
-        poison(stale.path_rows);
-        poison(stale.path_min);
-        poison(stale.path_line);
-        poison(stale.framed);
-        poison(stale.row_total);
-        poison(stale.best_right);
-        poison(stale.right_row);
-        poison(stale.row_best);
-        poison(stale.p2_rows);
-        ASSERT_TRUE(MatchTile(o, p.left, p.right, &d1, &c1, &stale).ok());
-        for (size_t i = 0; i < d0.size(); ++i) {
-          const float x = d0.data()[i], y = d1.data()[i];
-          ASSERT_TRUE((std::isnan(x) && std::isnan(y)) || x == y) << "pixel " << i;
-          ASSERT_EQ(c0.data()[i], c1.data()[i]) << "pixel " << i;
-        }
+    ForKernelConfigs([&](SgmOptions o) {
+      o.simd = simd;
+      SCOPED_TRACE(KernelIsa(simd));
+      SgmContext fresh, stale;
+      Raster<float> d0(p.left.window()), c0(p.left.window());
+      Raster<float> d1(p.left.window()), c1(p.left.window());
+      ASSERT_TRUE(MatchTile(o, p.left, p.right, &d0, &c0, &fresh).ok());
+      ASSERT_TRUE(MatchTile(o, p.left, p.right, &d1, &c1, &stale).ok());
+      poison(stale.cost);
+      poison(stale.sum);
+      poison(stale.path_rows);
+      poison(stale.path_min);
+      poison(stale.path_line);
+      poison(stale.framed);
+      poison(stale.row_total);
+      poison(stale.best_right);
+      poison(stale.right_row);
+      poison(stale.row_best);
+      poison(stale.p2_rows);
+      ASSERT_TRUE(MatchTile(o, p.left, p.right, &d1, &c1, &stale).ok());
+      for (size_t i = 0; i < d0.size(); ++i) {
+        const float x = d0.data()[i], y = d1.data()[i];
+        ASSERT_TRUE((std::isnan(x) && std::isnan(y)) || x == y) << "pixel " << i;
+        ASSERT_EQ(c0.data()[i], c1.data()[i]) << "pixel " << i;
       }
+    });
 }
 
 // The census transform: a hand-computed 3x3 code, and the AVX-512, AVX2 and portable kernels
