@@ -420,6 +420,8 @@ PairDsmStage::PairDsmStage(DsmPlan plan, const DsmOptions& o, int source1, int s
                           std::max({std::abs(toward_sat_[0].x()), std::abs(toward_sat_[0].y()),
                                     std::abs(toward_sat_[1].x()), std::abs(toward_sat_[1].y())}))) +
                   options_.visibility_passes + options_.visibility_dilate_cells;
+  edge_step_px_ = static_cast<float>(
+      options_.edge_step_m * std::min(std::abs(plan_.pair.k_min), std::abs(plan_.pair.k_max)));
 }
 
 StepSeconds PairDsmStage::step_seconds() const {
@@ -631,26 +633,19 @@ void PairDsmStage::Process(std::span<const core::Raster<float>> inputs, core::Ra
                                         options_.min_confidence > 0 ? &conf : nullptr, &ctx);
         !s.ok())
       throw core::Error(s.message());
-    if (options_.min_confidence > 0) {
-      const double k = std::min(std::abs(plan_.pair.k_min), std::abs(plan_.pair.k_max));
+    if (options_.min_confidence > 0)
       RemoveUnconfident(disp, conf, static_cast<float>(options_.min_confidence),
-                        options_.confidence_radius_px,
-                        static_cast<float>(options_.edge_step_m * k));
-    }
+                        options_.confidence_radius_px, edge_step_px_);
     if (options_.guided_radius > 0)
       GuidedMedian(disp, left, options_.guided_radius,
                    static_cast<float>(options_.guided_sigma_grey));
-    if (options_.ramp_radius_px > 0) {
-      const double k = std::min(std::abs(plan_.pair.k_min), std::abs(plan_.pair.k_max));
-      RemoveRamps(disp, options_.ramp_radius_px, static_cast<float>(options_.edge_step_m * k),
+    if (options_.ramp_radius_px > 0)
+      RemoveRamps(disp, options_.ramp_radius_px, edge_step_px_,
                   static_cast<float>(options_.ramp_tolerance_px));
-    }
     if (options_.edge_band_px > 0) {
-      // Step threshold in disparity pixels: the smaller |disparity per metre| over the scene.
-      const double k = std::min(std::abs(plan_.pair.k_min), std::abs(plan_.pair.k_max));
       FatteningOptions f;
       f.band = options_.edge_band_px;
-      f.step_px = static_cast<float>(options_.edge_step_m * k);
+      f.step_px = edge_step_px_;
       f.max_gap = options_.edge_max_gap_px;
       f.occluded_side_only = options_.edge_occluded_side_only;
       f.higher_is_larger = plan_.pair.k_min + plan_.pair.k_max > 0;
@@ -795,9 +790,32 @@ void PairDsmStage::Process(std::span<const core::Raster<float>> inputs, core::Ra
       // the surface of the kept points. A pass tests the points within `margin` cells of the tile
       // (the last pass the tile's only): each pass's lines of sight then stay inside the context.
       const int64_t npx = w.width * w.height;
-      const int64_t pass_margin =
-          options_.visibility_passes > 0 ? vis_margin_ / options_.visibility_passes : 0;
+      const int64_t pass_margin = vis_margin_ / options_.visibility_passes;
       std::vector<float> surface(static_cast<size_t>(npx)), dilated;
+      float top = 0;  // highest cell of `surface`
+      // Whether point k's line of sight to either satellite passes more than the tolerance under
+      // `surface` (followed in half-cell steps up to kVisibilityHeightM above the point).
+      auto hidden = [&](size_t k) {
+        const double c = at[k].x(), r = at[k].y();
+        for (const Eigen::Vector2d& t : toward_sat_) {
+          const double per_cell = std::max(std::abs(t.x()), std::abs(t.y()));
+          if (per_cell <= 0) continue;
+          const double dh = 0.5 / per_cell;  // metres of height per half-cell step
+          for (int s = 1; s * dh <= kVisibilityHeightM; ++s) {
+            const double h = cells[k].second + s * dh;
+            if (h > top) break;
+            const double cc = c + t.x() * s * dh, rr = r + t.y() * s * dh;
+            if (cc < 0 || rr < 0 || cc >= static_cast<double>(w.width) ||
+                rr >= static_cast<double>(w.height))
+              break;
+            const int64_t idx = static_cast<int64_t>(rr) * w.width + static_cast<int64_t>(cc);
+            if (idx == cells[k].first) continue;
+            const float v = surface[static_cast<size_t>(idx)];
+            if (std::isfinite(v) && v > h + options_.visibility_tolerance_m) return true;
+          }
+        }
+        return false;
+      };
       std::vector<uint8_t> keep(cells.size(), 1);
       for (int pass = 0; pass < options_.visibility_passes; ++pass) {
         std::vector<std::pair<int64_t, float>> kept;
@@ -824,42 +842,19 @@ void PairDsmStage::Process(std::span<const core::Raster<float>> inputs, core::Ra
             if (v == kLow) v = kNanF;
           surface.swap(dilated);
         }
-        float top = -std::numeric_limits<float>::infinity();
+        top = -std::numeric_limits<float>::infinity();
         for (float v : surface)
           if (std::isfinite(v)) top = std::max(top, v);
         const core::Window tested =
             tw.Expanded(pass_margin * (options_.visibility_passes - 1 - pass));
         for (size_t k = 0; k < cells.size(); ++k) {
           if (!keep[k]) continue;
-          const double c = at[k].x(), r = at[k].y();
-          const int64_t ci = static_cast<int64_t>(c) + w.x0, ri = static_cast<int64_t>(r) + w.y0;
-          if (ci < tested.x0 || ri < tested.y0 || ci >= tested.x1() || ri >= tested.y1()) {
-            keep[k] = 0;  // context the next passes' lines of sight do not reach
-            continue;
-          }
-          bool hidden = false;
-          for (int view = 0; view < 2 && !hidden; ++view) {
-            const Eigen::Vector2d& t = toward_sat_[view];
-            const double per_cell = std::max(std::abs(t.x()), std::abs(t.y()));
-            if (per_cell <= 0) continue;
-            const double dh = 0.5 / per_cell;  // metres of height per half-cell step
-            for (int s = 1; s * dh <= kVisibilityHeightM; ++s) {
-              const double h = cells[k].second + s * dh;
-              if (h > top) break;
-              const double cc = c + t.x() * s * dh, rr = r + t.y() * s * dh;
-              if (cc < 0 || rr < 0 || cc >= static_cast<double>(w.width) ||
-                  rr >= static_cast<double>(w.height))
-                break;
-              const int64_t idx = static_cast<int64_t>(rr) * w.width + static_cast<int64_t>(cc);
-              if (idx == cells[k].first) continue;
-              const float v = surface[static_cast<size_t>(idx)];
-              if (std::isfinite(v) && v > h + options_.visibility_tolerance_m) {
-                hidden = true;
-                break;
-              }
-            }
-          }
-          if (hidden) keep[k] = 0;
+          const int64_t ci = static_cast<int64_t>(at[k].x()) + w.x0,
+                        ri = static_cast<int64_t>(at[k].y()) + w.y0;
+          // Outside `tested`: context the next passes' lines of sight do not reach.
+          const bool inside =
+              ci >= tested.x0 && ri >= tested.y0 && ci < tested.x1() && ri < tested.y1();
+          if (!inside || hidden(k)) keep[k] = 0;
         }
       }
       std::vector<std::pair<int64_t, float>> seen;

@@ -187,6 +187,9 @@ class PairDsmStage : public tiling::SourceStage {
   // (columns, rows) per metre of height, at the scene centre.
   Eigen::Vector2d toward_sat_[2];
   int64_t vis_margin_ = 0;  // output cells of context the visibility test needs
+  // options_.edge_step_m in disparity pixels at the smaller |disparity per metre| over the scene:
+  // the step threshold of the disparity filters (confidence near steps, ramps, fattening band).
+  float edge_step_px_ = 0;
   int source1_, source2_;
   epipolar::View view1_, view2_;
   mutable std::atomic<int64_t> ns_[5] = {};  // CPU ns per step (see StepSeconds)

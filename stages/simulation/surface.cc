@@ -174,8 +174,8 @@ void SurfaceEvaluator::BuildBlock(int64_t bi, int64_t bj, Block& b) const {
   auto add_building = [&](double cu, double cv, double lx, double ly, bool tower) {
     if (b.n_buildings >= static_cast<int>(b.buildings.size())) return;
     Building& bd = b.buildings[static_cast<size_t>(b.n_buildings++)];
-    bd =
-        Building{};  // the slot is reused: no ridge, parapet or unit of an earlier block's building
+    // The slot is reused: no ridge, parapet or unit of an earlier block's building.
+    bd = Building{};
     const double phi = rnd() < 0.3 ? (2 * rnd() - 1) * 35.0 * kDeg : 0.0;
     bd.cos_r = std::cos(phi);
     bd.sin_r = std::sin(phi);
