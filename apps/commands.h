@@ -28,6 +28,7 @@ void RegisterOrientCommand(CLI::App& app, CommandContext& ctx);
 void RegisterEvalCommand(CLI::App& app, CommandContext& ctx);
 void RegisterOrthoCommand(CLI::App& app, CommandContext& ctx);
 void RegisterDsmCommand(CLI::App& app, CommandContext& ctx);
+void RegisterFuseCommand(CLI::App& app, CommandContext& ctx);
 void RegisterReservedCommands(CLI::App& app, CommandContext& ctx);
 
 }  // namespace sat2dsm::apps

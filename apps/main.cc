@@ -49,6 +49,7 @@ int main(int argc, char** argv) {
   apps::RegisterEvalCommand(app, ctx);
   apps::RegisterOrthoCommand(app, ctx);
   apps::RegisterDsmCommand(app, ctx);
+  apps::RegisterFuseCommand(app, ctx);
   apps::RegisterReservedCommands(app, ctx);
   try {
     app.parse(argc, argv);
