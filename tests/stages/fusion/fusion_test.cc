@@ -8,6 +8,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
@@ -138,6 +139,10 @@ TEST(Fusion, EveryCellIsTheMedianOfTheInputsValues) {
         if (k == 2 && std::isfinite(want)) ++even;
         if (!SameBits(got(x, y), want)) ++differing;
       }
+    std::printf("min_count %d: cells with 0/1/2/3 values %lld/%lld/%lld/%lld, %lld written\n",
+                min_count, static_cast<long long>(hist[0]), static_cast<long long>(hist[1]),
+                static_cast<long long>(hist[2]), static_cast<long long>(hist[3]),
+                static_cast<long long>(valid));
     EXPECT_EQ(differing, 0);
     EXPECT_GT(even, 50);      // the even-count (mean of two) rule is exercised
     EXPECT_GT(hist[0], 0);    // ... and cells without any value
