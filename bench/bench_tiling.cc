@@ -24,6 +24,7 @@
 #include <fstream>
 #include <nlohmann/json.hpp>
 #include <sstream>
+#include <stdexcept>
 #include <string>
 #include <vector>
 
@@ -103,9 +104,10 @@ void MakeInput(const std::string& dir) {
       row[x] = static_cast<uint16_t>(1500 + 600 * std::sin(x / 37.0) * std::cos(y / 53.0) +
                                      300 * std::sin((x + 2 * y) / 11.0) + hsh);
     }
-    ds->GetRasterBand(1)->RasterIO(GF_Write, 0, static_cast<int>(y), static_cast<int>(g_width), 1,
-                                   row.data(), static_cast<int>(g_width), 1, GDT_UInt16, 0, 0,
-                                   nullptr);
+    if (ds->GetRasterBand(1)->RasterIO(GF_Write, 0, static_cast<int>(y), static_cast<int>(g_width),
+                                       1, row.data(), static_cast<int>(g_width), 1, GDT_UInt16, 0,
+                                       0, nullptr) != CE_None)
+      throw std::runtime_error("bench_tiling: cannot write row " + std::to_string(y));
   }
   GDALClose(ds);
   std::filesystem::rename(img + ".tmp.tif", img);

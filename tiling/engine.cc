@@ -13,6 +13,7 @@
 #include <algorithm>
 #include <atomic>
 #include <chrono>
+#include <fstream>
 #include <limits>
 #include <mutex>
 #include <numeric>
@@ -82,6 +83,13 @@ core::Status EngineOptions::Validate() const {
   if (memory_budget < (size_t{64} << 20))
     return core::Status::Failure("--memory-budget " + FormatBytes(memory_budget) +
                                  ": at least 64M is needed");
+  return core::Status::Ok();
+}
+
+core::Status WriteReportJson(const std::string& path, const nlohmann::json& report) {
+  std::ofstream f(path);
+  if (!f) return core::Status::Failure(path + ": cannot write the run report (folder writable?)");
+  f << report.dump(2) << "\n";
   return core::Status::Ok();
 }
 

@@ -93,6 +93,9 @@ struct RunReport {
   nlohmann::json ToJson() const;
 };
 
+// Writes a run report (`report`, indented) to `path`; fails naming the path when it cannot.
+core::Status WriteReportJson(const std::string& path, const nlohmann::json& report);
+
 class Engine {
  public:
   // Throws core::Error when the options do not validate. From construction to destruction the

@@ -8,7 +8,6 @@
 #include <algorithm>
 #include <cmath>
 #include <filesystem>
-#include <fstream>
 #include <limits>
 #include <mutex>
 #include <opencv2/imgproc.hpp>
@@ -1036,10 +1035,7 @@ core::Result<DsmRun> RunDsm(const DsmOptions& o, const tiling::EngineOptions& eo
       run.cells > 0 ? static_cast<double>(run.valid_cells) / static_cast<double>(run.cells) : 0.0;
   if (!run.reference.is_null()) j["reference"] = run.reference;
   run.json = j;
-  std::ofstream f(report_path);
-  if (!f)
-    return core::Status::Failure(report_path + ": cannot write the run report (folder writable?)");
-  f << j.dump(2) << "\n";
+  if (core::Status st = tiling::WriteReportJson(report_path, j); !st.ok()) return st;
   return run;
 }
 

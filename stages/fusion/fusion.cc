@@ -7,7 +7,6 @@
 #include <algorithm>
 #include <cmath>
 #include <filesystem>
-#include <fstream>
 #include <limits>
 
 #include "core/gdal_io.h"
@@ -287,10 +286,7 @@ core::Result<FusionRun> RunFusion(const FusionOptions& o, const tiling::EngineOp
   // --on-tile-error nodata are not counted).
   j["count_histogram"] = run.count_histogram;
   run.json = j;
-  std::ofstream f(report_path);
-  if (!f)
-    return core::Status::Failure(report_path + ": cannot write the run report (folder writable?)");
-  f << j.dump(2) << "\n";
+  if (core::Status st = tiling::WriteReportJson(report_path, j); !st.ok()) return st;
   return run;
 }
 

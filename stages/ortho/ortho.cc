@@ -6,7 +6,6 @@
 
 #include <cmath>
 #include <filesystem>
-#include <fstream>
 #include <limits>
 
 #include "core/gdal_io.h"
@@ -297,10 +296,7 @@ core::Result<tiling::RunReport> RunOrtho(const OrthoOptions& o, const tiling::En
                {"height", setup->grid.height},
                {"epsg", setup->grid.epsg},
                {"resolution_m", setup->grid.transform.PixelSizeX()}};
-  std::ofstream f(report_path);
-  if (!f)
-    return core::Status::Failure(report_path + ": cannot write the run report (folder writable?)");
-  f << j.dump(2) << "\n";
+  if (core::Status st = tiling::WriteReportJson(report_path, j); !st.ok()) return st;
   return r;
 }
 

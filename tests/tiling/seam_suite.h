@@ -140,8 +140,9 @@ inline void ExpectSeamless(const std::vector<SeamComparison>& results) {
     EXPECT_EQ(c.differing, 0) << c.variant << ": " << c.differing << " of " << c.pixels
                               << " pixels differ from the single-tile run (max |diff| "
                               << c.max_abs_diff << ")";
-    if (c.variant.find("tiny cache") != std::string::npos)
+    if (c.variant.find("tiny cache") != std::string::npos) {
       EXPECT_GT(c.evictions, 0u) << c.variant << ": the tiny cache did not evict";
+    }
   }
 }
 

@@ -317,8 +317,9 @@ TEST(PairDsm, WholePipelinePassesTheSeamSuite) {
   double worst_differing = 0, worst_nan = 0, worst_abs = 0;
   for (const testing::SeamComparison& c : res) {
     EXPECT_TRUE(c.error.empty()) << c.variant << ": " << c.error;
-    if (c.variant.find("tiny cache") != std::string::npos)
+    if (c.variant.find("tiny cache") != std::string::npos) {
       EXPECT_GT(c.evictions, 0u) << c.variant << ": the tiny cache did not evict";
+    }
     worst_differing = std::max(worst_differing, static_cast<double>(c.differing) / c.pixels);
     worst_abs = std::max(worst_abs, c.max_abs_diff);
   }
