@@ -8,41 +8,14 @@
 #include <nlohmann/json.hpp>
 
 #include "core/gdal_io.h"
-#include "core/rpc_io.h"
-#include "stages/simulation/simulate.h"
+#include "tests/apps/tiny_scene.h"
 #include "tests/test_support.h"
 
 namespace sat2dsm {
 namespace {
 
-// The tiny scene on disk plus its truth RPCs as an orientation folder (once per binary).
-struct Scene {
-  testing::TempDir dir;
-  simulation::ScenePlan plan;
-  std::string img(int i) const { return dir / ("scene/img_0" + std::to_string(i) + ".tif"); }
-  std::string orientation() const { return dir / "orient"; }
-  std::string truth() const { return dir / "scene/truth_dsm.tif"; }
-};
-
-const Scene& Tiny() {
-  static const Scene* s = [] {
-    auto* sc = new Scene;
-    simulation::SimulationOptions o;
-    o.preset = "tiny";
-    o.threads = 2;
-    o.out_dir = sc->dir / "scene";
-    sc->plan = std::move(simulation::PlanScene(o)).value();
-    simulation::WriteScene(sc->plan).ThrowIfError();
-    std::filesystem::create_directories(sc->orientation());
-    for (const auto& v : sc->plan.views)
-      core::WriteRpb(sc->orientation() + "/" + v.name + ".RPB", v.rpc_true).ThrowIfError();
-    return sc;
-  }();
-  return *s;
-}
-
 TEST(DsmCli, WritesACogAndAReport) {
-  const Scene& s = Tiny();
+  const testing::TinyScene& s = testing::Tiny();
   testing::TempDir out;
   const std::string dsm = out / "pair.tif";
   const testing::CommandResult r = testing::RunCli(
@@ -102,7 +75,7 @@ TEST(DsmCli, WritesACogAndAReport) {
 // DSM on the corrected RPCs. The remaining absolute offset is img_01's own bias (unobservable
 // without a reference), so the accuracy is taken after the least-squares shift.
 TEST(DsmCli, AfterOrient) {
-  const Scene& s = Tiny();
+  const testing::TinyScene& s = testing::Tiny();
   testing::TempDir out;
   testing::CommandResult r =
       testing::RunCli("orient " + s.img(1) + " " + s.img(2) + " " + s.img(3) + " " + s.img(4) +
@@ -137,7 +110,7 @@ TEST(DsmCli, AfterOrient) {
 }
 
 TEST(DsmCli, DefaultsFromThePair) {
-  const Scene& s = Tiny();
+  const testing::TinyScene& s = testing::Tiny();
   testing::TempDir out;
   const std::string dsm = out / "d.tif";
   const testing::CommandResult r =
@@ -154,7 +127,7 @@ TEST(DsmCli, DefaultsFromThePair) {
 }
 
 TEST(DsmCli, BadInputGivesClearErrors) {
-  const Scene& s = Tiny();
+  const testing::TinyScene& s = testing::Tiny();
   testing::TempDir out;
   const std::string dsm = out / "x.tif";
   // Runs `dsm ARGS` and expects exit code 1 with this error line.

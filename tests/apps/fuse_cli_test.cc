@@ -10,41 +10,14 @@
 #include <nlohmann/json.hpp>
 
 #include "core/gdal_io.h"
-#include "core/rpc_io.h"
 #include "stages/evaluation/dem_grid.h"
 #include "stages/evaluation/evaluate.h"
-#include "stages/simulation/simulate.h"
+#include "tests/apps/tiny_scene.h"
 #include "tests/test_support.h"
 #include "tiling/tile_grid.h"
 
 namespace sat2dsm {
 namespace {
-
-// The tiny scene on disk plus its truth RPCs as an orientation folder (once per binary).
-struct Scene {
-  testing::TempDir dir;
-  simulation::ScenePlan plan;
-  std::string img(int i) const { return dir / ("scene/img_0" + std::to_string(i) + ".tif"); }
-  std::string orientation() const { return dir / "orient"; }
-  std::string truth() const { return dir / "scene/truth_dsm.tif"; }
-};
-
-const Scene& Tiny() {
-  static const Scene* s = [] {
-    auto* sc = new Scene;
-    simulation::SimulationOptions o;
-    o.preset = "tiny";
-    o.threads = 2;
-    o.out_dir = sc->dir / "scene";
-    sc->plan = std::move(simulation::PlanScene(o)).value();
-    simulation::WriteScene(sc->plan).ThrowIfError();
-    std::filesystem::create_directories(sc->orientation());
-    for (const auto& v : sc->plan.views)
-      core::WriteRpb(sc->orientation() + "/" + v.name + ".RPB", v.rpc_true).ThrowIfError();
-    return sc;
-  }();
-  return *s;
-}
 
 // Accuracy as is (exact cameras: no alignment) against the truth.
 evaluation::ErrorStats Accuracy(const std::string& dsm, const std::string& truth) {
@@ -57,7 +30,7 @@ evaluation::ErrorStats Accuracy(const std::string& dsm, const std::string& truth
 }
 
 TEST(FuseCli, FusedDsmOfThreePairsAgainstTruth) {
-  const Scene& s = Tiny();
+  const testing::TinyScene& s = testing::Tiny();
   testing::TempDir out;
   // Both DSMs on the truth grid (200 x 200 cells at 0.5 m), so they share one grid.
   const std::string grid =
