@@ -13,6 +13,7 @@
 #include <algorithm>
 #include <atomic>
 #include <chrono>
+#include <filesystem>
 #include <fstream>
 #include <limits>
 #include <mutex>
@@ -86,9 +87,12 @@ core::Status EngineOptions::Validate() const {
   return core::Status::Ok();
 }
 
-core::Status WriteReportJson(const std::string& path, const nlohmann::json& report) {
-  std::ofstream f(path);
-  if (!f) return core::Status::Failure(path + ": cannot write the run report (folder writable?)");
+core::Status WriteReportJson(const std::string& path, const std::string& out,
+                             const nlohmann::json& report) {
+  const std::string file =
+      path.empty() ? std::filesystem::path(out).replace_extension(".report.json").string() : path;
+  std::ofstream f(file);
+  if (!f) return core::Status::Failure(file + ": cannot write the run report (folder writable?)");
   f << report.dump(2) << "\n";
   return core::Status::Ok();
 }

@@ -93,8 +93,10 @@ struct RunReport {
   nlohmann::json ToJson() const;
 };
 
-// Writes a run report (`report`, indented) to `path`; fails naming the path when it cannot.
-core::Status WriteReportJson(const std::string& path, const nlohmann::json& report);
+// Writes a run report (indented) to `path`, or, when `path` is empty, next to the product `out`
+// as <out stem>.report.json; fails naming the file when it cannot.
+core::Status WriteReportJson(const std::string& path, const std::string& out,
+                             const nlohmann::json& report);
 
 class Engine {
  public:

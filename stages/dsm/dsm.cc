@@ -1006,9 +1006,6 @@ core::Result<DsmRun> RunDsm(const DsmOptions& o, const tiling::EngineOptions& eo
     if (!e.ok()) return core::Status::Failure("--reference " + o.reference + ": " + e.message());
     run.reference = evaluation::ToJson(*e, *ref, eval_options);
   }
-  std::string report_path = o.report;
-  if (report_path.empty())
-    report_path = std::filesystem::path(o.out).replace_extension(".report.json").string();
   nlohmann::json j = r->ToJson();
   j["command"] = "dsm";
   j["images"] = {o.image1, o.image2};
@@ -1035,7 +1032,7 @@ core::Result<DsmRun> RunDsm(const DsmOptions& o, const tiling::EngineOptions& eo
       run.cells > 0 ? static_cast<double>(run.valid_cells) / static_cast<double>(run.cells) : 0.0;
   if (!run.reference.is_null()) j["reference"] = run.reference;
   run.json = j;
-  if (core::Status st = tiling::WriteReportJson(report_path, j); !st.ok()) return st;
+  if (core::Status st = tiling::WriteReportJson(o.report, o.out, j); !st.ok()) return st;
   return run;
 }
 

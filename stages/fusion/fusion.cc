@@ -262,9 +262,6 @@ core::Result<FusionRun> RunFusion(const FusionOptions& o, const tiling::EngineOp
   run.input_valid_cells = setup->counts->input_valid_cells();
   run.count_histogram = setup->counts->histogram();
 
-  std::string report_path = o.report;
-  if (report_path.empty())
-    report_path = std::filesystem::path(o.out).replace_extension(".report.json").string();
   nlohmann::json j = r->ToJson();
   j["command"] = "fuse";
   j["out"] = o.out;
@@ -286,7 +283,7 @@ core::Result<FusionRun> RunFusion(const FusionOptions& o, const tiling::EngineOp
   // --on-tile-error nodata are not counted).
   j["count_histogram"] = run.count_histogram;
   run.json = j;
-  if (core::Status st = tiling::WriteReportJson(report_path, j); !st.ok()) return st;
+  if (core::Status st = tiling::WriteReportJson(o.report, o.out, j); !st.ok()) return st;
   return run;
 }
 

@@ -284,9 +284,6 @@ core::Result<tiling::RunReport> RunOrtho(const OrthoOptions& o, const tiling::En
   wo.metadata["SAT2DSM_DEM"] = std::filesystem::path(o.dem).filename().string();
   core::Result<tiling::RunReport> r = setup->engine->RunToFile(pipeline, setup->grid, o.out, wo);
   if (!r.ok()) return r;
-  std::string report_path = o.report;
-  if (report_path.empty())
-    report_path = std::filesystem::path(o.out).replace_extension(".report.json").string();
   nlohmann::json j = r->ToJson();
   j["command"] = "ortho";
   j["image"] = o.image;
@@ -296,7 +293,7 @@ core::Result<tiling::RunReport> RunOrtho(const OrthoOptions& o, const tiling::En
                {"height", setup->grid.height},
                {"epsg", setup->grid.epsg},
                {"resolution_m", setup->grid.transform.PixelSizeX()}};
-  if (core::Status st = tiling::WriteReportJson(report_path, j); !st.ok()) return st;
+  if (core::Status st = tiling::WriteReportJson(o.report, o.out, j); !st.ok()) return st;
   return r;
 }
 
