@@ -78,6 +78,40 @@ Box Footprint(const DemGrid& grid, const DemGrid& into) {
   return box;
 }
 
+// Bilinear between the four source cell centres around source pixel (u, v), on the valid
+// neighbours only with their weights renormalised: a hole next to a cell must not remove it (5 %
+// of scattered holes removed 19 % of the cells when any missing neighbour did). The cell has no
+// value when the valid neighbours carry less than half the weight, so that near a whole-cell
+// offset a missing nearest cell stays missing instead of taking a neighbour's height one cell
+// away. Weights below 1e-9 are dropped: on the same grid, or one offset by whole cells, the
+// value is the source cell's, bit for bit.
+float BilinearValidWeights(const core::Raster<float>& z, double u, double v) {
+  const double fu = u - 0.5, fv = v - 0.5;
+  const double x0 = std::floor(fu), y0 = std::floor(fv);
+  if (!(std::fabs(x0) < 1e15 && std::fabs(y0) < 1e15)) return kNaN;  // NaN or absurd position
+  const double ax = fu - x0, ay = fv - y0;
+  const int64_t i = static_cast<int64_t>(x0), j = static_cast<int64_t>(y0);
+  const double wts[4] = {(1 - ax) * (1 - ay), ax * (1 - ay), (1 - ax) * ay, ax * ay};
+  const int64_t di[4] = {0, 1, 0, 1}, dj[4] = {0, 0, 1, 1};
+  double acc = 0, weight = 0;
+  bool complete = true;  // every neighbour with weight has a value: plain bilinear
+  for (int k = 0; k < 4; ++k) {
+    if (wts[k] <= 1e-9) continue;
+    const int64_t x = i + di[k], y = j + dj[k];
+    const float s = x < 0 || y < 0 || x >= z.width() || y >= z.height() ? kNaN : z(x, y);
+    if (std::isnan(s)) {
+      complete = false;
+      continue;
+    }
+    acc += wts[k] * s;
+    weight += wts[k];
+  }
+  if (complete) return static_cast<float>(acc);
+  // Half the weight, less rounding: two of four neighbours at an exact half-cell offset count.
+  if (weight < 0.5 - 1e-9) return kNaN;
+  return static_cast<float>(acc / weight);
+}
+
 }  // namespace
 
 core::Result<DemGrid> LoadDem(const std::string& path) {
@@ -160,7 +194,6 @@ core::Result<DemGrid> ResampleOnto(const DemGrid& src, const DemGrid& target,
   std::vector<double> u(static_cast<size_t>(w)), v(static_cast<size_t>(w)), zz(u.size());
   std::vector<int> success(u.size());
   const auto& z = src.z;
-  const int64_t sw = src.width(), sh = src.height();
   for (int64_t r = 0; r < h; ++r) {
     // Source pixel coordinates of the target cell centres of this row.
     if (reproject) {
@@ -178,30 +211,7 @@ core::Result<DemGrid> ResampleOnto(const DemGrid& src, const DemGrid& target,
     float* row = out.z.row(r);
     for (int64_t c = 0; c < w; ++c) {
       if (!success[c]) continue;
-      // Bilinear between the four source cell centres around (u, v).
-      const double fu = u[c] - 0.5, fv = v[c] - 0.5;
-      const double x0 = std::floor(fu), y0 = std::floor(fv);
-      const double ax = fu - x0, ay = fv - y0;
-      const int64_t i = static_cast<int64_t>(x0), j = static_cast<int64_t>(y0);
-      double acc = 0;
-      bool valid = true;
-      const double wts[4] = {(1 - ax) * (1 - ay), ax * (1 - ay), (1 - ax) * ay, ax * ay};
-      const int64_t di[4] = {0, 1, 0, 1}, dj[4] = {0, 0, 1, 1};
-      for (int k = 0; k < 4 && valid; ++k) {
-        if (wts[k] <= 1e-9) continue;  // a neighbour with no weight may be missing
-        const int64_t x = i + di[k], y = j + dj[k];
-        if (x < 0 || y < 0 || x >= sw || y >= sh) {
-          valid = false;
-          break;
-        }
-        const float s = z(x, y);
-        if (std::isnan(s)) {
-          valid = false;
-          break;
-        }
-        acc += wts[k] * s;
-      }
-      if (valid) row[c] = static_cast<float>(acc);
+      row[c] = BilinearValidWeights(z, u[c], v[c]);
     }
   }
   if (tr) GDALDestroyGenImgProjTransformer(tr);

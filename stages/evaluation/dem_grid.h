@@ -34,9 +34,10 @@ struct GeoShift {
 // `target` are not used) after moving `src` by `shift`: out(p) = src(p - shift), bilinear between
 // source cell centres. Target cell centres are mapped to source pixels by GDAL's transformer
 // (GDALCreateGenImgProjTransformer3: reprojection through PROJ when both CRSs are known and
-// differ; the two geotransforms otherwise). A cell is NaN when any source cell with non-zero
-// bilinear weight is missing or outside `src`: no value is ever extrapolated from a partial
-// neighbourhood.
+// differ; the two geotransforms otherwise). Missing or outside source cells drop out and the
+// valid neighbours' weights are renormalised; a cell is NaN when they carry less than half the
+// bilinear weight. On the same grid, or one offset by whole cells, nothing is interpolated: each
+// cell is its source cell's value (NaN where that is missing).
 core::Result<DemGrid> ResampleOnto(const DemGrid& src, const DemGrid& target,
                                    const GeoShift& shift = {});
 

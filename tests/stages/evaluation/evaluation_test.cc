@@ -365,6 +365,156 @@ TEST(Synthetic, NoShiftNoNoiseGivesZeroError) {
   EXPECT_NEAR(e.accuracy.all.nodata_fraction, 1 - (219.0 * 199.0) / (240.0 * 220.0), 0.01);
 }
 
+// --- scattered holes (issue 17: completeness found by an outside check) -----------------------
+
+// A DSM of the truth's terrain on the truth's grid moved by (kShiftCols, kShiftRows) whole
+// cells (3 east, 2 north), its own grid's origin at (origin_dx, origin_dy) metres from the
+// truth's, 5 % of its cells empty at random and N(0, 0.45 m) noise: dsm(q) = terrain(q + shift)
+// + noise, so aligned by the shift it is the truth plus noise.
+constexpr int kShiftCols = 3, kShiftRows = -2;
+struct Holed {
+  DemGrid dsm;
+  core::Raster<float> noise;  // metres, per DSM cell (NaN where the cell is empty)
+};
+Holed MakeHoledDsm(double origin_dx, double origin_dy, uint32_t seed) {
+  Holed h;
+  h.dsm.name = "holed dsm";
+  h.dsm.wkt = Wkt(32631);
+  h.dsm.transform = core::GeoTransform::NorthUp(500000 + origin_dx, 4800000 + origin_dy, 2.0);
+  h.dsm.z = core::Raster<float>(240, 220);
+  h.noise = core::Raster<float>(240, 220);
+  std::mt19937 rng(seed);
+  std::normal_distribution<double> noise(0, 0.45);
+  std::uniform_real_distribution<double> u01(0, 1);
+  for (int64_t r = 0; r < h.dsm.height(); ++r)
+    for (int64_t c = 0; c < h.dsm.width(); ++c) {
+      double x, y;
+      h.dsm.transform.PixelToGeo(c + 0.5, r + 0.5, x, y);
+      const double e = noise(rng);
+      const bool hole = u01(rng) < 0.05;
+      h.noise(c, r) = hole ? kNaN : static_cast<float>(e);
+      h.dsm.z(c, r) = hole ? kNaN : static_cast<float>(Terrain(x + 2.0 * kShiftCols,
+                                                               y - 2.0 * kShiftRows) + e);
+    }
+  return h;
+}
+
+// Whole-cell offset: the aligned DSM at truth cell p is DSM cell p - shift, nothing to
+// interpolate, so the completeness is counted on the planted arrays: truth cells whose DSM cell
+// exists, is not empty and carries |noise| < 1 m (eval's dz, ~0.01 m, moves few across 1 m).
+TEST(ScatteredHoles, WholeCellOffsetCompletenessIsThePlantedOne) {
+  const DemGrid truth = MakeTruth();
+  const Holed h = MakeHoledDsm(0, 0, 21);
+  int64_t within_1m = 0, empty = 0;
+  for (int64_t r = 0; r < truth.height(); ++r)
+    for (int64_t c = 0; c < truth.width(); ++c) {
+      const int64_t sc = c - kShiftCols, sr = r - kShiftRows;
+      if (sc < 0 || sr < 0 || sc >= h.dsm.width() || sr >= h.dsm.height()) continue;
+      const float e = h.noise(sc, sr);
+      empty += std::isnan(e);
+      within_1m += std::fabs(e) < 1.0f;
+    }
+  const double expected = static_cast<double>(within_1m) / static_cast<double>(truth.z.size());
+  const Evaluation e = Evaluate(h.dsm, truth, EvaluateOptions{}).value();
+  std::printf(
+      "whole-cell offset, 5%% holes (%lld), noise 0.45 m: shift (%.4f, %.4f) px, dz %.4f m; "
+      "completeness 1 m %.2f%% (planted %.2f%%), nodata %.2f%%\n",
+      static_cast<long long>(empty), e.alignment.dx_px, e.alignment.dy_px, e.alignment.dz,
+      100 * e.accuracy.all.completeness_1, 100 * expected, 100 * e.accuracy.all.nodata_fraction);
+  EXPECT_NEAR(e.alignment.dx_px, kShiftCols, 0.02);
+  EXPECT_NEAR(e.alignment.dy_px, kShiftRows, 0.02);
+  // Measured: planted 90.79 % (0.95 holes x 0.974 within 1 m, less the 2.2 % of truth cells the
+  // moved DSM does not reach), eval 90.79 %; 77.56 % when any missing bilinear neighbour removed
+  // the cell (the rule before: the shift found is never exactly whole). Margin 0.3 points.
+  EXPECT_NEAR(expected, 0.908, 0.002);
+  EXPECT_NEAR(e.accuracy.all.completeness_1, expected, 0.003);
+}
+
+// Bilinear with renormalised weights written out here (the test's own, as the brief states the
+// rule: valid neighbours only, no value below half the weight) at source pixel (u, v).
+double OwnBilinear(const core::Raster<float>& z, double u, double v) {
+  const double fu = u - 0.5, fv = v - 0.5;
+  const int64_t i = static_cast<int64_t>(std::floor(fu)), j = static_cast<int64_t>(std::floor(fv));
+  const double ax = fu - std::floor(fu), ay = fv - std::floor(fv);
+  double acc = 0, wsum = 0;
+  for (int k = 0; k < 4; ++k) {
+    const int64_t x = i + (k & 1), y = j + (k >> 1);
+    const double wt = ((k & 1) ? ax : 1 - ax) * ((k >> 1) ? ay : 1 - ay);
+    if (x < 0 || y < 0 || x >= z.width() || y >= z.height() || std::isnan(z(x, y))) continue;
+    acc += wt * z(x, y), wsum += wt;
+  }
+  return wsum >= 0.5 - 1e-9 ? acc / wsum : NAN;
+}
+
+// Half-cell offset: the DSM's grid is moved by half a cell in x and y, so every aligned cell
+// interpolates four DSM cells. The expected completeness is the test's own bilinear (above) at
+// eval's shift and dz (checked against the planted shift) over the planted DSM.
+TEST(ScatteredHoles, HalfCellOffsetKeepsCellsWithAnEmptyNeighbour) {
+  const DemGrid truth = MakeTruth();
+  const Holed h = MakeHoledDsm(1.0, -1.0, 22);
+  const Evaluation e = Evaluate(h.dsm, truth, EvaluateOptions{}).value();
+  EXPECT_NEAR(e.alignment.dx_px, kShiftCols, 0.02);
+  EXPECT_NEAR(e.alignment.dy_px, kShiftRows, 0.02);
+  int64_t within_1m = 0, with_value = 0, all_four = 0;
+  for (int64_t r = 0; r < truth.height(); ++r)
+    for (int64_t c = 0; c < truth.width(); ++c) {
+      double x, y, u, v;
+      truth.transform.PixelToGeo(c + 0.5, r + 0.5, x, y);
+      h.dsm.transform.GeoToPixel(x - e.alignment.shift.x, y - e.alignment.shift.y, u, v);
+      const double z = OwnBilinear(h.dsm.z, u, v);
+      if (std::isnan(z)) continue;
+      ++with_value;
+      within_1m += std::fabs(z + e.alignment.dz - truth.z(c, r)) < 1.0;
+      // Cells whose four neighbours all have a value: what the old rule kept.
+      const int64_t i = static_cast<int64_t>(std::floor(u - 0.5));
+      const int64_t j = static_cast<int64_t>(std::floor(v - 0.5));
+      bool four = i >= 0 && j >= 0 && i + 1 < h.dsm.width() && j + 1 < h.dsm.height();
+      for (int k = 0; k < 4 && four; ++k) four = !std::isnan(h.dsm.z(i + (k & 1), j + (k >> 1)));
+      all_four += four;
+    }
+  const double n = static_cast<double>(truth.z.size());
+  const double expected = within_1m / n;
+  std::printf(
+      "half-cell offset, 5%% holes, noise 0.45 m: shift (%.4f, %.4f) px, dz %.4f m; completeness "
+      "1 m %.2f%% (own bilinear %.2f%%), with a value %.2f%% (own %.2f%%, all four neighbours "
+      "%.2f%%)\n",
+      e.alignment.dx_px, e.alignment.dy_px, e.alignment.dz, 100 * e.accuracy.all.completeness_1,
+      100 * expected, 100 * (1 - e.accuracy.all.nodata_fraction), 100 * with_value / n,
+      100 * all_four / n);
+  // Measured: eval 96.65 % within 1 m (own bilinear 96.65 %), 96.72 % with a value (own 96.72 %);
+  // margin 0.3 points. The rule before (all four neighbours valid) kept 79.61 % (~0.95^4).
+  EXPECT_NEAR(e.accuracy.all.completeness_1, expected, 0.003);
+  EXPECT_NEAR(1 - e.accuracy.all.nodata_fraction, with_value / n, 0.003);
+  EXPECT_GT(with_value / n, all_four / n + 0.1);
+}
+
+// Resampling onto the same grid, or one offset by whole cells, copies the source cells bit for
+// bit (holes stay holes, no neighbour leaks in).
+TEST(ScatteredHoles, SameGridAndWholeCellGridsCopyTheSource) {
+  const DemGrid truth = MakeTruth();
+  const Holed h = MakeHoledDsm(0, 0, 23);
+  DemGrid target = truth;
+  const DemGrid same = ResampleOnto(h.dsm, target).value();
+  int64_t differ = 0;
+  for (size_t k = 0; k < same.z.size(); ++k) {
+    const float a = same.z.data()[k], b = h.dsm.z.data()[k];
+    differ += !((std::isnan(a) && std::isnan(b)) || a == b);
+  }
+  EXPECT_EQ(differ, 0);
+  // A target grid 7 cells east and 4 cells south of the DSM's: target (c, r) = dsm (c + 7, r + 4).
+  target.transform = core::GeoTransform::NorthUp(500000 + 14, 4800000 - 8, 2.0);
+  const DemGrid moved = ResampleOnto(h.dsm, target).value();
+  differ = 0;
+  for (int64_t r = 0; r < target.height(); ++r)
+    for (int64_t c = 0; c < target.width(); ++c) {
+      const float a = moved.z(c, r);
+      const bool inside = c + 7 < h.dsm.width() && r + 4 < h.dsm.height();
+      const float b = inside ? h.dsm.z(c + 7, r + 4) : kNaN;
+      differ += !((std::isnan(a) && std::isnan(b)) || a == b);
+    }
+  EXPECT_EQ(differ, 0);
+}
+
 TEST(Synthetic, NodataOnBothSidesIsHonoured) {
   DemGrid truth = MakeTruth();
   Planted p = MakeDsm(2.0, 2.0, 0, 0.1, 0, 9);
