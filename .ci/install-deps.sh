@@ -8,6 +8,7 @@ packages=(
   libgdal-dev gdal-bin libeigen3-dev libopencv-dev libtbb-dev libceres-dev liblz4-dev
   libgtest-dev libgmock-dev libbenchmark-dev nlohmann-json3-dev libcli11-dev
   libspdlog-dev libfmt-dev
+  clang libclang-rt-14-dev  # .ci/fuzz.sh: clang++ and its libFuzzer / ASan / UBSan runtimes
 )
 
 missing=()

@@ -45,6 +45,13 @@ bool ParseDouble(const std::string& s, double& out) {
   return end != s.c_str();
 }
 
+// An image size (pixels) a file states: a whole number in [1, 2^31); anything else (negative,
+// fractional, NaN, 1e300: the cast of which is undefined) is taken as not stated (0).
+int64_t ImageSizePx(double v) {
+  if (!(v >= 1 && v < 2147483648.0) || v != std::floor(v)) return 0;
+  return static_cast<int64_t>(v);
+}
+
 Result<std::array<double, 20>> ParseCoeffList(const std::string& text, const std::string& what) {
   std::array<double, 20> a{};
   std::istringstream is(text);
@@ -258,8 +265,8 @@ Result<LoadedRpc> LoadDimapV2Rpc(const std::string& path, const std::string& tex
   const CPLXMLNode* img = CPLGetXMLNode(v, "Direct_Model_Validity_Domain");
   if (img && XmlNumber(img, "FIRST_ROW", r0) && XmlNumber(img, "FIRST_COL", c0) &&
       XmlNumber(img, "LAST_ROW", r1) && XmlNumber(img, "LAST_COL", c1) && r0 == 1 && c0 == 1) {
-    r->width = static_cast<int64_t>(c1);
-    r->height = static_cast<int64_t>(r1);
+    r->width = ImageSizePx(c1);
+    r->height = ImageSizePx(r1);
   }
   return r;
 }
@@ -327,13 +334,15 @@ Result<LoadedRpc> LoadDimapV1(const std::string& path, const CPLXMLNode* doc) {
   double r1, c1;
   if (XmlNumber(rfm, "RFM_Validity.Direct_Model_Validity_Domain.LAST_ROW", r1) &&
       XmlNumber(rfm, "RFM_Validity.Direct_Model_Validity_Domain.LAST_COL", c1)) {
-    out.width = static_cast<int64_t>(c1);
-    out.height = static_cast<int64_t>(r1);
+    out.width = ImageSizePx(c1);
+    out.height = ImageSizePx(r1);
   }
   return out;
 }
 
-Result<LoadedRpc> LoadXml(const std::string& path, const std::string& text) {
+// `open_product`: a DIMAP v2 product document is opened by GDAL from `path` with its images
+// (LoadRpc); ParseRpcText reads no file and refuses it.
+Result<LoadedRpc> LoadXml(const std::string& path, const std::string& text, bool open_product) {
   XmlTree tree(CPLParseXMLString(text.c_str()));
   const CPLXMLNode* doc = tree.Document();
   if (!doc)
@@ -343,6 +352,10 @@ Result<LoadedRpc> LoadXml(const std::string& path, const std::string& text) {
   if (root == "Dimap_Document") {
     if (CPLGetXMLNode(doc, "Rational_Function_Model")) return LoadDimapV2Rpc(path, text, doc);
     // A DIMAP v2 product (DIM_*.XML): GDAL's DIMAP driver opens it with its images.
+    if (!open_product)
+      return Status::Failure(path +
+                             ": DIMAP product document without Rational_Function_Model: its RPC "
+                             "is read with the product's images; give the file (LoadRpc)");
     Result<Dataset> ds = Dataset::Open(path);
     if (!ds.ok())
       return Status::Failure(path +
@@ -371,8 +384,8 @@ Result<LoadedRpc> LoadXml(const std::string& path, const std::string& text) {
     if (!r.ok()) return r;
     double w, h;
     if (XmlNumber(doc, "IMD.NUMCOLUMNS", w) && XmlNumber(doc, "IMD.NUMROWS", h)) {
-      r->width = static_cast<int64_t>(w);
-      r->height = static_cast<int64_t>(h);
+      r->width = ImageSizePx(w);
+      r->height = ImageSizePx(h);
     }
     return r;
   }
@@ -453,8 +466,8 @@ Result<LoadedRpc> LoadOssimGeom(const std::string& path, const std::string& text
   out.file = path;
   double w, h;
   if (num("number_samples", w).ok() && num("number_lines", h).ok()) {
-    out.width = static_cast<int64_t>(w);
-    out.height = static_cast<int64_t>(h);
+    out.width = ImageSizePx(w);
+    out.height = ImageSizePx(h);
   }
   return out;
 }
@@ -500,10 +513,33 @@ Result<LoadedRpc> LoadJson(const std::string& path, const std::string& text) {
   out.file = path;
   if (j.contains("width") && j["width"].is_number() && j.contains("height") &&
       j["height"].is_number()) {
-    out.width = j["width"].get<int64_t>();
-    out.height = j["height"].get<int64_t>();
+    out.width = ImageSizePx(j["width"].get<double>());
+    out.height = ImageSizePx(j["height"].get<double>());
   }
   return out;
+}
+
+Result<LoadedRpc> ParseText(RpcTextFormat format, const std::string& text,
+                            const std::string& path, bool open_product) {
+  switch (format) {
+    case RpcTextFormat::kOssimGeom:
+      return LoadOssimGeom(path, text);
+    case RpcTextFormat::kJson:
+      return LoadJson(path, text);
+    case RpcTextFormat::kXml:
+      return LoadXml(path, text, open_product);
+    case RpcTextFormat::kRpb: {
+      Status s = CheckKeysPresent(text, path, ".RPB", RpbKeys(), "");
+      if (!s.ok()) return s;
+      return LoadSidecarThroughGdal(path, text, "image.tif", "image.RPB", ".RPB file");
+    }
+    case RpcTextFormat::kRpcTxt:
+      break;
+  }
+  // The _RPC.TXT "KEY: value" layout (IKONOS, SkySat, Planet).
+  Status s = CheckKeysPresent(text, path, "_RPC.TXT", RpcTxtKeys(), ":");
+  if (!s.ok()) return s;
+  return LoadSidecarThroughGdal(path, text, "image.tif", "image_RPC.TXT", "_RPC.TXT file");
 }
 
 Result<LoadedRpc> LoadFromImage(const std::string& path) {
@@ -623,6 +659,22 @@ std::map<std::string, std::string> RpcToGdalMetadata(const RpcCoefficients& c) {
   return md;
 }
 
+std::optional<RpcTextFormat> RpcTextFormatOf(const std::string& path) {
+  const std::string low = Lower(fs::path(path).filename().string());
+  if (EndsWith(low, ".rpb")) return RpcTextFormat::kRpb;
+  if (EndsWith(low, ".txt")) return RpcTextFormat::kRpcTxt;
+  if (EndsWith(low, ".geom")) return RpcTextFormat::kOssimGeom;
+  if (EndsWith(low, ".json")) return RpcTextFormat::kJson;
+  if (EndsWith(low, ".xml") && !EndsWith(low, ".aux.xml")) return RpcTextFormat::kXml;
+  return std::nullopt;
+}
+
+Result<LoadedRpc> ParseRpcText(RpcTextFormat format, const std::string& text,
+                               const std::string& name) {
+  InitGdal();
+  return ParseText(format, text, name, /*open_product=*/false);
+}
+
 Result<LoadedRpc> LoadRpc(const std::string& path) {
   InitGdal();
   std::error_code ec;
@@ -631,25 +683,11 @@ Result<LoadedRpc> LoadRpc(const std::string& path) {
     return Status::Failure(path + ": no such file (check the path)");
   if (!vsi && fs::is_directory(path, ec))
     return Status::Failure(path + ": is a folder; give an image or an RPC file");
-  const std::string low = Lower(fs::path(path).filename().string());
-  const bool sidecar = EndsWith(low, ".rpb") || EndsWith(low, ".txt") || EndsWith(low, ".geom") ||
-                       EndsWith(low, ".json") ||
-                       (EndsWith(low, ".xml") && !EndsWith(low, ".aux.xml"));
-  if (!sidecar || vsi) return LoadFromImage(path);
+  const std::optional<RpcTextFormat> format = RpcTextFormatOf(path);
+  if (!format || vsi) return LoadFromImage(path);
   Result<std::string> text = ReadText(path);
   if (!text.ok()) return text.status();
-  if (EndsWith(low, ".geom")) return LoadOssimGeom(path, *text);
-  if (EndsWith(low, ".json")) return LoadJson(path, *text);
-  if (EndsWith(low, ".xml")) return LoadXml(path, *text);
-  if (EndsWith(low, ".rpb")) {
-    Status s = CheckKeysPresent(*text, path, ".RPB", RpbKeys(), "");
-    if (!s.ok()) return s;
-    return LoadSidecarThroughGdal(path, *text, "image.tif", "image.RPB", ".RPB file");
-  }
-  // Any other .txt: the _RPC.TXT "KEY: value" layout (IKONOS, SkySat, Planet).
-  Status s = CheckKeysPresent(*text, path, "_RPC.TXT", RpcTxtKeys(), ":");
-  if (!s.ok()) return s;
-  return LoadSidecarThroughGdal(path, *text, "image.tif", "image_RPC.TXT", "_RPC.TXT file");
+  return ParseText(*format, *text, path, /*open_product=*/true);
 }
 
 Result<RpcCamera> LoadRpcCamera(const std::string& path) {

@@ -5,6 +5,7 @@
 
 #include <cstdint>
 #include <map>
+#include <optional>
 #include <string>
 
 #include "core/rpc.h"
@@ -31,6 +32,18 @@ struct LoadedRpc {
 //  - OSSIM `.geom`, Pleiades DIMAP v1 `<PHR_Dimap_Document>`, DFC2019 `.json`: parsed here.
 // Errors name the file and say what is missing or unsupported.
 Result<LoadedRpc> LoadRpc(const std::string& path);
+// The text formats LoadRpc reads from a sidecar file, by the file's name: `.RPB`, `*_RPC.TXT` (or
+// another `.txt`), OSSIM `.geom`, XML (DigitalGlobe <isd>, DIMAP v2 RPC_*.XML, DIMAP v1
+// <PHR_Dimap_Document>) and DFC2019 `.json`.
+enum class RpcTextFormat { kRpb, kRpcTxt, kOssimGeom, kXml, kJson };
+// The format LoadRpc takes a sidecar named `path` for; nullopt for an image (or a .aux.xml).
+std::optional<RpcTextFormat> RpcTextFormatOf(const std::string& path);
+// Parses the bytes of an RPC file of `format`: the one parser behind LoadRpc's sidecars (and the
+// fuzz targets, tests/fuzz/). Reads no file: `name` only labels the messages and LoadedRpc::file
+// (GDAL's readers parse the text in a private /vsimem/ folder). A DIMAP v2 product document
+// (DIM_*.XML without Rational_Function_Model) needs its image files: LoadRpc only.
+Result<LoadedRpc> ParseRpcText(RpcTextFormat format, const std::string& text,
+                               const std::string& name);
 // Convenience: the camera built from LoadRpc.
 Result<RpcCamera> LoadRpcCamera(const std::string& path);
 // The RPC every stage after orientation uses for an image: `orientation_dir`/<image stem>.RPB
