@@ -698,14 +698,14 @@ void PairDsmStage::Process(std::span<const core::Raster<float>> inputs, core::Ra
     } else {
       // Lattice of exact triangulations, trilinear in between: nodes every options_.lattice_step_px
       // epipolar pixels (u, v, on pixel centres) and options_.lattice_step_d disparities spanning
-      // [dmin, dmax].
-      const double u0 = lw.x0 + 0.5, v0 = lw.y0 + 0.5;
-      const int nu = static_cast<int>((lw.width - 1 + options_.lattice_step_px - 1) /
-                                      options_.lattice_step_px) +
-                     1;
-      const int nv = static_cast<int>((lw.height - 1 + options_.lattice_step_px - 1) /
-                                      options_.lattice_step_px) +
-                     1;
+      // [dmin, dmax]. The nodes sit on multiples of the step in the block's epipolar frame, not
+      // at the tile's corner, so that a pixel's point is the same whatever tile computes it
+      // (anchored at the tile, 59 % of the cells differed by millimetres between tilings).
+      const int64_t step = options_.lattice_step_px;
+      const int64_t ua = lw.x0 / step * step, va = lw.y0 / step * step;  // lw.x0, y0 > 0
+      const double u0 = ua + 0.5, v0 = va + 0.5;
+      const int nu = static_cast<int>((lw.x1() - 1 - ua + step - 1) / step) + 1;
+      const int nv = static_cast<int>((lw.y1() - 1 - va + step - 1) / step) + 1;
       const int nd = (plan_.sgm.dmax - plan_.sgm.dmin + options_.lattice_step_d - 1) /
                          options_.lattice_step_d +
                      1;

@@ -114,7 +114,7 @@ TEST(PairDsm, SimulatedPairAgainstTruth) {
   EXPECT_GT(a.completeness_1, 0.70);
   EXPECT_LT(a.nodata_fraction, 0.16);
   // With the truth RPCs no vertical offset remains (measured 0.03-0.05 m). The least-squares
-  // horizontal shift (measured 0.59 m, (0.12, 0.57); 0.96-1.1 m before the visibility test,
+  // horizontal shift (measured 0.57 m, (0.05, 0.57); 0.96-1.1 m before the visibility test,
   // about (0, +1) m, the same sign for the pairs 03/02, 03/04 and 04/03) is pulled by the
   // one-sided edge errors at building walls (all views look from the same side; see
   // VisibilityTestReducesTheWallShift); the geometric chain itself (rectification +
@@ -166,8 +166,10 @@ TEST(PairDsm, VisibilityTestReducesTheWallShift) {
                                          "defaults (visibility + upper quartile)");
   const evaluation::Evaluation &a = w.a, &b = w.b;
   const double shift_a = w.shift_a, shift_b = w.shift_b;
-  // Measured: 0.964 m (-0.05, +0.96), nmad 0.290 m, 70.2 %; 0.586 m (+0.12, +0.57), nmad
-  // 0.261 m, 71.0 %. Issue 7's bound (0.25 m) is NOT reached (bench/RESULTS.md, dsm).
+  // Measured: 0.984 m (0.00, +0.98), nmad 0.315 m, 72.6 %; 0.573 m (+0.05, +0.57), nmad
+  // 0.287 m, 73.4 % (with eval's renormalised resampling; before it 0.964 m, 0.290 m, 70.2 % and
+  // 0.586 m, 0.261 m, 71.0 %: cells beside DSM holes were dropped). Issue 7's bound (0.25 m) is
+  // NOT reached (bench/RESULTS.md, dsm).
   EXPECT_GT(shift_a, 0.8);
   EXPECT_LT(shift_b, 0.7);
   EXPECT_LT(std::abs(b.alignment.dz), 0.1);
@@ -189,9 +191,10 @@ TEST(PairDsm, VisibilityEnvelopeReducesTheWallShiftFurther) {
       CompareWallShifts(s, TinyOptions(s, out / "defaults.tif"), v, "defaults", "3x3 envelope");
   const evaluation::Evaluation &a = w.a, &b = w.b;
   const double shift_a = w.shift_a, shift_b = w.shift_b;
-  // Measured: 0.587 m (0.12, 0.57), nmad 0.261 m, rmse 1.742 m, 71.0 %; envelope 0.500 m (0.13,
-  // 0.48), nmad 0.264 m, rmse 1.757 m, 69.8 % (1.2 points of completeness: why it is not the
-  // default; bench/RESULTS.md, dsm).
+  // Measured: 0.573 m (0.05, 0.57), nmad 0.287 m, rmse 2.014 m, 73.4 %; envelope 0.483 m (0.10,
+  // 0.47), nmad 0.283 m, rmse 2.005 m, 72.5 % (0.9 points of completeness: why it is not the
+  // default; bench/RESULTS.md, dsm; before eval's renormalised resampling 0.587 / 0.500 m, nmad
+  // 0.261 / 0.264 m, 71.0 / 69.8 %).
   EXPECT_LT(shift_b, shift_a - 0.05);
   EXPECT_LT(std::abs(b.alignment.dz), 0.1);
   EXPECT_LE(b.accuracy.all.nmad, a.accuracy.all.nmad + 0.005);
@@ -207,19 +210,9 @@ TEST(PairDsm, VisibilityEnvelopeReducesTheWallShiftFurther) {
   };
   const core::Raster<float> one = testing::RunIntoRaster(run, Quiet(512, 1), grid).value().first;
   const core::Raster<float> tiled = testing::RunIntoRaster(run, Quiet(97, 2), grid).value().first;
-  int64_t big = 0, nan_one = 0;
-  for (size_t i = 0; i < one.size(); ++i) {
-    const float x = one.data()[i], y = tiled.data()[i];
-    if (std::isfinite(x) != std::isfinite(y))
-      ++nan_one;
-    else if (std::isfinite(x) && std::abs(x - y) > 0.5f)
-      ++big;
-  }
-  std::printf("two passes, tile 97 vs one tile: %.2f%% cells differ > 0.5 m, %.2f%% valid in one\n",
-              100.0 * big / one.size(), 100.0 * nan_one / one.size());
-  // Measured: 0.01 % / 0.00 %.
-  EXPECT_LT(static_cast<double>(big) / one.size(), 0.002);
-  EXPECT_LT(static_cast<double>(nan_one) / one.size(), 0.002);
+  // Bit-identical, as the seam suite of the defaults (WholePipelinePassesTheSeamSuite).
+  const testing::SeamComparison c = testing::CompareRasters(one, tiled);
+  EXPECT_EQ(c.differing, 0) << "two passes, tile 97 vs one tile: max |diff| " << c.max_abs_diff;
 }
 
 // The lattice triangulation against the exact per-pixel one on the same disparities.
@@ -293,88 +286,43 @@ BandStats BorderVsInterior(const core::Raster<float>& dsm, const core::Raster<fl
           static_cast<double>(miss[1]) / std::max<int64_t>(cells[1], 1)};
 }
 
+// Determinism and seams: tile sizes 64, 97 and 256 (the grid is 200 x 200 cells, so 256 is one
+// tile), 1 and 2 threads, a tiny cache and shuffled tile orders all give the single tile's DSM
+// bit for bit. Why exact: every tile of a rectification block resamples the same epipolar pixels,
+// the pyramid grids sit on multiples of the coarsest step, SGM's integer path costs have
+// converged within its 48-pixel aggregation halo (a property of the scene, not a guarantee: a
+// path could in principle carry a difference further; here no cell differs), and the
+// triangulation lattice sits on multiples of its step in the block's epipolar frame (anchored at
+// each tile's corner it made 58.6 % of the cells differ by millimetres and a few by up to 1.12 m,
+// where a cell's median or visibility flipped).
+// Negative control: without the SGM context (halo dropped) the tile borders show.
 TEST(PairDsm, WholePipelinePassesTheSeamSuite) {
   const Scene& s = TinyScene();
   testing::TempDir out;
   const DsmOptions o = TinyOptions(s, out / "unused.tif");
   const core::Window grid{0, 0, s.plan.truth_width, s.plan.truth_height};
+  ASSERT_EQ(grid.width, 200);
+  ASSERT_EQ(grid.height, 200);
   core::Dataset td = std::move(core::Dataset::Open(s.truth())).value();
   const core::Raster<float> truth = td.ReadFloat(td.full_window(), 1, NAN);
-  // Keeps the tiled results for the seam measurement below.
-  std::map<std::string, core::Raster<float>> tiled;
   const testing::SeamRunner run = [&](const tiling::EngineOptions& eo, const auto& sink) {
     DsmSetup setup = std::move(PrepareDsm(o, eo)).value();
     return setup.engine->Run(setup.pipeline(), setup.plan.grid, sink);
   };
-  tiling::EngineOptions base = Quiet();
+  const tiling::EngineOptions base = Quiet();
   const std::vector<testing::SeamComparison> res = testing::RunSeamSuite(run, grid, base);
   ASSERT_EQ(res.size(), testing::DefaultSeamVariants().size());
-  // The single-tile reference, for the seam statistics.
+  for (const testing::SeamComparison& c : res)
+    std::printf("%s: %lld of %lld cells not bit-identical to one tile, max |diff| %.4f m\n",
+                c.variant.c_str(), static_cast<long long>(c.differing),
+                static_cast<long long>(c.pixels), c.max_abs_diff);
+  testing::ExpectSeamless(res);
+
+  // Negative control: without the SGM context (halo dropped), tile borders show.
   tiling::EngineOptions ref_opts = base;
   ref_opts.tile_size = 256;
   ref_opts.threads = 1;
   const core::Raster<float> ref = testing::RunIntoRaster(run, ref_opts, grid).value().first;
-  double worst_differing = 0, worst_nan = 0, worst_abs = 0;
-  for (const testing::SeamComparison& c : res) {
-    EXPECT_TRUE(c.error.empty()) << c.variant << ": " << c.error;
-    if (c.variant.find("tiny cache") != std::string::npos) {
-      EXPECT_GT(c.evictions, 0u) << c.variant << ": the tiny cache did not evict";
-    }
-    worst_differing = std::max(worst_differing, static_cast<double>(c.differing) / c.pixels);
-    worst_abs = std::max(worst_abs, c.max_abs_diff);
-  }
-  // SGM paths have no finite support: cells may differ from the single-tile run. Per tile size,
-  // the cells differing by more than 0.5 m (or valid in one run only) stay a small fraction,
-  // and the error against truth near tile borders is no larger than inside tiles.
-  for (int64_t ts : {64, 97}) {
-    for (int threads : {1, 2}) {
-      tiling::EngineOptions eo = base;
-      eo.tile_size = ts;
-      eo.threads = threads;
-      eo.shuffle_seed = 7;
-      const core::Raster<float> t = testing::RunIntoRaster(run, eo, grid).value().first;
-      int64_t big = 0, nan_one = 0, n = 0;
-      for (size_t i = 0; i < t.size(); ++i) {
-        const float a = ref.data()[i], b = t.data()[i];
-        ++n;
-        if (std::isfinite(a) != std::isfinite(b)) {
-          ++nan_one;
-          continue;
-        }
-        if (std::isfinite(a) && std::abs(a - b) > 0.5f) ++big;
-      }
-      const BandStats bs = BorderVsInterior(t, truth, ts, 3);
-      const BandStats rs = BorderVsInterior(ref, truth, ts, 3);
-      worst_nan = std::max(worst_nan, static_cast<double>(nan_one) / n);
-      std::printf(
-          "tile %lld, %d thread(s), shuffled: %.2f%% cells differ > 0.5 m from one tile, %.2f%% "
-          "valid in one only; 3-cell border band vs interior: mae %.3f / %.3f m (one tile: %.3f "
-          "/ %.3f), missing %.2f / %.2f%%\n",
-          static_cast<long long>(ts), threads, 100.0 * big / n, 100.0 * nan_one / n, bs.border_mae,
-          bs.interior_mae, rs.border_mae, rs.interior_mae, 100 * bs.border_missing,
-          100 * bs.interior_missing);
-      // Core agreement: measured 0.00-0.01 % differing by > 0.5 m, 0.00 % valid in one run only
-      // (the tiles of a rectification block resample the same epipolar pixels).
-      EXPECT_LT(static_cast<double>(big) / n, 0.002) << "tile " << ts;
-      EXPECT_LT(static_cast<double>(nan_one) / n, 0.002) << "tile " << ts;
-      // No seam: on the same cells, the tiled run is no worse near tile borders than the
-      // single-tile run, and its border-minus-interior excess is the single tile's (the scene's
-      // own pattern: where the 64-cell lines fall on buildings) within 0.02 m / 0.5 %.
-      EXPECT_LT(bs.border_mae, rs.border_mae + 0.02) << "seam: tile " << ts;
-      EXPECT_LT((bs.border_mae - bs.interior_mae) - (rs.border_mae - rs.interior_mae), 0.02)
-          << "seam: tile " << ts;
-      EXPECT_LT(bs.border_missing, rs.border_missing + 0.005) << "seam: tile " << ts;
-    }
-  }
-  std::printf(
-      "seam suite (12 variants): worst share of cells not bit-identical %.2f%%, worst |diff| %.3f "
-      "m, worst share valid in one run only %.3f%%\n",
-      100 * worst_differing, worst_abs, 100 * worst_nan);
-  // The cells that are not bit-identical differ by SGM path cuts only: measured worst |diff|
-  // 0.26-1.12 m over all 12 variants (a single cell at a building edge; the SGM kernels change
-  // it), so the bounds are on shares of cells (above), not on the worst cell.
-
-  // Negative control: without the SGM context (halo dropped), tile borders show.
   tiling::EngineOptions nh = base;
   nh.drop_halo = true;
   nh.tile_size = 64;
@@ -383,8 +331,10 @@ TEST(PairDsm, WholePipelinePassesTheSeamSuite) {
   const BandStats rs = BorderVsInterior(ref, truth, 64, 3);
   std::printf(
       "negative control (halo dropped, tile 64): border band mae %.3f m (one tile %.3f), "
-      "missing %.2f%% (one tile %.2f%%)\n",
-      bs.border_mae, rs.border_mae, 100 * bs.border_missing, 100 * rs.border_missing);
+      "missing %.2f%% (one tile %.2f%%), %lld cells not bit-identical\n",
+      bs.border_mae, rs.border_mae, 100 * bs.border_missing, 100 * rs.border_missing,
+      static_cast<long long>(testing::CompareRasters(ref, t).differing));
+  // Measured: mae 0.737 m vs 0.793 m, missing 22.92 % vs 18.16 %.
   EXPECT_TRUE(bs.border_mae > rs.border_mae + 0.02 || bs.border_missing > rs.border_missing + 0.005)
       << "the seam measurement does not notice a dropped halo";
 }
