@@ -492,14 +492,19 @@ PairDsmStage::TileGeometry PairDsmStage::GeometryWith(const core::Window& tile_w
                                   gy1);
   const epipolar::GroundTile tile{plan_.grid.epsg, gx0, gy0, gx1, gy1, plan_.h_min, plan_.h_max};
   // The rectification is that of the fixed ground block (rectification_block_m, on the grid's
-  // origin, clipped to the grid) holding the tile centre: every tile of a block resamples the
-  // same epipolar pixels, so tilings differ only where SGM paths are cut.
+  // origin, clipped to the grid) holding the window: every tile of a block resamples the same
+  // epipolar pixels, so the tiling changes nothing.
   const core::GeoTransform& gt = plan_.grid.transform;
   const double ox = gt.c[0], oy = gt.c[3];
   const double ex = ox + gt.PixelSizeX() * plan_.grid.width;
   const double ey = oy - gt.PixelSizeY() * plan_.grid.height;
-  const double bx = std::floor((0.5 * (gx0 + gx1) - ox) / options_.rectification_block_m);
-  const double by = std::floor((oy - 0.5 * (gy0 + gy1)) / options_.rectification_block_m);
+  // The block of the window's own centre (Process hands over pieces that each lie in one
+  // block), not of the window grown by the visibility margin, whose clipped centre may not.
+  double cx, cy;
+  gt.PixelToGeo(tile_window.x0 + 0.5 * tile_window.width, tile_window.y0 + 0.5 * tile_window.height,
+                cx, cy);
+  const double bx = std::floor((cx - ox) / options_.rectification_block_m);
+  const double by = std::floor((oy - cy) / options_.rectification_block_m);
   const epipolar::GroundTile block{plan_.grid.epsg,
                                    std::max(ox, ox + bx * options_.rectification_block_m),
                                    std::max(ey, oy - (by + 1) * options_.rectification_block_m),
@@ -554,16 +559,48 @@ PairDsmStage::TileGeometry PairDsmStage::GeometryWith(const core::Window& tile_w
   return g;
 }
 
+std::vector<core::Window> PairDsmStage::BlockPieces(const core::Window& out) const {
+  // A cell belongs to the block holding its centre; blocks start at the grid's origin.
+  const double cells_per_block = options_.rectification_block_m / plan_.grid.transform.PixelSizeX();
+  const double rows_per_block = options_.rectification_block_m / plan_.grid.transform.PixelSizeY();
+  auto runs = [](int64_t a, int64_t n, double per_block) {
+    std::vector<std::pair<int64_t, int64_t>> r;  // [first, end) of each block's run of cells
+    for (int64_t i = a; i < a + n; ++i) {
+      const int64_t b = static_cast<int64_t>(std::floor((i + 0.5) / per_block));
+      if (r.empty() || b != static_cast<int64_t>(std::floor((r.back().first + 0.5) / per_block)))
+        r.emplace_back(i, i + 1);
+      else
+        r.back().second = i + 1;
+    }
+    return r;
+  };
+  std::vector<core::Window> pieces;
+  for (const auto& [y0, y1] : runs(out.y0, out.height, rows_per_block))
+    for (const auto& [x0, x1] : runs(out.x0, out.width, cells_per_block))
+      pieces.push_back({x0, y0, x1 - x0, y1 - y0});
+  return pieces;
+}
+
 std::vector<tiling::SourceRequest> PairDsmStage::Footprint(const core::Window& out) const {
-  try {
-    const TileGeometry g = Geometry(out);
-    if (g.seen) return {g.image1, g.image2};
-  } catch (const std::exception&) {
-    // Process recomputes the geometry and reports the error as a tile error.
-  }
   tiling::SourceRequest a, b;
   a.source = source1_;
   b.source = source2_;
+  try {
+    // The union of the pieces' requests: their bounding window with the largest halo.
+    for (const core::Window& piece : BlockPieces(out)) {
+      const TileGeometry g = Geometry(piece);
+      if (!g.seen) continue;
+      for (auto [acc, r] : {std::pair{&a, &g.image1}, std::pair{&b, &g.image2}}) {
+        acc->core = acc->core.empty() ? r->core : acc->core.Union(r->core);
+        acc->halo = std::max(acc->halo, r->halo);
+        acc->bounds = r->bounds;
+      }
+    }
+  } catch (const std::exception&) {
+    // Process recomputes the geometry and reports the error as a tile error.
+    a.core = b.core = {};
+  }
+  if (a.core.empty() || b.core.empty()) a.core = b.core = {};
   return {a, b};
 }
 
@@ -582,6 +619,21 @@ size_t PairDsmStage::ScratchBytes(const core::Window& out) const {
 
 void PairDsmStage::Process(std::span<const core::Raster<float>> inputs, core::Raster<float>& out,
                            tiling::Scratch& scratch) const {
+  const std::vector<core::Window> pieces = BlockPieces(out.window());
+  if (pieces.size() == 1) return ProcessPiece(inputs, out, scratch);
+  // A tile across block borders: each piece through its own block's rectification, so that a
+  // cell's value never depends on which tile holds it.
+  for (const core::Window& piece : pieces) {
+    core::Raster<float> part(piece);
+    ProcessPiece(inputs, part, scratch);
+    for (int64_t y = 0; y < piece.height; ++y)
+      std::copy_n(part.row(y), piece.width,
+                  out.row(piece.y0 - out.window().y0 + y) + (piece.x0 - out.window().x0));
+  }
+}
+
+void PairDsmStage::ProcessPiece(std::span<const core::Raster<float>> inputs,
+                                core::Raster<float>& out, tiling::Scratch& scratch) const {
   std::fill(out.values().begin(), out.values().end(), kNanF);
   TileGeometry g;
   {

@@ -177,8 +177,14 @@ class PairDsmStage : public tiling::SourceStage {
     tiling::SourceRequest image1, image2;
   };
   TileGeometry Geometry(const core::Window& out) const;
+  // `out` cut along the rectification blocks (DsmOptions::rectification_block_m): each piece is
+  // processed with its own block's rectification. One piece when `out` lies in one block.
+  std::vector<core::Window> BlockPieces(const core::Window& out) const;
 
  private:
+  // Process for a window inside one rectification block.
+  void ProcessPiece(std::span<const core::Raster<float>> inputs, core::Raster<float>& out,
+                    tiling::Scratch& scratch) const;
   TileGeometry GeometryWith(const core::Window& out, const tiling::CrsTransform& lonlat) const;
 
   DsmPlan plan_;

@@ -288,7 +288,8 @@ BandStats BorderVsInterior(const core::Raster<float>& dsm, const core::Raster<fl
 
 // Determinism and seams: tile sizes 64, 97 and 256 (the grid is 200 x 200 cells, so 256 is one
 // tile), 1 and 2 threads, a tiny cache and shuffled tile orders all give the single tile's DSM
-// bit for bit. Why exact: every tile of a rectification block resamples the same epipolar pixels,
+// bit for bit. Why exact: every cell is computed through its own rectification block's epipolar
+// pixels, whatever tile holds it (a tile across a block border is cut into pieces, below),
 // the pyramid grids sit on multiples of the coarsest step, SGM's integer path costs have
 // converged within its 48-pixel aggregation halo (a property of the scene, not a guarantee: a
 // path could in principle carry a difference further; here no cell differs), and the
@@ -317,6 +318,31 @@ TEST(PairDsm, WholePipelinePassesTheSeamSuite) {
                 c.variant.c_str(), static_cast<long long>(c.differing),
                 static_cast<long long>(c.pixels), c.max_abs_diff);
   testing::ExpectSeamless(res);
+
+  // Across rectification blocks (40 m blocks on the 100 m grid: borders at cells 80 and 160):
+  // a tile that straddles a border is processed piece by piece, each through its own block's
+  // rectification, so a cell's value does not depend on the tile that holds it. Before (one
+  // rectification per tile, that of its centre's block), 20787 / 27054 of the 40000 cells
+  // differed from one tile at tiles 64 / 97, 3007 / 4128 by more than 0.5 m, up to 11.4 m.
+  DsmOptions ob = o;
+  ob.rectification_block_m = 40;
+  {
+    PairDsmStage stage(PlanDsm(ob).value(), ob, 0, 1);
+    ASSERT_EQ(stage.BlockPieces({64, 64, 64, 64}).size(), 4u);  // crosses cell 80 both ways
+    ASSERT_EQ(stage.BlockPieces({0, 0, 64, 64}).size(), 1u);
+  }
+  const testing::SeamRunner run_blocks = [&](const tiling::EngineOptions& eo, const auto& sink) {
+    DsmSetup setup = std::move(PrepareDsm(ob, eo)).value();
+    return setup.engine->Run(setup.pipeline(), setup.plan.grid, sink);
+  };
+  const std::vector<testing::SeamComparison> blocks = testing::RunSeamSuite(
+      run_blocks, grid, base, {{64, 1, false, 0}, {64, 2, true, 99}, {97, 1, false, 0},
+                               {97, 2, true, 98}});
+  for (const testing::SeamComparison& c : blocks)
+    std::printf("40 m blocks, %s: %lld of %lld cells not bit-identical to one tile\n",
+                c.variant.c_str(), static_cast<long long>(c.differing),
+                static_cast<long long>(c.pixels));
+  testing::ExpectSeamless(blocks);
 
   // Negative control: without the SGM context (halo dropped), tile borders show.
   tiling::EngineOptions ref_opts = base;
