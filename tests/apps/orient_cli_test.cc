@@ -6,7 +6,10 @@
 
 #include <filesystem>
 #include <fstream>
+#include <iterator>
 #include <nlohmann/json.hpp>
+#include <string>
+#include <utility>
 
 #include "core/gdal_io.h"
 #include "core/rpc_io.h"
@@ -38,6 +41,40 @@ TEST(OrientCli, WritesRpbAndJsonForThePair) {
   EXPECT_LT(j["pairs"][0]["parallax_after_px"]["median"].get<double>(), 0.4);
   EXPECT_EQ(j["parameters"]["tie_points"]["features"], "orb");
   EXPECT_EQ(j["images"][0]["correction"]["b"][0].get<double>(), 0.0);  // reference fixed
+}
+
+// Determinism: the Pleiades triplet (3 pairs, matched in parallel with 2 threads) gives the same
+// .RPB files byte for byte and the same orientation.json, its timings aside, with 1 and 2 threads.
+TEST(OrientCli, ThreadsDoNotChangeTheResult) {
+  const std::string dir = DataPath("pleiades-s2p/triplet/");
+  SAT2DSM_REQUIRE_FILE(dir + "img_03.tif");
+  testing::TempDir out1, out2;
+  const std::string images = dir + "img_01.tif " + dir + "img_02.tif " + dir + "img_03.tif";
+  for (const auto& [out, threads] : {std::pair{&out1, 1}, std::pair{&out2, 2}}) {
+    const testing::CommandResult r = RunCli("orient " + images + " --out " + out->path() +
+                                            " --features orb --grid 2 --threads " +
+                                            std::to_string(threads));
+    ASSERT_EQ(r.exit_code, 0) << r.out;
+  }
+  auto bytes = [](const std::filesystem::path& p) {
+    std::ifstream f(p, std::ios::binary);
+    return std::string(std::istreambuf_iterator<char>(f), {});
+  };
+  for (const char* stem : {"img_01", "img_02", "img_03"}) {
+    const std::string a = bytes(out1 / (std::string(stem) + ".RPB"));
+    EXPECT_FALSE(a.empty()) << stem;
+    EXPECT_EQ(a, bytes(out2 / (std::string(stem) + ".RPB"))) << stem;
+  }
+  // Wall-clock seconds (per pair and per step) are the only fields that may differ.
+  auto without_seconds = [&](const std::filesystem::path& p) {
+    nlohmann::json j = nlohmann::json::parse(bytes(p));
+    j.erase("seconds");
+    for (nlohmann::json& pair : j["pairs"]) pair.erase("seconds");
+    return j;
+  };
+  const nlohmann::json j1 = without_seconds(out1 / "orientation.json");
+  EXPECT_EQ(j1["pairs"].size(), 3u);
+  EXPECT_EQ(j1, without_seconds(out2 / "orientation.json"));
 }
 
 TEST(OrientCli, RegistersADsmMadeWithAnEarlierOrientation) {
