@@ -7,7 +7,7 @@ packages=(
   build-essential cmake ninja-build pkg-config ccache
   libgdal-dev gdal-bin libeigen3-dev libopencv-dev libtbb-dev libceres-dev liblz4-dev
   libgtest-dev libgmock-dev libbenchmark-dev nlohmann-json3-dev libcli11-dev
-  libspdlog-dev libfmt-dev
+  libspdlog-dev libfmt-dev libyaml-cpp-dev
 )
 
 missing=()

@@ -153,16 +153,22 @@ core::Window Engine::NeededWindow(const Pipeline& pipeline, const core::Window& 
   return w;
 }
 
+core::Window Engine::BranchWindow(const Pipeline& pipeline, const core::Window& core) const {
+  const core::Window w = NeededWindow(pipeline, core);
+  return pipeline.fusion ? pipeline.fusion->BranchFootprint(w).window(options_.drop_halo) : w;
+}
+
 namespace {
 
 // Everything one tile carries through the graph.
 struct TileWork {
   int64_t seq = 0;
   Tile tile;
-  core::Window needed;
-  const std::vector<SourceRequest>* requests = nullptr;  // per branch, flattened (see Plan)
+  core::Window needed;  // the fusion's output window (the core grown by the grid stages' halo)
+  core::Window branch;  // every branch's output window (needed grown by the fusion's halo)
+  const std::vector<SourceRequest>* requests = nullptr;  // per branch, then the fusion's
   std::vector<core::Raster<float>> branch_out;
-  core::Raster<float> result;
+  std::vector<core::Raster<float>> result;  // the layers of the core tile
   std::atomic<int> pending{0};
   std::mutex error_mutex;
   std::string error;
@@ -180,6 +186,16 @@ struct TileWork {
 // Messages are plain pointers: each TileWork is owned by the run (Run's `works`), made by the
 // source and freed by the writer in our code, never by whichever oneTBB task drops the last copy.
 using Msg = TileWork*;
+
+// `r` cut to `core` (a window inside it).
+core::Raster<float> CropTo(core::Raster<float> r, const core::Window& core) {
+  if (r.window() == core) return r;
+  core::Raster<float> out(core);
+  for (int64_t y = 0; y < core.height; ++y)
+    std::copy_n(r.row(core.y0 - r.window().y0 + y) + (core.x0 - r.window().x0), core.width,
+                out.row(y));
+  return out;
+}
 
 // Per-stage CPU time, summed over threads.
 class StageClock {
@@ -213,42 +229,60 @@ class StageClock {
 core::Result<RunReport> Engine::Run(
     const Pipeline& pipeline, const OutputGrid& grid,
     const std::function<core::Status(const core::Raster<float>&)>& sink) {
+  if (pipeline.layers() != 1)
+    return core::Status::Failure("internal: a pipeline of several layers needs a layer sink");
+  return RunLayers(pipeline, grid, [&](std::span<const core::Raster<float>> layers) {
+    return sink(layers[0]);
+  });
+}
+
+core::Result<RunReport> Engine::RunLayers(const Pipeline& pipeline, const OutputGrid& grid,
+                                          const LayerSink& sink) {
   const auto wall0 = std::chrono::steady_clock::now();
   if (pipeline.branches.empty())
     return core::Status::Failure("internal: a pipeline needs at least one branch");
-  if (!pipeline.fuse && pipeline.branches.size() != 1)
-    return core::Status::Failure("internal: several branches need a fusion function");
+  if (!pipeline.fusion && pipeline.branches.size() != 1)
+    return core::Status::Failure("internal: several branches need a fusion stage");
   if (grid.width <= 0 || grid.height <= 0)
     return core::Status::Failure("the output grid is empty; check the AOI / DEM extent");
   const int threads =
       options_.threads > 0 ? options_.threads : oneapi::tbb::info::default_concurrency();
   const size_t nb = pipeline.branches.size();
+  const size_t nr = nb + 1;  // request lists per tile: one per branch, then the fusion's
+  const size_t nl = static_cast<size_t>(pipeline.layers());
 
   // Planning pass (once, before any tile runs): halos and input windows of every tile from the
   // footprints, and the largest tile working set for the memory plan.
   const TileGrid tiles(grid.width, grid.height, options_.tile_size);
   const int64_t n = tiles.count();
-  std::vector<core::Window> needed(static_cast<size_t>(n));
-  std::vector<std::vector<SourceRequest>> requests(static_cast<size_t>(n) * nb);
+  std::vector<core::Window> needed(static_cast<size_t>(n)), branch(static_cast<size_t>(n));
+  std::vector<std::vector<SourceRequest>> requests(static_cast<size_t>(n) * nr);
   size_t tile_bytes = 0;
   int64_t halo = 0;
   for (int64_t id = 0; id < n; ++id) {
     const Tile t = tiles.At(id);
     const core::Window w = NeededWindow(pipeline, t.core);
+    const core::Window bw = BranchWindow(pipeline, t.core);
     needed[static_cast<size_t>(id)] = w;
-    halo = std::max(
-        {halo, t.core.x0 - w.x0, t.core.y0 - w.y0, w.x1() - t.core.x1(), w.y1() - t.core.y1()});
-    size_t bytes = static_cast<size_t>(w.area()) * sizeof(float) * (nb + 2);  // branch outs, fused
-    for (size_t b = 0; b < nb; ++b) {
-      auto& req = requests[static_cast<size_t>(id) * nb + b];
-      req = pipeline.branches[b]->Footprint(w);
+    branch[static_cast<size_t>(id)] = bw;
+    halo = std::max({halo, t.core.x0 - bw.x0, t.core.y0 - bw.y0, bw.x1() - t.core.x1(),
+                     bw.y1() - t.core.y1()});
+    // Branch outputs, the fused layers and the grid stages' copy.
+    size_t bytes = static_cast<size_t>(bw.area()) * sizeof(float) * nb +
+                   static_cast<size_t>(w.area()) * sizeof(float) * (nl + 1);
+    for (size_t b = 0; b < nr; ++b) {
+      auto& req = requests[static_cast<size_t>(id) * nr + b];
+      const bool is_fusion = b == nb;
+      if (is_fusion && !pipeline.fusion) continue;
+      req = is_fusion ? pipeline.fusion->Footprint(w) : pipeline.branches[b]->Footprint(bw);
+      const std::string name = is_fusion ? pipeline.fusion->name() : pipeline.branches[b]->name();
       for (const SourceRequest& r : req) {
         if (r.source < 0 || static_cast<size_t>(r.source) >= sources_.size())
-          return core::Status::Failure("internal: stage " + pipeline.branches[b]->name() +
-                                       " asked for unknown source " + std::to_string(r.source));
+          return core::Status::Failure("internal: stage " + name + " asked for unknown source " +
+                                       std::to_string(r.source));
         bytes += static_cast<size_t>(r.window(options_.drop_halo).area()) * sizeof(float);
       }
-      bytes += pipeline.branches[b]->ScratchBytes(w);
+      bytes += is_fusion ? pipeline.fusion->ScratchBytes(w) : pipeline.branches[b]->ScratchBytes(bw);
     }
     tile_bytes = std::max(tile_bytes, bytes);
   }
@@ -290,8 +324,8 @@ core::Result<RunReport> Engine::Run(
       if (key != last_key) row_blocks.emplace_back();
       last_key = key;
       auto& rb = row_blocks.back();
-      for (size_t b = 0; b < nb; ++b)
-        for (const SourceRequest& r : requests[static_cast<size_t>(id) * nb + b]) {
+      for (size_t b = 0; b < nr; ++b)
+        for (const SourceRequest& r : requests[static_cast<size_t>(id) * nr + b]) {
           const core::Window w = r.window(options_.drop_halo);
           if (w.empty()) continue;
           const int64_t bs = options_.block_size;
@@ -333,7 +367,7 @@ core::Result<RunReport> Engine::Run(
 
   std::vector<std::string> clock_names = {"read"};
   for (const SourceStage* s : pipeline.branches) clock_names.push_back(s->name());
-  clock_names.push_back(pipeline.fuse_name);
+  clock_names.push_back(pipeline.fusion ? pipeline.fusion->name() : "fusion");
   for (const GridStage* s : pipeline.post) clock_names.push_back(s->name());
   clock_names.push_back("write");
   StageClock clock(clock_names);
@@ -373,7 +407,8 @@ core::Result<RunReport> Engine::Run(
       m->seq = next;
       m->tile = tiles.At(order[static_cast<size_t>(next)]);
       m->needed = needed[static_cast<size_t>(m->tile.id)];
-      m->requests = &requests[static_cast<size_t>(m->tile.id) * nb];
+      m->branch = branch[static_cast<size_t>(m->tile.id)];
+      m->requests = &requests[static_cast<size_t>(m->tile.id) * nr];
       m->branch_out.resize(nb);
       m->pending = static_cast<int>(nb);
       ++next;
@@ -382,6 +417,18 @@ core::Result<RunReport> Engine::Run(
     });
     flow::limiter_node<Msg> limiter(g, static_cast<size_t>(plan->tokens));
     flow::broadcast_node<Msg> fan(g);
+    // A stage's source windows, read through the block cache.
+    auto read = [&](const std::vector<SourceRequest>& reqs) {
+      std::vector<core::Raster<float>> inputs;
+      inputs.reserve(reqs.size());
+      for (const SourceRequest& r : reqs) {
+        const core::Window w = r.window(drop_halo);
+        inputs.push_back(w.empty() ? core::Raster<float>(w)
+                                   : sources_[static_cast<size_t>(r.source)]->Read(w, cache,
+                                                                                   r.source));
+      }
+      return inputs;
+    };
     // Branch b reads its windows through the cache and fills the needed window.
     std::vector<std::unique_ptr<flow::function_node<Msg, Msg>>> branch_nodes;
     for (size_t b = 0; b < nb; ++b) {
@@ -391,18 +438,9 @@ core::Result<RunReport> Engine::Run(
             const SourceStage* stage = pipeline.branches[b];
             try {
               if (stop.load() && policy == TileErrorPolicy::kStop) return m;
-              const std::vector<SourceRequest>& reqs = m->requests[b];
               std::vector<core::Raster<float>> inputs;
-              inputs.reserve(reqs.size());
-              clock.Time(0, [&] {
-                for (const SourceRequest& r : reqs) {
-                  const core::Window w = r.window(drop_halo);
-                  inputs.push_back(w.empty() ? core::Raster<float>(w)
-                                             : sources_[static_cast<size_t>(r.source)]->Read(
-                                                   w, cache, r.source));
-                }
-              });
-              core::Raster<float> out(m->needed, std::numeric_limits<float>::quiet_NaN());
+              clock.Time(0, [&] { inputs = read(m->requests[b]); });
+              core::Raster<float> out(m->branch, std::numeric_limits<float>::quiet_NaN());
               clock.Time(1 + b, [&] { stage->Process(inputs, out, scratch.local()); });
               m->branch_out[b] = std::move(out);
             } catch (const std::exception& e) {
@@ -422,13 +460,20 @@ core::Result<RunReport> Engine::Run(
     const size_t fuse_clock = 1 + nb;
     flow::function_node<Msg, Msg> fuse(g, flow::unlimited, [&](Msg m) -> Msg {
       const NodeSync sync(m, &run_sync);
-      std::string stage = pipeline.fuse_name;
+      std::string stage = pipeline.fusion ? pipeline.fusion->name() : "fusion";
       try {
         if (m->failed() || (stop.load() && policy == TileErrorPolicy::kStop)) return m;
         core::Raster<float> cur;
-        if (pipeline.fuse) {
+        std::vector<core::Raster<float>> extra;
+        if (pipeline.fusion) {
+          std::vector<core::Raster<float>> inputs;
+          clock.Time(0, [&] { inputs = read(m->requests[nb]); });
           cur = core::Raster<float>(m->needed, std::numeric_limits<float>::quiet_NaN());
-          clock.Time(fuse_clock, [&] { pipeline.fuse(m->branch_out, cur, scratch.local()); });
+          for (size_t k = 1; k < nl; ++k)
+            extra.emplace_back(m->needed, std::numeric_limits<float>::quiet_NaN());
+          clock.Time(fuse_clock, [&] {
+            pipeline.fusion->Process(m->branch_out, inputs, cur, extra, scratch.local());
+          });
         } else {
           cur = std::move(m->branch_out[0]);
         }
@@ -448,16 +493,8 @@ core::Result<RunReport> Engine::Run(
           cur = std::move(out);
         }
         // Crop the halo away: the tile writes its core only.
-        if (cur.window() == m->tile.core) {
-          m->result = std::move(cur);
-        } else {
-          core::Raster<float> core_out(m->tile.core);
-          const core::Window& c = m->tile.core;
-          for (int64_t y = 0; y < c.height; ++y)
-            std::copy_n(cur.row(c.y0 - cur.window().y0 + y) + (c.x0 - cur.window().x0), c.width,
-                        core_out.row(y));
-          m->result = std::move(core_out);
-        }
+        m->result.push_back(CropTo(std::move(cur), m->tile.core));
+        for (core::Raster<float>& e : extra) m->result.push_back(CropTo(std::move(e), m->tile.core));
       } catch (const std::exception& e) {
         m->Fail(stage, e.what());
       }
@@ -482,7 +519,8 @@ core::Result<RunReport> Engine::Run(
           stop = true;
         } else {
           core::LogWarn(options_.label, "{} (written as nodata)", err);
-          m->result = core::Raster<float>(m->tile.core, std::numeric_limits<float>::quiet_NaN());
+          m->result.assign(nl,
+                           core::Raster<float>(m->tile.core, std::numeric_limits<float>::quiet_NaN()));
         }
       }
       if (!m->result.empty() && !(stop.load() && policy == TileErrorPolicy::kStop)) {
@@ -496,7 +534,7 @@ core::Result<RunReport> Engine::Run(
       if (!skipped) progress.Tick();
       core::LogDebug(options_.label, "tile {} [{},{} {}x{}] done", m->tile.id, m->tile.core.x0,
                      m->tile.core.y0, m->tile.core.width, m->tile.core.height);
-      m->result = core::Raster<float>();
+      m->result.clear();
       TsanRelease(m);
       works[static_cast<size_t>(m->seq)].reset();
       TsanRelease(&writer_sync);
@@ -544,27 +582,51 @@ core::Result<RunReport> Engine::Run(
   return report;
 }
 
-core::Result<RunReport> Engine::RunToFile(const Pipeline& pipeline, const OutputGrid& grid,
-                                          const std::string& path, const WriterOptions& writer) {
-  core::Result<std::unique_ptr<StreamingTiffWriter>> w =
-      StreamingTiffWriter::Create(path, grid, writer);
-  if (!w.ok()) return w.status();
-  StreamingTiffWriter& out = **w;
+core::Result<RunReport> Engine::RunToFiles(const Pipeline& pipeline, const OutputGrid& grid,
+                                           const std::vector<std::string>& paths,
+                                           const std::vector<WriterOptions>& writers) {
+  const size_t nl = static_cast<size_t>(pipeline.layers());
+  if (paths.size() != nl || writers.size() != nl)
+    return core::Status::Failure("internal: " + std::to_string(nl) + " output layers need as many "
+                                 "paths and writer options");
+  std::vector<std::unique_ptr<StreamingTiffWriter>> out;
+  for (size_t k = 0; k < nl; ++k) {
+    core::Result<std::unique_ptr<StreamingTiffWriter>> w =
+        StreamingTiffWriter::Create(paths[k], grid, writers[k]);
+    if (!w.ok()) return w.status();
+    out.push_back(std::move(w).value());
+  }
   core::Result<RunReport> r =
-      Run(pipeline, grid, [&](const core::Raster<float>& tile) { return out.Write(tile); });
-  if (!r.ok()) return r;  // the writer's destructor removes the partial file
+      RunLayers(pipeline, grid, [&](std::span<const core::Raster<float>> layers) {
+        for (size_t k = 0; k < nl; ++k)
+          if (core::Status st = out[k]->Write(layers[k]); !st.ok()) return st;
+        return core::Status();
+      });
+  if (!r.ok()) return r;  // the writers' destructors remove the partial files
   const auto t0 = std::chrono::steady_clock::now();
   // The COG conversion reads and writes through GDAL's cache: keep it inside the plan.
   const GIntBig old_gdal_cache = GDALGetCacheMax64();
   GDALSetCacheMax64(static_cast<GIntBig>(r->memory.gdal_cache));
-  r->writer_pending_peak_bytes = out.peak_pending_bytes();
-  core::Status st = out.Finish();
+  for (const auto& w : out) r->writer_pending_peak_bytes += w->peak_pending_bytes();
+  core::Status st;
+  size_t finished = 0;
+  for (; finished < nl && st.ok(); ++finished) st = out[finished]->Finish();
   GDALSetCacheMax64(old_gdal_cache);
-  if (!st.ok()) return st;
+  if (!st.ok()) {
+    // All layers or none: a product whose companion layers are missing is not complete.
+    std::error_code ec;
+    for (size_t k = 0; k + 1 < finished; ++k) std::filesystem::remove(paths[k], ec);
+    return st;
+  }
   r->stage_seconds["finish_cog"] =
       std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   r->peak_rss_bytes = PeakRssBytes();
   return r;
+}
+
+core::Result<RunReport> Engine::RunToFile(const Pipeline& pipeline, const OutputGrid& grid,
+                                          const std::string& path, const WriterOptions& writer) {
+  return RunToFiles(pipeline, grid, {path}, {writer});
 }
 
 }  // namespace sat2dsm::tiling

@@ -59,15 +59,15 @@ struct EngineOptions {
 };
 
 // What runs per tile. Branches are the per-view (or per-pair) nodes; all produce the same window
-// (the tile's core grown by the halo of the grid stages). `fuse` combines them (absent: exactly one
-// branch, passed through); `post` are grid stages applied in order after fusion.
+// (the tile's core grown by the halo of the grid stages and of the fusion's filter window).
+// `fusion` combines them (absent: exactly one branch, passed through); `post` are grid stages
+// applied in order after fusion, to the main output only.
 struct Pipeline {
   std::vector<const SourceStage*> branches;
-  std::function<void(std::span<const core::Raster<float>> branch_outputs, core::Raster<float>& out,
-                     Scratch& scratch)>
-      fuse;
-  std::string fuse_name = "fusion";
+  const FusionStage* fusion = nullptr;
   std::vector<const GridStage*> post;
+  // Output layers per tile: 1 + fusion->extra_layers().
+  int layers() const { return 1 + (fusion ? fusion->extra_layers() : 0); }
 };
 
 struct TileError {
@@ -111,15 +111,28 @@ class Engine {
   int AddSource(std::unique_ptr<RasterSource> source);
   const RasterSource& source(int id) const { return *sources_.at(static_cast<size_t>(id)); }
 
-  // The branch output window a tile with core `core` needs: `core` grown backwards through the
-  // grid stages' footprints. Its margin around `core` is the tile halo.
+  // The fusion's output window a tile with core `core` needs: `core` grown backwards through the
+  // grid stages' footprints.
   core::Window NeededWindow(const Pipeline& pipeline, const core::Window& core) const;
+  // The branch output window of that tile: NeededWindow grown by the fusion's branch footprint.
+  // Its margin around `core` is the tile halo.
+  core::Window BranchWindow(const Pipeline& pipeline, const core::Window& core) const;
 
-  // Runs the pipeline over `grid`. `sink` receives each finished core tile, serially and in the
-  // order the tiles entered the graph. Fails with the first tile error under kStop.
+  // Runs the pipeline over `grid`. `sink` receives each finished core tile's layers (the main
+  // output, then the fusion's extra layers), serially and in the order the tiles entered the
+  // graph. Fails with the first tile error under kStop.
+  using LayerSink = std::function<core::Status(std::span<const core::Raster<float>> layers)>;
+  core::Result<RunReport> RunLayers(const Pipeline& pipeline, const OutputGrid& grid,
+                                    const LayerSink& sink);
+  // The same for a pipeline of one layer.
   core::Result<RunReport> Run(const Pipeline& pipeline, const OutputGrid& grid,
                               const std::function<core::Status(const core::Raster<float>&)>& sink);
-  // Run streaming into a tiled BigTIFF, finished as a COG at `path` (see StreamingTiffWriter).
+  // Run streaming into tiled BigTIFFs, finished as COGs: layer k to `paths[k]` with `writers[k]`
+  // (one path and writer per layer; see StreamingTiffWriter). No file exists under a final name
+  // unless every layer finished.
+  core::Result<RunReport> RunToFiles(const Pipeline& pipeline, const OutputGrid& grid,
+                                     const std::vector<std::string>& paths,
+                                     const std::vector<WriterOptions>& writers);
   core::Result<RunReport> RunToFile(const Pipeline& pipeline, const OutputGrid& grid,
                                     const std::string& path, const WriterOptions& writer);
 

@@ -130,4 +130,30 @@ class GridStage {
                        Scratch& scratch) const = 0;
 };
 
+// The stage that combines the branches of a tile (e.g. the fusion of per-pair height layers).
+// Its support is declared like any stage's: for an output window it needs the branch outputs over
+// a larger window (its filter window: BranchFootprint, whose halo the engine adds to every
+// branch window) and may read sources of its own (Footprint: e.g. image windows for an
+// orthophoto guide). It can also produce extra output layers (e.g. a count map) over the same
+// window, which the engine crops and hands to the sink beside the main output.
+class FusionStage {
+ public:
+  virtual ~FusionStage() = default;
+  virtual std::string name() const = 0;
+  // Pure. The window of every branch output that `out` needs; `source` is ignored.
+  virtual SourceRequest BranchFootprint(const core::Window& out) const = 0;
+  // Pure. Source windows Process reads besides the branch outputs (none by default).
+  virtual std::vector<SourceRequest> Footprint(const core::Window& out) const { return {}; }
+  // Extra output layers Process fills (0 = the main output only).
+  virtual int extra_layers() const { return 0; }
+  // `branches[b]` covers BranchFootprint(out.window()).window() exactly (NaN = no value);
+  // `inputs[i]` holds Footprint's request i; `extra` holds extra_layers() rasters over out's
+  // window, NaN-filled. Fills every cell of `out` and of each extra layer.
+  virtual void Process(std::span<const core::Raster<float>> branches,
+                       std::span<const core::Raster<float>> inputs, core::Raster<float>& out,
+                       std::span<core::Raster<float>> extra, Scratch& scratch) const = 0;
+  // Bytes of scratch memory Process needs for an output window (for the memory plan).
+  virtual size_t ScratchBytes(const core::Window& out) const { return 0; }
+};
+
 }  // namespace sat2dsm::tiling

@@ -41,14 +41,15 @@ core::Result<OutputGrid> GridFromAoi(double xmin, double ymin, double xmax, doub
         "--aoi-utm XMIN YMIN XMAX YMAX: need XMAX > XMIN and YMAX > YMIN (metres)");
   core::Result<std::string> wkt = WktFromEpsg(epsg);
   if (!wkt.ok()) return wkt.status();
-  const double x0 = std::floor(xmin / resolution) * resolution;
-  const double y1 = std::ceil(ymax / resolution) * resolution;
-  const double x1 = std::ceil(xmax / resolution) * resolution;
-  const double y0 = std::floor(ymin / resolution) * resolution;
+  // Cells: the side over the resolution, rounded up, but a side within 1e-6 cell of a whole
+  // number is that number (decimal AOIs such as 256.0 / 0.5 must not gain a cell by rounding).
+  const auto cells = [&](double side) {
+    return static_cast<int64_t>(std::ceil(side / resolution - 1e-6));
+  };
   OutputGrid g;
-  g.transform = core::GeoTransform::NorthUp(x0, y1, resolution);
-  g.width = std::llround((x1 - x0) / resolution);
-  g.height = std::llround((y1 - y0) / resolution);
+  g.transform = core::GeoTransform::NorthUp(xmin, ymax, resolution);
+  g.width = cells(xmax - xmin);
+  g.height = cells(ymax - ymin);
   g.epsg = epsg;
   g.wkt = *wkt;
   if (g.width * g.height > (int64_t{1} << 36))

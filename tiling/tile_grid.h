@@ -27,9 +27,10 @@ struct OutputGrid {
   }
 };
 
-// The UTM (or any projected EPSG) grid covering [xmin, xmax] x [ymin, ymax] metres at
-// `resolution` metres: origin snapped down/up to a multiple of the resolution so that grids made
-// from overlapping AOIs line up cell for cell.
+// The UTM (or any projected EPSG) grid of [xmin, xmax] x [ymin, ymax] metres at `resolution`
+// metres: exactly the AOI, from its origin (xmin, ymax): a 256 m AOI at 0.5 m is 512 cells (a
+// side that is not a whole number of cells is rounded up, so the grid covers the AOI). Grids of
+// AOIs whose origins differ by whole cells line up cell for cell.
 core::Result<OutputGrid> GridFromAoi(double xmin, double ymin, double xmax, double ymax,
                                      double resolution, int epsg);
 

@@ -38,35 +38,6 @@ bool Inside(const core::Window& w, const Eigen::Vector2d& p) {
   return p.allFinite() && p.x() >= w.x0 && p.y() >= w.y0 && p.x() <= w.x1() && p.y() <= w.y1();
 }
 
-// Ground metres per image pixel at (lon, lat, h): the square root of the area one pixel covers.
-double GsdAt(const core::RpcCamera& cam, double lon, double lat, double h) {
-  const Eigen::Matrix<double, 2, 3> j = cam.Jacobian(lon, lat, h);  // pixels per degree / metre
-  const Eigen::Vector2d mpd = core::MetresPerDegree(lat, h);
-  Eigen::Matrix2d m;
-  m.col(0) = j.col(0) / mpd.x();
-  m.col(1) = j.col(1) / mpd.y();
-  const double det = std::abs(m.determinant());  // pixels^2 per m^2
-  return det > 0 ? 1.0 / std::sqrt(det) : kNan;
-}
-
-// Image border (16 samples per edge) localised at height h, as lon/lat.
-std::vector<Eigen::Vector2d> ImageFootprint(const core::RpcCamera& cam, const core::Window& e,
-                                            double h) {
-  std::vector<Eigen::Vector2d> out;
-  const int n = 16;
-  for (int i = 0; i <= n; ++i) {
-    const double t = static_cast<double>(i) / n;
-    for (const Eigen::Vector2d& p :
-         {Eigen::Vector2d(e.x0 + t * e.width, e.y0), Eigen::Vector2d(e.x0 + t * e.width, e.y1()),
-          Eigen::Vector2d(e.x0, e.y0 + t * e.height),
-          Eigen::Vector2d(e.x1(), e.y0 + t * e.height)}) {
-      const core::LocalizeResult r = cam.Localize(p.x(), p.y(), h);
-      if (r.converged) out.emplace_back(r.lon, r.lat);
-    }
-  }
-  return out;
-}
-
 // Joint 0.5 / 99.5 percentiles of the two images, each read decimated (at most 1024 x 1024
 // samples) over `windows` (the pair's footprint on the AOI), nodata and NaN left out.
 core::Status ScenePercentiles(const std::vector<std::string>& paths, int band,
@@ -127,6 +98,33 @@ int64_t Margin(const core::Window& inner, const core::Window& outer) {
 }
 
 }  // namespace
+
+double GsdAt(const core::RpcCamera& cam, double lon, double lat, double h) {
+  const Eigen::Matrix<double, 2, 3> j = cam.Jacobian(lon, lat, h);  // pixels per degree / metre
+  const Eigen::Vector2d mpd = core::MetresPerDegree(lat, h);
+  Eigen::Matrix2d m;
+  m.col(0) = j.col(0) / mpd.x();
+  m.col(1) = j.col(1) / mpd.y();
+  const double det = std::abs(m.determinant());  // pixels^2 per m^2
+  return det > 0 ? 1.0 / std::sqrt(det) : kNan;
+}
+
+std::vector<Eigen::Vector2d> ImageFootprint(const core::RpcCamera& cam, const core::Window& e,
+                                            double h) {
+  std::vector<Eigen::Vector2d> out;
+  const int n = 16;
+  for (int i = 0; i <= n; ++i) {
+    const double t = static_cast<double>(i) / n;
+    for (const Eigen::Vector2d& p :
+         {Eigen::Vector2d(e.x0 + t * e.width, e.y0), Eigen::Vector2d(e.x0 + t * e.width, e.y1()),
+          Eigen::Vector2d(e.x0, e.y0 + t * e.height),
+          Eigen::Vector2d(e.x1(), e.y0 + t * e.height)}) {
+      const core::LocalizeResult r = cam.Localize(p.x(), p.y(), h);
+      if (r.converged) out.emplace_back(r.lon, r.lat);
+    }
+  }
+  return out;
+}
 
 core::Status DsmOptions::Validate() const {
   if (image1.empty() || image2.empty())
@@ -328,6 +326,12 @@ core::Result<DsmPlan> PlanDsm(const DsmOptions& o) {
     if (!std::isfinite(p.gsd1) || !std::isfinite(p.gsd2))
       return core::Status::Failure("cannot derive the GSD from the RPCs; give --resolution M");
     res = std::max(0.01, std::round(50.0 * (p.gsd1 + p.gsd2)) / 100.0);
+  }
+  if (!o.aoi) {
+    // A derived AOI is widened to whole multiples of the resolution, so that the DSMs of pairs
+    // over the same area line up cell for cell; a given AOI is taken exactly.
+    aoi = {std::floor(aoi[0] / res) * res, std::floor(aoi[1] / res) * res,
+           std::ceil(aoi[2] / res) * res, std::ceil(aoi[3] / res) * res};
   }
   core::Result<tiling::OutputGrid> grid =
       tiling::GridFromAoi(aoi[0], aoi[1], aoi[2], aoi[3], res, epsg);

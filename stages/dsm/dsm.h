@@ -35,6 +35,13 @@
 
 namespace sat2dsm::stages::dsm {
 
+// Ground metres per image pixel at (lon, lat, h): the square root of the area one pixel covers.
+double GsdAt(const core::RpcCamera& cam, double lon, double lat, double h);
+// The border of image window `extent` (16 samples per edge) localised at height h (metres), as
+// lon/lat degrees; points that do not converge are left out.
+std::vector<Eigen::Vector2d> ImageFootprint(const core::RpcCamera& cam, const core::Window& extent,
+                                            double h);
+
 struct DsmOptions {
   std::string image1, image2;  // the pair; image 1 is the left (reference) view
   int band = 1;                // 1-based band of both images

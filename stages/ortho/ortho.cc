@@ -67,29 +67,6 @@ inline float At(const core::Raster<float>& r, int64_t x, int64_t y) {
   return r(x - w.x0, y - w.y0);
 }
 
-// Bilinear at continuous position (c, r), GDAL convention (pixel centres at k + 0.5), with
-// renormalised weights over the valid neighbours as GDAL's warper does. NaN when (c, r) lies
-// outside `extent` or no neighbour has a value.
-inline float Bilinear(const core::Raster<float>& img, const core::Window& extent, double c,
-                      double r) {
-  if (!(c >= extent.x0 && r >= extent.y0 && c < extent.x1() && r < extent.y1())) return kNan;
-  const double u = c - 0.5, v = r - 0.5;
-  const double fu = std::floor(u), fv = std::floor(v);
-  const int64_t x0 = static_cast<int64_t>(fu), y0 = static_cast<int64_t>(fv);
-  const double ax = u - fu, ay = v - fv;
-  const double w[4] = {(1 - ax) * (1 - ay), ax * (1 - ay), (1 - ax) * ay, ax * ay};
-  const float p[4] = {At(img, x0, y0), At(img, x0 + 1, y0), At(img, x0, y0 + 1),
-                      At(img, x0 + 1, y0 + 1)};
-  double acc = 0, wsum = 0;
-  for (int k = 0; k < 4; ++k) {
-    if (std::isnan(p[k]) || w[k] == 0) continue;
-    acc += w[k] * p[k];
-    wsum += w[k];
-  }
-  if (wsum <= 1e-9) return kNan;
-  return static_cast<float>(acc / wsum);
-}
-
 // Bilinear for the DEM: every neighbour with a non-zero weight must have a value (GDAL's RPC DEM
 // interpolation fails the point otherwise); neighbours of zero weight are ignored, so a pixel
 // centre of the DEM's own grid reads exactly its cell even next to a hole.
@@ -110,6 +87,25 @@ inline double DemBilinear(const core::Raster<float>& dem, double c, double r) {
 }
 
 }  // namespace
+
+float Bilinear(const core::Raster<float>& img, const core::Window& extent, double c, double r) {
+  if (!(c >= extent.x0 && r >= extent.y0 && c < extent.x1() && r < extent.y1())) return kNan;
+  const double u = c - 0.5, v = r - 0.5;
+  const double fu = std::floor(u), fv = std::floor(v);
+  const int64_t x0 = static_cast<int64_t>(fu), y0 = static_cast<int64_t>(fv);
+  const double ax = u - fu, ay = v - fv;
+  const double w[4] = {(1 - ax) * (1 - ay), ax * (1 - ay), (1 - ax) * ay, ax * ay};
+  const float p[4] = {At(img, x0, y0), At(img, x0 + 1, y0), At(img, x0, y0 + 1),
+                      At(img, x0 + 1, y0 + 1)};
+  double acc = 0, wsum = 0;
+  for (int k = 0; k < 4; ++k) {
+    if (std::isnan(p[k]) || w[k] == 0) continue;
+    acc += w[k] * p[k];
+    wsum += w[k];
+  }
+  if (wsum <= 1e-9) return kNan;
+  return static_cast<float>(acc / wsum);
+}
 
 void OrthoStage::Process(std::span<const core::Raster<float>> inputs, core::Raster<float>& out,
                          tiling::Scratch& scratch) const {

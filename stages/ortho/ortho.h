@@ -27,6 +27,11 @@ enum class Resampling { kNearest, kBilinear };
 int64_t KernelRadius(Resampling r);
 core::Result<Resampling> ParseResampling(const std::string& name);
 
+// Bilinear at continuous position (c, r) of `img` (a window of a grid of extent `extent`), GDAL
+// convention (pixel centres at k + 0.5), with renormalised weights over the valid neighbours as
+// GDAL's warper does. NaN when (c, r) lies outside `extent` or no neighbour has a value.
+float Bilinear(const core::Raster<float>& img, const core::Window& extent, double c, double r);
+
 struct OrthoOptions {
   std::string image;      // input image with an RPC (GeoTIFF tags, .RPB, ...)
   int band = 1;           // 1-based band of `image`

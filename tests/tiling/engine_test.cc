@@ -324,13 +324,19 @@ TEST(TileGrid, BandOrderWalksBandsOfBoundedWidth) {
   EXPECT_EQ(tg.BandOrder(6), row_major);
 }
 
-TEST(TileGrid, AoiGridIsSnappedToTheResolution) {
+TEST(TileGrid, AoiGridIsExactlyTheAoi) {
+  // 360.3 x 369.9 m at 0.5 m: 720.6 -> 721 and 739.8 -> 740 cells from the AOI's origin.
   core::Result<OutputGrid> g = GridFromAoi(359746.3, 7651553.2, 360106.6, 7651923.1, 0.5, 32740);
   ASSERT_TRUE(g.ok()) << g.message();
-  EXPECT_DOUBLE_EQ(g->transform.c[0], 359746.0);
-  EXPECT_DOUBLE_EQ(g->transform.c[3], 7651923.5);
-  EXPECT_EQ(g->width, 722);
-  EXPECT_EQ(g->height, 741);
+  EXPECT_DOUBLE_EQ(g->transform.c[0], 359746.3);
+  EXPECT_DOUBLE_EQ(g->transform.c[3], 7651923.1);
+  EXPECT_EQ(g->width, 721);
+  EXPECT_EQ(g->height, 740);
+  // The case: a 256 m AOI at 0.5 m is 512 cells (decimal sides do not gain a cell).
+  g = GridFromAoi(500000.1, 4000000.3, 500256.1, 4000256.3, 0.5, 32611);
+  ASSERT_TRUE(g.ok()) << g.message();
+  EXPECT_EQ(g->width, 512);
+  EXPECT_EQ(g->height, 512);
   EXPECT_EQ(UtmEpsgForLonLat(55.65, -21.23), 32740);
   EXPECT_EQ(UtmEpsgForLonLat(5.445, 43.26), 32631);
   EXPECT_EQ(GridFromAoi(0, 0, 10, 10, 1, 4326).message(),

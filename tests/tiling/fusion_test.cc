@@ -43,21 +43,64 @@ std::string MakeView(const testing::TempDir& dir, int k) {
   return path;
 }
 
-// Per-cell median of the finite branch values (mean of the two middle ones for an even count);
-// NaN when no branch has a value.
-void Median(std::span<const core::Raster<float>> branches, core::Raster<float>& out, Scratch&) {
-  std::vector<float> v;
-  for (size_t i = 0; i < out.size(); ++i) {
-    v.clear();
-    for (const core::Raster<float>& b : branches)
-      if (std::isfinite(b.data()[i])) v.push_back(b.data()[i]);
-    std::sort(v.begin(), v.end());
-    const size_t n = v.size();
-    out.data()[i] = n == 0       ? kNan
-                    : n % 2 == 1 ? v[n / 2]
-                                 : static_cast<float>(0.5 * (double{v[n / 2 - 1]} + v[n / 2]));
-  }
+// Median of the finite values of `v` (mean of the two middle ones for an even count); NaN when
+// none is finite.
+float MedianOfFinite(std::vector<float>& v) {
+  v.erase(std::remove_if(v.begin(), v.end(), [](float x) { return !std::isfinite(x); }), v.end());
+  std::sort(v.begin(), v.end());
+  const size_t n = v.size();
+  return n == 0       ? kNan
+         : n % 2 == 1 ? v[n / 2]
+                      : static_cast<float>(0.5 * (double{v[n / 2 - 1]} + v[n / 2]));
 }
+
+// Per-cell median of the branches over a (2 radius + 1)^2 window of the branch outputs (radius 0:
+// the plain per-cell median), plus the value of source `guide` at the cell when guide >= 0 (a
+// fusion that reads a source of its own, as the orthophoto guide does), with an extra layer: the
+// number of branches with a value at the cell itself.
+class WindowMedian : public FusionStage {
+ public:
+  WindowMedian(int radius, int guide, core::Window extent)
+      : radius_(radius), guide_(guide), extent_(extent) {}
+  std::string name() const override { return "median"; }
+  SourceRequest BranchFootprint(const core::Window& out) const override {
+    return {0, out, radius_, {}};
+  }
+  std::vector<SourceRequest> Footprint(const core::Window& out) const override {
+    if (guide_ < 0) return {};
+    return {{guide_, out.Intersect(extent_), 0, extent_}};
+  }
+  int extra_layers() const override { return 1; }
+  void Process(std::span<const core::Raster<float>> branches,
+               std::span<const core::Raster<float>> inputs, core::Raster<float>& out,
+               std::span<core::Raster<float>> extra, Scratch&) const override {
+    const core::Window& w = out.window();
+    const core::Window& bw = branches[0].window();
+    std::vector<float> v;
+    for (int64_t y = w.y0; y < w.y1(); ++y)
+      for (int64_t x = w.x0; x < w.x1(); ++x) {
+        v.clear();
+        float count = 0;
+        for (const core::Raster<float>& b : branches) {
+          count += std::isfinite(b(x - bw.x0, y - bw.y0)) ? 1.0f : 0.0f;
+          for (int64_t dy = -radius_; dy <= radius_; ++dy)
+            for (int64_t dx = -radius_; dx <= radius_; ++dx)
+              if (bw.Contains(x + dx, y + dy)) v.push_back(b(x + dx - bw.x0, y + dy - bw.y0));
+        }
+        float value = MedianOfFinite(v);
+        if (guide_ >= 0) {
+          const core::Raster<float>& g = inputs[0];
+          value += g.window().Contains(x, y) ? g(x - g.window().x0, y - g.window().y0) : kNan;
+        }
+        out(x - w.x0, y - w.y0) = value;
+        extra[0](x - w.x0, y - w.y0) = count;
+      }
+  }
+
+ private:
+  int radius_, guide_;
+  core::Window extent_;
+};
 
 struct FusionFixture {
   testing::TempDir dir;
@@ -74,12 +117,13 @@ struct FusionFixture {
                        std::make_pair(int64_t{200}, int64_t{10})};
   BoxSum box{2};
   OutputGrid grid = testing_stages::TestGrid();
+  WindowMedian median{0, -1, extent};
+  WindowMedian window_median{3, 0, extent};  // a 7 x 7 window and source 0 as its guide
 
-  Pipeline Fused(bool with_box, bool failing = false) const {
+  Pipeline Fused(bool with_box, bool failing = false, bool windowed = false) const {
     Pipeline p;
     p.branches = {&a, &b, failing ? &c_failing : &c};
-    p.fuse = Median;
-    p.fuse_name = "median";
+    p.fusion = windowed ? &window_median : &median;
     if (with_box) p.post = {&box};
     return p;
   }
@@ -90,8 +134,10 @@ struct FusionFixture {
     return e;
   }
   testing::SeamRunner Runner(Pipeline p) const {
+    // The seam suite compares the main layer; the count layer is checked separately.
     return [this, p](const EngineOptions& o, const auto& sink) {
-      return MakeEngine(o)->Run(p, grid, sink);
+      return MakeEngine(o)->RunLayers(
+          p, grid, [&](std::span<const core::Raster<float>> layers) { return sink(layers[0]); });
     };
   }
 };
@@ -116,6 +162,59 @@ TEST(EngineFusion, ThreeBranchMedianPlusFilterIsSeamless) {
             12);
 }
 
+TEST(EngineFusion, WindowedFusionWithItsOwnSourceIsSeamless) {
+  // The fusion's window (radius 3) and the box filter's (2) both grow the branch windows; the
+  // fusion reads source 0 itself. Tiled equals one tile in every variant; without halos not.
+  FusionFixture f;
+  const Pipeline p = f.Fused(true, false, /*windowed=*/true);
+  EngineOptions o = Base();
+  o.tile_size = 64;
+  EXPECT_EQ(f.MakeEngine(o)->BranchWindow(p, {64, 64, 64, 64}), (core::Window{59, 59, 74, 74}));
+  testing::ExpectSeamless(testing::RunSeamSuite(f.Runner(p), f.grid.full_window(), Base()));
+  EngineOptions no_halo = Base();
+  no_halo.drop_halo = true;
+  EXPECT_EQ(testing::CountDiffering(
+                testing::RunSeamSuite(f.Runner(p), f.grid.full_window(), no_halo)),
+            12);
+}
+
+TEST(EngineFusion, ExtraLayersReachTheSinkAndTheFiles) {
+  // The count layer: 3 where all views see the cell, 2 in view 1's hole; written as a second
+  // file by RunToFiles, equal to what the sink received.
+  FusionFixture f;
+  EngineOptions o = Base();
+  o.tile_size = 97;
+  o.threads = 2;
+  const Pipeline p = f.Fused(false);
+  core::Raster<float> count(f.grid.full_window(), kNan);
+  ASSERT_TRUE(f.MakeEngine(o)
+                  ->RunLayers(p, f.grid,
+                        [&](std::span<const core::Raster<float>> layers) {
+                          EXPECT_EQ(layers.size(), 2u);
+                          const core::Window& w = layers[1].window();
+                          for (int64_t y = 0; y < w.height; ++y)
+                            for (int64_t x = 0; x < w.width; ++x)
+                              count(w.x0 + x, w.y0 + y) = layers[1](x, y);
+                          return core::Status::Ok();
+                        })
+                  .ok());
+  int64_t hist[4] = {0, 0, 0, 0};
+  for (float v : count.values()) hist[std::clamp(static_cast<int>(v), 0, 3)] += 1;
+  EXPECT_GT(hist[3], 333 * 270 / 2);
+  EXPECT_GT(hist[2], 1000);
+  const std::string dsm = f.dir / "fused.tif", cnt = f.dir / "count.tif";
+  WriterOptions wo;
+  wo.nodata = kNan;
+  ASSERT_TRUE(f.MakeEngine(o)->RunToFiles(p, f.grid, {dsm, cnt}, {wo, wo}).ok());
+  const core::Raster<float> back =
+      core::Dataset::Open(cnt).value().ReadFloat(f.grid.full_window(), 1, kNan);
+  EXPECT_EQ(testing::CompareRasters(count, back).differing, 0);
+  // One path per layer, or nothing is written.
+  core::Result<RunReport> bad = f.MakeEngine(o)->RunToFiles(p, f.grid, {dsm}, {wo});
+  ASSERT_FALSE(bad.ok());
+  EXPECT_EQ(bad.message(), "internal: 2 output layers need as many paths and writer options");
+}
+
 TEST(EngineFusion, FusedIsTheMedianOfTheSingleBranchRuns) {
   FusionFixture f;
   EngineOptions o = Base();
@@ -132,8 +231,11 @@ TEST(EngineFusion, FusedIsTheMedianOfTheSingleBranchRuns) {
   auto fused = testing::RunIntoRaster(f.Runner(f.Fused(false)), o, f.grid.full_window());
   ASSERT_TRUE(fused.ok()) << fused.message();
   core::Raster<float> want(f.grid.full_window());
-  Scratch scratch;
-  Median(single, want, scratch);
+  for (size_t i = 0; i < want.size(); ++i) {
+    std::vector<float> v;
+    for (const core::Raster<float>& s : single) v.push_back(s.data()[i]);
+    want.data()[i] = MedianOfFinite(v);
+  }
   EXPECT_EQ(testing::CompareRasters(want, fused->first).differing, 0);
   // The three views really differ and the hole of view 1 leaves two values: the median of two
   // is their mean, distinct from either.
@@ -156,8 +258,9 @@ TEST(EngineFusion, ErrorInOneBranchStopsTheRunWithTheTileId) {
   EngineOptions o = Base();
   o.tile_size = 64;
   o.threads = 2;
-  core::Result<RunReport> r = f.MakeEngine(o)->Run(f.Fused(true, /*failing=*/true), f.grid,
-                                                   [](const auto&) { return core::Status::Ok(); });
+  core::Result<RunReport> r =
+      f.MakeEngine(o)->RunLayers(f.Fused(true, /*failing=*/true), f.grid,
+                                 [](const auto&) { return core::Status::Ok(); });
   ASSERT_FALSE(r.ok());
   // Pixel (200, 10) is in tile column 3, row 0 of the 6-wide tile grid; with the box halo the
   // branch windows of tiles 2 and 4 do not reach it (their needed windows end at 194 / start at
