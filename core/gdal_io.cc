@@ -6,6 +6,7 @@
 #include <gdal_priv.h>
 #include <ogr_spatialref.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
@@ -146,6 +147,43 @@ Raster<float> Dataset::ReadGrey(const Window& window, float fill) const {
   const Raster<float> b = ReadFloat(window, 3, fill);
   for (size_t i = 0; i < r.size(); ++i) r.data()[i] = (r.data()[i] + g.data()[i] + b.data()[i]) / 3;
   return r;
+}
+
+Status SampledPercentiles(const std::vector<BandWindow>& bands, double q_lo, double q_hi,
+                          double* lo, double* hi) {
+  std::vector<float> v;
+  std::string names;
+  for (const BandWindow& bw : bands) {
+    names += (names.empty() ? "" : ", ") + bw.path;
+    const Window& w = bw.window;
+    if (w.empty()) continue;
+    Result<Dataset> ds = Dataset::Open(bw.path);
+    if (!ds.ok()) return ds.status();
+    GDALRasterBand* b = ds->get()->GetRasterBand(bw.band);
+    if (!b) return Status::Failure(bw.path + ": no band " + std::to_string(bw.band));
+    const int sw = static_cast<int>(std::min<int64_t>(w.width, 1024));
+    const int sh = static_cast<int>(std::min<int64_t>(w.height, 1024));
+    std::vector<float> buf(static_cast<size_t>(sw) * sh);
+    if (b->RasterIO(GF_Read, static_cast<int>(w.x0), static_cast<int>(w.y0),
+                    static_cast<int>(w.width), static_cast<int>(w.height), buf.data(), sw, sh,
+                    GDT_Float32, 0, 0, nullptr) != CE_None)
+      return Status::Failure(bw.path + ": cannot read band " + std::to_string(bw.band) +
+                             " for its grey-level range");
+    int has_nodata = 0;
+    const double nd = b->GetNoDataValue(&has_nodata);
+    for (float x : buf)
+      if (std::isfinite(x) && !(has_nodata && x == static_cast<float>(nd))) v.push_back(x);
+  }
+  if (v.size() < 16)
+    return Status::Failure(names + ": no valid pixels over the area (all nodata?)");
+  auto pct = [&](double q) {
+    const size_t k = std::min(v.size() - 1, static_cast<size_t>(q * static_cast<double>(v.size() - 1)));
+    std::nth_element(v.begin(), v.begin() + static_cast<ptrdiff_t>(k), v.end());
+    return static_cast<double>(v[k]);
+  };
+  *lo = pct(q_lo);
+  *hi = pct(q_hi);
+  return Status::Ok();
 }
 
 Status CommitFile(const std::string& from, const std::string& to) {

@@ -80,6 +80,19 @@ Status WriteGeoTiff(const std::string& path, const Raster<float>& raster,
 CPLStringList TiledFloatTiffOptions(int block_size, const std::string& compress,
                                     const char* bigtiff);
 
+// One band of a raster over a window, for SampledPercentiles.
+struct BandWindow {
+  std::string path;
+  int band = 1;   // 1-based
+  Window window;  // pixels of that raster; empty = left out
+};
+
+// Joint percentiles `q_lo` and `q_hi` (fractions, 0..1) of the valid values (finite, not the
+// band's nodata) of every band over its window, each read decimated to at most 1024 x 1024
+// samples: a scene-wide grey-level range in one cheap pass (a per-tile range would seam).
+Status SampledPercentiles(const std::vector<BandWindow>& bands, double q_lo, double q_hi,
+                          double* lo, double* hi);
+
 // Renames `from` to `to` (and GDAL sidecars such as .aux.xml) atomically where possible.
 Status CommitFile(const std::string& from, const std::string& to);
 

@@ -67,42 +67,6 @@ std::vector<Eigen::Vector2d> ImageFootprint(const core::RpcCamera& cam, const co
   return out;
 }
 
-// Joint 0.5 / 99.5 percentiles of the two images, each read decimated (at most 1024 x 1024
-// samples) over `windows` (the pair's footprint on the AOI), nodata and NaN left out.
-core::Status ScenePercentiles(const std::vector<std::string>& paths, int band,
-                              const std::vector<core::Window>& windows, double* lo, double* hi) {
-  std::vector<float> v;
-  for (size_t k = 0; k < paths.size(); ++k) {
-    core::Result<core::Dataset> ds = core::Dataset::Open(paths[k]);
-    if (!ds.ok()) return ds.status();
-    const core::Window w = windows[k];
-    if (w.empty()) continue;
-    GDALRasterBand* b = ds->get()->GetRasterBand(band);
-    if (!b) return core::Status::Failure(paths[k] + ": no band " + std::to_string(band));
-    const int bw = static_cast<int>(std::min<int64_t>(w.width, 1024));
-    const int bh = static_cast<int>(std::min<int64_t>(w.height, 1024));
-    std::vector<float> buf(static_cast<size_t>(bw) * bh);
-    if (b->RasterIO(GF_Read, static_cast<int>(w.x0), static_cast<int>(w.y0),
-                    static_cast<int>(w.width), static_cast<int>(w.height), buf.data(), bw, bh,
-                    GDT_Float32, 0, 0, nullptr) != CE_None)
-      return core::Status::Failure(paths[k] + ": cannot read the image for the grey stretch");
-    int has_nodata = 0;
-    const double nd = b->GetNoDataValue(&has_nodata);
-    for (float x : buf)
-      if (std::isfinite(x) && !(has_nodata && x == static_cast<float>(nd))) v.push_back(x);
-  }
-  if (v.size() < 16)
-    return core::Status::Failure("the pair has no valid pixels over the area (all nodata?)");
-  auto pct = [&](double q) {
-    const size_t k = std::min(v.size() - 1, static_cast<size_t>(q * (v.size() - 1)));
-    std::nth_element(v.begin(), v.begin() + static_cast<ptrdiff_t>(k), v.end());
-    return static_cast<double>(v[k]);
-  };
-  *lo = pct(0.005);
-  *hi = pct(0.995);
-  return core::Status::Ok();
-}
-
 // Shifts a rectification's epipolar coordinates by (s, s) pixels.
 void ShiftRectification(epipolar::Rectification& r, double s) {
   r.img1_to_epi.col(2) += Eigen::Vector2d(s, s);
@@ -376,7 +340,10 @@ core::Result<DsmPlan> PlanDsm(const DsmOptions& o) {
     windows.push_back(tiling::BoundingWindow(col, row).Intersect(k == 0 ? p.extent1 : p.extent2));
   }
   double lo = 0, hi = 0;
-  if (core::Status s = ScenePercentiles({o.image1, o.image2}, o.band, windows, &lo, &hi); !s.ok())
+  if (core::Status s = core::SampledPercentiles({{o.image1, o.band, windows[0]},
+                                                  {o.image2, o.band, windows[1]}},
+                                                 0.005, 0.995, &lo, &hi);
+      !s.ok())
     return s;
   if (!(hi > lo))
     return core::Status::Failure(fmt::format(

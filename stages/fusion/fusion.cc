@@ -1,4 +1,4 @@
-// Multi-pair median fusion through the tiling engine.
+// Multi-pair median and adaptive median fusion through the tiling engine.
 #include "stages/fusion/fusion.h"
 
 #include <fmt/format.h>
@@ -23,6 +23,9 @@ constexpr float kNan = std::numeric_limits<float>::quiet_NaN();
 const char kOneGridHint[] =
     "the DSMs to fuse must be on one grid: make them with the same "
     "`sat2dsm dsm --aoi-utm XMIN YMIN XMAX YMAX --epsg N --resolution M`";
+const char kGuideGridHint[] =
+    "the guide must be on the DSMs' grid: make it with `sat2dsm ortho IMAGE --dem DSM.tif "
+    "--aoi-utm XMIN YMIN XMAX YMAX --epsg N --resolution M` of the DSMs' grid";
 
 std::string FormatTransform(const core::GeoTransform& gt) {
   return fmt::format("({}, {}, {}, {}, {}, {})", gt.c[0], gt.c[1], gt.c[2], gt.c[3], gt.c[4],
@@ -47,6 +50,44 @@ std::string CrsName(const core::Dataset& ds) {
   return name ? std::string("'") + name + "'" : std::string("an unnamed CRS");
 }
 
+// `ds` on `first`'s grid: same size, geotransform (SameTransform) and CRS; `hint` ends the error.
+core::Status CheckSameGrid(const core::Dataset& ds, const core::Dataset& first, const char* hint) {
+  if (ds.width() != first.width() || ds.height() != first.height())
+    return core::Status::Failure(fmt::format("{} is {} x {} cells but {} is {} x {}: {}", ds.path(),
+                                             ds.width(), ds.height(), first.path(), first.width(),
+                                             first.height(), hint));
+  if (!SameTransform(first.geotransform(), ds.geotransform()))
+    return core::Status::Failure(fmt::format("{} has the geotransform {} but {} has {}: {}",
+                                             ds.path(), FormatTransform(ds.geotransform()),
+                                             first.path(), FormatTransform(first.geotransform()),
+                                             hint));
+  const OGRSpatialReference first_srs(first.projection_wkt().c_str());
+  const OGRSpatialReference srs(ds.projection_wkt().c_str());
+  if (!srs.IsSame(&first_srs))
+    return core::Status::Failure(fmt::format("{} is in {} but {} is in {}: {}", ds.path(),
+                                             CrsName(ds), first.path(), CrsName(first), hint));
+  return core::Status::Ok();
+}
+
+// Band `band` of `path` as an engine source, georeferenced (geotransform and CRS); `what`
+// ("DSM", "guide") names the raster in the errors.
+core::Result<std::unique_ptr<tiling::RasterSource>> OpenGeoreferenced(const std::string& path,
+                                                                       int band, int64_t block,
+                                                                       const std::string& what) {
+  core::Result<std::unique_ptr<tiling::RasterSource>> s =
+      tiling::RasterSource::Open(path, band, block);
+  if (!s.ok()) return s.status();
+  const core::Dataset& ds = (*s)->dataset();
+  if (!ds.has_geotransform())
+    return core::Status::Failure(path + ": the " + what +
+                                 " has no geotransform (it must be georeferenced)");
+  if (ds.projection_wkt().empty())
+    return core::Status::Failure(path + ": the " + what +
+                                 " has no CRS; assign its grid's (gdal_edit.py -a_srs EPSG:N " +
+                                 path + ")");
+  return s;
+}
+
 }  // namespace
 
 core::Status FusionOptions::Validate() const {
@@ -65,6 +106,19 @@ core::Status FusionOptions::Validate() const {
     if (!ec && std::filesystem::weakly_canonical(inputs[i], ec_in) == out_path && !ec_in)
       return core::Status::Failure("fuse: --out " + out + " is also input " +
                                    std::to_string(i + 1) + "; write the fused DSM to a new file");
+  }
+  if (method == FusionMethod::kMedian && !guide.empty())
+    return core::Status::Failure("fuse: --guide " + guide +
+                                 " is used only with --fusion adaptive (the median needs none)");
+  if (method == FusionMethod::kAdaptive) {
+    if (guide.empty())
+      return core::Status::Failure(
+          "fuse: --fusion adaptive needs --guide ORTHO.tif (an orthophoto on the DSMs' grid, "
+          "e.g. `sat2dsm ortho IMAGE --dem DSM.tif` with the DSMs' --aoi-utm, --epsg and "
+          "--resolution)");
+    AdaptiveMedianOptions a = adaptive;
+    a.min_count = min_count;
+    if (core::Status st = a.Validate(); !st.ok()) return st;
   }
   return core::Status::Ok();
 }
@@ -171,6 +225,63 @@ void MedianFusionStage::Process(std::span<const core::Raster<float>> inputs,
   if (counts_ != nullptr) counts_->Add(histogram, input_valid, valid);
 }
 
+AdaptiveFusionStage::AdaptiveFusionStage(std::vector<int> layers, std::vector<int> guide,
+                                         core::Window extent, AdaptiveMedianOptions options,
+                                         FusionCounts* counts)
+    : layers_(std::move(layers)),
+      guide_(std::move(guide)),
+      extent_(extent),
+      options_(options),
+      counts_(counts) {}
+
+std::vector<tiling::SourceRequest> AdaptiveFusionStage::Footprint(const core::Window& out) const {
+  std::vector<tiling::SourceRequest> req;
+  for (const std::vector<int>* ids : {&layers_, &guide_})
+    for (int id : *ids) {
+      tiling::SourceRequest r;
+      r.source = id;
+      r.core = out.Intersect(extent_);
+      r.halo = options_.radius;  // the window of eq. 3 around every output cell
+      r.bounds = extent_;
+      req.push_back(r);
+    }
+  return req;
+}
+
+void AdaptiveFusionStage::Process(std::span<const core::Raster<float>> inputs,
+                                  core::Raster<float>& out, tiling::Scratch& scratch) const {
+  const size_t k_layers = layers_.size();
+  if (k_layers == 0 || inputs.size() != k_layers + guide_.size())
+    throw core::Error("internal: AdaptiveFusionStage got " + std::to_string(inputs.size()) +
+                      " inputs for " + std::to_string(k_layers) + " DSMs and " +
+                      std::to_string(guide_.size()) + " guide bands");
+  const std::span<const core::Raster<float>> layers = inputs.first(k_layers);
+  const std::span<const core::Raster<float>> guide = inputs.subspan(k_layers);
+  const core::Window& w = out.window();
+  if (layers[0].empty() || !layers[0].window().Contains(w)) {
+    // Not on the grid (the footprint is empty): no values.
+    std::fill(out.values().begin(), out.values().end(), kNan);
+    return;
+  }
+  core::Raster<float> count(w);
+  AdaptiveMedian(layers, guide, options_, out, &count, scratch);
+  if (counts_ == nullptr) return;
+  std::vector<int64_t> histogram(layers.size() + 1, 0), input_valid(layers.size(), 0);
+  int64_t valid = 0;
+  for (size_t i = 0; i < out.size(); ++i) {
+    ++histogram[static_cast<size_t>(count.data()[i])];
+    valid += std::isfinite(out.data()[i]) ? 1 : 0;
+  }
+  for (size_t k = 0; k < k_layers; ++k) {
+    const core::Raster<float>& r = layers[k];
+    for (int64_t y = w.y0; y < w.y1(); ++y) {
+      const float* row = r.row(y - r.window().y0) + (w.x0 - r.window().x0);
+      for (int64_t x = 0; x < w.width; ++x) input_valid[k] += std::isfinite(row[x]) ? 1 : 0;
+    }
+  }
+  counts_->Add(histogram, input_valid, valid);
+}
+
 tiling::Pipeline FusionSetup::pipeline() const {
   tiling::Pipeline p;
   p.branches = {stage.get()};
@@ -182,40 +293,28 @@ core::Result<FusionSetup> PrepareFusion(const FusionOptions& o, const tiling::En
   FusionSetup setup;
   // First: the engine holds GDAL's block cache within the memory plan from here on.
   setup.engine = std::make_unique<tiling::Engine>(eo);
-  std::vector<std::unique_ptr<tiling::RasterSource>> sources;
+  std::vector<std::unique_ptr<tiling::RasterSource>> sources, guide;
   for (const std::string& path : o.inputs) {
-    core::Result<std::unique_ptr<tiling::RasterSource>> s =
-        tiling::RasterSource::Open(path, 1, eo.block_size);
-    if (!s.ok()) return s.status();
-    const core::Dataset& ds = (*s)->dataset();
-    if (!ds.has_geotransform())
-      return core::Status::Failure(path +
-                                   ": the DSM has no geotransform (it must be georeferenced)");
-    if (ds.projection_wkt().empty())
-      return core::Status::Failure(path +
-                                   ": the DSM has no CRS; assign its grid's (gdal_edit.py "
-                                   "-a_srs EPSG:N " +
-                                   path + ")");
-    sources.push_back(std::move(s).value());
+    core::Result<std::unique_ptr<tiling::RasterSource>> src =
+        OpenGeoreferenced(path, 1, eo.block_size, "DSM");
+    if (!src.ok()) return src.status();
+    sources.push_back(std::move(src).value());
   }
   const core::Dataset& first = sources[0]->dataset();
-  const OGRSpatialReference first_srs(first.projection_wkt().c_str());
-  for (size_t i = 1; i < sources.size(); ++i) {
-    const core::Dataset& ds = sources[i]->dataset();
-    if (ds.width() != first.width() || ds.height() != first.height())
-      return core::Status::Failure(fmt::format("{} is {} x {} cells but {} is {} x {}: {}",
-                                               ds.path(), ds.width(), ds.height(), first.path(),
-                                               first.width(), first.height(), kOneGridHint));
-    if (!SameTransform(first.geotransform(), ds.geotransform()))
-      return core::Status::Failure(fmt::format("{} has the geotransform {} but {} has {}: {}",
-                                               ds.path(), FormatTransform(ds.geotransform()),
-                                               first.path(), FormatTransform(first.geotransform()),
-                                               kOneGridHint));
-    const OGRSpatialReference srs(ds.projection_wkt().c_str());
-    if (!srs.IsSame(&first_srs))
-      return core::Status::Failure(fmt::format("{} is in {} but {} is in {}: {}", ds.path(),
-                                               CrsName(ds), first.path(), CrsName(first),
-                                               kOneGridHint));
+  for (size_t i = 1; i < sources.size(); ++i)
+    if (core::Status st = CheckSameGrid(sources[i]->dataset(), first, kOneGridHint); !st.ok())
+      return st;
+  if (o.method == FusionMethod::kAdaptive) {
+    for (int band = 1;; ++band) {
+      core::Result<std::unique_ptr<tiling::RasterSource>> src =
+          OpenGeoreferenced(o.guide, band, eo.block_size, "guide");
+      if (!src.ok()) return src.status();
+      const int bands = src.value()->dataset().bands();
+      guide.push_back(std::move(src).value());
+      if (band >= bands) break;
+    }
+    if (core::Status st = CheckSameGrid(guide[0]->dataset(), first, kGuideGridHint); !st.ok())
+      return st;
   }
   setup.grid.transform = first.geotransform();
   setup.grid.width = first.width();
@@ -225,12 +324,38 @@ core::Result<FusionSetup> PrepareFusion(const FusionOptions& o, const tiling::En
   std::vector<int> ids;
   for (auto& s : sources) ids.push_back(setup.engine->AddSource(std::move(s)));
   setup.counts = std::make_unique<FusionCounts>(ids.size());
-  setup.stage = std::make_unique<MedianFusionStage>(std::move(ids), setup.grid.full_window(),
-                                                    o.min_count, setup.counts.get());
+  if (o.method == FusionMethod::kMedian) {
+    setup.stage = std::make_unique<MedianFusionStage>(std::move(ids), setup.grid.full_window(),
+                                                      o.min_count, setup.counts.get());
+  } else {
+    // Scene-wide guide range (a per-tile one would seam): sigma_c is given on a 0..255 scale.
+    std::vector<core::BandWindow> bands;
+    for (int b = 1; b <= static_cast<int>(guide.size()); ++b)
+      bands.push_back({o.guide, b, setup.grid.full_window()});
+    if (core::Status st =
+            core::SampledPercentiles(bands, 0.005, 0.995, &setup.guide_lo, &setup.guide_hi);
+        !st.ok())
+      return st;
+    if (!(setup.guide_hi > setup.guide_lo))
+      return core::Status::Failure(fmt::format(
+          "{}: the guide is flat (grey levels {} .. {}): it cannot steer the adaptive median; "
+          "use --fusion median",
+          o.guide, setup.guide_lo, setup.guide_hi));
+    AdaptiveMedianOptions a = o.adaptive;
+    a.min_count = o.min_count;
+    a.sigma_c = o.adaptive.sigma_c * (setup.guide_hi - setup.guide_lo) / 255.0;
+    setup.guide_sigma_c = a.sigma_c;
+    setup.guide_bands = static_cast<int>(guide.size());
+    std::vector<int> guide_ids;
+    for (auto& g : guide) guide_ids.push_back(setup.engine->AddSource(std::move(g)));
+    setup.stage = std::make_unique<AdaptiveFusionStage>(
+        std::move(ids), std::move(guide_ids), setup.grid.full_window(), a, setup.counts.get());
+  }
   core::LogInfo(
-      "fuse", "{} DSMs on a {} x {} grid at {} m ({}), median of >= {} values", o.inputs.size(),
+      "fuse", "{} DSMs on a {} x {} grid at {} m ({}), {} of >= {} values", o.inputs.size(),
       setup.grid.width, setup.grid.height, setup.grid.transform.PixelSizeX(),
-      setup.grid.epsg ? "EPSG " + std::to_string(setup.grid.epsg) : "its CRS", o.min_count);
+      setup.grid.epsg ? "EPSG " + std::to_string(setup.grid.epsg) : "its CRS",
+      o.method == FusionMethod::kMedian ? "median" : "adaptive median", o.min_count);
   return setup;
 }
 
@@ -246,8 +371,15 @@ core::Result<FusionRun> RunFusion(const FusionOptions& o, const tiling::EngineOp
     if (auto it = md.find("SAT2DSM_HEIGHTS"); it != md.end())
       wo.metadata["SAT2DSM_HEIGHTS"] = it->second;
   }
+  const bool adaptive = o.method == FusionMethod::kAdaptive;
+  const AdaptiveMedianOptions& a = o.adaptive;
   wo.metadata["SAT2DSM_FUSION"] =
-      fmt::format("median of {} DSMs, at least {} values per cell", o.inputs.size(), o.min_count);
+      adaptive ? fmt::format("adaptive median of {} DSMs guided by {} (radius {}, sigma_s {}, "
+                             "sigma_c {}, gamma {}), at least {} values per cell",
+                             o.inputs.size(), std::filesystem::path(o.guide).filename().string(),
+                             a.radius, a.sigma_s, a.sigma_c, a.gamma, o.min_count)
+               : fmt::format("median of {} DSMs, at least {} values per cell", o.inputs.size(),
+                             o.min_count);
   std::string names;
   for (const std::string& p : o.inputs)
     names += (names.empty() ? "" : ",") + std::filesystem::path(p).filename().string();
@@ -265,8 +397,18 @@ core::Result<FusionRun> RunFusion(const FusionOptions& o, const tiling::EngineOp
   nlohmann::json j = r->ToJson();
   j["command"] = "fuse";
   j["out"] = o.out;
-  j["method"] = "median";
+  j["method"] = adaptive ? "adaptive" : "median";
   j["min_count"] = o.min_count;
+  if (adaptive)
+    j["adaptive"] = {{"guide", o.guide},
+                     {"guide_bands", setup->guide_bands},
+                     {"radius", a.radius},
+                     {"sigma_s", a.sigma_s},
+                     {"sigma_c", a.sigma_c},
+                     {"gamma", a.gamma},
+                     // sigma_c is on a 0..255 scale of the guide's 0.5 / 99.5 percentiles
+                     {"guide_range", {setup->guide_lo, setup->guide_hi}},
+                     {"sigma_c_guide_units", setup->guide_sigma_c}};
   nlohmann::json inputs = nlohmann::json::array();
   for (size_t i = 0; i < o.inputs.size(); ++i)
     inputs.push_back({{"path", o.inputs[i]}, {"valid_cells", run.input_valid_cells[i]}});

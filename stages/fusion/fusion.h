@@ -1,7 +1,8 @@
 // Multi-pair DSM fusion (the seed paper's step 4): the per-cell median of several per-pair DSMs
-// that share one grid, tile by tile through the tiling engine, so memory stays within the
-// engine's budget whatever the grid size. The median discards the pair-dependent matching bias
-// that any single viewing geometry leaves (issue 7).
+// that share one grid, or the paper's adaptive median (eqs. 2-3, guided by an orthophoto on that
+// grid), tile by tile through the tiling engine, so memory stays within the engine's budget
+// whatever the grid size. The median discards the pair-dependent matching bias that any single
+// viewing geometry leaves (issue 7).
 //
 //   FusionOptions o; o.inputs = {"pair_12.tif", "pair_23.tif", "pair_13.tif"}; o.out = "fused.tif";
 //   core::Result<FusionRun> r = RunFusion(o, tiling::EngineOptions{});  // COG + <stem>.report.json
@@ -16,11 +17,17 @@
 #include <vector>
 
 #include "core/status.h"
+#include "stages/fusion/adaptive_median.h"
 #include "tiling/engine.h"
 #include "tiling/stage.h"
 #include "tiling/tile_grid.h"
 
 namespace sat2dsm::stages::fusion {
+
+enum class FusionMethod {
+  kMedian,    // per cell, the median of the inputs' values
+  kAdaptive,  // the median over the guide-similar cells of a window (AdaptiveMedian)
+};
 
 struct FusionOptions {
   // Per-pair DSM GeoTIFFs (Float32 or any GDAL raster type), band 1; NaN and the band's nodata
@@ -30,6 +37,12 @@ struct FusionOptions {
   std::string report;  // run report JSON; empty = <out stem>.report.json
   // A cell is written only where at least this many inputs have a value (1 .. inputs.size()).
   int min_count = 1;
+  FusionMethod method = FusionMethod::kMedian;
+  // kAdaptive: the guide raster, all its bands (e.g. `sat2dsm ortho` of one view on a DSM of this
+  // grid), on the DSMs' grid. Its joint 0.5 / 99.5 percentiles are mapped to 0 .. 255 before
+  // eq. 2, so `adaptive.sigma_c` means the same for 8-bit, 11-bit and float guides.
+  std::string guide;
+  AdaptiveMedianOptions adaptive;  // kAdaptive only; its min_count is ignored (min_count above)
 
   core::Status Validate() const;
 };
@@ -78,13 +91,38 @@ class MedianFusionStage : public tiling::SourceStage {
   FusionCounts* counts_;
 };
 
+// The adaptive median stage: sources are the K input DSMs then the guide's C bands, all on the
+// output grid; the footprint of an output window is that window grown by the radius (the engine
+// derives the tile halo from it), clipped to the grid. Per cell, AdaptiveMedian with
+// `options.sigma_c` already in the guide's own units.
+class AdaptiveFusionStage : public tiling::SourceStage {
+ public:
+  AdaptiveFusionStage(std::vector<int> layers, std::vector<int> guide, core::Window extent,
+                      AdaptiveMedianOptions options, FusionCounts* counts = nullptr);
+
+  std::string name() const override { return "fusion"; }
+  std::vector<tiling::SourceRequest> Footprint(const core::Window& out) const override;
+  void Process(std::span<const core::Raster<float>> inputs, core::Raster<float>& out,
+               tiling::Scratch& scratch) const override;
+
+ private:
+  std::vector<int> layers_, guide_;
+  core::Window extent_;
+  AdaptiveMedianOptions options_;
+  FusionCounts* counts_;
+};
+
 // Opens and checks the inputs (one grid, a CRS each) and builds the engine and the stage; shared
 // by RunFusion and the tests, which run the same pipeline into memory. Nothing is written.
 struct FusionSetup {
   std::unique_ptr<tiling::Engine> engine;
   std::unique_ptr<FusionCounts> counts;
-  std::unique_ptr<MedianFusionStage> stage;
-  tiling::OutputGrid grid;  // the inputs' common grid
+  std::unique_ptr<tiling::SourceStage> stage;  // MedianFusionStage or AdaptiveFusionStage
+  tiling::OutputGrid grid;                     // the inputs' common grid
+  // kAdaptive: the guide's robust range (joint 0.5 / 99.5 percentiles, guide units) and the
+  // sigma_c handed to the kernel, sigma_c * (hi - lo) / 255 in guide units.
+  double guide_lo = 0, guide_hi = 0, guide_sigma_c = 0;
+  int guide_bands = 0;
   tiling::Pipeline pipeline() const;
 };
 core::Result<FusionSetup> PrepareFusion(const FusionOptions& options,

@@ -15,6 +15,7 @@
 #include <random>
 
 #include "core/gdal_io.h"
+#include "tests/stages/fusion/fusion_test_support.h"
 #include "tests/test_support.h"
 #include "tests/tiling/seam_suite.h"
 #include "tiling/tile_grid.h"
@@ -22,55 +23,7 @@
 namespace sat2dsm::stages::fusion {
 namespace {
 
-constexpr float kNan = std::numeric_limits<float>::quiet_NaN();
-constexpr double kX0 = 500000.0, kYMax = 4650000.0, kRes = 0.5;  // metres, UTM 31N
-
-core::GeoTiffOptions GridOptions(int epsg = 32631, double x0 = kX0) {
-  core::GeoTiffOptions o;
-  o.wkt = tiling::WktFromEpsg(epsg).value();
-  o.transform = core::GeoTransform::NorthUp(x0, kYMax, kRes);
-  return o;
-}
-
-// Heights 100 .. 140 m with holes: a fraction `holes` of the cells NaN; whole metres when
-// `integer` (for the Int16 input).
-core::Raster<float> Planted(int64_t w, int64_t h, uint32_t seed, double holes, bool integer) {
-  std::mt19937 rng(seed);
-  std::uniform_real_distribution<float> z(100.0f, 140.0f);
-  std::uniform_real_distribution<double> u(0, 1);
-  core::Raster<float> r(w, h);
-  for (float& v : r.values()) {
-    v = integer ? std::round(z(rng)) : z(rng);
-    if (u(rng) < holes) v = kNan;
-  }
-  return r;
-}
-
-// The reference: sort the finite values, middle one or mean of the two middle ones.
-float ReferenceMedian(std::vector<float> v, int min_count) {
-  std::erase_if(v, [](float x) { return !std::isfinite(x); });
-  if (static_cast<int>(v.size()) < min_count || v.empty()) return kNan;
-  std::sort(v.begin(), v.end());
-  const size_t n = v.size();
-  if (n % 2 == 1) return v[n / 2];
-  return static_cast<float>(0.5 * (static_cast<double>(v[n / 2 - 1]) + v[n / 2]));
-}
-
-core::Raster<float> ReadAll(const std::string& path) {
-  core::Dataset ds = std::move(core::Dataset::Open(path)).value();
-  return ds.ReadFloat(ds.full_window(), 1, kNan);
-}
-
-bool SameBits(float a, float b) { return (std::isnan(a) && std::isnan(b)) || a == b; }
-
-tiling::EngineOptions Quiet(int64_t tile_size = 512, int threads = 1) {
-  tiling::EngineOptions e;
-  e.tile_size = tile_size;
-  e.threads = threads;
-  e.progress = false;
-  e.memory_budget = size_t{256} << 20;
-  return e;
-}
+using namespace fixtures;  // NOLINT: the shared fusion test helpers
 
 TEST(MedianOf, MatchesSortedReferenceAboveTheInsertionSortSize) {
   std::mt19937 rng(7);
