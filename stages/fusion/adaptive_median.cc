@@ -34,9 +34,10 @@ struct Offset {
 
 // Per-thread buffers, kept across calls (tiling::Scratch).
 struct Buffers {
+  size_t stride = 8;           // floats per packed cell: K rounded up to a multiple of 8
   std::vector<uint8_t> count;  // finite heights per packed cell
-  std::vector<float> heights;  // K per packed cell, the finite ones first
-  std::vector<float> guide;    // C per packed cell, NaN outside L
+  std::vector<float> heights;  // `stride` per packed cell, the finite ones first
+  std::vector<double> guide;   // C per packed cell (double: eq. 2's arithmetic), NaN outside L
   std::vector<float> candidates;
   std::vector<Offset> offsets;
 };
@@ -70,16 +71,18 @@ void Pack(std::span<const core::Raster<float>> layers, std::span<const core::Ras
           const core::Window& region, Buffers& b) {
   const size_t k_layers = layers.size(), c_bands = guide.size();
   const size_t cells = static_cast<size_t>(region.area());
+  b.stride = (k_layers + 7) / 8 * 8;
   b.count.assign(cells, 0);
-  b.heights.assign(cells * k_layers, kNan);
-  b.guide.assign(cells * c_bands, kNan);
+  // Slots past a cell's count are copied but never counted: no need to clear them.
+  if (b.heights.size() < cells * b.stride) b.heights.resize(cells * b.stride);
+  b.guide.assign(cells * c_bands, std::numeric_limits<double>::quiet_NaN());
   const core::Window& l = layers[0].window();
   const core::Window inside = region.Intersect(l);
   for (int64_t y = inside.y0; y < inside.y1(); ++y)
     for (int64_t x = inside.x0; x < inside.x1(); ++x) {
       const size_t j = static_cast<size_t>((y - region.y0) * region.width + (x - region.x0));
       const int64_t lx = x - l.x0, ly = y - l.y0;
-      float* h = &b.heights[j * k_layers];
+      float* h = &b.heights[j * b.stride];
       uint8_t n = 0;
       for (size_t k = 0; k < k_layers; ++k) {
         const float v = layers[k](lx, ly);
@@ -88,6 +91,74 @@ void Pack(std::span<const core::Raster<float>> layers, std::span<const core::Ras
       b.count[j] = n;
       for (size_t c = 0; c < c_bands; ++c) b.guide[j * c_bands + c] = guide[c](lx, ly);
     }
+}
+
+// What FuseRows reads: the options, the packed buffers and their layout.
+struct Kernel {
+  const AdaptiveMedianOptions& o;
+  Buffers& b;
+  int64_t region_width;  // packed cells per row (the output window grown by the radius)
+  size_t bands;
+};
+
+// Squared guide difference between packed cells a and b, summed over the bands in order.
+template <int kBands>
+double GuideDistance2(const double* a, const double* b, size_t bands) {
+  const size_t c_bands = kBands > 0 ? static_cast<size_t>(kBands) : bands;
+  double c2 = 0;
+  for (size_t c = 0; c < c_bands; ++c) {
+    const double d = a[c] - b[c];
+    c2 += d * d;
+  }
+  return c2;
+}
+
+// The output window, row by row. kBands: the guide's band count when known at compile time
+// (1, 3), else 0.
+template <int kBands>
+void FuseRows(const Kernel& k, core::Raster<float>& out, core::Raster<float>* count) {
+  const AdaptiveMedianOptions& o = k.o;
+  Buffers& b = k.b;
+  const core::Window& w = out.window();
+  const int64_t stride = static_cast<int64_t>(b.stride), bands = static_cast<int64_t>(k.bands);
+  // `stride` slack: every window cell copies all its slots (whole 32-byte blocks, no branch) and
+  // advances by its finite count only when it is in AW.
+  b.candidates.resize(b.stride * (b.offsets.size() + 1));
+  const double two_c2 = 2 * o.sigma_c * o.sigma_c;
+  const float* heights = b.heights.data();
+  const uint8_t* counts = b.count.data();
+  const double* g = b.guide.data();
+  float* cand = b.candidates.data();
+  const std::span<const Offset> around = std::span<const Offset>(b.offsets).subspan(1);
+  for (int64_t y = 0; y < w.height; ++y) {
+    float* dst = out.row(y);
+    float* cnt = count ? count->row(y) : nullptr;
+    float hint = kNan;  // the previous cell's height: a good first pivot for the median
+    for (int64_t x = 0; x < w.width; ++x) {
+      const int64_t j0 = (y + o.radius) * k.region_width + (x + o.radius);
+      if (cnt) cnt[x] = counts[j0];
+      std::copy_n(heights + j0 * stride, stride, cand);
+      size_t n = counts[j0];  // x0 is always in AW
+      const double* g0 = g + j0 * bands;
+      bool centre_guide = true;
+      for (int64_t c = 0; c < bands; ++c) centre_guide = centre_guide && !std::isnan(g0[c]);
+      // No guide at x0: AW = {x0}, the plain per-cell median.
+      for (const Offset& f : centre_guide ? around : std::span<const Offset>()) {
+        const int64_t j = j0 + f.step;
+        const double c2 = GuideDistance2<kBands>(g + j * bands, g0, k.bands);
+        bool in = c2 < f.below;
+        // Within the rounding band of the threshold: eq. 2 as written (NaN guide: out).
+        if (!in && c2 <= f.above) [[unlikely]]
+          in = std::exp(-f.spatial - c2 / two_c2) > o.gamma;
+        std::copy_n(heights + j * stride, stride, cand + n);
+        n += in ? counts[j] : 0;
+      }
+      const float z =
+          static_cast<int>(n) >= o.min_count ? MedianOf(std::span<float>(cand, n), hint) : kNan;
+      dst[x] = z;
+      hint = z;
+    }
+  }
 }
 
 void CheckWindows(std::span<const core::Raster<float>> layers,
@@ -143,44 +214,16 @@ void AdaptiveMedian(std::span<const core::Raster<float>> layers,
   const core::Window region = w.Expanded(o.radius);
   Pack(layers, guide, region, b);
   MakeOffsets(o, region.width, b.offsets);
-  const size_t k_layers = layers.size(), c_bands = guide.size();
-  // K slack: every cell copies all K slots and advances by its finite count.
-  b.candidates.resize(k_layers * (b.offsets.size() + 1));
-  const double two_c2 = 2 * o.sigma_c * o.sigma_c;
-  const float* heights = b.heights.data();
-  const float* g = b.guide.data();
-  float* cand = b.candidates.data();
-  for (int64_t y = 0; y < w.height; ++y) {
-    float* dst = out.row(y);
-    float* cnt = count ? count->row(y) : nullptr;
-    for (int64_t x = 0; x < w.width; ++x) {
-      const int64_t j0 = (y + o.radius) * region.width + (x + o.radius);
-      if (cnt) cnt[x] = b.count[static_cast<size_t>(j0)];
-      const float* g0 = g + j0 * static_cast<int64_t>(c_bands);
-      bool centre_guide = true;
-      for (size_t c = 0; c < c_bands; ++c) centre_guide = centre_guide && !std::isnan(g0[c]);
-      size_t n = 0;
-      for (const Offset& f : b.offsets) {
-        const int64_t j = j0 + f.step;
-        if (f.step != 0) {
-          if (!centre_guide) break;  // no guide at x0: the plain per-cell median
-          const float* gj = g + j * static_cast<int64_t>(c_bands);
-          double c2 = 0;
-          for (size_t c = 0; c < c_bands; ++c) {
-            const double d = static_cast<double>(gj[c]) - static_cast<double>(g0[c]);
-            c2 += d * d;
-          }
-          if (!(c2 < f.below)) {
-            if (!(c2 <= f.above)) continue;  // clearly out, or no guide there (NaN)
-            if (!(std::exp(-f.spatial - c2 / two_c2) > o.gamma)) continue;
-          }
-        }
-        const float* h = heights + j * static_cast<int64_t>(k_layers);
-        std::copy_n(h, k_layers, cand + n);
-        n += b.count[static_cast<size_t>(j)];
-      }
-      dst[x] = static_cast<int>(n) >= o.min_count ? MedianOf(std::span<float>(cand, n)) : kNan;
-    }
+  const Kernel k{o, b, region.width, guide.size()};
+  switch (guide.size()) {  // the band loop unrolled for the usual grey and RGB guides
+    case 1:
+      FuseRows<1>(k, out, count);
+      break;
+    case 3:
+      FuseRows<3>(k, out, count);
+      break;
+    default:
+      FuseRows<0>(k, out, count);
   }
 }
 

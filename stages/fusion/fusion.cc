@@ -123,7 +123,84 @@ core::Status FusionOptions::Validate() const {
   return core::Status::Ok();
 }
 
-float MedianOf(std::span<float> v) {
+namespace {
+
+// Branchless Lomuto partition of a[0, n): the x with less(x) first; returns their number. No
+// branch depends on the data, so the noisy heights of a window cost no mispredictions.
+template <typename Less>
+size_t Partition(float* a, size_t n, Less less) {
+  size_t j = 0;
+  for (size_t i = 0; i < n; ++i) {
+    const float x = a[i];
+    a[i] = a[j];
+    a[j] = x;
+    j += less(x) ? 1 : 0;
+  }
+  return j;
+}
+
+// The k-th smallest of a[0, n) (0-based); reorders a so that a[i] <= a[k] <= a[j] for i < k < j.
+// Quickselect with branchless partitions: the first pivot is `hint` when finite (it need not be
+// one of the values), then the median of three; a target within 3 of either end of the range is
+// finished by min/max extraction, small ranges by insertion sort.
+float SelectKth(float* a, size_t n, size_t k, float hint) {
+  size_t lo = 0, hi = n;  // a[lo, hi) holds rank k; everything left <= it <= everything right
+  for (int level = 0; hi - lo > 16; ++level) {
+    if (k - lo <= 3) {  // the (k - lo)-th smallest: pull the minima to the front
+      for (; lo < k; ++lo) {
+        size_t m = lo;
+        for (size_t i = lo + 1; i < hi; ++i) m = a[i] < a[m] ? i : m;
+        std::swap(a[lo], a[m]);
+      }
+      size_t m = lo;
+      for (size_t i = lo + 1; i < hi; ++i) m = a[i] < a[m] ? i : m;
+      std::swap(a[lo], a[m]);
+      return a[k];
+    }
+    if (hi - 1 - k <= 3) {  // near the top: the maxima to the back
+      for (size_t top = hi; top > k; --top) {
+        size_t m = lo;
+        for (size_t i = lo + 1; i < top; ++i) m = a[i] > a[m] ? i : m;
+        std::swap(a[top - 1], a[m]);
+      }
+      return a[k];
+    }
+    if (level >= 24) {  // adversarial pivots: give up on them
+      std::nth_element(a + lo, a + k, a + hi);
+      return a[k];
+    }
+    const bool from_hint = level == 0 && std::isfinite(hint);
+    float p = hint;
+    if (!from_hint) {
+      const float x = a[lo], y = a[lo + (hi - lo) / 2], z = a[hi - 1];
+      p = std::max(std::min(x, y), std::min(std::max(x, y), z));
+    }
+    const size_t j = lo + Partition(a + lo, hi - lo, [p](float x) { return x < p; });
+    if (k < j) {
+      hi = j;
+      continue;
+    }
+    if (from_hint) {  // the hint need not be a value: no "equal" block
+      lo = j;
+      continue;
+    }
+    // p is one of a[lo, hi): a[j, e) == p is not empty, so every level makes progress.
+    const size_t e = j + Partition(a + j, hi - j, [p](float x) { return x <= p; });
+    if (k < e) return p;
+    lo = e;
+  }
+  for (size_t i = lo + 1; i < hi; ++i) {
+    const float x = a[i];
+    size_t j = i;
+    for (; j > lo && a[j - 1] > x; --j) a[j] = a[j - 1];
+    a[j] = x;
+  }
+  return a[k];
+}
+
+}  // namespace
+
+float MedianOf(std::span<float> v, float hint) {
   const size_t n = v.size();
   if (n == 0) return kNan;
   if (n <= 32) {
@@ -137,11 +214,12 @@ float MedianOf(std::span<float> v) {
     if (n % 2 == 1) return v[n / 2];
     return static_cast<float>(0.5 * (static_cast<double>(v[n / 2 - 1]) + v[n / 2]));
   }
-  const auto mid = v.begin() + static_cast<std::ptrdiff_t>(n / 2);
-  std::nth_element(v.begin(), mid, v.end());
-  if (n % 2 == 1) return *mid;
-  const float below = *std::max_element(v.begin(), mid);
-  return static_cast<float>(0.5 * (static_cast<double>(below) + *mid));
+  const size_t k = (n - 1) / 2;  // the lower middle
+  const float below = SelectKth(v.data(), n, k, hint);
+  if (n % 2 == 1) return below;
+  float above = v[k + 1];  // the upper middle: the least of what SelectKth left above rank k
+  for (size_t i = k + 2; i < n; ++i) above = v[i] < above ? v[i] : above;
+  return static_cast<float>(0.5 * (static_cast<double>(below) + above));
 }
 
 FusionCounts::FusionCounts(size_t inputs) : histogram_(inputs + 1), input_valid_(inputs) {}

@@ -10,6 +10,7 @@
 
 #include <atomic>
 #include <cstdint>
+#include <limits>
 #include <memory>
 #include <nlohmann/json.hpp>
 #include <span>
@@ -49,7 +50,9 @@ struct FusionOptions {
 
 // Median of the values in `v` (reordered in place; none may be NaN): the middle value for an odd
 // count, the mean of the two middle values (computed in double) for an even one; NaN when empty.
-float MedianOf(std::span<float> v);
+// `hint` (optional): a value expected near the median (e.g. the neighbouring cell's), used as the
+// first pivot of the selection; it changes the speed only, never the result.
+float MedianOf(std::span<float> v, float hint = std::numeric_limits<float>::quiet_NaN());
 
 // Per-cell tallies of a fusion run, added to by every tile (thread-safe). Each output cell is
 // counted once: the stage's window is the tile's core (no halo, no grid stages after it).

@@ -25,15 +25,31 @@ namespace {
 
 using namespace fixtures;  // NOLINT: the shared fusion test helpers
 
-TEST(MedianOf, MatchesSortedReferenceAboveTheInsertionSortSize) {
+// Sizes around the insertion-sort limit and up to 300 (the adaptive median's K x |AW|), distinct
+// values, heavy ties (whole numbers 0..4) and all equal, each with no hint, a hint near the
+// median, one below and one above every value: always the sorted reference, bit for bit.
+TEST(MedianOf, MatchesSortedReferenceForAnySizeTiesAndHint) {
   std::mt19937 rng(7);
   std::uniform_real_distribution<float> z(-50, 50);
-  for (size_t n : {1, 2, 3, 31, 32, 33, 34, 64, 101}) {
-    std::vector<float> v(n);
-    for (float& x : v) x = z(rng);
-    const float want = ReferenceMedian(v, 1);
-    EXPECT_EQ(MedianOf(v), want) << n << " values";
-  }
+  std::uniform_int_distribution<int> tie(0, 4);
+  int64_t cases = 0, differing = 0;
+  for (size_t n = 1; n <= 300; n += n < 40 ? 1 : 7)
+    for (int kind = 0; kind < 3; ++kind) {
+      std::vector<float> v(n);
+      for (float& x : v) x = kind == 0 ? z(rng) : kind == 1 ? static_cast<float>(tie(rng)) : 2.5f;
+      const float want = ReferenceMedian(v, 1);
+      for (float hint : {kNan, want + 0.01f, -1000.0f, 1000.0f}) {
+        std::vector<float> w = v;
+        ++cases;
+        differing += SameBits(MedianOf(w, hint), want) ? 0 : 1;
+        std::sort(w.begin(), w.end());
+        std::vector<float> sorted = v;
+        std::sort(sorted.begin(), sorted.end());
+        EXPECT_EQ(w, sorted) << "MedianOf must only reorder the values (" << n << ")";
+      }
+    }
+  EXPECT_EQ(differing, 0) << "of " << cases;
+  EXPECT_GT(cases, 900);
   std::vector<float> none;
   EXPECT_TRUE(std::isnan(MedianOf(none)));
 }
