@@ -13,11 +13,13 @@
 #include "core/gdal_io.h"
 #include "core/rpc.h"
 #include "core/rpc_io.h"
+#include "stages/pairs/pairs.h"
 
 namespace sat2dsm::apps {
 namespace {
 
 using nlohmann::json;
+namespace pairs = stages::pairs;
 
 struct ImageInfo {
   std::string path;
@@ -82,32 +84,10 @@ ImageInfo Inspect(const std::string& path) {
   return info;
 }
 
-// Corners UL, UR, LR, LL, UL (closed ring, GeoJSON order) at height h; nullopt where the RPC does
-// not invert.
-std::vector<std::optional<Eigen::Vector2d>> Footprint(const ImageInfo& info, double h) {
-  const double cols[] = {info.col0, info.col1, info.col1, info.col0, info.col0};
-  const double rows[] = {info.row0, info.row0, info.row1, info.row1, info.row0};
-  std::vector<std::optional<Eigen::Vector2d>> ring;
-  for (int i = 0; i < 5; ++i) {
-    const core::LocalizeResult g = info.camera->Localize(cols[i], rows[i], h);
-    if (g.converged)
-      ring.emplace_back(Eigen::Vector2d(g.lon, g.lat));
-    else
-      ring.emplace_back(std::nullopt);
-  }
-  return ring;
-}
+pairs::ImageBox Box(const ImageInfo& info) { return {info.col0, info.row0, info.col1, info.row1}; }
 
-// Ground sample distance at a ground point: metres on the ground (at fixed height) per pixel step
-// along columns and rows.
-Eigen::Vector2d GsdMetres(const core::RpcCamera& cam, double lon, double lat, double h) {
-  const Eigen::Matrix<double, 2, 3> j = cam.Jacobian(lon, lat, h);
-  const Eigen::Vector2d mpd = core::MetresPerDegree(lat, h);
-  Eigen::Matrix2d jm;  // pixels per metre east / north
-  jm.col(0) = j.col(0) / mpd.x();
-  jm.col(1) = j.col(1) / mpd.y();
-  const Eigen::Matrix2d inv = jm.inverse();  // metres per pixel
-  return {inv.col(0).norm(), inv.col(1).norm()};
+std::vector<std::optional<Eigen::Vector2d>> Footprint(const ImageInfo& info, double h) {
+  return pairs::Footprint(*info.camera, Box(info), h);
 }
 
 struct PairInfo {
@@ -116,21 +96,6 @@ struct PairInfo {
   double angle_deg;
   bool inside_both;
 };
-
-bool InsideBox(const ImageInfo& info, const Eigen::Vector2d& px) {
-  return px.x() >= info.col0 && px.x() <= info.col1 && px.y() >= info.row0 && px.y() <= info.row1;
-}
-
-// Lon/lat bounding box of the footprint at height h: {min_lon, min_lat, max_lon, max_lat}.
-std::optional<Eigen::Vector4d> FootprintBox(const ImageInfo& info, double h) {
-  Eigen::Vector4d box(1e300, 1e300, -1e300, -1e300);
-  for (const auto& p : Footprint(info, h)) {
-    if (!p) return std::nullopt;
-    box << std::min(box(0), p->x()), std::min(box(1), p->y()), std::max(box(2), p->x()),
-        std::max(box(3), p->y());
-  }
-  return box;
-}
 
 // For each pair, the angle at the centre of the overlap of the two footprints' lon/lat boxes (at
 // the mean centre height); pairs whose footprints do not overlap get no angle.
@@ -141,16 +106,14 @@ std::vector<PairInfo> Pairs(const std::vector<ImageInfo>& images) {
       const ImageInfo &a = images[i], &b = images[j];
       if (!a.camera || !b.camera) continue;
       PairInfo p{i, j, core::kNaN, core::kNaN, (a.h_centre + b.h_centre) / 2, core::kNaN, false};
-      const auto ba = FootprintBox(a, p.h), bb = FootprintBox(b, p.h);
-      if (ba && bb) {
-        const double lon0 = std::max((*ba)(0), (*bb)(0)), lat0 = std::max((*ba)(1), (*bb)(1));
-        const double lon1 = std::min((*ba)(2), (*bb)(2)), lat1 = std::min((*ba)(3), (*bb)(3));
-        if (lon0 < lon1 && lat0 < lat1) {
-          p.lon = (lon0 + lon1) / 2, p.lat = (lat0 + lat1) / 2;
-          p.angle_deg = core::IntersectionAngleDeg(*a.camera, *b.camera, p.lon, p.lat, p.h);
-          p.inside_both = InsideBox(a, a.camera->Project(p.lon, p.lat, p.h)) &&
-                          InsideBox(b, b.camera->Project(p.lon, p.lat, p.h));
-        }
+      const std::optional<pairs::Aoi> overlap =
+          pairs::FootprintOverlap({*a.camera, *b.camera}, {Box(a), Box(b)}, p.h);
+      if (overlap) {
+        const Eigen::Vector2d c = overlap->Centre();
+        p.lon = c.x(), p.lat = c.y();
+        p.angle_deg = core::IntersectionAngleDeg(*a.camera, *b.camera, p.lon, p.lat, p.h);
+        p.inside_both = Box(a).Contains(a.camera->Project(p.lon, p.lat, p.h)) &&
+                        Box(b).Contains(b.camera->Project(p.lon, p.lat, p.h));
       }
       out.push_back(p);
     }
@@ -210,12 +173,11 @@ json ToJson(const std::vector<ImageInfo>& images, const std::vector<PairInfo>& p
                      {"lon", lon},
                      {"lat", lat},
                      {"h", im.h_centre}};
-      const Eigen::Vector2d ae =
-          core::AzimuthElevationDeg(im.camera->ViewingDirection(lon, lat, im.h_centre));
-      j["satellite"] = {
-          {"azimuth_deg", ae.x()}, {"elevation_deg", ae.y()}, {"incidence_deg", 90.0 - ae.y()}};
-      const Eigen::Vector2d gsd = GsdMetres(*im.camera, lon, lat, im.h_centre);
-      j["gsd_m"] = {{"col", gsd.x()}, {"row", gsd.y()}};
+      const pairs::LookAngles look = pairs::LookAt(*im.camera, lon, lat, im.h_centre);
+      j["satellite"] = {{"azimuth_deg", look.azimuth_deg},
+                        {"elevation_deg", look.elevation_deg},
+                        {"incidence_deg", look.incidence_deg}};
+      j["gsd_m"] = {{"col", look.gsd_m.x()}, {"row", look.gsd_m.y()}};
     } else {
       j["centre"] = j["satellite"] = j["gsd_m"] = nullptr;
     }
@@ -226,7 +188,7 @@ json ToJson(const std::vector<ImageInfo>& images, const std::vector<PairInfo>& p
     out["pairs"].push_back({{"a", p.a},
                             {"b", p.b},
                             {"intersection_angle_deg", Nullable(p.angle_deg)},
-                            {"base_to_height", Nullable(2 * std::tan(p.angle_deg * M_PI / 360.0))},
+                            {"base_to_height", Nullable(pairs::BaseToHeight(p.angle_deg))},
                             {"at", {{"lon", p.lon}, {"lat", p.lat}, {"h", p.h}}},
                             {"inside_both", p.inside_both}});
   return out;
@@ -278,13 +240,11 @@ void PrintText(const std::vector<ImageInfo>& images, const std::vector<PairInfo>
     }
     const double lon = im.centre_lonlat->x(), lat = im.centre_lonlat->y();
     std::printf("  centre:     %s at h = %.1f m\n", LonLat(im.centre_lonlat).c_str(), im.h_centre);
-    const Eigen::Vector2d ae =
-        core::AzimuthElevationDeg(im.camera->ViewingDirection(lon, lat, im.h_centre));
-    std::printf("  satellite:  azimuth %.3f deg, elevation %.3f deg (incidence %.3f deg)\n", ae.x(),
-                ae.y(), 90 - ae.y());
-    const Eigen::Vector2d gsd = GsdMetres(*im.camera, lon, lat, im.h_centre);
-    std::printf("  GSD:        %.3f m per column, %.3f m per row (at the centre)\n", gsd.x(),
-                gsd.y());
+    const pairs::LookAngles look = pairs::LookAt(*im.camera, lon, lat, im.h_centre);
+    std::printf("  satellite:  azimuth %.3f deg, elevation %.3f deg (incidence %.3f deg)\n",
+                look.azimuth_deg, look.elevation_deg, look.incidence_deg);
+    std::printf("  GSD:        %.3f m per column, %.3f m per row (at the centre)\n", look.gsd_m.x(),
+                look.gsd_m.y());
   }
   if (!pairs.empty()) {
     std::printf(
@@ -294,7 +254,7 @@ void PrintText(const std::vector<ImageInfo>& images, const std::vector<PairInfo>
         std::printf("  [%zu]-[%zu]  no overlap: the footprints do not intersect\n", p.a, p.b);
       else
         std::printf("  [%zu]-[%zu]  %.3f deg  (B/H %.3f)%s\n", p.a, p.b, p.angle_deg,
-                    2 * std::tan(p.angle_deg * M_PI / 360.0),
+                    pairs::BaseToHeight(p.angle_deg),
                     p.inside_both ? "" : "  warning: the point is outside one of the images");
   }
 }

@@ -226,6 +226,10 @@ TEST(InfoCli, TripletJsonMatchesTheLibrary) {
     EXPECT_LE(el, 90.0);
     EXPECT_NEAR(im["gsd_m"]["col"].get<double>(), 0.5, 0.25);  // Pleiades pan: ~0.7 m native
   }
+  // The angles info printed at main 3235ff8, before it took its pair figures from stages/pairs.
+  const double earlier_deg[] = {6.475456751095686, 12.843247906511795, 6.367722948017341};
+  for (int k = 0; k < 3; ++k)
+    EXPECT_NEAR(j["pairs"][k]["intersection_angle_deg"].get<double>(), earlier_deg[k], 1e-12);
   for (const nlohmann::json& p : j["pairs"]) {
     const int ia = p["a"], ib = p["b"];
     const double lon = p["at"]["lon"], lat = p["at"]["lat"], h = p["at"]["h"];
