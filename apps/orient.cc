@@ -18,6 +18,7 @@ void RegisterOrientCommand(CLI::App& app, CommandContext& ctx) {
     std::vector<std::string> images;
     std::string out, model = "shift", features = "sift", loss = "huber", gauge = "reference";
     std::string reference, on_weak_view = "exclude", registration_loss = "truncated-lsq";
+    std::string pairs;
     orientation::OrientOptions o;
   };
   auto a = std::make_shared<Args>();
@@ -95,6 +96,9 @@ void RegisterOrientCommand(CLI::App& app, CommandContext& ctx) {
       ->capture_default_str();
   sub->add_option("--max-features", t.max_features, "features per window and image")
       ->capture_default_str();
+  sub->add_option("--pairs", a->pairs,
+                  "match only these pairs, 1-based as the images are listed (e.g. 1-2,2-3); they "
+                  "must tie every image into one block; default: every pair");
   sub->add_option("--threads", a->o.threads,
                   "worker threads for the tie points (pairs in parallel); 0 = all cores")
       ->capture_default_str();
@@ -109,6 +113,12 @@ void RegisterOrientCommand(CLI::App& app, CommandContext& ctx) {
     o.bundle.gauge = orientation::ParseGauge(a->gauge, "--gauge");
     o.bundle.on_weak_view = orientation::ParseWeakViewPolicy(a->on_weak_view, "--on-weak-view");
     o.reference = a->reference;
+    if (!a->pairs.empty()) {
+      core::Result<std::vector<std::pair<int, int>>> pairs =
+          orientation::ParsePairList(a->pairs, static_cast<int>(a->images.size()), "--pairs");
+      if (!pairs.ok()) throw core::Error("orient: " + pairs.message());
+      o.pairs = *pairs;
+    }
     o.registration.loss =
         orientation::ParseRegistrationLoss(a->registration_loss, "--registration-loss");
     if (core::Status s = o.Validate(); !s.ok()) throw core::Error("orient: " + s.message());

@@ -2,6 +2,7 @@
 #include "stages/orientation/orientation.h"
 
 #include <fmt/format.h>
+#include <fmt/ranges.h>
 #include <tbb/parallel_for.h>
 #include <tbb/task_arena.h>
 
@@ -10,6 +11,7 @@
 #include <fstream>
 #include <map>
 #include <set>
+#include <sstream>
 #include <utility>
 
 #include "core/gdal_io.h"
@@ -127,7 +129,74 @@ void LoadPreviousOrientation(const std::string& dir, OrientResult& r) {
   }
 }
 
+// The pairs to match: OrientOptions::pairs, or every pair. A given set must connect all images,
+// else the adjustment would have nothing tying some of them to the reference.
+std::vector<std::pair<int, int>> PairJobs(const OrientOptions& o,
+                                          const std::vector<std::string>& stems) {
+  const int n = static_cast<int>(stems.size());
+  std::vector<std::pair<int, int>> jobs = o.pairs;
+  if (jobs.empty()) {
+    for (int i = 0; i < n; ++i)
+      for (int j = i + 1; j < n; ++j) jobs.emplace_back(i, j);
+    return jobs;
+  }
+  std::vector<int> group(n);
+  for (int i = 0; i < n; ++i) group[i] = i;
+  auto find = [&](int v) {
+    while (group[v] != v) v = group[v] = group[group[v]];
+    return v;
+  };
+  for (const auto& [a, b] : jobs) {
+    if (a < 0 || b < 0 || a >= n || b >= n || a == b)
+      throw core::Error(
+          fmt::format("orient: pair {}-{} is not a pair of two of the {} images (1-based numbers)",
+                      a + 1, b + 1, n));
+    group[find(b)] = find(a);
+  }
+  std::map<int, std::vector<std::string>> groups;
+  for (int i = 0; i < n; ++i) groups[find(i)].push_back(stems[i]);
+  if (groups.size() > 1) {
+    std::string what;
+    for (const auto& [root, members] : groups)
+      what += fmt::format("{}{{{}}}", what.empty() ? "" : ", ", fmt::join(members, " "));
+    throw core::Error(fmt::format(
+        "orient: --pairs leaves the images in {} groups no pair ties together: {}; add a pair "
+        "between each group and the others",
+        groups.size(), what));
+  }
+  for (auto& [a, b] : jobs)
+    if (a > b) std::swap(a, b);
+  return jobs;
+}
+
 }  // namespace
+
+core::Result<std::vector<std::pair<int, int>>> ParsePairList(const std::string& text, int images,
+                                                             const std::string& option) {
+  std::vector<std::pair<int, int>> out;
+  std::stringstream ss(text);
+  std::string entry;
+  while (std::getline(ss, entry, ',')) {
+    int a = 0, b = 0;
+    char dash = 0;
+    std::string rest;
+    std::istringstream es(entry);
+    const bool parsed = static_cast<bool>(es >> a >> dash >> b) && dash == '-' && !(es >> rest);
+    if (!parsed || a < 1 || b < 1 || a > images || b > images || a == b)
+      return core::Status::Failure(fmt::format(
+          "{}: bad entry '{}': give pairs of two different image numbers from 1 to {} as I-J, "
+          "comma-separated (e.g. 1-2,2-3)",
+          option, entry, images));
+    const std::pair<int, int> p{std::min(a, b) - 1, std::max(a, b) - 1};
+    if (std::find(out.begin(), out.end(), p) != out.end())
+      return core::Status::Failure(fmt::format("{}: pair '{}' is given twice", option, entry));
+    out.push_back(p);
+  }
+  if (out.empty())
+    return core::Status::Failure(option +
+                                 ": no pair given; give I-J pairs of image numbers, e.g. 1-2,2-3");
+  return out;
+}
 
 core::Status OrientOptions::Validate() const {
   if (core::Status s = tie_points.Validate(); !s.ok()) return s;
@@ -139,6 +208,10 @@ core::Status OrientOptions::Validate() const {
         "--dsm needs --orientation DIR: the orientation whose RPCs made the DSM (sat2dsm dsm "
         "--orientation DIR); the registration shift is composed after its corrections");
   if (threads < 0) return core::Status::Failure("threads must be >= 0 (0 = all cores)");
+  if (!pairs.empty() && !orientation_dir.empty())
+    return core::Status::Failure(
+        "--pairs chooses the pairs to match, but --orientation DIR matches nothing again (it "
+        "takes DIR's tie points); drop one of them");
   if (!orientation_dir.empty() && reference_dsm.empty())
     return core::Status::Failure(
         "--orientation DIR re-registers an earlier orientation: give --reference-dsm (and "
@@ -180,6 +253,7 @@ nlohmann::json OrientOptions::ToJson() const {
             {"affine_prior_px_per_kpx", b.affine_prior_px_per_kpx},
             {"max_iterations", b.max_iterations},
             {"track_merge_px", b.track_merge_px}}},
+          {"pairs", pairs},
           {"orientation_from",
            orientation_dir.empty() ? nlohmann::json() : nlohmann::json(orientation_dir)},
           {"registration",
@@ -235,10 +309,7 @@ OrientResult Orient(const std::vector<std::string>& images, const OrientOptions&
     LoadPreviousOrientation(options.orientation_dir, r);
   } else {
     const auto t0 = std::chrono::steady_clock::now();
-    std::vector<std::pair<int, int>> jobs;
-    for (size_t i = 0; i < images.size(); ++i)
-      for (size_t j = i + 1; j < images.size(); ++j)
-        jobs.emplace_back(static_cast<int>(i), static_cast<int>(j));
+    const std::vector<std::pair<int, int>> jobs = PairJobs(options, r.stems);
     r.pairs.resize(jobs.size());
     // One pair per task; each task opens its own GDAL handles (a dataset is not safe to read
     // from two threads at once). Pairs are independent, so the result is the same for any

@@ -6,6 +6,7 @@
 #include <nlohmann/json.hpp>
 #include <optional>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "core/rpc.h"
@@ -32,6 +33,9 @@ struct OrientOptions {
   // taken instead of matching and adjusting again; only the registration runs, and its shift is
   // composed after those corrections.
   std::string orientation_dir;
+  // The pairs to match (0-based image indices, first < second); empty = every pair. They must tie
+  // every image into one block (Orient refuses a set that leaves images apart).
+  std::vector<std::pair<int, int>> pairs;
   // Worker threads for the tie points (pairs are matched in parallel, one pair per task; the
   // result does not depend on it); 0 = all cores.
   int threads = 0;
@@ -60,6 +64,11 @@ struct OrientResult {
 // With OrientOptions::orientation_dir, the images must be those of that orientation (matched by
 // file stem, any order). Does not write anything; see WriteOrientation.
 OrientResult Orient(const std::vector<std::string>& images, const OrientOptions& options);
+
+// "1-2,2-3" (1-based image numbers, as the images are listed) -> {{0, 1}, {1, 2}} for `images`
+// images; an error names the bad entry and `option`.
+core::Result<std::vector<std::pair<int, int>>> ParsePairList(const std::string& text, int images,
+                                                             const std::string& option);
 
 // Writes <stem>.RPB per image (core::WriteRpb) and orientation.json into `out_dir` (created when
 // missing).

@@ -154,6 +154,17 @@ TEST(OrientCli, UsageErrors) {
                        "orient run"),
             std::string::npos)
       << r.out;
+  // --pairs: 1-based, as the images are listed; a bad entry is named.
+  const std::string two = a + " " + DataPath("pleiades-s2p/pair/img_02.tif");
+  for (const auto& [pairs, entry] : {std::pair{"1-2,2-x", "2-x"}, {"1-3", "1-3"}}) {
+    r = RunCli("orient " + two + " --out " + out.path() + " --pairs " + pairs);
+    EXPECT_EQ(r.exit_code, 1);
+    EXPECT_NE(r.out.find(std::string("error: orient: --pairs: bad entry '") + entry +
+                         "': give pairs of two different image numbers from 1 to 2 as I-J, "
+                         "comma-separated (e.g. 1-2,2-3)"),
+              std::string::npos)
+        << r.out;
+  }
 }
 
 }  // namespace

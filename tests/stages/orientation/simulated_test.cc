@@ -99,6 +99,66 @@ TEST(Simulated, RelativeBiasesMatchTheTruthWithinATenthOfAPixel) {
   EXPECT_GT(c.largest_relative_bias_px, 1.0);
 }
 
+// Orientation of the six views from a subset of the 15 pairs: the worst relative-bias error.
+double WorstBiasErrorWithPairs(const SimScene& s, const std::string& pairs) {
+  OrientOptions oo;
+  oo.pairs = ParsePairList(pairs, 6, "--pairs").value();
+  const OrientResult r = Orient(s.images, oo);
+  EXPECT_EQ(r.pairs.size(), oo.pairs.size());
+  EXPECT_EQ(ToJson(r, oo)["parameters"]["pairs"].size(), oo.pairs.size());
+  std::vector<Eigen::Vector2d> bias, correction;
+  for (size_t i = 0; i < s.plan.views.size(); ++i) {
+    EXPECT_FALSE(r.bundle.views[i].excluded) << s.plan.views[i].name;
+    bias.emplace_back(s.plan.views[i].bias_col, s.plan.views[i].bias_row);
+    correction.push_back(r.bundle.views[i].correction.b);
+  }
+  const BiasTruthCheck c =
+      CompareWithTrueBiases(TrueCameras(s), bias, correction, r.bundle.reference, Centre(s));
+  EXPECT_GT(c.largest_relative_bias_px, 1.0);
+  std::printf("pairs %s: worst relative-bias error %.4f px\n", pairs.c_str(), c.worst_px);
+  return c.worst_px;
+}
+
+// A pair fixes only the cross-epipolar part of its relative bias, so the pairs must tie each view
+// by two pairs to the views before it (what stages/pairs' OrientationPairs builds): 9 of the 15
+// pairs recover the biases within the same 0.1 px as every pair (measured 0.070 px). A chain of 5
+// (connected, a tree) does not: measured 2.25 px, and 1.15 px when closed into a ring of 6.
+TEST(Simulated, PairsTyingEachViewTwiceRecoverTheRelativeBiases) {
+  const SimScene& s = Scene();
+  ASSERT_EQ(s.error, "");
+  ASSERT_EQ(s.images.size(), 6u);
+  EXPECT_LT(WorstBiasErrorWithPairs(s, "1-2,1-3,2-3,2-4,3-4,3-5,4-5,4-6,5-6"), 0.1);
+  EXPECT_GT(WorstBiasErrorWithPairs(s, "1-2,2-3,3-4,4-5,5-6"), 1.0);
+}
+
+TEST(Simulated, PairsThatLeaveViewsApartAreRefused) {
+  const SimScene& s = Scene();
+  OrientOptions oo;
+  oo.pairs = {{0, 1}, {2, 3}, {3, 4}, {4, 5}};
+  try {
+    Orient(s.images, oo);
+    ADD_FAILURE() << "no error";
+  } catch (const core::Error& e) {
+    EXPECT_EQ(std::string(e.what()),
+              "orient: --pairs leaves the images in 2 groups no pair ties together: {img_01 "
+              "img_02}, {img_03 img_04 img_05 img_06}; add a pair between each group and the "
+              "others");
+  }
+  EXPECT_EQ(ParsePairList("1-2,,2-3", 3, "--pairs").message(),
+            "--pairs: bad entry '': give pairs of two different image numbers from 1 to 3 as "
+            "I-J, comma-separated (e.g. 1-2,2-3)");
+  EXPECT_EQ(ParsePairList("2-2", 3, "--pairs").message(),
+            "--pairs: bad entry '2-2': give pairs of two different image numbers from 1 to 3 as "
+            "I-J, comma-separated (e.g. 1-2,2-3)");
+  EXPECT_EQ(ParsePairList("1-2,2-1", 3, "--pairs").message(), "--pairs: pair '2-1' is given twice");
+  EXPECT_EQ(ParsePairList("3-1", 3, "--pairs").value(), (std::vector<std::pair<int, int>>{{0, 2}}));
+  oo.orientation_dir = "somewhere";
+  oo.reference_dsm = "ref.tif";
+  EXPECT_EQ(oo.Validate().message(),
+            "--pairs chooses the pairs to match, but --orientation DIR matches nothing again (it "
+            "takes DIR's tie points); drop one of them");
+}
+
 TEST(Simulated, RegistrationToTheTruthDsmLandsTheBlockInPlace) {
   const SimScene& s = Scene();
   ASSERT_EQ(s.error, "");
