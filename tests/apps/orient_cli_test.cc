@@ -38,6 +38,16 @@ TEST(OrientCli, WritesRpbAndJsonForThePair) {
   EXPECT_LT(j["pairs"][0]["parallax_after_px"]["median"].get<double>(), 0.4);
   EXPECT_EQ(j["parameters"]["tie_points"]["features"], "orb");
   EXPECT_EQ(j["images"][0]["correction"]["b"][0].get<double>(), 0.0);  // reference fixed
+  EXPECT_EQ(j["parameters"]["pairs"], nlohmann::json::array());        // every pair
+  // The same pair named by --pairs (either order): the same tie points.
+  testing::TempDir out2;
+  const testing::CommandResult p = RunCli("orient " + a + " " + b + " --out " + out2.path() +
+                                          " --features orb --grid 2 --pairs 2-1");
+  ASSERT_EQ(p.exit_code, 0) << p.out;
+  std::ifstream f2(out2 / "orientation.json");
+  const nlohmann::json j2 = nlohmann::json::parse(f2);
+  EXPECT_EQ(j2["parameters"]["pairs"], nlohmann::json::parse("[[0, 1]]"));
+  EXPECT_EQ(j2["pairs"][0]["inliers"], j["pairs"][0]["inliers"]);
 }
 
 TEST(OrientCli, RegistersADsmMadeWithAnEarlierOrientation) {
