@@ -41,6 +41,16 @@ TEST(OrientCli, WritesRpbAndJsonForThePair) {
   EXPECT_LT(j["pairs"][0]["parallax_after_px"]["median"].get<double>(), 0.4);
   EXPECT_EQ(j["parameters"]["tie_points"]["features"], "orb");
   EXPECT_EQ(j["images"][0]["correction"]["b"][0].get<double>(), 0.0);  // reference fixed
+  EXPECT_EQ(j["parameters"]["pairs"], nlohmann::json::array());        // every pair
+  // The same pair named by --pairs (either order): the same tie points.
+  testing::TempDir out2;
+  const testing::CommandResult p = RunCli("orient " + a + " " + b + " --out " + out2.path() +
+                                          " --features orb --grid 2 --pairs 2-1");
+  ASSERT_EQ(p.exit_code, 0) << p.out;
+  std::ifstream f2(out2 / "orientation.json");
+  const nlohmann::json j2 = nlohmann::json::parse(f2);
+  EXPECT_EQ(j2["parameters"]["pairs"], nlohmann::json::parse("[[0, 1]]"));
+  EXPECT_EQ(j2["pairs"][0]["inliers"], j["pairs"][0]["inliers"]);
 }
 
 // Determinism: the Pleiades triplet (3 pairs, matched in parallel with 2 threads) gives the same
@@ -191,6 +201,17 @@ TEST(OrientCli, UsageErrors) {
                        "orient run"),
             std::string::npos)
       << r.out;
+  // --pairs: 1-based, as the images are listed; a bad entry is named.
+  const std::string two = a + " " + DataPath("pleiades-s2p/pair/img_02.tif");
+  for (const auto& [pairs, entry] : {std::pair{"1-2,2-x", "2-x"}, {"1-3", "1-3"}}) {
+    r = RunCli("orient " + two + " --out " + out.path() + " --pairs " + pairs);
+    EXPECT_EQ(r.exit_code, 1);
+    EXPECT_NE(r.out.find(std::string("error: orient: --pairs: bad entry '") + entry +
+                         "': give pairs of two different image numbers from 1 to 2 as I-J, "
+                         "comma-separated (e.g. 1-2,2-3)"),
+              std::string::npos)
+        << r.out;
+  }
 }
 
 }  // namespace

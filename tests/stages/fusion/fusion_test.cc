@@ -15,6 +15,7 @@
 #include <random>
 
 #include "core/gdal_io.h"
+#include "tests/stages/fusion/fusion_test_support.h"
 #include "tests/test_support.h"
 #include "tests/tiling/seam_suite.h"
 #include "tiling/tile_grid.h"
@@ -22,65 +23,33 @@
 namespace sat2dsm::stages::fusion {
 namespace {
 
-constexpr float kNan = std::numeric_limits<float>::quiet_NaN();
-constexpr double kX0 = 500000.0, kYMax = 4650000.0, kRes = 0.5;  // metres, UTM 31N
+using namespace fixtures;  // NOLINT: the shared fusion test helpers
 
-core::GeoTiffOptions GridOptions(int epsg = 32631, double x0 = kX0) {
-  core::GeoTiffOptions o;
-  o.wkt = tiling::WktFromEpsg(epsg).value();
-  o.transform = core::GeoTransform::NorthUp(x0, kYMax, kRes);
-  return o;
-}
-
-// Heights 100 .. 140 m with holes: a fraction `holes` of the cells NaN; whole metres when
-// `integer` (for the Int16 input).
-core::Raster<float> Planted(int64_t w, int64_t h, uint32_t seed, double holes, bool integer) {
-  std::mt19937 rng(seed);
-  std::uniform_real_distribution<float> z(100.0f, 140.0f);
-  std::uniform_real_distribution<double> u(0, 1);
-  core::Raster<float> r(w, h);
-  for (float& v : r.values()) {
-    v = integer ? std::round(z(rng)) : z(rng);
-    if (u(rng) < holes) v = kNan;
-  }
-  return r;
-}
-
-// The reference: sort the finite values, middle one or mean of the two middle ones.
-float ReferenceMedian(std::vector<float> v, int min_count) {
-  std::erase_if(v, [](float x) { return !std::isfinite(x); });
-  if (static_cast<int>(v.size()) < min_count || v.empty()) return kNan;
-  std::sort(v.begin(), v.end());
-  const size_t n = v.size();
-  if (n % 2 == 1) return v[n / 2];
-  return static_cast<float>(0.5 * (static_cast<double>(v[n / 2 - 1]) + v[n / 2]));
-}
-
-core::Raster<float> ReadAll(const std::string& path) {
-  core::Dataset ds = std::move(core::Dataset::Open(path)).value();
-  return ds.ReadFloat(ds.full_window(), 1, kNan);
-}
-
-bool SameBits(float a, float b) { return (std::isnan(a) && std::isnan(b)) || a == b; }
-
-tiling::EngineOptions Quiet(int64_t tile_size = 512, int threads = 1) {
-  tiling::EngineOptions e;
-  e.tile_size = tile_size;
-  e.threads = threads;
-  e.progress = false;
-  e.memory_budget = size_t{256} << 20;
-  return e;
-}
-
-TEST(MedianOf, MatchesSortedReferenceAboveTheInsertionSortSize) {
+// Sizes around the insertion-sort limit and up to 300 (the adaptive median's K x |AW|), distinct
+// values, heavy ties (whole numbers 0..4) and all equal, each with no hint, a hint near the
+// median, one below and one above every value: always the sorted reference, bit for bit.
+TEST(MedianOf, MatchesSortedReferenceForAnySizeTiesAndHint) {
   std::mt19937 rng(7);
   std::uniform_real_distribution<float> z(-50, 50);
-  for (size_t n : {1, 2, 3, 31, 32, 33, 34, 64, 101}) {
-    std::vector<float> v(n);
-    for (float& x : v) x = z(rng);
-    const float want = ReferenceMedian(v, 1);
-    EXPECT_EQ(MedianOf(v), want) << n << " values";
-  }
+  std::uniform_int_distribution<int> tie(0, 4);
+  int64_t cases = 0, differing = 0;
+  for (size_t n = 1; n <= 300; n += n < 40 ? 1 : 7)
+    for (int kind = 0; kind < 3; ++kind) {
+      std::vector<float> v(n);
+      for (float& x : v) x = kind == 0 ? z(rng) : kind == 1 ? static_cast<float>(tie(rng)) : 2.5f;
+      const float want = ReferenceMedian(v, 1);
+      for (float hint : {kNan, want + 0.01f, -1000.0f, 1000.0f}) {
+        std::vector<float> w = v;
+        ++cases;
+        differing += SameBits(MedianOf(w, hint), want) ? 0 : 1;
+        std::sort(w.begin(), w.end());
+        std::vector<float> sorted = v;
+        std::sort(sorted.begin(), sorted.end());
+        EXPECT_EQ(w, sorted) << "MedianOf must only reorder the values (" << n << ")";
+      }
+    }
+  EXPECT_EQ(differing, 0) << "of " << cases;
+  EXPECT_GT(cases, 900);
   std::vector<float> none;
   EXPECT_TRUE(std::isnan(MedianOf(none)));
 }
