@@ -4,7 +4,7 @@
 // surface with 5-15 % NaN and a guide whose edges are at the height steps. One thread; the two
 // outputs must be bit-identical.
 //
-//   bench_adaptive [--size 1024] [--layers 5] [--radius 3] [--repeats 3]
+//   bench_adaptive [--size 1024] [--layers 5] [--radius 3] [--sigma-s 4] [--repeats 3]
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
@@ -122,15 +122,16 @@ int main(int argc, char** argv) {
   using namespace sat2dsm;
   int64_t size = 1024;
   int layers = 5, radius = 3, repeats = 3;
+  stages::fusion::AdaptiveMedianOptions o;
   for (int i = 1; i + 1 < argc; i += 2) {
     const std::string a = argv[i];
     if (a == "--size") size = std::stoll(argv[i + 1]);
     if (a == "--layers") layers = std::stoi(argv[i + 1]);
     if (a == "--radius") radius = std::stoi(argv[i + 1]);
     if (a == "--repeats") repeats = std::stoi(argv[i + 1]);
+    if (a == "--sigma-s") o.sigma_s = std::stod(argv[i + 1]);
   }
   const Scene s = MakeScene(size, layers);
-  stages::fusion::AdaptiveMedianOptions o;
   o.radius = radius;
   const core::Window out_w = s.layers[0].window().Expanded(-radius);
   core::Raster<float> fast(out_w), direct(out_w);

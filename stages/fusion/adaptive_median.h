@@ -14,10 +14,12 @@ namespace sat2dsm::stages::fusion {
 
 struct AdaptiveMedianOptions {
   int radius = 3;  // window half side, cells (7 x 7)
-  // Spatial sigma of eq. 2, cells. 2.5 (chosen on the tiny scene, bench/RESULTS.md "adaptive
-  // fusion"): with gamma 0.5 the spatial term alone admits a disc of radius 1.18 sigma_s = 2.9
-  // cells (29 of the 49 cells), and the guide budget shrinks towards its rim.
-  double sigma_s = 2.5;
+  // Spatial sigma of eq. 2, cells. 4: with gamma 0.5 the spatial term alone admits a disc of
+  // radius sigma_s sqrt(2 ln 2) = 4.7 cells, so where the guide is flat all 49 cells of the 7 x 7
+  // window are used (the corners need sigma_s > 3.6) while the guide budget still shrinks towards
+  // the rim (|dI| < 13.9 next to x0, < 6.1 at the corners, sigma_c 12). On the tiny scene it beat
+  // 1.5 and 2.5 in NMAD at the same RMSE (tests/apps/fuse_cli_test.cc, bench/RESULTS.md).
+  double sigma_s = 4;
   // Intensity sigma of eq. 2 (sigma_I), in units of the guide as given to the kernel (the fuse
   // stage maps the guide's robust range to 0..255 first).
   double sigma_c = 12;

@@ -1,5 +1,7 @@
 // sat2dsm fuse: three per-pair DSMs of the tiny simulated scene (sat2dsm dsm with the simulator's
-// exact cameras) fused by the CLI, against the truth; the CLI's errors (exit 1, no output left).
+// exact cameras) fused by the CLI against the truth, by the median and by the adaptive median
+// guided by an orthophoto; the CLI's errors (exit 1, no output left).
+#include <fmt/format.h>
 #include <gtest/gtest.h>
 
 #include <algorithm>
@@ -29,26 +31,54 @@ evaluation::ErrorStats Accuracy(const std::string& dsm, const std::string& truth
       .accuracy.all;
 }
 
+// Both DSMs and the orthophotos on the truth grid (200 x 200 cells at 0.5 m), so they share one grid.
+const char kGrid[] =
+    " --aoi-utm 361950 3796350 362050 3796450 --epsg 32611 --resolution 0.5 --threads 2 "
+    "--memory-budget 512M --no-progress";
+
+// The DSMs of three pairs of the tiny scene (exact cameras) and their accuracy, made once per test
+// process (both tests fuse them).
+struct PairDsms {
+  testing::TempDir dir;
+  std::vector<std::pair<int, int>> pairs = {{2, 3}, {3, 4}, {1, 3}};
+  std::vector<std::string> dsms;
+  std::vector<evaluation::ErrorStats> acc;
+  std::string all;  // the DSM paths, space separated
+};
+
+const PairDsms& Pairs() {
+  static const PairDsms* p = [] {
+    const testing::TinyScene& s = testing::Tiny();
+    auto* d = new PairDsms;
+    for (const auto& [i, j] : d->pairs) {
+      d->dsms.push_back(d->dir / ("pair_" + std::to_string(i) + std::to_string(j) + ".tif"));
+      const testing::CommandResult r =
+          testing::RunCli("dsm " + s.img(i) + " " + s.img(j) + " --orientation " +
+                          s.orientation() + " --out " + d->dsms.back() + kGrid);
+      if (r.exit_code != 0) throw core::Error("dsm failed: " + r.out);
+      d->acc.push_back(Accuracy(d->dsms.back(), s.truth()));
+      d->all += d->dsms.back() + " ";
+    }
+    return d;
+  }();
+  return *p;
+}
+
+// The best of the pairs in one figure (lower or higher is better).
+double BestPair(double (*field)(const evaluation::ErrorStats&), bool lower) {
+  const auto& acc = Pairs().acc;
+  double b = field(acc[0]);
+  for (const auto& a : acc) b = lower ? std::min(b, field(a)) : std::max(b, field(a));
+  return b;
+}
+
 TEST(FuseCli, FusedDsmOfThreePairsAgainstTruth) {
   const testing::TinyScene& s = testing::Tiny();
   testing::TempDir out;
-  // Both DSMs on the truth grid (200 x 200 cells at 0.5 m), so they share one grid.
-  const std::string grid =
-      " --aoi-utm 361950 3796350 362050 3796450 --epsg 32611 --resolution "
-      "0.5 --threads 2 --memory-budget 512M --no-progress";
-  const std::vector<std::pair<int, int>> pairs = {{2, 3}, {3, 4}, {1, 3}};
-  std::vector<std::string> dsms;
-  std::vector<evaluation::ErrorStats> acc;
-  for (const auto& [i, j] : pairs) {
-    dsms.push_back(out / ("pair_" + std::to_string(i) + std::to_string(j) + ".tif"));
-    const testing::CommandResult r =
-        testing::RunCli("dsm " + s.img(i) + " " + s.img(j) + " --orientation " + s.orientation() +
-                        " --out " + dsms.back() + grid);
-    ASSERT_EQ(r.exit_code, 0) << r.out;
-    acc.push_back(Accuracy(dsms.back(), s.truth()));
-  }
-  std::string all;
-  for (const std::string& d : dsms) all += d + " ";
+  const PairDsms& p = Pairs();
+  const std::vector<std::pair<int, int>>& pairs = p.pairs;
+  const std::vector<evaluation::ErrorStats>& acc = p.acc;
+  const std::string& all = p.all;
   const std::string fused = out / "fused.tif";
   const testing::CommandResult r =
       testing::RunCli("fuse " + all + " --out " + fused +
@@ -63,15 +93,10 @@ TEST(FuseCli, FusedDsmOfThreePairsAgainstTruth) {
                 100 * acc[k].completeness_1, 100 * acc[k].nodata_fraction);
   std::printf("fused: nmad %.3f m, rmse %.3f m, |err| < 1 m %.1f%%, no data %.1f%%\n", f.nmad,
               f.rmse, 100 * f.completeness_1, 100 * f.nodata_fraction);
-  const auto best = [&](auto field, bool lower) {
-    double b = field(acc[0]);
-    for (const auto& a : acc) b = lower ? std::min(b, field(a)) : std::max(b, field(a));
-    return b;
-  };
-  const double best_nmad = best([](const auto& a) { return a.nmad; }, true);
-  const double best_rmse = best([](const auto& a) { return a.rmse; }, true);
-  const double best_c1 = best([](const auto& a) { return a.completeness_1; }, false);
-  const double least_nodata = best([](const auto& a) { return a.nodata_fraction; }, true);
+  const double best_nmad = BestPair([](const evaluation::ErrorStats& a) { return a.nmad; }, true);
+  const double best_rmse = BestPair([](const evaluation::ErrorStats& a) { return a.rmse; }, true);
+  const double best_c1 = BestPair([](const evaluation::ErrorStats& a) { return a.completeness_1; }, false);
+  const double least_nodata = BestPair([](const evaluation::ErrorStats& a) { return a.nodata_fraction; }, true);
   // Measured (seed 1): inputs nmad 0.310 / 0.370 / 0.251 m, rmse 2.135 / 2.344 / 2.043 m,
   // |err| < 1 m 73.4 / 70.3 / 70.9 %, no data 14.5 / 14.1 / 15.5 %; fused nmad 0.237 m, rmse
   // 2.283 m, |err| < 1 m 79.5 %, no data 3.5 %. The median beats the best pair in NMAD and
@@ -122,6 +147,91 @@ TEST(FuseCli, FusedDsmOfThreePairsAgainstTruth) {
   EXPECT_EQ(nlohmann::json::parse(rf2)["valid_cells"].get<int64_t>(), hist[2] + hist[3]);
 }
 
+// The adaptive median on the same three pair DSMs, guided by the orthophoto of the most nadir view
+// made on the median-fused DSM (on the same grid), against the median and the best pair; then a
+// few sigma_s / sigma_c / gamma around the defaults.
+TEST(FuseCli, AdaptiveFusionGuidedByAnOrthophoto) {
+  const testing::TinyScene& s = testing::Tiny();
+  const PairDsms& p = Pairs();
+  testing::TempDir out;
+  const std::string median = out / "median.tif", ortho = out / "ortho.tif";
+  ASSERT_EQ(testing::RunCli("fuse " + p.all + " --out " + median + " --no-progress").exit_code, 0);
+  size_t nadir = 0;
+  for (size_t v = 0; v < s.plan.views.size(); ++v)
+    if (s.plan.views[v].sat_elevation_deg > s.plan.views[nadir].sat_elevation_deg) nadir = v;
+  const testing::CommandResult o =
+      testing::RunCli("ortho " + s.img(static_cast<int>(nadir) + 1) + " --dem " + median +
+                      " --orientation " + s.orientation() + " --out " + ortho + kGrid);
+  ASSERT_EQ(o.exit_code, 0) << o.out;
+  const auto fuse = [&](const std::string& name, const std::string& options) {
+    const std::string path = out / name;
+    const testing::CommandResult r =
+        testing::RunCli("fuse " + p.all + " --fusion adaptive --guide " + ortho + " --out " +
+                        path + options + " --tile-size 64 --threads 2 --no-progress");
+    EXPECT_EQ(r.exit_code, 0) << r.out;
+    EXPECT_NE(r.out.find(path + ": adaptive median of 3 DSMs, 40000 cells, "), std::string::npos)
+        << r.out;
+    return Accuracy(path, s.truth());
+  };
+  const auto line = [](const char* what, const evaluation::ErrorStats& e) {
+    std::printf("%-34s rmse %.3f m, nmad %.3f m, |err| < 1 m %.1f%%, no data %.1f%%\n", what,
+                e.rmse, e.nmad, 100 * e.completeness_1, 100 * e.nodata_fraction);
+  };
+  const evaluation::ErrorStats m = Accuracy(median, s.truth());
+  const evaluation::ErrorStats a = fuse("adaptive.tif", "");
+  std::printf("guide: img_0%zu (elevation %.1f deg)\n", nadir + 1,
+              s.plan.views[nadir].sat_elevation_deg);
+  for (size_t k = 0; k < p.pairs.size(); ++k)
+    line(fmt::format("img_0{}/img_0{}", p.pairs[k].first, p.pairs[k].second).c_str(), p.acc[k]);
+  line("median", m);
+  line("adaptive (defaults)", a);
+  // Measured (seed 1, guide img_01): median rmse 2.283 m, nmad 0.237 m, |err| < 1 m 79.5 %, no
+  // data 3.5 %; adaptive rmse 2.294 m, nmad 0.155 m, 81.7 %, 3.5 %. The adaptive median cuts the
+  // NMAD by a third and adds 2.2 points under 1 m; its RMSE stays within 0.02 m of the median's
+  // (not below it: the RMSE is the few metres-large errors at walls and single-pair occlusion
+  // borders that every pair shares, which no median over neighbours repairs). Margins: about a
+  // quarter of each gap.
+  EXPECT_LE(a.nmad, m.nmad - 0.06);
+  EXPECT_LT(a.nmad, 0.17);
+  EXPECT_GE(a.completeness_1, m.completeness_1 + 0.015);
+  EXPECT_LE(a.rmse, m.rmse + 0.04);
+  EXPECT_LE(a.nodata_fraction, m.nodata_fraction + 1e-3);  // the same cells get a height
+  EXPECT_LE(a.nmad, BestPair([](const evaluation::ErrorStats& e) { return e.nmad; }, true) - 0.08);
+  EXPECT_GE(a.completeness_1,
+            BestPair([](const evaluation::ErrorStats& e) { return e.completeness_1; }, false) + 0.07);
+  // Around the defaults (measured: nmad 0.140-0.179 m, rmse 2.277-2.309 m): the gain does not
+  // hang on the tuning. --sigma-c 24, --gamma 0.3 and --gamma 0.1 land 0.003-0.006 m below the
+  // median's RMSE (2.277 / 2.280 / 2.280 m), a difference too small to choose defaults by.
+  for (const char* options : {" --sigma-s 2.5", " --sigma-s 1.5", " --sigma-c 6", " --sigma-c 24",
+                              " --gamma 0.3", " --gamma 0.7", " --gamma 0.1",
+                              " --fusion-radius 5 --sigma-s 6 --gamma 0.3"}) {
+    const evaluation::ErrorStats e = fuse("sweep.tif", options);
+    line(options, e);
+    EXPECT_LE(e.nmad, m.nmad - 0.05) << options;
+    EXPECT_LE(std::fabs(e.rmse - m.rmse), 0.05) << options;
+  }
+
+  // The report records the method and its options.
+  std::ifstream rf(out / "adaptive.report.json");
+  ASSERT_TRUE(rf.good());
+  const nlohmann::json j = nlohmann::json::parse(rf);
+  EXPECT_EQ(j["method"], "adaptive");
+  EXPECT_EQ(j["adaptive"]["guide"], ortho);
+  EXPECT_EQ(j["adaptive"]["guide_bands"], 1);
+  EXPECT_EQ(j["adaptive"]["radius"], 3);
+  EXPECT_EQ(j["adaptive"]["sigma_s"], 4.0);
+  EXPECT_EQ(j["adaptive"]["sigma_c"], 12.0);
+  EXPECT_EQ(j["adaptive"]["gamma"], 0.5);
+  const auto range = j["adaptive"]["guide_range"].get<std::vector<double>>();
+  ASSERT_EQ(range.size(), 2u);
+  EXPECT_GT(range[1], range[0]);
+  EXPECT_NEAR(j["adaptive"]["sigma_c_guide_units"].get<double>(),
+              12.0 * (range[1] - range[0]) / 255, 1e-9);
+  core::Dataset d = std::move(core::Dataset::Open(out / "adaptive.tif")).value();
+  EXPECT_NE(d.metadata()["SAT2DSM_FUSION"].find("adaptive median of 3 DSMs guided by ortho.tif"),
+            std::string::npos);
+}
+
 TEST(FuseCli, ErrorsExitOneAndLeaveNoOutput) {
   testing::TempDir dir;
   core::GeoTiffOptions o;
@@ -143,6 +253,23 @@ TEST(FuseCli, ErrorsExitOneAndLeaveNoOutput) {
            " has (361950, 0.5, 0, 3796450, 0, -0.5): the DSMs to fuse must be on one grid: make "
            "them with the same `sat2dsm dsm --aoi-utm XMIN YMIN XMAX YMAX --epsg N "
            "--resolution M`\n"},
+      {"fuse " + a + " " + a + " --fusion adaptive --out " + out,
+       "error: fuse: --fusion adaptive needs --guide ORTHO.tif (an orthophoto on the DSMs' grid, "
+       "e.g. `sat2dsm ortho IMAGE --dem DSM.tif` with the DSMs' --aoi-utm, --epsg and "
+       "--resolution)\n"},
+      {"fuse " + a + " " + a + " --guide " + b + " --out " + out,
+       "error: fuse: --guide " + b + " is used only with --fusion adaptive (the median needs none)\n"},
+      {"fuse " + a + " " + a + " --fusion adaptive --guide " + b + " --out " + out,
+       "error: " + b + " has the geotransform (361950, 1, 0, 3796450, 0, -1) but " + a +
+           " has (361950, 0.5, 0, 3796450, 0, -0.5): the guide must be on the DSMs' grid: make "
+           "it with `sat2dsm ortho IMAGE --dem DSM.tif --aoi-utm XMIN YMIN XMAX YMAX --epsg N "
+           "--resolution M` of the DSMs' grid\n"},
+      {"fuse " + a + " " + a + " --fusion adaptive --guide " + a + " --out " + out,
+       "error: " + a + ": the guide is flat (grey levels 5 .. 5): it cannot steer the adaptive "
+       "median; use --fusion median\n"},
+      {"fuse " + a + " " + a + " --fusion adaptive --guide " + a + " --gamma 0 --out " + out,
+       "error: --gamma 0: give a weight threshold > 0 (the paper's 0.5; >= 1 keeps the centre "
+       "cell only)\n"},
   };
   for (const auto& [args, want] : cases) {
     const testing::CommandResult r = testing::RunCli(args + " --no-progress");

@@ -155,7 +155,7 @@ TEST(AdaptiveMedian, BitEqualToBruteForce) {
 }
 
 // A constant guide and a tiny gamma: every cell of the window is in AW (the corner's weight is
-// exp(-18 / 12.5) = 0.24), so the result is the plain median over the square window.
+// exp(-18 / 32) = 0.57 with sigma_s 4), so the result is the plain median over the square window.
 TEST(AdaptiveMedian, ConstantGuideAndTinyGammaIsTheSquareWindowMedian) {
   const core::Window l{0, 0, 30, 25};
   const std::vector<core::Raster<float>> layers = Layers(l, 5, 7);
