@@ -203,6 +203,15 @@ core::Status AdaptiveMedianOptions::Validate() const {
   return core::Status::Ok();
 }
 
+size_t AdaptiveMedianScratchBytes(const core::Window& out, size_t layers, size_t bands,
+                                  int radius) {
+  const size_t stride = (layers + 7) / 8 * 8, side = 2 * static_cast<size_t>(radius) + 1;
+  const size_t cells = static_cast<size_t>(out.Expanded(radius).area());
+  // Per packed cell: the height slots, the count, the guide in double; then the candidates.
+  return cells * (stride * sizeof(float) + 1 + bands * sizeof(double)) +
+         stride * sizeof(float) * (side * side + 1) + side * side * sizeof(Offset);
+}
+
 void AdaptiveMedian(std::span<const core::Raster<float>> layers,
                     std::span<const core::Raster<float>> guide, const AdaptiveMedianOptions& o,
                     core::Raster<float>& out, core::Raster<float>* count,

@@ -4,6 +4,7 @@
 // that coincide with image edges stay sharp. Pure: no I/O, no state.
 #pragma once
 
+#include <cstddef>
 #include <span>
 
 #include "core/raster.h"
@@ -46,5 +47,9 @@ void AdaptiveMedian(std::span<const core::Raster<float>> layers,
                     std::span<const core::Raster<float>> guide,
                     const AdaptiveMedianOptions& options, core::Raster<float>& out,
                     core::Raster<float>* count, tiling::Scratch& scratch);
+
+// Bytes of per-thread scratch AdaptiveMedian keeps for an output window `out` (for memory plans).
+size_t AdaptiveMedianScratchBytes(const core::Window& out, size_t layers, size_t bands,
+                                  int radius);
 
 }  // namespace sat2dsm::stages::fusion

@@ -326,10 +326,15 @@ std::vector<tiling::SourceRequest> AdaptiveFusionStage::Footprint(const core::Wi
   return req;
 }
 
+size_t AdaptiveFusionStage::ScratchBytes(const core::Window& out) const {
+  return AdaptiveMedianScratchBytes(out, layers_.size(), guide_.size(), options_.radius) +
+         static_cast<size_t>(out.area()) * sizeof(float);
+}
+
 void AdaptiveFusionStage::Process(std::span<const core::Raster<float>> inputs,
                                   core::Raster<float>& out, tiling::Scratch& scratch) const {
   const size_t k_layers = layers_.size();
-  if (k_layers == 0 || inputs.size() != k_layers + guide_.size())
+  if (k_layers == 0 || k_layers > 255 || inputs.size() != k_layers + guide_.size())
     throw core::Error("internal: AdaptiveFusionStage got " + std::to_string(inputs.size()) +
                       " inputs for " + std::to_string(k_layers) + " DSMs and " +
                       std::to_string(guide_.size()) + " guide bands");

@@ -107,6 +107,7 @@ class AdaptiveFusionStage : public tiling::SourceStage {
   std::vector<tiling::SourceRequest> Footprint(const core::Window& out) const override;
   void Process(std::span<const core::Raster<float>> inputs, core::Raster<float>& out,
                tiling::Scratch& scratch) const override;
+  size_t ScratchBytes(const core::Window& out) const override;  // the kernel's + the counts
 
  private:
   std::vector<int> layers_, guide_;
