@@ -283,6 +283,96 @@ TEST(AdaptiveFusion, TiledEqualsUntiledAndTheHaloMatters) {
               static_cast<long long>(w * h));
 }
 
+// A branch that passes one DSM source through (NaN outside the grid, as a real branch gives).
+class PassThrough : public tiling::SourceStage {
+ public:
+  PassThrough(int source, core::Window extent) : source_(source), extent_(extent) {}
+  std::string name() const override { return "pass"; }
+  std::vector<tiling::SourceRequest> Footprint(const core::Window& out) const override {
+    return {{source_, out.Intersect(extent_), 0, extent_}};
+  }
+  void Process(std::span<const core::Raster<float>> inputs, core::Raster<float>& out,
+               tiling::Scratch&) const override {
+    const core::Window& w = out.window();
+    const core::Raster<float>& in = inputs[0];
+    for (int64_t y = w.y0; y < w.y1(); ++y)
+      for (int64_t x = w.x0; x < w.x1(); ++x)
+        out(x - w.x0, y - w.y0) = in.window().Contains(x, y)
+                                      ? in(x - in.window().x0, y - in.window().y0)
+                                      : std::numeric_limits<float>::quiet_NaN();
+  }
+
+ private:
+  int source_;
+  core::Window extent_;
+};
+
+// AdaptiveMedianFusion as the engine's fusion node over three pass-through branches gives
+// AdaptiveFusionStage's output bit for bit and the per-cell count as its extra layer; tiled
+// equals one tile, and without the halo not.
+TEST(AdaptiveFusion, FusionNodeOverBranchesEqualsTheSourceStage) {
+  ::sat2dsm::testing::TempDir dir;
+  const int64_t w = 300, h = 270;  // more than one 256 tile: every variant has seams
+  const core::Window l{0, 0, w, h};
+  FusionOptions o;
+  o.method = FusionMethod::kAdaptive;
+  std::vector<core::Raster<float>> layers;
+  for (uint32_t k = 0; k < 3; ++k) {
+    layers.push_back(Planted(w, h, 50 + k, 0.15, false));
+    o.inputs.push_back(dir / fmt::format("in{}.tif", k));
+    core::WriteGeoTiff(o.inputs.back(), layers.back(), GridOptions()).ThrowIfError();
+  }
+  o.guide = dir / "guide.tif";
+  core::WriteGeoTiff(o.guide, Guide(l, 60, 0.02), GridOptions()).ThrowIfError();
+  o.out = dir / "unused.tif";
+  FusionSetup setup = std::move(PrepareFusion(o, Quiet())).value();
+  const auto want = ::sat2dsm::testing::RunIntoRaster(
+      [&](const tiling::EngineOptions&, const auto& sink) {
+        return setup.engine->Run(setup.pipeline(), setup.grid, sink);
+      },
+      Quiet(), l);
+  ASSERT_TRUE(want.ok()) << want.message();
+
+  AdaptiveMedianOptions a = o.adaptive;
+  a.sigma_c = setup.guide_sigma_c;  // the guide's own units, as PrepareFusion hands it on
+  const AdaptiveMedianFusion fusion(3, {3}, a);
+  std::vector<std::unique_ptr<PassThrough>> pass;
+  for (int k = 0; k < 3; ++k) pass.push_back(std::make_unique<PassThrough>(k, l));
+  tiling::Pipeline p;
+  for (const auto& b : pass) p.branches.push_back(b.get());
+  p.fusion = &fusion;
+  core::Raster<float> count(l, -1.0f);
+  const ::sat2dsm::testing::SeamRunner run = [&](const tiling::EngineOptions& e,
+                                                 const auto& sink) {
+    tiling::Engine engine(e);
+    for (const std::string& path : o.inputs)
+      engine.AddSource(std::move(tiling::RasterSource::Open(path, 1, e.block_size)).value());
+    engine.AddSource(std::move(tiling::RasterSource::Open(o.guide, 1, e.block_size)).value());
+    return engine.RunLayers(p, setup.grid, [&](std::span<const core::Raster<float>> t) {
+      const core::Window& tw = t[1].window();
+      for (int64_t y = 0; y < tw.height; ++y)
+        std::copy_n(t[1].row(y), tw.width, count.row(tw.y0 + y) + tw.x0);
+      return sink(t[0]);
+    });
+  };
+  const auto got = ::sat2dsm::testing::RunIntoRaster(run, Quiet(), l);
+  ASSERT_TRUE(got.ok()) << got.message();
+  EXPECT_EQ(Differing(got->first, want->first), 0);
+  int64_t bad_count = 0;
+  for (int64_t y = 0; y < h; ++y)
+    for (int64_t x = 0; x < w; ++x) {
+      int k = 0;
+      for (const auto& r : layers) k += std::isfinite(r(x, y)) ? 1 : 0;
+      bad_count += count(x, y) == k ? 0 : 1;
+    }
+  EXPECT_EQ(bad_count, 0);
+  ::sat2dsm::testing::ExpectSeamless(::sat2dsm::testing::RunSeamSuite(run, l, Quiet()));
+  tiling::EngineOptions no_halo = Quiet();
+  no_halo.drop_halo = true;
+  const auto control = ::sat2dsm::testing::RunSeamSuite(run, l, no_halo);
+  EXPECT_EQ(::sat2dsm::testing::CountDiffering(control), static_cast<int>(control.size()));
+}
+
 TEST(AdaptiveMedian, OptionErrorsNameTheOption) {
   const auto message = [](auto edit) {
     AdaptiveMedianOptions o;
