@@ -29,6 +29,7 @@ void RegisterEvalCommand(CLI::App& app, CommandContext& ctx);
 void RegisterOrthoCommand(CLI::App& app, CommandContext& ctx);
 void RegisterDsmCommand(CLI::App& app, CommandContext& ctx);
 void RegisterFuseCommand(CLI::App& app, CommandContext& ctx);
+void RegisterRunCommand(CLI::App& app, CommandContext& ctx);
 void RegisterReservedCommands(CLI::App& app, CommandContext& ctx);
 
 }  // namespace sat2dsm::apps

@@ -50,6 +50,7 @@ int main(int argc, char** argv) {
   apps::RegisterOrthoCommand(app, ctx);
   apps::RegisterDsmCommand(app, ctx);
   apps::RegisterFuseCommand(app, ctx);
+  apps::RegisterRunCommand(app, ctx);
   apps::RegisterReservedCommands(app, ctx);
   try {
     app.parse(argc, argv);

@@ -11,7 +11,6 @@ namespace sat2dsm::apps {
 
 void RegisterReservedCommands(CLI::App& app, CommandContext& ctx) {
   static const std::vector<std::pair<std::string, std::string>> kReserved = {
-      {"run", "the full multi-view pipeline to a fused DSM"},
       {"experiment", "the seed's RMSE versus number-of-images study"},
   };
   for (const auto& [name, what] : kReserved) {

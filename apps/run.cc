@@ -1,0 +1,244 @@
+// sat2dsm run IMAGE... --out DIR | --config FILE.yaml [--set key=value ...]: the whole multi-view
+// pipeline (stages/multiview/run.h). Every setting is a config key declared once below; the CLI
+// flags are shorthands for keys, applied after the config file and before --set, and the
+// effective config is written to DIR/config.yaml.
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <string>
+#include <vector>
+
+#include "apps/commands.h"
+#include "apps/engine_cli.h"
+#include "core/config.h"
+#include "core/log.h"
+#include "stages/multiview/run.h"
+#include "tiling/memory.h"
+
+namespace sat2dsm::apps {
+
+namespace {
+
+namespace mv = stages::multiview;
+
+// The config: RunOptions plus the values that the options hold in other shapes.
+struct RunConfig {
+  mv::RunOptions o;
+  EngineCliArgs engine;
+  int tile_size = 512;
+  bool progress = true;
+  std::vector<double> aoi_utm, aoi_lonlat, angle_range = {10, 30}, height_range;
+  std::string fusion = "adaptive", feature = "sift", model = "shift";
+  int sgm_paths = 8;
+  // Multi-view tracks by default: pairwise tie points leave each image's along-epipolar shift
+  // free (on the Pleiades triplet the pair DSMs sat at +2.05 / -1.96 / +0.06 m from the peer's,
+  // with 1 px tracks at +0.56 / +0.53 / +0.57 m: one consistent offset the registration removes).
+  RunConfig() { o.orient.bundle.track_merge_px = 1.0; }
+};
+
+std::function<std::string(double)> AtLeast(double lo) {
+  return [lo](double v) { return v >= lo ? "" : fmt::format("must be >= {}", lo); };
+}
+
+void Declare(core::ConfigSchema& s, RunConfig& c) {
+  mv::RunOptions& o = c.o;
+  s.Add("images", &o.images, "input images with RPCs (the command line's IMAGE... replace them)");
+  s.Add("out", &o.out_dir, "output folder");
+  s.Add("band", &o.band, "1-based band matched in every image", [](int v) {
+    return v >= 1 ? "" : std::string("must be 1 or more");
+  });
+  s.Add("aoi.utm", &c.aoi_utm, "xmin ymin xmax ymax in metres of aoi.epsg (empty: the images' "
+                               "common footprint)", 4);
+  s.Add("aoi.lonlat", &c.aoi_lonlat, "lon_min lat_min lon_max lat_max in degrees (instead of "
+                                     "aoi.utm)", 4);
+  s.Add("aoi.epsg", &o.epsg, "EPSG code of the output grid (0: the UTM zone of the AOI)");
+  s.Add("resolution", &o.resolution, "metres per output cell (0: the images' median GSD)",
+        AtLeast(0));
+  s.Add("pairs.count", &o.selection.pairs, "K: pairs fused", [](int v) {
+    return v >= 1 ? "" : std::string("must be 1 or more");
+  });
+  s.Add("pairs.angle_range", &c.angle_range, "intersection angle filter, degrees (the seed's 10 30)",
+        2);
+  s.Add("pairs.min_aoi_overlap", &o.selection.min_aoi_overlap,
+        "fraction of the AOI a pair must cover (0..1)", AtLeast(0));
+  s.Add("pairs.ranking", &o.ranking, "heuristic or learned (by each pair's DSM against the "
+                                     "LiDAR sample); empty: learned when a sample is given",
+        {"", "heuristic", "learned"});
+  s.Add("pairs.ranked_candidates", &o.ranked_candidates,
+        "candidates (best by the heuristic) scored on the sample by the learned ranking");
+  s.Add("fusion.method", &c.fusion, "adaptive (the seed's eqs. 2-3) or median",
+        {"adaptive", "median"});
+  s.Add("fusion.radius", &o.adaptive.radius, "adaptive window half side, cells");
+  s.Add("fusion.sigma_s", &o.adaptive.sigma_s, "spatial sigma of eq. 2, cells");
+  s.Add("fusion.sigma_c", &o.adaptive.sigma_c, "intensity sigma of eq. 2, grey levels (0..255)");
+  s.Add("fusion.gamma", &o.adaptive.gamma, "weight threshold of eq. 3 (0..1)");
+  s.Add("fusion.min_count", &o.adaptive.min_count, "heights a cell needs (1..K)");
+  s.Add("fusion.fill_radius", &o.fill_radius,
+        "hole fill after fusion, cells (0: off; filled cells have count 0)");
+  s.Add("lidar_sample", &o.lidar_sample, "small LiDAR DSM: learned ranking and registration");
+  s.Add("reference_dsm", &o.reference_dsm, "reference DSM the tie points are registered to");
+  s.Add("truth", &o.truth, "truth DSM: the accuracy goes into report.json and the last line");
+  s.Add("heights.range", &c.height_range, "HMIN HMAX metres (empty: from the tie points)", 2);
+  s.Add("heights.percentile", &o.height_percentile,
+        "tie point heights' robust range: this percentile and 100 minus it");
+  s.Add("heights.margin_m", &o.height_margin_m, "metres added on both sides", AtLeast(0));
+  s.Add("heights.margin_fraction", &o.height_margin_fraction,
+        "fraction of the tie points' span added on both sides", AtLeast(0));
+  s.Add("orientation.feature", &c.feature, "tie point detector", {"sift", "orb", "akaze"});
+  s.Add("orientation.model", &c.model, "RPC bias model", {"shift", "affine"});
+  s.Add("orientation.track_merge_px", &o.orient.bundle.track_merge_px,
+        "matches of different pairs this close in a shared view become one multi-view track "
+        "(pixels; 0: pairwise)",
+        AtLeast(0));
+  s.Add("matching.sgm_paths", &c.sgm_paths, "SGM paths: 4, 8 or 16");
+  s.Add("matching.visibility_tolerance_m", &o.pair.visibility_tolerance_m,
+        "visibility test tolerance, metres (0: off)", AtLeast(0));
+  s.Add("matching.min_confidence", &o.pair.min_confidence,
+        "SGM peak-ratio threshold 0..1 (0: off)", AtLeast(0));
+  s.Add("matching.cell_spread_m", &o.pair.cell_spread_m,
+        "points spreading more than this in a cell take their upper quantile (0: median)",
+        AtLeast(0));
+  s.Add("engine.threads", &c.engine.threads, "worker threads (0: all cores)", AtLeast(0));
+  s.Add("engine.memory_budget", &c.engine.memory_budget, "memory budget, e.g. 4G or 512M");
+  s.Add("engine.tile_size", &c.tile_size, "output tile side, cells");
+  s.Add("engine.on_tile_error", &c.engine.on_error, "stop or nodata", {"stop", "nodata"});
+  s.Add("keep_pair_dsms", &o.keep_pair_dsms, "also write each pair's DSM to DIR/pairs/");
+  s.Add("progress", &c.progress, "progress bar (terminal) or progress log lines");
+}
+
+// The typed options from the config's values.
+void Finish(RunConfig& c) {
+  mv::RunOptions& o = c.o;
+  auto four = [](const std::vector<double>& v) {
+    return v.empty() ? std::optional<std::array<double, 4>>()
+                     : std::array<double, 4>{v[0], v[1], v[2], v[3]};
+  };
+  o.aoi_utm = four(c.aoi_utm);
+  o.aoi_lonlat = four(c.aoi_lonlat);
+  o.selection.min_angle_deg = c.angle_range.at(0);
+  o.selection.max_angle_deg = c.angle_range.at(1);
+  if (!c.height_range.empty()) o.height_range = std::array<double, 2>{c.height_range[0],
+                                                                      c.height_range[1]};
+  o.fusion = c.fusion == "median" ? stages::fusion::FusionMethod::kMedian : stages::fusion::FusionMethod::kAdaptive;
+  o.orient.tie_points.feature = orientation::ParseFeatureType(c.feature,
+                                                                      "orientation.feature");
+  o.orient.bundle.model = c.model == "affine" ? orientation::BiasModel::kAffine
+                                              : orientation::BiasModel::kShift;
+  o.pair.sgm.num_paths = c.sgm_paths;
+  c.engine.tile_size = c.tile_size;
+  c.engine.no_progress = !c.progress;
+}
+
+// Writes `text` to `path` under a temporary name, renamed when complete.
+void WriteText(const std::string& path, const std::string& text) {
+  const std::string tmp = path + ".tmp";
+  {
+    std::ofstream f(tmp);
+    f << text;
+    f.flush();
+    if (!f) throw core::Error(path + ": cannot write (check the folder and free space)");
+  }
+  std::filesystem::rename(tmp, path);
+}
+
+// Shorthand flags: flag -> key; values joined as a YAML list when the key takes several.
+struct Flag {
+  const char* flag;
+  const char* key;
+  int values;  // 1, or the list length
+  const char* help;
+};
+constexpr Flag kFlags[] = {
+    {"--out", "out", 1, "output folder"},
+    {"--aoi-utm", "aoi.utm", 4, "XMIN YMIN XMAX YMAX metres (with --epsg)"},
+    {"--epsg", "aoi.epsg", 1, "EPSG code of --aoi-utm / the output grid"},
+    {"--aoi-lonlat", "aoi.lonlat", 4, "LON_MIN LAT_MIN LON_MAX LAT_MAX degrees"},
+    {"--resolution", "resolution", 1, "metres per cell (default: the median GSD)"},
+    {"--pairs", "pairs.count", 1, "K pairs fused (default 5)"},
+    {"--angle-range", "pairs.angle_range", 2, "MIN MAX intersection angle, degrees (10 30)"},
+    {"--ranking", "pairs.ranking", 1, "heuristic or learned"},
+    {"--fusion", "fusion.method", 1, "adaptive (default) or median"},
+    {"--lidar-sample", "lidar_sample", 1, "LiDAR sample DSM (learned ranking, registration)"},
+    {"--reference-dsm", "reference_dsm", 1, "reference DSM for the registration"},
+    {"--truth", "truth", 1, "truth DSM: accuracy in the report"},
+    {"--height-range", "heights.range", 2, "HMIN HMAX metres (default: from the tie points)"},
+    {"--threads", "engine.threads", 1, "worker threads (0 = all cores)"},
+    {"--memory-budget", "engine.memory_budget", 1, "e.g. 4G, 512M"},
+    {"--tile-size", "engine.tile_size", 1, "output tile side, cells"},
+};
+
+}  // namespace
+
+void RegisterRunCommand(CLI::App& app, CommandContext& ctx) {
+  CLI::App* sub = app.add_subcommand(
+      "run", "the whole multi-view pipeline: orientation, pair selection, registration, "
+             "per-tile matching and adaptive-median fusion, orthophoto");
+  struct Args {
+    std::vector<std::string> images, sets;
+    std::string config;
+    std::vector<std::vector<std::string>> flag_values{std::size(kFlags)};
+    bool keep_pair_dsms = false, no_progress = false, help_config = false;
+  };
+  auto a = std::make_shared<Args>();
+  sub->add_option("images", a->images, "images with RPCs (override the config's images)");
+  sub->add_option("--config", a->config, "YAML config (keys: README, configs/run/)");
+  sub->add_option("--set", a->sets, "key=value overriding the config (repeatable)");
+  for (size_t i = 0; i < std::size(kFlags); ++i)
+    sub->add_option(kFlags[i].flag, a->flag_values[i], kFlags[i].help)
+        ->expected(kFlags[i].values);
+  sub->add_flag("--keep-pair-dsms", a->keep_pair_dsms, "also write each pair's DSM");
+  sub->add_flag("--no-progress", a->no_progress, "no progress bar or progress log lines");
+  sub->add_flag("--help-config", a->help_config, "print every config key and exit");
+
+  SetRunner(sub, ctx, [a] {
+    RunConfig c;
+    core::ConfigSchema schema;
+    Declare(schema, c);
+    if (a->help_config) {
+      std::printf("%s", schema.MarkdownTable().c_str());
+      return 0;
+    }
+    if (!a->config.empty()) schema.LoadYamlFile(a->config).ThrowIfError();
+    for (size_t i = 0; i < std::size(kFlags); ++i) {
+      const std::vector<std::string>& v = a->flag_values[i];
+      if (v.empty()) continue;
+      std::string value = v.size() == 1 && kFlags[i].values == 1 ? v[0] : "[";
+      if (kFlags[i].values > 1)
+        for (size_t k = 0; k < v.size(); ++k) value += (k ? ", " : "") + v[k] + (k + 1 == v.size() ? "]" : "");
+      if (core::Status s = schema.Set(std::string(kFlags[i].key) + "=" + value); !s.ok())
+        throw core::Error(std::string(kFlags[i].flag) + ": " + s.message());
+    }
+    if (a->keep_pair_dsms) schema.Set("keep_pair_dsms=true").ThrowIfError();
+    if (a->no_progress) schema.Set("progress=false").ThrowIfError();
+    for (const std::string& s : a->sets) schema.Set(s).ThrowIfError();
+    if (!a->images.empty()) c.o.images = a->images;
+    Finish(c);
+    const tiling::EngineOptions e = ToEngineOptions(c.engine, "run");
+    const mv::RunResult r = mv::RunMultiView(c.o, e).value();
+    WriteText((std::filesystem::path(c.o.out_dir) / "config.yaml").string(), schema.ToYaml());
+    std::string used;
+    for (const int k : r.plan.used) {
+      const auto& p = r.plan.candidates[static_cast<size_t>(k)];
+      used += fmt::format("{}{}-{}", used.empty() ? "" : ", ", r.plan.stems[p.view1],
+                          r.plan.stems[p.view2]);
+    }
+    std::printf("%s/dsm.tif: %lld x %lld cells at %g m, %.1f%% valid, %zu pairs fused (%s) by "
+                "the %s; %.1f s, %.2f km2/h, peak RSS %s\n",
+                c.o.out_dir.c_str(), static_cast<long long>(r.plan.grid.width),
+                static_cast<long long>(r.plan.grid.height), r.plan.resolution,
+                r.cells ? 100.0 * static_cast<double>(r.valid_cells) / r.cells : 0.0,
+                r.plan.used.size(), used.c_str(),
+                c.o.fusion == stages::fusion::FusionMethod::kAdaptive ? "adaptive median" : "median",
+                r.wall_seconds, r.km2_per_hour,
+                tiling::FormatBytes(tiling::PeakRssBytes()).c_str());
+    if (!r.accuracy.is_null())
+      std::printf("against %s after a (%.2f, %.2f, %.2f) m shift: rmse %.3f m, nmad %.3f m, "
+                  "|error| < 1 m %.1f%%\n",
+                  c.o.truth.c_str(), r.accuracy.value("dx", 0.0), r.accuracy.value("dy", 0.0),
+                  r.accuracy.value("dz", 0.0), r.accuracy.value("rmse", 0.0),
+                  r.accuracy.value("nmad", 0.0), 100.0 * r.accuracy.value("completeness_1m", 0.0));
+    return 0;
+  });
+}
+
+}  // namespace sat2dsm::apps

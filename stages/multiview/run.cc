@@ -1,0 +1,646 @@
+// `sat2dsm run`: planning, orientation, selection, registration, the per-tile graph, outputs.
+#include "stages/multiview/run.h"
+
+#include <fmt/format.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <filesystem>
+#include <set>
+
+#include "core/gdal_io.h"
+#include "core/log.h"
+#include "core/rpc_io.h"
+#include "stages/evaluation/dem_grid.h"
+#include "stages/evaluation/evaluate.h"
+#include "stages/fusion/fusion.h"
+#include "stages/ortho/ortho.h"
+#include "stages/orientation/registration.h"
+#include "tiling/footprint.h"
+#include "tiling/memory.h"
+
+namespace sat2dsm::stages::multiview {
+
+namespace fs = std::filesystem;
+
+namespace {
+
+constexpr float kNanF = std::numeric_limits<float>::quiet_NaN();
+
+double Since(std::chrono::steady_clock::time_point t0) {
+  return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+}
+
+std::string Stem(const std::string& path) { return fs::path(path).stem().string(); }
+
+// Bounding box in `to_wkt` of lon/lat points.
+std::array<double, 4> BoxIn(const std::vector<Eigen::Vector2d>& lonlat, const std::string& to_wkt) {
+  std::vector<double> x, y;
+  for (const Eigen::Vector2d& q : lonlat) x.push_back(q.x()), y.push_back(q.y());
+  tiling::CrsTransform("", to_wkt).Transform(x.size(), x.data(), y.data());
+  std::array<double, 4> b = {1e300, 1e300, -1e300, -1e300};
+  for (size_t i = 0; i < x.size(); ++i) {
+    if (!std::isfinite(x[i]) || !std::isfinite(y[i])) continue;
+    b = {std::min(b[0], x[i]), std::min(b[1], y[i]), std::max(b[2], x[i]), std::max(b[3], y[i])};
+  }
+  return b;
+}
+
+bool Overlaps(const std::array<double, 4>& a, const std::array<double, 4>& b) {
+  return a[0] < b[2] && b[0] < a[2] && a[1] < b[3] && b[1] < a[3];
+}
+
+// The planning pass up to the candidate pairs: cameras, AOI, grid, view geometry.
+core::Result<RunPlan> PlanViews(const RunOptions& o) {
+  RunPlan p;
+  std::set<std::string> stems;
+  for (const std::string& path : o.images) {
+    core::Result<core::Dataset> ds = core::Dataset::Open(path);
+    if (!ds.ok()) return ds.status();
+    if (o.band > ds->bands())
+      return core::Status::Failure(
+          fmt::format("{}: --band {} but the image has {} band(s)", path, o.band, ds->bands()));
+    core::Result<core::RpcCamera> cam = core::LoadRpcCamera(path);
+    if (!cam.ok()) return cam.status();
+    const std::string stem = Stem(path);
+    if (!stems.insert(stem).second)
+      return core::Status::Failure("run: two images share the stem '" + stem +
+                                   "' and would write the same " + stem +
+                                   ".RPB; rename one of them");
+    p.stems.push_back(stem);
+    p.cameras.push_back(*cam);
+    p.extents.push_back(ds->full_window());
+  }
+  // Footprints at the middle of the common RPC height range.
+  double h_lo = -1e300, h_hi = 1e300;
+  for (const core::RpcCamera& c : p.cameras)
+    h_lo = std::max(h_lo, c.min_height()), h_hi = std::min(h_hi, c.max_height());
+  if (!(h_hi > h_lo)) return core::Status::Failure("run: the RPC height ranges do not overlap");
+  const double h_mid = 0.5 * (h_lo + h_hi);
+  std::vector<std::vector<Eigen::Vector2d>> footprints;
+  Eigen::Vector2d centre = Eigen::Vector2d::Zero();
+  for (size_t i = 0; i < p.cameras.size(); ++i) {
+    footprints.push_back(dsm::ImageFootprint(p.cameras[i], p.extents[i], h_mid));
+    if (footprints.back().empty())
+      return core::Status::Failure(fmt::format(
+          "{}: the RPC cannot localise the image corners at h = {:.0f} m; check the RPC",
+          o.images[i], h_mid));
+    for (const auto& q : footprints.back())
+      centre += q / static_cast<double>(footprints.back().size() * p.cameras.size());
+  }
+  // The AOI and its CRS.
+  if (o.aoi_lonlat) {
+    const auto& a = *o.aoi_lonlat;
+    p.epsg = o.epsg ? o.epsg : tiling::UtmEpsgForLonLat(0.5 * (a[0] + a[2]), 0.5 * (a[1] + a[3]));
+  } else {
+    p.epsg = o.aoi_utm ? o.epsg : (o.epsg ? o.epsg : tiling::UtmEpsgForLonLat(centre.x(), centre.y()));
+  }
+  core::Result<std::string> wkt = tiling::WktFromEpsg(p.epsg);
+  if (!wkt.ok()) return wkt.status();
+  std::vector<std::array<double, 4>> boxes;
+  for (const auto& f : footprints) boxes.push_back(BoxIn(f, *wkt));
+  if (o.aoi_utm) {
+    p.aoi = *o.aoi_utm;
+  } else if (o.aoi_lonlat) {
+    const auto& a = *o.aoi_lonlat;
+    p.aoi = BoxIn({{a[0], a[1]}, {a[2], a[1]}, {a[0], a[3]}, {a[2], a[3]}}, *wkt);
+  } else {
+    p.aoi = {-1e300, -1e300, 1e300, 1e300};
+    for (const auto& b : boxes)
+      p.aoi = {std::max(p.aoi[0], b[0]), std::max(p.aoi[1], b[1]), std::min(p.aoi[2], b[2]),
+               std::min(p.aoi[3], b[3])};
+    if (!(p.aoi[2] > p.aoi[0]) || !(p.aoi[3] > p.aoi[1]))
+      return core::Status::Failure(
+          "run: the images have no common footprint; give the area with --aoi-utm XMIN YMIN XMAX "
+          "YMAX --epsg N (or --aoi-lonlat)");
+  }
+  int covering = 0;
+  for (const auto& b : boxes) covering += Overlaps(b, p.aoi) ? 1 : 0;
+  if (covering < 2)
+    return core::Status::Failure(fmt::format(
+        "run: {} of the {} images cover the AOI x [{:.1f}, {:.1f}] y [{:.1f}, {:.1f}] m (EPSG:{}); "
+        "a DSM needs at least 2: check the AOI or add images of that area",
+        covering, o.images.size(), p.aoi[0], p.aoi[2], p.aoi[1], p.aoi[3], p.epsg));
+  // Resolution: the median GSD at the AOI centre, to the cm.
+  p.resolution = o.resolution;
+  std::vector<double> x = {0.5 * (p.aoi[0] + p.aoi[2])}, y = {0.5 * (p.aoi[1] + p.aoi[3])};
+  tiling::CrsTransform(*wkt).Transform(1, x.data(), y.data());
+  if (p.resolution == 0) {
+    std::vector<double> gsd;
+    for (const core::RpcCamera& c : p.cameras) gsd.push_back(dsm::GsdAt(c, x[0], y[0], h_mid));
+    std::nth_element(gsd.begin(), gsd.begin() + gsd.size() / 2, gsd.end());
+    if (!std::isfinite(gsd[gsd.size() / 2]))
+      return core::Status::Failure("run: cannot derive the GSD from the RPCs; give --resolution M");
+    p.resolution = std::max(0.01, std::round(100.0 * gsd[gsd.size() / 2]) / 100.0);
+  }
+  if (!o.aoi_utm && !o.aoi_lonlat)  // a derived AOI: whole cells, so grids line up
+    p.aoi = {std::floor(p.aoi[0] / p.resolution) * p.resolution,
+             std::floor(p.aoi[1] / p.resolution) * p.resolution,
+             std::ceil(p.aoi[2] / p.resolution) * p.resolution,
+             std::ceil(p.aoi[3] / p.resolution) * p.resolution};
+  core::Result<tiling::OutputGrid> grid =
+      tiling::GridFromAoi(p.aoi[0], p.aoi[1], p.aoi[2], p.aoi[3], p.resolution, p.epsg);
+  if (!grid.ok()) return grid.status();
+  p.grid = *grid;
+  p.h_min = h_lo;
+  p.h_max = h_hi;
+  // The AOI as a lon/lat ring for the view and pair figures.
+  std::vector<double> rx = {p.aoi[0], p.aoi[2], p.aoi[2], p.aoi[0]},
+                      ry = {p.aoi[3], p.aoi[3], p.aoi[1], p.aoi[1]};
+  tiling::CrsTransform(*wkt).Transform(4, rx.data(), ry.data());
+  pairs::Aoi ring;
+  for (int k = 0; k < 4; ++k) ring.ring.emplace_back(rx[k], ry[k]);
+  core::Result<std::vector<pairs::ViewGeometry>> views =
+      pairs::DescribeViews(o.images, p.cameras, ring, h_mid);
+  if (!views.ok()) return views.status();
+  p.views = *views;
+  p.candidates = pairs::CandidatePairs(p.views, p.cameras, ring, h_mid, o.selection);
+  return p;
+}
+
+// The scene's height range from the tie points intersected with the corrected cameras.
+void HeightsFromTiePoints(const RunOptions& o, const orientation::OrientResult& r,
+                          const std::vector<core::RpcCamera>& corrected, RunPlan& p) {
+  if (o.height_range) {
+    p.h_min = (*o.height_range)[0];
+    p.h_max = (*o.height_range)[1];
+    p.height_source = "given";
+    return;
+  }
+  std::vector<double> h;
+  for (const Eigen::Vector3d& q : orientation::TiePointsOnGround(corrected, r.pairs, r.bundle))
+    if (std::isfinite(q.z())) h.push_back(q.z());
+  p.tie_points = static_cast<int>(h.size());
+  if (h.size() < 20) {
+    core::LogWarn("run", "only {} tie points on the ground: the height range stays the RPCs' "
+                         "[{:.0f}, {:.0f}] m (give --height-range to narrow it)",
+                  h.size(), p.h_min, p.h_max);
+    p.height_source = "rpc validity";
+    return;
+  }
+  std::sort(h.begin(), h.end());
+  auto pct = [&](double q) {
+    const double pos = q / 100.0 * static_cast<double>(h.size() - 1);
+    const size_t i = static_cast<size_t>(pos);
+    return i + 1 < h.size() ? h[i] + (pos - static_cast<double>(i)) * (h[i + 1] - h[i]) : h[i];
+  };
+  const double lo = pct(o.height_percentile), hi = pct(100.0 - o.height_percentile);
+  const double margin = o.height_margin_m + o.height_margin_fraction * (hi - lo);
+  p.h_min = std::max(p.h_min, lo - margin);
+  p.h_max = std::min(p.h_max, hi + margin);
+  p.height_source = "tie points";
+}
+
+dsm::DsmOptions PairOptions(const RunOptions& o, const RunPlan& p, const pairs::PairCandidate& c,
+                            const std::string& orientation_dir, const std::array<double, 4>& aoi,
+                            const std::string& out, bool branch) {
+  dsm::DsmOptions d = o.pair;
+  d.image1 = o.images[static_cast<size_t>(c.view1)];
+  d.image2 = o.images[static_cast<size_t>(c.view2)];
+  d.band = o.band;
+  d.orientation = orientation_dir;
+  d.aoi = aoi;
+  d.epsg = p.epsg;
+  d.resolution = p.resolution;
+  d.height_range = std::array<double, 2>{p.h_min, p.h_max};
+  // A branch of the graph is not filled (the fused DSM is, once, after the fusion); a pair DSM
+  // written on its own (sample extent, --keep-pair-dsms) is filled as `dsm` fills it.
+  d.fill_radius = branch ? 0 : o.fill_radius;
+  d.min_intersection_deg = std::min(d.min_intersection_deg, o.selection.min_angle_deg);
+  d.out = out;
+  return d;
+}
+
+std::string PairName(const RunPlan& p, const pairs::PairCandidate& c) {
+  return p.stems[static_cast<size_t>(c.view1)] + "_" + p.stems[static_cast<size_t>(c.view2)];
+}
+
+// The sample's extent in the grid's CRS, inside the AOI; fails when it misses the AOI.
+core::Result<std::array<double, 4>> SampleExtent(const std::string& sample, const RunPlan& p) {
+  core::Result<evaluation::DemGrid> s = evaluation::LoadDem(sample);
+  if (!s.ok()) return core::Status::Failure("--lidar-sample " + sample + ": " + s.message());
+  if (s->wkt.empty())
+    return core::Status::Failure("--lidar-sample " + sample +
+                                 ": the raster has no CRS; give it one (gdal_edit.py -a_srs)");
+  std::vector<double> x, y;
+  for (int k = 0; k < 4; ++k) {
+    double gx, gy;
+    s->transform.PixelToGeo(k % 2 ? static_cast<double>(s->width()) : 0.0,
+                            k / 2 ? static_cast<double>(s->height()) : 0.0, gx, gy);
+    x.push_back(gx);
+    y.push_back(gy);
+  }
+  tiling::CrsTransform(s->wkt, p.grid.wkt).Transform(4, x.data(), y.data());
+  std::array<double, 4> b = {*std::min_element(x.begin(), x.end()),
+                             *std::min_element(y.begin(), y.end()),
+                             *std::max_element(x.begin(), x.end()),
+                             *std::max_element(y.begin(), y.end())};
+  const std::array<double, 4> in = {std::max(b[0], p.aoi[0]), std::max(b[1], p.aoi[1]),
+                                    std::min(b[2], p.aoi[2]), std::min(b[3], p.aoi[3])};
+  if (!(in[2] - in[0] >= 10 * p.resolution) || !(in[3] - in[1] >= 10 * p.resolution))
+    return core::Status::Failure(fmt::format(
+        "--lidar-sample {}: its extent x [{:.1f}, {:.1f}] y [{:.1f}, {:.1f}] m lies outside the "
+        "AOI x [{:.1f}, {:.1f}] y [{:.1f}, {:.1f}] m (EPSG:{}); give a sample inside the area",
+        sample, b[0], b[2], b[1], b[3], p.aoi[0], p.aoi[2], p.aoi[1], p.aoi[3], p.epsg));
+  // Whole cells of the run's grid, so that the sample DSMs line up with it.
+  const double r = p.resolution;
+  return std::array<double, 4>{
+      p.aoi[0] + std::ceil((in[0] - p.aoi[0]) / r) * r, p.aoi[1] + std::ceil((in[1] - p.aoi[1]) / r) * r,
+      p.aoi[0] + std::floor((in[2] - p.aoi[0]) / r) * r,
+      p.aoi[1] + std::floor((in[3] - p.aoi[1]) / r) * r};
+}
+
+// The learned ranking (and the sample DSMs the registration fuses): each pair of `scored` made
+// over the sample's extent with the relative orientation, aligned to the sample by least squares
+// and scored by its RMSE. Returns the sample DSM path per candidate index.
+core::Result<std::map<int, std::string>> ScoreOnSample(const RunOptions& o, RunPlan& p,
+                                                       const std::vector<int>& scored,
+                                                       const std::string& relative_dir,
+                                                       const std::string& work_dir,
+                                                       const tiling::EngineOptions& eo) {
+  core::Result<std::array<double, 4>> extent = SampleExtent(o.lidar_sample, p);
+  if (!extent.ok()) return extent.status();
+  core::Result<evaluation::DemGrid> sample = evaluation::LoadDem(o.lidar_sample);
+  if (!sample.ok()) return sample.status();
+  std::map<int, std::string> paths;
+  tiling::EngineOptions quiet = eo;
+  quiet.progress = false;
+  for (const int k : scored) {
+    pairs::PairCandidate& c = p.candidates[static_cast<size_t>(k)];
+    const std::string out = (fs::path(work_dir) / ("sample_" + PairName(p, c) + ".tif")).string();
+    core::Result<dsm::DsmRun> r =
+        dsm::RunDsm(PairOptions(o, p, c, relative_dir, *extent, out, false), quiet);
+    if (!r.ok()) {
+      c.reason = "sample DSM failed: " + r.message();
+      core::LogWarn("run", "pair {}: {}", PairName(p, c), c.reason);
+      continue;
+    }
+    core::Result<evaluation::DemGrid> d = evaluation::LoadDem(out);
+    if (!d.ok()) return d.status();
+    // The relative orientation may sit metres off vertically (the registration comes later):
+    // start the alignment from the median height difference, so that the 6 m blunder threshold
+    // compares surfaces, not datums. The RMSE after the alignment does not depend on it.
+    if (core::Result<evaluation::DemGrid> on = evaluation::ResampleOnto(*d, *sample); on.ok()) {
+      std::vector<float> dh;
+      for (size_t i = 0; i < on->z.size(); ++i)
+        if (std::isfinite(on->z.data()[i]) && std::isfinite(sample->z.data()[i]))
+          dh.push_back(sample->z.data()[i] - on->z.data()[i]);
+      if (!dh.empty()) {
+        const float dz = fusion::MedianOf(dh);
+        for (float& z : d->z.values()) z += dz;
+      }
+    }
+    core::Result<evaluation::Evaluation> e =
+        evaluation::Evaluate(*d, *sample, evaluation::EvaluateOptions{});
+    if (!e.ok()) {
+      c.reason = "no comparison with the sample: " + e.message();
+      core::LogWarn("run", "pair {}: {}", PairName(p, c), c.reason);
+      continue;
+    }
+    c.sample_rmse_m = e->accuracy.all.rmse;
+    paths[k] = out;
+    core::LogInfo("run", "pair {}: RMSE {:.3f} m against the sample ({:.1f} deg)", PairName(p, c),
+                  *c.sample_rmse_m, c.intersection_deg);
+  }
+  return paths;
+}
+
+std::vector<int> UsedCandidates(const std::vector<pairs::PairCandidate>& c) {
+  std::vector<int> used;
+  for (size_t k = 0; k < c.size(); ++k)
+    if (c[k].used) used.push_back(static_cast<int>(k));
+  std::sort(used.begin(), used.end(), [&](int a, int b) { return c[a].rank < c[b].rank; });
+  return used;
+}
+
+}  // namespace
+
+core::Status RunOptions::Validate() const {
+  if (images.size() < 2)
+    return core::Status::Failure(fmt::format(
+        "run: {} image(s) given; a DSM needs at least 2 images with RPCs", images.size()));
+  if (out_dir.empty()) return core::Status::Failure("run: --out DIR is required");
+  if (aoi_utm && aoi_lonlat)
+    return core::Status::Failure("run: give the AOI once: --aoi-utm or --aoi-lonlat, not both");
+  if (aoi_utm && epsg == 0)
+    return core::Status::Failure("--aoi-utm needs --epsg N (the UTM zone of the AOI, e.g. 32611)");
+  for (const auto* a : {&aoi_utm, &aoi_lonlat})
+    if (*a && (!((**a)[2] > (**a)[0]) || !((**a)[3] > (**a)[1])))
+      return core::Status::Failure(fmt::format(
+          "--aoi-{}: needs XMIN < XMAX and YMIN < YMAX", a == &aoi_utm ? "utm" : "lonlat"));
+  if (resolution < 0 || !std::isfinite(resolution))
+    return core::Status::Failure("--resolution must be a positive number of metres (0 = GSD)");
+  if (core::Status s = selection.Validate(); !s.ok()) return s;
+  if (!ranking.empty() && ranking != "heuristic" && ranking != "learned")
+    return core::Status::Failure("--ranking '" + ranking + "': use heuristic or learned");
+  if (ranking == "learned" && lidar_sample.empty())
+    return core::Status::Failure("--ranking learned needs --lidar-sample FILE");
+  if (ranked_candidates < selection.pairs)
+    return core::Status::Failure(fmt::format(
+        "selection.ranked_candidates {} must be at least --pairs {}", ranked_candidates,
+        selection.pairs));
+  if (!lidar_sample.empty() && !reference_dsm.empty())
+    return core::Status::Failure(
+        "run: give --lidar-sample or --reference-dsm, not both (both register the block)");
+  if (core::Status s = adaptive.Validate(); !s.ok()) return s;
+  if (fill_radius < 0 || fill_radius > 32)
+    return core::Status::Failure("--fill-radius must be 0..32 cells");
+  if (height_range && !((*height_range)[1] > (*height_range)[0]))
+    return core::Status::Failure("--height-range HMIN HMAX: needs HMIN < HMAX (metres)");
+  if (!(height_percentile >= 0 && height_percentile < 50) || !(height_margin_m >= 0) ||
+      !(height_margin_fraction >= 0))
+    return core::Status::Failure(
+        "heights: percentile must be in [0, 50), margin_m and margin_fraction >= 0");
+  for (const std::string* f : {&lidar_sample, &reference_dsm, &truth})
+    if (!f->empty() && !fs::exists(*f))
+      return core::Status::Failure(*f + ": no such file (given as a sample, reference or truth)");
+  return core::Status::Ok();
+}
+
+nlohmann::json RunPlan::ToJson() const {
+  nlohmann::json j;
+  j["aoi"] = {{"xmin", aoi[0]}, {"ymin", aoi[1]}, {"xmax", aoi[2]}, {"ymax", aoi[3]},
+              {"epsg", epsg}};
+  j["grid"] = {{"width", grid.width}, {"height", grid.height}, {"resolution_m", resolution}};
+  j["heights"] = {{"min_m", h_min}, {"max_m", h_max}, {"source", height_source},
+                  {"tie_points", tie_points}};
+  j["orientation_pairs"] = nlohmann::json::array();
+  for (const auto& [a, b] : orientation_pairs)
+    j["orientation_pairs"].push_back({stems[static_cast<size_t>(a)], stems[static_cast<size_t>(b)]});
+  j["guide_view"] = guide_view >= 0 ? nlohmann::json(stems[static_cast<size_t>(guide_view)])
+                                    : nlohmann::json(nullptr);
+  return j;
+}
+
+core::Result<RunResult> RunMultiView(const RunOptions& o, const tiling::EngineOptions& eo) {
+  const auto t_start = std::chrono::steady_clock::now();
+  if (core::Status s = o.Validate(); !s.ok()) return s;
+  RunResult res;
+  // The engine first: it holds GDAL's cache inside the memory plan through the planning reads.
+  tiling::Engine engine(eo);
+
+  // 1. Plan: views, AOI, grid, candidate pairs. Nothing is written before this succeeds.
+  auto t0 = std::chrono::steady_clock::now();
+  core::Result<RunPlan> planned = PlanViews(o);
+  if (!planned.ok()) return planned.status();
+  RunPlan& p = res.plan;
+  p = std::move(planned).value();
+  const bool learned =
+      o.ranking == "learned" || (o.ranking.empty() && !o.lidar_sample.empty());
+  pairs::PairSelectionOptions sel = o.selection;
+  if (learned) sel.pairs = o.ranked_candidates;
+  if (core::Status s = pairs::RankHeuristic(p.candidates, sel); !s.ok()) return s;
+  if (!o.lidar_sample.empty())
+    if (auto e = SampleExtent(o.lidar_sample, p); !e.ok()) return e.status();
+  core::Result<std::vector<std::pair<int, int>>> tied =
+      pairs::OrientationPairs(p.candidates, static_cast<int>(o.images.size()), sel);
+  if (!tied.ok()) return tied.status();
+  p.orientation_pairs = *tied;
+  res.phase_seconds["plan"] = Since(t0);
+
+  const fs::path dir(o.out_dir);
+  const fs::path work = dir / "work", rpc_dir = dir / "rpc";
+  std::error_code ec;
+  fs::create_directories(work, ec);
+  if (ec)
+    return core::Status::Failure(
+        fmt::format("{}: cannot create the output folder ({}); choose a writable --out DIR",
+                    o.out_dir, ec.message()));
+
+  // 2. Orientation: tie points of the pairs that need them, the bias bundle adjustment (and,
+  // with a reference DSM, the tie points' registration to it).
+  t0 = std::chrono::steady_clock::now();
+  // Only the views the orientation pairs tie (a view no candidate uses is left out).
+  std::vector<int> index(o.images.size(), -1);
+  std::vector<std::string> images;
+  for (const auto& [a, b] : p.orientation_pairs)
+    for (const int v : {a, b})
+      if (index[static_cast<size_t>(v)] < 0) {
+        index[static_cast<size_t>(v)] = 0;
+      }
+  for (size_t v = 0; v < index.size(); ++v)
+    if (index[v] == 0) {
+      index[v] = static_cast<int>(images.size());
+      images.push_back(o.images[v]);
+    }
+  orientation::OrientOptions oo = o.orient;
+  for (const auto& [a, b] : p.orientation_pairs)
+    oo.pairs.emplace_back(index[static_cast<size_t>(a)], index[static_cast<size_t>(b)]);
+  oo.reference_dsm = o.reference_dsm;
+  const orientation::OrientResult oriented = orientation::Orient(images, oo);
+  const std::string relative_dir = (o.lidar_sample.empty() ? rpc_dir : work / "relative").string();
+  orientation::WriteOrientation(oriented, oo, relative_dir);
+  std::vector<core::RpcCamera> corrected;
+  for (size_t i = 0; i < images.size(); ++i) corrected.emplace_back(oriented.corrected[i], images[i]);
+  HeightsFromTiePoints(o, oriented, corrected, p);
+  core::LogInfo("run", "heights [{:.1f}, {:.1f}] m from {} ({} tie points)", p.h_min, p.h_max,
+                p.height_source, p.tie_points);
+  res.phase_seconds["orientation"] = Since(t0);
+
+  // 3. Selection and 4. registration to the sample (from the sample-extent DSMs: the full DSMs
+  // are computed once, with the registered RPCs).
+  t0 = std::chrono::steady_clock::now();
+  if (!o.lidar_sample.empty()) {
+    const std::vector<int> scored = UsedCandidates(p.candidates);
+    core::Result<std::map<int, std::string>> sample_dsms =
+        ScoreOnSample(o, p, scored, relative_dir, work.string(), eo);
+    if (!sample_dsms.ok()) return sample_dsms.status();
+    if (learned) {
+      if (core::Status s = pairs::RankBySample(p.candidates, o.selection); !s.ok()) return s;
+    } else if (core::Status s = pairs::RankHeuristic(p.candidates, o.selection); !s.ok()) {
+      return s;
+    }
+    fusion::FusionOptions fo;
+    for (const int k : UsedCandidates(p.candidates))
+      if (sample_dsms->count(k)) fo.inputs.push_back(sample_dsms->at(k));
+    if (fo.inputs.empty())
+      return core::Status::Failure("--lidar-sample " + o.lidar_sample +
+                                   ": no selected pair has a DSM over the sample");
+    fo.out = (work / "sample_fused.tif").string();
+    tiling::EngineOptions quiet = eo;
+    quiet.progress = false;
+    if (core::Result<fusion::FusionRun> f = fusion::RunFusion(fo, quiet); !f.ok())
+      return f.status();
+    orientation::OrientOptions ro = o.orient;
+    ro.orientation_dir = relative_dir;
+    ro.reference_dsm = o.lidar_sample;
+    ro.dsm = fo.out;
+    ro.pairs.clear();
+    const orientation::OrientResult registered = orientation::Orient(images, ro);
+    orientation::WriteOrientation(registered, ro, rpc_dir.string());
+  }
+  const std::vector<int> used = UsedCandidates(p.candidates);
+  p.used = used;
+  res.phase_seconds["selection_registration"] = Since(t0);
+
+  // 5. The dense graph: one branch per selected pair, the fusion node, the hole fill.
+  t0 = std::chrono::steady_clock::now();
+  std::map<int, int> source_of_view;
+  std::vector<std::unique_ptr<dsm::PairDsmStage>> stages;
+  std::optional<GuideView> guide;
+  p.guide_view = -1;
+  for (const int k : used) {
+    const pairs::PairCandidate& c = p.candidates[static_cast<size_t>(k)];
+    for (const int v : {c.view1, c.view2})
+      if (p.guide_view < 0 || p.views[static_cast<size_t>(v)].look.incidence_deg <
+                                  p.views[static_cast<size_t>(p.guide_view)].look.incidence_deg)
+        p.guide_view = v;
+  }
+  for (const int k : used) {
+    const pairs::PairCandidate& c = p.candidates[static_cast<size_t>(k)];
+    const dsm::DsmOptions d = PairOptions(o, p, c, rpc_dir.string(), p.aoi, "(graph)", true);
+    core::Result<dsm::DsmPlan> plan = dsm::PlanDsm(d);
+    if (!plan.ok()) return core::Status::Failure("pair " + PairName(p, c) + ": " + plan.message());
+    for (const int v : {c.view1, c.view2})
+      if (!source_of_view.count(v)) {
+        core::Result<std::unique_ptr<tiling::RasterSource>> s = tiling::RasterSource::Open(
+            o.images[static_cast<size_t>(v)], o.band, eo.block_size);
+        if (!s.ok()) return s.status();
+        source_of_view[v] = engine.AddSource(std::move(s).value());
+      }
+    if (!guide && (c.view1 == p.guide_view || c.view2 == p.guide_view))
+      guide = GuideView{c.view1 == p.guide_view ? *plan->camera1 : *plan->camera2,
+                        source_of_view.at(p.guide_view),
+                        p.extents[static_cast<size_t>(p.guide_view)],
+                        plan->stretch_lo,
+                        plan->stretch_gain,
+                        p.stems[static_cast<size_t>(p.guide_view)]};
+    stages.push_back(std::make_unique<dsm::PairDsmStage>(std::move(plan).value(), d,
+                                                         source_of_view.at(c.view1),
+                                                         source_of_view.at(c.view2)));
+  }
+  LayerFusionStage fusion_stage(o.fusion, o.adaptive, p.grid, *guide, p.h_min, p.h_max);
+  std::unique_ptr<dsm::HoleFillStage> fill;
+  tiling::Pipeline pipeline;
+  for (const auto& s : stages) pipeline.branches.push_back(s.get());
+  pipeline.fusion = &fusion_stage;
+  if (o.fill_radius > 0) {
+    fill = std::make_unique<dsm::HoleFillStage>(o.fill_radius, p.grid.full_window(),
+                                                o.pair.fill_step_m);
+    pipeline.post = {fill.get()};
+  }
+  tiling::WriterOptions dsm_writer, count_writer;
+  dsm_writer.nodata = count_writer.nodata = std::numeric_limits<double>::quiet_NaN();
+  dsm_writer.metadata["SAT2DSM_PRODUCT"] = "dsm";
+  dsm_writer.metadata["SAT2DSM_HEIGHTS"] = "metres above the WGS84 ellipsoid";
+  dsm_writer.metadata["SAT2DSM_FUSION"] =
+      o.fusion == fusion::FusionMethod::kAdaptive ? "adaptive median" : "median";
+  count_writer.metadata["SAT2DSM_PRODUCT"] =
+      "count: pairs with a height per cell (0 with a height in dsm.tif: hole-filled)";
+  const std::string dsm_path = (dir / "dsm.tif").string(), count_path = (dir / "count.tif").string();
+  core::Result<tiling::RunReport> r = engine.RunToFiles(pipeline, p.grid, {dsm_path, count_path},
+                                                        {dsm_writer, count_writer});
+  if (!r.ok()) return r.status();
+  res.report = *r;
+  res.phase_seconds["dense"] = Since(t0);
+  dsm::StepSeconds steps;
+  for (const auto& s : stages) {
+    const dsm::StepSeconds q = s->step_seconds();
+    steps.rectify += q.rectify, steps.resample += q.resample, steps.match += q.match;
+    steps.triangulate += q.triangulate, steps.rasterize += q.rasterize;
+  }
+
+  // Completeness and filled cells of the written product, read back in strips.
+  {
+    const core::Dataset d = core::Dataset::Open(dsm_path).value();
+    const core::Dataset c = core::Dataset::Open(count_path).value();
+    for (int64_t y = 0; y < d.height(); y += 256) {
+      const core::Window w{0, y, d.width(), std::min<int64_t>(256, d.height() - y)};
+      const core::Raster<float> a = d.ReadFloat(w, 1, kNanF), b = c.ReadFloat(w, 1, kNanF);
+      for (size_t i = 0; i < a.size(); ++i) {
+        res.valid_cells += std::isfinite(a.data()[i]) ? 1 : 0;
+        res.filled_cells += std::isfinite(a.data()[i]) && b.data()[i] == 0 ? 1 : 0;
+      }
+    }
+    res.cells = d.width() * d.height();
+  }
+
+  // 6. The orthophoto of the guide view on the fused DSM.
+  t0 = std::chrono::steady_clock::now();
+  {
+    ortho::OrthoOptions oo2;
+    oo2.image = o.images[static_cast<size_t>(p.guide_view)];
+    oo2.band = o.band;
+    oo2.dem = dsm_path;
+    oo2.out = (dir / "ortho.tif").string();
+    oo2.orientation = rpc_dir.string();
+    oo2.report = (work / "ortho.report.json").string();
+    tiling::EngineOptions quiet = eo;
+    quiet.progress = false;
+    if (core::Result<tiling::RunReport> ro = ortho::RunOrtho(oo2, quiet); !ro.ok())
+      return ro.status();
+  }
+  res.phase_seconds["ortho"] = Since(t0);
+  if (!o.keep_pair_dsms) fs::remove_all(work, ec);  // sample DSMs, relative orientation
+
+  // Per-pair DSMs on request (one more pass per pair, on the same grid).
+  if (o.keep_pair_dsms) {
+    t0 = std::chrono::steady_clock::now();
+    fs::create_directories(dir / "pairs", ec);
+    for (const int k : used) {
+      const pairs::PairCandidate& c = p.candidates[static_cast<size_t>(k)];
+      const std::string out = (dir / "pairs" / (PairName(p, c) + ".tif")).string();
+      if (core::Result<dsm::DsmRun> d =
+              dsm::RunDsm(PairOptions(o, p, c, rpc_dir.string(), p.aoi, out, false), eo);
+          !d.ok())
+        return d.status();
+    }
+    res.phase_seconds["pair_dsms"] = Since(t0);
+  }
+
+  // Accuracy against the truth.
+  if (!o.truth.empty()) {
+    core::Result<evaluation::DemGrid> d = evaluation::LoadDem(dsm_path);
+    core::Result<evaluation::DemGrid> t = evaluation::LoadDem(o.truth);
+    if (!d.ok()) return d.status();
+    if (!t.ok()) return core::Status::Failure("--truth " + o.truth + ": " + t.message());
+    const evaluation::EvaluateOptions eval;
+    core::Result<evaluation::Evaluation> e = evaluation::Evaluate(*d, *t, eval);
+    if (!e.ok()) return core::Status::Failure("--truth " + o.truth + ": " + e.message());
+    res.accuracy = evaluation::ToJson(*e, *t, eval);
+  }
+
+  // Reports.
+  res.wall_seconds = Since(t_start);
+  const double km2 = (p.aoi[2] - p.aoi[0]) * (p.aoi[3] - p.aoi[1]) * 1e-6;
+  res.km2_per_hour = res.wall_seconds > 0 ? km2 / (res.wall_seconds / 3600.0) : 0;
+  nlohmann::json pairs_json = pairs::ToJson(p.views, p.candidates);
+  if (core::Status s = tiling::WriteReportJson((dir / "pairs.json").string(), "", pairs_json);
+      !s.ok())
+    return s;
+  nlohmann::json j;
+  j["command"] = "run";
+  j["images"] = o.images;
+  j["plan"] = p.ToJson();
+  j["pairs"] = pairs_json;
+  j["ranking"] = learned ? "learned" : "heuristic";
+  j["fusion"] = {{"method", o.fusion == fusion::FusionMethod::kAdaptive ? "adaptive" : "median"},
+                 {"radius_cells", o.adaptive.radius},
+                 {"sigma_s_cells", o.adaptive.sigma_s},
+                 {"sigma_c", o.adaptive.sigma_c},
+                 {"gamma", o.adaptive.gamma},
+                 {"min_count", o.adaptive.min_count},
+                 {"fill_radius_cells", o.fill_radius}};
+  j["orientation"] = {{"tie_point_seconds", oriented.tie_point_seconds},
+                      {"adjustment_seconds", oriented.adjustment_seconds},
+                      {"pairs_matched", oriented.pairs.size()}};
+  j["engine"] = r->ToJson();
+  j["phase_wall_seconds"] = res.phase_seconds;
+  j["pair_step_cpu_seconds"] = steps.ToJson();
+  j["wall_seconds"] = res.wall_seconds;
+  j["area_km2"] = km2;
+  j["km2_per_hour"] = res.km2_per_hour;
+  j["peak_rss_bytes"] = tiling::PeakRssBytes();
+  j["cells"] = res.cells;
+  j["valid_cells"] = res.valid_cells;
+  j["filled_cells"] = res.filled_cells;
+  j["valid_fraction"] = res.cells ? static_cast<double>(res.valid_cells) / res.cells : 0.0;
+  if (!res.accuracy.is_null()) j["accuracy"] = res.accuracy;
+  res.json = j;
+  if (core::Status s = tiling::WriteReportJson((dir / "report.json").string(), "", j); !s.ok())
+    return s;
+  return res;
+}
+
+}  // namespace sat2dsm::stages::multiview

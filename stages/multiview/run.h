@@ -1,0 +1,103 @@
+// The whole multi-view pipeline of the seed paper in one streaming pass (`sat2dsm run`):
+//
+//   plan (views, AOI, candidate pairs)  ->  orientation (tie points of the pairs that need them,
+//   bias bundle adjustment)  ->  scene height range from the tie points  ->  pair selection
+//   (heuristic, or the seed's learned ranking by each pair's DSM over a LiDAR sample)  ->
+//   registration to the sample or a reference DSM, applied to the RPCs  ->  per output tile ONE
+//   flow graph: for each selected pair a branch (epipolar resampling, SGM, triangulation into the
+//   tile's grid), then the fusion node (median or adaptive median of the K layers, guided by the
+//   orthophoto intensity), then the hole fill  ->  orthophoto on the fused DSM.
+//
+// Every scene-wide decision (grid, heights, pairs, stretch, disparity ranges) is made once here,
+// before any tile. Errors found while planning (no pair in the angle range, fewer than 2 images
+// over the AOI, a sample outside the AOI, an image without RPC) are reported before anything is
+// written.
+#pragma once
+
+#include <array>
+#include <nlohmann/json.hpp>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "core/status.h"
+#include "stages/dsm/dsm.h"
+#include "stages/fusion/adaptive_median.h"
+#include "stages/multiview/layer_fusion.h"
+#include "stages/orientation/orientation.h"
+#include "stages/pairs/pairs.h"
+#include "tiling/engine.h"
+
+namespace sat2dsm::stages::multiview {
+
+struct RunOptions {
+  std::vector<std::string> images;  // two or more images with RPCs
+  std::string out_dir;              // the run's folder (created; see README "run outputs")
+  int band = 1;                     // 1-based band matched in every image
+  // Output extent: `aoi_utm` (xmin, ymin, xmax, ymax metres in `epsg`), or `aoi_lonlat`
+  // (lon_min, lat_min, lon_max, lat_max degrees, turned into the UTM zone of its centre), or
+  // neither: the common footprint of all images.
+  std::optional<std::array<double, 4>> aoi_utm, aoi_lonlat;
+  int epsg = 0;
+  double resolution = 0;  // metres per cell; 0 = the median GSD of the images, to the cm
+  pairs::PairSelectionOptions selection;
+  // "heuristic" or "learned" (needs lidar_sample); empty = learned with a sample, else heuristic.
+  std::string ranking;
+  // The learned ranking scores this many candidates (the best by the heuristic) on the sample.
+  int ranked_candidates = 15;
+  fusion::FusionMethod fusion = fusion::FusionMethod::kAdaptive;
+  fusion::AdaptiveMedianOptions adaptive;
+  int fill_radius = 3;    // hole fill after fusion (cells; 0 = off); filled cells have count 0
+  std::string lidar_sample;   // small LiDAR DSM: learned ranking + registration
+  std::string reference_dsm;  // reference DSM: registration of the tie points (no sample)
+  std::string truth;          // full truth DSM: the accuracy goes into the report
+  bool keep_pair_dsms = false;
+  // Heights: the tie points' [percentile, 100 - percentile] widened by margin_m plus
+  // margin_fraction of their span, within the RPCs' validity; or given.
+  std::optional<std::array<double, 2>> height_range;
+  double height_percentile = 1.0;
+  double height_margin_m = 15.0;
+  double height_margin_fraction = 0.2;
+  orientation::OrientOptions orient;  // tie points, bundle (track merging on), registration
+  dsm::DsmOptions pair;               // per-pair matching/triangulation settings (no fill)
+
+  core::Status Validate() const;
+};
+
+// The planning pass's decisions.
+struct RunPlan {
+  std::vector<std::string> stems;
+  std::vector<core::RpcCamera> cameras;  // as read (before orientation)
+  std::vector<core::Window> extents;
+  std::array<double, 4> aoi{};  // metres in epsg
+  int epsg = 0;
+  double resolution = 0;
+  tiling::OutputGrid grid;
+  double h_min = 0, h_max = 0;  // metres above the ellipsoid
+  std::string height_source;    // "tie points", "given"
+  int tie_points = 0;           // used for the height range
+  std::vector<pairs::ViewGeometry> views;
+  std::vector<pairs::PairCandidate> candidates;
+  std::vector<std::pair<int, int>> orientation_pairs;
+  std::vector<int> used;  // candidate indices of the fused pairs, best first
+  int guide_view = -1;    // view whose intensity guides the adaptive fusion
+  nlohmann::json ToJson() const;
+};
+
+struct RunResult {
+  RunPlan plan;
+  tiling::RunReport report;  // the dense graph
+  std::map<std::string, double> phase_seconds;  // wall seconds per phase
+  double wall_seconds = 0;
+  double km2_per_hour = 0;
+  int64_t cells = 0, valid_cells = 0, filled_cells = 0;
+  nlohmann::json accuracy;  // against options.truth (null without)
+  nlohmann::json json;      // report.json
+};
+
+// Runs everything and writes DIR/dsm.tif, count.tif, ortho.tif, pairs.json, rpc/ (corrected
+// RPCs and orientation.json), report.json (and pairs/ with keep_pair_dsms).
+core::Result<RunResult> RunMultiView(const RunOptions& options,
+                                     const tiling::EngineOptions& engine);
+
+}  // namespace sat2dsm::stages::multiview
