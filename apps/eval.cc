@@ -3,11 +3,11 @@
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
-#include <fstream>
 #include <memory>
 #include <string>
 
 #include "apps/commands.h"
+#include "core/file_io.h"
 #include "core/gdal_io.h"
 #include "stages/evaluation/evaluate.h"
 
@@ -23,20 +23,6 @@ struct EvalArgs {
   int max_iterations = 30;
   double png_range = 0;  // 0: the blunder threshold
 };
-
-void WriteText(const std::string& path, const std::string& text) {
-  const std::string tmp = path + ".partial";
-  {
-    std::ofstream f(tmp);
-    if (!f)
-      throw core::Error(path +
-                        ": cannot write the JSON report (--json); check that the folder "
-                        "exists and is writable");
-    f << text << "\n";
-    if (!f.flush()) throw core::Error(path + ": write failed (--json); is the disk full?");
-  }
-  core::CommitFile(tmp, path).ThrowIfError();
-}
 
 int Run(const EvalArgs& a) {
   evaluation::EvaluateOptions o;
@@ -65,7 +51,7 @@ int Run(const EvalArgs& a) {
   if (a.json.empty()) {
     std::printf("%s\n", j.dump(2).c_str());
   } else {
-    WriteText(a.json, j.dump(2));
+    core::WriteFileAtomic(a.json, j.dump(2) + "\n").ThrowIfError();
     const auto& s = ev->accuracy.all;
     std::printf(
         "shift dx %.4f px, dy %.4f px, dz %.3f m; RMSE %.3f m, NMAD %.3f m, p90 %.3f m over %lld "

@@ -1,4 +1,5 @@
 // sat2dsm: one binary, one subcommand per job. Exit codes: 0 success, 1 error, 2 usage.
+#include <csignal>
 #include <cstdio>
 #include <exception>
 #include <string>
@@ -25,6 +26,9 @@ int RunGuarded(const std::function<int()>& body) {
 
 int main(int argc, char** argv) {
   using namespace sat2dsm;
+  // A file size limit (ulimit -f) must fail the write with EFBIG and run the error path (clear
+  // message, partial files removed), not kill the process silently with SIGXFSZ.
+  std::signal(SIGXFSZ, SIG_IGN);
   CLI::App app{"sat2dsm: digital surface models from multi-view satellite images (RPC cameras)"};
   app.require_subcommand(1);
   app.set_version_flag("--version", "sat2dsm 0.1.0");

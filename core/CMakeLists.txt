@@ -1,5 +1,6 @@
 # core: value types, GDAL access, the RPC camera, status, logging.
 add_library(sat2dsm_core
+  file_io.cc
   gdal_io.cc
   log.cc
   rpc.cc

@@ -35,7 +35,8 @@ Result<Dataset> Dataset::Open(const std::string& path) {
   if (ds == nullptr) {
     std::string why = CPLGetLastErrorMsg();
     if (why.empty()) why = "not a raster format GDAL can read";
-    return Status::Failure(path + ": cannot open as a raster (" + why + ")");
+    return Status::Failure(path + ": cannot open as a raster (" + why +
+                           "); give a GeoTIFF or another image GDAL reads (check it with gdalinfo)");
   }
   if (ds->GetRasterCount() < 1) {
     GDALClose(ds);
@@ -130,13 +131,17 @@ Raster<float> Dataset::ReadFloat(const Window& window, int band, float fill) con
       GF_Read, static_cast<int>(inside.x0), static_cast<int>(inside.y0),
       static_cast<int>(inside.width), static_cast<int>(inside.height), buf.data(),
       static_cast<int>(inside.width), static_cast<int>(inside.height), GDT_Float32, 0, 0, nullptr);
-  if (err != CE_None)
-    throw Error(path_ + ": read failed (" + std::string(CPLGetLastErrorMsg()) + ")");
+  if (err != CE_None) throw Error(ReadFailedMessage(path_));
   for (int64_t y = 0; y < inside.height; ++y) {
     float* dst = out.row(inside.y0 - window.y0 + y) + (inside.x0 - window.x0);
     std::copy_n(buf.data() + y * inside.width, inside.width, dst);
   }
   return out;
+}
+
+std::string ReadFailedMessage(const std::string& path) {
+  return path + ": read failed (" + std::string(CPLGetLastErrorMsg()) +
+         "); the file is truncated or corrupt: check it with gdalinfo -checksum and copy it again";
 }
 
 Raster<float> Dataset::ReadGrey(const Window& window, float fill) const {
@@ -146,6 +151,15 @@ Raster<float> Dataset::ReadGrey(const Window& window, float fill) const {
   const Raster<float> b = ReadFloat(window, 3, fill);
   for (size_t i = 0; i < r.size(); ++i) r.data()[i] = (r.data()[i] + g.data()[i] + b.data()[i]) / 3;
   return r;
+}
+
+Status CloseWritten(GDALDataset* ds, const std::string& path) {
+  CPLErrorReset();
+  GDALClose(ds);
+  if (CPLGetLastErrorType() == CE_Failure || CPLGetLastErrorType() == CE_Fatal)
+    return Status::Failure(path + ": write failed (" + std::string(CPLGetLastErrorMsg()) +
+                           "); check that the disk has free space");
+  return Status::Ok();
 }
 
 Status CommitFile(const std::string& from, const std::string& to) {
@@ -190,10 +204,14 @@ Status WriteGeoTiff(const std::string& path, const Raster<float>& raster,
                               static_cast<int>(raster.height()), const_cast<float*>(raster.data()),
                               static_cast<int>(raster.width()), static_cast<int>(raster.height()),
                               GDT_Float32, 0, 0, nullptr);
-  GDALClose(ds);
-  if (err != CE_None) {
-    std::filesystem::remove(tmp);
-    return Status::Failure(path + ": write failed (" + std::string(CPLGetLastErrorMsg()) + ")");
+  const std::string why = err != CE_None ? CPLGetLastErrorMsg() : "";
+  Status closed = CloseWritten(ds, path);
+  if (err != CE_None || !closed.ok()) {
+    std::error_code ec;
+    std::filesystem::remove(tmp, ec);
+    return err != CE_None ? Status::Failure(path + ": write failed (" + why +
+                                            "); check that the disk has free space")
+                          : closed;
   }
   return CommitFile(tmp, path);
 }

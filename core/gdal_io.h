@@ -47,7 +47,8 @@ class Dataset {
   std::map<std::string, std::string> metadata(const std::string& domain = "") const;
   Window full_window() const { return {0, 0, width(), height()}; }
 
-  // Reads `window` of `band` (1-based) as float; parts outside the image are `fill`.
+  // Reads `window` of `band` (1-based) as float; parts outside the image are `fill`. A failed
+  // read (truncated or corrupt file) throws core::Error with ReadFailedMessage.
   Raster<float> ReadFloat(const Window& window, int band = 1, float fill = 0.0f) const;
   // Band 1 (or the mean of the first three bands for RGB) as float grey values.
   Raster<float> ReadGrey(const Window& window, float fill = 0.0f) const;
@@ -59,6 +60,10 @@ class Dataset {
   GDALDataset* ds_ = nullptr;
   std::string path_;
 };
+
+// The error for a failed pixel read of `path` (just after the GDAL call): GDAL's reason and what
+// to do about a file that opens but whose pixels cannot be decoded.
+std::string ReadFailedMessage(const std::string& path);
 
 struct GeoTiffOptions {
   std::string wkt;  // CRS as WKT; empty for none
@@ -79,6 +84,11 @@ Status WriteGeoTiff(const std::string& path, const Raster<float>& raster,
 // The one place that knows how the engine's float GeoTIFFs are laid out.
 CPLStringList TiledFloatTiffOptions(int block_size, const std::string& compress,
                                     const char* bigtiff);
+
+// Closes a dataset opened for writing and reports whether its last blocks reached the disk
+// (GDALClose flushes them; a full disk or a file size limit shows up only there). The error names
+// `path` (the product the dataset becomes).
+Status CloseWritten(GDALDataset* ds, const std::string& path);
 
 // Renames `from` to `to` (and GDAL sidecars such as .aux.xml) atomically where possible.
 Status CommitFile(const std::string& from, const std::string& to);

@@ -20,6 +20,7 @@
 #include <sstream>
 #include <vector>
 
+#include "core/file_io.h"
 #include "core/gdal_io.h"
 #include "core/log.h"
 
@@ -695,29 +696,7 @@ Status WriteSidecarThroughGdal(const std::string& path, const RpcCoefficients& c
   if (!bytes.ok())
     return Status::Failure(path + ": GDAL did not write the " + what + " (" + bytes.message() +
                            ")");
-  const std::string tmp = path + ".tmp" + std::to_string(reinterpret_cast<uintptr_t>(&dir));
-  {
-    std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
-    if (!out)
-      return Status::Failure(path +
-                             ": cannot write here (check the folder exists and is "
-                             "writable)");
-    out << *bytes;
-    out.close();
-    if (!out) {
-      std::error_code ec;
-      fs::remove(tmp, ec);
-      return Status::Failure(path + ": write failed (disk full?)");
-    }
-  }
-  std::error_code ec;
-  fs::rename(tmp, path, ec);
-  if (ec) {
-    fs::remove(tmp, ec);
-    return Status::Failure(path + ": cannot rename the temporary file into place (" + ec.message() +
-                           ")");
-  }
-  return Status::Ok();
+  return WriteFileAtomic(path, *bytes);
 }
 
 }  // namespace

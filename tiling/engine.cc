@@ -14,12 +14,12 @@
 #include <atomic>
 #include <chrono>
 #include <filesystem>
-#include <fstream>
 #include <limits>
 #include <mutex>
 #include <numeric>
 #include <random>
 
+#include "core/file_io.h"
 #include "core/gdal_io.h"
 #include "core/log.h"
 #include "tiling/progress.h"
@@ -91,10 +91,7 @@ core::Status WriteReportJson(const std::string& path, const std::string& out,
                              const nlohmann::json& report) {
   const std::string file =
       path.empty() ? std::filesystem::path(out).replace_extension(".report.json").string() : path;
-  std::ofstream f(file);
-  if (!f) return core::Status::Failure(file + ": cannot write the run report (folder writable?)");
-  f << report.dump(2) << "\n";
-  return core::Status::Ok();
+  return core::WriteFileAtomic(file, report.dump(2) + "\n");
 }
 
 nlohmann::json RunReport::ToJson() const {

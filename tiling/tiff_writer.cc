@@ -184,13 +184,9 @@ core::Status StreamingTiffWriter::Finish() {
       if (!st.ok()) return st;
     }
   }
-  ds_->FlushCache();
-  const CPLErr flush = CPLGetLastErrorType();
-  GDALClose(ds_);
+  core::Status closed = core::CloseWritten(ds_, final_path_);
   ds_ = nullptr;
-  if (flush == CE_Failure)
-    return core::Status::Failure(final_path_ + ": write failed (" +
-                                 std::string(CPLGetLastErrorMsg()) + ")");
+  if (!closed.ok()) return closed;
   if (!options_.cog) {
     finished_ = true;
     return core::CommitFile(tmp_path_, final_path_);
@@ -217,7 +213,7 @@ core::Status StreamingTiffWriter::Finish() {
   if (!out)
     return core::Status::Failure(final_path_ + ": COG conversion failed (" +
                                  std::string(CPLGetLastErrorMsg()) + ")");
-  GDALClose(out);
+  if (core::Status st = core::CloseWritten(out, final_path_); !st.ok()) return st;
   std::error_code ec;
   std::filesystem::remove(tmp_path_, ec);
   finished_ = true;

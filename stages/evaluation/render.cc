@@ -33,12 +33,17 @@ core::Status WriteRgbPng(const std::string& path, int64_t w, int64_t h,
   CPLErrorReset();
   GDALDataset* out = png->CreateCopy(tmp.c_str(), ds, FALSE, nullptr, nullptr, nullptr);
   GDALClose(ds);
-  if (!out)
-    return core::Status::Failure(path + ": cannot write the PNG (" +
-                                 std::string(CPLGetLastErrorMsg()) +
-                                 "); check that the folder exists and is writable");
-  GDALClose(out);
   std::error_code ec;
+  if (!out) {
+    const std::string why = CPLGetLastErrorMsg();
+    std::filesystem::remove(tmp, ec);
+    return core::Status::Failure(path + ": cannot write the PNG (" + why +
+                                 "); check that the folder exists, is writable and has free space");
+  }
+  if (core::Status st = core::CloseWritten(out, path); !st.ok()) {
+    std::filesystem::remove(tmp, ec);
+    return st;
+  }
   std::filesystem::remove(tmp + ".aux.xml", ec);
   return core::CommitFile(tmp, path);
 }

@@ -9,6 +9,7 @@
 #include <filesystem>
 #include <limits>
 
+#include "core/file_io.h"
 #include "core/gdal_io.h"
 #include "core/log.h"
 #include "tiling/raster_source.h"
@@ -255,6 +256,8 @@ core::Result<FusionRun> RunFusion(const FusionOptions& o, const tiling::EngineOp
   core::Result<tiling::RunReport> r =
       setup->engine->RunToFile(setup->pipeline(), setup->grid, o.out, wo);
   if (!r.ok()) return r.status();
+  // The product is in place; until its report is too, a failure must not leave it looking done.
+  core::RemoveUnlessKept product(o.out);
   FusionRun run;
   run.report = *r;
   run.cells = setup->grid.width * setup->grid.height;
@@ -284,6 +287,7 @@ core::Result<FusionRun> RunFusion(const FusionOptions& o, const tiling::EngineOp
   j["count_histogram"] = run.count_histogram;
   run.json = j;
   if (core::Status st = tiling::WriteReportJson(o.report, o.out, j); !st.ok()) return st;
+  product.Keep();
   return run;
 }
 

@@ -12,6 +12,7 @@
 #include <set>
 #include <utility>
 
+#include "core/file_io.h"
 #include "core/gdal_io.h"
 #include "core/log.h"
 #include "core/rpc_fit.h"
@@ -455,22 +456,15 @@ void WriteOrientation(const OrientResult& r, const OrientOptions& options,
   namespace fs = std::filesystem;
   std::error_code ec;
   fs::create_directories(out_dir, ec);
-  if (ec) throw core::Error("orient: --out " + out_dir + ": cannot create (" + ec.message() + ")");
+  if (ec)
+    throw core::Error("orient: --out " + out_dir + ": cannot create the folder (" + ec.message() +
+                      "); give a folder that can be created and written");
   for (size_t i = 0; i < r.images.size(); ++i) {
     const std::string path = (fs::path(out_dir) / (r.stems[i] + ".RPB")).string();
     core::WriteRpb(path, r.corrected[i]).ThrowIfError();
   }
   const fs::path json = fs::path(out_dir) / "orientation.json";
-  const fs::path tmp = fs::path(out_dir) / "orientation.json.partial";
-  {
-    std::ofstream f(tmp);
-    if (!f) throw core::Error("orient: cannot write " + tmp.string());
-    f << ToJson(r, options).dump(1) << "\n";
-    if (!f) throw core::Error("orient: error while writing " + tmp.string());
-  }
-  fs::rename(tmp, json, ec);
-  if (ec)
-    throw core::Error("orient: cannot move " + json.string() + " into place: " + ec.message());
+  core::WriteFileAtomic(json.string(), ToJson(r, options).dump(1) + "\n").ThrowIfError();
   core::LogInfo("orientation", "wrote {} .RPB files and {}", r.images.size(), json.string());
 }
 

@@ -1,6 +1,7 @@
 // Orthorectification through the tiling engine.
 #include "stages/ortho/ortho.h"
 
+#include <fmt/format.h>
 #include <gdal_priv.h>
 #include <ogr_spatialref.h>
 
@@ -8,6 +9,7 @@
 #include <filesystem>
 #include <limits>
 
+#include "core/file_io.h"
 #include "core/gdal_io.h"
 #include "core/log.h"
 #include "core/rpc_io.h"
@@ -261,6 +263,17 @@ core::Result<OrthoSetup> PrepareOrtho(const OrthoOptions& o, const tiling::Engin
 
   setup.grid = grid;
   const core::Window image_extent = (*image)->extent(), dem_extent = (*dem)->extent();
+  // An output grid the image does not see would be written as nodata only: refuse it.
+  if (tiling::RpcFootprint(*camera, grid, tiling::CrsTransform(grid.wkt), grid.full_window(),
+                           minmax[0], minmax[1], 0, image_extent, 0)
+          .core.empty())
+    return core::Status::Failure(
+        (o.aoi ? fmt::format("--aoi-utm {} {} {} {} (EPSG:{})", (*o.aoi)[0], (*o.aoi)[1],
+                             (*o.aoi)[2], (*o.aoi)[3], o.epsg)
+               : "the grid of --dem " + o.dem) +
+        " lies outside the image " + o.image +
+        " (no output pixel projects into it through its RPC at the DEM's heights); give an area "
+        "the image covers");
   const int image_id = setup.engine->AddSource(std::move(image).value());
   const int dem_id = setup.engine->AddSource(std::move(dem).value());
   OrthoStage::Geometry geo{grid, *camera,    image_id, image_extent, dem_id,
@@ -284,6 +297,8 @@ core::Result<tiling::RunReport> RunOrtho(const OrthoOptions& o, const tiling::En
   wo.metadata["SAT2DSM_DEM"] = std::filesystem::path(o.dem).filename().string();
   core::Result<tiling::RunReport> r = setup->engine->RunToFile(pipeline, setup->grid, o.out, wo);
   if (!r.ok()) return r;
+  // The product is in place; until its report is too, a failure must not leave it looking done.
+  core::RemoveUnlessKept product(o.out);
   nlohmann::json j = r->ToJson();
   j["command"] = "ortho";
   j["image"] = o.image;
@@ -294,6 +309,7 @@ core::Result<tiling::RunReport> RunOrtho(const OrthoOptions& o, const tiling::En
                {"epsg", setup->grid.epsg},
                {"resolution_m", setup->grid.transform.PixelSizeX()}};
   if (core::Status st = tiling::WriteReportJson(o.report, o.out, j); !st.ok()) return st;
+  product.Keep();
   return r;
 }
 

@@ -18,6 +18,7 @@
 #include <nlohmann/json.hpp>
 #include <sstream>
 
+#include "core/file_io.h"
 #include "core/gdal_io.h"
 #include "core/log.h"
 #include "core/rpc_fit.h"
@@ -752,8 +753,13 @@ class TiffStream {
 
   // Closes and renames the file and its .RPB sidecar into place.
   void Commit() {
-    GDALClose(ds_);
+    core::Status closed = core::CloseWritten(ds_, path_);
     ds_ = nullptr;
+    if (!closed.ok()) {
+      std::error_code ec;
+      std::filesystem::remove(tmp_, ec);
+      throw core::Error(closed.message());
+    }
     core::CommitFile(tmp_, path_).ThrowIfError();
     const std::filesystem::path t(tmp_), p(path_);
     for (const char* ext : {".RPB", ".rpb"}) {
@@ -776,9 +782,7 @@ std::string Quoted(const std::string& s) { return "\"" + s + "\""; }
 
 // DigitalGlobe .IMD (the keys GDAL's DigitalGlobe metadata reader exposes in the "IMD" domain).
 void WriteImd(const std::string& path, const ScenePlan& plan, const ViewPlan& vp) {
-  const std::string tmp = path + ".partial";
-  std::ofstream f(tmp);
-  if (!f) throw core::Error(path + ": cannot write the .IMD file");
+  std::ostringstream f;
   const bool wv3 = vp.altitude_m < 700000;
   const Eigen::Vector2d corners[4] = {
       {0, 0},
@@ -839,9 +843,7 @@ void WriteImd(const std::string& path, const ScenePlan& plan, const ViewPlan& vp
   f << "\tattitudeKnowledgeSrc = \"R\";\n";
   f << "END_GROUP = IMAGE_1\n";
   f << "END;\n";
-  f.close();
-  if (!f) throw core::Error(path + ": writing the .IMD file failed (disk full?)");
-  std::filesystem::rename(tmp, path);
+  core::WriteFileAtomic(path, f.str()).ThrowIfError();
 }
 
 nlohmann::ordered_json RpcJson(const core::RpcCoefficients& c) {
@@ -983,12 +985,7 @@ void WriteSceneJson(const std::string& path, const ScenePlan& plan) {
   }
   j["intersection_angles_deg"] = {
       {"min", plan.min_intersection_deg}, {"max", plan.max_intersection_deg}, {"matrix", ang}};
-  const std::string tmp = path + ".partial";
-  std::ofstream f(tmp);
-  f << j.dump(2) << "\n";
-  f.close();
-  if (!f) throw core::Error(path + ": writing scene.json failed (disk full?)");
-  std::filesystem::rename(tmp, path);
+  core::WriteFileAtomic(path, j.dump(2) + "\n").ThrowIfError();
 }
 
 struct Job {
@@ -1012,7 +1009,7 @@ Status WriteScene(const ScenePlan& plan, const ProgressFn& progress) {
     std::filesystem::create_directories(o.out_dir, ec);
     if (ec)
       return Status::Failure("simulate: cannot create --out folder " + o.out_dir + ": " +
-                             ec.message());
+                             ec.message() + "; give a folder that can be created and written");
     core::InitGdal();
     UtmTransform utm(plan.epsg);
     const core::GeoTransform gt =

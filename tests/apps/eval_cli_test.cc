@@ -133,7 +133,8 @@ TEST(EvalCli, ErrorsExitOneWithAClearLine) {
   auto r = RunCli("eval " + d / "notes.txt" + " " + truth);
   EXPECT_EQ(r.exit_code, 1);
   EXPECT_EQ(r.out, "error: " + d / "notes.txt" +
-                       ": cannot open as a raster (not a raster format GDAL can read)\n");
+                       ": cannot open as a raster (not a raster format GDAL can read); give a "
+                       "GeoTIFF or another image GDAL reads (check it with gdalinfo)\n");
 
   r = RunCli("eval " + d / "far.tif" + " " + truth);
   EXPECT_EQ(r.exit_code, 1);

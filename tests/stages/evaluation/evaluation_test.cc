@@ -537,7 +537,9 @@ TEST(BadInput, NotARaster) {
   std::ofstream(path) << "this is not a DEM\n";
   const auto r = LoadDem(path);
   ASSERT_FALSE(r.ok());
-  EXPECT_EQ(r.message(), path + ": cannot open as a raster (not a raster format GDAL can read)");
+  EXPECT_EQ(r.message(), path +
+                             ": cannot open as a raster (not a raster format GDAL can read); give "
+                             "a GeoTIFF or another image GDAL reads (check it with gdalinfo)");
   EXPECT_EQ(LoadDem(dir / "missing.tif").message(),
             dir / "missing.tif" + ": no such file (check the path)");
 }
