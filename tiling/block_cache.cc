@@ -58,6 +58,13 @@ void BlockCache::UnpinLocked(Entry* e) {
   }
 }
 
+BlockCache::PinGuard::~PinGuard() { Release(); }
+
+void BlockCache::PinGuard::Release() {
+  if (entry_) cache_->UnpinLocked(entry_);
+  entry_ = nullptr;
+}
+
 void BlockCache::Unpin(Entry* e) {
   std::lock_guard<std::mutex> lock(mutex_);
   UnpinLocked(e);
@@ -172,12 +179,26 @@ BlockCache::Handle BlockCache::Get(const BlockKey& key, const core::Window& wind
         continue;
       }
       ++stats_.cold_hits;
+      // Our pin goes on every way out but the returned handle: a corrupt block or a failed
+      // allocation must not leave the block pinned (never evictable) for the rest of the run.
+      PinGuard guard(this, e);
       core::Raster<float> data(e->window);
       const int n =
           LZ4_decompress_safe(e->packed.data(), reinterpret_cast<char*>(data.data()),
                               static_cast<int>(e->packed.size()), static_cast<int>(data.bytes()));
-      if (n != static_cast<int>(data.bytes()))
-        throw core::Error("internal: corrupt compressed cache block");
+      if (n != static_cast<int>(data.bytes())) {
+        guard.Release();
+        // Dropped, so that the next request loads it from its source again.
+        if (e->pins == 0) {
+          ++stats_.evictions;
+          Erase(e);
+        }
+        throw core::Error(
+            "internal: a compressed block of the block cache did not decode (source " +
+            std::to_string(key.source) + ", block " + std::to_string(key.bx) + "," +
+            std::to_string(key.by) + "); run again, and report it if it repeats");
+      }
+      guard.Keep();
       const size_t before = e->accounted;
       stats_.cold_bytes -= before;
       e->state = State::kHot;
@@ -220,6 +241,7 @@ CacheStats BlockCache::stats() const {
   std::lock_guard<std::mutex> lock(mutex_);
   CacheStats s = stats_;
   s.blocks = map_.size();
+  s.pinned_bytes = pinned_bytes_;
   return s;
 }
 

@@ -39,6 +39,7 @@ struct CacheStats {
   size_t hot_bytes = 0;
   size_t cold_bytes = 0;
   size_t blocks = 0;
+  size_t pinned_bytes = 0;  // accounted bytes of blocks held by handles now (0 when none is out)
   double hit_rate() const {
     const uint64_t n = hits + cold_hits + misses;
     return n ? static_cast<double>(hits + cold_hits) / static_cast<double>(n) : 0.0;
@@ -107,6 +108,22 @@ class BlockCache {
     std::list<Entry*>::iterator lru;  // position in hot_lru_ or cold_lru_ when unpinned
     bool in_lru = false;
   };
+
+  // Undoes a Pin (lock held) at scope exit unless Keep() was called.
+  class PinGuard {
+   public:
+    PinGuard(BlockCache* c, Entry* e) : cache_(c), entry_(e) {}
+    ~PinGuard();
+    PinGuard(const PinGuard&) = delete;
+    PinGuard& operator=(const PinGuard&) = delete;
+    void Keep() { entry_ = nullptr; }
+    void Release();
+
+   private:
+    BlockCache* cache_;
+    Entry* entry_;
+  };
+  friend class BlockCacheTestPeer;  // tests corrupt a compressed block through it
 
   void Unpin(Entry* e);
   void UnpinLocked(Entry* e);  // lock held

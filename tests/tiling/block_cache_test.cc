@@ -3,11 +3,35 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <atomic>
 #include <random>
 #include <thread>
 
+#include "core/status.h"
+
 namespace sat2dsm::tiling {
+
+// Reaches into the cache to damage a compressed block, the one failure a test cannot cause from
+// outside (LZ4 output is never corrupt in practice; memory errors and bugs make it so).
+class BlockCacheTestPeer {
+ public:
+  // Cuts the compressed bytes of `key` in half; false when the block is not in the LZ4 tier.
+  static bool CorruptCompressed(BlockCache& cache, const BlockKey& key) {
+    std::lock_guard<std::mutex> lock(cache.mutex_);
+    auto it = cache.map_.find(key);
+    if (it == cache.map_.end() || it->second->state != BlockCache::State::kCold) return false;
+    it->second->packed.resize(it->second->packed.size() / 2);
+    return true;
+  }
+  // Whether `key` sits in the LZ4 tier (only an unpinned block gets there).
+  static bool Compressed(const BlockCache& cache, const BlockKey& key) {
+    std::lock_guard<std::mutex> lock(cache.mutex_);
+    auto it = cache.map_.find(key);
+    return it != cache.map_.end() && it->second->state == BlockCache::State::kCold;
+  }
+};
+
 namespace {
 
 constexpr int64_t kB = 64;  // block side, pixels
@@ -127,6 +151,51 @@ TEST(BlockCache, LoaderFailureLeavesNoEntry) {
   EXPECT_EQ(cache.stats().bytes, 0u);
   BlockCache::Handle h = cache.Get(k, BlockWindow(0, 0), Fill(k));
   EXPECT_TRUE(Correct(k, h.raster()));
+}
+
+// A compressed block that does not decode is an error for that request only: the block is not
+// left pinned (before the fix it stayed pinned for good and every later request threw again), it
+// is reloaded from its source on the next request, and the cache still evicts within its budget.
+TEST(BlockCache, CorruptCompressedBlockIsUnpinnedAndReloaded) {
+  const size_t budget = 3 * kBlockBytes;
+  BlockCache cache(budget);
+  std::atomic<int> loads{0};
+  const BlockKey k0{0, 0, 0};
+  cache.Get(k0, BlockWindow(0, 0), Fill(k0, &loads));
+  // Three more decoded blocks than fit push k0 into the compressed tier.
+  for (int64_t i = 1; i <= 3; ++i) {
+    const BlockKey k{0, i, 0};
+    cache.Get(k, BlockWindow(i, 0), Fill(k, &loads));
+  }
+  ASSERT_TRUE(BlockCacheTestPeer::CorruptCompressed(cache, k0));
+  EXPECT_EQ(cache.stats().pinned_bytes, 0u);
+  try {
+    cache.Get(k0, BlockWindow(0, 0), Fill(k0, &loads));
+    FAIL() << "a corrupt compressed block was returned";
+  } catch (const core::Error& e) {
+    EXPECT_STREQ(e.what(),
+                 "internal: a compressed block of the block cache did not decode (source 0, "
+                 "block 0,0); run again, and report it if it repeats");
+  }
+  EXPECT_EQ(cache.stats().pinned_bytes, 0u);
+  const int loads_before = loads.load();
+  {
+    BlockCache::Handle h = cache.Get(k0, BlockWindow(0, 0), Fill(k0, &loads));
+    EXPECT_TRUE(Correct(k0, h.raster()));
+    EXPECT_EQ(loads.load(), loads_before + 1);  // from the source, not the damaged copy
+    EXPECT_EQ(cache.stats().pinned_bytes, kBlockBytes);
+  }
+  for (int64_t i = 4; i < 20; ++i) {
+    const BlockKey k{0, i, 1};
+    BlockCache::Handle h = cache.Get(k, BlockWindow(i, 1), Fill(k, &loads));
+    ASSERT_TRUE(Correct(k, h.raster()));
+  }
+  // The reloaded k0 was demoted again by the traffic: it is not stuck pinned.
+  EXPECT_TRUE(BlockCacheTestPeer::Compressed(cache, k0));
+  const CacheStats s = cache.stats();
+  EXPECT_EQ(s.pinned_bytes, 0u);
+  EXPECT_LE(s.peak_bytes, budget);
+  EXPECT_EQ(s.evictions, 1u);  // the corrupt copy; the rest fits compressed
 }
 
 // Run under the tsan preset to check the locking; in release it checks contents and accounting.
