@@ -2,6 +2,8 @@
 // L2P P3 PH2 L2H P2H H3, with L = normalised longitude, P = latitude, H = height.
 #include "core/rpc.h"
 
+#include <fmt/format.h>
+
 #include <Eigen/Dense>
 #include <cmath>
 #include <string>
@@ -41,11 +43,8 @@ inline void PolyWithGradLP(const std::array<double, 20>& c, double L, double P, 
        c[14] * L * L + 3 * c[15] * P * P + c[16] * H * H + 2 * c[18] * P * H;
 }
 
-bool AllFinite(const std::array<double, 20>& a) {
-  for (double v : a)
-    if (!std::isfinite(v)) return false;
-  return true;
-}
+// What a corrupt RPC file needs: the user can only replace it.
+constexpr const char* kCorruptRpc = ": the RPC is corrupt; use the image provider's RPC file";
 
 }  // namespace
 
@@ -66,13 +65,19 @@ Status RpcCoefficients::Validate(const std::string& source) const {
       {&samp_num, "SAMP_NUM_COEFF"},
       {&samp_den, "SAMP_DEN_COEFF"}};
   for (const auto& [p, name] : polys) {
-    if (!AllFinite(*p))
-      return Status::Failure(where + ": RPC " + name + " has missing or non-finite coefficients");
+    for (size_t i = 0; i < p->size(); ++i)
+      if (!std::isfinite((*p)[i]))
+        return Status::Failure(fmt::format("{}: RPC {} coefficient {} of 20 is {}{}", where, name,
+                                           i + 1, (*p)[i], kCorruptRpc));
   }
-  bool den_zero = true;
-  for (double v : line_den) den_zero = den_zero && v == 0;
-  for (double v : samp_den) den_zero = den_zero && v == 0;
-  if (den_zero) return Status::Failure(where + ": RPC denominators are all zero");
+  // A zero denominator polynomial projects every ground point to infinity.
+  for (const auto& [p, name] : {polys[1], polys[3]}) {
+    bool zero = true;
+    for (double v : *p) zero = zero && v == 0;
+    if (zero)
+      return Status::Failure(where + ": RPC " + name +
+                             " is all zero (every projection divides by zero)" + kCorruptRpc);
+  }
   return Status::Ok();
 }
 

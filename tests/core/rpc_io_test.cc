@@ -412,7 +412,8 @@ TEST(RpcIo, ClearErrors) {
   const std::string n = WriteText(tmp / "nan_RPC.TXT",
                                   EditLine(ikonos, "LINE_NUM_COEFF_3:", "LINE_NUM_COEFF_3: nan"));
   EXPECT_EQ(LoadRpc(n).message(),
-            n + ": RPC LINE_NUM_COEFF has missing or non-finite coefficients");
+            n + ": RPC LINE_NUM_COEFF coefficient 3 of 20 is nan: the RPC is corrupt; use the "
+                "image provider's RPC file");
 
   // OSSIM .geom without a key, and with an infinite scale.
   const std::string geom = ReadAll(DataPath(kShareloc + k608 + ".geom"));
@@ -519,7 +520,9 @@ TEST(RpcIo, WriteRejectsInvalidCoefficients) {
   TempDir tmp;
   RpcCoefficients c;  // all-zero denominators
   EXPECT_EQ(WriteRpb(tmp / "x.RPB", c).message(),
-            tmp / "x.RPB" + ": RPC denominators are all zero");
+            tmp / "x.RPB" +
+                ": RPC LINE_DEN_COEFF is all zero (every projection divides by zero): the RPC is "
+                "corrupt; use the image provider's RPC file");
   EXPECT_FALSE(fs::exists(tmp / "x.RPB"));
 }
 
