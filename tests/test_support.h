@@ -50,8 +50,10 @@ struct CommandResult {
   std::string out;  // stdout and stderr, merged
 };
 
-// Runs the sat2dsm binary with `args` (a shell-quoted string), optional stdin text.
-inline CommandResult RunCli(const std::string& args, const std::string& stdin_text = "") {
+// Runs the sat2dsm binary with `args` (a shell-quoted string), optional stdin text. With
+// `file_limit_kib` > 0 it runs under `ulimit -f` (a full disk: writes past that size fail).
+inline CommandResult RunCli(const std::string& args, const std::string& stdin_text = "",
+                            int file_limit_kib = 0) {
   TempDir tmp;
   const std::string in = tmp / "stdin.txt";
   {
@@ -59,7 +61,10 @@ inline CommandResult RunCli(const std::string& args, const std::string& stdin_te
     std::fputs(stdin_text.c_str(), f);
     std::fclose(f);
   }
-  const std::string cmd = std::string(SAT2DSM_BINARY) + " " + args + " < " + in + " 2>&1";
+  std::string cmd = std::string(SAT2DSM_BINARY) + " " + args;
+  if (file_limit_kib > 0)
+    cmd = "bash -c 'ulimit -f " + std::to_string(file_limit_kib) + "; exec " + cmd + "'";
+  cmd += " < " + in + " 2>&1";
   CommandResult r;
   FILE* p = popen(cmd.c_str(), "r");
   std::array<char, 4096> buf;
@@ -68,6 +73,37 @@ inline CommandResult RunCli(const std::string& args, const std::string& stdin_te
   const int status = pclose(p);
   r.exit_code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
   return r;
+}
+
+// The one check of a CLI run that must fail on bad input: exit code 1 and an error line starting
+// "error: " + `message` (the what, which file or option, and what to do).
+inline void ExpectCliError(const CommandResult& r, const std::string& message) {
+  EXPECT_EQ(r.exit_code, 1) << r.out;
+  EXPECT_NE(r.out.find("error: " + message), std::string::npos)
+      << "expected the line: error: " << message << "\ngot: " << r.out;
+}
+// Runs `sat2dsm ARGS` and checks it as above; returns the run for further checks.
+inline CommandResult ExpectCliError(const std::string& args, const std::string& message) {
+  CommandResult r = RunCli(args);
+  EXPECT_NE(r.exit_code, 0) << args;
+  ExpectCliError(r, message);
+  return r;
+}
+
+// After a failed run: nothing at `out` that looks finished, neither the product nor its
+// <stem>.report.json, and no temporary file (.partial*, .tmp.*) left in its folder.
+inline void ExpectNoOutput(const std::string& out) {
+  namespace fs = std::filesystem;
+  const fs::path p(out);
+  EXPECT_FALSE(fs::exists(p)) << out;
+  EXPECT_FALSE(fs::exists(fs::path(p).replace_extension(".report.json"))) << out;
+  std::error_code ec;
+  if (!fs::is_directory(p.parent_path(), ec)) return;
+  for (const auto& e : fs::directory_iterator(p.parent_path(), ec)) {
+    const std::string name = e.path().filename().string();
+    EXPECT_EQ(name.find(".partial"), std::string::npos) << "left behind: " << e.path();
+    EXPECT_EQ(name.find(".tmp."), std::string::npos) << "left behind: " << e.path();
+  }
 }
 
 }  // namespace sat2dsm::testing

@@ -102,7 +102,8 @@ core::Status StreamingTiffWriter::Complete(size_t k, int64_t id, const std::vect
                                       const_cast<float*>(pixels.data()));
   if (err != CE_None)
     return core::Status::Failure(final_path_ + ": write failed (" +
-                                 std::string(CPLGetLastErrorMsg()) + "); is the disk full?");
+                                 std::string(CPLGetLastErrorMsg()) +
+                                 "); check that the disk has free space");
   if (k + 1 >= levels_.size()) return core::Status::Ok();
   // 2 x 2 average into the next level, nodata (NaN or the nodata value) ignored; a cell with no
   // valid source is nodata. Block origins are even, so each coarse cell's sources lie in this

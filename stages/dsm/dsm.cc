@@ -12,6 +12,7 @@
 #include <mutex>
 #include <opencv2/imgproc.hpp>
 
+#include "core/file_io.h"
 #include "core/gdal_io.h"
 #include "core/log.h"
 #include "core/rpc_io.h"
@@ -85,7 +86,7 @@ core::Status ScenePercentiles(const std::vector<std::string>& paths, int band,
     if (b->RasterIO(GF_Read, static_cast<int>(w.x0), static_cast<int>(w.y0),
                     static_cast<int>(w.width), static_cast<int>(w.height), buf.data(), bw, bh,
                     GDT_Float32, 0, 0, nullptr) != CE_None)
-      return core::Status::Failure(paths[k] + ": cannot read the image for the grey stretch");
+      return core::Status::Failure(core::ReadFailedMessage(paths[k]));
     int has_nodata = 0;
     const double nd = b->GetNoDataValue(&has_nodata);
     for (float x : buf)
@@ -118,6 +119,36 @@ void ShiftRectification(epipolar::Rectification& r, double s) {
   r.epi_to_img2 = inverse(r.img2_to_epi);
   r.window.x0 += static_cast<int64_t>(s);
   r.window.y0 += static_cast<int64_t>(s);
+}
+
+// Marks invalid the pixels of `img` whose `w` x `h` window (centred, clipped to the image) holds a
+// single grey level: there every disparity has the same census, SGM only spreads the neighbours'
+// disparities into them and nothing is matched (flat, saturated or zero-filled areas). Sensor
+// noise keeps real surfaces off this test. Box sums of "differs from the left / upper neighbour".
+void DropFlatPixels(const core::Raster<float>& img, int w, int h, core::Raster<uint8_t>& valid) {
+  const int64_t nx = img.width(), ny = img.height(), stride = nx + 1;
+  std::vector<int32_t> dh(static_cast<size_t>(stride * (ny + 1)), 0), dv(dh.size(), 0);
+  for (int64_t y = 0; y < ny; ++y)
+    for (int64_t x = 0; x < nx; ++x) {
+      const size_t i = static_cast<size_t>((y + 1) * stride + x + 1);
+      const int32_t ch = x > 0 && img(x, y) != img(x - 1, y);
+      const int32_t cv = y > 0 && img(x, y) != img(x, y - 1);
+      dh[i] = ch + dh[i - 1] + dh[i - stride] - dh[i - stride - 1];
+      dv[i] = cv + dv[i - 1] + dv[i - stride] - dv[i - stride - 1];
+    }
+  // Sum over pixels [x0, x1) x [y0, y1).
+  auto box = [&](const std::vector<int32_t>& a, int64_t x0, int64_t y0, int64_t x1, int64_t y1) {
+    if (x1 <= x0 || y1 <= y0) return 0;
+    auto at = [&](int64_t x, int64_t y) { return a[static_cast<size_t>(y * stride + x)]; };
+    return at(x1, y1) - at(x0, y1) - at(x1, y0) + at(x0, y0);
+  };
+  const int64_t rx = w / 2, ry = h / 2;
+  for (int64_t y = 0; y < ny; ++y)
+    for (int64_t x = 0; x < nx; ++x) {
+      const int64_t x0 = std::max<int64_t>(0, x - rx), x1 = std::min(nx, x + rx + 1);
+      const int64_t y0 = std::max<int64_t>(0, y - ry), y1 = std::min(ny, y + ry + 1);
+      if (box(dh, x0 + 1, y0, x1, y1) == 0 && box(dv, x0, y0 + 1, x1, y1) == 0) valid(x, y) = 0;
+    }
 }
 
 // The largest margin of `outer` beyond `inner` on any side (0 when inside).
@@ -231,11 +262,39 @@ nlohmann::json StepSeconds::ToJson() const {
           {"rasterize", rasterize}};
 }
 
+namespace {
+
+// A given --height-range against the RPCs' validity (height offset +- scale): outside either
+// RPC's range it is an error (every height would be extrapolated, usually a typo or a geoid /
+// ellipsoid mix-up); partly outside, a warning.
+core::Status CheckHeightRange(const DsmPlan& p) {
+  for (int k = 0; k < 2; ++k) {
+    const core::RpcCamera& cam = k == 0 ? *p.camera1 : *p.camera2;
+    const std::string& name = k == 0 ? p.name1 : p.name2;
+    if (p.h_max < cam.min_height() || p.h_min > cam.max_height())
+      return core::Status::Failure(fmt::format(
+          "--height-range {:g} {:g}: outside the heights where the RPC of {} is valid ([{:g}, "
+          "{:g}] m, height offset +- scale; heights are above the WGS84 ellipsoid); give a range "
+          "that overlaps it, or drop --height-range",
+          p.h_min, p.h_max, name, cam.min_height(), cam.max_height()));
+    if (p.h_min < cam.min_height() || p.h_max > cam.max_height())
+      core::LogWarn("dsm",
+                    "--height-range {:g} {:g} extends beyond the heights where the RPC of {} is "
+                    "valid ([{:g}, {:g}] m): heights there are extrapolated",
+                    p.h_min, p.h_max, name, cam.min_height(), cam.max_height());
+  }
+  return core::Status::Ok();
+}
+
+}  // namespace
+
 core::Result<DsmPlan> PlanDsm(const DsmOptions& o) {
   if (core::Status s = o.Validate(); !s.ok()) return s;
   DsmPlan p;
   p.name1 = Stem(o.image1);
   p.name2 = Stem(o.image2);
+  int bits[2] = {0, 0};
+  std::string types[2];
   for (int k = 0; k < 2; ++k) {
     const std::string& path = k == 0 ? o.image1 : o.image2;
     core::Result<core::Dataset> ds = core::Dataset::Open(path);
@@ -243,6 +302,8 @@ core::Result<DsmPlan> PlanDsm(const DsmOptions& o) {
     if (o.band > ds->bands())
       return core::Status::Failure(
           fmt::format("{}: --band {} but the image has {} band(s)", path, o.band, ds->bands()));
+    bits[k] = ds->bit_depth();
+    types[k] = ds->data_type();
     core::Result<core::RpcCamera> cam = core::LoadRpcCamera(path, o.orientation);
     if (!cam.ok()) return cam.status();
     (k == 0 ? p.camera1 : p.camera2).emplace(*cam);
@@ -257,6 +318,7 @@ core::Result<DsmPlan> PlanDsm(const DsmOptions& o) {
   if (o.height_range) {
     p.h_min = (*o.height_range)[0];
     p.h_max = (*o.height_range)[1];
+    if (core::Status s = CheckHeightRange(p); !s.ok()) return s;
   } else {
     p.h_min = std::max(p.camera1->min_height(), p.camera2->min_height());
     p.h_max = std::min(p.camera1->max_height(), p.camera2->max_height());
@@ -311,10 +373,21 @@ core::Result<DsmPlan> PlanDsm(const DsmOptions& o) {
     if (a[0] >= aoi[2] || a[2] <= aoi[0] || a[1] >= aoi[3] || a[3] <= aoi[1])
       return core::Status::Failure(fmt::format(
           "--aoi-utm {} {} {} {} (EPSG:{}) lies outside the pair's common footprint x [{:.0f}, "
-          "{:.0f}] y [{:.0f}, {:.0f}] m",
+          "{:.0f}] y [{:.0f}, {:.0f}] m; give an AOI that overlaps it, or drop --aoi-utm for all "
+          "of it",
           a[0], a[1], a[2], a[3], epsg, aoi[0], aoi[2], aoi[1], aoi[3]));
     aoi = a;
   }
+
+  // One grey stretch serves both images (a per-image one would change with the content): with
+  // different sample types (8-bit Byte and 11-bit UInt16, say) one image would come out nearly
+  // black and match badly. The same type with different NBITS runs (NBITS is often missing).
+  if (types[0] != types[1])
+    return core::Status::Failure(fmt::format(
+        "{} has {}-bit {} samples but {} has {}-bit {}: dsm stretches the pair with one grey "
+        "mapping, so both need the same sample type; convert one (e.g. gdal_translate -ot {} "
+        "-scale)",
+        o.image1, bits[0], types[0], o.image2, bits[1], types[1], types[bits[0] > bits[1] ? 0 : 1]));
 
   // Resolution: the mean GSD at the scene centre (rounded to the centimetre).
   {
@@ -611,6 +684,8 @@ void PairDsmStage::Process(std::span<const core::Raster<float>> inputs, core::Ra
       valid->data()[i] = ok;
       v = ok ? (v - lo) * gain : 0.0f;
     }
+  DropFlatPixels(left, plan_.sgm.census_width, plan_.sgm.census_height, left_valid);
+  DropFlatPixels(right, plan_.sgm.census_width, plan_.sgm.census_height, right_valid);
 
   // Disparities over the left window plus the fattening band's context (inside SGM's halo).
   core::Raster<float> disp(
@@ -981,6 +1056,8 @@ core::Result<DsmRun> RunDsm(const DsmOptions& o, const tiling::EngineOptions& eo
   core::Result<tiling::RunReport> r =
       setup->engine->RunToFile(setup->pipeline(), setup->plan.grid, o.out, wo);
   if (!r.ok()) return r.status();
+  // The product is in place; until its report is too, a failure must not leave it looking done.
+  core::RemoveUnlessKept product(o.out);
   DsmRun run;
   run.report = *r;
   run.plan = setup->plan;
@@ -1033,6 +1110,7 @@ core::Result<DsmRun> RunDsm(const DsmOptions& o, const tiling::EngineOptions& eo
   if (!run.reference.is_null()) j["reference"] = run.reference;
   run.json = j;
   if (core::Status st = tiling::WriteReportJson(o.report, o.out, j); !st.ok()) return st;
+  product.Keep();
   return run;
 }
 

@@ -197,7 +197,8 @@ nlohmann::json OrientOptions::ToJson() const {
 OrientResult Orient(const std::vector<std::string>& images, const OrientOptions& options) {
   options.Validate().ThrowIfError();
   if (images.size() < 2)
-    throw core::Error("orient: needs at least 2 images, got " + std::to_string(images.size()));
+    throw core::Error("orient: needs at least 2 images, got " + std::to_string(images.size()) +
+                      "; give two or more images of the same area");
   core::InitGdal();
   OrientResult r;
   r.images = images;

@@ -130,11 +130,8 @@ TEST(DsmCli, BadInputGivesClearErrors) {
   const testing::TinyScene& s = testing::Tiny();
   testing::TempDir out;
   const std::string dsm = out / "x.tif";
-  // Runs `dsm ARGS` and expects exit code 1 with this error line.
-  auto expect_error = [&](const std::string& args, const std::string& message) {
-    const testing::CommandResult r = testing::RunCli("dsm " + args);
-    EXPECT_EQ(r.exit_code, 1) << args;
-    EXPECT_NE(r.out.find("error: " + message), std::string::npos) << r.out;
+  auto expect_error = [](const std::string& args, const std::string& message) {
+    testing::ExpectCliError("dsm " + args, message);
   };
   const std::string pair = s.img(2) + " " + s.img(3) + " --out " + dsm;
   expect_error(s.img(2) + " " + s.img(4) + " --orientation " + s.orientation() + " --out " + dsm,

@@ -100,11 +100,9 @@ TEST(OrientCli, RegistersADsmMadeWithAnEarlierOrientation) {
   // 1.25 m) leave the shift wandering by 0.1-0.3 m per iteration: it is not determined (standard
   // errors 0.206 m east, 0.249 m north, above the 0.2 m limit), and the refusal says so.
   testing::TempDir out3;
-  r = RunCli("orient " + a + " " + b + " --out " + out3.path() + " --orientation " + out1.path() +
-             " --reference-dsm " + ref);
-  EXPECT_EQ(r.exit_code, 1) << r.out;
-  EXPECT_NE(r.out.find("error: orient: --reference-dsm " + ref + ": the "), std::string::npos)
-      << r.out;
+  r = testing::ExpectCliError("orient " + a + " " + b + " --out " + out3.path() +
+                                  " --orientation " + out1.path() + " --reference-dsm " + ref,
+                              "orient: --reference-dsm " + ref + ": the ");
   EXPECT_NE(r.out.find(" tie points over it do not determine the horizontal shift: standard "
                        "error 0."),
             std::string::npos)
@@ -119,41 +117,25 @@ TEST(OrientCli, RegistersADsmMadeWithAnEarlierOrientation) {
 
 TEST(OrientCli, UsageErrors) {
   const std::string a = DataPath("pleiades-s2p/pair/img_01.tif");
+  const std::string b = DataPath("pleiades-s2p/pair/img_02.tif");
   SAT2DSM_REQUIRE_FILE(a);
   testing::TempDir out;
-  testing::CommandResult r = RunCli("orient " + a + " " + a + " --out " + out.path());
-  EXPECT_EQ(r.exit_code, 1);
-  EXPECT_NE(r.out.find("error: orient: two images share the stem 'img_01'"), std::string::npos)
-      << r.out;
-  r = RunCli("orient " + a + " " + DataPath("pleiades-s2p/pair/img_02.tif") + " --out " +
-             out.path() + " --model rigid");
-  EXPECT_EQ(r.exit_code, 1);
-  EXPECT_NE(r.out.find("error: --model: unknown bias model 'rigid'; use shift or affine"),
-            std::string::npos)
-      << r.out;
-  r = RunCli("orient " + a + " " + DataPath("pleiades-s2p/pair/img_02.tif") + " --out " +
-             out.path() + " --registration-loss huber");
-  EXPECT_EQ(r.exit_code, 1);
-  EXPECT_NE(r.out.find("error: --registration-loss: unknown registration loss 'huber'; use "
-                       "truncated-lsq or tukey"),
-            std::string::npos)
-      << r.out;
-  r = RunCli("orient " + a + " " + DataPath("pleiades-s2p/pair/img_02.tif") + " --out " +
-             out.path() + " --reference-dsm " + a + " --dsm " + a);
-  EXPECT_EQ(r.exit_code, 1);
-  EXPECT_NE(r.out.find("error: orient: --dsm needs --orientation DIR: the orientation whose RPCs "
-                       "made the DSM (sat2dsm dsm --orientation DIR); the registration shift is "
-                       "composed after its corrections"),
-            std::string::npos)
-      << r.out;
-  r = RunCli("orient " + a + " " + DataPath("pleiades-s2p/pair/img_02.tif") + " --out " +
-             out.path() + " --orientation " + out.path() + " --reference-dsm " + a);
-  EXPECT_EQ(r.exit_code, 1);
-  EXPECT_NE(r.out.find("error: orient: --orientation " + out.path() +
-                       ": no orientation.json there; give the --out folder of an earlier sat2dsm "
-                       "orient run"),
-            std::string::npos)
-      << r.out;
+  const std::string pair = "orient " + a + " " + b + " --out " + out.path();
+  testing::ExpectCliError("orient " + a + " " + a + " --out " + out.path(),
+                          "orient: two images share the stem 'img_01'");
+  testing::ExpectCliError(pair + " --model rigid",
+                          "--model: unknown bias model 'rigid'; use shift or affine");
+  testing::ExpectCliError(pair + " --registration-loss huber",
+                          "--registration-loss: unknown registration loss 'huber'; use "
+                          "truncated-lsq or tukey");
+  testing::ExpectCliError(pair + " --reference-dsm " + a + " --dsm " + a,
+                          "orient: --dsm needs --orientation DIR: the orientation whose RPCs made "
+                          "the DSM (sat2dsm dsm --orientation DIR); the registration shift is "
+                          "composed after its corrections");
+  testing::ExpectCliError(pair + " --orientation " + out.path() + " --reference-dsm " + a,
+                          "orient: --orientation " + out.path() +
+                              ": no orientation.json there; give the --out folder of an earlier "
+                              "sat2dsm orient run");
 }
 
 }  // namespace

@@ -59,27 +59,15 @@ TEST(OrthoCli, ClearErrors) {
   SAT2DSM_REQUIRE_FILE(image);
   testing::TempDir dir;
   const std::string base = "ortho " + image + " --dem " + dem + " --out " + (dir / "o.tif");
-  testing::CommandResult r = testing::RunCli(base + " --memory-budget lots");
-  EXPECT_EQ(r.exit_code, 1);
-  EXPECT_NE(r.out.find("error: --memory-budget 'lots': expected a size such as 4G, 512M or "
-                       "1073741824 (bytes)"),
-            std::string::npos)
-      << r.out;
-  r = testing::RunCli(base + " --aoi-utm 359746 7651553 360106 7651923");
-  EXPECT_EQ(r.exit_code, 1);
-  EXPECT_NE(r.out.find("error: --aoi-utm needs --epsg N (the UTM zone of the AOI, e.g. 32740)"),
-            std::string::npos)
-      << r.out;
-  r = testing::RunCli(base + " --tile-size 8");
-  EXPECT_EQ(r.exit_code, 1);
-  EXPECT_NE(r.out.find("error: ortho: --tile-size 8: must be between 16 and 16384 pixels"),
-            std::string::npos)
-      << r.out;
-  r = testing::RunCli(base + " --memory-budget 70M --tile-size 16384 --resolution 0.05");
-  EXPECT_EQ(r.exit_code, 1);
-  EXPECT_NE(r.out.find("error: --memory-budget 70.0 MiB is too small: one tile needs"),
-            std::string::npos)
-      << r.out;
+  testing::ExpectCliError(base + " --memory-budget lots",
+                          "--memory-budget 'lots': expected a size such as 4G, 512M or "
+                          "1073741824 (bytes)");
+  testing::ExpectCliError(base + " --aoi-utm 359746 7651553 360106 7651923",
+                          "--aoi-utm needs --epsg N (the UTM zone of the AOI, e.g. 32740)");
+  testing::ExpectCliError(base + " --tile-size 8",
+                          "ortho: --tile-size 8: must be between 16 and 16384 pixels");
+  testing::ExpectCliError(base + " --memory-budget 70M --tile-size 16384 --resolution 0.05",
+                          "--memory-budget 70.0 MiB is too small: one tile needs");
   EXPECT_FALSE(std::filesystem::exists(dir / "o.tif"));
   EXPECT_FALSE(std::filesystem::exists(dir / "o.tif.partial.tif"));
 }
