@@ -51,7 +51,8 @@ struct CommandResult {
 };
 
 // Runs the sat2dsm binary with `args` (a shell-quoted string), optional stdin text. With
-// `file_limit_kib` > 0 it runs under `ulimit -f` (a full disk: writes past that size fail).
+// `file_limit_kib` > 0 it runs under `ulimit -f` (a full disk: writes past that size fail) through
+// bash -c '...', so `args` must then hold no single quote.
 inline CommandResult RunCli(const std::string& args, const std::string& stdin_text = "",
                             int file_limit_kib = 0) {
   TempDir tmp;
