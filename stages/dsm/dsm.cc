@@ -39,71 +39,6 @@ bool Inside(const core::Window& w, const Eigen::Vector2d& p) {
   return p.allFinite() && p.x() >= w.x0 && p.y() >= w.y0 && p.x() <= w.x1() && p.y() <= w.y1();
 }
 
-// Ground metres per image pixel at (lon, lat, h): the square root of the area one pixel covers.
-double GsdAt(const core::RpcCamera& cam, double lon, double lat, double h) {
-  const Eigen::Matrix<double, 2, 3> j = cam.Jacobian(lon, lat, h);  // pixels per degree / metre
-  const Eigen::Vector2d mpd = core::MetresPerDegree(lat, h);
-  Eigen::Matrix2d m;
-  m.col(0) = j.col(0) / mpd.x();
-  m.col(1) = j.col(1) / mpd.y();
-  const double det = std::abs(m.determinant());  // pixels^2 per m^2
-  return det > 0 ? 1.0 / std::sqrt(det) : kNan;
-}
-
-// Image border (16 samples per edge) localised at height h, as lon/lat.
-std::vector<Eigen::Vector2d> ImageFootprint(const core::RpcCamera& cam, const core::Window& e,
-                                            double h) {
-  std::vector<Eigen::Vector2d> out;
-  const int n = 16;
-  for (int i = 0; i <= n; ++i) {
-    const double t = static_cast<double>(i) / n;
-    for (const Eigen::Vector2d& p :
-         {Eigen::Vector2d(e.x0 + t * e.width, e.y0), Eigen::Vector2d(e.x0 + t * e.width, e.y1()),
-          Eigen::Vector2d(e.x0, e.y0 + t * e.height),
-          Eigen::Vector2d(e.x1(), e.y0 + t * e.height)}) {
-      const core::LocalizeResult r = cam.Localize(p.x(), p.y(), h);
-      if (r.converged) out.emplace_back(r.lon, r.lat);
-    }
-  }
-  return out;
-}
-
-// Joint 0.5 / 99.5 percentiles of the two images, each read decimated (at most 1024 x 1024
-// samples) over `windows` (the pair's footprint on the AOI), nodata and NaN left out.
-core::Status ScenePercentiles(const std::vector<std::string>& paths, int band,
-                              const std::vector<core::Window>& windows, double* lo, double* hi) {
-  std::vector<float> v;
-  for (size_t k = 0; k < paths.size(); ++k) {
-    core::Result<core::Dataset> ds = core::Dataset::Open(paths[k]);
-    if (!ds.ok()) return ds.status();
-    const core::Window w = windows[k];
-    if (w.empty()) continue;
-    GDALRasterBand* b = ds->get()->GetRasterBand(band);
-    if (!b) return core::Status::Failure(paths[k] + ": no band " + std::to_string(band));
-    const int bw = static_cast<int>(std::min<int64_t>(w.width, 1024));
-    const int bh = static_cast<int>(std::min<int64_t>(w.height, 1024));
-    std::vector<float> buf(static_cast<size_t>(bw) * bh);
-    if (b->RasterIO(GF_Read, static_cast<int>(w.x0), static_cast<int>(w.y0),
-                    static_cast<int>(w.width), static_cast<int>(w.height), buf.data(), bw, bh,
-                    GDT_Float32, 0, 0, nullptr) != CE_None)
-      return core::Status::Failure(core::ReadFailedMessage(paths[k]));
-    int has_nodata = 0;
-    const double nd = b->GetNoDataValue(&has_nodata);
-    for (float x : buf)
-      if (std::isfinite(x) && !(has_nodata && x == static_cast<float>(nd))) v.push_back(x);
-  }
-  if (v.size() < 16)
-    return core::Status::Failure("the pair has no valid pixels over the area (all nodata?)");
-  auto pct = [&](double q) {
-    const size_t k = std::min(v.size() - 1, static_cast<size_t>(q * (v.size() - 1)));
-    std::nth_element(v.begin(), v.begin() + static_cast<ptrdiff_t>(k), v.end());
-    return static_cast<double>(v[k]);
-  };
-  *lo = pct(0.005);
-  *hi = pct(0.995);
-  return core::Status::Ok();
-}
-
 // Shifts a rectification's epipolar coordinates by (s, s) pixels.
 void ShiftRectification(epipolar::Rectification& r, double s) {
   r.img1_to_epi.col(2) += Eigen::Vector2d(s, s);
@@ -158,6 +93,33 @@ int64_t Margin(const core::Window& inner, const core::Window& outer) {
 }
 
 }  // namespace
+
+double GsdAt(const core::RpcCamera& cam, double lon, double lat, double h) {
+  const Eigen::Matrix<double, 2, 3> j = cam.Jacobian(lon, lat, h);  // pixels per degree / metre
+  const Eigen::Vector2d mpd = core::MetresPerDegree(lat, h);
+  Eigen::Matrix2d m;
+  m.col(0) = j.col(0) / mpd.x();
+  m.col(1) = j.col(1) / mpd.y();
+  const double det = std::abs(m.determinant());  // pixels^2 per m^2
+  return det > 0 ? 1.0 / std::sqrt(det) : kNan;
+}
+
+std::vector<Eigen::Vector2d> ImageFootprint(const core::RpcCamera& cam, const core::Window& e,
+                                            double h) {
+  std::vector<Eigen::Vector2d> out;
+  const int n = 16;
+  for (int i = 0; i <= n; ++i) {
+    const double t = static_cast<double>(i) / n;
+    for (const Eigen::Vector2d& p :
+         {Eigen::Vector2d(e.x0 + t * e.width, e.y0), Eigen::Vector2d(e.x0 + t * e.width, e.y1()),
+          Eigen::Vector2d(e.x0, e.y0 + t * e.height),
+          Eigen::Vector2d(e.x1(), e.y0 + t * e.height)}) {
+      const core::LocalizeResult r = cam.Localize(p.x(), p.y(), h);
+      if (r.converged) out.emplace_back(r.lon, r.lat);
+    }
+  }
+  return out;
+}
 
 core::Status DsmOptions::Validate() const {
   if (image1.empty() || image2.empty())
@@ -402,6 +364,12 @@ core::Result<DsmPlan> PlanDsm(const DsmOptions& o) {
       return core::Status::Failure("cannot derive the GSD from the RPCs; give --resolution M");
     res = std::max(0.01, std::round(50.0 * (p.gsd1 + p.gsd2)) / 100.0);
   }
+  if (!o.aoi) {
+    // A derived AOI is widened to whole multiples of the resolution, so that the DSMs of pairs
+    // over the same area line up cell for cell; a given AOI is taken exactly.
+    aoi = {std::floor(aoi[0] / res) * res, std::floor(aoi[1] / res) * res,
+           std::ceil(aoi[2] / res) * res, std::ceil(aoi[3] / res) * res};
+  }
   core::Result<tiling::OutputGrid> grid =
       tiling::GridFromAoi(aoi[0], aoi[1], aoi[2], aoi[3], res, epsg);
   if (!grid.ok()) return grid.status();
@@ -449,7 +417,10 @@ core::Result<DsmPlan> PlanDsm(const DsmOptions& o) {
     windows.push_back(tiling::BoundingWindow(col, row).Intersect(k == 0 ? p.extent1 : p.extent2));
   }
   double lo = 0, hi = 0;
-  if (core::Status s = ScenePercentiles({o.image1, o.image2}, o.band, windows, &lo, &hi); !s.ok())
+  if (core::Status s = core::SampledPercentiles({{o.image1, o.band, windows[0]},
+                                                  {o.image2, o.band, windows[1]}},
+                                                 0.005, 0.995, &lo, &hi);
+      !s.ok())
     return s;
   if (!(hi > lo))
     return core::Status::Failure(fmt::format(
@@ -565,14 +536,19 @@ PairDsmStage::TileGeometry PairDsmStage::GeometryWith(const core::Window& tile_w
                                   gy1);
   const epipolar::GroundTile tile{plan_.grid.epsg, gx0, gy0, gx1, gy1, plan_.h_min, plan_.h_max};
   // The rectification is that of the fixed ground block (rectification_block_m, on the grid's
-  // origin, clipped to the grid) holding the tile centre: every tile of a block resamples the
-  // same epipolar pixels, so tilings differ only where SGM paths are cut.
+  // origin, clipped to the grid) holding the window: every tile of a block resamples the same
+  // epipolar pixels, so the tiling changes nothing.
   const core::GeoTransform& gt = plan_.grid.transform;
   const double ox = gt.c[0], oy = gt.c[3];
   const double ex = ox + gt.PixelSizeX() * plan_.grid.width;
   const double ey = oy - gt.PixelSizeY() * plan_.grid.height;
-  const double bx = std::floor((0.5 * (gx0 + gx1) - ox) / options_.rectification_block_m);
-  const double by = std::floor((oy - 0.5 * (gy0 + gy1)) / options_.rectification_block_m);
+  // The block of the window's own centre (Process hands over pieces that each lie in one
+  // block), not of the window grown by the visibility margin, whose clipped centre may not.
+  double cx, cy;
+  gt.PixelToGeo(tile_window.x0 + 0.5 * tile_window.width, tile_window.y0 + 0.5 * tile_window.height,
+                cx, cy);
+  const double bx = std::floor((cx - ox) / options_.rectification_block_m);
+  const double by = std::floor((oy - cy) / options_.rectification_block_m);
   const epipolar::GroundTile block{plan_.grid.epsg,
                                    std::max(ox, ox + bx * options_.rectification_block_m),
                                    std::max(ey, oy - (by + 1) * options_.rectification_block_m),
@@ -627,16 +603,48 @@ PairDsmStage::TileGeometry PairDsmStage::GeometryWith(const core::Window& tile_w
   return g;
 }
 
+std::vector<core::Window> PairDsmStage::BlockPieces(const core::Window& out) const {
+  // A cell belongs to the block holding its centre; blocks start at the grid's origin.
+  const double cells_per_block = options_.rectification_block_m / plan_.grid.transform.PixelSizeX();
+  const double rows_per_block = options_.rectification_block_m / plan_.grid.transform.PixelSizeY();
+  auto runs = [](int64_t a, int64_t n, double per_block) {
+    std::vector<std::pair<int64_t, int64_t>> r;  // [first, end) of each block's run of cells
+    for (int64_t i = a; i < a + n; ++i) {
+      const int64_t b = static_cast<int64_t>(std::floor((i + 0.5) / per_block));
+      if (r.empty() || b != static_cast<int64_t>(std::floor((r.back().first + 0.5) / per_block)))
+        r.emplace_back(i, i + 1);
+      else
+        r.back().second = i + 1;
+    }
+    return r;
+  };
+  std::vector<core::Window> pieces;
+  for (const auto& [y0, y1] : runs(out.y0, out.height, rows_per_block))
+    for (const auto& [x0, x1] : runs(out.x0, out.width, cells_per_block))
+      pieces.push_back({x0, y0, x1 - x0, y1 - y0});
+  return pieces;
+}
+
 std::vector<tiling::SourceRequest> PairDsmStage::Footprint(const core::Window& out) const {
-  try {
-    const TileGeometry g = Geometry(out);
-    if (g.seen) return {g.image1, g.image2};
-  } catch (const std::exception&) {
-    // Process recomputes the geometry and reports the error as a tile error.
-  }
   tiling::SourceRequest a, b;
   a.source = source1_;
   b.source = source2_;
+  try {
+    // The union of the pieces' requests: their bounding window with the largest halo.
+    for (const core::Window& piece : BlockPieces(out)) {
+      const TileGeometry g = Geometry(piece);
+      if (!g.seen) continue;
+      for (auto [acc, r] : {std::pair{&a, &g.image1}, std::pair{&b, &g.image2}}) {
+        acc->core = acc->core.empty() ? r->core : acc->core.Union(r->core);
+        acc->halo = std::max(acc->halo, r->halo);
+        acc->bounds = r->bounds;
+      }
+    }
+  } catch (const std::exception&) {
+    // Process recomputes the geometry and reports the error as a tile error.
+    a.core = b.core = {};
+  }
+  if (a.core.empty() || b.core.empty()) a.core = b.core = {};
   return {a, b};
 }
 
@@ -655,6 +663,21 @@ size_t PairDsmStage::ScratchBytes(const core::Window& out) const {
 
 void PairDsmStage::Process(std::span<const core::Raster<float>> inputs, core::Raster<float>& out,
                            tiling::Scratch& scratch) const {
+  const std::vector<core::Window> pieces = BlockPieces(out.window());
+  if (pieces.size() == 1) return ProcessPiece(inputs, out, scratch);
+  // A tile across block borders: each piece through its own block's rectification, so that a
+  // cell's value never depends on which tile holds it.
+  for (const core::Window& piece : pieces) {
+    core::Raster<float> part(piece);
+    ProcessPiece(inputs, part, scratch);
+    for (int64_t y = 0; y < piece.height; ++y)
+      std::copy_n(part.row(y), piece.width,
+                  out.row(piece.y0 - out.window().y0 + y) + (piece.x0 - out.window().x0));
+  }
+}
+
+void PairDsmStage::ProcessPiece(std::span<const core::Raster<float>> inputs,
+                                core::Raster<float>& out, tiling::Scratch& scratch) const {
   std::fill(out.values().begin(), out.values().end(), kNanF);
   TileGeometry g;
   {
@@ -773,14 +796,14 @@ void PairDsmStage::Process(std::span<const core::Raster<float>> inputs, core::Ra
     } else {
       // Lattice of exact triangulations, trilinear in between: nodes every options_.lattice_step_px
       // epipolar pixels (u, v, on pixel centres) and options_.lattice_step_d disparities spanning
-      // [dmin, dmax].
-      const double u0 = lw.x0 + 0.5, v0 = lw.y0 + 0.5;
-      const int nu = static_cast<int>((lw.width - 1 + options_.lattice_step_px - 1) /
-                                      options_.lattice_step_px) +
-                     1;
-      const int nv = static_cast<int>((lw.height - 1 + options_.lattice_step_px - 1) /
-                                      options_.lattice_step_px) +
-                     1;
+      // [dmin, dmax]. The nodes sit on multiples of the step in the block's epipolar frame, not
+      // at the tile's corner, so that a pixel's point is the same whatever tile computes it
+      // (anchored at the tile, 59 % of the cells differed by millimetres between tilings).
+      const int64_t step = options_.lattice_step_px;
+      const int64_t ua = lw.x0 / step * step, va = lw.y0 / step * step;  // lw.x0, y0 > 0
+      const double u0 = ua + 0.5, v0 = va + 0.5;
+      const int nu = static_cast<int>((lw.x1() - 1 - ua + step - 1) / step) + 1;
+      const int nv = static_cast<int>((lw.y1() - 1 - va + step - 1) / step) + 1;
       const int nd = (plan_.sgm.dmax - plan_.sgm.dmin + options_.lattice_step_d - 1) /
                          options_.lattice_step_d +
                      1;

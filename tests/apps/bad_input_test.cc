@@ -418,14 +418,14 @@ TEST(BadInput, OutputFolderThatCannotBeWritten) {
   const std::string file = d / "file";
   WriteText(file, "x");
   const std::string engine = "; check that the folder exists and is writable";
-  for (const std::string cmd :
+  for (const std::string& cmd :
        {"dsm " + s.img(2) + " " + s.img(3) + " --orientation " + s.orientation() + kAoi,
         "ortho " + s.img(3) + " --dem " + s.truth() + " --no-progress",
         "fuse " + s.truth() + " " + s.truth() + " --no-progress"}) {
     const std::string out = file + "/x.tif";
-    const testing::CommandResult r = testing::ExpectCliError(
-        cmd + " --out " + out, out + ": cannot create the output (Attempt to create new tiff file `" +
-                                   out + ".partial.tif' failed: Not a directory)" + engine);
+    testing::ExpectCliError(cmd + " --out " + out,
+                            out + ": cannot create the output (Attempt to create new tiff file `" +
+                                out + ".partial.tif' failed: Not a directory)" + engine);
   }
   testing::ExpectCliError("eval " + s.truth() + " " + s.truth() + " --json " + file + "/e.json",
                           file +
