@@ -327,10 +327,15 @@ std::vector<tiling::SourceRequest> AdaptiveFusionStage::Footprint(const core::Wi
   return req;
 }
 
+size_t AdaptiveFusionStage::ScratchBytes(const core::Window& out) const {
+  return AdaptiveMedianScratchBytes(out, layers_.size(), guide_.size(), options_.radius) +
+         static_cast<size_t>(out.area()) * sizeof(float);
+}
+
 void AdaptiveFusionStage::Process(std::span<const core::Raster<float>> inputs,
                                   core::Raster<float>& out, tiling::Scratch& scratch) const {
   const size_t k_layers = layers_.size();
-  if (k_layers == 0 || inputs.size() != k_layers + guide_.size())
+  if (k_layers == 0 || k_layers > 255 || inputs.size() != k_layers + guide_.size())
     throw core::Error("internal: AdaptiveFusionStage got " + std::to_string(inputs.size()) +
                       " inputs for " + std::to_string(k_layers) + " DSMs and " +
                       std::to_string(guide_.size()) + " guide bands");
@@ -359,6 +364,32 @@ void AdaptiveFusionStage::Process(std::span<const core::Raster<float>> inputs,
     }
   }
   counts_->Add(histogram, input_valid, valid);
+}
+
+AdaptiveMedianFusion::AdaptiveMedianFusion(size_t layers, std::vector<int> guide,
+                                           AdaptiveMedianOptions options)
+    : layers_(layers), guide_(std::move(guide)), options_(options) {}
+
+tiling::SourceRequest AdaptiveMedianFusion::BranchFootprint(const core::Window& out) const {
+  return {0, out, options_.radius, {}};  // the window of eq. 3 around every output cell
+}
+
+std::vector<tiling::SourceRequest> AdaptiveMedianFusion::Footprint(const core::Window& out) const {
+  // Unclipped like the branch windows (NaN outside the grid), so guide and layers cover one window.
+  std::vector<tiling::SourceRequest> req;
+  for (int id : guide_) req.push_back({id, out, options_.radius, {}});
+  return req;
+}
+
+void AdaptiveMedianFusion::Process(std::span<const core::Raster<float>> branches,
+                                   std::span<const core::Raster<float>> inputs,
+                                   core::Raster<float>& out, std::span<core::Raster<float>> extra,
+                                   tiling::Scratch& scratch) const {
+  AdaptiveMedian(branches, inputs, options_, out, extra.empty() ? nullptr : &extra[0], scratch);
+}
+
+size_t AdaptiveMedianFusion::ScratchBytes(const core::Window& out) const {
+  return AdaptiveMedianScratchBytes(out, layers_, guide_.size(), options_.radius);
 }
 
 tiling::Pipeline FusionSetup::pipeline() const {
