@@ -1,6 +1,7 @@
 # core: value types, GDAL access, the RPC camera, status, logging.
 add_library(sat2dsm_core
   config.cc
+  file_io.cc
   gdal_io.cc
   log.cc
   rpc.cc

@@ -102,7 +102,8 @@ core::Status StreamingTiffWriter::Complete(size_t k, int64_t id, const std::vect
                                       const_cast<float*>(pixels.data()));
   if (err != CE_None)
     return core::Status::Failure(final_path_ + ": write failed (" +
-                                 std::string(CPLGetLastErrorMsg()) + "); is the disk full?");
+                                 std::string(CPLGetLastErrorMsg()) +
+                                 "); check that the disk has free space");
   if (k + 1 >= levels_.size()) return core::Status::Ok();
   // 2 x 2 average into the next level, nodata (NaN or the nodata value) ignored; a cell with no
   // valid source is nodata. Block origins are even, so each coarse cell's sources lie in this
@@ -184,13 +185,9 @@ core::Status StreamingTiffWriter::Finish() {
       if (!st.ok()) return st;
     }
   }
-  ds_->FlushCache();
-  const CPLErr flush = CPLGetLastErrorType();
-  GDALClose(ds_);
+  core::Status closed = core::CloseWritten(ds_, final_path_);
   ds_ = nullptr;
-  if (flush == CE_Failure)
-    return core::Status::Failure(final_path_ + ": write failed (" +
-                                 std::string(CPLGetLastErrorMsg()) + ")");
+  if (!closed.ok()) return closed;
   if (!options_.cog) {
     finished_ = true;
     return core::CommitFile(tmp_path_, final_path_);
@@ -217,7 +214,7 @@ core::Status StreamingTiffWriter::Finish() {
   if (!out)
     return core::Status::Failure(final_path_ + ": COG conversion failed (" +
                                  std::string(CPLGetLastErrorMsg()) + ")");
-  GDALClose(out);
+  if (core::Status st = core::CloseWritten(out, final_path_); !st.ok()) return st;
   std::error_code ec;
   std::filesystem::remove(tmp_path_, ec);
   finished_ = true;
