@@ -4,13 +4,13 @@
 // effective config is written to DIR/config.yaml.
 #include <cstdio>
 #include <filesystem>
-#include <fstream>
 #include <string>
 #include <vector>
 
 #include "apps/commands.h"
 #include "apps/engine_cli.h"
 #include "core/config.h"
+#include "core/file_io.h"
 #include "core/log.h"
 #include "stages/multiview/run.h"
 #include "tiling/memory.h"
@@ -129,18 +129,6 @@ void Finish(RunConfig& c) {
   c.engine.no_progress = !c.progress;
 }
 
-// Writes `text` to `path` under a temporary name, renamed when complete.
-void WriteText(const std::string& path, const std::string& text) {
-  const std::string tmp = path + ".tmp";
-  {
-    std::ofstream f(tmp);
-    f << text;
-    f.flush();
-    if (!f) throw core::Error(path + ": cannot write (check the folder and free space)");
-  }
-  std::filesystem::rename(tmp, path);
-}
-
 // Shorthand flags: flag -> key; values joined as a YAML list when the key takes several.
 struct Flag {
   const char* flag;
@@ -215,7 +203,9 @@ void RegisterRunCommand(CLI::App& app, CommandContext& ctx) {
     Finish(c);
     const tiling::EngineOptions e = ToEngineOptions(c.engine, "run");
     const mv::RunResult r = mv::RunMultiView(c.o, e).value();
-    WriteText((std::filesystem::path(c.o.out_dir) / "config.yaml").string(), schema.ToYaml());
+    core::WriteFileAtomic((std::filesystem::path(c.o.out_dir) / "config.yaml").string(),
+                          schema.ToYaml())
+        .ThrowIfError();
     std::string used;
     for (const int k : r.plan.used) {
       const auto& p = r.plan.candidates[static_cast<size_t>(k)];

@@ -9,6 +9,7 @@
 #include <filesystem>
 #include <set>
 
+#include "core/file_io.h"
 #include "core/gdal_io.h"
 #include "core/log.h"
 #include "core/rpc_io.h"
@@ -532,6 +533,9 @@ core::Result<RunResult> RunMultiView(const RunOptions& o, const tiling::EngineOp
   core::Result<tiling::RunReport> r = engine.RunToFiles(pipeline, p.grid, {dsm_path, count_path},
                                                         {dsm_writer, count_writer});
   if (!r.ok()) return r.status();
+  // The products stay only when the run completes (its report.json is the last file written).
+  core::RemoveUnlessKept keep_dsm(dsm_path), keep_count(count_path),
+      keep_ortho((dir / "ortho.tif").string());
   res.report = *r;
   res.phase_seconds["dense"] = Since(t0);
   dsm::StepSeconds steps;
@@ -640,6 +644,9 @@ core::Result<RunResult> RunMultiView(const RunOptions& o, const tiling::EngineOp
   res.json = j;
   if (core::Status s = tiling::WriteReportJson((dir / "report.json").string(), "", j); !s.ok())
     return s;
+  keep_dsm.Keep();
+  keep_count.Keep();
+  keep_ortho.Keep();
   return res;
 }
 
