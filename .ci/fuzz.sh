@@ -36,6 +36,6 @@ for f in "${formats[@]}"; do
   fi
   execs=$(awk '/stat::number_of_executed_units/ {print $2}' "$log")
   total=$((total + execs))
-  echo "fuzz: fuzz_rpc_$f: $execs inputs in $seconds s, $(ls "$work" | wc -l) new in the corpus, no crash"
+  echo "fuzz: fuzz_rpc_$f: $execs inputs in $seconds s, $(ls "$work" | wc -l) inputs kept in $work, no crash"
 done
 echo "fuzz: ${#formats[@]} targets, $total inputs, no crash; $(($(date +%s) - start)) s in all"
