@@ -1,0 +1,184 @@
+// sat2dsm run on a simulated scene whose RPCs carry pointing biases (200 m, 4 views, seed 2, as
+// the README's main job): the whole pipeline against the simulator's truth, adaptive against
+// median fusion, the learned ranking against the heuristic one, the outputs and their grid, the
+// same result on 1 and 2 threads, and the errors that must come before any output.
+#include <gtest/gtest.h>
+
+#include <filesystem>
+#include <fstream>
+#include <nlohmann/json.hpp>
+
+#include "core/gdal_io.h"
+#include "stages/evaluation/dem_grid.h"
+#include "stages/evaluation/evaluate.h"
+#include "tests/test_support.h"
+
+namespace sat2dsm {
+namespace {
+
+namespace fs = std::filesystem;
+
+struct Scene {
+  testing::TempDir dir;
+  std::string path(const std::string& f) const { return dir / ("scene/" + f); }
+  std::string images() const {
+    std::string s;
+    for (int i = 1; i <= 4; ++i) s += path("img_0" + std::to_string(i) + ".tif") + " ";
+    return s;
+  }
+};
+
+const Scene& Seed2() {
+  static const Scene* s = [] {
+    auto* sc = new Scene;
+    const testing::CommandResult r = testing::RunCli(
+        "simulate --preset tiny --size-m 200 --seed 2 --threads 2 --out " + sc->dir / "scene");
+    if (r.exit_code != 0) throw std::runtime_error(r.out);
+    return sc;
+  }();
+  return *s;
+}
+
+nlohmann::json ReadJson(const std::string& path) {
+  std::ifstream f(path);
+  return nlohmann::json::parse(f);
+}
+
+// The accuracy of DIR/dsm.tif against the truth by the evaluation (least-squares alignment, 6 m
+// blunder threshold), as the seed evaluates.
+evaluation::ErrorStats Accuracy(const std::string& dsm, const std::string& truth) {
+  return std::move(evaluation::Evaluate(evaluation::LoadDem(dsm).value(),
+                                        evaluation::LoadDem(truth).value(),
+                                        evaluation::EvaluateOptions{}))
+      .value()
+      .accuracy.all;
+}
+
+std::string RunArgs(const Scene& s, const std::string& out, const std::string& extra) {
+  return "run " + s.images() + "--out " + out + " --resolution 0.5 --lidar-sample " +
+         s.path("truth_sample.tif") + " --no-progress --memory-budget 1G " + extra;
+}
+
+TEST(RunCli, SimulatedSceneAgainstTheTruth) {
+  const Scene& s = Seed2();
+  testing::TempDir out;
+  const std::string ada = out / "adaptive", med = out / "median", heu = out / "heuristic";
+  testing::CommandResult r =
+      testing::RunCli(RunArgs(s, ada, "--truth " + s.path("truth_dsm.tif")));
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  EXPECT_NE(r.out.find("2 pairs fused (img_02-img_03, img_02-img_04) by the adaptive median"),
+            std::string::npos)
+      << r.out;
+  EXPECT_NE(r.out.find("against " + s.path("truth_dsm.tif") + " after a ("), std::string::npos);
+  r = testing::RunCli(RunArgs(s, med, "--fusion median"));
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  r = testing::RunCli(RunArgs(s, heu, "--ranking heuristic"));
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+
+  // Outputs: every product, the corrected RPCs of the oriented views, the effective config.
+  for (const std::string f : {"dsm.tif", "count.tif", "ortho.tif", "pairs.json", "report.json",
+                              "config.yaml", "rpc/orientation.json", "rpc/img_02.RPB",
+                              "rpc/img_03.RPB", "rpc/img_04.RPB"})
+    EXPECT_TRUE(fs::exists(ada + "/" + f)) << f;
+  EXPECT_FALSE(fs::exists(ada + "/work"));   // the sample DSMs are not kept
+  EXPECT_FALSE(fs::exists(ada + "/pairs"));  // nor the pair DSMs (--keep-pair-dsms)
+  // The grid is exactly the AOI from its origin at 0.5 m.
+  const nlohmann::json rep = ReadJson(ada + "/report.json");
+  const nlohmann::json& aoi = rep["plan"]["aoi"];
+  const core::Dataset d = core::Dataset::Open(ada + "/dsm.tif").value();
+  EXPECT_EQ(d.width(), std::llround((aoi["xmax"].get<double>() - aoi["xmin"].get<double>()) / 0.5));
+  EXPECT_EQ(d.height(),
+            std::llround((aoi["ymax"].get<double>() - aoi["ymin"].get<double>()) / 0.5));
+  // Every candidate pair is listed with its figures; the two in the 10-30 degree range are used.
+  const nlohmann::json pairs = ReadJson(ada + "/pairs.json");
+  ASSERT_EQ(pairs["pairs"].size(), 6u);
+  int used = 0;
+  for (const auto& p : pairs["pairs"]) {
+    used += p["used"].get<bool>() ? 1 : 0;
+    EXPECT_EQ(p["used"].get<bool>(), p["in_angle_range"].get<bool>());
+    if (p["used"].get<bool>()) EXPECT_TRUE(p["sample_rmse_m"].is_number());
+  }
+  EXPECT_EQ(used, 2);
+  // The heights come from the tie points, not the RPCs' +-500 m validity.
+  const double hmin = rep["plan"]["heights"]["min_m"], hmax = rep["plan"]["heights"]["max_m"];
+  EXPECT_EQ(rep["plan"]["heights"]["source"], "tie points");
+  EXPECT_LT(hmax - hmin, 100);
+  EXPECT_GT(hmin, 250);
+  EXPECT_LT(hmax, 360);
+  EXPECT_TRUE(rep["accuracy"].is_object());
+
+  const evaluation::ErrorStats a = Accuracy(ada + "/dsm.tif", s.path("truth_dsm.tif"));
+  const evaluation::ErrorStats m = Accuracy(med + "/dsm.tif", s.path("truth_dsm.tif"));
+  const evaluation::ErrorStats h = Accuracy(heu + "/dsm.tif", s.path("truth_dsm.tif"));
+  std::printf("adaptive: rmse %.3f nmad %.3f <1m %.1f%%; median: rmse %.3f nmad %.3f <1m %.1f%%; "
+              "heuristic ranking: rmse %.3f\n",
+              a.rmse, a.nmad, 100 * a.completeness_1, m.rmse, m.nmad, 100 * m.completeness_1,
+              h.rmse);
+  // Measured: adaptive rmse 1.466 m, nmad 0.328 m, 83.9% within 1 m; median 1.476 / 0.382 m,
+  // 82.8%. Margins: 0.08 m on the RMSE, 0.03 m on the NMAD, 1.5 points.
+  EXPECT_LT(a.rmse, 1.56);
+  EXPECT_LT(a.nmad, 0.37);
+  EXPECT_GT(a.completeness_1, 0.82);
+  EXPECT_LT(a.nmad, m.nmad - 0.02);                   // the adaptive median's smoothness
+  EXPECT_LT(a.rmse, m.rmse + 0.02);                   // and no worse in RMSE
+  EXPECT_GE(a.completeness_1, m.completeness_1);
+  EXPECT_LE(a.rmse, h.rmse + 0.01);                   // learned no worse than heuristic
+}
+
+TEST(RunCli, OneAndTwoThreadsGiveTheSameDsm) {
+  const Scene& s = Seed2();
+  testing::TempDir out;
+  std::vector<std::string> sums;
+  for (const std::string t : {"1", "2"}) {
+    const testing::CommandResult r = testing::RunCli(RunArgs(s, out / t, "--threads " + t));
+    ASSERT_EQ(r.exit_code, 0) << r.out;
+    const core::Dataset d = core::Dataset::Open(out / (t + "/dsm.tif")).value();
+    const core::Dataset c = core::Dataset::Open(out / (t + "/count.tif")).value();
+    const core::Raster<float> z = d.ReadFloat(d.full_window(), 1, -1e9f);
+    const core::Raster<float> k = c.ReadFloat(c.full_window(), 1, -1e9f);
+    std::string bytes(reinterpret_cast<const char*>(z.data()), z.bytes());
+    bytes.append(reinterpret_cast<const char*>(k.data()), k.bytes());
+    sums.push_back(bytes);
+  }
+  EXPECT_TRUE(sums[0] == sums[1]);
+}
+
+TEST(RunCli, BadInputIsRefusedBeforeAnyOutput) {
+  const Scene& s = Seed2();
+  testing::TempDir out;
+  const std::string dir = out / "never";
+  auto refused = [&](const std::string& args, const std::string& message) {
+    const testing::CommandResult r = testing::RunCli(args);
+    EXPECT_EQ(r.exit_code, 1) << r.out;
+    EXPECT_NE(r.out.find("error: " + message), std::string::npos) << r.out;
+    EXPECT_FALSE(fs::exists(dir)) << args;
+  };
+  {
+    std::ofstream f(out / "bad.yaml");
+    f << "fusion:\n  gama: 0.4\n";
+  }
+  refused("run " + s.images() + "--out " + dir + " --config " + out / "bad.yaml",
+          out / "bad.yaml" +
+              ": unknown key 'fusion.gama' (see `sat2dsm run --help-config` for the keys)");
+  refused("run " + s.images() + "--out " + dir + " --set pairs.count=many",
+          "--set pairs.count: expected an integer, got 'many'");
+  refused("run " + s.path("img_02.tif") + " --out " + dir,
+          "run: 1 image(s) given; a DSM needs at least 2 images with RPCs");
+  refused("run " + s.images() + "--out " + dir + " --angle-range 70 89",
+          "pair selection: no pair's intersection angle is within --angle-range 70-89 deg "
+          "(angles found, deg: ");
+  refused("run " + s.images() + "--out " + dir +
+              " --aoi-utm 361870 3796300 361920 3796350 --epsg 32611 --lidar-sample " +
+              s.path("truth_sample.tif"),
+          "--lidar-sample " + s.path("truth_sample.tif") + ": its extent");
+  // An image without an RPC (the truth DSM is a GeoTIFF without one).
+  refused("run " + s.path("img_02.tif") + " " + s.path("truth_dsm.tif") + " --out " + dir,
+          s.path("truth_dsm.tif"));
+  // Images far apart: none covers another's area.
+  refused("run " + s.images() + "--out " + dir +
+              " --aoi-utm 300000 3700000 300200 3700200 --epsg 32611",
+          "run: 0 of the 4 images cover the AOI");
+}
+
+}  // namespace
+}  // namespace sat2dsm
