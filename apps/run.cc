@@ -165,7 +165,7 @@ void RegisterRunCommand(CLI::App& app, CommandContext& ctx) {
     std::vector<std::string> images, sets;
     std::string config;
     std::vector<std::vector<std::string>> flag_values{std::size(kFlags)};
-    bool keep_pair_dsms = false, no_progress = false, help_config = false;
+    bool keep_pair_dsms = false, no_progress = false, help_config = false, print_config = false;
   };
   auto a = std::make_shared<Args>();
   sub->add_option("images", a->images, "images with RPCs (override the config's images)");
@@ -177,6 +177,8 @@ void RegisterRunCommand(CLI::App& app, CommandContext& ctx) {
   sub->add_flag("--keep-pair-dsms", a->keep_pair_dsms, "also write each pair's DSM");
   sub->add_flag("--no-progress", a->no_progress, "no progress bar or progress log lines");
   sub->add_flag("--help-config", a->help_config, "print every config key and exit");
+  sub->add_flag("--print-config", a->print_config,
+                "print the effective config (YAML, after --config, the flags and --set) and exit");
 
   SetRunner(sub, ctx, [a] {
     RunConfig c;
@@ -200,6 +202,10 @@ void RegisterRunCommand(CLI::App& app, CommandContext& ctx) {
     if (a->no_progress) schema.Set("progress=false").ThrowIfError();
     for (const std::string& s : a->sets) schema.Set(s).ThrowIfError();
     if (!a->images.empty()) c.o.images = a->images;
+    if (a->print_config) {
+      std::printf("%s", schema.ToYaml().c_str());
+      return 0;
+    }
     Finish(c);
     const tiling::EngineOptions e = ToEngineOptions(c.engine, "run");
     const mv::RunResult r = mv::RunMultiView(c.o, e).value();

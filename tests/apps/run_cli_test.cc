@@ -180,5 +180,20 @@ TEST(RunCli, BadInputIsRefusedBeforeAnyOutput) {
           "run: 0 of the 4 images cover the AOI");
 }
 
+TEST(RunCli, DefaultsFileIsTheEffectiveDefaultConfig) {
+  // configs/run/defaults.yaml is what --print-config prints with no config: a default that
+  // changes without the file fails here. The file loads back without a refused key.
+  const testing::CommandResult r = testing::RunCli("run --print-config");
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  std::ifstream f(testing::SourcePath("configs/run/defaults.yaml"));
+  const std::string file((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
+  EXPECT_EQ(r.out, file);
+  const testing::CommandResult back = testing::RunCli(
+      "run --print-config --config " + testing::SourcePath("configs/run/defaults.yaml") +
+      " --set fusion.gamma=0.25");
+  ASSERT_EQ(back.exit_code, 0) << back.out;
+  EXPECT_NE(back.out.find("  gamma: 0.25\n"), std::string::npos) << back.out;
+}
+
 }  // namespace
 }  // namespace sat2dsm

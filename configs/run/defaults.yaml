@@ -1,0 +1,85 @@
+# input images with RPCs (the command line's IMAGE... replace them)
+images: []
+# output folder
+out: ""
+# 1-based band matched in every image
+band: 1
+aoi:
+  # xmin ymin xmax ymax in metres of aoi.epsg (empty: the images' common footprint)
+  utm: []
+  # lon_min lat_min lon_max lat_max in degrees (instead of aoi.utm)
+  lonlat: []
+  # EPSG code of the output grid (0: the UTM zone of the AOI)
+  epsg: 0
+# metres per output cell (0: the images' median GSD)
+resolution: 0
+pairs:
+  # K: pairs fused
+  count: 5
+  # intersection angle filter, degrees (the seed's 10 30)
+  angle_range: [10, 30]
+  # fraction of the AOI a pair must cover (0..1)
+  min_aoi_overlap: 0.5
+  # heuristic or learned (by each pair's DSM against the LiDAR sample); empty: learned when a sample is given
+  ranking: ""
+  # candidates (best by the heuristic) scored on the sample by the learned ranking
+  ranked_candidates: 15
+fusion:
+  # adaptive (the seed's eqs. 2-3) or median
+  method: "adaptive"
+  # adaptive window half side, cells
+  radius: 3
+  # spatial sigma of eq. 2, cells
+  sigma_s: 4
+  # intensity sigma of eq. 2, grey levels (0..255)
+  sigma_c: 12
+  # weight threshold of eq. 3 (0..1)
+  gamma: 0.5
+  # heights a cell needs (1..K)
+  min_count: 1
+  # hole fill after fusion, cells (0: off; filled cells have count 0)
+  fill_radius: 3
+# small LiDAR DSM: learned ranking and registration
+lidar_sample: ""
+# reference DSM the tie points are registered to
+reference_dsm: ""
+# truth DSM: the accuracy goes into report.json and the last line
+truth: ""
+heights:
+  # HMIN HMAX metres (empty: from the tie points)
+  range: []
+  # tie point heights' robust range: this percentile and 100 minus it
+  percentile: 1
+  # metres added on both sides
+  margin_m: 15
+  # fraction of the tie points' span added on both sides
+  margin_fraction: 0.2
+orientation:
+  # tie point detector
+  feature: "sift"
+  # RPC bias model
+  model: "shift"
+  # matches of different pairs this close in a shared view become one multi-view track (pixels; 0: pairwise)
+  track_merge_px: 1
+matching:
+  # SGM paths: 4, 8 or 16
+  sgm_paths: 8
+  # visibility test tolerance, metres (0: off)
+  visibility_tolerance_m: 1
+  # SGM peak-ratio threshold 0..1 (0: off)
+  min_confidence: 0
+  # points spreading more than this in a cell take their upper quantile (0: median)
+  cell_spread_m: 2
+engine:
+  # worker threads (0: all cores)
+  threads: 0
+  # memory budget, e.g. 4G or 512M
+  memory_budget: "4G"
+  # output tile side, cells
+  tile_size: 512
+  # stop or nodata
+  on_tile_error: "stop"
+# also write each pair's DSM to DIR/pairs/
+keep_pair_dsms: false
+# progress bar (terminal) or progress log lines
+progress: true
