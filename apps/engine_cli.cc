@@ -18,7 +18,29 @@ void AddEngineOptions(CLI::App* sub, EngineCliArgs& a) {
                   "and listed in the report)")
       ->capture_default_str();
   sub->add_flag("--no-progress", a.no_progress, "no progress bar or progress log lines");
+  sub->add_flag("--resume", a.resume,
+                "continue an interrupted run from <out>.partial.tiles (its finished tiles are not "
+                "recomputed); refused when the settings differ");
+  a.sub = sub;
 }
+
+namespace {
+
+// The parsed options of `sub` that change the output, as "name=value;..." (see ToEngineOptions).
+std::string RunSettings(const CLI::App& sub) {
+  std::string s = sub.get_name();
+  for (const CLI::Option* o : sub.get_options()) {
+    const std::string name = o->get_name();
+    if (name == "--resume" || name == "--threads" || name == "--memory-budget" ||
+        name == "--no-progress" || name == "--help" || o->count() == 0)
+      continue;
+    s += ";" + name + "=";
+    for (const std::string& v : o->results()) s += v + ",";
+  }
+  return s;
+}
+
+}  // namespace
 
 tiling::EngineOptions ToEngineOptions(const EngineCliArgs& a, const std::string& label) {
   tiling::EngineOptions e;
@@ -27,6 +49,8 @@ tiling::EngineOptions ToEngineOptions(const EngineCliArgs& a, const std::string&
   e.tile_size = a.tile_size;
   e.progress = !a.no_progress;
   e.label = label;
+  e.resume = a.resume;
+  if (a.sub) e.settings = RunSettings(*a.sub);
   if (a.on_error == "stop") {
     e.on_error = tiling::TileErrorPolicy::kStop;
   } else if (a.on_error == "nodata") {

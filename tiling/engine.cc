@@ -98,6 +98,8 @@ nlohmann::json RunReport::ToJson() const {
   nlohmann::json j;
   j["tiles"] = tiles;
   j["tiles_failed"] = tiles_failed;
+  j["tiles_skipped"] = tiles_skipped;
+  j["tiles_resumed"] = tiles_resumed;
   j["tile_size_px"] = tile_size;
   j["threads"] = threads;
   j["halo_px"] = halo_px;
@@ -234,7 +236,7 @@ core::Result<RunReport> Engine::Run(
 }
 
 core::Result<RunReport> Engine::RunLayers(const Pipeline& pipeline, const OutputGrid& grid,
-                                          const LayerSink& sink) {
+                                          const LayerSink& sink, std::span<const int64_t> done) {
   const auto wall0 = std::chrono::steady_clock::now();
   if (pipeline.branches.empty())
     return core::Status::Failure("internal: a pipeline needs at least one branch");
@@ -293,6 +295,12 @@ core::Result<RunReport> Engine::RunLayers(const Pipeline& pipeline, const Output
   std::vector<int64_t> order = tiles.BandOrder(band_tiles);
   if (options_.shuffle_seed != 0)
     std::shuffle(order.begin(), order.end(), std::mt19937_64(options_.shuffle_seed));
+  // Tiles an earlier run finished (the resume journal) never enter the graph.
+  std::vector<bool> is_done(static_cast<size_t>(n), false);
+  for (const int64_t id : done)
+    if (id >= 0 && id < n) is_done[static_cast<size_t>(id)] = true;
+  std::erase_if(order, [&](int64_t id) { return is_done[static_cast<size_t>(id)]; });
+  const int64_t n_run = static_cast<int64_t>(order.size());
 
   const size_t block_bytes =
       static_cast<size_t>(options_.block_size * options_.block_size) * sizeof(float) +
@@ -373,7 +381,7 @@ core::Result<RunReport> Engine::RunLayers(const Pipeline& pipeline, const Output
   std::atomic<bool> stop{false};
   std::vector<TileError> errors;
   std::string first_error;
-  Progress progress(options_.label, n, isatty(2) != 0, options_.progress);
+  Progress progress(options_.label, n_run, isatty(2) != 0, options_.progress);
   const bool drop_halo = options_.drop_halo;
   const TileErrorPolicy policy = options_.on_error;
 
@@ -383,7 +391,7 @@ core::Result<RunReport> Engine::RunLayers(const Pipeline& pipeline, const Output
     int64_t next = 0;
     const int run_sync = 0,
               writer_sync = 0;  // TSan: the address every body releases, acquired at the end
-    std::vector<std::unique_ptr<TileWork>> works(static_cast<size_t>(n));
+    std::vector<std::unique_ptr<TileWork>> works(static_cast<size_t>(n_run));
     flow::input_node<Msg> source(g, [&](oneapi::tbb::flow_control& fc) -> Msg {
       TsanAcquire(&next);
       TsanAcquire(&writer_sync);  // a token comes back only after the writer freed its tile
@@ -395,7 +403,7 @@ core::Result<RunReport> Engine::RunLayers(const Pipeline& pipeline, const Output
           TsanRelease(run);
         }
       } done{&next, &run_sync};
-      if (next >= n || stop.load()) {
+      if (next >= n_run || stop.load()) {
         fc.stop();
         return nullptr;
       }
@@ -561,6 +569,8 @@ core::Result<RunReport> Engine::RunLayers(const Pipeline& pipeline, const Output
 
   RunReport report;
   report.tiles = n;
+  report.tiles_skipped = n - n_run;
+  report.tiles_resumed = options_.resume ? n_run : 0;
   std::sort(errors.begin(), errors.end(),
             [](const TileError& a, const TileError& b) { return a.tile < b.tile; });
   report.tiles_failed = static_cast<int64_t>(errors.size());
@@ -586,6 +596,10 @@ core::Result<RunReport> Engine::RunToFiles(const Pipeline& pipeline, const Outpu
   if (paths.size() != nl || writers.size() != nl)
     return core::Status::Failure("internal: " + std::to_string(nl) + " output layers need as many "
                                  "paths and writer options");
+  std::error_code ec;
+  const bool had_partial = std::filesystem::exists(paths[0] + ".partial.tif", ec);
+  // A fresh partial every time: a resumed run replays the journaled tiles into it (see
+  // tile_journal.h for why the old partial is not reused).
   std::vector<std::unique_ptr<StreamingTiffWriter>> out;
   for (size_t k = 0; k < nl; ++k) {
     core::Result<std::unique_ptr<StreamingTiffWriter>> w =
@@ -593,13 +607,30 @@ core::Result<RunReport> Engine::RunToFiles(const Pipeline& pipeline, const Outpu
     if (!w.ok()) return w.status();
     out.push_back(std::move(w).value());
   }
-  core::Result<RunReport> r =
-      RunLayers(pipeline, grid, [&](std::span<const core::Raster<float>> layers) {
-        for (size_t k = 0; k < nl; ++k)
-          if (core::Status st = out[k]->Write(layers[k]); !st.ok()) return st;
-        return core::Status();
-      });
-  if (!r.ok()) return r;  // the writers' destructors remove the partial files
+  auto write = [&](std::span<const core::Raster<float>> layers) {
+    for (size_t k = 0; k < nl; ++k)
+      if (core::Status st = out[k]->Write(layers[k]); !st.ok()) return st;
+    return core::Status::Ok();
+  };
+  core::Result<std::unique_ptr<TileJournal>> journal = OpenJournal(
+      grid, paths[0], nl, had_partial, [&](int64_t, std::span<const core::Raster<float>> l) { return write(l); });
+  if (!journal.ok()) return journal.status();
+  const TileGrid tiles(grid.width, grid.height, options_.tile_size);
+  core::Result<RunReport> r = RunLayers(
+      pipeline, grid,
+      [&](std::span<const core::Raster<float>> layers) {
+        if (core::Status st = write(layers); !st.ok()) return st;
+        const core::Window& c = layers[0].window();
+        return (*journal)->Append(
+            c.y0 / options_.tile_size * tiles.tiles_x() + c.x0 / options_.tile_size, layers);
+      },
+      (*journal)->finished());
+  // The writers' destructors remove the partial files; the journal stays for --resume.
+  if (!r.ok()) {
+    core::LogWarn(options_.label, "the finished tiles are kept in {}: rerun with --resume to "
+                  "continue", TileJournal::PathFor(paths[0]));
+    return r;
+  }
   const auto t0 = std::chrono::steady_clock::now();
   // The COG conversion reads and writes through GDAL's cache: keep it inside the plan.
   const GIntBig old_gdal_cache = GDALGetCacheMax64();
@@ -615,10 +646,40 @@ core::Result<RunReport> Engine::RunToFiles(const Pipeline& pipeline, const Outpu
     for (size_t k = 0; k + 1 < finished; ++k) std::filesystem::remove(paths[k], ec);
     return st;
   }
+  (*journal)->Remove();
   r->stage_seconds["finish_cog"] =
       std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   r->peak_rss_bytes = PeakRssBytes();
   return r;
+}
+
+core::Result<std::unique_ptr<TileJournal>> Engine::OpenJournal(const OutputGrid& grid,
+                                                               const std::string& out,
+                                                               size_t layers, bool had_partial,
+                                                               const TileJournal::Replay& replay) const {
+  const std::string path = TileJournal::PathFor(out);
+  const JournalKey key{grid.width, grid.height, options_.tile_size, static_cast<int>(layers),
+                       Fnv1a64(options_.settings)};
+  std::error_code ec;
+  const bool have_journal = std::filesystem::exists(path, ec);
+  if (options_.resume && have_journal) {
+    const TileGrid tiles(grid.width, grid.height, options_.tile_size);
+    core::Result<std::unique_ptr<TileJournal>> j =
+        TileJournal::Open(path, key, [&](int64_t id) { return tiles.At(id).core; }, replay);
+    if (j.ok())
+      core::LogInfo(options_.label, "resuming from {}: {} of {} tiles finished earlier", path,
+                    (*j)->finished().size(), tiles.count());
+    return j;
+  }
+  if (options_.resume)
+    core::LogWarn(options_.label, "--resume: no journal {} (nothing to resume); starting afresh",
+                  path);
+  else if (have_journal || had_partial)
+    core::LogWarn(options_.label,
+                  "replacing the partial output of an interrupted run ({}); use --resume to "
+                  "continue it instead",
+                  have_journal ? path : out + ".partial.tif");
+  return TileJournal::Create(path, key);
 }
 
 core::Result<RunReport> Engine::RunToFile(const Pipeline& pipeline, const OutputGrid& grid,

@@ -26,6 +26,7 @@
 #include "tiling/raster_source.h"
 #include "tiling/stage.h"
 #include "tiling/tiff_writer.h"
+#include "tiling/tile_journal.h"
 #include "tiling/tile_grid.h"
 
 namespace sat2dsm::tiling {
@@ -53,6 +54,13 @@ struct EngineOptions {
   size_t cache_bytes = 0;        // block cache budget override (tests and benchmarks that force
                                  // eviction); 0 = what the memory plan leaves
   bool progress = true;          // progress bar / log lines
+  // RunToFiles checkpoints every finished tile in <out>.partial.tiles (tile_journal.h). resume:
+  // continue from that journal (its finished tiles never enter the graph); otherwise a leftover
+  // journal and partial are replaced. `settings` is what identifies the run beyond the grid,
+  // tile size and layers (the caller's command line minus --resume/--threads); its hash is in the
+  // journal and a resume with other settings is refused.
+  bool resume = false;
+  std::string settings;
   std::string label = "tiling";  // log component and progress label
 
   core::Status Validate() const;
@@ -79,6 +87,8 @@ struct TileError {
 struct RunReport {
   int64_t tiles = 0;
   int64_t tiles_failed = 0;
+  int64_t tiles_skipped = 0;  // finished tiles taken from the resume journal (never computed)
+  int64_t tiles_resumed = 0;  // tiles computed by a resumed run (0 in a fresh run)
   std::vector<TileError> errors;  // failing tiles in tile order (kNodata policy)
   int64_t tile_size = 0;
   int threads = 0;
@@ -120,16 +130,19 @@ class Engine {
 
   // Runs the pipeline over `grid`. `sink` receives each finished core tile's layers (the main
   // output, then the fusion's extra layers), serially and in the order the tiles entered the
-  // graph. Fails with the first tile error under kStop.
+  // graph. Fails with the first tile error under kStop. Tiles whose ids are in `done` (finished
+  // by an earlier run) never enter the graph; the report counts them in tiles_skipped.
   using LayerSink = std::function<core::Status(std::span<const core::Raster<float>> layers)>;
   core::Result<RunReport> RunLayers(const Pipeline& pipeline, const OutputGrid& grid,
-                                    const LayerSink& sink);
+                                    const LayerSink& sink, std::span<const int64_t> done = {});
   // The same for a pipeline of one layer.
   core::Result<RunReport> Run(const Pipeline& pipeline, const OutputGrid& grid,
                               const std::function<core::Status(const core::Raster<float>&)>& sink);
   // Run streaming into tiled BigTIFFs, finished as COGs: layer k to `paths[k]` with `writers[k]`
   // (one path and writer per layer; see StreamingTiffWriter). No file exists under a final name
-  // unless every layer finished.
+  // unless every layer finished. Every finished tile is journaled in <paths[0]>.partial.tiles
+  // (kept when the run fails or is killed, removed on success); EngineOptions::resume continues
+  // from it.
   core::Result<RunReport> RunToFiles(const Pipeline& pipeline, const OutputGrid& grid,
                                      const std::vector<std::string>& paths,
                                      const std::vector<WriterOptions>& writers);
@@ -137,6 +150,12 @@ class Engine {
                                     const std::string& path, const WriterOptions& writer);
 
  private:
+  // The checkpoint journal of the product `out`: resumed (options_.resume and one exists; its
+  // tiles go to `replay`) or new. `had_partial`: <out>.partial.tif existed before this run.
+  core::Result<std::unique_ptr<TileJournal>> OpenJournal(const OutputGrid& grid,
+                                                         const std::string& out,
+                                                         size_t layers, bool had_partial,
+                                                         const TileJournal::Replay& replay) const;
   EngineOptions options_;
   std::unique_ptr<GdalCacheLimit> gdal_cache_limit_;
   std::vector<std::unique_ptr<RasterSource>> sources_;

@@ -7,10 +7,12 @@
 
 #include <atomic>
 #include <cmath>
+#include <cstring>
 #include <filesystem>
 #include <numeric>
 #include <thread>
 
+#include "core/file_io.h"
 #include "core/gdal_io.h"
 #include "tests/test_support.h"
 #include "tests/tiling/seam_suite.h"
@@ -274,6 +276,141 @@ TEST(Engine, RunToFileWritesACogAndNoPartialFiles) {
   EXPECT_TRUE(j["stage_seconds"].contains("warp"));
   EXPECT_TRUE(j["stage_seconds"].contains("box"));
   EXPECT_TRUE(j["stage_seconds"].contains("finish_cog"));
+}
+
+// Counts the tiles it computes; throws at the `stop_at`-th (1-based; 0 = never), like a run
+// stopped after that many tiles.
+class StopAtStage : public WarpStage {
+ public:
+  StopAtStage(core::Window extent, int stop_at) : WarpStage(extent), stop_at_(stop_at) {}
+  std::string name() const override { return "count"; }
+  void Process(std::span<const core::Raster<float>> in, core::Raster<float>& out,
+               Scratch& s) const override {
+    if (++count_ == stop_at_) throw core::Error("injected stop");
+    WarpStage::Process(in, out, s);
+  }
+  int count() const { return count_.load(); }
+
+ private:
+  int stop_at_;
+  mutable std::atomic<int> count_{0};
+};
+
+// The bits of every pixel of `path` (NaN payloads included).
+std::vector<uint32_t> PixelBits(const std::string& path) {
+  core::Dataset ds = std::move(core::Dataset::Open(path)).value();
+  const core::Raster<float> r = ds.ReadFloat(ds.full_window());
+  std::vector<uint32_t> bits(r.size());
+  std::memcpy(bits.data(), r.data(), r.bytes());
+  return bits;
+}
+
+TEST(EngineResume, StoppedRunResumesBitIdenticalComputingOnlyTheRest) {
+  Fixture f;
+  EngineOptions o = Fixture::Small(32);  // 333 x 270 px: 11 x 9 = 99 tiles
+  o.settings = "warp+box";
+  WriterOptions wo;
+  wo.nodata = std::numeric_limits<double>::quiet_NaN();
+  Pipeline p;
+  p.post = {&f.box};
+  // The truth: an uninterrupted run.
+  StopAtStage plain(f.extent, 0);
+  p.branches = {&plain};
+  const std::string ref = f.dir / "ref.tif";
+  ASSERT_TRUE(f.MakeEngine(o)->RunToFile(p, f.grid, ref, wo).ok());
+  EXPECT_EQ(plain.count(), 99);
+  EXPECT_FALSE(std::filesystem::exists(TileJournal::PathFor(ref)));  // removed on success
+
+  // Stopped at the 40th tile computed: the run fails, the journal of the finished tiles stays.
+  const std::string out = f.dir / "out.tif";
+  StopAtStage stopping(f.extent, 40);
+  p.branches = {&stopping};
+  core::Result<RunReport> r = f.MakeEngine(o)->RunToFile(p, f.grid, out, wo);
+  ASSERT_FALSE(r.ok());
+  EXPECT_NE(r.message().find("in stage count: injected stop"), std::string::npos) << r.message();
+  EXPECT_FALSE(std::filesystem::exists(out));
+  ASSERT_TRUE(std::filesystem::exists(TileJournal::PathFor(out)));
+  // What a kill leaves besides the journal: a partial the resumed run must replace, not trust.
+  core::WriteFileAtomic(out + ".partial.tif", "not a tiff").ThrowIfError();
+
+  // Settings, tile size: refused, naming what differs; the journal is left as it was.
+  EngineOptions other = o;
+  other.resume = true;
+  other.settings = "warp+box --resolution 2";
+  r = f.MakeEngine(other)->RunToFile(p, f.grid, out, wo);
+  EXPECT_EQ(r.message(),
+            out + ".partial.tiles: cannot resume: the interrupted run used different settings: "
+                  "the settings (inputs and options other than --resume, --threads, "
+                  "--memory-budget, --no-progress); rerun with the same settings, or without "
+                  "--resume to start afresh");
+  other.settings = o.settings;
+  other.tile_size = 64;
+  r = f.MakeEngine(other)->RunToFile(p, f.grid, out, wo);
+  EXPECT_EQ(r.message(),
+            out + ".partial.tiles: cannot resume: the interrupted run used different settings: "
+                  "--tile-size 32 (now 64); rerun with the same settings, or without --resume "
+                  "to start afresh");
+
+  // Resumed (on 1 thread: --threads does not identify the run): the journaled tiles never
+  // reach the stage, the rest do, and the product is bit-identical to the uninterrupted run.
+  EngineOptions resume = o;
+  resume.resume = true;
+  resume.threads = 1;
+  StopAtStage rest(f.extent, 0);
+  p.branches = {&rest};
+  r = f.MakeEngine(resume)->RunToFile(p, f.grid, out, wo);
+  ASSERT_TRUE(r.ok()) << r.message();
+  EXPECT_EQ(r->tiles, 99);
+  // Tiles before the stopping one in the graph's order finished: 39 computed before it, minus
+  // those still in flight when it failed (2 threads, 5 tokens). Measured: 39 skipped.
+  EXPECT_GE(r->tiles_skipped, 34);
+  EXPECT_LE(r->tiles_skipped, 39);
+  EXPECT_EQ(r->tiles_resumed, 99 - r->tiles_skipped);
+  EXPECT_EQ(rest.count(), r->tiles_resumed);  // the stage's own count
+  const nlohmann::json j = r->ToJson();
+  EXPECT_EQ(j["tiles_skipped"], r->tiles_skipped);
+  EXPECT_EQ(j["tiles_resumed"], r->tiles_resumed);
+  EXPECT_TRUE(PixelBits(out) == PixelBits(ref));
+  EXPECT_FALSE(std::filesystem::exists(TileJournal::PathFor(out)));
+  EXPECT_FALSE(std::filesystem::exists(out + ".partial.tif"));
+}
+
+TEST(EngineResume, TornTailIsDroppedAndABadHeaderRefused) {
+  Fixture f;
+  EngineOptions o = Fixture::Small(32);
+  o.threads = 1;
+  WriterOptions wo;
+  wo.nodata = std::numeric_limits<double>::quiet_NaN();
+  Pipeline p;
+  StopAtStage plain(f.extent, 0);
+  p.branches = {&plain};
+  const std::string ref = f.dir / "ref.tif", out = f.dir / "out.tif";
+  ASSERT_TRUE(f.MakeEngine(o)->RunToFile(p, f.grid, ref, wo).ok());
+  StopAtStage stopping(f.extent, 21);  // 1 thread: exactly the first 20 tiles finish
+  p.branches = {&stopping};
+  ASSERT_FALSE(f.MakeEngine(o)->RunToFile(p, f.grid, out, wo).ok());
+  // A kill in the middle of the last record: 3 bytes of it lost.
+  const std::string journal = TileJournal::PathFor(out);
+  std::filesystem::resize_file(journal, std::filesystem::file_size(journal) - 3);
+  o.resume = true;
+  StopAtStage rest(f.extent, 0);
+  p.branches = {&rest};
+  core::Result<RunReport> r = f.MakeEngine(o)->RunToFile(p, f.grid, out, wo);
+  ASSERT_TRUE(r.ok()) << r.message();
+  EXPECT_EQ(r->tiles_skipped, 19);  // 20 finished, the torn 20th recomputed
+  EXPECT_EQ(rest.count(), 99 - 19);
+  EXPECT_TRUE(PixelBits(out) == PixelBits(ref));
+  // A journal whose header is not one: refused (never silently recomputed from scratch).
+  core::WriteFileAtomic(journal, "garbage\n").ThrowIfError();
+  r = f.MakeEngine(o)->RunToFile(p, f.grid, out, wo);
+  EXPECT_EQ(r.message(), journal + ": not a readable resume journal (bad header); delete it, or "
+                                   "run without --resume to start afresh");
+  // Without --resume the leftover is replaced.
+  o.resume = false;
+  r = f.MakeEngine(o)->RunToFile(p, f.grid, out, wo);
+  ASSERT_TRUE(r.ok()) << r.message();
+  EXPECT_EQ(r->tiles_skipped, 0);
+  EXPECT_FALSE(std::filesystem::exists(journal));
 }
 
 TEST(Engine, BudgetTooSmallForOneTileIsAClearError) {
