@@ -1,0 +1,156 @@
+// --resume on the real binary: `sat2dsm ortho` SIGKILLed 10 times at random points of its tile
+// loop, each time resumed, then compared bit for bit with an uninterrupted run; `dsm` once; a
+// resume with other settings refused.
+#include <fcntl.h>
+#include <gtest/gtest.h>
+#include <signal.h>
+#include <spawn.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <chrono>
+#include <cstring>
+#include <filesystem>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <random>
+#include <sstream>
+#include <thread>
+
+#include "core/gdal_io.h"
+#include "tests/apps/tiny_scene.h"
+#include "tests/test_support.h"
+
+extern char** environ;
+
+namespace sat2dsm {
+namespace {
+
+namespace fs = std::filesystem;
+
+// Starts `sat2dsm ARGS` (split at spaces; output discarded) and SIGKILLs it `extra` after the
+// journal `journal` first grows past its size at the start (a tile finished in this run), so the
+// kill lands inside the tile loop. Returns true when the kill ended it (false: it finished first).
+bool RunAndKill(const std::string& args, const std::string& journal,
+                std::chrono::microseconds extra) {
+  std::vector<std::string> words = {SAT2DSM_BINARY};
+  std::istringstream in(args);
+  for (std::string w; in >> w;) words.push_back(w);
+  std::vector<char*> argv;
+  for (std::string& w : words) argv.push_back(w.data());
+  argv.push_back(nullptr);
+  std::error_code ec;
+  const uintmax_t size0 = fs::exists(journal, ec) ? fs::file_size(journal, ec) : 0;
+  posix_spawn_file_actions_t fa;
+  posix_spawn_file_actions_init(&fa);
+  posix_spawn_file_actions_addopen(&fa, 1, "/dev/null", O_WRONLY, 0);
+  posix_spawn_file_actions_addopen(&fa, 2, "/dev/null", O_WRONLY, 0);
+  pid_t pid = 0;
+  EXPECT_EQ(posix_spawn(&pid, argv[0], &fa, nullptr, argv.data(), environ), 0);
+  posix_spawn_file_actions_destroy(&fa);
+  int status = 0;
+  for (uintmax_t after = size0;;) {  // until a tile of this run is journaled (or the run ends)
+    if (waitpid(pid, &status, WNOHANG) == pid) return false;
+    if (after == 0) {  // a new journal: the first record follows its header line
+      std::ifstream f(journal);
+      std::string header;
+      if (std::getline(f, header) && !f.eof()) after = header.size() + 1;
+      continue;
+    }
+    if (fs::exists(journal, ec) && fs::file_size(journal, ec) > after && !ec) break;
+    std::this_thread::sleep_for(std::chrono::microseconds(500));
+  }
+  std::this_thread::sleep_for(extra);
+  kill(pid, SIGKILL);
+  waitpid(pid, &status, 0);
+  return WIFSIGNALED(status) && WTERMSIG(status) == SIGKILL;
+}
+
+// The bits of every pixel of `path` (NaN payloads included).
+std::vector<uint32_t> PixelBits(const std::string& path) {
+  core::Dataset ds = std::move(core::Dataset::Open(path)).value();
+  const core::Raster<float> r = ds.ReadFloat(ds.full_window());
+  std::vector<uint32_t> bits(r.size());
+  std::memcpy(bits.data(), r.data(), r.bytes());
+  return bits;
+}
+
+nlohmann::json Report(const std::string& path) {
+  std::ifstream f(path);
+  return nlohmann::json::parse(f);
+}
+
+TEST(ResumeCli, OrthoSurvivesTenKillsBitIdentical) {
+  const std::string image = testing::DataPath("pleiades-s2p/pair/img_01.tif");
+  const std::string dem = testing::DataPath("pleiades-s2p/pair/s2p_dsm.tif");
+  SAT2DSM_REQUIRE_FILE(image);
+  SAT2DSM_REQUIRE_FILE(dem);
+  testing::TempDir dir;
+  // 721 x 739 px in 64-px tiles: 12 x 12 = 144 tiles, about 5 ms each on one core.
+  const std::string base = "ortho " + image + " --dem " + dem + " --tile-size 64 --no-progress";
+  const std::string ref = dir / "ref.tif", out = dir / "out.tif";
+  testing::CommandResult r = testing::RunCli(base + " --threads 1 --out " + ref);
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  const std::string journal = out + ".partial.tiles";
+  std::mt19937 rng(17);
+  int killed = 0;
+  for (int i = 0; i < 10; ++i) {
+    // Increasing random delays after the run's first tile: up to 2, 4, ... 20 ms.
+    const auto extra = std::chrono::microseconds(
+        std::uniform_int_distribution<int>(0, 2000 * (i + 1))(rng));
+    killed += RunAndKill(base + " --threads 2 --resume --out " + out, journal, extra);
+    ASSERT_FALSE(fs::exists(out)) << "run " << i << " finished before its kill";
+    ASSERT_TRUE(fs::exists(journal));
+  }
+  EXPECT_EQ(killed, 10);
+  // Other settings: refused, the journal kept.
+  testing::ExpectCliError(
+      base + " --resampling nearest --resume --out " + out,
+      journal + ": cannot resume: the interrupted run used different settings: the settings "
+                "(inputs and options other than --resume, --threads, --memory-budget, "
+                "--no-progress); rerun with the same settings, or without --resume to start "
+                "afresh");
+  ASSERT_TRUE(fs::exists(journal));
+  r = testing::RunCli(base + " --threads 2 --resume --out " + out);
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  const nlohmann::json j = Report(dir / "out.report.json");
+  // Each killed run journaled at least one tile; the ten together far fewer than 144.
+  EXPECT_GE(j["tiles_skipped"].get<int>(), 10) << j.dump();
+  EXPECT_LT(j["tiles_skipped"].get<int>(), 144) << j.dump();
+  EXPECT_EQ(j["tiles_resumed"].get<int>() + j["tiles_skipped"].get<int>(), 144);
+  std::printf("ortho: %d kills survived, %d of 144 tiles skipped by the final resume\n", killed,
+              j["tiles_skipped"].get<int>());
+  EXPECT_TRUE(PixelBits(out) == PixelBits(ref));
+  EXPECT_FALSE(fs::exists(journal));
+  EXPECT_FALSE(fs::exists(out + ".partial.tif"));
+}
+
+TEST(ResumeCli, DsmKilledOnceResumesBitIdentical) {
+  const testing::TinyScene& s = testing::Tiny();
+  testing::TempDir dir;
+  const std::string base = "dsm " + s.img(2) + " " + s.img(3) + " --orientation " +
+                           s.orientation() +
+                           " --aoi-utm 361950 3796350 362050 3796450 --epsg 32611 --resolution "
+                           "0.5 --tile-size 32 --no-progress";
+  const std::string ref = dir / "ref.tif", out = dir / "out.tif";
+  testing::CommandResult r = testing::RunCli(base + " --threads 1 --out " + ref);
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  const std::string journal = out + ".partial.tiles";
+  EXPECT_TRUE(RunAndKill(base + " --threads 2 --out " + out, journal,
+                         std::chrono::milliseconds(300)));
+  ASSERT_FALSE(fs::exists(out));
+  r = testing::RunCli(base + " --threads 2 --resume --out " + out);
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  const nlohmann::json j = Report(dir / "out.report.json");
+  // 200 x 200 cells in 32-px tiles: 49 tiles.
+  EXPECT_EQ(j["tiles"].get<int>(), 49);
+  // 300 ms after its first tile: several tiles of about 40 ms on 2 threads, far from all 49.
+  EXPECT_GE(j["tiles_skipped"].get<int>(), 2) << j.dump();
+  EXPECT_LT(j["tiles_skipped"].get<int>(), 49) << j.dump();
+  EXPECT_EQ(j["tiles_resumed"].get<int>() + j["tiles_skipped"].get<int>(), 49);
+  std::printf("dsm: %d of 49 tiles skipped after the kill\n", j["tiles_skipped"].get<int>());
+  EXPECT_TRUE(PixelBits(out) == PixelBits(ref));
+}
+
+}  // namespace
+}  // namespace sat2dsm
