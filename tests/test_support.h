@@ -92,7 +92,8 @@ inline CommandResult ExpectCliError(const std::string& args, const std::string& 
 }
 
 // After a failed run: nothing at `out` that looks finished, neither the product nor its
-// <stem>.report.json, and no temporary file (.partial*, .tmp.*) left in its folder.
+// <stem>.report.json, and no temporary file (.partial*, .tmp.*) left in its folder but the resume
+// journal <out>.partial.tiles (tiling/tile_journal.h).
 inline void ExpectNoOutput(const std::string& out) {
   namespace fs = std::filesystem;
   const fs::path p(out);
@@ -102,6 +103,8 @@ inline void ExpectNoOutput(const std::string& out) {
   if (!fs::is_directory(p.parent_path(), ec)) return;
   for (const auto& e : fs::directory_iterator(p.parent_path(), ec)) {
     const std::string name = e.path().filename().string();
+    // The resume journal of a run that failed after finishing tiles is kept on purpose.
+    if (name == p.filename().string() + ".partial.tiles") continue;
     EXPECT_EQ(name.find(".partial"), std::string::npos) << "left behind: " << e.path();
     EXPECT_EQ(name.find(".tmp."), std::string::npos) << "left behind: " << e.path();
   }

@@ -625,8 +625,13 @@ core::Result<RunReport> Engine::RunToFiles(const Pipeline& pipeline, const Outpu
             c.y0 / options_.tile_size * tiles.tiles_x() + c.x0 / options_.tile_size, layers);
       },
       (*journal)->finished());
-  // The writers' destructors remove the partial files; the journal stays for --resume.
+  // The writers' destructors remove the partial files; a journal holding finished tiles stays
+  // for --resume (an empty one is no work to keep, e.g. a memory plan refused before any tile).
   if (!r.ok()) {
+    if ((*journal)->tiles() == 0) {
+      (*journal)->Remove();
+      return r;
+    }
     core::LogWarn(options_.label, "the finished tiles are kept in {}: rerun with --resume to "
                   "continue", TileJournal::PathFor(paths[0]));
     return r;

@@ -157,6 +157,7 @@ core::Result<std::unique_ptr<TileJournal>> TileJournal::Open(
   if (::ftruncate(fd, good_end) != 0) return OsError(path, "ftruncate");
   if (::lseek(fd, 0, SEEK_END) < 0) return OsError(path, "lseek");
   j->finished_ = std::move(finished);
+  j->tiles_ = static_cast<int64_t>(j->finished_.size());
   return j;
 }
 
@@ -194,6 +195,7 @@ core::Status TileJournal::Append(int64_t tile, std::span<const core::Raster<floa
   rec.append(payload);
   if (core::Status st = WriteAll(fd_, path_, rec.data(), rec.size()); !st.ok()) return st;
   if (::fdatasync(fd_) != 0) return OsError(path_, "fdatasync");
+  ++tiles_;
   return core::Status::Ok();
 }
 

@@ -66,6 +66,8 @@ class TileJournal {
 
   // The tile ids read by Open (in journal order); empty for a new journal.
   const std::vector<int64_t>& finished() const { return finished_; }
+  // Tiles the journal holds now (read by Open plus appended).
+  int64_t tiles() const { return tiles_; }
   // Records that tile `tile` finished with `layers` (all layers of its core window); durable
   // (fdatasync'd) when it returns.
   core::Status Append(int64_t tile, std::span<const core::Raster<float>> layers);
@@ -79,6 +81,7 @@ class TileJournal {
   int fd_ = -1;
   JournalKey key_;
   std::vector<int64_t> finished_;
+  int64_t tiles_ = 0;
 };
 
 }  // namespace sat2dsm::tiling

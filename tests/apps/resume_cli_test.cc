@@ -19,6 +19,7 @@
 
 #include "core/gdal_io.h"
 #include "tests/apps/tiny_scene.h"
+#include "tests/pixel_bits.h"
 #include "tests/test_support.h"
 
 extern char** environ;
@@ -66,15 +67,6 @@ bool RunAndKill(const std::string& args, const std::string& journal,
   return WIFSIGNALED(status) && WTERMSIG(status) == SIGKILL;
 }
 
-// The bits of every pixel of `path` (NaN payloads included).
-std::vector<uint32_t> PixelBits(const std::string& path) {
-  core::Dataset ds = std::move(core::Dataset::Open(path)).value();
-  const core::Raster<float> r = ds.ReadFloat(ds.full_window());
-  std::vector<uint32_t> bits(r.size());
-  std::memcpy(bits.data(), r.data(), r.bytes());
-  return bits;
-}
-
 nlohmann::json Report(const std::string& path) {
   std::ifstream f(path);
   return nlohmann::json::parse(f);
@@ -120,7 +112,7 @@ TEST(ResumeCli, OrthoSurvivesTenKillsBitIdentical) {
   EXPECT_EQ(j["tiles_resumed"].get<int>() + j["tiles_skipped"].get<int>(), 144);
   std::printf("ortho: %d kills survived, %d of 144 tiles skipped by the final resume\n", killed,
               j["tiles_skipped"].get<int>());
-  EXPECT_TRUE(PixelBits(out) == PixelBits(ref));
+  EXPECT_TRUE(testing::PixelBits(out) == testing::PixelBits(ref));
   EXPECT_FALSE(fs::exists(journal));
   EXPECT_FALSE(fs::exists(out + ".partial.tif"));
 }
@@ -149,7 +141,7 @@ TEST(ResumeCli, DsmKilledOnceResumesBitIdentical) {
   EXPECT_LT(j["tiles_skipped"].get<int>(), 49) << j.dump();
   EXPECT_EQ(j["tiles_resumed"].get<int>() + j["tiles_skipped"].get<int>(), 49);
   std::printf("dsm: %d of 49 tiles skipped after the kill\n", j["tiles_skipped"].get<int>());
-  EXPECT_TRUE(PixelBits(out) == PixelBits(ref));
+  EXPECT_TRUE(testing::PixelBits(out) == testing::PixelBits(ref));
 }
 
 }  // namespace

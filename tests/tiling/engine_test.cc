@@ -14,6 +14,7 @@
 
 #include "core/file_io.h"
 #include "core/gdal_io.h"
+#include "tests/pixel_bits.h"
 #include "tests/test_support.h"
 #include "tests/tiling/seam_suite.h"
 #include "tests/tiling/warp_stages.h"
@@ -296,15 +297,6 @@ class StopAtStage : public WarpStage {
   mutable std::atomic<int> count_{0};
 };
 
-// The bits of every pixel of `path` (NaN payloads included).
-std::vector<uint32_t> PixelBits(const std::string& path) {
-  core::Dataset ds = std::move(core::Dataset::Open(path)).value();
-  const core::Raster<float> r = ds.ReadFloat(ds.full_window());
-  std::vector<uint32_t> bits(r.size());
-  std::memcpy(bits.data(), r.data(), r.bytes());
-  return bits;
-}
-
 TEST(EngineResume, StoppedRunResumesBitIdenticalComputingOnlyTheRest) {
   Fixture f;
   EngineOptions o = Fixture::Small(32);  // 333 x 270 px: 11 x 9 = 99 tiles
@@ -370,7 +362,7 @@ TEST(EngineResume, StoppedRunResumesBitIdenticalComputingOnlyTheRest) {
   const nlohmann::json j = r->ToJson();
   EXPECT_EQ(j["tiles_skipped"], r->tiles_skipped);
   EXPECT_EQ(j["tiles_resumed"], r->tiles_resumed);
-  EXPECT_TRUE(PixelBits(out) == PixelBits(ref));
+  EXPECT_TRUE(testing::PixelBits(out) == testing::PixelBits(ref));
   EXPECT_FALSE(std::filesystem::exists(TileJournal::PathFor(out)));
   EXPECT_FALSE(std::filesystem::exists(out + ".partial.tif"));
 }
@@ -399,7 +391,7 @@ TEST(EngineResume, TornTailIsDroppedAndABadHeaderRefused) {
   ASSERT_TRUE(r.ok()) << r.message();
   EXPECT_EQ(r->tiles_skipped, 19);  // 20 finished, the torn 20th recomputed
   EXPECT_EQ(rest.count(), 99 - 19);
-  EXPECT_TRUE(PixelBits(out) == PixelBits(ref));
+  EXPECT_TRUE(testing::PixelBits(out) == testing::PixelBits(ref));
   // A journal whose header is not one: refused (never silently recomputed from scratch).
   core::WriteFileAtomic(journal, "garbage\n").ThrowIfError();
   r = f.MakeEngine(o)->RunToFile(p, f.grid, out, wo);
