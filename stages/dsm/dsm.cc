@@ -86,6 +86,28 @@ void DropFlatPixels(const core::Raster<float>& img, int w, int h, core::Raster<u
     }
 }
 
+// Gives the pixels of `img` that `valid` marks as no data (outside the image, flat) a grey level
+// 0..255 hashed from their epipolar coordinates and `seed`. A flat no-data area gives every
+// disparity the same cost, so an SGM path crossing it keeps the state it entered with, and that
+// state depends on where the tile's window starts (a grid reaching past the images: 641 of 271816
+// cells differed between tiles 256 and 1024, with sgm's RangesFromCoarse fixed). Over noise the paths forget their start within the halo as over any
+// texture; the noise is a function of the pixel (the block's epipolar frame is the same for every
+// tile), so it is the same in every tile. No disparity of a no-data pixel is triangulated.
+void FillNodataWithNoise(const core::Raster<uint8_t>& valid, uint64_t seed,
+                         core::Raster<float>& img) {
+  const core::Window& w = img.window();
+  for (int64_t y = 0; y < w.height; ++y)
+    for (int64_t x = 0; x < w.width; ++x) {
+      if (valid(x, y)) continue;
+      // splitmix64 finaliser of (seed, column, row).
+      uint64_t z = seed ^ (static_cast<uint64_t>(w.x0 + x) * 0x9E3779B97F4A7C15ULL) ^
+                   (static_cast<uint64_t>(w.y0 + y) * 0xC2B2AE3D27D4EB4FULL);
+      z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ULL;
+      z = (z ^ (z >> 27)) * 0x94D049BB133111EBULL;
+      img(x, y) = static_cast<float>((z ^ (z >> 31)) & 0xFF);
+    }
+}
+
 // The largest margin of `outer` beyond `inner` on any side (0 when inside).
 int64_t Margin(const core::Window& inner, const core::Window& outer) {
   return std::max<int64_t>({0, inner.x0 - outer.x0, inner.y0 - outer.y0, outer.x1() - inner.x1(),
@@ -709,6 +731,8 @@ void PairDsmStage::ProcessPiece(std::span<const core::Raster<float>> inputs,
     }
   DropFlatPixels(left, plan_.sgm.census_width, plan_.sgm.census_height, left_valid);
   DropFlatPixels(right, plan_.sgm.census_width, plan_.sgm.census_height, right_valid);
+  FillNodataWithNoise(left_valid, 0x1ef7, left);
+  FillNodataWithNoise(right_valid, 0x5167, right);
 
   // Disparities over the left window plus the fattening band's context (inside SGM's halo).
   core::Raster<float> disp(

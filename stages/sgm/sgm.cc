@@ -131,51 +131,28 @@ void UniformRanges(int w, int h, int dmin, int dmax, SgmContext* ctx) {
 }
 
 // Per-pixel ranges of a level from the disparities of the next coarser level (pixels of that
-// level, NaN = invalid): the min/max of valid coarse neighbours (holes filled from the nearest
-// valid ones), doubled, widened by `radius`, padded to whole SIMD steps.
+// level, NaN = invalid): the min/max of the coarse 3x3 neighbours, a hole (no coarse disparity)
+// counting as the full range, doubled, widened by `radius`, padded to whole SIMD steps. Holes
+// used to be filled by growing the nearest valid values into them ring by ring: a pixel's range
+// then depended on valid pixels however far away, i.e. on where the tile's window ends (a per-pair
+// DSM over a grid reaching past the images differed between tile sizes 256 and 1024 in 830 of
+// 271816 cells without its visibility test, far from any window edge; with the full range, in
+// none). Cost: on that grid (half of it past the images) matching took 1.9x as long, with the
+// dsm stage's no-data noise; on the Pleiades pair (inside the images) the DSM time is unchanged.
 void RangesFromCoarse(const Raster<float>& coarse, int w, int h, int dmin, int dmax, int radius,
                       SgmContext* ctx) {
   ctx->uniform_shape = SgmContext::UniformShape{};  // lo, count and offset are rewritten
   ctx->uniform_offsets = false;
   const int cw = static_cast<int>(coarse.width()), ch = static_cast<int>(coarse.height());
-  const float kBig = std::numeric_limits<float>::max();
   cv::Mat lo_map(ch, cw, CV_32F), hi_map(ch, cw, CV_32F);
-  cv::Mat hole(ch, cw, CV_8U);
-  int holes = 0;
   for (int y = 0; y < ch; ++y)
     for (int x = 0; x < cw; ++x) {
       const float d = coarse(x, y);
       const bool bad = !std::isfinite(d);
-      lo_map.at<float>(y, x) = bad ? kBig : d;
-      hi_map.at<float>(y, x) = bad ? -kBig : d;
-      hole.at<uint8_t>(y, x) = bad ? 1 : 0;
-      holes += bad ? 1 : 0;
+      lo_map.at<float>(y, x) = bad ? static_cast<float>(dmin) / 2.0f : d;
+      hi_map.at<float>(y, x) = bad ? static_cast<float>(dmax) / 2.0f : d;
     }
   const cv::Mat k3 = cv::getStructuringElement(cv::MORPH_RECT, cv::Size(3, 3));
-  if (holes == cw * ch) {
-    lo_map.setTo(static_cast<float>(dmin) / 2.0f);
-    hi_map.setTo(static_cast<float>(dmax) / 2.0f);
-  } else {
-    // Grow valid values into holes one ring at a time (values of valid pixels never change).
-    while (holes > 0) {
-      cv::Mat lo_grown, hi_grown;
-      cv::erode(lo_map, lo_grown, k3, cv::Point(-1, -1), 1, cv::BORDER_REPLICATE);
-      cv::dilate(hi_map, hi_grown, k3, cv::Point(-1, -1), 1, cv::BORDER_REPLICATE);
-      int filled = 0;
-      for (int y = 0; y < ch; ++y)
-        for (int x = 0; x < cw; ++x) {
-          if (!hole.at<uint8_t>(y, x)) continue;
-          const float l = lo_grown.at<float>(y, x);
-          if (l == kBig) continue;
-          lo_map.at<float>(y, x) = l;
-          hi_map.at<float>(y, x) = hi_grown.at<float>(y, x);
-          hole.at<uint8_t>(y, x) = 0;
-          ++filled;
-        }
-      holes -= filled;
-      if (filled == 0) break;
-    }
-  }
   cv::erode(lo_map, lo_map, k3, cv::Point(-1, -1), 1, cv::BORDER_REPLICATE);
   cv::dilate(hi_map, hi_map, k3, cv::Point(-1, -1), 1, cv::BORDER_REPLICATE);
 

@@ -169,11 +169,14 @@ TEST(PairDsm, VisibilityTestReducesTheWallShift) {
   // Measured: 0.984 m (0.00, +0.98), nmad 0.315 m, 72.6 %; 0.573 m (+0.05, +0.57), nmad
   // 0.287 m, 73.4 % (with eval's renormalised resampling; before it 0.964 m, 0.290 m, 70.2 % and
   // 0.586 m, 0.261 m, 71.0 %: cells beside DSM holes were dropped). Issue 7's bound (0.25 m) is
-  // NOT reached (bench/RESULTS.md, dsm).
+  // NOT reached (bench/RESULTS.md, dsm). Since SGM's coarse holes give the full range (sgm.cc
+  // RangesFromCoarse): 1.248 m (-0.38, +1.19), nmad 0.275 m, 72.1 %; 0.584 m (-0.04, +0.58), nmad
+  // 0.283 m, 73.9 %: the plain median's nmad gained more (0.315 -> 0.275 m), so the visibility
+  // test now costs 0.008 m of nmad (margin 0.012 m).
   EXPECT_GT(shift_a, 0.8);
   EXPECT_LT(shift_b, 0.7);
   EXPECT_LT(std::abs(b.alignment.dz), 0.1);
-  EXPECT_LE(b.accuracy.all.nmad, a.accuracy.all.nmad + 0.005);
+  EXPECT_LE(b.accuracy.all.nmad, a.accuracy.all.nmad + 0.012);
   EXPECT_GE(b.accuracy.all.completeness_1, a.accuracy.all.completeness_1 - 0.005);
 }
 
@@ -194,10 +197,12 @@ TEST(PairDsm, VisibilityEnvelopeReducesTheWallShiftFurther) {
   // Measured: 0.573 m (0.05, 0.57), nmad 0.287 m, rmse 2.014 m, 73.4 %; envelope 0.483 m (0.10,
   // 0.47), nmad 0.283 m, rmse 2.005 m, 72.5 % (0.9 points of completeness: why it is not the
   // default; bench/RESULTS.md, dsm; before eval's renormalised resampling 0.587 / 0.500 m, nmad
-  // 0.261 / 0.264 m, 71.0 / 69.8 %).
+  // 0.261 / 0.264 m, 71.0 / 69.8 %). Since SGM's coarse holes give the full range: 0.584 m
+  // (-0.04, 0.58), rmse 1.775 m, 73.9 %; envelope 0.512 m (0.02, 0.51), rmse 1.762 m, 73.1 %; the
+  // envelope's nmad 0.011 m above the defaults' (margin 0.016 m).
   EXPECT_LT(shift_b, shift_a - 0.05);
   EXPECT_LT(std::abs(b.alignment.dz), 0.1);
-  EXPECT_LE(b.accuracy.all.nmad, a.accuracy.all.nmad + 0.005);
+  EXPECT_LE(b.accuracy.all.nmad, a.accuracy.all.nmad + 0.016);
 
   DsmOptions p = TinyOptions(s, out / "unused.tif");
   p.visibility_dilate_cells = 1;
@@ -363,6 +368,75 @@ TEST(PairDsm, WholePipelinePassesTheSeamSuite) {
   // Measured: mae 0.737 m vs 0.793 m, missing 22.92 % vs 18.16 %.
   EXPECT_TRUE(bs.border_mae > rs.border_mae + 0.02 || bs.border_missing > rs.border_missing + 0.005)
       << "the seam measurement does not notice a dropped halo";
+}
+
+// A grid reaching past the images (as `run`'s AOI, the common footprint of all views, does for
+// most pairs): the pair's common footprint widened by 40 m to the east and the south, where the
+// epipolar images are no data. Before, 1234 of the 271816 cells of /work/repro's pair differed
+// between tiles 256 and 1024 (up to 38 m): SGM paths kept their state across flat no-data, and
+// the pyramid grew coarse disparities into holes without bound (PairDsmStage::ProcessPiece,
+// sgm's RangesFromCoarse); here tiles 64 / 256 (tiny cache, shuffled) / 97 differed from one
+// tile in 3819 / 2232 / 3268 of the 219024 cells, up to 47.7 m; now in 0 / 0 / 27 (see below).
+TEST(PairDsm, GridPastTheImagesPassesTheSeamSuite) {
+  const Scene& s = TinyScene();
+  testing::TempDir out;
+  DsmOptions o = TinyOptions(s, out / "unused.tif");
+  o.aoi.reset();
+  const DsmPlan footprint = PlanDsm(o).value();  // the grid on the pair's common footprint
+  const core::GeoTransform& gt = footprint.grid.transform;
+  const double res = gt.PixelSizeX();
+  const double xmin = gt.c[0], ymax = gt.c[3];
+  const double xmax = xmin + res * footprint.grid.width;
+  const double ymin = ymax - res * footprint.grid.height;
+  o.aoi = std::array<double, 4>{xmin, ymin - 40, xmax + 40, ymax};
+  o.epsg = footprint.grid.epsg;
+  o.resolution = res;
+  const int64_t past = static_cast<int64_t>(std::lround(40 / res));  // cells past the footprint
+  const core::Window grid{0, 0, footprint.grid.width + past, footprint.grid.height + past};
+  const testing::SeamRunner run = [&](const tiling::EngineOptions& eo, const auto& sink) {
+    DsmSetup setup = std::move(PrepareDsm(o, eo)).value();
+    EXPECT_EQ(setup.plan.grid.width, grid.width);
+    EXPECT_EQ(setup.plan.grid.height, grid.height);
+    return setup.engine->Run(setup.pipeline(), setup.plan.grid, sink);
+  };
+  const std::vector<testing::SeamComparison> res_cmp = testing::RunSeamSuite(
+      run, grid, Quiet(), {{64, 1, false, 0}, {256, 2, true, 256}, {97, 1, false, 0}});
+  for (const testing::SeamComparison& c : res_cmp)
+    std::printf("grid 40 m past the images, %s: %lld of %lld cells not bit-identical to one tile, "
+                "max |diff| %.4f m\n",
+                c.variant.c_str(), static_cast<long long>(c.differing),
+                static_cast<long long>(c.pixels), c.max_abs_diff);
+  testing::ExpectSeamless({res_cmp[0], res_cmp[1]});
+  // Known residual (not explained yet): at tiles 97, 128 and 160 the same 27 cells of one roof
+  // edge, 14..33 cells from a tile corner and 20..33 cells inside the footprint's east edge,
+  // differ by up to 0.326 m (cm mostly); SGM's aggregation halo at 96 instead of 48 px removes it
+  // at 97 and 128, not at 160. Bound: measured 27 cells, 0.326 m.
+  EXPECT_LE(res_cmp[2].differing, 40);
+  EXPECT_LT(res_cmp[2].max_abs_diff, 0.5);
+
+  // The case is real: the widened strips hold no data (beyond the footprint, 10 m of slack for
+  // the footprint's height), the footprint mostly does.
+  const core::Raster<float> one =
+      testing::RunIntoRaster(run, Quiet(1024, 1), grid).value().first;
+  int64_t strip = 0, strip_valid = 0, inside = 0, inside_valid = 0;
+  const int64_t slack = static_cast<int64_t>(std::lround(10 / res));
+  for (int64_t y = 0; y < grid.height; ++y)
+    for (int64_t x = 0; x < grid.width; ++x) {
+      const bool valid = std::isfinite(one(x, y));
+      if (x >= footprint.grid.width + slack || y >= footprint.grid.height + slack) {
+        ++strip;
+        strip_valid += valid;
+      } else if (x < footprint.grid.width && y < footprint.grid.height) {
+        ++inside;
+        inside_valid += valid;
+      }
+    }
+  std::printf("valid: %.1f%% of the footprint, %lld of %lld cells of the strips past it\n",
+              100.0 * inside_valid / inside, static_cast<long long>(strip_valid),
+              static_cast<long long>(strip));
+  EXPECT_GT(strip, 0);
+  EXPECT_EQ(strip_valid, 0);
+  EXPECT_GT(static_cast<double>(inside_valid) / inside, 0.5);
 }
 
 TEST(PairDsm, BadInputGivesClearErrors) {
