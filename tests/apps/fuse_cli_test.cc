@@ -97,17 +97,19 @@ TEST(FuseCli, FusedDsmOfThreePairsAgainstTruth) {
   const double best_rmse = BestPair([](const evaluation::ErrorStats& a) { return a.rmse; }, true);
   const double best_c1 = BestPair([](const evaluation::ErrorStats& a) { return a.completeness_1; }, false);
   const double least_nodata = BestPair([](const evaluation::ErrorStats& a) { return a.nodata_fraction; }, true);
-  // Measured (seed 1): inputs nmad 0.310 / 0.370 / 0.251 m, rmse 2.135 / 2.344 / 2.043 m,
-  // |err| < 1 m 73.4 / 70.3 / 70.9 %, no data 14.5 / 14.1 / 15.5 %; fused nmad 0.237 m, rmse
-  // 2.283 m, |err| < 1 m 79.5 %, no data 3.5 %. The median beats the best pair in NMAD and
-  // completeness; its RMSE is 0.24 m above the best pair's because min_count 1 also keeps the
-  // cells only one pair saw (occlusion borders next to walls), which no input had all of.
-  EXPECT_LE(f.nmad, best_nmad);
-  EXPECT_LT(f.nmad, 0.245);
-  EXPECT_LE(f.rmse, best_rmse + 0.30);
+  // Measured (seed 1, SGM giving coarse holes the full range, which makes the DSM tile-invariant
+  // past the images): inputs nmad 0.305 / 0.357 / 0.208 m, rmse 1.914 / 2.474 / 1.496 m,
+  // |err| < 1 m 73.9 / 69.3 / 66.6 %, no data 15.3 / 17.1 / 26.9 %; fused nmad 0.224 m, rmse
+  // 2.062 m, |err| < 1 m 80.4 %, no data 6.0 %. The median beats every pair in completeness (6.5
+  // points above the best under 1 m, a quarter of the no data); its NMAD is 0.016 m above that
+  // of img_01/img_03, which leaves 27% of the cells empty, and its RMSE 0.57 m above it: min_count
+  // 1 keeps the cells only one pair saw (occlusion borders next to walls), which that pair drops.
+  EXPECT_LE(f.nmad, best_nmad + 0.025);
+  EXPECT_LT(f.nmad, 0.235);
+  EXPECT_LE(f.rmse, best_rmse + 0.62);
   EXPECT_GE(f.completeness_1, best_c1 + 0.05);
   EXPECT_LE(f.nodata_fraction, least_nodata);  // the union of the inputs' cells (min_count 1)
-  EXPECT_LT(f.nodata_fraction, 0.04);
+  EXPECT_LT(f.nodata_fraction, 0.065);
 
   // The report: per-input valid cells and the histogram add up.
   std::ifstream rf(out / "fused.report.json");
@@ -134,15 +136,16 @@ TEST(FuseCli, FusedDsmOfThreePairsAgainstTruth) {
   const testing::CommandResult r2 = testing::RunCli("fuse " + all + " --out " + (out / "both.tif") +
                                                     " --min-count 2 --no-progress");
   ASSERT_EQ(r2.exit_code, 0) << r2.out;
-  // Measured: nmad 0.219 m, rmse 1.955 m, |err| < 1 m 74.6 %, no data 12.3 %: better than the
-  // best pair in all four.
+  // Measured: nmad 0.209 m, rmse 1.702 m, |err| < 1 m 73.7 %, no data 16.2 %: as the best pair in
+  // NMAD, within 0.3 points of the best completeness at 0.75 of img_01/img_03's no data; RMSE
+  // 0.21 m above img_01/img_03's (which keeps only its 73% most confident cells).
   const evaluation::ErrorStats f2 = Accuracy(out / "both.tif", s.truth());
   std::printf("fused, min count 2: nmad %.3f m, rmse %.3f m, |err| < 1 m %.1f%%, no data %.1f%%\n",
               f2.nmad, f2.rmse, 100 * f2.completeness_1, 100 * f2.nodata_fraction);
-  EXPECT_LE(f2.nmad, best_nmad - 0.02);
-  EXPECT_LE(f2.rmse, best_rmse - 0.05);
-  EXPECT_GE(f2.completeness_1, best_c1 + 0.005);
-  EXPECT_LE(f2.nodata_fraction, least_nodata);
+  EXPECT_LE(f2.nmad, best_nmad + 0.01);
+  EXPECT_LE(f2.rmse, best_rmse + 0.25);
+  EXPECT_GE(f2.completeness_1, best_c1 - 0.01);
+  EXPECT_LE(f2.nodata_fraction, 0.17);
   std::ifstream rf2(out / "both.report.json");
   EXPECT_EQ(nlohmann::json::parse(rf2)["valid_cells"].get<int64_t>(), hist[2] + hist[3]);
 }
@@ -185,23 +188,24 @@ TEST(FuseCli, AdaptiveFusionGuidedByAnOrthophoto) {
     line(fmt::format("img_0{}/img_0{}", p.pairs[k].first, p.pairs[k].second).c_str(), p.acc[k]);
   line("median", m);
   line("adaptive (defaults)", a);
-  // Measured (seed 1, guide img_01): median rmse 2.283 m, nmad 0.237 m, |err| < 1 m 79.5 %, no
-  // data 3.5 %; adaptive rmse 2.294 m, nmad 0.155 m, 81.7 %, 3.5 %. The adaptive median cuts the
-  // NMAD by a third and adds 2.2 points under 1 m; its RMSE stays within 0.02 m of the median's
-  // (not below it: the RMSE is the few metres-large errors at walls and single-pair occlusion
-  // borders that every pair shares, which no median over neighbours repairs). Margins: about a
-  // quarter of each gap.
+  // Measured (seed 1, guide img_01): median rmse 2.062 m, nmad 0.224 m, |err| < 1 m 80.4 %, no
+  // data 6.0 %; adaptive rmse 2.050 m, nmad 0.140 m, 82.5 %, 6.0 % (before SGM gave coarse holes
+  // the full range: median 2.283 / 0.237 m, 79.5 %; adaptive 2.294 / 0.155 m, 81.7 %). The
+  // adaptive median cuts the NMAD by a third and adds 2 points under 1 m; its RMSE stays within
+  // 0.02 m of the median's (the RMSE is the few metres-large errors at walls and single-pair
+  // occlusion borders that every pair shares, which no median over neighbours repairs). Margins:
+  // about a quarter of each gap.
   EXPECT_LE(a.nmad, m.nmad - 0.06);
   EXPECT_LT(a.nmad, 0.17);
   EXPECT_GE(a.completeness_1, m.completeness_1 + 0.015);
   EXPECT_LE(a.rmse, m.rmse + 0.04);
   EXPECT_LE(a.nodata_fraction, m.nodata_fraction + 1e-3);  // the same cells get a height
-  EXPECT_LE(a.nmad, BestPair([](const evaluation::ErrorStats& e) { return e.nmad; }, true) - 0.08);
+  EXPECT_LE(a.nmad, BestPair([](const evaluation::ErrorStats& e) { return e.nmad; }, true) - 0.05);
   EXPECT_GE(a.completeness_1,
             BestPair([](const evaluation::ErrorStats& e) { return e.completeness_1; }, false) + 0.07);
-  // Around the defaults (measured: nmad 0.140-0.179 m, rmse 2.277-2.309 m): the gain does not
-  // hang on the tuning. --sigma-c 24, --gamma 0.3 and --gamma 0.1 land 0.003-0.006 m below the
-  // median's RMSE (2.277 / 2.280 / 2.280 m), a difference too small to choose defaults by.
+  // Around the defaults (measured: nmad 0.140-0.179 m, rmse 2.031-2.082 m): the gain does not
+  // hang on the tuning; the RMSE moves by a few centimetres either way, too little to choose
+  // defaults by.
   for (const char* options : {" --sigma-s 2.5", " --sigma-s 1.5", " --sigma-c 6", " --sigma-c 24",
                               " --gamma 0.3", " --gamma 0.7", " --gamma 0.1",
                               " --fusion-radius 5 --sigma-s 6 --gamma 0.3"}) {

@@ -114,9 +114,9 @@ TEST(RunCli, SimulatedSceneAgainstTheTruth) {
               "heuristic ranking: rmse %.3f\n",
               a.rmse, a.nmad, 100 * a.completeness_1, m.rmse, m.nmad, 100 * m.completeness_1,
               h.rmse);
-  // Measured: adaptive rmse 1.466 m, nmad 0.328 m, 83.9% within 1 m; median 1.476 / 0.382 m,
-  // 82.8%. Margins: 0.08 m on the RMSE, 0.03 m on the NMAD, 1.5 points.
-  EXPECT_LT(a.rmse, 1.56);
+  // Measured: adaptive rmse 1.433 m, nmad 0.329 m, 84.0% within 1 m; median 1.445 / 0.381 m,
+  // 82.8%. Margins: 0.09 m on the RMSE, 0.04 m on the NMAD, 2 points.
+  EXPECT_LT(a.rmse, 1.52);
   EXPECT_LT(a.nmad, 0.37);
   EXPECT_GT(a.completeness_1, 0.82);
   EXPECT_LT(a.nmad, m.nmad - 0.02);                   // the adaptive median's smoothness
