@@ -2,6 +2,8 @@
 // pipeline (stages/multiview/run.h). Every setting is a config key declared once below; the CLI
 // flags are shorthands for keys, applied after the config file and before --set, and the
 // effective config is written to DIR/config.yaml.
+#include "stages/multiview/run.h"
+
 #include <cstdio>
 #include <filesystem>
 #include <string>
@@ -12,7 +14,6 @@
 #include "core/config.h"
 #include "core/file_io.h"
 #include "core/log.h"
-#include "stages/multiview/run.h"
 #include "tiling/memory.h"
 
 namespace sat2dsm::apps {
@@ -44,25 +45,28 @@ void Declare(core::ConfigSchema& s, RunConfig& c) {
   mv::RunOptions& o = c.o;
   s.Add("images", &o.images, "input images with RPCs (the command line's IMAGE... replace them)");
   s.Add("out", &o.out_dir, "output folder");
-  s.Add("band", &o.band, "1-based band matched in every image", [](int v) {
-    return v >= 1 ? "" : std::string("must be 1 or more");
-  });
-  s.Add("aoi.utm", &c.aoi_utm, "xmin ymin xmax ymax in metres of aoi.epsg (empty: the images' "
-                               "common footprint)", 4);
-  s.Add("aoi.lonlat", &c.aoi_lonlat, "lon_min lat_min lon_max lat_max in degrees (instead of "
-                                     "aoi.utm)", 4);
+  s.Add("band", &o.band, "1-based band matched in every image",
+        [](int v) { return v >= 1 ? "" : std::string("must be 1 or more"); });
+  s.Add("aoi.utm", &c.aoi_utm,
+        "xmin ymin xmax ymax in metres of aoi.epsg (empty: the images' "
+        "common footprint)",
+        4);
+  s.Add("aoi.lonlat", &c.aoi_lonlat,
+        "lon_min lat_min lon_max lat_max in degrees (instead of "
+        "aoi.utm)",
+        4);
   s.Add("aoi.epsg", &o.epsg, "EPSG code of the output grid (0: the UTM zone of the AOI)");
   s.Add("resolution", &o.resolution, "metres per output cell (0: the images' median GSD)",
         AtLeast(0));
-  s.Add("pairs.count", &o.selection.pairs, "K: pairs fused", [](int v) {
-    return v >= 1 ? "" : std::string("must be 1 or more");
-  });
-  s.Add("pairs.angle_range", &c.angle_range, "intersection angle filter, degrees (the seed's 10 30)",
-        2);
+  s.Add("pairs.count", &o.selection.pairs, "K: pairs fused",
+        [](int v) { return v >= 1 ? "" : std::string("must be 1 or more"); });
+  s.Add("pairs.angle_range", &c.angle_range,
+        "intersection angle filter, degrees (the seed's 10 30)", 2);
   s.Add("pairs.min_aoi_overlap", &o.selection.min_aoi_overlap,
         "fraction of the AOI a pair must cover (0..1)", AtLeast(0));
-  s.Add("pairs.ranking", &o.ranking, "heuristic or learned (by each pair's DSM against the "
-                                     "LiDAR sample); empty: learned when a sample is given",
+  s.Add("pairs.ranking", &o.ranking,
+        "heuristic or learned (by each pair's DSM against the "
+        "LiDAR sample); empty: learned when a sample is given",
         {"", "heuristic", "learned"});
   s.Add("pairs.ranked_candidates", &o.ranked_candidates,
         "candidates (best by the heuristic) scored on the sample by the learned ranking");
@@ -93,8 +97,8 @@ void Declare(core::ConfigSchema& s, RunConfig& c) {
   s.Add("matching.sgm_paths", &c.sgm_paths, "SGM paths: 4, 8 or 16");
   s.Add("matching.visibility_tolerance_m", &o.pair.visibility_tolerance_m,
         "visibility test tolerance, metres (0: off)", AtLeast(0));
-  s.Add("matching.min_confidence", &o.pair.min_confidence,
-        "SGM peak-ratio threshold 0..1 (0: off)", AtLeast(0));
+  s.Add("matching.min_confidence", &o.pair.min_confidence, "SGM peak-ratio threshold 0..1 (0: off)",
+        AtLeast(0));
   s.Add("matching.cell_spread_m", &o.pair.cell_spread_m,
         "points spreading more than this in a cell take their upper quantile (0: median)",
         AtLeast(0));
@@ -117,13 +121,13 @@ void Finish(RunConfig& c) {
   o.aoi_lonlat = four(c.aoi_lonlat);
   o.selection.min_angle_deg = c.angle_range.at(0);
   o.selection.max_angle_deg = c.angle_range.at(1);
-  if (!c.height_range.empty()) o.height_range = std::array<double, 2>{c.height_range[0],
-                                                                      c.height_range[1]};
-  o.fusion = c.fusion == "median" ? stages::fusion::FusionMethod::kMedian : stages::fusion::FusionMethod::kAdaptive;
-  o.orient.tie_points.feature = orientation::ParseFeatureType(c.feature,
-                                                                      "orientation.feature");
-  o.orient.bundle.model = c.model == "affine" ? orientation::BiasModel::kAffine
-                                              : orientation::BiasModel::kShift;
+  if (!c.height_range.empty())
+    o.height_range = std::array<double, 2>{c.height_range[0], c.height_range[1]};
+  o.fusion = c.fusion == "median" ? stages::fusion::FusionMethod::kMedian
+                                  : stages::fusion::FusionMethod::kAdaptive;
+  o.orient.tie_points.feature = orientation::ParseFeatureType(c.feature, "orientation.feature");
+  o.orient.bundle.model =
+      c.model == "affine" ? orientation::BiasModel::kAffine : orientation::BiasModel::kShift;
   o.pair.sgm.num_paths = c.sgm_paths;
   c.engine.tile_size = c.tile_size;
   c.engine.no_progress = !c.progress;
@@ -159,8 +163,9 @@ constexpr Flag kFlags[] = {
 
 void RegisterRunCommand(CLI::App& app, CommandContext& ctx) {
   CLI::App* sub = app.add_subcommand(
-      "run", "the whole multi-view pipeline: orientation, pair selection, registration, "
-             "per-tile matching and adaptive-median fusion, orthophoto");
+      "run",
+      "the whole multi-view pipeline: orientation, pair selection, registration, "
+      "per-tile matching and adaptive-median fusion, orthophoto");
   struct Args {
     std::vector<std::string> images, sets;
     std::string config;
@@ -172,8 +177,7 @@ void RegisterRunCommand(CLI::App& app, CommandContext& ctx) {
   sub->add_option("--config", a->config, "YAML config (keys: README, configs/run/)");
   sub->add_option("--set", a->sets, "key=value overriding the config (repeatable)");
   for (size_t i = 0; i < std::size(kFlags); ++i)
-    sub->add_option(kFlags[i].flag, a->flag_values[i], kFlags[i].help)
-        ->expected(kFlags[i].values);
+    sub->add_option(kFlags[i].flag, a->flag_values[i], kFlags[i].help)->expected(kFlags[i].values);
   sub->add_flag("--keep-pair-dsms", a->keep_pair_dsms, "also write each pair's DSM");
   sub->add_flag("--no-progress", a->no_progress, "no progress bar or progress log lines");
   sub->add_flag("--help-config", a->help_config, "print every config key and exit");
@@ -194,7 +198,8 @@ void RegisterRunCommand(CLI::App& app, CommandContext& ctx) {
       if (v.empty()) continue;
       std::string value = v.size() == 1 && kFlags[i].values == 1 ? v[0] : "[";
       if (kFlags[i].values > 1)
-        for (size_t k = 0; k < v.size(); ++k) value += (k ? ", " : "") + v[k] + (k + 1 == v.size() ? "]" : "");
+        for (size_t k = 0; k < v.size(); ++k)
+          value += (k ? ", " : "") + v[k] + (k + 1 == v.size() ? "]" : "");
       if (core::Status s = schema.Set(std::string(kFlags[i].key) + "=" + value); !s.ok())
         throw core::Error(std::string(kFlags[i].flag) + ": " + s.message());
     }
@@ -218,21 +223,22 @@ void RegisterRunCommand(CLI::App& app, CommandContext& ctx) {
       used += fmt::format("{}{}-{}", used.empty() ? "" : ", ", r.plan.stems[p.view1],
                           r.plan.stems[p.view2]);
     }
-    std::printf("%s/dsm.tif: %lld x %lld cells at %g m, %.1f%% valid, %zu pairs fused (%s) by "
-                "the %s; %.1f s, %.2f km2/h, peak RSS %s\n",
-                c.o.out_dir.c_str(), static_cast<long long>(r.plan.grid.width),
-                static_cast<long long>(r.plan.grid.height), r.plan.resolution,
-                r.cells ? 100.0 * static_cast<double>(r.valid_cells) / r.cells : 0.0,
-                r.plan.used.size(), used.c_str(),
-                c.o.fusion == stages::fusion::FusionMethod::kAdaptive ? "adaptive median" : "median",
-                r.wall_seconds, r.km2_per_hour,
-                tiling::FormatBytes(tiling::PeakRssBytes()).c_str());
+    std::printf(
+        "%s/dsm.tif: %lld x %lld cells at %g m, %.1f%% valid, %zu pairs fused (%s) by "
+        "the %s; %.1f s, %.2f km2/h, peak RSS %s\n",
+        c.o.out_dir.c_str(), static_cast<long long>(r.plan.grid.width),
+        static_cast<long long>(r.plan.grid.height), r.plan.resolution,
+        r.cells ? 100.0 * static_cast<double>(r.valid_cells) / r.cells : 0.0, r.plan.used.size(),
+        used.c_str(),
+        c.o.fusion == stages::fusion::FusionMethod::kAdaptive ? "adaptive median" : "median",
+        r.wall_seconds, r.km2_per_hour, tiling::FormatBytes(tiling::PeakRssBytes()).c_str());
     if (!r.accuracy.is_null())
-      std::printf("against %s after a (%.2f, %.2f, %.2f) m shift: rmse %.3f m, nmad %.3f m, "
-                  "|error| < 1 m %.1f%%\n",
-                  c.o.truth.c_str(), r.accuracy.value("dx", 0.0), r.accuracy.value("dy", 0.0),
-                  r.accuracy.value("dz", 0.0), r.accuracy.value("rmse", 0.0),
-                  r.accuracy.value("nmad", 0.0), 100.0 * r.accuracy.value("completeness_1m", 0.0));
+      std::printf(
+          "against %s after a (%.2f, %.2f, %.2f) m shift: rmse %.3f m, nmad %.3f m, "
+          "|error| < 1 m %.1f%%\n",
+          c.o.truth.c_str(), r.accuracy.value("dx", 0.0), r.accuracy.value("dy", 0.0),
+          r.accuracy.value("dz", 0.0), r.accuracy.value("rmse", 0.0), r.accuracy.value("nmad", 0.0),
+          100.0 * r.accuracy.value("completeness_1m", 0.0));
     return 0;
   });
 }

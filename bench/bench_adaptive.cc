@@ -138,10 +138,10 @@ int main(int argc, char** argv) {
   tiling::Scratch scratch;
   double t_fast = 1e30, t_direct = 1e30;
   for (int r = 0; r < repeats; ++r) {
-    t_fast = std::min(t_fast, CpuSeconds([&] {
-                        stages::fusion::AdaptiveMedian(s.layers, s.guide, o, fast, nullptr,
-                                                       scratch);
-                      }));
+    t_fast =
+        std::min(t_fast, CpuSeconds([&] {
+                   stages::fusion::AdaptiveMedian(s.layers, s.guide, o, fast, nullptr, scratch);
+                 }));
     t_direct = std::min(t_direct, CpuSeconds([&] { Direct(s, o, direct); }));
   }
   int64_t differing = 0, valid = 0;
@@ -162,8 +162,8 @@ int main(int argc, char** argv) {
       2 * radius + 1, o.sigma_s, o.sigma_c, o.gamma, repeats);
   std::printf("| method | CPU s | cells/s per core |\n|---|---|---|\n");
   std::printf("| AdaptiveMedian | %.3f | %.3g |\n", t_fast, cells / t_fast);
-  std::printf("| direct (exp x %d, std::sort) | %.3f | %.3g |\n", (2 * radius + 1) * (2 * radius + 1),
-              t_direct, cells / t_direct);
+  std::printf("| direct (exp x %d, std::sort) | %.3f | %.3g |\n",
+              (2 * radius + 1) * (2 * radius + 1), t_direct, cells / t_direct);
   std::printf("ratio %.2f x; %lld cells differ, %lld valid\n", t_direct / t_fast,
               static_cast<long long>(differing), static_cast<long long>(valid));
   return differing == 0 ? 0 : 1;

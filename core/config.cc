@@ -130,8 +130,7 @@ void ConfigSchema::Add(const std::string& key, std::vector<double>* f, const std
                 },
                 [f] {
                   std::string s = "[";
-                  for (size_t i = 0; i < f->size(); ++i)
-                    s += (i ? ", " : "") + NumberText((*f)[i]);
+                  for (size_t i = 0; i < f->size(); ++i) s += (i ? ", " : "") + NumberText((*f)[i]);
                   return s + "]";
                 }});
 }
@@ -206,8 +205,8 @@ Status ConfigSchema::Set(const std::string& assignment) {
   const std::string key = assignment.substr(0, eq);
   auto it = keys_.find(key);
   if (it == keys_.end())
-    return Status::Failure(fmt::format(
-        "--set: unknown key '{}' (see `sat2dsm run --help-config` for the keys)", key));
+    return Status::Failure(
+        fmt::format("--set: unknown key '{}' (see `sat2dsm run --help-config` for the keys)", key));
   YAML::Node value;
   try {
     value = YAML::Load(assignment.substr(eq + 1));

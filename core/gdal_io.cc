@@ -36,8 +36,9 @@ Result<Dataset> Dataset::Open(const std::string& path) {
   if (ds == nullptr) {
     std::string why = CPLGetLastErrorMsg();
     if (why.empty()) why = "not a raster format GDAL can read";
-    return Status::Failure(path + ": cannot open as a raster (" + why +
-                           "); give a GeoTIFF or another image GDAL reads (check it with gdalinfo)");
+    return Status::Failure(
+        path + ": cannot open as a raster (" + why +
+        "); give a GeoTIFF or another image GDAL reads (check it with gdalinfo)");
   }
   if (ds->GetRasterCount() < 1) {
     GDALClose(ds);
@@ -181,7 +182,8 @@ Status SampledPercentiles(const std::vector<BandWindow>& bands, double q_lo, dou
   if (v.size() < 16)
     return Status::Failure(names + ": no valid pixels over the area (all nodata?)");
   auto pct = [&](double q) {
-    const size_t k = std::min(v.size() - 1, static_cast<size_t>(q * static_cast<double>(v.size() - 1)));
+    const size_t k =
+        std::min(v.size() - 1, static_cast<size_t>(q * static_cast<double>(v.size() - 1)));
     std::nth_element(v.begin(), v.begin() + static_cast<ptrdiff_t>(k), v.end());
     return static_cast<double>(v[k]);
   };

@@ -520,8 +520,8 @@ Result<LoadedRpc> LoadJson(const std::string& path, const std::string& text) {
   return out;
 }
 
-Result<LoadedRpc> ParseText(RpcTextFormat format, const std::string& text,
-                            const std::string& path, bool open_product) {
+Result<LoadedRpc> ParseText(RpcTextFormat format, const std::string& text, const std::string& path,
+                            bool open_product) {
   switch (format) {
     case RpcTextFormat::kOssimGeom:
       return LoadOssimGeom(path, text);

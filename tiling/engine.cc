@@ -230,9 +230,8 @@ core::Result<RunReport> Engine::Run(
     const std::function<core::Status(const core::Raster<float>&)>& sink) {
   if (pipeline.layers() != 1)
     return core::Status::Failure("internal: a pipeline of several layers needs a layer sink");
-  return RunLayers(pipeline, grid, [&](std::span<const core::Raster<float>> layers) {
-    return sink(layers[0]);
-  });
+  return RunLayers(pipeline, grid,
+                   [&](std::span<const core::Raster<float>> layers) { return sink(layers[0]); });
 }
 
 core::Result<RunReport> Engine::RunLayers(const Pipeline& pipeline, const OutputGrid& grid,
@@ -264,8 +263,8 @@ core::Result<RunReport> Engine::RunLayers(const Pipeline& pipeline, const Output
     const core::Window bw = BranchWindow(pipeline, t.core);
     needed[static_cast<size_t>(id)] = w;
     branch[static_cast<size_t>(id)] = bw;
-    halo = std::max({halo, t.core.x0 - bw.x0, t.core.y0 - bw.y0, bw.x1() - t.core.x1(),
-                     bw.y1() - t.core.y1()});
+    halo = std::max(
+        {halo, t.core.x0 - bw.x0, t.core.y0 - bw.y0, bw.x1() - t.core.x1(), bw.y1() - t.core.y1()});
     // Branch outputs, the fused layers and the grid stages' copy.
     size_t bytes = static_cast<size_t>(bw.area()) * sizeof(float) * nb +
                    static_cast<size_t>(w.area()) * sizeof(float) * (nl + 1);
@@ -281,7 +280,8 @@ core::Result<RunReport> Engine::RunLayers(const Pipeline& pipeline, const Output
                                        std::to_string(r.source));
         bytes += static_cast<size_t>(r.window(options_.drop_halo).area()) * sizeof(float);
       }
-      bytes += is_fusion ? pipeline.fusion->ScratchBytes(w) : pipeline.branches[b]->ScratchBytes(bw);
+      bytes +=
+          is_fusion ? pipeline.fusion->ScratchBytes(w) : pipeline.branches[b]->ScratchBytes(bw);
     }
     tile_bytes = std::max(tile_bytes, bytes);
   }
@@ -428,9 +428,9 @@ core::Result<RunReport> Engine::RunLayers(const Pipeline& pipeline, const Output
       inputs.reserve(reqs.size());
       for (const SourceRequest& r : reqs) {
         const core::Window w = r.window(drop_halo);
-        inputs.push_back(w.empty() ? core::Raster<float>(w)
-                                   : sources_[static_cast<size_t>(r.source)]->Read(w, cache,
-                                                                                   r.source));
+        inputs.push_back(w.empty()
+                             ? core::Raster<float>(w)
+                             : sources_[static_cast<size_t>(r.source)]->Read(w, cache, r.source));
       }
       return inputs;
     };
@@ -499,7 +499,8 @@ core::Result<RunReport> Engine::RunLayers(const Pipeline& pipeline, const Output
         }
         // Crop the halo away: the tile writes its core only.
         m->result.push_back(CropTo(std::move(cur), m->tile.core));
-        for (core::Raster<float>& e : extra) m->result.push_back(CropTo(std::move(e), m->tile.core));
+        for (core::Raster<float>& e : extra)
+          m->result.push_back(CropTo(std::move(e), m->tile.core));
       } catch (const std::exception& e) {
         m->Fail(stage, e.what());
       }
@@ -524,8 +525,8 @@ core::Result<RunReport> Engine::RunLayers(const Pipeline& pipeline, const Output
           stop = true;
         } else {
           core::LogWarn(options_.label, "{} (written as nodata)", err);
-          m->result.assign(nl,
-                           core::Raster<float>(m->tile.core, std::numeric_limits<float>::quiet_NaN()));
+          m->result.assign(
+              nl, core::Raster<float>(m->tile.core, std::numeric_limits<float>::quiet_NaN()));
         }
       }
       if (!m->result.empty() && !(stop.load() && policy == TileErrorPolicy::kStop)) {
@@ -594,7 +595,8 @@ core::Result<RunReport> Engine::RunToFiles(const Pipeline& pipeline, const Outpu
                                            const std::vector<WriterOptions>& writers) {
   const size_t nl = static_cast<size_t>(pipeline.layers());
   if (paths.size() != nl || writers.size() != nl)
-    return core::Status::Failure("internal: " + std::to_string(nl) + " output layers need as many "
+    return core::Status::Failure("internal: " + std::to_string(nl) +
+                                 " output layers need as many "
                                  "paths and writer options");
   std::error_code ec;
   const bool had_partial = std::filesystem::exists(paths[0] + ".partial.tif", ec);
@@ -612,8 +614,9 @@ core::Result<RunReport> Engine::RunToFiles(const Pipeline& pipeline, const Outpu
       if (core::Status st = out[k]->Write(layers[k]); !st.ok()) return st;
     return core::Status::Ok();
   };
-  core::Result<std::unique_ptr<TileJournal>> journal = OpenJournal(
-      grid, paths[0], nl, had_partial, [&](int64_t, std::span<const core::Raster<float>> l) { return write(l); });
+  core::Result<std::unique_ptr<TileJournal>> journal =
+      OpenJournal(grid, paths[0], nl, had_partial,
+                  [&](int64_t, std::span<const core::Raster<float>> l) { return write(l); });
   if (!journal.ok()) return journal.status();
   const TileGrid tiles(grid.width, grid.height, options_.tile_size);
   core::Result<RunReport> r = RunLayers(
@@ -632,8 +635,10 @@ core::Result<RunReport> Engine::RunToFiles(const Pipeline& pipeline, const Outpu
       (*journal)->Remove();
       return r;
     }
-    core::LogWarn(options_.label, "the finished tiles are kept in {}: rerun with --resume to "
-                  "continue", TileJournal::PathFor(paths[0]));
+    core::LogWarn(options_.label,
+                  "the finished tiles are kept in {}: rerun with --resume to "
+                  "continue",
+                  TileJournal::PathFor(paths[0]));
     return r;
   }
   const auto t0 = std::chrono::steady_clock::now();
@@ -658,10 +663,9 @@ core::Result<RunReport> Engine::RunToFiles(const Pipeline& pipeline, const Outpu
   return r;
 }
 
-core::Result<std::unique_ptr<TileJournal>> Engine::OpenJournal(const OutputGrid& grid,
-                                                               const std::string& out,
-                                                               size_t layers, bool had_partial,
-                                                               const TileJournal::Replay& replay) const {
+core::Result<std::unique_ptr<TileJournal>> Engine::OpenJournal(
+    const OutputGrid& grid, const std::string& out, size_t layers, bool had_partial,
+    const TileJournal::Replay& replay) const {
   const std::string path = TileJournal::PathFor(out);
   const JournalKey key{grid.width, grid.height, options_.tile_size, static_cast<int>(layers),
                        Fnv1a64(options_.settings)};
@@ -669,8 +673,8 @@ core::Result<std::unique_ptr<TileJournal>> Engine::OpenJournal(const OutputGrid&
   const bool have_journal = std::filesystem::exists(path, ec);
   if (options_.resume && have_journal) {
     const TileGrid tiles(grid.width, grid.height, options_.tile_size);
-    core::Result<std::unique_ptr<TileJournal>> j =
-        TileJournal::Open(path, key, [&](int64_t id) { return tiles.At(id).core; }, replay);
+    core::Result<std::unique_ptr<TileJournal>> j = TileJournal::Open(
+        path, key, [&](int64_t id) { return tiles.At(id).core; }, replay);
     if (j.ok())
       core::LogInfo(options_.label, "resuming from {}: {} of {} tiles finished earlier", path,
                     (*j)->finished().size(), tiles.count());

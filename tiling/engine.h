@@ -26,8 +26,8 @@
 #include "tiling/raster_source.h"
 #include "tiling/stage.h"
 #include "tiling/tiff_writer.h"
-#include "tiling/tile_journal.h"
 #include "tiling/tile_grid.h"
+#include "tiling/tile_journal.h"
 
 namespace sat2dsm::tiling {
 
@@ -49,11 +49,11 @@ struct EngineOptions {
   // hence the block cache and the writer's partial blocks, are bounded by the band, not by the
   // scene width. 0 = whole rows (plain row-major).
   int64_t band_width = 2048;
-  int64_t block_size = 256;      // block cache block side, source pixels
-  bool compress_cache = true;    // LZ4 second tier in the block cache
-  size_t cache_bytes = 0;        // block cache budget override (tests and benchmarks that force
-                                 // eviction); 0 = what the memory plan leaves
-  bool progress = true;          // progress bar / log lines
+  int64_t block_size = 256;    // block cache block side, source pixels
+  bool compress_cache = true;  // LZ4 second tier in the block cache
+  size_t cache_bytes = 0;      // block cache budget override (tests and benchmarks that force
+                               // eviction); 0 = what the memory plan leaves
+  bool progress = true;        // progress bar / log lines
   // RunToFiles checkpoints every finished tile in <out>.partial.tiles (tile_journal.h). resume:
   // continue from that journal (its finished tiles never enter the graph); otherwise a leftover
   // journal and partial are replaced. `settings` is what identifies the run beyond the grid,
@@ -87,8 +87,8 @@ struct TileError {
 struct RunReport {
   int64_t tiles = 0;
   int64_t tiles_failed = 0;
-  int64_t tiles_skipped = 0;  // finished tiles taken from the resume journal (never computed)
-  int64_t tiles_resumed = 0;  // tiles computed by a resumed run (0 in a fresh run)
+  int64_t tiles_skipped = 0;      // finished tiles taken from the resume journal (never computed)
+  int64_t tiles_resumed = 0;      // tiles computed by a resumed run (0 in a fresh run)
   std::vector<TileError> errors;  // failing tiles in tile order (kNodata policy)
   int64_t tile_size = 0;
   int threads = 0;
@@ -153,8 +153,8 @@ class Engine {
   // The checkpoint journal of the product `out`: resumed (options_.resume and one exists; its
   // tiles go to `replay`) or new. `had_partial`: <out>.partial.tif existed before this run.
   core::Result<std::unique_ptr<TileJournal>> OpenJournal(const OutputGrid& grid,
-                                                         const std::string& out,
-                                                         size_t layers, bool had_partial,
+                                                         const std::string& out, size_t layers,
+                                                         bool had_partial,
                                                          const TileJournal::Replay& replay) const;
   EngineOptions options_;
   std::unique_ptr<GdalCacheLimit> gdal_cache_limit_;

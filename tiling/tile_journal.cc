@@ -28,9 +28,10 @@ struct RecordHeader {
 };
 
 core::Status OsError(const std::string& path, const std::string& step) {
-  return core::Status::Failure(fmt::format("{}: {} failed ({}); check that the disk has free "
-                                           "space and the folder is writable",
-                                           path, step, std::strerror(errno)));
+  return core::Status::Failure(
+      fmt::format("{}: {} failed ({}); check that the disk has free "
+                  "space and the folder is writable",
+                  path, step, std::strerror(errno)));
 }
 
 core::Status WriteAll(int fd, const std::string& path, const char* p, size_t n) {
@@ -56,8 +57,9 @@ uint64_t Fnv1a64(std::string_view bytes, uint64_t seed) {
 }
 
 std::string JournalKey::HeaderLine() const {
-  return fmt::format("sat2dsm tile journal v1; grid {}x{}; tile {} px; layers {}; settings {:016x}\n",
-                     width, height, tile_size, layers, settings_hash);
+  return fmt::format(
+      "sat2dsm tile journal v1; grid {}x{}; tile {} px; layers {}; settings {:016x}\n", width,
+      height, tile_size, layers, settings_hash);
 }
 
 core::Result<std::unique_ptr<TileJournal>> TileJournal::Create(const std::string& path,
@@ -87,8 +89,9 @@ core::Result<std::unique_ptr<TileJournal>> TileJournal::Open(
                          "settings %llx",
                          &w, &h, &t, &layers, &hash) != 5)
     return core::Status::Failure(
-        path + ": not a readable resume journal (bad header); delete it, or run without "
-               "--resume to start afresh");
+        path +
+        ": not a readable resume journal (bad header); delete it, or run without "
+        "--resume to start afresh");
   found = {w, h, t, layers, hash};
   std::vector<std::string> diff;
   if (found.width != key.width || found.height != key.height)
@@ -99,8 +102,9 @@ core::Result<std::unique_ptr<TileJournal>> TileJournal::Open(
   if (found.layers != key.layers)
     diff.push_back(fmt::format("{} output layers (now {})", found.layers, key.layers));
   if (found.settings_hash != key.settings_hash)
-    diff.push_back("the settings (inputs and options other than --resume, --threads, "
-                   "--memory-budget, --no-progress)");
+    diff.push_back(
+        "the settings (inputs and options other than --resume, --threads, "
+        "--memory-budget, --no-progress)");
   if (!diff.empty()) {
     std::string what;
     for (size_t i = 0; i < diff.size(); ++i) what += (i ? ", " : "") + diff[i];
@@ -125,8 +129,8 @@ core::Result<std::unique_ptr<TileJournal>> TileJournal::Open(
     if (total > (size_t{1} << 34)) break;
     std::string payload(total, '\0');
     if (!in.read(payload.data(), static_cast<std::streamsize>(total))) break;
-    const uint64_t sum = Fnv1a64(
-        payload, Fnv1a64({reinterpret_cast<const char*>(sizes.data()), sizes.size() * 4}));
+    const uint64_t sum =
+        Fnv1a64(payload, Fnv1a64({reinterpret_cast<const char*>(sizes.data()), sizes.size() * 4}));
     const core::Window core =
         rh.tile >= 0 && rh.tile < (key.width + key.tile_size - 1) / key.tile_size *
                                       ((key.height + key.tile_size - 1) / key.tile_size)
@@ -173,8 +177,9 @@ core::Status TileJournal::Append(int64_t tile, std::span<const core::Raster<floa
   std::string payload;
   for (const core::Raster<float>& r : layers) {
     if (r.bytes() > static_cast<size_t>(LZ4_MAX_INPUT_SIZE))
-      return core::Status::Failure(path_ + ": a tile layer is too large for the journal; use a "
-                                           "smaller --tile-size");
+      return core::Status::Failure(path_ +
+                                   ": a tile layer is too large for the journal; use a "
+                                   "smaller --tile-size");
     const int raw = static_cast<int>(r.bytes());
     const size_t off = payload.size();
     payload.resize(off + static_cast<size_t>(LZ4_compressBound(raw)));

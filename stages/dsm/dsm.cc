@@ -90,9 +90,10 @@ void DropFlatPixels(const core::Raster<float>& img, int w, int h, core::Raster<u
 // 0..255 hashed from their epipolar coordinates and `seed`. A flat no-data area gives every
 // disparity the same cost, so an SGM path crossing it keeps the state it entered with, and that
 // state depends on where the tile's window starts (a grid reaching past the images: 641 of 271816
-// cells differed between tiles 256 and 1024, with sgm's RangesFromCoarse fixed). Over noise the paths forget their start within the halo as over any
-// texture; the noise is a function of the pixel (the block's epipolar frame is the same for every
-// tile), so it is the same in every tile. No disparity of a no-data pixel is triangulated.
+// cells differed between tiles 256 and 1024, with sgm's RangesFromCoarse fixed). Over noise the
+// paths forget their start within the halo as over any texture; the noise is a function of the
+// pixel (the block's epipolar frame is the same for every tile), so it is the same in every tile.
+// No disparity of a no-data pixel is triangulated.
 void FillNodataWithNoise(const core::Raster<uint8_t>& valid, uint64_t seed,
                          core::Raster<float>& img) {
   const core::Window& w = img.window();
@@ -371,7 +372,8 @@ core::Result<DsmPlan> PlanDsm(const DsmOptions& o) {
         "{} has {}-bit {} samples but {} has {}-bit {}: dsm stretches the pair with one grey "
         "mapping, so both need the same sample type; convert one (e.g. gdal_translate -ot {} "
         "-scale)",
-        o.image1, bits[0], types[0], o.image2, bits[1], types[1], types[bits[0] > bits[1] ? 0 : 1]));
+        o.image1, bits[0], types[0], o.image2, bits[1], types[1],
+        types[bits[0] > bits[1] ? 0 : 1]));
 
   // Resolution: the mean GSD at the scene centre (rounded to the centimetre).
   {
@@ -439,9 +441,8 @@ core::Result<DsmPlan> PlanDsm(const DsmOptions& o) {
     windows.push_back(tiling::BoundingWindow(col, row).Intersect(k == 0 ? p.extent1 : p.extent2));
   }
   double lo = 0, hi = 0;
-  if (core::Status s = core::SampledPercentiles({{o.image1, o.band, windows[0]},
-                                                  {o.image2, o.band, windows[1]}},
-                                                 0.005, 0.995, &lo, &hi);
+  if (core::Status s = core::SampledPercentiles(
+          {{o.image1, o.band, windows[0]}, {o.image2, o.band, windows[1]}}, 0.005, 0.995, &lo, &hi);
       !s.ok())
     return s;
   if (!(hi > lo))

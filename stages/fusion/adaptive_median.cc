@@ -166,13 +166,13 @@ void CheckWindows(std::span<const core::Raster<float>> layers,
                   const core::Raster<float>* count) {
   if (layers.empty() || layers.size() > 255 || guide.empty())
     throw core::Error("internal: AdaptiveMedian needs 1 to 255 layers and >= 1 guide band (got " +
-                      std::to_string(layers.size()) + " and " + std::to_string(guide.size()) +
-                      ")");
+                      std::to_string(layers.size()) + " and " + std::to_string(guide.size()) + ")");
   const core::Window& l = layers[0].window();
   for (const auto& r : layers)
     if (r.window() != l) throw core::Error("internal: AdaptiveMedian layers on different windows");
   for (const auto& r : guide)
-    if (r.window() != l) throw core::Error("internal: AdaptiveMedian guide not on the layers' window");
+    if (r.window() != l)
+      throw core::Error("internal: AdaptiveMedian guide not on the layers' window");
   if (!l.Contains(out.window()))
     throw core::Error("internal: AdaptiveMedian output window outside the layers' window");
   if (count != nullptr && count->window() != out.window())

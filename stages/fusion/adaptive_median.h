@@ -49,7 +49,6 @@ void AdaptiveMedian(std::span<const core::Raster<float>> layers,
                     core::Raster<float>* count, tiling::Scratch& scratch);
 
 // Bytes of per-thread scratch AdaptiveMedian keeps for an output window `out` (for memory plans).
-size_t AdaptiveMedianScratchBytes(const core::Window& out, size_t layers, size_t bands,
-                                  int radius);
+size_t AdaptiveMedianScratchBytes(const core::Window& out, size_t layers, size_t bands, int radius);
 
 }  // namespace sat2dsm::stages::fusion

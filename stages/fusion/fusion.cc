@@ -73,8 +73,8 @@ core::Status CheckSameGrid(const core::Dataset& ds, const core::Dataset& first, 
 // Band `band` of `path` as an engine source, georeferenced (geotransform and CRS); `what`
 // ("DSM", "guide") names the raster in the errors.
 core::Result<std::unique_ptr<tiling::RasterSource>> OpenGeoreferenced(const std::string& path,
-                                                                       int band, int64_t block,
-                                                                       const std::string& what) {
+                                                                      int band, int64_t block,
+                                                                      const std::string& what) {
   core::Result<std::unique_ptr<tiling::RasterSource>> s =
       tiling::RasterSource::Open(path, band, block);
   if (!s.ok()) return s.status();
@@ -461,11 +461,11 @@ core::Result<FusionSetup> PrepareFusion(const FusionOptions& o, const tiling::En
     setup.stage = std::make_unique<AdaptiveFusionStage>(
         std::move(ids), std::move(guide_ids), setup.grid.full_window(), a, setup.counts.get());
   }
-  core::LogInfo(
-      "fuse", "{} DSMs on a {} x {} grid at {} m ({}), {} of >= {} values", o.inputs.size(),
-      setup.grid.width, setup.grid.height, setup.grid.transform.PixelSizeX(),
-      setup.grid.epsg ? "EPSG " + std::to_string(setup.grid.epsg) : "its CRS",
-      o.method == FusionMethod::kMedian ? "median" : "adaptive median", o.min_count);
+  core::LogInfo("fuse", "{} DSMs on a {} x {} grid at {} m ({}), {} of >= {} values",
+                o.inputs.size(), setup.grid.width, setup.grid.height,
+                setup.grid.transform.PixelSizeX(),
+                setup.grid.epsg ? "EPSG " + std::to_string(setup.grid.epsg) : "its CRS",
+                o.method == FusionMethod::kMedian ? "median" : "adaptive median", o.min_count);
   return setup;
 }
 
@@ -484,10 +484,11 @@ core::Result<FusionRun> RunFusion(const FusionOptions& o, const tiling::EngineOp
   const bool adaptive = o.method == FusionMethod::kAdaptive;
   const AdaptiveMedianOptions& a = o.adaptive;
   wo.metadata["SAT2DSM_FUSION"] =
-      adaptive ? fmt::format("adaptive median of {} DSMs guided by {} (radius {}, sigma_s {}, "
-                             "sigma_c {}, gamma {}), at least {} values per cell",
-                             o.inputs.size(), std::filesystem::path(o.guide).filename().string(),
-                             a.radius, a.sigma_s, a.sigma_c, a.gamma, o.min_count)
+      adaptive ? fmt::format(
+                     "adaptive median of {} DSMs guided by {} (radius {}, sigma_s {}, "
+                     "sigma_c {}, gamma {}), at least {} values per cell",
+                     o.inputs.size(), std::filesystem::path(o.guide).filename().string(), a.radius,
+                     a.sigma_s, a.sigma_c, a.gamma, o.min_count)
                : fmt::format("median of {} DSMs, at least {} values per cell", o.inputs.size(),
                              o.min_count);
   std::string names;

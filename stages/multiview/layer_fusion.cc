@@ -13,9 +13,9 @@ namespace {
 constexpr float kNanF = std::numeric_limits<float>::quiet_NaN();
 }  // namespace
 
-LayerFusionStage::LayerFusionStage(fusion::FusionMethod method, fusion::AdaptiveMedianOptions options,
-                                   tiling::OutputGrid grid, GuideView guide, double h_min,
-                                   double h_max)
+LayerFusionStage::LayerFusionStage(fusion::FusionMethod method,
+                                   fusion::AdaptiveMedianOptions options, tiling::OutputGrid grid,
+                                   GuideView guide, double h_min, double h_max)
     : method_(method),
       options_(options),
       grid_(std::move(grid)),

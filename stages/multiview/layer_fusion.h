@@ -20,9 +20,9 @@ namespace sat2dsm::stages::multiview {
 // The view whose intensity guides the adaptive median (the most nadir used view).
 struct GuideView {
   core::RpcCamera camera;
-  int source = 0;            // engine source id of its image
-  core::Window extent;       // its pixels
-  double stretch_lo = 0;     // intensity' = (value - stretch_lo) * stretch_gain, about 0..255
+  int source = 0;         // engine source id of its image
+  core::Window extent;    // its pixels
+  double stretch_lo = 0;  // intensity' = (value - stretch_lo) * stretch_gain, about 0..255
   double stretch_gain = 1;
   std::string name;
 };
@@ -41,7 +41,9 @@ class LayerFusionStage : public tiling::FusionStage {
                std::span<core::Raster<float>> extra, tiling::Scratch& scratch) const override;
 
  private:
-  int64_t radius() const { return method_ == fusion::FusionMethod::kAdaptive ? options_.radius : 0; }
+  int64_t radius() const {
+    return method_ == fusion::FusionMethod::kAdaptive ? options_.radius : 0;
+  }
   // The guide over `window` (grid cells) from the median surface `first` (covering it).
   void Guide(const core::Raster<float>& first, const core::Raster<float>& image,
              core::Raster<float>& guide, tiling::Scratch& scratch) const;

@@ -59,11 +59,10 @@ void WriteLike(const std::string& src, const std::string& dst, const PixelFn& f,
       px[static_cast<size_t>(y * in.width() + x)] = f(x, y, in(x, y));
   for (int b = 1; b <= bands; ++b) {
     if (nodata) d->GetRasterBand(b)->SetNoDataValue(*nodata);
-    ASSERT_EQ(d->GetRasterBand(b)->RasterIO(GF_Write, 0, 0, static_cast<int>(in.width()),
-                                            static_cast<int>(in.height()), px.data(),
-                                            static_cast<int>(in.width()),
-                                            static_cast<int>(in.height()), GDT_Float64, 0, 0,
-                                            nullptr),
+    ASSERT_EQ(d->GetRasterBand(b)->RasterIO(
+                  GF_Write, 0, 0, static_cast<int>(in.width()), static_cast<int>(in.height()),
+                  px.data(), static_cast<int>(in.width()), static_cast<int>(in.height()),
+                  GDT_Float64, 0, 0, nullptr),
               CE_None);
   }
   GDALClose(d);
@@ -144,9 +143,9 @@ TEST(BadInput, GeoTiffTruncatedInItsTiles) {
       testing::ExpectCliError("dsm " + s.img(2) + " " + cut + " --out " + out + kAoi, read_failed);
   EXPECT_NE(r.out.find(advice), std::string::npos) << r.out;
   testing::ExpectNoOutput(out);
-  r = testing::ExpectCliError("ortho " + cut + " --dem " + s.truth() + " --out " + out +
-                                  " --no-progress",
-                              "tile 0 [0,0 200x200] in stage ortho: " + read_failed);
+  r = testing::ExpectCliError(
+      "ortho " + cut + " --dem " + s.truth() + " --out " + out + " --no-progress",
+      "tile 0 [0,0 200x200] in stage ortho: " + read_failed);
   EXPECT_NE(r.out.find(advice), std::string::npos) << r.out;
   testing::ExpectNoOutput(out);
 }
@@ -155,8 +154,8 @@ TEST(BadInput, ImageWithoutAnRpc) {
   const testing::TinyScene& s = testing::Tiny();
   testing::TempDir d;
   const std::string plain = d / "plain.tif";
-  ASSERT_TRUE(core::WriteGeoTiff(plain, core::Raster<float>(core::Window{0, 0, 64, 64}, 1.0f), {})
-                  .ok());
+  ASSERT_TRUE(
+      core::WriteGeoTiff(plain, core::Raster<float>(core::Window{0, 0, 64, 64}, 1.0f), {}).ok());
   const std::string msg = plain +
                           ": no RPC found (looked for GeoTIFF RPC tags, .RPB, _RPC.TXT, "
                           "DigitalGlobe .XML and RPC_*.XML sidecars, NITF RPC00B and DIMAP "
@@ -205,9 +204,9 @@ TEST(BadInput, RpcWithNanOrAbsurdCoefficients) {
   });
   const std::string out = d / "x.tif";
   const std::string pair = "dsm " + s.img(2) + " " + s.img(3) + " --out " + out + kAoi;
-  testing::ExpectCliError(pair + " --orientation " + nan,
-                          nan + "/img_03.RPB: RPC LINE_NUM_COEFF coefficient 3 of 20 is nan" +
-                              corrupt);
+  testing::ExpectCliError(
+      pair + " --orientation " + nan,
+      nan + "/img_03.RPB: RPC LINE_NUM_COEFF coefficient 3 of 20 is nan" + corrupt);
   testing::ExpectCliError(pair + " --orientation " + zero,
                           zero +
                               "/img_03.RPB: RPC LINE_DEN_COEFF is all zero (every projection "
@@ -215,9 +214,9 @@ TEST(BadInput, RpcWithNanOrAbsurdCoefficients) {
                               corrupt);
   testing::ExpectCliError(pair + " --orientation " + scale,
                           scale + "/img_03.RPB: RPC HEIGHT_SCALE is missing, zero or not finite");
-  testing::ExpectCliError("ortho " + s.img(3) + " --orientation " + nan + " --dem " + s.truth() +
-                              " --out " + out,
-                          nan + "/img_03.RPB: RPC LINE_NUM_COEFF coefficient 3 of 20 is nan");
+  testing::ExpectCliError(
+      "ortho " + s.img(3) + " --orientation " + nan + " --dem " + s.truth() + " --out " + out,
+      nan + "/img_03.RPB: RPC LINE_NUM_COEFF coefficient 3 of 20 is nan");
   testing::ExpectNoOutput(out);
 }
 
@@ -254,8 +253,8 @@ TEST(BadInput, ImagesThatDoNotOverlapAndAnAoiOutside) {
   moved.lon_off += 0.05;
   ASSERT_TRUE(core::WriteRpb(far + "/img_03.RPB", moved).ok());
   const std::string out = d / "x.tif";
-  testing::ExpectCliError("dsm " + s.img(2) + " " + s.img(3) + " --orientation " + far +
-                              " --out " + out + " --no-progress",
+  testing::ExpectCliError("dsm " + s.img(2) + " " + s.img(3) + " --orientation " + far + " --out " +
+                              out + " --no-progress",
                           "pair img_02 / img_03: the images do not overlap on the ground");
   const testing::CommandResult r = testing::RunCli("dsm " + s.img(2) + " " + s.img(3) +
                                                    " --orientation " + far + " --out " + out);
@@ -288,26 +287,27 @@ TEST(BadInput, MixedSampleTypeIsRefusedMixedBandCountIsFine) {
   const testing::TinyScene& s = testing::Tiny();
   testing::TempDir d;
   const std::string byte = d / "img_03.tif";
-  WriteLike(s.img(3), byte, [](int64_t, int64_t, double v) { return std::floor(v / 8); }, 1,
-            GDT_Byte, 0);
+  WriteLike(
+      s.img(3), byte, [](int64_t, int64_t, double v) { return std::floor(v / 8); }, 1, GDT_Byte, 0);
   const std::string out = d / "x.tif";
-  testing::ExpectCliError("dsm " + s.img(2) + " " + byte + " --orientation " + s.orientation() +
-                              " --out " + out + kAoi,
-                          s.img(2) + " has 11-bit UInt16 samples but " + byte +
-                              " has 8-bit Byte: dsm stretches the pair with one grey mapping, so "
-                              "both need the same sample type; convert one (e.g. gdal_translate "
-                              "-ot UInt16 -scale)");
+  testing::ExpectCliError(
+      "dsm " + s.img(2) + " " + byte + " --orientation " + s.orientation() + " --out " + out + kAoi,
+      s.img(2) + " has 11-bit UInt16 samples but " + byte +
+          " has 8-bit Byte: dsm stretches the pair with one grey mapping, so "
+          "both need the same sample type; convert one (e.g. gdal_translate "
+          "-ot UInt16 -scale)");
   testing::ExpectNoOutput(out);
 
   testing::TempDir d3;
   const std::string rgb = d3 / "img_03.tif";
-  WriteLike(s.img(3), rgb, [](int64_t, int64_t, double v) { return v; }, 3);
+  WriteLike(
+      s.img(3), rgb, [](int64_t, int64_t, double v) { return v; }, 3);
   const std::string one = d / "one.tif", three = d3 / "three.tif";
   const std::string args = " --orientation " + s.orientation() + kAoi;
   ASSERT_EQ(testing::RunCli("dsm " + s.img(2) + " " + s.img(3) + " --out " + one + args).exit_code,
             0);
-  const testing::CommandResult r = testing::RunCli("dsm " + s.img(2) + " " + rgb + " --out " +
-                                                   three + args);
+  const testing::CommandResult r =
+      testing::RunCli("dsm " + s.img(2) + " " + rgb + " --out " + three + args);
   ASSERT_EQ(r.exit_code, 0) << r.out;
   const core::Dataset a = std::move(core::Dataset::Open(one)).value();
   const core::Dataset b = std::move(core::Dataset::Open(three)).value();
@@ -448,10 +448,10 @@ TEST(BadInput, FullDisk) {
   testing::TempDir d;
   const std::string out = d / "x.tif";
   // 32 KiB: less than the DSM (about 100 KiB), more than anything read.
-  testing::CommandResult r = testing::RunCli(
-      "dsm " + s.img(2) + " " + s.img(3) + " --orientation " + s.orientation() + " --out " + out +
-          kAoi,
-      "", 32);
+  testing::CommandResult r =
+      testing::RunCli("dsm " + s.img(2) + " " + s.img(3) + " --orientation " + s.orientation() +
+                          " --out " + out + kAoi,
+                      "", 32);
   testing::ExpectCliError(r, out + ": write failed (");
   EXPECT_NE(r.out.find("); check that the disk has free space"), std::string::npos) << r.out;
   testing::ExpectNoOutput(out);
@@ -459,13 +459,14 @@ TEST(BadInput, FullDisk) {
   const std::string json = d / "e.json";
   testing::ExpectCliError(
       testing::RunCli("eval " + s.truth() + " " + s.truth() + " --json " + json, "", 1),
-      json + ": cannot write (File too large); check that the folder exists, is writable and has "
-             "free space");
+      json +
+          ": cannot write (File too large); check that the folder exists, is writable and has "
+          "free space");
   testing::ExpectNoOutput(json);
   const std::string dir = d / "or";
-  testing::ExpectCliError(testing::RunCli("orient " + s.img(2) + " " + s.img(3) + " --out " + dir,
-                                          "", 1),
-                          dir + "/img_02.RPB: cannot write (File too large)");
+  testing::ExpectCliError(
+      testing::RunCli("orient " + s.img(2) + " " + s.img(3) + " --out " + dir, "", 1),
+      dir + "/img_02.RPB: cannot write (File too large)");
   EXPECT_FALSE(fs::exists(dir + "/orientation.json"));
   for (const auto& e : fs::directory_iterator(dir))
     EXPECT_EQ(e.path().filename().string().find(".tmp."), std::string::npos) << e.path();

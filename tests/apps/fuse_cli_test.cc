@@ -31,7 +31,8 @@ evaluation::ErrorStats Accuracy(const std::string& dsm, const std::string& truth
       .accuracy.all;
 }
 
-// Both DSMs and the orthophotos on the truth grid (200 x 200 cells at 0.5 m), so they share one grid.
+// Both DSMs and the orthophotos on the truth grid (200 x 200 cells at 0.5 m), so they share one
+// grid.
 const char kGrid[] =
     " --aoi-utm 361950 3796350 362050 3796450 --epsg 32611 --resolution 0.5 --threads 2 "
     "--memory-budget 512M --no-progress";
@@ -53,8 +54,8 @@ const PairDsms& Pairs() {
     for (const auto& [i, j] : d->pairs) {
       d->dsms.push_back(d->dir / ("pair_" + std::to_string(i) + std::to_string(j) + ".tif"));
       const testing::CommandResult r =
-          testing::RunCli("dsm " + s.img(i) + " " + s.img(j) + " --orientation " +
-                          s.orientation() + " --out " + d->dsms.back() + kGrid);
+          testing::RunCli("dsm " + s.img(i) + " " + s.img(j) + " --orientation " + s.orientation() +
+                          " --out " + d->dsms.back() + kGrid);
       if (r.exit_code != 0) throw core::Error("dsm failed: " + r.out);
       d->acc.push_back(Accuracy(d->dsms.back(), s.truth()));
       d->all += d->dsms.back() + " ";
@@ -95,8 +96,10 @@ TEST(FuseCli, FusedDsmOfThreePairsAgainstTruth) {
               f.rmse, 100 * f.completeness_1, 100 * f.nodata_fraction);
   const double best_nmad = BestPair([](const evaluation::ErrorStats& a) { return a.nmad; }, true);
   const double best_rmse = BestPair([](const evaluation::ErrorStats& a) { return a.rmse; }, true);
-  const double best_c1 = BestPair([](const evaluation::ErrorStats& a) { return a.completeness_1; }, false);
-  const double least_nodata = BestPair([](const evaluation::ErrorStats& a) { return a.nodata_fraction; }, true);
+  const double best_c1 =
+      BestPair([](const evaluation::ErrorStats& a) { return a.completeness_1; }, false);
+  const double least_nodata =
+      BestPair([](const evaluation::ErrorStats& a) { return a.nodata_fraction; }, true);
   // Measured (seed 1, SGM giving coarse holes the full range, which makes the DSM tile-invariant
   // past the images): inputs nmad 0.305 / 0.357 / 0.208 m, rmse 1.914 / 2.474 / 1.496 m,
   // |err| < 1 m 73.9 / 69.3 / 66.6 %, no data 15.3 / 17.1 / 26.9 %; fused nmad 0.224 m, rmse
@@ -169,8 +172,8 @@ TEST(FuseCli, AdaptiveFusionGuidedByAnOrthophoto) {
   const auto fuse = [&](const std::string& name, const std::string& options) {
     const std::string path = out / name;
     const testing::CommandResult r =
-        testing::RunCli("fuse " + p.all + " --fusion adaptive --guide " + ortho + " --out " +
-                        path + options + " --tile-size 64 --threads 2 --no-progress");
+        testing::RunCli("fuse " + p.all + " --fusion adaptive --guide " + ortho + " --out " + path +
+                        options + " --tile-size 64 --threads 2 --no-progress");
     EXPECT_EQ(r.exit_code, 0) << r.out;
     EXPECT_NE(r.out.find(path + ": adaptive median of 3 DSMs, 40000 cells, "), std::string::npos)
         << r.out;
@@ -201,14 +204,15 @@ TEST(FuseCli, AdaptiveFusionGuidedByAnOrthophoto) {
   EXPECT_LE(a.rmse, m.rmse + 0.04);
   EXPECT_LE(a.nodata_fraction, m.nodata_fraction + 1e-3);  // the same cells get a height
   EXPECT_LE(a.nmad, BestPair([](const evaluation::ErrorStats& e) { return e.nmad; }, true) - 0.05);
-  EXPECT_GE(a.completeness_1,
-            BestPair([](const evaluation::ErrorStats& e) { return e.completeness_1; }, false) + 0.07);
+  EXPECT_GE(
+      a.completeness_1,
+      BestPair([](const evaluation::ErrorStats& e) { return e.completeness_1; }, false) + 0.07);
   // Around the defaults (measured: nmad 0.140-0.179 m, rmse 2.031-2.082 m): the gain does not
   // hang on the tuning; the RMSE moves by a few centimetres either way, too little to choose
   // defaults by.
-  for (const char* options : {" --sigma-s 2.5", " --sigma-s 1.5", " --sigma-c 6", " --sigma-c 24",
-                              " --gamma 0.3", " --gamma 0.7", " --gamma 0.1",
-                              " --fusion-radius 5 --sigma-s 6 --gamma 0.3"}) {
+  for (const char* options :
+       {" --sigma-s 2.5", " --sigma-s 1.5", " --sigma-c 6", " --sigma-c 24", " --gamma 0.3",
+        " --gamma 0.7", " --gamma 0.1", " --fusion-radius 5 --sigma-s 6 --gamma 0.3"}) {
     const evaluation::ErrorStats e = fuse("sweep.tif", options);
     line(options, e);
     EXPECT_LE(e.nmad, m.nmad - 0.05) << options;
@@ -262,15 +266,17 @@ TEST(FuseCli, ErrorsExitOneAndLeaveNoOutput) {
        "e.g. `sat2dsm ortho IMAGE --dem DSM.tif` with the DSMs' --aoi-utm, --epsg and "
        "--resolution)\n"},
       {"fuse " + a + " " + a + " --guide " + b + " --out " + out,
-       "error: fuse: --guide " + b + " is used only with --fusion adaptive (the median needs none)\n"},
+       "error: fuse: --guide " + b +
+           " is used only with --fusion adaptive (the median needs none)\n"},
       {"fuse " + a + " " + a + " --fusion adaptive --guide " + b + " --out " + out,
        "error: " + b + " has the geotransform (361950, 1, 0, 3796450, 0, -1) but " + a +
            " has (361950, 0.5, 0, 3796450, 0, -0.5): the guide must be on the DSMs' grid: make "
            "it with `sat2dsm ortho IMAGE --dem DSM.tif --aoi-utm XMIN YMIN XMAX YMAX --epsg N "
            "--resolution M` of the DSMs' grid\n"},
       {"fuse " + a + " " + a + " --fusion adaptive --guide " + a + " --out " + out,
-       "error: " + a + ": the guide is flat (grey levels 5 .. 5): it cannot steer the adaptive "
-       "median; use --fusion median\n"},
+       "error: " + a +
+           ": the guide is flat (grey levels 5 .. 5): it cannot steer the adaptive "
+           "median; use --fusion median\n"},
       {"fuse " + a + " " + a + " --fusion adaptive --guide " + a + " --gamma 0 --out " + out,
        "error: --gamma 0: give a weight threshold > 0 (the paper's 0.5; >= 1 keeps the centre "
        "cell only)\n"},

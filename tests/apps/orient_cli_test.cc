@@ -61,9 +61,9 @@ TEST(OrientCli, ThreadsDoNotChangeTheResult) {
   testing::TempDir out1, out2;
   const std::string images = dir + "img_01.tif " + dir + "img_02.tif " + dir + "img_03.tif";
   for (const auto& [out, threads] : {std::pair{&out1, 1}, std::pair{&out2, 2}}) {
-    const testing::CommandResult r = RunCli("orient " + images + " --out " + out->path() +
-                                            " --features orb --grid 2 --threads " +
-                                            std::to_string(threads));
+    const testing::CommandResult r =
+        RunCli("orient " + images + " --out " + out->path() +
+               " --features orb --grid 2 --threads " + std::to_string(threads));
     ASSERT_EQ(r.exit_code, 0) << r.out;
   }
   auto bytes = [](const std::filesystem::path& p) {

@@ -88,8 +88,8 @@ TEST(ResumeCli, OrthoSurvivesTenKillsBitIdentical) {
   int killed = 0;
   for (int i = 0; i < 10; ++i) {
     // Increasing random delays after the run's first tile: up to 2, 4, ... 20 ms.
-    const auto extra = std::chrono::microseconds(
-        std::uniform_int_distribution<int>(0, 2000 * (i + 1))(rng));
+    const auto extra =
+        std::chrono::microseconds(std::uniform_int_distribution<int>(0, 2000 * (i + 1))(rng));
     killed += RunAndKill(base + " --threads 2 --resume --out " + out, journal, extra);
     ASSERT_FALSE(fs::exists(out)) << "run " << i << " finished before its kill";
     ASSERT_TRUE(fs::exists(journal));
@@ -98,10 +98,11 @@ TEST(ResumeCli, OrthoSurvivesTenKillsBitIdentical) {
   // Other settings: refused, the journal kept.
   testing::ExpectCliError(
       base + " --resampling nearest --resume --out " + out,
-      journal + ": cannot resume: the interrupted run used different settings: the settings "
-                "(inputs and options other than --resume, --threads, --memory-budget, "
-                "--no-progress); rerun with the same settings, or without --resume to start "
-                "afresh");
+      journal +
+          ": cannot resume: the interrupted run used different settings: the settings "
+          "(inputs and options other than --resume, --threads, --memory-budget, "
+          "--no-progress); rerun with the same settings, or without --resume to start "
+          "afresh");
   ASSERT_TRUE(fs::exists(journal));
   r = testing::RunCli(base + " --threads 2 --resume --out " + out);
   ASSERT_EQ(r.exit_code, 0) << r.out;
@@ -128,8 +129,8 @@ TEST(ResumeCli, DsmKilledOnceResumesBitIdentical) {
   testing::CommandResult r = testing::RunCli(base + " --threads 1 --out " + ref);
   ASSERT_EQ(r.exit_code, 0) << r.out;
   const std::string journal = out + ".partial.tiles";
-  EXPECT_TRUE(RunAndKill(base + " --threads 2 --out " + out, journal,
-                         std::chrono::milliseconds(300)));
+  EXPECT_TRUE(
+      RunAndKill(base + " --threads 2 --out " + out, journal, std::chrono::milliseconds(300)));
   ASSERT_FALSE(fs::exists(out));
   r = testing::RunCli(base + " --threads 2 --resume --out " + out);
   ASSERT_EQ(r.exit_code, 0) << r.out;

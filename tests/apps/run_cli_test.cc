@@ -63,8 +63,7 @@ TEST(RunCli, SimulatedSceneAgainstTheTruth) {
   const Scene& s = Seed2();
   testing::TempDir out;
   const std::string ada = out / "adaptive", med = out / "median", heu = out / "heuristic";
-  testing::CommandResult r =
-      testing::RunCli(RunArgs(s, ada, "--truth " + s.path("truth_dsm.tif")));
+  testing::CommandResult r = testing::RunCli(RunArgs(s, ada, "--truth " + s.path("truth_dsm.tif")));
   ASSERT_EQ(r.exit_code, 0) << r.out;
   EXPECT_NE(r.out.find("2 pairs fused (img_02-img_03, img_02-img_04) by the adaptive median"),
             std::string::npos)
@@ -76,9 +75,9 @@ TEST(RunCli, SimulatedSceneAgainstTheTruth) {
   ASSERT_EQ(r.exit_code, 0) << r.out;
 
   // Outputs: every product, the corrected RPCs of the oriented views, the effective config.
-  for (const std::string f : {"dsm.tif", "count.tif", "ortho.tif", "pairs.json", "report.json",
-                              "config.yaml", "rpc/orientation.json", "rpc/img_02.RPB",
-                              "rpc/img_03.RPB", "rpc/img_04.RPB"})
+  for (const std::string f :
+       {"dsm.tif", "count.tif", "ortho.tif", "pairs.json", "report.json", "config.yaml",
+        "rpc/orientation.json", "rpc/img_02.RPB", "rpc/img_03.RPB", "rpc/img_04.RPB"})
     EXPECT_TRUE(fs::exists(ada + "/" + f)) << f;
   EXPECT_FALSE(fs::exists(ada + "/work"));   // the sample DSMs are not kept
   EXPECT_FALSE(fs::exists(ada + "/pairs"));  // nor the pair DSMs (--keep-pair-dsms)
@@ -110,19 +109,19 @@ TEST(RunCli, SimulatedSceneAgainstTheTruth) {
   const evaluation::ErrorStats a = Accuracy(ada + "/dsm.tif", s.path("truth_dsm.tif"));
   const evaluation::ErrorStats m = Accuracy(med + "/dsm.tif", s.path("truth_dsm.tif"));
   const evaluation::ErrorStats h = Accuracy(heu + "/dsm.tif", s.path("truth_dsm.tif"));
-  std::printf("adaptive: rmse %.3f nmad %.3f <1m %.1f%%; median: rmse %.3f nmad %.3f <1m %.1f%%; "
-              "heuristic ranking: rmse %.3f\n",
-              a.rmse, a.nmad, 100 * a.completeness_1, m.rmse, m.nmad, 100 * m.completeness_1,
-              h.rmse);
+  std::printf(
+      "adaptive: rmse %.3f nmad %.3f <1m %.1f%%; median: rmse %.3f nmad %.3f <1m %.1f%%; "
+      "heuristic ranking: rmse %.3f\n",
+      a.rmse, a.nmad, 100 * a.completeness_1, m.rmse, m.nmad, 100 * m.completeness_1, h.rmse);
   // Measured: adaptive rmse 1.433 m, nmad 0.329 m, 84.0% within 1 m; median 1.445 / 0.381 m,
   // 82.8%. Margins: 0.09 m on the RMSE, 0.04 m on the NMAD, 2 points.
   EXPECT_LT(a.rmse, 1.52);
   EXPECT_LT(a.nmad, 0.37);
   EXPECT_GT(a.completeness_1, 0.82);
-  EXPECT_LT(a.nmad, m.nmad - 0.02);                   // the adaptive median's smoothness
-  EXPECT_LT(a.rmse, m.rmse + 0.02);                   // and no worse in RMSE
+  EXPECT_LT(a.nmad, m.nmad - 0.02);  // the adaptive median's smoothness
+  EXPECT_LT(a.rmse, m.rmse + 0.02);  // and no worse in RMSE
   EXPECT_GE(a.completeness_1, m.completeness_1);
-  EXPECT_LE(a.rmse, h.rmse + 0.01);                   // learned no worse than heuristic
+  EXPECT_LE(a.rmse, h.rmse + 0.01);  // learned no worse than heuristic
 }
 
 TEST(RunCli, OneAndTwoThreadsGiveTheSameDsm) {

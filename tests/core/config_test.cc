@@ -21,9 +21,8 @@ struct Values {
 };
 
 void Declare(ConfigSchema& s, Values& v) {
-  s.Add("fusion.gamma", &v.gamma, "threshold", [](double g) {
-    return g >= 0 && g <= 1 ? "" : std::string("must be in [0, 1]");
-  });
+  s.Add("fusion.gamma", &v.gamma, "threshold",
+        [](double g) { return g >= 0 && g <= 1 ? "" : std::string("must be in [0, 1]"); });
   s.Add("pairs", &v.pairs, "K");
   s.Add("keep", &v.keep, "keep");
   s.Add("fusion.method", &v.method, "method", {"adaptive", "median"});

@@ -37,9 +37,9 @@ std::vector<fs::path> FilesUnder(const std::string& rel) {
 void ExpectSameCoefficients(const RpcCoefficients& a, const RpcCoefficients& b,
                             const std::string& what) {
   const std::pair<double, double> scalars[] = {
-      {a.line_off, b.line_off},     {a.samp_off, b.samp_off},     {a.lat_off, b.lat_off},
-      {a.lon_off, b.lon_off},       {a.height_off, b.height_off}, {a.line_scale, b.line_scale},
-      {a.samp_scale, b.samp_scale}, {a.lat_scale, b.lat_scale},   {a.lon_scale, b.lon_scale},
+      {a.line_off, b.line_off},        {a.samp_off, b.samp_off},     {a.lat_off, b.lat_off},
+      {a.lon_off, b.lon_off},          {a.height_off, b.height_off}, {a.line_scale, b.line_scale},
+      {a.samp_scale, b.samp_scale},    {a.lat_scale, b.lat_scale},   {a.lon_scale, b.lon_scale},
       {a.height_scale, b.height_scale}};
   for (const auto& [x, y] : scalars) EXPECT_EQ(x, y) << what;
   EXPECT_EQ(a.line_num, b.line_num) << what;
@@ -79,12 +79,15 @@ TEST(RpcFuzzCorpus, TextSeedsParseLikeTheirFiles) {
 // relative).
 TEST(RpcFuzzCorpus, NitfSeedCarriesTheRpbItWasWrittenFrom) {
   SAT2DSM_REQUIRE_FILE(testing::DataPath("rpc-formats/gdal/md_dg.RPB"));
-  const LoadedRpc nitf = LoadRpc(testing::SourcePath("tests/fuzz/corpus/nitf/md_dg_8x8.ntf")).value();
+  const LoadedRpc nitf =
+      LoadRpc(testing::SourcePath("tests/fuzz/corpus/nitf/md_dg_8x8.ntf")).value();
   const LoadedRpc rpb = LoadRpc(testing::DataPath("rpc-formats/gdal/md_dg.RPB")).value();
   EXPECT_EQ(nitf.source, "NITF RPC00B");
   EXPECT_EQ(nitf.width, 8);
   const RpcCoefficients &a = nitf.coefficients, &b = rpb.coefficients;
-  auto near = [](double x, double y) { return std::abs(x - y) <= 1e-6 * std::max(1.0, std::abs(y)); };
+  auto near = [](double x, double y) {
+    return std::abs(x - y) <= 1e-6 * std::max(1.0, std::abs(y));
+  };
   EXPECT_TRUE(near(a.line_off, b.line_off) && near(a.samp_off, b.samp_off) &&
               near(a.lat_off, b.lat_off) && near(a.lon_off, b.lon_off) &&
               near(a.height_off, b.height_off) && near(a.line_scale, b.line_scale) &&

@@ -331,17 +331,19 @@ TEST(EngineResume, StoppedRunResumesBitIdenticalComputingOnlyTheRest) {
   other.settings = "warp+box --resolution 2";
   r = f.MakeEngine(other)->RunToFile(p, f.grid, out, wo);
   EXPECT_EQ(r.message(),
-            out + ".partial.tiles: cannot resume: the interrupted run used different settings: "
-                  "the settings (inputs and options other than --resume, --threads, "
-                  "--memory-budget, --no-progress); rerun with the same settings, or without "
-                  "--resume to start afresh");
+            out +
+                ".partial.tiles: cannot resume: the interrupted run used different settings: "
+                "the settings (inputs and options other than --resume, --threads, "
+                "--memory-budget, --no-progress); rerun with the same settings, or without "
+                "--resume to start afresh");
   other.settings = o.settings;
   other.tile_size = 64;
   r = f.MakeEngine(other)->RunToFile(p, f.grid, out, wo);
   EXPECT_EQ(r.message(),
-            out + ".partial.tiles: cannot resume: the interrupted run used different settings: "
-                  "--tile-size 32 (now 64); rerun with the same settings, or without --resume "
-                  "to start afresh");
+            out +
+                ".partial.tiles: cannot resume: the interrupted run used different settings: "
+                "--tile-size 32 (now 64); rerun with the same settings, or without --resume "
+                "to start afresh");
 
   // Resumed (on 1 thread: --threads does not identify the run): the journaled tiles never
   // reach the stage, the rest do, and the product is bit-identical to the uninterrupted run.
@@ -395,8 +397,9 @@ TEST(EngineResume, TornTailIsDroppedAndABadHeaderRefused) {
   // A journal whose header is not one: refused (never silently recomputed from scratch).
   core::WriteFileAtomic(journal, "garbage\n").ThrowIfError();
   r = f.MakeEngine(o)->RunToFile(p, f.grid, out, wo);
-  EXPECT_EQ(r.message(), journal + ": not a readable resume journal (bad header); delete it, or "
-                                   "run without --resume to start afresh");
+  EXPECT_EQ(r.message(), journal +
+                             ": not a readable resume journal (bad header); delete it, or "
+                             "run without --resume to start afresh");
   // Without --resume the leftover is replaced.
   o.resume = false;
   r = f.MakeEngine(o)->RunToFile(p, f.grid, out, wo);

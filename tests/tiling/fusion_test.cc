@@ -173,9 +173,9 @@ TEST(EngineFusion, WindowedFusionWithItsOwnSourceIsSeamless) {
   testing::ExpectSeamless(testing::RunSeamSuite(f.Runner(p), f.grid.full_window(), Base()));
   EngineOptions no_halo = Base();
   no_halo.drop_halo = true;
-  EXPECT_EQ(testing::CountDiffering(
-                testing::RunSeamSuite(f.Runner(p), f.grid.full_window(), no_halo)),
-            12);
+  EXPECT_EQ(
+      testing::CountDiffering(testing::RunSeamSuite(f.Runner(p), f.grid.full_window(), no_halo)),
+      12);
 }
 
 TEST(EngineFusion, ExtraLayersReachTheSinkAndTheFiles) {
@@ -189,14 +189,14 @@ TEST(EngineFusion, ExtraLayersReachTheSinkAndTheFiles) {
   core::Raster<float> count(f.grid.full_window(), kNan);
   ASSERT_TRUE(f.MakeEngine(o)
                   ->RunLayers(p, f.grid,
-                        [&](std::span<const core::Raster<float>> layers) {
-                          EXPECT_EQ(layers.size(), 2u);
-                          const core::Window& w = layers[1].window();
-                          for (int64_t y = 0; y < w.height; ++y)
-                            for (int64_t x = 0; x < w.width; ++x)
-                              count(w.x0 + x, w.y0 + y) = layers[1](x, y);
-                          return core::Status::Ok();
-                        })
+                              [&](std::span<const core::Raster<float>> layers) {
+                                EXPECT_EQ(layers.size(), 2u);
+                                const core::Window& w = layers[1].window();
+                                for (int64_t y = 0; y < w.height; ++y)
+                                  for (int64_t x = 0; x < w.width; ++x)
+                                    count(w.x0 + x, w.y0 + y) = layers[1](x, y);
+                                return core::Status::Ok();
+                              })
                   .ok());
   int64_t hist[4] = {0, 0, 0, 0};
   for (float v : count.values()) hist[std::clamp(static_cast<int>(v), 0, 3)] += 1;
@@ -258,9 +258,8 @@ TEST(EngineFusion, ErrorInOneBranchStopsTheRunWithTheTileId) {
   EngineOptions o = Base();
   o.tile_size = 64;
   o.threads = 2;
-  core::Result<RunReport> r =
-      f.MakeEngine(o)->RunLayers(f.Fused(true, /*failing=*/true), f.grid,
-                                 [](const auto&) { return core::Status::Ok(); });
+  core::Result<RunReport> r = f.MakeEngine(o)->RunLayers(
+      f.Fused(true, /*failing=*/true), f.grid, [](const auto&) { return core::Status::Ok(); });
   ASSERT_FALSE(r.ok());
   // Pixel (200, 10) is in tile column 3, row 0 of the 6-wide tile grid; with the box halo the
   // branch windows of tiles 2 and 4 do not reach it (their needed windows end at 194 / start at

@@ -341,8 +341,8 @@ TEST(PairDsm, WholePipelinePassesTheSeamSuite) {
     return setup.engine->Run(setup.pipeline(), setup.plan.grid, sink);
   };
   const std::vector<testing::SeamComparison> blocks = testing::RunSeamSuite(
-      run_blocks, grid, base, {{64, 1, false, 0}, {64, 2, true, 99}, {97, 1, false, 0},
-                               {97, 2, true, 98}});
+      run_blocks, grid, base,
+      {{64, 1, false, 0}, {64, 2, true, 99}, {97, 1, false, 0}, {97, 2, true, 98}});
   for (const testing::SeamComparison& c : blocks)
     std::printf("40 m blocks, %s: %lld of %lld cells not bit-identical to one tile\n",
                 c.variant.c_str(), static_cast<long long>(c.differing),
@@ -402,10 +402,11 @@ TEST(PairDsm, GridPastTheImagesPassesTheSeamSuite) {
   const std::vector<testing::SeamComparison> res_cmp = testing::RunSeamSuite(
       run, grid, Quiet(), {{64, 1, false, 0}, {256, 2, true, 256}, {97, 1, false, 0}});
   for (const testing::SeamComparison& c : res_cmp)
-    std::printf("grid 40 m past the images, %s: %lld of %lld cells not bit-identical to one tile, "
-                "max |diff| %.4f m\n",
-                c.variant.c_str(), static_cast<long long>(c.differing),
-                static_cast<long long>(c.pixels), c.max_abs_diff);
+    std::printf(
+        "grid 40 m past the images, %s: %lld of %lld cells not bit-identical to one tile, "
+        "max |diff| %.4f m\n",
+        c.variant.c_str(), static_cast<long long>(c.differing), static_cast<long long>(c.pixels),
+        c.max_abs_diff);
   testing::ExpectSeamless({res_cmp[0], res_cmp[1]});
   // Known residual (not explained yet): at tiles 97, 128 and 160 the same 27 cells of one roof
   // edge, 14..33 cells from a tile corner and 20..33 cells inside the footprint's east edge,
@@ -416,8 +417,7 @@ TEST(PairDsm, GridPastTheImagesPassesTheSeamSuite) {
 
   // The case is real: the widened strips hold no data (beyond the footprint, 10 m of slack for
   // the footprint's height), the footprint mostly does.
-  const core::Raster<float> one =
-      testing::RunIntoRaster(run, Quiet(1024, 1), grid).value().first;
+  const core::Raster<float> one = testing::RunIntoRaster(run, Quiet(1024, 1), grid).value().first;
   int64_t strip = 0, strip_valid = 0, inside = 0, inside_valid = 0;
   const int64_t slack = static_cast<int64_t>(std::lround(10 / res));
   for (int64_t y = 0; y < grid.height; ++y)

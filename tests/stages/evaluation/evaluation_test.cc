@@ -393,8 +393,8 @@ Holed MakeHoledDsm(double origin_dx, double origin_dy, uint32_t seed) {
       const double e = noise(rng);
       const bool hole = u01(rng) < 0.05;
       h.noise(c, r) = hole ? kNaN : static_cast<float>(e);
-      h.dsm.z(c, r) = hole ? kNaN : static_cast<float>(Terrain(x + 2.0 * kShiftCols,
-                                                               y - 2.0 * kShiftRows) + e);
+      h.dsm.z(c, r) =
+          hole ? kNaN : static_cast<float>(Terrain(x + 2.0 * kShiftCols, y - 2.0 * kShiftRows) + e);
     }
   return h;
 }

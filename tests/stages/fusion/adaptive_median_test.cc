@@ -92,8 +92,8 @@ int64_t Differing(const core::Raster<float>& a, const core::Raster<float>& b) {
 
 core::Raster<float> Fuse(const std::vector<core::Raster<float>>& layers,
                          const std::vector<core::Raster<float>>& guide,
-                        const AdaptiveMedianOptions& o, const core::Window& out,
-                        core::Raster<float>* count = nullptr) {
+                         const AdaptiveMedianOptions& o, const core::Window& out,
+                         core::Raster<float>* count = nullptr) {
   core::Raster<float> r(out);
   tiling::Scratch scratch;
   AdaptiveMedian(layers, guide, o, r, count, scratch);
@@ -342,8 +342,7 @@ TEST(AdaptiveFusion, FusionNodeOverBranchesEqualsTheSourceStage) {
   for (const auto& b : pass) p.branches.push_back(b.get());
   p.fusion = &fusion;
   core::Raster<float> count(l, -1.0f);
-  const ::sat2dsm::testing::SeamRunner run = [&](const tiling::EngineOptions& e,
-                                                 const auto& sink) {
+  const ::sat2dsm::testing::SeamRunner run = [&](const tiling::EngineOptions& e, const auto& sink) {
     tiling::Engine engine(e);
     for (const std::string& path : o.inputs)
       engine.AddSource(std::move(tiling::RasterSource::Open(path, 1, e.block_size)).value());

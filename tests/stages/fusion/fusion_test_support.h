@@ -29,7 +29,8 @@ inline core::GeoTiffOptions GridOptions(int epsg = 32631, double x0 = kX0) {
 
 // Heights 100 .. 140 m with holes: a fraction `holes` of the cells NaN; whole metres when
 // `integer` (for the Int16 input).
-inline core::Raster<float> Planted(int64_t w, int64_t h, uint32_t seed, double holes, bool integer) {
+inline core::Raster<float> Planted(int64_t w, int64_t h, uint32_t seed, double holes,
+                                   bool integer) {
   std::mt19937 rng(seed);
   std::uniform_real_distribution<float> z(100.0f, 140.0f);
   std::uniform_real_distribution<double> u(0, 1);

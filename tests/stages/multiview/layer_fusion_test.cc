@@ -82,8 +82,8 @@ struct Fixture {
   GuideView Guide(int source) const {
     const core::Dataset ds = core::Dataset::Open(image).value();
     // The simulator's 11-bit grey levels to about 0..255.
-    return {core::LoadRpcCamera(image).value(), source, ds.full_window(), 0, 255.0 / 2047.0,
-            "img_02"};
+    return {
+        core::LoadRpcCamera(image).value(), source, ds.full_window(), 0, 255.0 / 2047.0, "img_02"};
   }
   // Runs the fusion of the three layers through the engine into memory.
   core::Result<std::pair<core::Raster<float>, tiling::RunReport>> Run(
@@ -159,9 +159,10 @@ TEST(LayerFusion, AdaptiveMedianAgainstTheTruth) {
   ASSERT_TRUE(med.ok()) << med.message();
   ASSERT_TRUE(ada.ok()) << ada.message();
   const Errors m = Compare(med->first, f.truth.z), a = Compare(ada->first, f.truth.z);
-  std::printf("median: rmse %.3f m, nmad %.3f m, no data %.2f%%; adaptive: rmse %.3f m, nmad "
-              "%.3f m, no data %.2f%%\n",
-              m.rmse, m.nmad, 100 * m.nodata, a.rmse, a.nmad, 100 * a.nodata);
+  std::printf(
+      "median: rmse %.3f m, nmad %.3f m, no data %.2f%%; adaptive: rmse %.3f m, nmad "
+      "%.3f m, no data %.2f%%\n",
+      m.rmse, m.nmad, 100 * m.nodata, a.rmse, a.nmad, 100 * a.nodata);
   // Measured: median nmad 0.211 m (rmse 0.489 m), adaptive nmad 0.045 m (rmse 0.633 m).
   EXPECT_NEAR(m.nmad, 0.67 * 0.3, 0.03);  // the median of three normals, analytically
   EXPECT_LT(a.nmad, 0.06);                // 4.7x below the median's; margin 0.015 m
