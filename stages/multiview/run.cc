@@ -16,8 +16,8 @@
 #include "stages/evaluation/dem_grid.h"
 #include "stages/evaluation/evaluate.h"
 #include "stages/fusion/fusion.h"
-#include "stages/ortho/ortho.h"
 #include "stages/orientation/registration.h"
+#include "stages/ortho/ortho.h"
 #include "tiling/footprint.h"
 #include "tiling/memory.h"
 
@@ -95,7 +95,8 @@ core::Result<RunPlan> PlanViews(const RunOptions& o) {
     const auto& a = *o.aoi_lonlat;
     p.epsg = o.epsg ? o.epsg : tiling::UtmEpsgForLonLat(0.5 * (a[0] + a[2]), 0.5 * (a[1] + a[3]));
   } else {
-    p.epsg = o.aoi_utm ? o.epsg : (o.epsg ? o.epsg : tiling::UtmEpsgForLonLat(centre.x(), centre.y()));
+    p.epsg =
+        o.aoi_utm ? o.epsg : (o.epsg ? o.epsg : tiling::UtmEpsgForLonLat(centre.x(), centre.y()));
   }
   core::Result<std::string> wkt = tiling::WktFromEpsg(p.epsg);
   if (!wkt.ok()) return wkt.status();
@@ -174,8 +175,9 @@ void HeightsFromTiePoints(const RunOptions& o, const orientation::OrientResult& 
     if (std::isfinite(q.z())) h.push_back(q.z());
   p.tie_points = static_cast<int>(h.size());
   if (h.size() < 20) {
-    core::LogWarn("run", "only {} tie points on the ground: the height range stays the RPCs' "
-                         "[{:.0f}, {:.0f}] m (give --height-range to narrow it)",
+    core::LogWarn("run",
+                  "only {} tie points on the ground: the height range stays the RPCs' "
+                  "[{:.0f}, {:.0f}] m (give --height-range to narrow it)",
                   h.size(), p.h_min, p.h_max);
     p.height_source = "rpc validity";
     return;
@@ -233,10 +235,9 @@ core::Result<std::array<double, 4>> SampleExtent(const std::string& sample, cons
     y.push_back(gy);
   }
   tiling::CrsTransform(s->wkt, p.grid.wkt).Transform(4, x.data(), y.data());
-  std::array<double, 4> b = {*std::min_element(x.begin(), x.end()),
-                             *std::min_element(y.begin(), y.end()),
-                             *std::max_element(x.begin(), x.end()),
-                             *std::max_element(y.begin(), y.end())};
+  std::array<double, 4> b = {
+      *std::min_element(x.begin(), x.end()), *std::min_element(y.begin(), y.end()),
+      *std::max_element(x.begin(), x.end()), *std::max_element(y.begin(), y.end())};
   const std::array<double, 4> in = {std::max(b[0], p.aoi[0]), std::max(b[1], p.aoi[1]),
                                     std::min(b[2], p.aoi[2]), std::min(b[3], p.aoi[3])};
   if (!(in[2] - in[0] >= 10 * p.resolution) || !(in[3] - in[1] >= 10 * p.resolution))
@@ -246,10 +247,10 @@ core::Result<std::array<double, 4>> SampleExtent(const std::string& sample, cons
         sample, b[0], b[2], b[1], b[3], p.aoi[0], p.aoi[2], p.aoi[1], p.aoi[3], p.epsg));
   // Whole cells of the run's grid, so that the sample DSMs line up with it.
   const double r = p.resolution;
-  return std::array<double, 4>{
-      p.aoi[0] + std::ceil((in[0] - p.aoi[0]) / r) * r, p.aoi[1] + std::ceil((in[1] - p.aoi[1]) / r) * r,
-      p.aoi[0] + std::floor((in[2] - p.aoi[0]) / r) * r,
-      p.aoi[1] + std::floor((in[3] - p.aoi[1]) / r) * r};
+  return std::array<double, 4>{p.aoi[0] + std::ceil((in[0] - p.aoi[0]) / r) * r,
+                               p.aoi[1] + std::ceil((in[1] - p.aoi[1]) / r) * r,
+                               p.aoi[0] + std::floor((in[2] - p.aoi[0]) / r) * r,
+                               p.aoi[1] + std::floor((in[3] - p.aoi[1]) / r) * r};
 }
 
 // The learned ranking (and the sample DSMs the registration fuses): each pair of `scored` made
@@ -260,8 +261,7 @@ core::Result<std::map<int, std::string>> ScoreOnSample(const RunOptions& o, RunP
                                                        const std::string& relative_dir,
                                                        const std::string& work_dir,
                                                        const tiling::EngineOptions& eo) {
-  core::Result<std::array<double, 4>> extent = SampleExtent(o.lidar_sample, p);
-  if (!extent.ok()) return extent.status();
+  const std::array<double, 4> extent = *p.sample_extent;
   core::Result<evaluation::DemGrid> sample = evaluation::LoadDem(o.lidar_sample);
   if (!sample.ok()) return sample.status();
   std::map<int, std::string> paths;
@@ -271,7 +271,7 @@ core::Result<std::map<int, std::string>> ScoreOnSample(const RunOptions& o, RunP
     pairs::PairCandidate& c = p.candidates[static_cast<size_t>(k)];
     const std::string out = (fs::path(work_dir) / ("sample_" + PairName(p, c) + ".tif")).string();
     core::Result<dsm::DsmRun> r =
-        dsm::RunDsm(PairOptions(o, p, c, relative_dir, *extent, out, false), quiet);
+        dsm::RunDsm(PairOptions(o, p, c, relative_dir, extent, out, false), quiet);
     if (!r.ok()) {
       c.reason = "sample DSM failed: " + r.message();
       core::LogWarn("run", "pair {}: {}", PairName(p, c), c.reason);
@@ -315,6 +315,210 @@ std::vector<int> UsedCandidates(const std::vector<pairs::PairCandidate>& c) {
   return used;
 }
 
+// The views the orientation pairs tie (a view no candidate uses is left out), oriented by the
+// tie points of those pairs only; the result is written to `dir`.
+struct Oriented {
+  std::vector<std::string> images;  // the oriented views, in input order
+  orientation::OrientResult result;
+};
+Oriented OrientUsedViews(const RunOptions& o, const RunPlan& p, const std::string& dir) {
+  std::set<int> views;
+  for (const auto& [a, b] : p.orientation_pairs) views.insert({a, b});
+  std::map<int, int> index;  // input view -> oriented view
+  Oriented r;
+  for (const int v : views) {
+    index[v] = static_cast<int>(r.images.size());
+    r.images.push_back(o.images[static_cast<size_t>(v)]);
+  }
+  orientation::OrientOptions oo = o.orient;
+  for (const auto& [a, b] : p.orientation_pairs) oo.pairs.emplace_back(index[a], index[b]);
+  oo.reference_dsm = o.reference_dsm;
+  r.result = orientation::Orient(r.images, oo);
+  orientation::WriteOrientation(r.result, oo, dir);
+  return r;
+}
+
+// The selection by the sample (learned, or the heuristic's K) and the registration to it: the
+// selected pairs' sample-extent DSMs fused and registered, the shift composed after the relative
+// orientation of `relative_dir` and written to `rpc_dir`.
+core::Status SelectAndRegister(const RunOptions& o, bool learned,
+                               const std::vector<std::string>& images,
+                               const std::string& relative_dir, const std::string& work,
+                               const std::string& rpc_dir, const tiling::EngineOptions& eo,
+                               RunPlan& p) {
+  const std::vector<int> scored = UsedCandidates(p.candidates);
+  core::Result<std::map<int, std::string>> sample_dsms =
+      ScoreOnSample(o, p, scored, relative_dir, work, eo);
+  if (!sample_dsms.ok()) return sample_dsms.status();
+  if (learned) {
+    if (core::Status s = pairs::RankBySample(p.candidates, o.selection); !s.ok()) return s;
+  } else if (core::Status s = pairs::RankHeuristic(p.candidates, o.selection); !s.ok()) {
+    return s;
+  }
+  fusion::FusionOptions fo;
+  for (const int k : UsedCandidates(p.candidates))
+    if (sample_dsms->count(k)) fo.inputs.push_back(sample_dsms->at(k));
+  if (fo.inputs.empty())
+    return core::Status::Failure("--lidar-sample " + o.lidar_sample +
+                                 ": no selected pair has a DSM over the sample");
+  fo.out = (fs::path(work) / "sample_fused.tif").string();
+  tiling::EngineOptions quiet = eo;
+  quiet.progress = false;
+  if (core::Result<fusion::FusionRun> f = fusion::RunFusion(fo, quiet); !f.ok()) return f.status();
+  orientation::OrientOptions ro = o.orient;
+  ro.orientation_dir = relative_dir;
+  ro.reference_dsm = o.lidar_sample;
+  ro.dsm = fo.out;
+  ro.pairs.clear();
+  const orientation::OrientResult registered = orientation::Orient(images, ro);
+  orientation::WriteOrientation(registered, ro, rpc_dir);
+  return core::Status::Ok();
+}
+
+// The most nadir view of the used pairs: its intensity guides the adaptive fusion.
+int MostNadirUsedView(const RunPlan& p) {
+  int best = -1;
+  for (const int k : p.used)
+    for (const int v :
+         {p.candidates[static_cast<size_t>(k)].view1, p.candidates[static_cast<size_t>(k)].view2})
+      if (best < 0 || p.views[static_cast<size_t>(v)].look.incidence_deg <
+                          p.views[static_cast<size_t>(best)].look.incidence_deg)
+        best = v;
+  return best;
+}
+
+// Valid and hole-filled cells of the written products, read back in strips.
+void CountCells(const std::string& dsm_path, const std::string& count_path, RunResult& res) {
+  const core::Dataset d = core::Dataset::Open(dsm_path).value();
+  const core::Dataset c = core::Dataset::Open(count_path).value();
+  for (int64_t y = 0; y < d.height(); y += 256) {
+    const core::Window w{0, y, d.width(), std::min<int64_t>(256, d.height() - y)};
+    const core::Raster<float> a = d.ReadFloat(w, 1, kNanF), b = c.ReadFloat(w, 1, kNanF);
+    for (size_t i = 0; i < a.size(); ++i) {
+      res.valid_cells += std::isfinite(a.data()[i]) ? 1 : 0;
+      res.filled_cells += std::isfinite(a.data()[i]) && b.data()[i] == 0 ? 1 : 0;
+    }
+  }
+  res.cells = d.width() * d.height();
+}
+
+// The orthophoto of the guide view on the fused DSM, DIR/ortho.tif.
+core::Status WriteOrtho(const RunOptions& o, const RunPlan& p, const std::string& dsm_path,
+                        const std::string& dir, const std::string& work,
+                        const tiling::EngineOptions& eo) {
+  ortho::OrthoOptions oo;
+  oo.image = o.images[static_cast<size_t>(p.guide_view)];
+  oo.band = o.band;
+  oo.dem = dsm_path;
+  oo.out = (fs::path(dir) / "ortho.tif").string();
+  oo.orientation = (fs::path(dir) / "rpc").string();
+  oo.report = (fs::path(work) / "ortho.report.json").string();
+  tiling::EngineOptions quiet = eo;
+  quiet.progress = false;
+  core::Result<tiling::RunReport> r = ortho::RunOrtho(oo, quiet);
+  return r.ok() ? core::Status::Ok() : r.status();
+}
+
+// The evaluation's figures of `dsm_path` against `truth` (least squares, 6 m blunders).
+core::Result<nlohmann::json> AccuracyAgainst(const std::string& dsm_path,
+                                             const std::string& truth) {
+  core::Result<evaluation::DemGrid> d = evaluation::LoadDem(dsm_path);
+  core::Result<evaluation::DemGrid> t = evaluation::LoadDem(truth);
+  if (!d.ok()) return d.status();
+  if (!t.ok()) return core::Status::Failure("--truth " + truth + ": " + t.message());
+  const evaluation::EvaluateOptions eval;
+  core::Result<evaluation::Evaluation> e = evaluation::Evaluate(*d, *t, eval);
+  if (!e.ok()) return core::Status::Failure("--truth " + truth + ": " + e.message());
+  return evaluation::ToJson(*e, *t, eval);
+}
+
+// The dense pass's stages and their pipeline: one PairDsmStage branch per used pair (the views'
+// images registered with `engine` once each), the fusion node guided by p.guide_view, the fill.
+struct DenseGraph {
+  std::vector<std::unique_ptr<dsm::PairDsmStage>> stages;
+  std::unique_ptr<LayerFusionStage> fusion;
+  std::unique_ptr<dsm::HoleFillStage> fill;
+  tiling::Pipeline pipeline;
+};
+core::Result<std::unique_ptr<DenseGraph>> BuildDenseGraph(const RunOptions& o, const RunPlan& p,
+                                                          const std::string& rpc_dir,
+                                                          const tiling::EngineOptions& eo,
+                                                          tiling::Engine& engine) {
+  auto g = std::make_unique<DenseGraph>();
+  std::map<int, int> source_of_view;
+  std::optional<GuideView> guide;
+  for (const int k : p.used) {
+    const pairs::PairCandidate& c = p.candidates[static_cast<size_t>(k)];
+    const dsm::DsmOptions d = PairOptions(o, p, c, rpc_dir, p.aoi, "(graph)", true);
+    core::Result<dsm::DsmPlan> plan = dsm::PlanDsm(d);
+    if (!plan.ok()) return core::Status::Failure("pair " + PairName(p, c) + ": " + plan.message());
+    for (const int v : {c.view1, c.view2})
+      if (!source_of_view.count(v)) {
+        core::Result<std::unique_ptr<tiling::RasterSource>> s =
+            tiling::RasterSource::Open(o.images[static_cast<size_t>(v)], o.band, eo.block_size);
+        if (!s.ok()) return s.status();
+        source_of_view[v] = engine.AddSource(std::move(s).value());
+      }
+    if (!guide && (c.view1 == p.guide_view || c.view2 == p.guide_view))
+      guide = GuideView{c.view1 == p.guide_view ? *plan->camera1 : *plan->camera2,
+                        source_of_view.at(p.guide_view),
+                        p.extents[static_cast<size_t>(p.guide_view)],
+                        plan->stretch_lo,
+                        plan->stretch_gain,
+                        p.stems[static_cast<size_t>(p.guide_view)]};
+    g->stages.push_back(std::make_unique<dsm::PairDsmStage>(
+        std::move(plan).value(), d, source_of_view.at(c.view1), source_of_view.at(c.view2)));
+  }
+  g->fusion =
+      std::make_unique<LayerFusionStage>(o.fusion, o.adaptive, p.grid, *guide, p.h_min, p.h_max);
+  for (const auto& s : g->stages) g->pipeline.branches.push_back(s.get());
+  g->pipeline.fusion = g->fusion.get();
+  if (o.fill_radius > 0) {
+    g->fill = std::make_unique<dsm::HoleFillStage>(o.fill_radius, p.grid.full_window(),
+                                                   o.pair.fill_step_m);
+    g->pipeline.post = {g->fill.get()};
+  }
+  return g;
+}
+
+// report.json.
+nlohmann::json ReportJson(const RunOptions& o, bool learned,
+                          const orientation::OrientResult& oriented, const dsm::StepSeconds& steps,
+                          const nlohmann::json& pairs_json, const RunResult& res) {
+  const RunPlan& p = res.plan;
+  const double km2 = (p.aoi[2] - p.aoi[0]) * (p.aoi[3] - p.aoi[1]) * 1e-6;
+  nlohmann::json j;
+  j["command"] = "run";
+  j["images"] = o.images;
+  j["plan"] = p.ToJson();
+  j["pairs"] = pairs_json;
+  j["ranking"] = learned ? "learned" : "heuristic";
+  j["fusion"] = {{"method", o.fusion == fusion::FusionMethod::kAdaptive ? "adaptive" : "median"},
+                 {"radius_cells", o.adaptive.radius},
+                 {"sigma_s_cells", o.adaptive.sigma_s},
+                 {"sigma_c", o.adaptive.sigma_c},
+                 {"gamma", o.adaptive.gamma},
+                 {"min_count", o.adaptive.min_count},
+                 {"fill_radius_cells", o.fill_radius}};
+  j["orientation"] = {{"tie_point_seconds", oriented.tie_point_seconds},
+                      {"adjustment_seconds", oriented.adjustment_seconds},
+                      {"pairs_matched", oriented.pairs.size()}};
+  j["engine"] = res.report.ToJson();
+  j["phase_wall_seconds"] = res.phase_seconds;
+  j["pair_step_cpu_seconds"] = steps.ToJson();
+  j["wall_seconds"] = res.wall_seconds;
+  j["area_km2"] = km2;
+  j["km2_per_hour"] = res.km2_per_hour;
+  j["peak_rss_bytes"] = tiling::PeakRssBytes();
+  j["cells"] = res.cells;
+  j["valid_cells"] = res.valid_cells;
+  j["filled_cells"] = res.filled_cells;
+  j["valid_fraction"] =
+      res.cells ? static_cast<double>(res.valid_cells) / static_cast<double>(res.cells) : 0.0;
+  if (!res.accuracy.is_null()) j["accuracy"] = res.accuracy;
+  return j;
+}
+
 }  // namespace
 
 core::Status RunOptions::Validate() const {
@@ -328,8 +532,8 @@ core::Status RunOptions::Validate() const {
     return core::Status::Failure("--aoi-utm needs --epsg N (the UTM zone of the AOI, e.g. 32611)");
   for (const auto* a : {&aoi_utm, &aoi_lonlat})
     if (*a && (!((**a)[2] > (**a)[0]) || !((**a)[3] > (**a)[1])))
-      return core::Status::Failure(fmt::format(
-          "--aoi-{}: needs XMIN < XMAX and YMIN < YMAX", a == &aoi_utm ? "utm" : "lonlat"));
+      return core::Status::Failure(fmt::format("--aoi-{}: needs XMIN < XMAX and YMIN < YMAX",
+                                               a == &aoi_utm ? "utm" : "lonlat"));
   if (resolution < 0 || !std::isfinite(resolution))
     return core::Status::Failure("--resolution must be a positive number of metres (0 = GSD)");
   if (core::Status s = selection.Validate(); !s.ok()) return s;
@@ -338,9 +542,9 @@ core::Status RunOptions::Validate() const {
   if (ranking == "learned" && lidar_sample.empty())
     return core::Status::Failure("--ranking learned needs --lidar-sample FILE");
   if (ranked_candidates < selection.pairs)
-    return core::Status::Failure(fmt::format(
-        "selection.ranked_candidates {} must be at least --pairs {}", ranked_candidates,
-        selection.pairs));
+    return core::Status::Failure(
+        fmt::format("selection.ranked_candidates {} must be at least --pairs {}", ranked_candidates,
+                    selection.pairs));
   if (!lidar_sample.empty() && !reference_dsm.empty())
     return core::Status::Failure(
         "run: give --lidar-sample or --reference-dsm, not both (both register the block)");
@@ -361,14 +565,15 @@ core::Status RunOptions::Validate() const {
 
 nlohmann::json RunPlan::ToJson() const {
   nlohmann::json j;
-  j["aoi"] = {{"xmin", aoi[0]}, {"ymin", aoi[1]}, {"xmax", aoi[2]}, {"ymax", aoi[3]},
-              {"epsg", epsg}};
+  j["aoi"] = {
+      {"xmin", aoi[0]}, {"ymin", aoi[1]}, {"xmax", aoi[2]}, {"ymax", aoi[3]}, {"epsg", epsg}};
   j["grid"] = {{"width", grid.width}, {"height", grid.height}, {"resolution_m", resolution}};
-  j["heights"] = {{"min_m", h_min}, {"max_m", h_max}, {"source", height_source},
-                  {"tie_points", tie_points}};
+  j["heights"] = {
+      {"min_m", h_min}, {"max_m", h_max}, {"source", height_source}, {"tie_points", tie_points}};
   j["orientation_pairs"] = nlohmann::json::array();
   for (const auto& [a, b] : orientation_pairs)
-    j["orientation_pairs"].push_back({stems[static_cast<size_t>(a)], stems[static_cast<size_t>(b)]});
+    j["orientation_pairs"].push_back(
+        {stems[static_cast<size_t>(a)], stems[static_cast<size_t>(b)]});
   j["guide_view"] = guide_view >= 0 ? nlohmann::json(stems[static_cast<size_t>(guide_view)])
                                     : nlohmann::json(nullptr);
   return j;
@@ -387,13 +592,15 @@ core::Result<RunResult> RunMultiView(const RunOptions& o, const tiling::EngineOp
   if (!planned.ok()) return planned.status();
   RunPlan& p = res.plan;
   p = std::move(planned).value();
-  const bool learned =
-      o.ranking == "learned" || (o.ranking.empty() && !o.lidar_sample.empty());
+  const bool learned = o.ranking == "learned" || (o.ranking.empty() && !o.lidar_sample.empty());
   pairs::PairSelectionOptions sel = o.selection;
   if (learned) sel.pairs = o.ranked_candidates;
   if (core::Status s = pairs::RankHeuristic(p.candidates, sel); !s.ok()) return s;
-  if (!o.lidar_sample.empty())
-    if (auto e = SampleExtent(o.lidar_sample, p); !e.ok()) return e.status();
+  if (!o.lidar_sample.empty()) {
+    core::Result<std::array<double, 4>> e = SampleExtent(o.lidar_sample, p);
+    if (!e.ok()) return e.status();
+    p.sample_extent = *e;
+  }
   core::Result<std::vector<std::pair<int, int>>> tied =
       pairs::OrientationPairs(p.candidates, static_cast<int>(o.images.size()), sel);
   if (!tied.ok()) return tied.status();
@@ -412,29 +619,12 @@ core::Result<RunResult> RunMultiView(const RunOptions& o, const tiling::EngineOp
   // 2. Orientation: tie points of the pairs that need them, the bias bundle adjustment (and,
   // with a reference DSM, the tie points' registration to it).
   t0 = std::chrono::steady_clock::now();
-  // Only the views the orientation pairs tie (a view no candidate uses is left out).
-  std::vector<int> index(o.images.size(), -1);
-  std::vector<std::string> images;
-  for (const auto& [a, b] : p.orientation_pairs)
-    for (const int v : {a, b})
-      if (index[static_cast<size_t>(v)] < 0) {
-        index[static_cast<size_t>(v)] = 0;
-      }
-  for (size_t v = 0; v < index.size(); ++v)
-    if (index[v] == 0) {
-      index[v] = static_cast<int>(images.size());
-      images.push_back(o.images[v]);
-    }
-  orientation::OrientOptions oo = o.orient;
-  for (const auto& [a, b] : p.orientation_pairs)
-    oo.pairs.emplace_back(index[static_cast<size_t>(a)], index[static_cast<size_t>(b)]);
-  oo.reference_dsm = o.reference_dsm;
-  const orientation::OrientResult oriented = orientation::Orient(images, oo);
   const std::string relative_dir = (o.lidar_sample.empty() ? rpc_dir : work / "relative").string();
-  orientation::WriteOrientation(oriented, oo, relative_dir);
+  const Oriented oriented = OrientUsedViews(o, p, relative_dir);
   std::vector<core::RpcCamera> corrected;
-  for (size_t i = 0; i < images.size(); ++i) corrected.emplace_back(oriented.corrected[i], images[i]);
-  HeightsFromTiePoints(o, oriented, corrected, p);
+  for (size_t i = 0; i < oriented.images.size(); ++i)
+    corrected.emplace_back(oriented.result.corrected[i], oriented.images[i]);
+  HeightsFromTiePoints(o, oriented.result, corrected, p);
   core::LogInfo("run", "heights [{:.1f}, {:.1f}] m from {} ({} tie points)", p.h_min, p.h_max,
                 p.height_source, p.tie_points);
   res.phase_seconds["orientation"] = Since(t0);
@@ -442,85 +632,23 @@ core::Result<RunResult> RunMultiView(const RunOptions& o, const tiling::EngineOp
   // 3. Selection and 4. registration to the sample (from the sample-extent DSMs: the full DSMs
   // are computed once, with the registered RPCs).
   t0 = std::chrono::steady_clock::now();
-  if (!o.lidar_sample.empty()) {
-    const std::vector<int> scored = UsedCandidates(p.candidates);
-    core::Result<std::map<int, std::string>> sample_dsms =
-        ScoreOnSample(o, p, scored, relative_dir, work.string(), eo);
-    if (!sample_dsms.ok()) return sample_dsms.status();
-    if (learned) {
-      if (core::Status s = pairs::RankBySample(p.candidates, o.selection); !s.ok()) return s;
-    } else if (core::Status s = pairs::RankHeuristic(p.candidates, o.selection); !s.ok()) {
-      return s;
-    }
-    fusion::FusionOptions fo;
-    for (const int k : UsedCandidates(p.candidates))
-      if (sample_dsms->count(k)) fo.inputs.push_back(sample_dsms->at(k));
-    if (fo.inputs.empty())
-      return core::Status::Failure("--lidar-sample " + o.lidar_sample +
-                                   ": no selected pair has a DSM over the sample");
-    fo.out = (work / "sample_fused.tif").string();
-    tiling::EngineOptions quiet = eo;
-    quiet.progress = false;
-    if (core::Result<fusion::FusionRun> f = fusion::RunFusion(fo, quiet); !f.ok())
-      return f.status();
-    orientation::OrientOptions ro = o.orient;
-    ro.orientation_dir = relative_dir;
-    ro.reference_dsm = o.lidar_sample;
-    ro.dsm = fo.out;
-    ro.pairs.clear();
-    const orientation::OrientResult registered = orientation::Orient(images, ro);
-    orientation::WriteOrientation(registered, ro, rpc_dir.string());
-  }
+  if (!o.lidar_sample.empty())
+    if (core::Status st = SelectAndRegister(o, learned, oriented.images, relative_dir,
+                                            work.string(), rpc_dir.string(), eo, p);
+        !st.ok())
+      return st;
   const std::vector<int> used = UsedCandidates(p.candidates);
   p.used = used;
   res.phase_seconds["selection_registration"] = Since(t0);
 
   // 5. The dense graph: one branch per selected pair, the fusion node, the hole fill.
   t0 = std::chrono::steady_clock::now();
-  std::map<int, int> source_of_view;
-  std::vector<std::unique_ptr<dsm::PairDsmStage>> stages;
-  std::optional<GuideView> guide;
-  p.guide_view = -1;
-  for (const int k : used) {
-    const pairs::PairCandidate& c = p.candidates[static_cast<size_t>(k)];
-    for (const int v : {c.view1, c.view2})
-      if (p.guide_view < 0 || p.views[static_cast<size_t>(v)].look.incidence_deg <
-                                  p.views[static_cast<size_t>(p.guide_view)].look.incidence_deg)
-        p.guide_view = v;
-  }
-  for (const int k : used) {
-    const pairs::PairCandidate& c = p.candidates[static_cast<size_t>(k)];
-    const dsm::DsmOptions d = PairOptions(o, p, c, rpc_dir.string(), p.aoi, "(graph)", true);
-    core::Result<dsm::DsmPlan> plan = dsm::PlanDsm(d);
-    if (!plan.ok()) return core::Status::Failure("pair " + PairName(p, c) + ": " + plan.message());
-    for (const int v : {c.view1, c.view2})
-      if (!source_of_view.count(v)) {
-        core::Result<std::unique_ptr<tiling::RasterSource>> s = tiling::RasterSource::Open(
-            o.images[static_cast<size_t>(v)], o.band, eo.block_size);
-        if (!s.ok()) return s.status();
-        source_of_view[v] = engine.AddSource(std::move(s).value());
-      }
-    if (!guide && (c.view1 == p.guide_view || c.view2 == p.guide_view))
-      guide = GuideView{c.view1 == p.guide_view ? *plan->camera1 : *plan->camera2,
-                        source_of_view.at(p.guide_view),
-                        p.extents[static_cast<size_t>(p.guide_view)],
-                        plan->stretch_lo,
-                        plan->stretch_gain,
-                        p.stems[static_cast<size_t>(p.guide_view)]};
-    stages.push_back(std::make_unique<dsm::PairDsmStage>(std::move(plan).value(), d,
-                                                         source_of_view.at(c.view1),
-                                                         source_of_view.at(c.view2)));
-  }
-  LayerFusionStage fusion_stage(o.fusion, o.adaptive, p.grid, *guide, p.h_min, p.h_max);
-  std::unique_ptr<dsm::HoleFillStage> fill;
-  tiling::Pipeline pipeline;
-  for (const auto& s : stages) pipeline.branches.push_back(s.get());
-  pipeline.fusion = &fusion_stage;
-  if (o.fill_radius > 0) {
-    fill = std::make_unique<dsm::HoleFillStage>(o.fill_radius, p.grid.full_window(),
-                                                o.pair.fill_step_m);
-    pipeline.post = {fill.get()};
-  }
+  p.guide_view = MostNadirUsedView(p);
+  core::Result<std::unique_ptr<DenseGraph>> graph =
+      BuildDenseGraph(o, p, rpc_dir.string(), eo, engine);
+  if (!graph.ok()) return graph.status();
+  const tiling::Pipeline& pipeline = (*graph)->pipeline;
+  const auto& stages = (*graph)->stages;
   tiling::WriterOptions dsm_writer, count_writer;
   dsm_writer.nodata = count_writer.nodata = std::numeric_limits<double>::quiet_NaN();
   dsm_writer.metadata["SAT2DSM_PRODUCT"] = "dsm";
@@ -529,9 +657,10 @@ core::Result<RunResult> RunMultiView(const RunOptions& o, const tiling::EngineOp
       o.fusion == fusion::FusionMethod::kAdaptive ? "adaptive median" : "median";
   count_writer.metadata["SAT2DSM_PRODUCT"] =
       "count: pairs with a height per cell (0 with a height in dsm.tif: hole-filled)";
-  const std::string dsm_path = (dir / "dsm.tif").string(), count_path = (dir / "count.tif").string();
-  core::Result<tiling::RunReport> r = engine.RunToFiles(pipeline, p.grid, {dsm_path, count_path},
-                                                        {dsm_writer, count_writer});
+  const std::string dsm_path = (dir / "dsm.tif").string(),
+                    count_path = (dir / "count.tif").string();
+  core::Result<tiling::RunReport> r =
+      engine.RunToFiles(pipeline, p.grid, {dsm_path, count_path}, {dsm_writer, count_writer});
   if (!r.ok()) return r.status();
   // The products stay only when the run completes (its report.json is the last file written).
   core::RemoveUnlessKept keep_dsm(dsm_path), keep_count(count_path),
@@ -545,36 +674,12 @@ core::Result<RunResult> RunMultiView(const RunOptions& o, const tiling::EngineOp
     steps.triangulate += q.triangulate, steps.rasterize += q.rasterize;
   }
 
-  // Completeness and filled cells of the written product, read back in strips.
-  {
-    const core::Dataset d = core::Dataset::Open(dsm_path).value();
-    const core::Dataset c = core::Dataset::Open(count_path).value();
-    for (int64_t y = 0; y < d.height(); y += 256) {
-      const core::Window w{0, y, d.width(), std::min<int64_t>(256, d.height() - y)};
-      const core::Raster<float> a = d.ReadFloat(w, 1, kNanF), b = c.ReadFloat(w, 1, kNanF);
-      for (size_t i = 0; i < a.size(); ++i) {
-        res.valid_cells += std::isfinite(a.data()[i]) ? 1 : 0;
-        res.filled_cells += std::isfinite(a.data()[i]) && b.data()[i] == 0 ? 1 : 0;
-      }
-    }
-    res.cells = d.width() * d.height();
-  }
+  CountCells(dsm_path, count_path, res);
 
   // 6. The orthophoto of the guide view on the fused DSM.
   t0 = std::chrono::steady_clock::now();
-  {
-    ortho::OrthoOptions oo2;
-    oo2.image = o.images[static_cast<size_t>(p.guide_view)];
-    oo2.band = o.band;
-    oo2.dem = dsm_path;
-    oo2.out = (dir / "ortho.tif").string();
-    oo2.orientation = rpc_dir.string();
-    oo2.report = (work / "ortho.report.json").string();
-    tiling::EngineOptions quiet = eo;
-    quiet.progress = false;
-    if (core::Result<tiling::RunReport> ro = ortho::RunOrtho(oo2, quiet); !ro.ok())
-      return ro.status();
-  }
+  if (core::Status st = WriteOrtho(o, p, dsm_path, dir.string(), work.string(), eo); !st.ok())
+    return st;
   res.phase_seconds["ortho"] = Since(t0);
   if (!o.keep_pair_dsms) fs::remove_all(work, ec);  // sample DSMs, relative orientation
 
@@ -595,14 +700,9 @@ core::Result<RunResult> RunMultiView(const RunOptions& o, const tiling::EngineOp
 
   // Accuracy against the truth.
   if (!o.truth.empty()) {
-    core::Result<evaluation::DemGrid> d = evaluation::LoadDem(dsm_path);
-    core::Result<evaluation::DemGrid> t = evaluation::LoadDem(o.truth);
-    if (!d.ok()) return d.status();
-    if (!t.ok()) return core::Status::Failure("--truth " + o.truth + ": " + t.message());
-    const evaluation::EvaluateOptions eval;
-    core::Result<evaluation::Evaluation> e = evaluation::Evaluate(*d, *t, eval);
-    if (!e.ok()) return core::Status::Failure("--truth " + o.truth + ": " + e.message());
-    res.accuracy = evaluation::ToJson(*e, *t, eval);
+    core::Result<nlohmann::json> acc = AccuracyAgainst(dsm_path, o.truth);
+    if (!acc.ok()) return acc.status();
+    res.accuracy = *acc;
   }
 
   // Reports.
@@ -613,34 +713,7 @@ core::Result<RunResult> RunMultiView(const RunOptions& o, const tiling::EngineOp
   if (core::Status s = tiling::WriteReportJson((dir / "pairs.json").string(), "", pairs_json);
       !s.ok())
     return s;
-  nlohmann::json j;
-  j["command"] = "run";
-  j["images"] = o.images;
-  j["plan"] = p.ToJson();
-  j["pairs"] = pairs_json;
-  j["ranking"] = learned ? "learned" : "heuristic";
-  j["fusion"] = {{"method", o.fusion == fusion::FusionMethod::kAdaptive ? "adaptive" : "median"},
-                 {"radius_cells", o.adaptive.radius},
-                 {"sigma_s_cells", o.adaptive.sigma_s},
-                 {"sigma_c", o.adaptive.sigma_c},
-                 {"gamma", o.adaptive.gamma},
-                 {"min_count", o.adaptive.min_count},
-                 {"fill_radius_cells", o.fill_radius}};
-  j["orientation"] = {{"tie_point_seconds", oriented.tie_point_seconds},
-                      {"adjustment_seconds", oriented.adjustment_seconds},
-                      {"pairs_matched", oriented.pairs.size()}};
-  j["engine"] = r->ToJson();
-  j["phase_wall_seconds"] = res.phase_seconds;
-  j["pair_step_cpu_seconds"] = steps.ToJson();
-  j["wall_seconds"] = res.wall_seconds;
-  j["area_km2"] = km2;
-  j["km2_per_hour"] = res.km2_per_hour;
-  j["peak_rss_bytes"] = tiling::PeakRssBytes();
-  j["cells"] = res.cells;
-  j["valid_cells"] = res.valid_cells;
-  j["filled_cells"] = res.filled_cells;
-  j["valid_fraction"] = res.cells ? static_cast<double>(res.valid_cells) / res.cells : 0.0;
-  if (!res.accuracy.is_null()) j["accuracy"] = res.accuracy;
+  const nlohmann::json j = ReportJson(o, learned, oriented.result, steps, pairs_json, res);
   res.json = j;
   if (core::Status s = tiling::WriteReportJson((dir / "report.json").string(), "", j); !s.ok())
     return s;

@@ -47,7 +47,7 @@ struct RunOptions {
   int ranked_candidates = 15;
   fusion::FusionMethod fusion = fusion::FusionMethod::kAdaptive;
   fusion::AdaptiveMedianOptions adaptive;
-  int fill_radius = 3;    // hole fill after fusion (cells; 0 = off); filled cells have count 0
+  int fill_radius = 3;        // hole fill after fusion (cells; 0 = off); filled cells have count 0
   std::string lidar_sample;   // small LiDAR DSM: learned ranking + registration
   std::string reference_dsm;  // reference DSM: registration of the tie points (no sample)
   std::string truth;          // full truth DSM: the accuracy goes into the report
@@ -80,13 +80,15 @@ struct RunPlan {
   std::vector<pairs::PairCandidate> candidates;
   std::vector<std::pair<int, int>> orientation_pairs;
   std::vector<int> used;  // candidate indices of the fused pairs, best first
-  int guide_view = -1;    // view whose intensity guides the adaptive fusion
+  // The LiDAR sample's extent on the grid (metres in epsg, whole cells inside the AOI).
+  std::optional<std::array<double, 4>> sample_extent;
+  int guide_view = -1;  // view whose intensity guides the adaptive fusion
   nlohmann::json ToJson() const;
 };
 
 struct RunResult {
   RunPlan plan;
-  tiling::RunReport report;  // the dense graph
+  tiling::RunReport report;                     // the dense graph
   std::map<std::string, double> phase_seconds;  // wall seconds per phase
   double wall_seconds = 0;
   double km2_per_hour = 0;
