@@ -30,6 +30,6 @@ void RegisterOrthoCommand(CLI::App& app, CommandContext& ctx);
 void RegisterDsmCommand(CLI::App& app, CommandContext& ctx);
 void RegisterFuseCommand(CLI::App& app, CommandContext& ctx);
 void RegisterRunCommand(CLI::App& app, CommandContext& ctx);
-void RegisterReservedCommands(CLI::App& app, CommandContext& ctx);
+void RegisterExperimentCommand(CLI::App& app, CommandContext& ctx);
 
 }  // namespace sat2dsm::apps

@@ -55,7 +55,7 @@ int main(int argc, char** argv) {
   apps::RegisterDsmCommand(app, ctx);
   apps::RegisterFuseCommand(app, ctx);
   apps::RegisterRunCommand(app, ctx);
-  apps::RegisterReservedCommands(app, ctx);
+  apps::RegisterExperimentCommand(app, ctx);
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

@@ -6,11 +6,13 @@
 
 #include <cstdio>
 #include <filesystem>
+#include <set>
 #include <string>
 #include <vector>
 
 #include "apps/commands.h"
 #include "apps/engine_cli.h"
+#include "apps/run_config.h"
 #include "core/config.h"
 #include "core/file_io.h"
 #include "core/log.h"
@@ -22,26 +24,13 @@ namespace {
 
 namespace mv = stages::multiview;
 
-// The config: RunOptions plus the values that the options hold in other shapes.
-struct RunConfig {
-  mv::RunOptions o;
-  EngineCliArgs engine;
-  int tile_size = 512;
-  bool progress = true;
-  std::vector<double> aoi_utm, aoi_lonlat, angle_range = {10, 30}, height_range;
-  std::string fusion = "adaptive", feature = "sift", model = "shift";
-  int sgm_paths = 8;
-  // Multi-view tracks by default: pairwise tie points leave each image's along-epipolar shift
-  // free (on the Pleiades triplet the pair DSMs sat at +2.05 / -1.96 / +0.06 m from the peer's,
-  // with 1 px tracks at +0.56 / +0.53 / +0.57 m: one consistent offset the registration removes).
-  RunConfig() { o.orient.bundle.track_merge_px = 1.0; }
-};
-
 std::function<std::string(double)> AtLeast(double lo) {
   return [lo](double v) { return v >= lo ? "" : fmt::format("must be >= {}", lo); };
 }
 
-void Declare(core::ConfigSchema& s, RunConfig& c) {
+}  // namespace
+
+void DeclareRunKeys(core::ConfigSchema& s, RunConfig& c) {
   mv::RunOptions& o = c.o;
   s.Add("images", &o.images, "input images with RPCs (the command line's IMAGE... replace them)");
   s.Add("out", &o.out_dir, "output folder");
@@ -70,6 +59,13 @@ void Declare(core::ConfigSchema& s, RunConfig& c) {
         {"", "heuristic", "learned"});
   s.Add("pairs.ranked_candidates", &o.ranked_candidates,
         "candidates (best by the heuristic) scored on the sample by the learned ranking");
+  s.Add("pairs.oriented_candidates", &o.oriented_candidates,
+        "at least this many of the heuristic's best candidates are tied by the orientation "
+        "(0: pairs.count, or pairs.ranked_candidates with the learned ranking)",
+        [](int v) { return v >= 0 ? "" : std::string("must be 0 or more"); });
+  s.Add("registration.pairs", &o.registration_pairs,
+        "the best pairs whose sample DSMs are fused for the registration to the LiDAR sample",
+        [](int v) { return v >= 1 ? "" : std::string("must be 1 or more"); });
   s.Add("fusion.method", &c.fusion, "adaptive (the seed's eqs. 2-3) or median",
         {"adaptive", "median"});
   s.Add("fusion.radius", &o.adaptive.radius, "adaptive window half side, cells");
@@ -110,8 +106,7 @@ void Declare(core::ConfigSchema& s, RunConfig& c) {
   s.Add("progress", &c.progress, "progress bar (terminal) or progress log lines");
 }
 
-// The typed options from the config's values.
-void Finish(RunConfig& c) {
+void FinishRunConfig(RunConfig& c) {
   mv::RunOptions& o = c.o;
   auto four = [](const std::vector<double>& v) {
     return v.empty() ? std::optional<std::array<double, 4>>()
@@ -132,6 +127,8 @@ void Finish(RunConfig& c) {
   c.engine.tile_size = c.tile_size;
   c.engine.no_progress = !c.progress;
 }
+
+namespace {
 
 // Shorthand flags: flag -> key; values joined as a YAML list when the key takes several.
 struct Flag {
@@ -161,57 +158,64 @@ constexpr Flag kFlags[] = {
 
 }  // namespace
 
+void AddConfigArgs(CLI::App* sub, ConfigArgs& a, const std::string& config_folder,
+                   const std::set<std::string>& skip) {
+  a.flag_values.resize(std::size(kFlags));
+  sub->add_option("images", a.images, "images with RPCs (override the config's images)");
+  sub->add_option("--config", a.config, "YAML config (keys: README, " + config_folder + ")");
+  sub->add_option("--set", a.sets, "key=value overriding the config (repeatable)");
+  for (size_t i = 0; i < std::size(kFlags); ++i)
+    if (!skip.count(kFlags[i].flag))
+      sub->add_option(kFlags[i].flag, a.flag_values[i], kFlags[i].help)->expected(kFlags[i].values);
+  sub->add_flag("--no-progress", a.no_progress, "no progress bar or progress log lines");
+  sub->add_flag("--help-config", a.help_config, "print every config key and exit");
+  sub->add_flag("--print-config", a.print_config,
+                "print the effective config (YAML, after --config, the flags and --set) and exit");
+}
+
+void ApplyConfigArgs(const ConfigArgs& a, core::ConfigSchema& schema, RunConfig& c,
+                     const std::function<void()>& after_flags) {
+  if (!a.config.empty()) schema.LoadYamlFile(a.config).ThrowIfError();
+  for (size_t i = 0; i < std::size(kFlags); ++i) {
+    const std::vector<std::string>& v = a.flag_values[i];
+    if (v.empty()) continue;
+    std::string value = v.size() == 1 && kFlags[i].values == 1 ? v[0] : "[";
+    if (kFlags[i].values > 1)
+      for (size_t k = 0; k < v.size(); ++k)
+        value += (k ? ", " : "") + v[k] + (k + 1 == v.size() ? "]" : "");
+    if (core::Status s = schema.Set(std::string(kFlags[i].key) + "=" + value); !s.ok())
+      throw core::Error(std::string(kFlags[i].flag) + ": " + s.message());
+  }
+  if (a.keep_pair_dsms) schema.Set("keep_pair_dsms=true").ThrowIfError();
+  if (a.no_progress) schema.Set("progress=false").ThrowIfError();
+  if (after_flags) after_flags();
+  for (const std::string& s : a.sets) schema.Set(s).ThrowIfError();
+  if (!a.images.empty()) c.o.images = a.images;
+}
+
 void RegisterRunCommand(CLI::App& app, CommandContext& ctx) {
   CLI::App* sub = app.add_subcommand(
       "run",
       "the whole multi-view pipeline: orientation, pair selection, registration, "
       "per-tile matching and adaptive-median fusion, orthophoto");
-  struct Args {
-    std::vector<std::string> images, sets;
-    std::string config;
-    std::vector<std::vector<std::string>> flag_values{std::size(kFlags)};
-    bool keep_pair_dsms = false, no_progress = false, help_config = false, print_config = false;
-  };
-  auto a = std::make_shared<Args>();
-  sub->add_option("images", a->images, "images with RPCs (override the config's images)");
-  sub->add_option("--config", a->config, "YAML config (keys: README, configs/run/)");
-  sub->add_option("--set", a->sets, "key=value overriding the config (repeatable)");
-  for (size_t i = 0; i < std::size(kFlags); ++i)
-    sub->add_option(kFlags[i].flag, a->flag_values[i], kFlags[i].help)->expected(kFlags[i].values);
+  auto a = std::make_shared<ConfigArgs>();
+  AddConfigArgs(sub, *a, "configs/run/");
   sub->add_flag("--keep-pair-dsms", a->keep_pair_dsms, "also write each pair's DSM");
-  sub->add_flag("--no-progress", a->no_progress, "no progress bar or progress log lines");
-  sub->add_flag("--help-config", a->help_config, "print every config key and exit");
-  sub->add_flag("--print-config", a->print_config,
-                "print the effective config (YAML, after --config, the flags and --set) and exit");
 
   SetRunner(sub, ctx, [a] {
     RunConfig c;
     core::ConfigSchema schema;
-    Declare(schema, c);
+    DeclareRunKeys(schema, c);
     if (a->help_config) {
       std::printf("%s", schema.MarkdownTable().c_str());
       return 0;
     }
-    if (!a->config.empty()) schema.LoadYamlFile(a->config).ThrowIfError();
-    for (size_t i = 0; i < std::size(kFlags); ++i) {
-      const std::vector<std::string>& v = a->flag_values[i];
-      if (v.empty()) continue;
-      std::string value = v.size() == 1 && kFlags[i].values == 1 ? v[0] : "[";
-      if (kFlags[i].values > 1)
-        for (size_t k = 0; k < v.size(); ++k)
-          value += (k ? ", " : "") + v[k] + (k + 1 == v.size() ? "]" : "");
-      if (core::Status s = schema.Set(std::string(kFlags[i].key) + "=" + value); !s.ok())
-        throw core::Error(std::string(kFlags[i].flag) + ": " + s.message());
-    }
-    if (a->keep_pair_dsms) schema.Set("keep_pair_dsms=true").ThrowIfError();
-    if (a->no_progress) schema.Set("progress=false").ThrowIfError();
-    for (const std::string& s : a->sets) schema.Set(s).ThrowIfError();
-    if (!a->images.empty()) c.o.images = a->images;
+    ApplyConfigArgs(*a, schema, c);
     if (a->print_config) {
       std::printf("%s", schema.ToYaml().c_str());
       return 0;
     }
-    Finish(c);
+    FinishRunConfig(c);
     const tiling::EngineOptions e = ToEngineOptions(c.engine, "run");
     const mv::RunResult r = mv::RunMultiView(c.o, e).value();
     core::WriteFileAtomic((std::filesystem::path(c.o.out_dir) / "config.yaml").string(),

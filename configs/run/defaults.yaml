@@ -24,6 +24,11 @@ pairs:
   ranking: ""
   # candidates (best by the heuristic) scored on the sample by the learned ranking
   ranked_candidates: 15
+  # at least this many of the heuristic's best candidates are tied by the orientation (0: pairs.count, or pairs.ranked_candidates with the learned ranking)
+  oriented_candidates: 0
+registration:
+  # the best pairs whose sample DSMs are fused for the registration to the LiDAR sample
+  pairs: 5
 fusion:
   # adaptive (the seed's eqs. 2-3) or median
   method: "adaptive"

@@ -1,6 +1,7 @@
 // The fusion node of the multi-view graph.
 #include "stages/multiview/layer_fusion.h"
 
+#include <algorithm>
 #include <cmath>
 #include <limits>
 
@@ -100,6 +101,30 @@ void LayerFusionStage::Process(std::span<const core::Raster<float>> branches,
   Guide(first, inputs[0], guide, scratch);
   const core::Raster<float> guides[1] = {std::move(guide)};
   fusion::AdaptiveMedian(branches, guides, options_, out, &count, scratch);
+}
+
+std::vector<tiling::SourceRequest> LayerSourceStage::Footprint(const core::Window& out) const {
+  return {{source_, out.Intersect(extent_), 0, extent_}};
+}
+
+void LayerSourceStage::Process(std::span<const core::Raster<float>> inputs,
+                               core::Raster<float>& out, tiling::Scratch&) const {
+  const core::Raster<float>& r = inputs[0];
+  const core::Window& w = out.window();
+  for (int64_t y = 0; y < w.height; ++y)
+    for (int64_t x = 0; x < w.width; ++x)
+      out(x, y) = r.window().Contains(w.x0 + x, w.y0 + y)
+                      ? r(w.x0 + x - r.window().x0, w.y0 + y - r.window().y0)
+                      : kNanF;
+}
+
+void LayerStackStage::Process(std::span<const core::Raster<float>> branches,
+                              std::span<const core::Raster<float>>, core::Raster<float>& out,
+                              std::span<core::Raster<float>> extra, tiling::Scratch&) const {
+  for (size_t b = 0; b < branches.size(); ++b) {
+    core::Raster<float>& dst = b == 0 ? out : extra[b - 1];
+    std::copy(branches[b].data(), branches[b].data() + dst.size(), dst.data());
+  }
 }
 
 }  // namespace sat2dsm::stages::multiview

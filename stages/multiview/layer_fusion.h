@@ -57,4 +57,37 @@ class LayerFusionStage : public tiling::FusionStage {
   std::unique_ptr<tiling::CrsTransform> plan_lonlat_;
 };
 
+// A branch that reads one height layer already on the output grid (engine source `source`, e.g. a
+// pair DSM written by a LayerStackStage pass): the output window itself, NaN outside `extent`.
+class LayerSourceStage : public tiling::SourceStage {
+ public:
+  LayerSourceStage(int source, core::Window extent) : source_(source), extent_(extent) {}
+  std::string name() const override { return "layer"; }
+  std::vector<tiling::SourceRequest> Footprint(const core::Window& out) const override;
+  void Process(std::span<const core::Raster<float>> inputs, core::Raster<float>& out,
+               tiling::Scratch& scratch) const override;
+
+ private:
+  int source_;
+  core::Window extent_;
+};
+
+// The fusion node that fuses nothing: branch b becomes output layer b (the main output is branch
+// 0, extra layer b - 1 branch b), so one pass writes every pair's height layer on the grid.
+class LayerStackStage : public tiling::FusionStage {
+ public:
+  explicit LayerStackStage(int branches) : branches_(branches) {}
+  std::string name() const override { return "stack"; }
+  tiling::SourceRequest BranchFootprint(const core::Window& out) const override {
+    return {0, out, 0, {}};
+  }
+  int extra_layers() const override { return branches_ - 1; }
+  void Process(std::span<const core::Raster<float>> branches,
+               std::span<const core::Raster<float>> inputs, core::Raster<float>& out,
+               std::span<core::Raster<float>> extra, tiling::Scratch& scratch) const override;
+
+ private:
+  int branches_;
+};
+
 }  // namespace sat2dsm::stages::multiview

@@ -8,6 +8,7 @@
 #include <cmath>
 #include <filesystem>
 #include <set>
+#include <stdexcept>
 
 #include "core/file_io.h"
 #include "core/gdal_io.h"
@@ -16,6 +17,7 @@
 #include "stages/evaluation/dem_grid.h"
 #include "stages/evaluation/evaluate.h"
 #include "stages/fusion/fusion.h"
+#include "stages/multiview/run_phases.h"
 #include "stages/orientation/registration.h"
 #include "stages/ortho/ortho.h"
 #include "tiling/footprint.h"
@@ -51,6 +53,10 @@ std::array<double, 4> BoxIn(const std::vector<Eigen::Vector2d>& lonlat, const st
 bool Overlaps(const std::array<double, 4>& a, const std::array<double, 4>& b) {
   return a[0] < b[2] && b[0] < a[2] && a[1] < b[3] && b[1] < a[3];
 }
+
+}  // namespace
+
+namespace detail {
 
 // The planning pass up to the candidate pairs: cameras, AOI, grid, view geometry.
 core::Result<RunPlan> PlanViews(const RunOptions& o) {
@@ -317,10 +323,6 @@ std::vector<int> UsedCandidates(const std::vector<pairs::PairCandidate>& c) {
 
 // The views the orientation pairs tie (a view no candidate uses is left out), oriented by the
 // tie points of those pairs only; the result is written to `dir`.
-struct Oriented {
-  std::vector<std::string> images;  // the oriented views, in input order
-  orientation::OrientResult result;
-};
 Oriented OrientUsedViews(const RunOptions& o, const RunPlan& p, const std::string& dir) {
   std::set<int> views;
   for (const auto& [a, b] : p.orientation_pairs) views.insert({a, b});
@@ -355,9 +357,14 @@ core::Status SelectAndRegister(const RunOptions& o, bool learned,
   } else if (core::Status s = pairs::RankHeuristic(p.candidates, o.selection); !s.ok()) {
     return s;
   }
+  // The registration surface: the best `registration_pairs` of the ranking with a sample DSM (not
+  // the K fused: the corrected RPCs, and so every pair DSM, do not depend on K).
   fusion::FusionOptions fo;
-  for (const int k : UsedCandidates(p.candidates))
-    if (sample_dsms->count(k)) fo.inputs.push_back(sample_dsms->at(k));
+  for (size_t r = 0;
+       r < p.candidates.size() && fo.inputs.size() < static_cast<size_t>(o.registration_pairs); ++r)
+    for (size_t k = 0; k < p.candidates.size(); ++k)
+      if (p.candidates[k].rank == static_cast<int>(r) && sample_dsms->count(static_cast<int>(k)))
+        fo.inputs.push_back(sample_dsms->at(static_cast<int>(k)));
   if (fo.inputs.empty())
     return core::Status::Failure("--lidar-sample " + o.lidar_sample +
                                  ": no selected pair has a DSM over the sample");
@@ -375,10 +382,9 @@ core::Status SelectAndRegister(const RunOptions& o, bool learned,
   return core::Status::Ok();
 }
 
-// The most nadir view of the used pairs: its intensity guides the adaptive fusion.
-int MostNadirUsedView(const RunPlan& p) {
+int MostNadirUsedView(const RunPlan& p, const std::vector<int>& used) {
   int best = -1;
-  for (const int k : p.used)
+  for (const int k : used)
     for (const int v :
          {p.candidates[static_cast<size_t>(k)].view1, p.candidates[static_cast<size_t>(k)].view2})
       if (best < 0 || p.views[static_cast<size_t>(v)].look.incidence_deg <
@@ -432,53 +438,147 @@ core::Result<nlohmann::json> AccuracyAgainst(const std::string& dsm_path,
   return evaluation::ToJson(*e, *t, eval);
 }
 
-// The dense pass's stages and their pipeline: one PairDsmStage branch per used pair (the views'
-// images registered with `engine` once each), the fusion node guided by p.guide_view, the fill.
-struct DenseGraph {
-  std::vector<std::unique_ptr<dsm::PairDsmStage>> stages;
-  std::unique_ptr<LayerFusionStage> fusion;
-  std::unique_ptr<dsm::HoleFillStage> fill;
-  tiling::Pipeline pipeline;
-};
-core::Result<std::unique_ptr<DenseGraph>> BuildDenseGraph(const RunOptions& o, const RunPlan& p,
-                                                          const std::string& rpc_dir,
-                                                          const tiling::EngineOptions& eo,
-                                                          tiling::Engine& engine) {
-  auto g = std::make_unique<DenseGraph>();
-  std::map<int, int> source_of_view;
-  std::optional<GuideView> guide;
-  for (const int k : p.used) {
+core::Result<PairBranches> MakePairBranches(const RunOptions& o, const RunPlan& p,
+                                            const std::vector<int>& used,
+                                            const std::string& rpc_dir,
+                                            const tiling::EngineOptions& eo,
+                                            tiling::Engine& engine) {
+  PairBranches b;
+  for (const int k : used) {
     const pairs::PairCandidate& c = p.candidates[static_cast<size_t>(k)];
     const dsm::DsmOptions d = PairOptions(o, p, c, rpc_dir, p.aoi, "(graph)", true);
     core::Result<dsm::DsmPlan> plan = dsm::PlanDsm(d);
     if (!plan.ok()) return core::Status::Failure("pair " + PairName(p, c) + ": " + plan.message());
     for (const int v : {c.view1, c.view2})
-      if (!source_of_view.count(v)) {
+      if (!b.source_of_view.count(v)) {
         core::Result<std::unique_ptr<tiling::RasterSource>> s =
             tiling::RasterSource::Open(o.images[static_cast<size_t>(v)], o.band, eo.block_size);
         if (!s.ok()) return s.status();
-        source_of_view[v] = engine.AddSource(std::move(s).value());
+        b.source_of_view[v] = engine.AddSource(std::move(s).value());
       }
-    if (!guide && (c.view1 == p.guide_view || c.view2 == p.guide_view))
-      guide = GuideView{c.view1 == p.guide_view ? *plan->camera1 : *plan->camera2,
-                        source_of_view.at(p.guide_view),
-                        p.extents[static_cast<size_t>(p.guide_view)],
-                        plan->stretch_lo,
-                        plan->stretch_gain,
-                        p.stems[static_cast<size_t>(p.guide_view)]};
-    g->stages.push_back(std::make_unique<dsm::PairDsmStage>(
-        std::move(plan).value(), d, source_of_view.at(c.view1), source_of_view.at(c.view2)));
+    b.stages.push_back(std::make_unique<dsm::PairDsmStage>(
+        std::move(plan).value(), d, b.source_of_view.at(c.view1), b.source_of_view.at(c.view2)));
   }
-  g->fusion =
-      std::make_unique<LayerFusionStage>(o.fusion, o.adaptive, p.grid, *guide, p.h_min, p.h_max);
-  for (const auto& s : g->stages) g->pipeline.branches.push_back(s.get());
-  g->pipeline.fusion = g->fusion.get();
-  if (o.fill_radius > 0) {
-    g->fill = std::make_unique<dsm::HoleFillStage>(o.fill_radius, p.grid.full_window(),
-                                                   o.pair.fill_step_m);
-    g->pipeline.post = {g->fill.get()};
+  return b;
+}
+
+GuideView GuideFor(const RunPlan& p, const std::vector<int>& used, const PairBranches& b,
+                   int source) {
+  const int v = MostNadirUsedView(p, used);
+  for (size_t i = 0; i < used.size(); ++i) {
+    const pairs::PairCandidate& c = p.candidates[static_cast<size_t>(used[i])];
+    if (c.view1 != v && c.view2 != v) continue;
+    const dsm::DsmPlan& plan = b.stages[i]->plan();
+    return GuideView{c.view1 == v ? *plan.camera1 : *plan.camera2,
+                     source,
+                     p.extents[static_cast<size_t>(v)],
+                     plan.stretch_lo,
+                     plan.stretch_gain,
+                     p.stems[static_cast<size_t>(v)]};
   }
+  throw std::logic_error("GuideFor: the guide view is in none of the pairs");  // v is in one
+}
+
+FusionTail::FusionTail(const RunOptions& o, const RunPlan& p, GuideView guide)
+    : fusion(o.fusion, o.adaptive, p.grid, std::move(guide), p.h_min, p.h_max) {
+  if (o.fill_radius > 0)
+    fill = std::make_unique<dsm::HoleFillStage>(o.fill_radius, p.grid.full_window(),
+                                                o.pair.fill_step_m);
+}
+
+void FusionTail::Attach(tiling::Pipeline& pipeline) const {
+  pipeline.fusion = &fusion;
+  pipeline.post.clear();
+  if (fill) pipeline.post = {fill.get()};
+}
+
+core::Result<std::unique_ptr<DenseGraph>> BuildDenseGraph(const RunOptions& o, const RunPlan& p,
+                                                          const std::string& rpc_dir,
+                                                          const tiling::EngineOptions& eo,
+                                                          tiling::Engine& engine) {
+  auto g = std::make_unique<DenseGraph>();
+  core::Result<PairBranches> b = MakePairBranches(o, p, p.used, rpc_dir, eo, engine);
+  if (!b.ok()) return b.status();
+  g->branches = std::move(b).value();
+  g->tail = std::make_unique<FusionTail>(
+      o, p, GuideFor(p, p.used, g->branches, g->branches.source_of_view.at(p.guide_view)));
+  for (const auto& s : g->branches.stages) g->pipeline.branches.push_back(s.get());
+  g->tail->Attach(g->pipeline);
   return g;
+}
+
+bool LearnedRanking(const RunOptions& o) {
+  return o.ranking == "learned" || (o.ranking.empty() && !o.lidar_sample.empty());
+}
+
+int PreparedCandidates(const RunOptions& o, bool learned) {
+  return std::max(learned ? o.ranked_candidates : o.selection.pairs, o.oriented_candidates);
+}
+
+core::Result<RunPlan> PlanRun(const RunOptions& o, bool learned) {
+  core::Result<RunPlan> planned = PlanViews(o);
+  if (!planned.ok()) return planned.status();
+  RunPlan p = std::move(planned).value();
+  pairs::PairSelectionOptions sel = o.selection;
+  sel.pairs = PreparedCandidates(o, learned);
+  if (core::Status s = pairs::RankHeuristic(p.candidates, sel); !s.ok()) return s;
+  if (!o.lidar_sample.empty()) {
+    core::Result<std::array<double, 4>> e = SampleExtent(o.lidar_sample, p);
+    if (!e.ok()) return e.status();
+    p.sample_extent = *e;
+  }
+  core::Result<std::vector<std::pair<int, int>>> tied =
+      pairs::OrientationPairs(p.candidates, static_cast<int>(o.images.size()), sel);
+  if (!tied.ok()) return tied.status();
+  p.orientation_pairs = *tied;
+  return p;
+}
+
+core::Status CreateFolder(const std::string& folder, const std::string& out_dir) {
+  std::error_code ec;
+  fs::create_directories(folder, ec);
+  if (ec)
+    return core::Status::Failure(
+        fmt::format("{}: cannot create the output folder ({}); choose a writable --out DIR",
+                    out_dir, ec.message()));
+  return core::Status::Ok();
+}
+
+Oriented OrientAndHeights(const RunOptions& o, const std::string& relative_dir, RunPlan& p) {
+  Oriented oriented = OrientUsedViews(o, p, relative_dir);
+  std::vector<core::RpcCamera> corrected;
+  for (size_t i = 0; i < oriented.images.size(); ++i)
+    corrected.emplace_back(oriented.result.corrected[i], oriented.images[i]);
+  HeightsFromTiePoints(o, oriented.result, corrected, p);
+  core::LogInfo("run", "heights [{:.1f}, {:.1f}] m from {} ({} tie points)", p.h_min, p.h_max,
+                p.height_source, p.tie_points);
+  return oriented;
+}
+
+core::Status SelectPairs(const RunOptions& o, bool learned, const std::vector<std::string>& images,
+                         const std::string& relative_dir, const std::string& work,
+                         const std::string& rpc_dir, const tiling::EngineOptions& eo, RunPlan& p) {
+  if (!o.lidar_sample.empty()) {
+    if (core::Status st = SelectAndRegister(o, learned, images, relative_dir, work, rpc_dir, eo, p);
+        !st.ok())
+      return st;
+  } else if (PreparedCandidates(o, learned) != o.selection.pairs) {
+    if (core::Status s = pairs::RankHeuristic(p.candidates, o.selection); !s.ok()) return s;
+  }
+  p.used = UsedCandidates(p.candidates);
+  return core::Status::Ok();
+}
+
+std::vector<tiling::WriterOptions> ProductWriters(const RunOptions& o) {
+  tiling::WriterOptions dsm_writer, count_writer;
+  dsm_writer.nodata = count_writer.nodata = std::numeric_limits<double>::quiet_NaN();
+  dsm_writer.metadata["SAT2DSM_PRODUCT"] = "dsm";
+  dsm_writer.metadata["SAT2DSM_HEIGHTS"] = "metres above the WGS84 ellipsoid";
+  dsm_writer.metadata["SAT2DSM_FUSION"] =
+      o.fusion == fusion::FusionMethod::kAdaptive ? "adaptive median" : "median";
+  count_writer.metadata["SAT2DSM_PRODUCT"] =
+      "count: pairs with a height per cell (0 with a height in the DSM: hole-filled)";
+  return {dsm_writer, count_writer};
 }
 
 // report.json.
@@ -519,7 +619,7 @@ nlohmann::json ReportJson(const RunOptions& o, bool learned,
   return j;
 }
 
-}  // namespace
+}  // namespace detail
 
 core::Status RunOptions::Validate() const {
   if (images.size() < 2)
@@ -541,6 +641,9 @@ core::Status RunOptions::Validate() const {
     return core::Status::Failure("--ranking '" + ranking + "': use heuristic or learned");
   if (ranking == "learned" && lidar_sample.empty())
     return core::Status::Failure("--ranking learned needs --lidar-sample FILE");
+  if (registration_pairs < 1) return core::Status::Failure("registration.pairs must be 1 or more");
+  if (oriented_candidates < 0)
+    return core::Status::Failure("pairs.oriented_candidates must be 0 or more");
   if (ranked_candidates < selection.pairs)
     return core::Status::Failure(
         fmt::format("selection.ranked_candidates {} must be at least --pairs {}", ranked_candidates,
@@ -588,79 +691,46 @@ core::Result<RunResult> RunMultiView(const RunOptions& o, const tiling::EngineOp
 
   // 1. Plan: views, AOI, grid, candidate pairs. Nothing is written before this succeeds.
   auto t0 = std::chrono::steady_clock::now();
-  core::Result<RunPlan> planned = PlanViews(o);
+  const bool learned = detail::LearnedRanking(o);
+  core::Result<RunPlan> planned = detail::PlanRun(o, learned);
   if (!planned.ok()) return planned.status();
   RunPlan& p = res.plan;
   p = std::move(planned).value();
-  const bool learned = o.ranking == "learned" || (o.ranking.empty() && !o.lidar_sample.empty());
-  pairs::PairSelectionOptions sel = o.selection;
-  if (learned) sel.pairs = o.ranked_candidates;
-  if (core::Status s = pairs::RankHeuristic(p.candidates, sel); !s.ok()) return s;
-  if (!o.lidar_sample.empty()) {
-    core::Result<std::array<double, 4>> e = SampleExtent(o.lidar_sample, p);
-    if (!e.ok()) return e.status();
-    p.sample_extent = *e;
-  }
-  core::Result<std::vector<std::pair<int, int>>> tied =
-      pairs::OrientationPairs(p.candidates, static_cast<int>(o.images.size()), sel);
-  if (!tied.ok()) return tied.status();
-  p.orientation_pairs = *tied;
   res.phase_seconds["plan"] = Since(t0);
 
   const fs::path dir(o.out_dir);
   const fs::path work = dir / "work", rpc_dir = dir / "rpc";
-  std::error_code ec;
-  fs::create_directories(work, ec);
-  if (ec)
-    return core::Status::Failure(
-        fmt::format("{}: cannot create the output folder ({}); choose a writable --out DIR",
-                    o.out_dir, ec.message()));
+  if (core::Status s = detail::CreateFolder(work.string(), o.out_dir); !s.ok()) return s;
 
   // 2. Orientation: tie points of the pairs that need them, the bias bundle adjustment (and,
   // with a reference DSM, the tie points' registration to it).
   t0 = std::chrono::steady_clock::now();
   const std::string relative_dir = (o.lidar_sample.empty() ? rpc_dir : work / "relative").string();
-  const Oriented oriented = OrientUsedViews(o, p, relative_dir);
-  std::vector<core::RpcCamera> corrected;
-  for (size_t i = 0; i < oriented.images.size(); ++i)
-    corrected.emplace_back(oriented.result.corrected[i], oriented.images[i]);
-  HeightsFromTiePoints(o, oriented.result, corrected, p);
-  core::LogInfo("run", "heights [{:.1f}, {:.1f}] m from {} ({} tie points)", p.h_min, p.h_max,
-                p.height_source, p.tie_points);
+  const detail::Oriented oriented = detail::OrientAndHeights(o, relative_dir, p);
   res.phase_seconds["orientation"] = Since(t0);
 
   // 3. Selection and 4. registration to the sample (from the sample-extent DSMs: the full DSMs
   // are computed once, with the registered RPCs).
   t0 = std::chrono::steady_clock::now();
-  if (!o.lidar_sample.empty())
-    if (core::Status st = SelectAndRegister(o, learned, oriented.images, relative_dir,
+  if (core::Status st = detail::SelectPairs(o, learned, oriented.images, relative_dir,
                                             work.string(), rpc_dir.string(), eo, p);
-        !st.ok())
-      return st;
-  const std::vector<int> used = UsedCandidates(p.candidates);
-  p.used = used;
+      !st.ok())
+    return st;
+  const std::vector<int>& used = p.used;
   res.phase_seconds["selection_registration"] = Since(t0);
 
   // 5. The dense graph: one branch per selected pair, the fusion node, the hole fill.
   t0 = std::chrono::steady_clock::now();
-  p.guide_view = MostNadirUsedView(p);
-  core::Result<std::unique_ptr<DenseGraph>> graph =
-      BuildDenseGraph(o, p, rpc_dir.string(), eo, engine);
+  p.guide_view = detail::MostNadirUsedView(p, p.used);
+  core::Result<std::unique_ptr<detail::DenseGraph>> graph =
+      detail::BuildDenseGraph(o, p, rpc_dir.string(), eo, engine);
   if (!graph.ok()) return graph.status();
   const tiling::Pipeline& pipeline = (*graph)->pipeline;
-  const auto& stages = (*graph)->stages;
-  tiling::WriterOptions dsm_writer, count_writer;
-  dsm_writer.nodata = count_writer.nodata = std::numeric_limits<double>::quiet_NaN();
-  dsm_writer.metadata["SAT2DSM_PRODUCT"] = "dsm";
-  dsm_writer.metadata["SAT2DSM_HEIGHTS"] = "metres above the WGS84 ellipsoid";
-  dsm_writer.metadata["SAT2DSM_FUSION"] =
-      o.fusion == fusion::FusionMethod::kAdaptive ? "adaptive median" : "median";
-  count_writer.metadata["SAT2DSM_PRODUCT"] =
-      "count: pairs with a height per cell (0 with a height in dsm.tif: hole-filled)";
+  const auto& stages = (*graph)->branches.stages;
   const std::string dsm_path = (dir / "dsm.tif").string(),
                     count_path = (dir / "count.tif").string();
   core::Result<tiling::RunReport> r =
-      engine.RunToFiles(pipeline, p.grid, {dsm_path, count_path}, {dsm_writer, count_writer});
+      engine.RunToFiles(pipeline, p.grid, {dsm_path, count_path}, detail::ProductWriters(o));
   if (!r.ok()) return r.status();
   // The products stay only when the run completes (its report.json is the last file written).
   core::RemoveUnlessKept keep_dsm(dsm_path), keep_count(count_path),
@@ -674,13 +744,15 @@ core::Result<RunResult> RunMultiView(const RunOptions& o, const tiling::EngineOp
     steps.triangulate += q.triangulate, steps.rasterize += q.rasterize;
   }
 
-  CountCells(dsm_path, count_path, res);
+  detail::CountCells(dsm_path, count_path, res);
 
   // 6. The orthophoto of the guide view on the fused DSM.
   t0 = std::chrono::steady_clock::now();
-  if (core::Status st = WriteOrtho(o, p, dsm_path, dir.string(), work.string(), eo); !st.ok())
+  if (core::Status st = detail::WriteOrtho(o, p, dsm_path, dir.string(), work.string(), eo);
+      !st.ok())
     return st;
   res.phase_seconds["ortho"] = Since(t0);
+  std::error_code ec;
   if (!o.keep_pair_dsms) fs::remove_all(work, ec);  // sample DSMs, relative orientation
 
   // Per-pair DSMs on request (one more pass per pair, on the same grid).
@@ -689,9 +761,9 @@ core::Result<RunResult> RunMultiView(const RunOptions& o, const tiling::EngineOp
     fs::create_directories(dir / "pairs", ec);
     for (const int k : used) {
       const pairs::PairCandidate& c = p.candidates[static_cast<size_t>(k)];
-      const std::string out = (dir / "pairs" / (PairName(p, c) + ".tif")).string();
+      const std::string out = (dir / "pairs" / (detail::PairName(p, c) + ".tif")).string();
       if (core::Result<dsm::DsmRun> d =
-              dsm::RunDsm(PairOptions(o, p, c, rpc_dir.string(), p.aoi, out, false), eo);
+              dsm::RunDsm(detail::PairOptions(o, p, c, rpc_dir.string(), p.aoi, out, false), eo);
           !d.ok())
         return d.status();
     }
@@ -700,7 +772,7 @@ core::Result<RunResult> RunMultiView(const RunOptions& o, const tiling::EngineOp
 
   // Accuracy against the truth.
   if (!o.truth.empty()) {
-    core::Result<nlohmann::json> acc = AccuracyAgainst(dsm_path, o.truth);
+    core::Result<nlohmann::json> acc = detail::AccuracyAgainst(dsm_path, o.truth);
     if (!acc.ok()) return acc.status();
     res.accuracy = *acc;
   }
@@ -713,7 +785,7 @@ core::Result<RunResult> RunMultiView(const RunOptions& o, const tiling::EngineOp
   if (core::Status s = tiling::WriteReportJson((dir / "pairs.json").string(), "", pairs_json);
       !s.ok())
     return s;
-  const nlohmann::json j = ReportJson(o, learned, oriented.result, steps, pairs_json, res);
+  const nlohmann::json j = detail::ReportJson(o, learned, oriented.result, steps, pairs_json, res);
   res.json = j;
   if (core::Status s = tiling::WriteReportJson((dir / "report.json").string(), "", j); !s.ok())
     return s;

@@ -45,6 +45,13 @@ struct RunOptions {
   std::string ranking;
   // The learned ranking scores this many candidates (the best by the heuristic) on the sample.
   int ranked_candidates = 15;
+  // The orientation ties (and a heuristic ranking with a sample scores) at least this many of the
+  // heuristic's best candidates; 0: K, or ranked_candidates with the learned ranking. A study
+  // over K sets it so that the orientation does not depend on K.
+  int oriented_candidates = 0;
+  // The registration to the sample fuses the sample DSMs of this many of the ranking's best
+  // pairs (a fixed number, so that the corrected RPCs do not depend on K).
+  int registration_pairs = 5;
   fusion::FusionMethod fusion = fusion::FusionMethod::kAdaptive;
   fusion::AdaptiveMedianOptions adaptive;
   int fill_radius = 3;        // hole fill after fusion (cells; 0 = off); filled cells have count 0

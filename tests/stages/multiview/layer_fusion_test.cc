@@ -24,29 +24,6 @@ namespace {
 
 constexpr float kNan = std::numeric_limits<float>::quiet_NaN();
 
-// Copies source `source` (on the output grid) into the branch window exactly (NaN outside).
-class LayerCopy : public tiling::SourceStage {
- public:
-  LayerCopy(int source, core::Window extent) : source_(source), extent_(extent) {}
-  std::string name() const override { return "layer"; }
-  std::vector<tiling::SourceRequest> Footprint(const core::Window& out) const override {
-    return {{source_, out.Intersect(extent_), 0, extent_}};
-  }
-  void Process(std::span<const core::Raster<float>> in, core::Raster<float>& out,
-               tiling::Scratch&) const override {
-    const core::Raster<float>& r = in[0];
-    for (int64_t y = 0; y < out.height(); ++y)
-      for (int64_t x = 0; x < out.width(); ++x) {
-        const int64_t gx = out.window().x0 + x, gy = out.window().y0 + y;
-        out(x, y) = r.window().Contains(gx, gy) ? r(gx - r.window().x0, gy - r.window().y0) : kNan;
-      }
-  }
-
- private:
-  int source_;
-  core::Window extent_;
-};
-
 struct Fixture {
   const testing::TinyScene& scene = testing::Tiny();
   testing::TempDir dir;
@@ -90,11 +67,11 @@ struct Fixture {
       fusion::FusionMethod method, const tiling::EngineOptions& eo) const {
     auto fuse = [&](const tiling::EngineOptions& o, const auto& sink) {
       tiling::Engine engine(o);
-      std::vector<std::unique_ptr<LayerCopy>> copies;
+      std::vector<std::unique_ptr<LayerSourceStage>> copies;
       tiling::Pipeline p;
       for (const std::string& l : layers) {
         const int id = engine.AddSource(tiling::RasterSource::Open(l, 1, o.block_size).value());
-        copies.push_back(std::make_unique<LayerCopy>(id, grid.full_window()));
+        copies.push_back(std::make_unique<LayerSourceStage>(id, grid.full_window()));
         p.branches.push_back(copies.back().get());
       }
       const int img = engine.AddSource(tiling::RasterSource::Open(image, 1, o.block_size).value());

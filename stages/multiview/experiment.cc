@@ -1,0 +1,292 @@
+// `sat2dsm experiment`: one planning and orientation, per selection one ranking, registration and
+// dense pass of the Kmax best pairs' height layers, then one fusion pass per (K, fusion).
+#include "stages/multiview/experiment.h"
+
+#include <fmt/format.h>
+
+#include <algorithm>
+#include <chrono>
+#include <filesystem>
+#include <set>
+
+#include "core/file_io.h"
+#include "core/log.h"
+#include "stages/multiview/run_phases.h"
+#include "tiling/memory.h"
+#include "tiling/raster_source.h"
+
+namespace sat2dsm::stages::multiview {
+
+namespace fs = std::filesystem;
+
+namespace {
+
+double Since(std::chrono::steady_clock::time_point t0) {
+  return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+}
+
+const char* FusionName(fusion::FusionMethod m) {
+  return m == fusion::FusionMethod::kAdaptive ? "adaptive" : "median";
+}
+
+bool HasLearned(const ExperimentOptions& o) {
+  return std::count(o.selections.begin(), o.selections.end(), "learned") > 0;
+}
+
+// The layers of one selection: its plan (ranking, p.used = the Kmax best), RPCs and the
+// branches' plans (for the guide of each K).
+struct Layers {
+  RunOptions options;  // the run's settings of this selection
+  RunPlan plan;
+  std::string rpc_dir;
+  std::vector<std::string> paths;  // one height layer per used pair, best first
+  detail::PairBranches branches;   // their stages (plans, cameras, stretch)
+  std::unique_ptr<tiling::Engine> engine;
+};
+
+// The dense pass of the selection: every used pair's height layer on the grid.
+core::Status MakeLayers(const tiling::EngineOptions& eo, const std::string& folder, Layers& l) {
+  l.engine = std::make_unique<tiling::Engine>(eo);
+  core::Result<detail::PairBranches> b =
+      detail::MakePairBranches(l.options, l.plan, l.plan.used, l.rpc_dir, eo, *l.engine);
+  if (!b.ok()) return b.status();
+  l.branches = std::move(b).value();
+  tiling::Pipeline pipeline;
+  for (const auto& s : l.branches.stages) pipeline.branches.push_back(s.get());
+  const LayerStackStage stack(static_cast<int>(l.branches.stages.size()));
+  pipeline.fusion = &stack;
+  std::vector<tiling::WriterOptions> writers;
+  fs::create_directories(fs::path(folder) / "layers");
+  for (size_t i = 0; i < l.plan.used.size(); ++i) {
+    const pairs::PairCandidate& c = l.plan.candidates[static_cast<size_t>(l.plan.used[i])];
+    l.paths.push_back((fs::path(folder) / "layers" /
+                       fmt::format("{:02d}_{}.tif", i + 1, detail::PairName(l.plan, c)))
+                          .string());
+    tiling::WriterOptions w;
+    w.cog = false;
+    w.nodata = std::numeric_limits<double>::quiet_NaN();
+    w.metadata["SAT2DSM_PRODUCT"] = "pair height layer (no hole fill)";
+    writers.push_back(w);
+  }
+  core::Result<tiling::RunReport> r = l.engine->RunToFiles(pipeline, l.plan.grid, l.paths, writers);
+  return r.ok() ? core::Status::Ok() : r.status();
+}
+
+// The fused DSM of the first `k` layers with `method`: the run's fusion node and hole fill, on
+// the layers instead of the pair branches.
+core::Status FuseLayers(const Layers& l, int k, fusion::FusionMethod method,
+                        const tiling::EngineOptions& eo, const std::string& dsm_path,
+                        const std::string& count_path) {
+  RunOptions o = l.options;
+  o.fusion = method;
+  tiling::Engine engine(eo);
+  std::vector<std::unique_ptr<LayerSourceStage>> layers;
+  tiling::Pipeline pipeline;
+  for (int i = 0; i < k; ++i) {
+    core::Result<std::unique_ptr<tiling::RasterSource>> s =
+        tiling::RasterSource::Open(l.paths[static_cast<size_t>(i)], 1, eo.block_size);
+    if (!s.ok()) return s.status();
+    layers.push_back(std::make_unique<LayerSourceStage>(engine.AddSource(std::move(s).value()),
+                                                        l.plan.grid.full_window()));
+    pipeline.branches.push_back(layers.back().get());
+  }
+  const std::vector<int> used(l.plan.used.begin(), l.plan.used.begin() + k);
+  const int view = detail::MostNadirUsedView(l.plan, used);
+  core::Result<std::unique_ptr<tiling::RasterSource>> g =
+      tiling::RasterSource::Open(o.images[static_cast<size_t>(view)], o.band, eo.block_size);
+  if (!g.ok()) return g.status();
+  const int guide_source = engine.AddSource(std::move(g).value());
+  const detail::FusionTail tail(o, l.plan,
+                                detail::GuideFor(l.plan, used, l.branches, guide_source));
+  tail.Attach(pipeline);
+  core::Result<tiling::RunReport> r =
+      engine.RunToFiles(pipeline, l.plan.grid, {dsm_path, count_path}, detail::ProductWriters(o));
+  return r.ok() ? core::Status::Ok() : r.status();
+}
+
+StudyRow RowOf(const nlohmann::json& a, int k, fusion::FusionMethod m, const std::string& sel,
+               const Layers& l, const std::string& dsm) {
+  auto num = [&](const char* key) {
+    return a.contains(key) && a[key].is_number() ? a[key].get<double>()
+                                                 : std::numeric_limits<double>::quiet_NaN();
+  };
+  StudyRow row;
+  row.k = k;
+  row.fusion = FusionName(m);
+  row.selection = sel;
+  row.rmse = num("rmse");
+  row.mean = num("mean");
+  row.nmad = num("nmad");
+  row.within_05 = num("completeness_0.5m");
+  row.within_1 = num("completeness_1m");
+  row.within_2 = num("completeness_2m");
+  row.nodata = num("nodata_fraction");
+  for (int i = 0; i < k; ++i)
+    row.pairs.push_back(detail::PairName(
+        l.plan, l.plan.candidates[static_cast<size_t>(l.plan.used[static_cast<size_t>(i)])]));
+  row.dsm = dsm;
+  return row;
+}
+
+nlohmann::json RowJson(const StudyRow& r) {
+  return {{"k", r.k},
+          {"fusion", r.fusion},
+          {"selection", r.selection},
+          {"rmse_m", r.rmse},
+          {"mean_m", r.mean},
+          {"nmad_m", r.nmad},
+          {"within_0.5m", r.within_05},
+          {"within_1m", r.within_1},
+          {"within_2m", r.within_2},
+          {"nodata", r.nodata},
+          {"pairs", r.pairs},
+          {"dsm", fs::path(r.dsm).filename().string()}};
+}
+
+}  // namespace
+
+core::Status ExperimentOptions::Validate() const {
+  if (run.truth.empty())
+    return core::Status::Failure(
+        "experiment: --truth TRUTH.tif is required (every K is evaluated against it)");
+  for (const int k : ks)
+    if (k < 1)
+      return core::Status::Failure(fmt::format("experiment: --k {}: each K must be 1 or more", k));
+  if (fusions.empty()) return core::Status::Failure("experiment: --fusion needs a method");
+  for (const std::string& s : selections) {
+    if (s != "learned" && s != "heuristic")
+      return core::Status::Failure("experiment: --selection '" + s +
+                                   "': use heuristic and/or learned");
+    if (s == "learned" && run.lidar_sample.empty())
+      return core::Status::Failure("experiment: --selection learned needs --lidar-sample FILE");
+  }
+  return run.Validate();
+}
+
+std::string StudyCsv(const std::vector<StudyRow>& rows) {
+  std::string csv =
+      "k,fusion,selection,rmse_m,mean_m,nmad_m,within_0.5m,within_1m,within_2m,nodata,pairs\n";
+  for (const StudyRow& r : rows) {
+    std::string pairs;
+    for (const std::string& p : r.pairs) pairs += (pairs.empty() ? "" : ";") + p;
+    csv += fmt::format("{},{},{},{:.4f},{:.4f},{:.4f},{:.4f},{:.4f},{:.4f},{:.4f},{}\n", r.k,
+                       r.fusion, r.selection, r.rmse, r.mean, r.nmad, r.within_05, r.within_1,
+                       r.within_2, r.nodata, pairs);
+  }
+  return csv;
+}
+
+core::Result<ExperimentResult> RunExperiment(const ExperimentOptions& options,
+                                             const tiling::EngineOptions& eo) {
+  const auto t_start = std::chrono::steady_clock::now();
+  ExperimentOptions x = options;
+  if (x.selections.empty()) x.selections = {x.run.lidar_sample.empty() ? "heuristic" : "learned"};
+  // K: given, or 1 .. 10; the study's run asks for Kmax pairs.
+  if (x.ks.empty())
+    for (int k = 1; k <= 10; ++k) x.ks.push_back(k);
+  std::sort(x.ks.begin(), x.ks.end());
+  x.ks.erase(std::unique(x.ks.begin(), x.ks.end()), x.ks.end());
+  RunOptions& o = x.run;
+  o.selection.pairs = x.ks.back();
+  o.ranked_candidates = std::max(o.ranked_candidates, o.selection.pairs);
+  // One orientation for every selection and K: it ties the best `ranked_candidates` (learned) or
+  // Kmax (heuristic only) candidates of the heuristic.
+  o.oriented_candidates =
+      std::max(o.oriented_candidates, HasLearned(x) ? o.ranked_candidates : o.selection.pairs);
+  if (core::Status s = x.Validate(); !s.ok()) return s;
+  ExperimentResult res;
+  tiling::Engine planning(eo);  // holds GDAL's cache inside the memory plan while planning
+
+  auto t0 = std::chrono::steady_clock::now();
+  RunOptions first = o;
+  first.ranking = x.selections.front();
+  core::Result<RunPlan> planned = detail::PlanRun(first, first.ranking == "learned");
+  if (!planned.ok()) return planned.status();
+  RunPlan p = std::move(planned).value();
+  res.phase_seconds["plan"] = Since(t0);
+  const fs::path dir(o.out_dir), work = dir / "work";
+  if (core::Status s = detail::CreateFolder(work.string(), o.out_dir); !s.ok()) return s;
+
+  t0 = std::chrono::steady_clock::now();
+  const std::string relative_dir =
+      (o.lidar_sample.empty() ? dir / x.selections.front() / "rpc" : work / "relative").string();
+  const detail::Oriented oriented = detail::OrientAndHeights(o, relative_dir, p);
+  res.phase_seconds["orientation"] = Since(t0);
+
+  nlohmann::json selections_json = nlohmann::json::object();
+  for (const std::string& sel : x.selections) {
+    Layers l;
+    l.options = o;
+    l.options.ranking = sel;
+    l.plan = p;
+    const fs::path folder = dir / sel;
+    l.rpc_dir = (folder / "rpc").string();
+    t0 = std::chrono::steady_clock::now();
+    const fs::path sel_work = work / sel;
+    if (core::Status s = detail::CreateFolder(sel_work.string(), o.out_dir); !s.ok()) return s;
+    if (core::Status s =
+            detail::SelectPairs(l.options, sel == "learned", oriented.images, relative_dir,
+                                sel_work.string(), l.rpc_dir, eo, l.plan);
+        !s.ok())
+      return s;
+    res.phase_seconds["selection_registration_" + sel] = Since(t0);
+    if (core::Status s = tiling::WriteReportJson((folder / "pairs.json").string(), "",
+                                                 pairs::ToJson(l.plan.views, l.plan.candidates));
+        !s.ok())
+      return s;
+
+    t0 = std::chrono::steady_clock::now();
+    if (core::Status s = MakeLayers(eo, folder.string(), l); !s.ok()) return s;
+    res.phase_seconds["layers_" + sel] = Since(t0);
+    core::LogInfo("experiment", "{}: height layers of {} pairs made", sel, l.paths.size());
+
+    t0 = std::chrono::steady_clock::now();
+    tiling::EngineOptions quiet = eo;
+    quiet.progress = false;
+    for (const int k : x.ks) {
+      if (k > static_cast<int>(l.paths.size())) {
+        core::LogWarn("experiment", "{}: K = {} skipped: only {} pairs are eligible", sel, k,
+                      l.paths.size());
+        continue;
+      }
+      for (const fusion::FusionMethod m : x.fusions) {
+        const std::string stem = fmt::format("k{:02d}_{}", k, FusionName(m));
+        const std::string dsm_path = (folder / ("dsm_" + stem + ".tif")).string();
+        const std::string count_path = (folder / ("count_" + stem + ".tif")).string();
+        if (core::Status s = FuseLayers(l, k, m, quiet, dsm_path, count_path); !s.ok()) return s;
+        core::Result<nlohmann::json> acc = detail::AccuracyAgainst(dsm_path, o.truth);
+        if (!acc.ok()) return acc.status();
+        res.rows.push_back(RowOf(*acc, k, m, sel, l, dsm_path));
+        core::LogInfo("experiment", "{} K = {} {}: RMSE {:.3f} m, NMAD {:.3f} m", sel, k,
+                      FusionName(m), res.rows.back().rmse, res.rows.back().nmad);
+      }
+    }
+    res.phase_seconds["fusion_" + sel] = Since(t0);
+    selections_json[sel] = {{"plan", l.plan.ToJson()}, {"layers", l.paths.size()}};
+  }
+  std::error_code ec;
+  fs::remove_all(work, ec);
+
+  res.wall_seconds = Since(t_start);
+  nlohmann::json rows = nlohmann::json::array();
+  for (const StudyRow& r : res.rows) rows.push_back(RowJson(r));
+  res.json = {{"command", "experiment"},
+              {"images", o.images},
+              {"truth", o.truth},
+              {"lidar_sample", o.lidar_sample},
+              {"ks", x.ks},
+              {"rows", rows},
+              {"selections", selections_json},
+              {"phase_wall_seconds", res.phase_seconds},
+              {"wall_seconds", res.wall_seconds},
+              {"peak_rss_bytes", tiling::PeakRssBytes()}};
+  if (core::Status s = core::WriteFileAtomic((dir / "table.csv").string(), StudyCsv(res.rows));
+      !s.ok())
+    return s;
+  if (core::Status s = tiling::WriteReportJson((dir / "table.json").string(), "", res.json);
+      !s.ok())
+    return s;
+  return res;
+}
+
+}  // namespace sat2dsm::stages::multiview

@@ -1,0 +1,66 @@
+// The seed's study (`sat2dsm experiment`, Table 1 / Figure 5): the RMSE of the fused DSM against
+// the number K of fused pairs, for the median and the adaptive median, per pair selection.
+//
+// The study costs about one run per selection, not one per K: the planning, orientation and
+// height range are made once; per selection the ranking and the registration to the sample (which
+// do not depend on K: RunOptions::registration_pairs) once; then ONE dense pass makes the height
+// layers of the Kmax best pairs on the grid (a LayerStackStage graph), and every (K, fusion) is a
+// pass of the run's own fusion node and hole fill over the first K layers. So the DSM of
+// (K, fusion) is the one `run --pairs K --fusion F` makes with the same settings (with the
+// heuristic selection, `--set pairs.oriented_candidates=N` as the study's orientation; see the
+// README), which a test checks bit for bit.
+#pragma once
+
+#include <map>
+#include <nlohmann/json.hpp>
+#include <string>
+#include <vector>
+
+#include "core/status.h"
+#include "stages/fusion/fusion.h"
+#include "stages/multiview/run.h"
+#include "tiling/engine.h"
+
+namespace sat2dsm::stages::multiview {
+
+struct ExperimentOptions {
+  // The run's settings: images, out_dir (the study's folder), truth (required), lidar_sample,
+  // every pair / fusion / engine setting. run.selection.pairs and run.fusion are the study's.
+  RunOptions run;
+  std::vector<int> ks;  // K values; empty = 1 .. min(10, eligible candidates)
+  std::vector<fusion::FusionMethod> fusions = {fusion::FusionMethod::kMedian,
+                                               fusion::FusionMethod::kAdaptive};
+  // "learned" (needs run.lidar_sample) and/or "heuristic"; empty = learned with a sample, else
+  // heuristic.
+  std::vector<std::string> selections;
+  core::Status Validate() const;
+};
+
+// One (K, fusion, selection) of the study, evaluated as the seed does (least squares alignment
+// ignoring residuals over 6 m, then the figures of all cells).
+struct StudyRow {
+  int k = 0;
+  std::string fusion, selection;
+  double rmse = 0, mean = 0, nmad = 0;
+  double within_05 = 0, within_1 = 0, within_2 = 0;  // fractions of the truth cells
+  double nodata = 0;                                 // fraction of the truth cells
+  std::vector<std::string> pairs;                    // the K pairs, best first
+  std::string dsm;                                   // its DSM (path)
+};
+
+struct ExperimentResult {
+  std::vector<StudyRow> rows;
+  std::map<std::string, double> phase_seconds;  // wall seconds per phase
+  double wall_seconds = 0;
+  nlohmann::json json;  // table.json
+};
+
+// Writes DIR/table.csv, DIR/table.json, DIR/<selection>/{rpc/, pairs.json, layers/,
+// dsm_k<K>_<fusion>.tif, count_k<K>_<fusion>.tif} (see README "experiment outputs").
+core::Result<ExperimentResult> RunExperiment(const ExperimentOptions& options,
+                                             const tiling::EngineOptions& engine);
+
+// The table as CSV (header + one line per row).
+std::string StudyCsv(const std::vector<StudyRow>& rows);
+
+}  // namespace sat2dsm::stages::multiview

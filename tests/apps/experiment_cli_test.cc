@@ -1,0 +1,162 @@
+// sat2dsm experiment on the README's scene (200 m, 4 views with biased RPCs, seed 2; two pairs in
+// the 10-30 degree range): the study's per-K DSMs are the ones `run --pairs K` makes, bit for
+// bit, for both fusions and both selections; its table holds the evaluation of each; bad study
+// settings are refused before anything is written.
+#include <gtest/gtest.h>
+
+#include <filesystem>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <sstream>
+
+#include "tests/apps/readme_scene.h"
+#include "tests/pixel_bits.h"
+#include "tests/test_support.h"
+
+namespace sat2dsm {
+namespace {
+
+namespace fs = std::filesystem;
+
+using Scene = testing::ReadmeScene;
+using testing::Seed2;
+
+std::string Common(const Scene& s) {
+  return s.images() + "--resolution 0.5 --lidar-sample " + s.path("truth_sample.tif") +
+         " --truth " + s.path("truth_dsm.tif") + " --no-progress --memory-budget 1G ";
+}
+
+nlohmann::json ReadJson(const std::string& path) {
+  std::ifstream f(path);
+  return nlohmann::json::parse(f);
+}
+
+const nlohmann::json& Row(const nlohmann::json& table, int k, const std::string& fusion,
+                          const std::string& selection) {
+  for (const nlohmann::json& r : table["rows"])
+    if (r["k"] == k && r["fusion"] == fusion && r["selection"] == selection) return r;
+  throw std::runtime_error("no row");
+}
+
+TEST(ExperimentCli, PerKDsmsAreTheRunsOfThoseK) {
+  const Scene& s = Seed2();
+  testing::TempDir out;
+  const std::string study = out / "study";
+  testing::CommandResult r = testing::RunCli("experiment " + Common(s) + "--out " + study +
+                                             " --k 1,2 --selection learned,heuristic");
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  EXPECT_NE(r.out.find("study: 8 DSMs in "), std::string::npos) << r.out;
+  for (const std::string f : {"table.csv", "table.json", "config.yaml", "learned/pairs.json",
+                              "learned/layers/01_img_02_img_03.tif", "learned/rpc/orientation.json",
+                              "heuristic/rpc/orientation.json", "learned/dsm_k01_median.tif",
+                              "learned/dsm_k02_adaptive.tif", "heuristic/dsm_k02_median.tif",
+                              "learned/count_k02_adaptive.tif"})
+    EXPECT_TRUE(fs::exists(fs::path(study) / f)) << f;
+  EXPECT_FALSE(fs::exists(fs::path(study) / "work"));
+
+  // The same K, fusion and selection through `run` (its defaults: learned with the sample). The
+  // heuristic study's orientation ties the learned one's 15 candidates: the same key for run.
+  struct Case {
+    std::string args, study_dsm;
+  };
+  const std::vector<Case> cases = {
+      {"--pairs 2", "learned/dsm_k02_adaptive.tif"},
+      {"--pairs 1 --fusion median", "learned/dsm_k01_median.tif"},
+      {"--pairs 2 --ranking heuristic --fusion median --set pairs.oriented_candidates=15",
+       "heuristic/dsm_k02_median.tif"},
+  };
+  for (size_t i = 0; i < cases.size(); ++i) {
+    const std::string run = out / ("run" + std::to_string(i));
+    r = testing::RunCli("run " + Common(s) + "--out " + run + " " + cases[i].args);
+    ASSERT_EQ(r.exit_code, 0) << r.out;
+    const std::vector<uint32_t> a = testing::PixelBits(run + "/dsm.tif"),
+                                b = testing::PixelBits(study + "/" + cases[i].study_dsm);
+    ASSERT_EQ(a.size(), b.size()) << cases[i].args;
+    size_t differ = 0;
+    for (size_t c = 0; c < a.size(); ++c) differ += a[c] != b[c] ? 1 : 0;
+    EXPECT_EQ(differ, 0u) << cases[i].args << ": " << differ << " of " << a.size()
+                          << " cells differ";
+    // The table's figures are the run's accuracy of that DSM.
+    const nlohmann::json acc = ReadJson(run + "/report.json")["accuracy"];
+    const std::string fusion =
+        cases[i].args.find("median") != std::string::npos ? "median" : "adaptive";
+    const std::string sel =
+        cases[i].args.find("heuristic") != std::string::npos ? "heuristic" : "learned";
+    const int k = cases[i].args.find("--pairs 1") != std::string::npos ? 1 : 2;
+    const nlohmann::json table = ReadJson(study + "/table.json");
+    const nlohmann::json& row = Row(table, k, fusion, sel);
+    EXPECT_DOUBLE_EQ(row["rmse_m"].get<double>(), acc["rmse"].get<double>());
+    EXPECT_DOUBLE_EQ(row["within_1m"].get<double>(), acc["completeness_1m"].get<double>());
+  }
+
+  // Against the simulator's truth: K = 2 adaptive is the README's main job (rmse 1.433 m,
+  // nmad 0.329 m, 84.0% within 1 m); K = 1 median is the best pair alone (measured 1.399 m,
+  // 0.376 m). The adaptive median is below the median in NMAD at both K (measured 0.332 vs
+  // 0.376 m at K = 1, 0.329 vs 0.381 m at K = 2); on this scene the second pair does not lower
+  // the RMSE (1.445 m median at K = 2).
+  const nlohmann::json t = ReadJson(study + "/table.json");
+  const nlohmann::json& k2 = Row(t, 2, "adaptive", "learned");
+  EXPECT_NEAR(k2["rmse_m"].get<double>(), 1.433, 0.05);
+  EXPECT_NEAR(k2["nmad_m"].get<double>(), 0.329, 0.03);
+  EXPECT_NEAR(k2["within_1m"].get<double>(), 0.840, 0.01);
+  EXPECT_NEAR(Row(t, 1, "median", "learned")["rmse_m"].get<double>(), 1.399, 0.05);
+  EXPECT_NEAR(Row(t, 1, "median", "learned")["nmad_m"].get<double>(), 0.376, 0.03);
+  for (const int k : {1, 2})
+    EXPECT_LT(Row(t, k, "adaptive", "learned")["nmad_m"].get<double>() + 0.03,
+              Row(t, k, "median", "learned")["nmad_m"].get<double>())
+        << "K = " << k;
+  EXPECT_EQ(k2["pairs"].size(), 2u);
+
+  // table.csv: a header and one line per DSM.
+  std::ifstream csv(study + "/table.csv");
+  std::string line;
+  std::getline(csv, line);
+  EXPECT_EQ(line,
+            "k,fusion,selection,rmse_m,mean_m,nmad_m,within_0.5m,within_1m,within_2m,nodata,pairs");
+  int lines = 0;
+  while (std::getline(csv, line)) ++lines;
+  EXPECT_EQ(lines, 8);
+}
+
+TEST(ExperimentCli, RefusesBadStudiesBeforeWriting) {
+  const Scene& s = Seed2();
+  testing::TempDir out;
+  struct Case {
+    std::string args, message;
+  };
+  const std::string truth = " --truth " + s.path("truth_dsm.tif");
+  const std::vector<Case> cases = {
+      {s.images() + "--k 0,2" + truth, "experiment: --k 0: each K must be 1 or more"},
+      {s.images() + "--k 1.5" + truth, "experiment.k: 1.5 is not a whole number of pairs"},
+      {s.images() + "--fusion median,mean" + truth,
+       "experiment.fusions: 'mean': use median and/or adaptive"},
+      {s.images() + "--selection learned" + truth,
+       "experiment: --selection learned needs --lidar-sample FILE"},
+      {s.images() + "--k 1,2", "experiment: --truth TRUTH.tif is required"},
+      {"--preset table2", "experiment --preset 'table2': the one preset is table1"},
+  };
+  for (const Case& c : cases) {
+    const std::string dir = out / "x";
+    const testing::CommandResult r = testing::RunCli("experiment " + c.args + " --out " + dir);
+    EXPECT_NE(r.exit_code, 0) << c.args;
+    EXPECT_NE(r.out.find(c.message), std::string::npos) << c.args << "\n" << r.out;
+    EXPECT_FALSE(fs::exists(dir)) << c.args;
+  }
+}
+
+TEST(ExperimentCli, ExampleConfigLoadsAndTheFlagsComeAfterIt) {
+  // configs/experiment/study.yaml loads; --k (a flag) overrides its experiment.k, --set last.
+  const std::string cfg = testing::SourcePath("configs/experiment/study.yaml");
+  testing::CommandResult r = testing::RunCli("experiment --print-config --config " + cfg);
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  EXPECT_NE(r.out.find("  k: [1, 2]\n"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("  selections: [\"learned\", \"heuristic\"]\n"), std::string::npos) << r.out;
+  r = testing::RunCli("experiment --print-config --config " + cfg +
+                      " --k 3,4 --set experiment.fusions=[median]");
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  EXPECT_NE(r.out.find("  k: [3, 4]\n"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("  fusions: [\"median\"]\n"), std::string::npos) << r.out;
+}
+
+}  // namespace
+}  // namespace sat2dsm
