@@ -366,32 +366,6 @@ void AdaptiveFusionStage::Process(std::span<const core::Raster<float>> inputs,
   counts_->Add(histogram, input_valid, valid);
 }
 
-AdaptiveMedianFusion::AdaptiveMedianFusion(size_t layers, std::vector<int> guide,
-                                           AdaptiveMedianOptions options)
-    : layers_(layers), guide_(std::move(guide)), options_(options) {}
-
-tiling::SourceRequest AdaptiveMedianFusion::BranchFootprint(const core::Window& out) const {
-  return {0, out, options_.radius, {}};  // the window of eq. 3 around every output cell
-}
-
-std::vector<tiling::SourceRequest> AdaptiveMedianFusion::Footprint(const core::Window& out) const {
-  // Unclipped like the branch windows (NaN outside the grid), so guide and layers cover one window.
-  std::vector<tiling::SourceRequest> req;
-  for (int id : guide_) req.push_back({id, out, options_.radius, {}});
-  return req;
-}
-
-void AdaptiveMedianFusion::Process(std::span<const core::Raster<float>> branches,
-                                   std::span<const core::Raster<float>> inputs,
-                                   core::Raster<float>& out, std::span<core::Raster<float>> extra,
-                                   tiling::Scratch& scratch) const {
-  AdaptiveMedian(branches, inputs, options_, out, extra.empty() ? nullptr : &extra[0], scratch);
-}
-
-size_t AdaptiveMedianFusion::ScratchBytes(const core::Window& out) const {
-  return AdaptiveMedianScratchBytes(out, layers_, guide_.size(), options_.radius);
-}
-
 tiling::Pipeline FusionSetup::pipeline() const {
   tiling::Pipeline p;
   p.branches = {stage.get()};

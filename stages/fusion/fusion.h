@@ -116,30 +116,6 @@ class AdaptiveFusionStage : public tiling::SourceStage {
   FusionCounts* counts_;
 };
 
-// The same adaptive median as the engine's fusion node of a multi-branch pipeline (e.g. one
-// per-pair DSM stage per branch, fused per tile without writing them): the branches are the K
-// layers over the output window grown by the radius, `guide` the engine source ids of the guide's
-// bands (read over that same window, NaN outside the grid), `options.sigma_c` in guide units.
-// Extra layer 0: the number of branches with a value at the cell (AdaptiveMedian's count).
-class AdaptiveMedianFusion : public tiling::FusionStage {
- public:
-  // `layers`: the number of branches (for the memory plan).
-  AdaptiveMedianFusion(size_t layers, std::vector<int> guide, AdaptiveMedianOptions options);
-
-  std::string name() const override { return "fusion"; }
-  tiling::SourceRequest BranchFootprint(const core::Window& out) const override;
-  std::vector<tiling::SourceRequest> Footprint(const core::Window& out) const override;
-  int extra_layers() const override { return 1; }
-  void Process(std::span<const core::Raster<float>> branches,
-               std::span<const core::Raster<float>> inputs, core::Raster<float>& out,
-               std::span<core::Raster<float>> extra, tiling::Scratch& scratch) const override;
-  size_t ScratchBytes(const core::Window& out) const override;
-
- private:
-  size_t layers_;
-  std::vector<int> guide_;
-  AdaptiveMedianOptions options_;
-};
 
 // Opens and checks the inputs (one grid, a CRS each) and builds the engine and the stage; shared
 // by RunFusion and the tests, which run the same pipeline into memory. Nothing is written.
