@@ -179,6 +179,13 @@ Status ConfigSchema::LoadYamlText(const std::string& text, const std::string& or
   std::function<Status(const YAML::Node&, const std::string&)> walk =
       [&](const YAML::Node& map, const std::string& prefix) -> Status {
     for (const auto& kv : map) {
+      // A list or mapping as a key (`[a]: 1`, `? {a: 1}`) has no name: as<std::string> would
+      // throw yaml-cpp's "bad conversion", which names neither the file nor the key.
+      if (kv.first.IsSequence() || kv.first.IsMap())
+        return Status::Failure(fmt::format(
+            "{}: line {}: a key{} is a list or mapping; keys are names like fusion.gamma", origin,
+            kv.first.Mark().line + 1,
+            prefix.empty() ? "" : " under '" + prefix.substr(0, prefix.size() - 1) + "'"));
       const std::string key = prefix + kv.first.as<std::string>();
       auto it = keys_.find(key);
       if (it == keys_.end()) {

@@ -4,12 +4,16 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <array>
 #include <cstdio>
 #include <cstdlib>
 #include <filesystem>
+#include <fstream>
 #include <random>
+#include <sstream>
 #include <string>
+#include <vector>
 
 namespace sat2dsm::testing {
 
@@ -23,6 +27,26 @@ inline std::string DataPath(const std::string& rel) { return TestDataDir() + "/"
 
 inline std::string SourcePath(const std::string& rel) {
   return std::string(SAT2DSM_SOURCE_DIR) + "/" + rel;
+}
+
+// The bytes of a file ("" if it cannot be read).
+inline std::string ReadFileBytes(const std::filesystem::path& p) {
+  std::ifstream in(p, std::ios::binary);
+  std::ostringstream ss;
+  ss << in.rdbuf();
+  return ss.str();
+}
+
+// The regular files under a folder of the source tree, recursively, sorted (none if it is absent):
+// e.g. a fuzz target's seed corpus.
+inline std::vector<std::filesystem::path> SourceFilesUnder(const std::string& rel) {
+  std::vector<std::filesystem::path> out;
+  const std::filesystem::path dir = SourcePath(rel);
+  if (std::filesystem::is_directory(dir))
+    for (const auto& e : std::filesystem::recursive_directory_iterator(dir))
+      if (e.is_regular_file()) out.push_back(e.path());
+  std::sort(out.begin(), out.end());
+  return out;
 }
 
 // A fresh empty folder under the system temp dir, removed at destruction.

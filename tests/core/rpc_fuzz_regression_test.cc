@@ -6,8 +6,6 @@
 
 #include <cmath>
 #include <filesystem>
-#include <fstream>
-#include <sstream>
 
 #include "core/rpc_io.h"
 #include "tests/test_support.h"
@@ -16,23 +14,6 @@ namespace sat2dsm::core {
 namespace {
 
 namespace fs = std::filesystem;
-
-std::string Slurp(const fs::path& p) {
-  std::ifstream in(p, std::ios::binary);
-  std::ostringstream ss;
-  ss << in.rdbuf();
-  return ss.str();
-}
-
-std::vector<fs::path> FilesUnder(const std::string& rel) {
-  std::vector<fs::path> out;
-  const fs::path dir = testing::SourcePath(rel);
-  if (fs::is_directory(dir))
-    for (const auto& e : fs::recursive_directory_iterator(dir))
-      if (e.is_regular_file()) out.push_back(e.path());
-  std::sort(out.begin(), out.end());
-  return out;
-}
 
 void ExpectSameCoefficients(const RpcCoefficients& a, const RpcCoefficients& b,
                             const std::string& what) {
@@ -53,10 +34,10 @@ void ExpectSameCoefficients(const RpcCoefficients& a, const RpcCoefficients& b,
 TEST(RpcFuzzCorpus, TextSeedsParseLikeTheirFiles) {
   int seeds = 0;
   for (const char* f : {"rpb", "rpc_txt", "geom", "xml", "json"})
-    for (const fs::path& p : FilesUnder(std::string("tests/fuzz/corpus/") + f)) {
+    for (const fs::path& p : testing::SourceFilesUnder(std::string("tests/fuzz/corpus/") + f)) {
       const std::optional<RpcTextFormat> format = RpcTextFormatOf(p.string());
       ASSERT_TRUE(format.has_value()) << p;
-      const Result<LoadedRpc> parsed = ParseRpcText(*format, Slurp(p), p.string());
+      const Result<LoadedRpc> parsed = ParseRpcText(*format, testing::ReadFileBytes(p), p.string());
       const Result<LoadedRpc> loaded = LoadRpc(p.string());
       ++seeds;
       if (p.filename() == "rpc_unsupported.xml") {
@@ -107,8 +88,10 @@ TEST(RpcFuzzCorpus, NitfSeedCarriesTheRpbItWasWrittenFrom) {
 TEST(RpcFuzzRegressions, BrokenImageSizesAreNotStated) {
   int n = 0;
   for (const char* f : {"geom", "json", "xml"})
-    for (const fs::path& p : FilesUnder(std::string("tests/fuzz/regressions/") + f)) {
-      const Result<LoadedRpc> r = ParseRpcText(*RpcTextFormatOf(p.string()), Slurp(p), p.string());
+    for (const fs::path& p :
+         testing::SourceFilesUnder(std::string("tests/fuzz/regressions/") + f)) {
+      const Result<LoadedRpc> r =
+          ParseRpcText(*RpcTextFormatOf(p.string()), testing::ReadFileBytes(p), p.string());
       ASSERT_TRUE(r.ok()) << p << ": " << r.message();
       EXPECT_TRUE(r->coefficients.Validate("").ok()) << p;
       EXPECT_EQ(r->width, 0) << p;

@@ -1,7 +1,9 @@
-# libFuzzer targets for the RPC readers (SAT2DSM_FUZZ=ON, clang only; .ci/fuzz.sh builds and runs
-# them): fuzz_rpc_<format> for the text formats of core::ParseRpcText and for NITF RPC00B.
+# libFuzzer targets (SAT2DSM_FUZZ=ON, clang only; .ci/fuzz.sh builds and runs them): fuzz_rpc_<format>
+# for the text formats of core::ParseRpcText and for NITF RPC00B, fuzz_config for the YAML config
+# loader (core::ConfigSchema).
 # Seed corpora: corpus/<format>/ (small third-party files, see corpus/README.md); crashers once
-# fixed go to regressions/<format>/, which tests/core/rpc_fuzz_regression_test.cc also runs.
+# fixed go to regressions/<format>/, which tests/core/rpc_fuzz_regression_test.cc and
+# tests/core/config_fuzz_test.cc also run.
 if(NOT CMAKE_CXX_COMPILER_ID MATCHES "Clang")
   message(FATAL_ERROR "SAT2DSM_FUZZ needs clang's libFuzzer: configure with "
                       "-DCMAKE_CXX_COMPILER=clang++ (Debian: clang, libclang-rt-14-dev)")
@@ -12,3 +14,6 @@ foreach(format rpb rpc_txt geom xml json nitf)
   target_link_libraries(fuzz_rpc_${format} PRIVATE sat2dsm_core)
   target_link_options(fuzz_rpc_${format} PRIVATE -fsanitize=fuzzer)
 endforeach()
+add_executable(fuzz_config fuzz_config.cc)
+target_link_libraries(fuzz_config PRIVATE sat2dsm_core)
+target_link_options(fuzz_config PRIVATE -fsanitize=fuzzer)

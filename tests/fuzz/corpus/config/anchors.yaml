@@ -1,0 +1,9 @@
+--- !!map
+images: &imgs [a.tif, b.tif]
+out: &o !!str 0x10
+aoi: {utm: *imgs}
+resolution: .inf
+band: 0x2
+pairs: {count: ~, ranking: |
+    learned
+  }
