@@ -1,7 +1,7 @@
 # One GoogleTest executable per folder of *_test.cc files (tests/core -> test_core, tests/stages/sgm
-# -> test_stages_sgm, ...), each test registered with CTest. Labels: `cli` for the tests that run
-# the sat2dsm binary (tests/apps, tests/integration), `unit` for the others; the target
-# `unit_tests` builds the unit executables only (CI's ASan build: `ctest -L unit`).
+# -> test_stages_sgm, ...), each test registered with CTest under one label by layer: `core`,
+# `tiling`, `stages` (their tests run simulated scenes), `cli` (tests/apps, tests/integration: they
+# run the sat2dsm binary). CI's ASan build runs `ctest -L '^(core|tiling)$'` (.ci/run).
 find_package(GTest REQUIRED)
 include(GoogleTest)
 
@@ -14,7 +14,6 @@ foreach(f ${test_files})
 endforeach()
 list(REMOVE_DUPLICATES test_dirs)
 
-add_custom_target(unit_tests)
 foreach(d ${test_dirs})
   file(RELATIVE_PATH rel ${CMAKE_CURRENT_SOURCE_DIR} ${d})
   string(REPLACE "/" "_" name "test_${rel}")
@@ -42,12 +41,10 @@ foreach(d ${test_dirs})
     SAT2DSM_BINARY="$<TARGET_FILE:sat2dsm>"
     SAT2DSM_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
   # Tests that run the CLI (tests/apps, tests/integration) need the binary built first.
-  set(label unit)
+  string(REGEX REPLACE "/.*" "" label ${rel})
   if(rel MATCHES "^(apps|integration)")
     add_dependencies(${name} sat2dsm)
     set(label cli)
-  else()
-    add_dependencies(unit_tests ${name})
   endif()
   gtest_discover_tests(${name} DISCOVERY_MODE PRE_TEST PROPERTIES TIMEOUT 600 LABELS ${label}
                        WORKING_DIRECTORY ${CMAKE_BINARY_DIR})
