@@ -1,5 +1,7 @@
 # One GoogleTest executable per folder of *_test.cc files (tests/core -> test_core, tests/stages/sgm
-# -> test_stages_sgm, ...), each test registered with CTest.
+# -> test_stages_sgm, ...), each test registered with CTest under one label by layer: `core`,
+# `tiling`, `stages` (their tests run simulated scenes), `cli` (tests/apps, tests/integration: they
+# run the sat2dsm binary). CI's ASan build runs `ctest -L '^(core|tiling)$'` (.ci/run).
 find_package(GTest REQUIRED)
 include(GoogleTest)
 
@@ -39,9 +41,11 @@ foreach(d ${test_dirs})
     SAT2DSM_BINARY="$<TARGET_FILE:sat2dsm>"
     SAT2DSM_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
   # Tests that run the CLI (tests/apps, tests/integration) need the binary built first.
+  string(REGEX REPLACE "/.*" "" label ${rel})
   if(rel MATCHES "^(apps|integration)")
     add_dependencies(${name} sat2dsm)
+    set(label cli)
   endif()
-  gtest_discover_tests(${name} DISCOVERY_MODE PRE_TEST PROPERTIES TIMEOUT 600
+  gtest_discover_tests(${name} DISCOVERY_MODE PRE_TEST PROPERTIES TIMEOUT 600 LABELS ${label}
                        WORKING_DIRECTORY ${CMAKE_BINARY_DIR})
 endforeach()
