@@ -45,8 +45,10 @@ void Declare(core::ConfigSchema& s, RunConfig& c) {
   mv::RunOptions& o = c.o;
   s.Add("images", &o.images, "input images with RPCs (the command line's IMAGE... replace them)");
   s.Add("out", &o.out_dir, "output folder");
-  s.Add("band", &o.band, "1-based band matched in every image",
-        [](int v) { return v >= 1 ? "" : std::string("must be 1 or more"); });
+  s.Add("band", &o.band,
+        "band matched in every image: 0 = the luminance (0.299 R + 0.587 G + 0.114 B of 3+ "
+        "bands), or a 1-based band",
+        [](int v) { return v >= 0 ? "" : std::string("must be 0 (luminance) or more"); });
   s.Add("aoi.utm", &c.aoi_utm,
         "xmin ymin xmax ymax in metres of aoi.epsg (empty: the images' "
         "common footprint)",
@@ -105,7 +107,13 @@ void Declare(core::ConfigSchema& s, RunConfig& c) {
   s.Add("engine.threads", &c.engine.threads, "worker threads (0: all cores)", AtLeast(0));
   s.Add("engine.memory_budget", &c.engine.memory_budget, "memory budget, e.g. 4G or 512M");
   s.Add("engine.tile_size", &c.tile_size, "output tile side, cells");
-  s.Add("engine.on_tile_error", &c.engine.on_error, "stop or nodata", {"stop", "nodata"});
+  s.Add("engine.on_tile_error", &c.engine.on_error,
+        "stop (the run fails naming the tile) or nodata (the tile is written as NaN, listed in "
+        "report.json, and retried by a resume)",
+        {"stop", "nodata"});
+  s.Add("engine.resume", &c.engine.resume,
+        "continue an interrupted run in the same folder: its finished dense and orthophoto "
+        "tiles are kept; refused when the settings differ");
   s.Add("keep_pair_dsms", &o.keep_pair_dsms, "also write each pair's DSM to DIR/pairs/");
   s.Add("progress", &c.progress, "progress bar (terminal) or progress log lines");
 }
@@ -157,7 +165,23 @@ constexpr Flag kFlags[] = {
     {"--threads", "engine.threads", 1, "worker threads (0 = all cores)"},
     {"--memory-budget", "engine.memory_budget", 1, "e.g. 4G, 512M"},
     {"--tile-size", "engine.tile_size", 1, "output tile side, cells"},
+    {"--on-tile-error", "engine.on_tile_error", 1, "stop (default) or nodata"},
 };
+
+// What identifies a run for engine.resume: the effective config with the keys that do not change
+// the outputs (resume, threads, memory budget, progress) at fixed values.
+std::string ResumeSettings(const core::ConfigSchema& schema, RunConfig& c) {
+  const EngineCliArgs engine = c.engine;
+  const bool progress = c.progress;
+  c.engine.resume = false;
+  c.engine.threads = 0;
+  c.engine.memory_budget = "";
+  c.progress = true;
+  std::string yaml = schema.ToYaml();
+  c.engine = engine;
+  c.progress = progress;
+  return yaml;
+}
 
 }  // namespace
 
@@ -170,7 +194,8 @@ void RegisterRunCommand(CLI::App& app, CommandContext& ctx) {
     std::vector<std::string> images, sets;
     std::string config;
     std::vector<std::vector<std::string>> flag_values{std::size(kFlags)};
-    bool keep_pair_dsms = false, no_progress = false, help_config = false, print_config = false;
+    bool keep_pair_dsms = false, no_progress = false, resume = false, help_config = false,
+         print_config = false;
   };
   auto a = std::make_shared<Args>();
   sub->add_option("images", a->images, "images with RPCs (override the config's images)");
@@ -180,6 +205,8 @@ void RegisterRunCommand(CLI::App& app, CommandContext& ctx) {
     sub->add_option(kFlags[i].flag, a->flag_values[i], kFlags[i].help)->expected(kFlags[i].values);
   sub->add_flag("--keep-pair-dsms", a->keep_pair_dsms, "also write each pair's DSM");
   sub->add_flag("--no-progress", a->no_progress, "no progress bar or progress log lines");
+  sub->add_flag("--resume", a->resume,
+                "continue an interrupted run in --out DIR (engine.resume: true)");
   sub->add_flag("--help-config", a->help_config, "print every config key and exit");
   sub->add_flag("--print-config", a->print_config,
                 "print the effective config (YAML, after --config, the flags and --set) and exit");
@@ -205,6 +232,7 @@ void RegisterRunCommand(CLI::App& app, CommandContext& ctx) {
     }
     if (a->keep_pair_dsms) schema.Set("keep_pair_dsms=true").ThrowIfError();
     if (a->no_progress) schema.Set("progress=false").ThrowIfError();
+    if (a->resume) schema.Set("engine.resume=true").ThrowIfError();
     for (const std::string& s : a->sets) schema.Set(s).ThrowIfError();
     if (!a->images.empty()) c.o.images = a->images;
     if (a->print_config) {
@@ -212,7 +240,8 @@ void RegisterRunCommand(CLI::App& app, CommandContext& ctx) {
       return 0;
     }
     Finish(c);
-    const tiling::EngineOptions e = ToEngineOptions(c.engine, "run");
+    tiling::EngineOptions e = ToEngineOptions(c.engine, "run");
+    e.settings = ResumeSettings(schema, c);
     const mv::RunResult r = mv::RunMultiView(c.o, e).value();
     core::WriteFileAtomic((std::filesystem::path(c.o.out_dir) / "config.yaml").string(),
                           schema.ToYaml())
@@ -232,6 +261,20 @@ void RegisterRunCommand(CLI::App& app, CommandContext& ctx) {
         used.c_str(),
         c.o.fusion == stages::fusion::FusionMethod::kAdaptive ? "adaptive median" : "median",
         r.wall_seconds, r.km2_per_hour, tiling::FormatBytes(tiling::PeakRssBytes()).c_str());
+    if (e.resume)
+      std::printf("resumed: %lld of %lld dense tiles and %lld orthophoto tiles kept from the "
+                  "interrupted run\n",
+                  static_cast<long long>(r.report.tiles_skipped),
+                  static_cast<long long>(r.report.tiles),
+                  static_cast<long long>(r.ortho_tiles_skipped));
+    if (r.report.tiles_failed > 0) {
+      std::string ids;
+      for (const tiling::TileError& t : r.report.errors)
+        ids += (ids.empty() ? "" : ", ") + std::to_string(t.tile);
+      std::printf("%lld tiles failed and are no data (tiles %s; report.json engine.tile_errors); "
+                  "rerun with --resume to retry them\n",
+                  static_cast<long long>(r.report.tiles_failed), ids.c_str());
+    }
     if (!r.accuracy.is_null())
       std::printf(
           "against %s after a (%.2f, %.2f, %.2f) m shift: rmse %.3f m, nmad %.3f m, "

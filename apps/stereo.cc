@@ -71,8 +71,8 @@ int RunStereo(StereoArgs& a) {
                                                   a.threads);
   const core::Dataset left_ds = OpenInput(a.left, "left");
   const core::Dataset right_ds = OpenInput(a.right, "right");
-  core::Raster<float> left = left_ds.ReadGrey(left_ds.full_window());
-  core::Raster<float> right = right_ds.ReadGrey(right_ds.full_window());
+  core::Raster<float> left = left_ds.ReadFloat(left_ds.full_window(), core::kLuminanceBand);
+  core::Raster<float> right = right_ds.ReadFloat(right_ds.full_window(), core::kLuminanceBand);
   // Scene-wide checks and radiometry, once for the pair, before any tile.
   if (core::Status s = stages::sgm::CheckPair(a.sgm, left, right, a.left, a.right); !s.ok())
     throw core::Error(s.message());

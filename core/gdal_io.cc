@@ -10,6 +10,7 @@
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
+#include <limits>
 #include <mutex>
 
 namespace sat2dsm::core {
@@ -103,7 +104,7 @@ int Dataset::epsg() const {
 
 std::optional<double> Dataset::nodata(int band) const {
   int has = 0;
-  const double v = ds_->GetRasterBand(band)->GetNoDataValue(&has);
+  const double v = ds_->GetRasterBand(std::max(band, 1))->GetNoDataValue(&has);
   if (!has) return std::nullopt;
   return v;
 }
@@ -123,6 +124,15 @@ std::map<std::string, std::string> Dataset::metadata(const std::string& domain) 
 }
 
 Raster<float> Dataset::ReadFloat(const Window& window, int band, float fill) const {
+  if (band == kLuminanceBand) {
+    Raster<float> r = ReadFloat(window, 1, fill);
+    if (bands() < 3) return r;
+    const Raster<float> g = ReadFloat(window, 2, fill);
+    const Raster<float> b = ReadFloat(window, 3, fill);
+    for (size_t i = 0; i < r.size(); ++i)
+      r.data()[i] = Luminance(r.data()[i], g.data()[i], b.data()[i]);
+    return r;
+  }
   if (band < 1 || band > bands())
     throw Error(path_ + ": band " + std::to_string(band) + " does not exist");
   Raster<float> out(window, fill);
@@ -146,15 +156,6 @@ std::string ReadFailedMessage(const std::string& path) {
          "); the file is truncated or corrupt: check it with gdalinfo -checksum and copy it again";
 }
 
-Raster<float> Dataset::ReadGrey(const Window& window, float fill) const {
-  if (bands() < 3) return ReadFloat(window, 1, fill);
-  Raster<float> r = ReadFloat(window, 1, fill);
-  const Raster<float> g = ReadFloat(window, 2, fill);
-  const Raster<float> b = ReadFloat(window, 3, fill);
-  for (size_t i = 0; i < r.size(); ++i) r.data()[i] = (r.data()[i] + g.data()[i] + b.data()[i]) / 3;
-  return r;
-}
-
 Status SampledPercentiles(const std::vector<BandWindow>& bands, double q_lo, double q_hi,
                           double* lo, double* hi) {
   std::vector<float> v;
@@ -165,19 +166,34 @@ Status SampledPercentiles(const std::vector<BandWindow>& bands, double q_lo, dou
     if (w.empty()) continue;
     Result<Dataset> ds = Dataset::Open(bw.path);
     if (!ds.ok()) return ds.status();
-    GDALRasterBand* b = ds->get()->GetRasterBand(bw.band);
-    if (!b) return Status::Failure(bw.path + ": no band " + std::to_string(bw.band));
+    const bool luminance = bw.band == kLuminanceBand && ds->bands() >= 3;
     const int sw = static_cast<int>(std::min<int64_t>(w.width, 1024));
     const int sh = static_cast<int>(std::min<int64_t>(w.height, 1024));
-    std::vector<float> buf(static_cast<size_t>(sw) * sh);
-    if (b->RasterIO(GF_Read, static_cast<int>(w.x0), static_cast<int>(w.y0),
-                    static_cast<int>(w.width), static_cast<int>(w.height), buf.data(), sw, sh,
-                    GDT_Float32, 0, 0, nullptr) != CE_None)
-      return Status::Failure(ReadFailedMessage(bw.path));
-    int has_nodata = 0;
-    const double nd = b->GetNoDataValue(&has_nodata);
+    // The window decimated to sw x sh, nodata as NaN.
+    auto read = [&](int band, std::vector<float>& buf) {
+      GDALRasterBand* b = ds->get()->GetRasterBand(band);
+      if (!b) return Status::Failure(bw.path + ": no band " + std::to_string(band));
+      buf.resize(static_cast<size_t>(sw) * sh);
+      if (b->RasterIO(GF_Read, static_cast<int>(w.x0), static_cast<int>(w.y0),
+                      static_cast<int>(w.width), static_cast<int>(w.height), buf.data(), sw, sh,
+                      GDT_Float32, 0, 0, nullptr) != CE_None)
+        return Status::Failure(ReadFailedMessage(bw.path));
+      int has_nodata = 0;
+      const double nd = b->GetNoDataValue(&has_nodata);
+      if (has_nodata)
+        for (float& x : buf)
+          if (x == static_cast<float>(nd)) x = std::numeric_limits<float>::quiet_NaN();
+      return Status::Ok();
+    };
+    std::vector<float> buf, g, b;
+    if (Status st = read(luminance ? 1 : std::max(bw.band, 1), buf); !st.ok()) return st;
+    if (luminance) {
+      if (Status st = read(2, g); !st.ok()) return st;
+      if (Status st = read(3, b); !st.ok()) return st;
+      for (size_t i = 0; i < buf.size(); ++i) buf[i] = Luminance(buf[i], g[i], b[i]);
+    }
     for (float x : buf)
-      if (std::isfinite(x) && !(has_nodata && x == static_cast<float>(nd))) v.push_back(x);
+      if (std::isfinite(x)) v.push_back(x);
   }
   if (v.size() < 16)
     return Status::Failure(names + ": no valid pixels over the area (all nodata?)");

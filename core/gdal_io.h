@@ -21,6 +21,14 @@ namespace sat2dsm::core {
 // Registers GDAL drivers once per process; every entry point that touches GDAL calls it.
 void InitGdal();
 
+// The band number that reads an image's luminance (every band argument below accepts it):
+// 0.299 R + 0.587 G + 0.114 B of bands 1-3 (Rec. 601) for images of 3 or more bands, band 1 for
+// one or two bands. Multi-band views (e.g. WorldView RGB crops) are matched on it.
+inline constexpr int kLuminanceBand = 0;
+inline float Luminance(float r, float g, float b) {
+  return static_cast<float>(0.299 * r + 0.587 * g + 0.114 * b);
+}
+
 class Dataset {
  public:
   // Opens a raster read-only. Errors name the file and say why it is not usable.
@@ -43,15 +51,13 @@ class Dataset {
   std::string projection_wkt() const;
   // EPSG code of the CRS when it has one, else 0.
   int epsg() const;
-  std::optional<double> nodata(int band = 1) const;
+  std::optional<double> nodata(int band = 1) const;  // kLuminanceBand: band 1's
   std::map<std::string, std::string> metadata(const std::string& domain = "") const;
   Window full_window() const { return {0, 0, width(), height()}; }
 
-  // Reads `window` of `band` (1-based) as float; parts outside the image are `fill`. A failed
-  // read (truncated or corrupt file) throws core::Error with ReadFailedMessage.
+  // Reads `window` of `band` (1-based, or kLuminanceBand) as float; parts outside the image are
+  // `fill`. A failed read (truncated or corrupt file) throws core::Error with ReadFailedMessage.
   Raster<float> ReadFloat(const Window& window, int band = 1, float fill = 0.0f) const;
-  // Band 1 (or the mean of the first three bands for RGB) as float grey values.
-  Raster<float> ReadGrey(const Window& window, float fill = 0.0f) const;
 
   GDALDataset* get() const { return ds_; }
 
@@ -88,7 +94,7 @@ CPLStringList TiledFloatTiffOptions(int block_size, const std::string& compress,
 // One band of a raster over a window, for SampledPercentiles.
 struct BandWindow {
   std::string path;
-  int band = 1;   // 1-based
+  int band = 1;   // 1-based, or kLuminanceBand
   Window window;  // pixels of that raster; empty = left out
 };
 

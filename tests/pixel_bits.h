@@ -11,12 +11,15 @@
 
 namespace sat2dsm::testing {
 
-// Every pixel of band 1 of `path`, as the bits of its float.
+// Every pixel of every band of `path` (band after band), as the bits of its float.
 inline std::vector<uint32_t> PixelBits(const std::string& path) {
   core::Dataset ds = std::move(core::Dataset::Open(path)).value();
-  const core::Raster<float> r = ds.ReadFloat(ds.full_window());
-  std::vector<uint32_t> bits(r.size());
-  std::memcpy(bits.data(), r.data(), r.bytes());
+  std::vector<uint32_t> bits;
+  for (int b = 1; b <= ds.bands(); ++b) {
+    const core::Raster<float> r = ds.ReadFloat(ds.full_window(), b);
+    bits.resize(bits.size() + r.size());
+    std::memcpy(bits.data() + bits.size() - r.size(), r.data(), r.bytes());
+  }
   return bits;
 }
 

@@ -235,7 +235,8 @@ core::Result<RunReport> Engine::Run(
 }
 
 core::Result<RunReport> Engine::RunLayers(const Pipeline& pipeline, const OutputGrid& grid,
-                                          const LayerSink& sink, std::span<const int64_t> done) {
+                                          const LayerSink& sink, std::span<const int64_t> done,
+                                          const LayerSink& failed_sink) {
   const auto wall0 = std::chrono::steady_clock::now();
   if (pipeline.branches.empty())
     return core::Status::Failure("internal: a pipeline needs at least one branch");
@@ -531,7 +532,8 @@ core::Result<RunReport> Engine::RunLayers(const Pipeline& pipeline, const Output
       }
       if (!m->result.empty() && !(stop.load() && policy == TileErrorPolicy::kStop)) {
         core::Status st;
-        clock.Time(write_clock, [&] { st = sink(m->result); });
+        const LayerSink& to = m->failed() && failed_sink ? failed_sink : sink;
+        clock.Time(write_clock, [&] { st = to(m->result); });
         if (!st.ok()) {
           if (first_error.empty()) first_error = st.message();
           stop = true;
@@ -627,7 +629,7 @@ core::Result<RunReport> Engine::RunToFiles(const Pipeline& pipeline, const Outpu
         return (*journal)->Append(
             c.y0 / options_.tile_size * tiles.tiles_x() + c.x0 / options_.tile_size, layers);
       },
-      (*journal)->finished());
+      (*journal)->finished(), write);
   // The writers' destructors remove the partial files; a journal holding finished tiles stays
   // for --resume (an empty one is no work to keep, e.g. a memory plan refused before any tile).
   if (!r.ok()) {
@@ -656,7 +658,16 @@ core::Result<RunReport> Engine::RunToFiles(const Pipeline& pipeline, const Outpu
     for (size_t k = 0; k + 1 < finished; ++k) std::filesystem::remove(paths[k], ec);
     return st;
   }
-  (*journal)->Remove();
+  if (r->tiles_failed == 0) {
+    (*journal)->Remove();
+  } else {
+    std::string ids;
+    for (const TileError& e : r->errors) ids += (ids.empty() ? "" : ", ") + std::to_string(e.tile);
+    core::LogWarn(options_.label,
+                  "{} of {} tiles failed and were written as nodata (tiles {}); their "
+                  "neighbours are kept in {}: rerun with --resume to retry only those tiles",
+                  r->tiles_failed, r->tiles, ids, TileJournal::PathFor(paths[0]));
+  }
   r->stage_seconds["finish_cog"] =
       std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   r->peak_rss_bytes = PeakRssBytes();

@@ -117,6 +117,9 @@ class Engine {
   explicit Engine(EngineOptions options);
 
   const EngineOptions& options() const { return options_; }
+  // Replaces EngineOptions::settings, for a caller that knows what identifies its run only after
+  // planning with this engine (e.g. `run`: the corrected RPCs and the chosen pairs).
+  void set_settings(std::string settings) { options_.settings = std::move(settings); }
   // Registers a source; the returned id is what footprints put in SourceRequest::source.
   int AddSource(std::unique_ptr<RasterSource> source);
   const RasterSource& source(int id) const { return *sources_.at(static_cast<size_t>(id)); }
@@ -131,10 +134,13 @@ class Engine {
   // Runs the pipeline over `grid`. `sink` receives each finished core tile's layers (the main
   // output, then the fusion's extra layers), serially and in the order the tiles entered the
   // graph. Fails with the first tile error under kStop. Tiles whose ids are in `done` (finished
-  // by an earlier run) never enter the graph; the report counts them in tiles_skipped.
+  // by an earlier run) never enter the graph; the report counts them in tiles_skipped. Under
+  // kNodata a failed tile's NaN layers go to `failed_sink` when one is given (RunToFiles writes
+  // them without journaling them as finished), else to `sink`.
   using LayerSink = std::function<core::Status(std::span<const core::Raster<float>> layers)>;
   core::Result<RunReport> RunLayers(const Pipeline& pipeline, const OutputGrid& grid,
-                                    const LayerSink& sink, std::span<const int64_t> done = {});
+                                    const LayerSink& sink, std::span<const int64_t> done = {},
+                                    const LayerSink& failed_sink = nullptr);
   // The same for a pipeline of one layer.
   core::Result<RunReport> Run(const Pipeline& pipeline, const OutputGrid& grid,
                               const std::function<core::Status(const core::Raster<float>&)>& sink);
@@ -142,7 +148,8 @@ class Engine {
   // (one path and writer per layer; see StreamingTiffWriter). No file exists under a final name
   // unless every layer finished. Every finished tile is journaled in <paths[0]>.partial.tiles
   // (kept when the run fails or is killed, removed on success); EngineOptions::resume continues
-  // from it.
+  // from it. Tiles that failed under kNodata are written as NaN but not journaled: the journal
+  // then stays after the product is committed, and a resume computes only those tiles again.
   core::Result<RunReport> RunToFiles(const Pipeline& pipeline, const OutputGrid& grid,
                                      const std::vector<std::string>& paths,
                                      const std::vector<WriterOptions>& writers);

@@ -12,9 +12,9 @@ core::Result<std::unique_ptr<RasterSource>> RasterSource::Open(const std::string
                                                                int64_t block_size) {
   core::Result<core::Dataset> ds = core::Dataset::Open(path);
   if (!ds.ok()) return ds.status();
-  if (band < 1 || band > ds->bands())
+  if (band != core::kLuminanceBand && (band < 1 || band > ds->bands()))
     return core::Status::Failure(path + ": band " + std::to_string(band) + " does not exist (" +
-                                 std::to_string(ds->bands()) + " bands)");
+                                 std::to_string(ds->bands()) + " bands; 0 = the luminance)");
   if (block_size < 16) return core::Status::Failure("internal: cache block size below 16 pixels");
   return std::unique_ptr<RasterSource>(new RasterSource(std::move(ds).value(), band, block_size));
 }
@@ -30,7 +30,7 @@ RasterSource::RasterSource(core::Dataset ds, int band, int64_t block_size)
   // within the plan). Misaligned layouts (e.g. strips) keep it, so strips are not decoded again
   // for each of our blocks.
   int nbx = 0, nby = 0;
-  dataset_.get()->GetRasterBand(band_)->GetBlockSize(&nbx, &nby);
+  dataset_.get()->GetRasterBand(1)->GetBlockSize(&nbx, &nby);
   bypass_gdal_cache_ = nbx > 0 && nby > 0 && block_size_ % nbx == 0 && block_size_ % nby == 0;
 }
 
@@ -40,7 +40,12 @@ void RasterSource::LoadBlock(core::Raster<float>& block) const {
   {
     std::lock_guard<std::mutex> lock(io_mutex_);
     r = dataset_.ReadFloat(block.window(), band_, kNan);
-    if (bypass_gdal_cache_) dataset_.get()->GetRasterBand(band_)->FlushCache();
+    if (bypass_gdal_cache_)  // every band the read used (the luminance reads three)
+      for (int b = std::max(band_, 1); b <= (band_ == core::kLuminanceBand
+                                                 ? std::min(3, dataset_.bands())
+                                                 : band_);
+           ++b)
+        dataset_.get()->GetRasterBand(b)->FlushCache();
   }
   if (nodata_ && !std::isnan(*nodata_)) {
     const float nd = static_cast<float>(*nodata_);

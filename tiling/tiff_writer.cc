@@ -3,6 +3,7 @@
 
 #include <cpl_string.h>
 #include <gdal_priv.h>
+#include <gdal_utils.h>
 
 #include <algorithm>
 #include <cmath>
@@ -171,6 +172,21 @@ core::Status StreamingTiffWriter::Write(const core::Raster<float>& tile) {
   return Put(0, tile);
 }
 
+namespace {
+
+// The COG driver's creation options for `o`.
+CPLStringList CogOptions(const WriterOptions& o) {
+  CPLStringList co;
+  co.SetNameValue("COMPRESS", o.compress.c_str());
+  co.SetNameValue("PREDICTOR", "YES");
+  co.SetNameValue("BIGTIFF", "IF_SAFER");
+  co.SetNameValue("BLOCKSIZE", std::to_string(o.block_size).c_str());
+  co.SetNameValue("NUM_THREADS", "1");
+  return co;
+}
+
+}  // namespace
+
 core::Status StreamingTiffWriter::Finish() {
   if (!ds_) return core::Status::Failure("internal: Finish called twice");
   // Blocks some pixels of which were never written (not the case when the tiles cover the grid),
@@ -200,12 +216,7 @@ core::Status StreamingTiffWriter::Finish() {
     GDALClose(src);
     return core::Status::Failure("GDAL has no COG driver (GDAL >= 3.1 needed)");
   }
-  CPLStringList co;
-  co.SetNameValue("COMPRESS", options_.compress.c_str());
-  co.SetNameValue("PREDICTOR", "YES");
-  co.SetNameValue("BIGTIFF", "IF_SAFER");
-  co.SetNameValue("BLOCKSIZE", std::to_string(options_.block_size).c_str());
-  co.SetNameValue("NUM_THREADS", "1");
+  CPLStringList co = CogOptions(options_);
   // The overviews were streamed: copy them, never recompute (that pass reads whole block rows
   // of the full width and made memory grow with the scene).
   co.SetNameValue("OVERVIEWS", "FORCE_USE_EXISTING");
@@ -219,6 +230,40 @@ core::Status StreamingTiffWriter::Finish() {
   std::filesystem::remove(tmp_path_, ec);
   finished_ = true;
   return core::CommitFile(cog_tmp, final_path_);
+}
+
+core::Status StackAsCog(const std::vector<std::string>& bands, const std::string& final_path,
+                        const WriterOptions& options) {
+  core::InitGdal();
+  std::vector<const char*> names;
+  for (const std::string& b : bands) names.push_back(b.c_str());
+  CPLStringList args;
+  args.AddString("-separate");
+  GDALBuildVRTOptions* vo = GDALBuildVRTOptionsNew(args.List(), nullptr);
+  int usage_error = 0;
+  GDALDatasetH vrt = GDALBuildVRT("", static_cast<int>(names.size()), nullptr, names.data(), vo,
+                                  &usage_error);
+  GDALBuildVRTOptionsFree(vo);
+  if (!vrt)
+    return core::Status::Failure(final_path + ": cannot stack the bands (" +
+                                 std::string(CPLGetLastErrorMsg()) + ")");
+  for (const auto& [k, v] : options.metadata) GDALSetMetadataItem(vrt, k.c_str(), v.c_str(), "");
+  GDALDriver* cog = GetGDALDriverManager()->GetDriverByName("COG");
+  const std::string tmp = final_path + ".partial.cog.tif";
+  // The bands' streamed overviews are the VRT's implicit ones: the COG copies them.
+  GDALDataset* out =
+      cog ? cog->CreateCopy(tmp.c_str(), GDALDataset::FromHandle(vrt), FALSE,
+                            CogOptions(options).List(), nullptr, nullptr)
+          : nullptr;
+  GDALClose(vrt);
+  if (!out)
+    return core::Status::Failure(final_path + ": COG conversion of the stacked bands failed (" +
+                                 std::string(CPLGetLastErrorMsg()) + ")");
+  if (core::Status st = core::CloseWritten(out, final_path); !st.ok()) return st;
+  if (core::Status st = core::CommitFile(tmp, final_path); !st.ok()) return st;
+  std::error_code ec;
+  for (const std::string& b : bands) std::filesystem::remove(b, ec);
+  return core::Status::Ok();
 }
 
 }  // namespace sat2dsm::tiling

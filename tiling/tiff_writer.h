@@ -86,4 +86,10 @@ class StreamingTiffWriter {
   bool finished_ = false;
 };
 
+// Stacks single-band rasters of one grid (e.g. the layers of an Engine::RunToFiles) into one
+// multi-band COG at `final_path`, band k from `bands[k]`, with `options`' compression and
+// metadata; the file appears only when complete, and `bands` are removed once it is.
+core::Status StackAsCog(const std::vector<std::string>& bands, const std::string& final_path,
+                        const WriterOptions& options);
+
 }  // namespace sat2dsm::tiling

@@ -44,7 +44,7 @@ std::vector<Eigen::Vector2d> ImageFootprint(const core::RpcCamera& cam, const co
 
 struct DsmOptions {
   std::string image1, image2;  // the pair; image 1 is the left (reference) view
-  int band = 1;                // 1-based band of both images
+  int band = 1;                // 1-based band of both images, or 0: their luminance
   std::string out;             // output COG (Float32, heights above the ellipsoid, NaN = no data)
   std::string report;          // run report JSON; empty = <out stem>.report.json
   // Folder with <image stem>.RPB per image (what `sat2dsm orient --out DIR` writes): the

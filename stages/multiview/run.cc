@@ -7,6 +7,7 @@
 #include <chrono>
 #include <cmath>
 #include <filesystem>
+#include <fstream>
 #include <set>
 
 #include "core/file_io.h"
@@ -253,6 +254,16 @@ core::Result<std::array<double, 4>> SampleExtent(const std::string& sample, cons
                                p.aoi[1] + std::floor((in[3] - p.aoi[1]) / r) * r};
 }
 
+// The engine options of the planning passes' own runs (sample DSMs and their fusion, pair DSMs):
+// quiet, and recomputed by a resume (they are small, and their journals would be keyed by the
+// run's settings, not by what each of them reads).
+tiling::EngineOptions SubRun(const tiling::EngineOptions& eo) {
+  tiling::EngineOptions q = eo;
+  q.progress = false;
+  q.resume = false;
+  return q;
+}
+
 // The learned ranking (and the sample DSMs the registration fuses): each pair of `scored` made
 // over the sample's extent with the relative orientation, aligned to the sample by least squares
 // and scored by its RMSE. Returns the sample DSM path per candidate index.
@@ -265,8 +276,7 @@ core::Result<std::map<int, std::string>> ScoreOnSample(const RunOptions& o, RunP
   core::Result<evaluation::DemGrid> sample = evaluation::LoadDem(o.lidar_sample);
   if (!sample.ok()) return sample.status();
   std::map<int, std::string> paths;
-  tiling::EngineOptions quiet = eo;
-  quiet.progress = false;
+  const tiling::EngineOptions quiet = SubRun(eo);
   for (const int k : scored) {
     pairs::PairCandidate& c = p.candidates[static_cast<size_t>(k)];
     const std::string out = (fs::path(work_dir) / ("sample_" + PairName(p, c) + ".tif")).string();
@@ -362,9 +372,8 @@ core::Status SelectAndRegister(const RunOptions& o, bool learned,
     return core::Status::Failure("--lidar-sample " + o.lidar_sample +
                                  ": no selected pair has a DSM over the sample");
   fo.out = (fs::path(work) / "sample_fused.tif").string();
-  tiling::EngineOptions quiet = eo;
-  quiet.progress = false;
-  if (core::Result<fusion::FusionRun> f = fusion::RunFusion(fo, quiet); !f.ok()) return f.status();
+  if (core::Result<fusion::FusionRun> f = fusion::RunFusion(fo, SubRun(eo)); !f.ok())
+    return f.status();
   orientation::OrientOptions ro = o.orient;
   ro.orientation_dir = relative_dir;
   ro.reference_dsm = o.lidar_sample;
@@ -387,36 +396,85 @@ int MostNadirUsedView(const RunPlan& p) {
   return best;
 }
 
-// Valid and hole-filled cells of the written products, read back in strips.
-void CountCells(const std::string& dsm_path, const std::string& count_path, RunResult& res) {
+// Valid and hole-filled cells of the written products, read back in strips. Returns the FNV-1a
+// 64 of the DSM's pixels: what identifies the orthophoto's input for its resume.
+uint64_t CountCells(const std::string& dsm_path, const std::string& count_path, RunResult& res) {
+  uint64_t hash = tiling::Fnv1a64("");
   const core::Dataset d = core::Dataset::Open(dsm_path).value();
   const core::Dataset c = core::Dataset::Open(count_path).value();
   for (int64_t y = 0; y < d.height(); y += 256) {
     const core::Window w{0, y, d.width(), std::min<int64_t>(256, d.height() - y)};
     const core::Raster<float> a = d.ReadFloat(w, 1, kNanF), b = c.ReadFloat(w, 1, kNanF);
+    hash = tiling::Fnv1a64({reinterpret_cast<const char*>(a.data()), a.bytes()}, hash);
     for (size_t i = 0; i < a.size(); ++i) {
       res.valid_cells += std::isfinite(a.data()[i]) ? 1 : 0;
       res.filled_cells += std::isfinite(a.data()[i]) && b.data()[i] == 0 ? 1 : 0;
     }
   }
   res.cells = d.width() * d.height();
+  return hash;
 }
 
-// The orthophoto of the guide view on the fused DSM, DIR/ortho.tif.
-core::Status WriteOrtho(const RunOptions& o, const RunPlan& p, const std::string& dsm_path,
-                        const std::string& dir, const std::string& work,
-                        const tiling::EngineOptions& eo) {
+// The orthophoto of the guide view on the fused DSM, DIR/ortho.tif. Its resume journal is keyed
+// by the dense pass's settings and the DSM's pixels (`dsm_hash`), all it depends on.
+core::Result<tiling::RunReport> WriteOrtho(const RunOptions& o, const RunPlan& p,
+                                           const std::string& dsm_path, const std::string& dir,
+                                           const std::string& work,
+                                           const tiling::EngineOptions& eo, uint64_t dsm_hash) {
   ortho::OrthoOptions oo;
   oo.image = o.images[static_cast<size_t>(p.guide_view)];
-  oo.band = o.band;
+  oo.all_bands = true;  // the orthophoto keeps the colours
   oo.dem = dsm_path;
   oo.out = (fs::path(dir) / "ortho.tif").string();
   oo.orientation = (fs::path(dir) / "rpc").string();
   oo.report = (fs::path(work) / "ortho.report.json").string();
   tiling::EngineOptions quiet = eo;
   quiet.progress = false;
-  core::Result<tiling::RunReport> r = ortho::RunOrtho(oo, quiet);
-  return r.ok() ? core::Status::Ok() : r.status();
+  quiet.settings = fmt::format("run ortho; dense {}; dsm {:016x}", eo.settings, dsm_hash);
+  return ortho::RunOrtho(oo, quiet);
+}
+
+// What the dense pass's tiles depend on beyond the grid, tile size and layers (which the journal
+// holds itself): the caller's settings (the effective config), the plan (AOI, grid, heights,
+// orientation pairs, guide view), the fused pairs and the corrected RPCs the stages read. A
+// resume where any of them differs is refused.
+std::string DenseSettings(const tiling::EngineOptions& eo, const RunPlan& p,
+                          const std::string& rpc_dir) {
+  std::string s = "run dense; " + eo.settings + "; plan " + p.ToJson().dump() + "; pairs";
+  for (const int k : p.used)
+    s += " " + PairName(p, p.candidates[static_cast<size_t>(k)]);
+  std::vector<fs::path> files;
+  for (const fs::directory_entry& e : fs::directory_iterator(rpc_dir))
+    if (e.is_regular_file()) files.push_back(e.path());
+  std::sort(files.begin(), files.end());
+  for (const fs::path& f : files) {
+    std::ifstream in(f, std::ios::binary);
+    s += "; " + f.filename().string() + " " +
+         std::string(std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>());
+  }
+  return s;
+}
+
+// For a resume: whether DIR/dsm.tif and count.tif can be taken as they are (both committed by a
+// dense pass with the settings hash `hash`, and no journal left: a journal means tiles to
+// compute or failed tiles to retry). A dsm.tif made with other settings refuses the resume.
+core::Result<bool> DenseProductsDone(const std::string& dsm_path, const std::string& count_path,
+                                     const std::string& hash) {
+  std::error_code ec;
+  if (fs::exists(tiling::TileJournal::PathFor(dsm_path), ec)) return false;
+  for (const std::string& path : {dsm_path, count_path}) {
+    if (!fs::exists(path, ec)) return false;
+    core::Result<core::Dataset> d = core::Dataset::Open(path);
+    if (!d.ok()) return false;
+    const auto md = d->metadata();
+    const auto it = md.find("SAT2DSM_RUN_SETTINGS");
+    if (it == md.end() || it->second != hash)
+      return core::Status::Failure(
+          path +
+          ": cannot resume: it was made with other settings; rerun with the same settings, or "
+          "without --resume to start afresh");
+  }
+  return true;
 }
 
 // The evaluation's figures of `dsm_path` against `truth` (least squares, 6 m blunders).
@@ -504,6 +562,11 @@ nlohmann::json ReportJson(const RunOptions& o, bool learned,
                       {"adjustment_seconds", oriented.adjustment_seconds},
                       {"pairs_matched", oriented.pairs.size()}};
   j["engine"] = res.report.ToJson();
+  // A resumed run: the dense tiles and orthophoto tiles taken from the interrupted run (the
+  // planning phases are recomputed; they are deterministic and their outputs are in the hash).
+  j["resume"] = {{"dense_tiles_skipped", res.report.tiles_skipped},
+                 {"dense_tiles_computed", res.report.tiles - res.report.tiles_skipped},
+                 {"ortho_tiles_skipped", res.ortho_tiles_skipped}};
   j["phase_wall_seconds"] = res.phase_seconds;
   j["pair_step_cpu_seconds"] = steps.ToJson();
   j["wall_seconds"] = res.wall_seconds;
@@ -659,8 +722,24 @@ core::Result<RunResult> RunMultiView(const RunOptions& o, const tiling::EngineOp
       "count: pairs with a height per cell (0 with a height in dsm.tif: hole-filled)";
   const std::string dsm_path = (dir / "dsm.tif").string(),
                     count_path = (dir / "count.tif").string();
-  core::Result<tiling::RunReport> r =
-      engine.RunToFiles(pipeline, p.grid, {dsm_path, count_path}, {dsm_writer, count_writer});
+  const std::string settings = DenseSettings(eo, p, rpc_dir.string());
+  const std::string hash = fmt::format("{:016x}", tiling::Fnv1a64(settings));
+  dsm_writer.metadata["SAT2DSM_RUN_SETTINGS"] = count_writer.metadata["SAT2DSM_RUN_SETTINGS"] =
+      hash;
+  core::Result<bool> done = false;
+  if (eo.resume) done = DenseProductsDone(dsm_path, count_path, hash);
+  if (!done.ok()) return done.status();
+  core::Result<tiling::RunReport> r = tiling::RunReport{};
+  if (*done) {
+    // Killed after the dense pass: its products are complete and were made with these settings.
+    core::LogInfo("run", "resume: {} and {} are complete with these settings; kept", dsm_path,
+                  count_path);
+    r->tiles = r->tiles_skipped = tiling::TileGrid(p.grid.width, p.grid.height, eo.tile_size).count();
+    r->tile_size = eo.tile_size;
+  } else {
+    engine.set_settings(settings);
+    r = engine.RunToFiles(pipeline, p.grid, {dsm_path, count_path}, {dsm_writer, count_writer});
+  }
   if (!r.ok()) return r.status();
   // The products stay only when the run completes (its report.json is the last file written).
   core::RemoveUnlessKept keep_dsm(dsm_path), keep_count(count_path),
@@ -674,12 +753,19 @@ core::Result<RunResult> RunMultiView(const RunOptions& o, const tiling::EngineOp
     steps.triangulate += q.triangulate, steps.rasterize += q.rasterize;
   }
 
-  CountCells(dsm_path, count_path, res);
+  const uint64_t dsm_hash = CountCells(dsm_path, count_path, res);
 
   // 6. The orthophoto of the guide view on the fused DSM.
   t0 = std::chrono::steady_clock::now();
-  if (core::Status st = WriteOrtho(o, p, dsm_path, dir.string(), work.string(), eo); !st.ok())
-    return st;
+  // The orthophoto resumes only on dense products taken as they were: a dense pass that computed
+  // tiles now made a DSM that no earlier orthophoto tile was made from.
+  tiling::EngineOptions ortho_eo = eo;
+  ortho_eo.settings = settings;
+  ortho_eo.resume = eo.resume && *done;
+  core::Result<tiling::RunReport> ortho =
+      WriteOrtho(o, p, dsm_path, dir.string(), work.string(), ortho_eo, dsm_hash);
+  if (!ortho.ok()) return ortho.status();
+  res.ortho_tiles_skipped = ortho->tiles_skipped;
   res.phase_seconds["ortho"] = Since(t0);
   if (!o.keep_pair_dsms) fs::remove_all(work, ec);  // sample DSMs, relative orientation
 
@@ -691,7 +777,7 @@ core::Result<RunResult> RunMultiView(const RunOptions& o, const tiling::EngineOp
       const pairs::PairCandidate& c = p.candidates[static_cast<size_t>(k)];
       const std::string out = (dir / "pairs" / (PairName(p, c) + ".tif")).string();
       if (core::Result<dsm::DsmRun> d =
-              dsm::RunDsm(PairOptions(o, p, c, rpc_dir.string(), p.aoi, out, false), eo);
+              dsm::RunDsm(PairOptions(o, p, c, rpc_dir.string(), p.aoi, out, false), SubRun(eo));
           !d.ok())
         return d.status();
     }

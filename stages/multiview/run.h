@@ -20,6 +20,7 @@
 #include <string>
 #include <vector>
 
+#include "core/gdal_io.h"
 #include "core/status.h"
 #include "stages/dsm/dsm.h"
 #include "stages/fusion/adaptive_median.h"
@@ -33,7 +34,9 @@ namespace sat2dsm::stages::multiview {
 struct RunOptions {
   std::vector<std::string> images;  // two or more images with RPCs
   std::string out_dir;              // the run's folder (created; see README "run outputs")
-  int band = 1;                     // 1-based band matched in every image
+  // Band matched in every image: 0 = the luminance (0.299 R + 0.587 G + 0.114 B for 3+ bands,
+  // the band itself for one), or a 1-based band.
+  int band = core::kLuminanceBand;
   // Output extent: `aoi_utm` (xmin, ymin, xmax, ymax metres in `epsg`), or `aoi_lonlat`
   // (lon_min, lat_min, lon_max, lat_max degrees, turned into the UTM zone of its centre), or
   // neither: the common footprint of all images.
@@ -89,6 +92,7 @@ struct RunPlan {
 struct RunResult {
   RunPlan plan;
   tiling::RunReport report;                     // the dense graph
+  int64_t ortho_tiles_skipped = 0;              // orthophoto tiles a resume took from its journal
   std::map<std::string, double> phase_seconds;  // wall seconds per phase
   double wall_seconds = 0;
   double km2_per_hour = 0;

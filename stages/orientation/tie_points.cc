@@ -88,7 +88,7 @@ Features Detect(cv::Feature2D& detector, const cv::Mat& img8, const cv::Mat& mas
 }
 
 cv::Mat ReadWindow(const core::Dataset& ds, const core::Window& w) {
-  core::Raster<float> r = ds.ReadGrey(w, 0.0f);
+  core::Raster<float> r = ds.ReadFloat(w, core::kLuminanceBand, 0.0f);
   cv::Mat m(static_cast<int>(r.height()), static_cast<int>(r.width()), CV_32F);
   std::copy(r.data(), r.data() + r.size(), m.ptr<float>(0));
   return m;

@@ -36,7 +36,8 @@ core::Status OrthoOptions::Validate() const {
     return core::Status::Failure("--resolution must be a positive number of metres");
   if (aoi && epsg == 0)
     return core::Status::Failure("--aoi-utm needs --epsg N (the UTM zone of the AOI, e.g. 32740)");
-  if (band < 1) return core::Status::Failure("--band must be 1 or more");
+  if (band < 0)
+    return core::Status::Failure("--band must be 0 (the luminance) or a 1-based band");
   return core::Status::Ok();
 }
 
@@ -182,6 +183,31 @@ void OrthoStage::Process(std::span<const core::Raster<float>> inputs, core::Rast
                    outside_footprint, have.x0);
 }
 
+namespace {
+
+// The bands of a tile as the output layers: band 1 the main output, the others the extra layers
+// (every branch computes exactly the output window: no halo).
+class BandStack : public tiling::FusionStage {
+ public:
+  explicit BandStack(int bands) : bands_(bands) {}
+  std::string name() const override { return "ortho_bands"; }
+  tiling::SourceRequest BranchFootprint(const core::Window& out) const override {
+    return {0, out, 0, {}};
+  }
+  int extra_layers() const override { return bands_ - 1; }
+  void Process(std::span<const core::Raster<float>> branches, std::span<const core::Raster<float>>,
+               core::Raster<float>& out, std::span<core::Raster<float>> extra,
+               tiling::Scratch&) const override {
+    out = branches[0];
+    for (size_t k = 1; k < branches.size(); ++k) extra[k - 1] = branches[k];
+  }
+
+ private:
+  int bands_;
+};
+
+}  // namespace
+
 core::Result<OrthoSetup> PrepareOrtho(const OrthoOptions& o, const tiling::EngineOptions& eo) {
   core::Status st = o.Validate();
   if (!st.ok()) return st;
@@ -192,8 +218,9 @@ core::Result<OrthoSetup> PrepareOrtho(const OrthoOptions& o, const tiling::Engin
   core::Result<core::RpcCamera> camera = core::LoadRpcCamera(o.image, o.orientation);
   if (!camera.ok()) return camera.status();
   core::Result<std::unique_ptr<tiling::RasterSource>> image =
-      tiling::RasterSource::Open(o.image, o.band, eo.block_size);
+      tiling::RasterSource::Open(o.image, o.all_bands ? 1 : o.band, eo.block_size);
   if (!image.ok()) return image.status();
+  const int bands = o.all_bands ? (*image)->dataset().bands() : 1;
   core::Result<std::unique_ptr<tiling::RasterSource>> dem =
       tiling::RasterSource::Open(o.dem, 1, eo.block_size);
   if (!dem.ok()) return dem.status();
@@ -277,6 +304,15 @@ core::Result<OrthoSetup> PrepareOrtho(const OrthoOptions& o, const tiling::Engin
   core::LogInfo("ortho", "grid {} x {} px at {} m (EPSG {}), heights {:.1f} .. {:.1f} m",
                 grid.width, grid.height, grid.transform.PixelSizeX(), grid.epsg, geo.h_min,
                 geo.h_max);
+  for (int b = 2; b <= bands; ++b) {
+    core::Result<std::unique_ptr<tiling::RasterSource>> s =
+        tiling::RasterSource::Open(o.image, b, eo.block_size);
+    if (!s.ok()) return s.status();
+    OrthoStage::Geometry g = geo;
+    g.image_source = setup.engine->AddSource(std::move(s).value());
+    setup.band_stages.push_back(std::make_unique<OrthoStage>(std::move(g), o.resampling));
+  }
+  if (bands > 1) setup.stack = std::make_unique<BandStack>(bands);
   setup.stage = std::make_unique<OrthoStage>(std::move(geo), o.resampling);
   return setup;
 }
@@ -286,13 +322,26 @@ core::Result<tiling::RunReport> RunOrtho(const OrthoOptions& o, const tiling::En
   if (!setup.ok()) return setup.status();
   tiling::Pipeline pipeline;
   pipeline.branches = {setup->stage.get()};
+  for (const auto& s : setup->band_stages) pipeline.branches.push_back(s.get());
+  pipeline.fusion = setup->stack.get();
   tiling::WriterOptions wo;
   wo.nodata = std::numeric_limits<double>::quiet_NaN();
   wo.metadata["SAT2DSM_PRODUCT"] = "ortho";
   wo.metadata["SAT2DSM_SOURCE_IMAGE"] = std::filesystem::path(o.image).filename().string();
   wo.metadata["SAT2DSM_DEM"] = std::filesystem::path(o.dem).filename().string();
-  core::Result<tiling::RunReport> r = setup->engine->RunToFile(pipeline, setup->grid, o.out, wo);
+  // Several bands: one single-band layer file per band (<out>.band<k>.tif, the resume journal
+  // with the first), then stacked into `out`.
+  std::vector<std::string> paths = {o.out};
+  if (pipeline.branches.size() > 1) {
+    paths.clear();
+    for (size_t k = 1; k <= pipeline.branches.size(); ++k)
+      paths.push_back(o.out + ".band" + std::to_string(k) + ".tif");
+  }
+  core::Result<tiling::RunReport> r = setup->engine->RunToFiles(
+      pipeline, setup->grid, paths, std::vector<tiling::WriterOptions>(paths.size(), wo));
   if (!r.ok()) return r;
+  if (paths.size() > 1)
+    if (core::Status st = tiling::StackAsCog(paths, o.out, wo); !st.ok()) return st;
   // The product is in place; until its report is too, a failure must not leave it looking done.
   core::RemoveUnlessKept product(o.out);
   nlohmann::json j = r->ToJson();

@@ -34,7 +34,9 @@ float Bilinear(const core::Raster<float>& img, const core::Window& extent, doubl
 
 struct OrthoOptions {
   std::string image;      // input image with an RPC (GeoTIFF tags, .RPB, ...)
-  int band = 1;           // 1-based band of `image`
+  int band = 1;           // 1-based band of `image`, or 0: its luminance
+  // Every band of `image` (colours kept): `out` has as many bands (`band` is then unused).
+  bool all_bands = false;
   std::string dem;        // DEM GeoTIFF; heights above the WGS84 ellipsoid (what RPCs use)
   std::string out;        // output COG (Float32, NaN = no value)
   double resolution = 0;  // metres per output pixel; 0 = the DEM's own pixel size
@@ -93,6 +95,10 @@ core::Result<tiling::RunReport> RunOrtho(const OrthoOptions& options,
 struct OrthoSetup {
   std::unique_ptr<tiling::Engine> engine;
   std::unique_ptr<OrthoStage> stage;
+  // With all_bands on an image of several bands: bands 2.. (`stage` is band 1), and the node
+  // that stacks the bands of a tile as layers.
+  std::vector<std::unique_ptr<OrthoStage>> band_stages;
+  std::unique_ptr<tiling::FusionStage> stack;
   tiling::OutputGrid grid;
 };
 core::Result<OrthoSetup> PrepareOrtho(const OrthoOptions& options,

@@ -18,6 +18,7 @@
 #include <thread>
 
 #include "core/gdal_io.h"
+#include "tests/apps/run_scene.h"
 #include "tests/apps/tiny_scene.h"
 #include "tests/pixel_bits.h"
 #include "tests/test_support.h"
@@ -31,7 +32,8 @@ namespace fs = std::filesystem;
 
 // Starts `sat2dsm ARGS` (split at spaces; output discarded) and SIGKILLs it `extra` after the
 // journal `journal` first grows past its size at the start (a tile finished in this run), so the
-// kill lands inside the tile loop. Returns true when the kill ended it (false: it finished first).
+// kill lands inside the tile loop; with no journal, `extra` after the start. Returns true when the
+// kill ended it (false: it finished first).
 bool RunAndKill(const std::string& args, const std::string& journal,
                 std::chrono::microseconds extra) {
   std::vector<std::string> words = {SAT2DSM_BINARY};
@@ -50,7 +52,7 @@ bool RunAndKill(const std::string& args, const std::string& journal,
   EXPECT_EQ(posix_spawn(&pid, argv[0], &fa, nullptr, argv.data(), environ), 0);
   posix_spawn_file_actions_destroy(&fa);
   int status = 0;
-  for (uintmax_t after = size0;;) {  // until a tile of this run is journaled (or the run ends)
+  for (uintmax_t after = size0; !journal.empty();) {  // until a tile of this run is journaled (or the run ends)
     if (waitpid(pid, &status, WNOHANG) == pid) return false;
     if (after == 0) {  // a new journal: the first record follows its header line
       std::ifstream f(journal);
@@ -61,7 +63,11 @@ bool RunAndKill(const std::string& args, const std::string& journal,
     if (fs::exists(journal, ec) && fs::file_size(journal, ec) > after && !ec) break;
     std::this_thread::sleep_for(std::chrono::microseconds(500));
   }
-  std::this_thread::sleep_for(extra);
+  const auto deadline = std::chrono::steady_clock::now() + extra;
+  while (std::chrono::steady_clock::now() < deadline) {
+    if (waitpid(pid, &status, WNOHANG) == pid) return false;
+    std::this_thread::sleep_for(std::chrono::microseconds(500));
+  }
   kill(pid, SIGKILL);
   waitpid(pid, &status, 0);
   return WIFSIGNALED(status) && WTERMSIG(status) == SIGKILL;
@@ -143,6 +149,85 @@ TEST(ResumeCli, DsmKilledOnceResumesBitIdentical) {
   EXPECT_EQ(j["tiles_resumed"].get<int>() + j["tiles_skipped"].get<int>(), 49);
   std::printf("dsm: %d of 49 tiles skipped after the kill\n", j["tiles_skipped"].get<int>());
   EXPECT_TRUE(testing::PixelBits(out) == testing::PixelBits(ref));
+}
+
+}  // namespace
+}  // namespace sat2dsm
+
+namespace sat2dsm {
+namespace {
+
+// `run` SIGKILLed 10 times (3 at random times from the start, in the planning phases or the dense
+// pass; 6 at random times after a dense tile of that run finished; 1 in the orthophoto), resumed
+// each time, then compared bit for bit with an uninterrupted run: dsm.tif, count.tif, ortho.tif.
+TEST(ResumeCli, RunSurvivesTenKillsBitIdentical) {
+  const testing::RunScene& s = testing::Seed2();
+  testing::TempDir dir;
+  const std::string base = "run " + s.images() + "--resolution 0.5 --lidar-sample " +
+                           s.path("truth_sample.tif") +
+                           " --no-progress --memory-budget 1G --tile-size 64 --threads 2 --out ";
+  const std::string ref = dir / "ref", out = dir / "out";
+  const auto t0 = std::chrono::steady_clock::now();
+  testing::CommandResult r = testing::RunCli(base + ref);
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  const double full_s =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  const nlohmann::json ref_report = Report(ref + "/report.json");
+  const double planning_s = ref_report["phase_wall_seconds"]["plan"].get<double>() +
+                            ref_report["phase_wall_seconds"]["orientation"].get<double>() +
+                            ref_report["phase_wall_seconds"]["selection_registration"].get<double>();
+  // 200 x 200 m at 0.5 m in 64-cell tiles: 7 x 7 = 49 dense tiles, as many orthophoto tiles.
+  ASSERT_EQ(ref_report["engine"]["tiles"].get<int>(), 49);
+  const std::string dense = out + "/dsm.tif.partial.tiles", ortho = out + "/ortho.tif.partial.tiles";
+  std::mt19937 rng(15);
+  int killed = 0;
+  for (int i = 0; i < 10; ++i) {
+    const std::string args = base + out + (i ? " --resume" : "");
+    if (i < 3) {  // anywhere in the planning phases (they take most of a run here)
+      const int ms = std::uniform_int_distribution<int>(0, static_cast<int>(900 * planning_s))(rng);
+      killed += RunAndKill(args, "", std::chrono::milliseconds(ms));
+    } else if (i < 9) {  // inside the dense pass: up to 40 ms after one of its tiles finished
+      const int us = std::uniform_int_distribution<int>(0, 40000)(rng);
+      killed += RunAndKill(args, dense, std::chrono::microseconds(us));
+    } else {  // inside the orthophoto, after its first tile
+      killed += RunAndKill(args, ortho, std::chrono::microseconds(0));
+    }
+    ASSERT_FALSE(fs::exists(out + "/report.json")) << "run " << i << " finished before its kill";
+    if (i == 5) {  // other settings: refused naming the journal, which is kept
+      ASSERT_TRUE(fs::exists(dense));
+      testing::ExpectCliError(base + out + " --resume --fusion median",
+                              dense + ": cannot resume: the interrupted run used different "
+                                      "settings: the settings (inputs and options other than "
+                                      "--resume, --threads, --memory-budget, --no-progress)");
+      ASSERT_TRUE(fs::exists(dense));
+    }
+  }
+  EXPECT_EQ(killed, 10);
+  ASSERT_TRUE(fs::exists(ortho));  // the last kill was in the orthophoto
+  ASSERT_FALSE(fs::exists(dense));  // after the dense pass
+  // A resume with other settings after the dense pass: refused too (dsm.tif is kept).
+  testing::ExpectCliError(base + out + " --resume --fusion median",
+                          out + "/dsm.tif: cannot resume: it was made with other settings");
+  const auto t1 = std::chrono::steady_clock::now();
+  r = testing::RunCli(base + out + " --resume");
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  const double resume_s =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - t1).count();
+  const nlohmann::json j = Report(out + "/report.json");
+  // The dense pass was complete: all its tiles kept; the orthophoto kept at least its first.
+  EXPECT_EQ(j["resume"]["dense_tiles_skipped"].get<int>(), 49) << j["resume"].dump();
+  EXPECT_GE(j["resume"]["ortho_tiles_skipped"].get<int>(), 1) << j["resume"].dump();
+  EXPECT_LT(j["resume"]["ortho_tiles_skipped"].get<int>(), 49) << j["resume"].dump();
+  EXPECT_NE(r.out.find("resumed: 49 of 49 dense tiles and "), std::string::npos) << r.out;
+  for (const std::string f : {"dsm.tif", "count.tif", "ortho.tif"})
+    EXPECT_TRUE(testing::PixelBits(out + "/" + f) == testing::PixelBits(ref + "/" + f)) << f;
+  for (const std::string& f : {dense, ortho, out + "/dsm.tif.partial.tif"})
+    EXPECT_FALSE(fs::exists(f)) << f;
+  std::printf(
+      "run: %d kills survived; the final resume kept %d dense and %d orthophoto tiles; %.1f s "
+      "against %.1f s uninterrupted (planning phases %.1f s, recomputed)\n",
+      killed, j["resume"]["dense_tiles_skipped"].get<int>(),
+      j["resume"]["ortho_tiles_skipped"].get<int>(), resume_s, full_s, planning_s);
 }
 
 }  // namespace

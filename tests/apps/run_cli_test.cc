@@ -11,6 +11,7 @@
 #include "core/gdal_io.h"
 #include "stages/evaluation/dem_grid.h"
 #include "stages/evaluation/evaluate.h"
+#include "tests/apps/run_scene.h"
 #include "tests/test_support.h"
 
 namespace sat2dsm {
@@ -18,26 +19,8 @@ namespace {
 
 namespace fs = std::filesystem;
 
-struct Scene {
-  testing::TempDir dir;
-  std::string path(const std::string& f) const { return dir / ("scene/" + f); }
-  std::string images() const {
-    std::string s;
-    for (int i = 1; i <= 4; ++i) s += path("img_0" + std::to_string(i) + ".tif") + " ";
-    return s;
-  }
-};
-
-const Scene& Seed2() {
-  static const Scene* s = [] {
-    auto* sc = new Scene;
-    const testing::CommandResult r = testing::RunCli(
-        "simulate --preset tiny --size-m 200 --seed 2 --threads 2 --out " + sc->dir / "scene");
-    if (r.exit_code != 0) throw std::runtime_error(r.out);
-    return sc;
-  }();
-  return *s;
-}
+using Scene = testing::RunScene;
+using testing::Seed2;
 
 nlohmann::json ReadJson(const std::string& path) {
   std::ifstream f(path);

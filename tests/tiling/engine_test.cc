@@ -369,6 +369,47 @@ TEST(EngineResume, StoppedRunResumesBitIdenticalComputingOnlyTheRest) {
   EXPECT_FALSE(std::filesystem::exists(out + ".partial.tif"));
 }
 
+// A tile that fails under kNodata is written as NaN and listed, but not journaled as finished:
+// the journal outlives the committed product and a resume computes that tile only.
+TEST(EngineResume, NodataTileIsRetriedByTheResume) {
+  Fixture f;
+  EngineOptions o = Fixture::Small();  // 6 x 5 = 30 tiles of 64 px
+  o.on_error = TileErrorPolicy::kNodata;
+  o.settings = "warp";
+  WriterOptions wo;
+  wo.nodata = std::numeric_limits<double>::quiet_NaN();
+  Pipeline p;
+  StopAtStage plain(f.extent, 0);
+  p.branches = {&plain};
+  const std::string ref = f.dir / "ref.tif", out = f.dir / "out.tif";
+  ASSERT_TRUE(f.MakeEngine(o)->RunToFile(p, f.grid, ref, wo).ok());
+  FailingStage boom(f.extent);
+  p.branches = {&boom};
+  core::Result<RunReport> r = f.MakeEngine(o)->RunToFile(p, f.grid, out, wo);
+  ASSERT_TRUE(r.ok()) << r.message();
+  EXPECT_EQ(r->tiles_failed, 1);
+  EXPECT_EQ(r->ToJson()["tile_errors"][0]["tile"], 3);
+  // The product is committed with tile 3 (pixels 192..255 x 0..63) as no data.
+  const core::Dataset d = core::Dataset::Open(out).value();
+  const core::Raster<float> t3 = d.ReadFloat({192, 0, 64, 64}, 1, 0.0f);
+  int64_t nan = 0;
+  for (const float v : t3.values()) nan += std::isnan(v) ? 1 : 0;
+  EXPECT_EQ(nan, 64 * 64);
+  EXPECT_FALSE(testing::PixelBits(out) == testing::PixelBits(ref));
+  ASSERT_TRUE(std::filesystem::exists(TileJournal::PathFor(out)));
+  // The resume (the failure gone) replays the 29 journaled tiles and computes tile 3 alone.
+  o.resume = true;
+  StopAtStage rest(f.extent, 0);
+  p.branches = {&rest};
+  r = f.MakeEngine(o)->RunToFile(p, f.grid, out, wo);
+  ASSERT_TRUE(r.ok()) << r.message();
+  EXPECT_EQ(r->tiles_skipped, 29);
+  EXPECT_EQ(r->tiles_failed, 0);
+  EXPECT_EQ(rest.count(), 1);
+  EXPECT_TRUE(testing::PixelBits(out) == testing::PixelBits(ref));
+  EXPECT_FALSE(std::filesystem::exists(TileJournal::PathFor(out)));
+}
+
 TEST(EngineResume, TornTailIsDroppedAndABadHeaderRefused) {
   Fixture f;
   EngineOptions o = Fixture::Small(32);

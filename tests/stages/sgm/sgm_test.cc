@@ -72,7 +72,7 @@ SgmOptions Range(int dmin, int dmax) {
 
 Raster<float> Read(const std::string& path) {
   auto ds = core::Dataset::Open(path);
-  return ds->ReadGrey(ds->full_window());
+  return ds->ReadFloat(ds->full_window(), core::kLuminanceBand);
 }
 
 TEST(SgmCones, BeatsOpenCvHhOnNonOccludedPixels) {
