@@ -436,8 +436,8 @@ core::Result<tiling::RunReport> WriteOrtho(const RunOptions& o, const RunPlan& p
 
 // What the dense pass's tiles depend on beyond the grid, tile size and layers (which the journal
 // holds itself): the caller's settings (the effective config), the plan (AOI, grid, heights,
-// orientation pairs, guide view), the fused pairs and the corrected RPCs the stages read. A
-// resume where any of them differs is refused.
+// orientation pairs, guide view), the fused pairs and the corrected RPCs the stages read (the
+// .RPB files; orientation.json holds timings). A resume where any of them differs is refused.
 std::string DenseSettings(const tiling::EngineOptions& eo, const RunPlan& p,
                           const std::string& rpc_dir) {
   std::string s = "run dense; " + eo.settings + "; plan " + p.ToJson().dump() + "; pairs";
@@ -445,7 +445,7 @@ std::string DenseSettings(const tiling::EngineOptions& eo, const RunPlan& p,
     s += " " + PairName(p, p.candidates[static_cast<size_t>(k)]);
   std::vector<fs::path> files;
   for (const fs::directory_entry& e : fs::directory_iterator(rpc_dir))
-    if (e.is_regular_file()) files.push_back(e.path());
+    if (e.is_regular_file() && e.path().extension() == ".RPB") files.push_back(e.path());
   std::sort(files.begin(), files.end());
   for (const fs::path& f : files) {
     std::ifstream in(f, std::ios::binary);

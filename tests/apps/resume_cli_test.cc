@@ -176,8 +176,10 @@ TEST(ResumeCli, RunSurvivesTenKillsBitIdentical) {
   const double planning_s = ref_report["phase_wall_seconds"]["plan"].get<double>() +
                             ref_report["phase_wall_seconds"]["orientation"].get<double>() +
                             ref_report["phase_wall_seconds"]["selection_registration"].get<double>();
-  // 200 x 200 m at 0.5 m in 64-cell tiles: 7 x 7 = 49 dense tiles, as many orthophoto tiles.
-  ASSERT_EQ(ref_report["engine"]["tiles"].get<int>(), 49);
+  // The common footprint (about 270 x 250 m) at 0.5 m in 64-cell tiles: 9 x 8 = 72 dense tiles,
+  // as many orthophoto tiles.
+  const int n = ref_report["engine"]["tiles"].get<int>();
+  ASSERT_EQ(n, 72);
   const std::string dense = out + "/dsm.tif.partial.tiles", ortho = out + "/ortho.tif.partial.tiles";
   std::mt19937 rng(15);
   int killed = 0;
@@ -215,10 +217,10 @@ TEST(ResumeCli, RunSurvivesTenKillsBitIdentical) {
       std::chrono::duration<double>(std::chrono::steady_clock::now() - t1).count();
   const nlohmann::json j = Report(out + "/report.json");
   // The dense pass was complete: all its tiles kept; the orthophoto kept at least its first.
-  EXPECT_EQ(j["resume"]["dense_tiles_skipped"].get<int>(), 49) << j["resume"].dump();
+  EXPECT_EQ(j["resume"]["dense_tiles_skipped"].get<int>(), n) << j["resume"].dump();
   EXPECT_GE(j["resume"]["ortho_tiles_skipped"].get<int>(), 1) << j["resume"].dump();
-  EXPECT_LT(j["resume"]["ortho_tiles_skipped"].get<int>(), 49) << j["resume"].dump();
-  EXPECT_NE(r.out.find("resumed: 49 of 49 dense tiles and "), std::string::npos) << r.out;
+  EXPECT_LT(j["resume"]["ortho_tiles_skipped"].get<int>(), n) << j["resume"].dump();
+  EXPECT_NE(r.out.find("resumed: 72 of 72 dense tiles and "), std::string::npos) << r.out;
   for (const std::string f : {"dsm.tif", "count.tif", "ortho.tif"})
     EXPECT_TRUE(testing::PixelBits(out + "/" + f) == testing::PixelBits(ref + "/" + f)) << f;
   for (const std::string& f : {dense, ortho, out + "/dsm.tif.partial.tif"})
