@@ -2,8 +2,8 @@
 images: []
 # output folder
 out: ""
-# 1-based band matched in every image
-band: 1
+# band matched in every image: 0 = the luminance (0.299 R + 0.587 G + 0.114 B of 3+ bands), or a 1-based band
+band: 0
 aoi:
   # xmin ymin xmax ymax in metres of aoi.epsg (empty: the images' common footprint)
   utm: []
@@ -77,8 +77,10 @@ engine:
   memory_budget: "4G"
   # output tile side, cells
   tile_size: 512
-  # stop or nodata
+  # stop (the run fails naming the tile) or nodata (the tile is written as NaN, listed in report.json, and retried by a resume)
   on_tile_error: "stop"
+  # continue an interrupted run in the same folder: its finished dense and orthophoto tiles are kept; refused when the settings differ
+  resume: false
 # also write each pair's DSM to DIR/pairs/
 keep_pair_dsms: false
 # progress bar (terminal) or progress log lines
