@@ -48,7 +48,8 @@ void RegisterDsmCommand(CLI::App& app, CommandContext& ctx) {
   sub->add_option("--orientation", a->o.orientation,
                   "folder written by 'sat2dsm orient': use its <image stem>.RPB (corrected RPCs) "
                   "instead of the images' own");
-  sub->add_option("--band", a->o.band, "band of both images (1-based; 0 = the luminance of RGB)")->capture_default_str();
+  sub->add_option("--band", a->o.band, "band of both images (1-based; 0 = the luminance of RGB)")
+      ->capture_default_str();
   sub->add_option("--min-intersection-deg", a->o.min_intersection_deg,
                   "refuse pairs whose lines of sight meet at a smaller angle, degrees")
       ->capture_default_str();

@@ -41,7 +41,8 @@ void RegisterOrthoCommand(CLI::App& app, CommandContext& ctx) {
   sub->add_option("--aoi-utm", a->aoi, "output extent XMIN YMIN XMAX YMAX, metres in --epsg")
       ->expected(4);
   sub->add_option("--epsg", a->o.epsg, "EPSG code of the output grid (e.g. 32740 = UTM 40S)");
-  sub->add_option("--band", a->o.band, "band of IMAGE (1-based; 0 = the luminance of RGB)")->capture_default_str();
+  sub->add_option("--band", a->o.band, "band of IMAGE (1-based; 0 = the luminance of RGB)")
+      ->capture_default_str();
   sub->add_option("--resampling", a->resampling, "image kernel: bilinear or nearest")
       ->capture_default_str();
   sub->add_option("--orientation", a->o.orientation,

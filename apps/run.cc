@@ -262,18 +262,19 @@ void RegisterRunCommand(CLI::App& app, CommandContext& ctx) {
         c.o.fusion == stages::fusion::FusionMethod::kAdaptive ? "adaptive median" : "median",
         r.wall_seconds, r.km2_per_hour, tiling::FormatBytes(tiling::PeakRssBytes()).c_str());
     if (e.resume)
-      std::printf("resumed: %lld of %lld dense tiles and %lld orthophoto tiles kept from the "
-                  "interrupted run\n",
-                  static_cast<long long>(r.report.tiles_skipped),
-                  static_cast<long long>(r.report.tiles),
-                  static_cast<long long>(r.ortho_tiles_skipped));
+      std::printf(
+          "resumed: %lld of %lld dense tiles and %lld orthophoto tiles kept from the "
+          "interrupted run\n",
+          static_cast<long long>(r.report.tiles_skipped), static_cast<long long>(r.report.tiles),
+          static_cast<long long>(r.ortho_tiles_skipped));
     if (r.report.tiles_failed > 0) {
       std::string ids;
       for (const tiling::TileError& t : r.report.errors)
         ids += (ids.empty() ? "" : ", ") + std::to_string(t.tile);
-      std::printf("%lld tiles failed and are no data (tiles %s; report.json engine.tile_errors); "
-                  "rerun with --resume to retry them\n",
-                  static_cast<long long>(r.report.tiles_failed), ids.c_str());
+      std::printf(
+          "%lld tiles failed and are no data (tiles %s; report.json engine.tile_errors); "
+          "rerun with --resume to retry them\n",
+          static_cast<long long>(r.report.tiles_failed), ids.c_str());
     }
     if (!r.accuracy.is_null())
       std::printf(

@@ -41,10 +41,8 @@ void RasterSource::LoadBlock(core::Raster<float>& block) const {
     std::lock_guard<std::mutex> lock(io_mutex_);
     r = dataset_.ReadFloat(block.window(), band_, kNan);
     if (bypass_gdal_cache_)  // every band the read used (the luminance reads three)
-      for (int b = std::max(band_, 1); b <= (band_ == core::kLuminanceBand
-                                                 ? std::min(3, dataset_.bands())
-                                                 : band_);
-           ++b)
+      for (int b = std::max(band_, 1);
+           b <= (band_ == core::kLuminanceBand ? std::min(3, dataset_.bands()) : band_); ++b)
         dataset_.get()->GetRasterBand(b)->FlushCache();
   }
   if (nodata_ && !std::isnan(*nodata_)) {

@@ -15,8 +15,8 @@ namespace sat2dsm::tiling {
 
 class RasterSource {
  public:
-  // Opens `path` band `band` (1-based, or core::kLuminanceBand); blocks of `block_size` x `block_size` pixels. Errors name
-  // the file.
+  // Opens `path` band `band` (1-based, or core::kLuminanceBand); blocks of `block_size` x
+  // `block_size` pixels. Errors name the file.
   static core::Result<std::unique_ptr<RasterSource>> Open(const std::string& path, int band = 1,
                                                           int64_t block_size = 256);
 

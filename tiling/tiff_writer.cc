@@ -241,8 +241,8 @@ core::Status StackAsCog(const std::vector<std::string>& bands, const std::string
   args.AddString("-separate");
   GDALBuildVRTOptions* vo = GDALBuildVRTOptionsNew(args.List(), nullptr);
   int usage_error = 0;
-  GDALDatasetH vrt = GDALBuildVRT("", static_cast<int>(names.size()), nullptr, names.data(), vo,
-                                  &usage_error);
+  GDALDatasetH vrt =
+      GDALBuildVRT("", static_cast<int>(names.size()), nullptr, names.data(), vo, &usage_error);
   GDALBuildVRTOptionsFree(vo);
   if (!vrt)
     return core::Status::Failure(final_path + ": cannot stack the bands (" +
@@ -251,10 +251,9 @@ core::Status StackAsCog(const std::vector<std::string>& bands, const std::string
   GDALDriver* cog = GetGDALDriverManager()->GetDriverByName("COG");
   const std::string tmp = final_path + ".partial.cog.tif";
   // The bands' streamed overviews are the VRT's implicit ones: the COG copies them.
-  GDALDataset* out =
-      cog ? cog->CreateCopy(tmp.c_str(), GDALDataset::FromHandle(vrt), FALSE,
-                            CogOptions(options).List(), nullptr, nullptr)
-          : nullptr;
+  GDALDataset* out = cog ? cog->CreateCopy(tmp.c_str(), GDALDataset::FromHandle(vrt), FALSE,
+                                           CogOptions(options).List(), nullptr, nullptr)
+                         : nullptr;
   GDALClose(vrt);
   if (!out)
     return core::Status::Failure(final_path + ": COG conversion of the stacked bands failed (" +

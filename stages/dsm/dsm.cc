@@ -162,8 +162,7 @@ core::Status DsmOptions::Validate() const {
   if (height_range && !((*height_range)[1] > (*height_range)[0]))
     return core::Status::Failure(fmt::format("--height-range {} {}: needs HMIN < HMAX (metres)",
                                              (*height_range)[0], (*height_range)[1]));
-  if (band < 0)
-    return core::Status::Failure("--band must be 0 (the luminance) or a 1-based band");
+  if (band < 0) return core::Status::Failure("--band must be 0 (the luminance) or a 1-based band");
   if (fill_radius < 0 || fill_radius > 32)
     return core::Status::Failure("--fill-radius must be 0..32 cells (got " +
                                  std::to_string(fill_radius) + ")");

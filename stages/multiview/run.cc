@@ -419,8 +419,8 @@ uint64_t CountCells(const std::string& dsm_path, const std::string& count_path, 
 // by the dense pass's settings and the DSM's pixels (`dsm_hash`), all it depends on.
 core::Result<tiling::RunReport> WriteOrtho(const RunOptions& o, const RunPlan& p,
                                            const std::string& dsm_path, const std::string& dir,
-                                           const std::string& work,
-                                           const tiling::EngineOptions& eo, uint64_t dsm_hash) {
+                                           const std::string& work, const tiling::EngineOptions& eo,
+                                           uint64_t dsm_hash) {
   ortho::OrthoOptions oo;
   oo.image = o.images[static_cast<size_t>(p.guide_view)];
   oo.all_bands = true;  // the orthophoto keeps the colours
@@ -441,8 +441,7 @@ core::Result<tiling::RunReport> WriteOrtho(const RunOptions& o, const RunPlan& p
 std::string DenseSettings(const tiling::EngineOptions& eo, const RunPlan& p,
                           const std::string& rpc_dir) {
   std::string s = "run dense; " + eo.settings + "; plan " + p.ToJson().dump() + "; pairs";
-  for (const int k : p.used)
-    s += " " + PairName(p, p.candidates[static_cast<size_t>(k)]);
+  for (const int k : p.used) s += " " + PairName(p, p.candidates[static_cast<size_t>(k)]);
   std::vector<fs::path> files;
   for (const fs::directory_entry& e : fs::directory_iterator(rpc_dir))
     if (e.is_regular_file() && e.path().extension() == ".RPB") files.push_back(e.path());
@@ -734,7 +733,8 @@ core::Result<RunResult> RunMultiView(const RunOptions& o, const tiling::EngineOp
     // Killed after the dense pass: its products are complete and were made with these settings.
     core::LogInfo("run", "resume: {} and {} are complete with these settings; kept", dsm_path,
                   count_path);
-    r->tiles = r->tiles_skipped = tiling::TileGrid(p.grid.width, p.grid.height, eo.tile_size).count();
+    r->tiles = r->tiles_skipped =
+        tiling::TileGrid(p.grid.width, p.grid.height, eo.tile_size).count();
     r->tile_size = eo.tile_size;
   } else {
     engine.set_settings(settings);

@@ -36,8 +36,7 @@ core::Status OrthoOptions::Validate() const {
     return core::Status::Failure("--resolution must be a positive number of metres");
   if (aoi && epsg == 0)
     return core::Status::Failure("--aoi-utm needs --epsg N (the UTM zone of the AOI, e.g. 32740)");
-  if (band < 0)
-    return core::Status::Failure("--band must be 0 (the luminance) or a 1-based band");
+  if (band < 0) return core::Status::Failure("--band must be 0 (the luminance) or a 1-based band");
   return core::Status::Ok();
 }
 

@@ -33,8 +33,8 @@ core::Result<Resampling> ParseResampling(const std::string& name);
 float Bilinear(const core::Raster<float>& img, const core::Window& extent, double c, double r);
 
 struct OrthoOptions {
-  std::string image;      // input image with an RPC (GeoTIFF tags, .RPB, ...)
-  int band = 1;           // 1-based band of `image`, or 0: its luminance
+  std::string image;  // input image with an RPC (GeoTIFF tags, .RPB, ...)
+  int band = 1;       // 1-based band of `image`, or 0: its luminance
   // Every band of `image` (colours kept): `out` has as many bands (`band` is then unused).
   bool all_bands = false;
   std::string dem;        // DEM GeoTIFF; heights above the WGS84 ellipsoid (what RPCs use)

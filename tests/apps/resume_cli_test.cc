@@ -52,7 +52,8 @@ bool RunAndKill(const std::string& args, const std::string& journal,
   EXPECT_EQ(posix_spawn(&pid, argv[0], &fa, nullptr, argv.data(), environ), 0);
   posix_spawn_file_actions_destroy(&fa);
   int status = 0;
-  for (uintmax_t after = size0; !journal.empty();) {  // until a tile of this run is journaled (or the run ends)
+  for (uintmax_t after = size0;
+       !journal.empty();) {  // until a tile of this run is journaled (or the run ends)
     if (waitpid(pid, &status, WNOHANG) == pid) return false;
     if (after == 0) {  // a new journal: the first record follows its header line
       std::ifstream f(journal);
@@ -173,14 +174,16 @@ TEST(ResumeCli, RunSurvivesTenKillsBitIdentical) {
   const double full_s =
       std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   const nlohmann::json ref_report = Report(ref + "/report.json");
-  const double planning_s = ref_report["phase_wall_seconds"]["plan"].get<double>() +
-                            ref_report["phase_wall_seconds"]["orientation"].get<double>() +
-                            ref_report["phase_wall_seconds"]["selection_registration"].get<double>();
+  const double planning_s =
+      ref_report["phase_wall_seconds"]["plan"].get<double>() +
+      ref_report["phase_wall_seconds"]["orientation"].get<double>() +
+      ref_report["phase_wall_seconds"]["selection_registration"].get<double>();
   // The common footprint (about 270 x 250 m) at 0.5 m in 64-cell tiles: 9 x 8 = 72 dense tiles,
   // as many orthophoto tiles.
   const int n = ref_report["engine"]["tiles"].get<int>();
   ASSERT_EQ(n, 72);
-  const std::string dense = out + "/dsm.tif.partial.tiles", ortho = out + "/ortho.tif.partial.tiles";
+  const std::string dense = out + "/dsm.tif.partial.tiles",
+                    ortho = out + "/ortho.tif.partial.tiles";
   std::mt19937 rng(15);
   int killed = 0;
   for (int i = 0; i < 10; ++i) {
@@ -198,14 +201,15 @@ TEST(ResumeCli, RunSurvivesTenKillsBitIdentical) {
     if (i == 5) {  // other settings: refused naming the journal, which is kept
       ASSERT_TRUE(fs::exists(dense));
       testing::ExpectCliError(base + out + " --resume --fusion median",
-                              dense + ": cannot resume: the interrupted run used different "
-                                      "settings: the settings (inputs and options other than "
-                                      "--resume, --threads, --memory-budget, --no-progress)");
+                              dense +
+                                  ": cannot resume: the interrupted run used different "
+                                  "settings: the settings (inputs and options other than "
+                                  "--resume, --threads, --memory-budget, --no-progress)");
       ASSERT_TRUE(fs::exists(dense));
     }
   }
   EXPECT_EQ(killed, 10);
-  ASSERT_TRUE(fs::exists(ortho));  // the last kill was in the orthophoto
+  ASSERT_TRUE(fs::exists(ortho));   // the last kill was in the orthophoto
   ASSERT_FALSE(fs::exists(dense));  // after the dense pass
   // A resume with other settings after the dense pass: refused too (dsm.tif is kept).
   testing::ExpectCliError(base + out + " --resume --fusion median",

@@ -36,14 +36,12 @@ void WriteRgb(const std::string& grey, const std::string& rgb) {
   std::vector<uint16_t> band(v.size());
   for (int b = 0; b < 3; ++b) {
     for (size_t i = 0; i < v.size(); ++i)
-      band[i] = static_cast<uint16_t>(
-          std::clamp(std::lround(kGain[b] * v.data()[i]), 0L, 65535L));
-    ASSERT_EQ(out->GetRasterBand(b + 1)->RasterIO(GF_Write, 0, 0, static_cast<int>(v.width()),
-                                                  static_cast<int>(v.height()), band.data(),
-                                                  static_cast<int>(v.width()),
-                                                  static_cast<int>(v.height()), GDT_UInt16, 0, 0,
-                                                  nullptr),
-              CE_None);
+      band[i] = static_cast<uint16_t>(std::clamp(std::lround(kGain[b] * v.data()[i]), 0L, 65535L));
+    ASSERT_EQ(
+        out->GetRasterBand(b + 1)->RasterIO(
+            GF_Write, 0, 0, static_cast<int>(v.width()), static_cast<int>(v.height()), band.data(),
+            static_cast<int>(v.width()), static_cast<int>(v.height()), GDT_UInt16, 0, 0, nullptr),
+        CE_None);
   }
   GDALClose(out);
   for (const std::string ext : {".RPB", ".IMD"})
@@ -92,8 +90,7 @@ TEST(RunBandsCli, RgbMatchedOnItsLuminanceEqualsTheGreyRun) {
   r = testing::RunCli("run " + rgb_images + common + rgb);
   ASSERT_EQ(r.exit_code, 0) << r.out;
   // The same pairs are chosen.
-  EXPECT_NE(r.out.find("2 pairs fused (img_02-img_03, img_02-img_04)"), std::string::npos)
-      << r.out;
+  EXPECT_NE(r.out.find("2 pairs fused (img_02-img_03, img_02-img_04)"), std::string::npos) << r.out;
 
   const Diff z = Compare(rgb + "/dsm.tif", 1, grey + "/dsm.tif", 1, 1.0);
   const evaluation::EvaluateOptions eo;
@@ -126,8 +123,7 @@ TEST(RunBandsCli, RgbMatchedOnItsLuminanceEqualsTheGreyRun) {
   ASSERT_EQ(o.bands(), 3);
   EXPECT_EQ(o.metadata("IMAGE_STRUCTURE")["LAYOUT"], "COG");
   for (int b = 1; b < 3; ++b) {
-    const Diff d =
-        Compare(rgb + "/ortho.tif", b + 1, rgb + "/ortho.tif", 1, kGain[b] / kGain[0]);
+    const Diff d = Compare(rgb + "/ortho.tif", b + 1, rgb + "/ortho.tif", 1, kGain[b] / kGain[0]);
     std::printf("ortho band %d vs %.3f x band 1: median %.3f DN, p99 %.3f DN, max allowed %.3f\n",
                 b + 1, kGain[b] / kGain[0], d.median, d.p99, 0.5 + 0.5 * kGain[b] / kGain[0]);
     EXPECT_EQ(d.only_one, 0) << b;

@@ -23,8 +23,8 @@ struct RunScene {
 inline const RunScene& Seed2() {
   static const RunScene* s = [] {
     auto* sc = new RunScene;
-    const CommandResult r = RunCli("simulate --preset tiny --size-m 200 --seed 2 --threads 2 --out " +
-                                   sc->dir / "scene");
+    const CommandResult r = RunCli(
+        "simulate --preset tiny --size-m 200 --seed 2 --threads 2 --out " + sc->dir / "scene");
     if (r.exit_code != 0) throw std::runtime_error(r.out);
     return sc;
   }();
