@@ -250,7 +250,7 @@ int main(int argc, char** argv) {
   if (std::filesystem::exists(dir + "Cones_LEFT.tif")) {
     auto read = [](const std::string& path) {
       auto ds = sat2dsm::core::Dataset::Open(path);
-      return ds->ReadFloat(ds->full_window(), core::kLuminanceBand);
+      return ds->ReadFloat(ds->full_window(), sat2dsm::core::kLuminanceBand);
     };
     Pair c{"Middlebury Cones",
            read(dir + "Cones_LEFT.tif"),
