@@ -9,8 +9,12 @@
 
 namespace sat2dsm::tiling {
 
-Progress::Progress(std::string label, int64_t total, bool tty, bool enabled)
-    : label_(std::move(label)), total_(total), tty_(tty), enabled_(enabled) {
+Progress::Progress(std::string label, int64_t total, bool tty, bool enabled, std::string unit)
+    : label_(std::move(label)),
+      unit_(std::move(unit)),
+      total_(total),
+      tty_(tty),
+      enabled_(enabled) {
   start_ = last_print_ = std::chrono::steady_clock::now();
 }
 
@@ -39,7 +43,7 @@ void Progress::Print(bool final) {
   const double rate = secs > 0 ? static_cast<double>(done_) / secs : 0.0;
   const double eta = rate > 0 ? static_cast<double>(total_ - done_) / rate : 0.0;
   const std::string text =
-      fmt::format("{}/{} tiles, {:.1f} tiles/s, {}", done_, total_, rate,
+      fmt::format("{}/{} {}, {:.1f} {}/s, {}", done_, total_, unit_, rate, unit_,
                   final ? fmt::format("done in {:.1f} s", secs) : fmt::format("ETA {:.0f} s", eta));
   if (tty_) {
     constexpr int kWidth = 30;

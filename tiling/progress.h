@@ -12,7 +12,9 @@ namespace sat2dsm::tiling {
 class Progress {
  public:
   // `tty`: draw a bar on stderr (callers pass isatty(2)); `enabled` false prints nothing.
-  Progress(std::string label, int64_t total, bool tty, bool enabled = true);
+  // `unit` names what is counted (a run's phases count pairs, not tiles).
+  Progress(std::string label, int64_t total, bool tty, bool enabled = true,
+           std::string unit = "tiles");
   // One more tile done (thread-safe).
   void Tick();
   // Final line (always printed when enabled).
@@ -20,7 +22,7 @@ class Progress {
 
  private:
   void Print(bool final);
-  std::string label_;
+  std::string label_, unit_;
   int64_t total_, done_ = 0;
   bool tty_, enabled_;
   std::chrono::steady_clock::time_point start_, last_print_;

@@ -2,6 +2,7 @@
 #include "stages/multiview/run.h"
 
 #include <fmt/format.h>
+#include <unistd.h>
 
 #include <algorithm>
 #include <chrono>
@@ -21,6 +22,7 @@
 #include "stages/ortho/ortho.h"
 #include "tiling/footprint.h"
 #include "tiling/memory.h"
+#include "tiling/progress.h"
 
 namespace sat2dsm::stages::multiview {
 
@@ -277,7 +279,14 @@ core::Result<std::map<int, std::string>> ScoreOnSample(const RunOptions& o, RunP
   if (!sample.ok()) return sample.status();
   std::map<int, std::string> paths;
   const tiling::EngineOptions quiet = SubRun(eo);
+  tiling::Progress progress("run sample scoring", static_cast<int64_t>(scored.size()),
+                            isatty(2) != 0, eo.progress, "pairs");
+  struct Tick {
+    tiling::Progress& p;
+    ~Tick() { p.Tick(); }
+  };
   for (const int k : scored) {
+    const Tick tick{progress};
     pairs::PairCandidate& c = p.candidates[static_cast<size_t>(k)];
     const std::string out = (fs::path(work_dir) / ("sample_" + PairName(p, c) + ".tif")).string();
     core::Result<dsm::DsmRun> r =
@@ -314,6 +323,7 @@ core::Result<std::map<int, std::string>> ScoreOnSample(const RunOptions& o, RunP
     core::LogInfo("run", "pair {}: RMSE {:.3f} m against the sample ({:.1f} deg)", PairName(p, c),
                   *c.sample_rmse_m, c.intersection_deg);
   }
+  progress.Finish();
   return paths;
 }
 
@@ -428,10 +438,10 @@ core::Result<tiling::RunReport> WriteOrtho(const RunOptions& o, const RunPlan& p
   oo.out = (fs::path(dir) / "ortho.tif").string();
   oo.orientation = (fs::path(dir) / "rpc").string();
   oo.report = (fs::path(work) / "ortho.report.json").string();
-  tiling::EngineOptions quiet = eo;
-  quiet.progress = false;
-  quiet.settings = fmt::format("run ortho; dense {}; dsm {:016x}", eo.settings, dsm_hash);
-  return ortho::RunOrtho(oo, quiet);
+  tiling::EngineOptions oe = eo;
+  oe.label = "run ortho";  // its own progress bar (terminal) or log lines
+  oe.settings = fmt::format("run ortho; dense {}; dsm {:016x}", eo.settings, dsm_hash);
+  return ortho::RunOrtho(oo, oe);
 }
 
 // What the dense pass's tiles depend on beyond the grid, tile size and layers (which the journal
@@ -682,6 +692,8 @@ core::Result<RunResult> RunMultiView(const RunOptions& o, const tiling::EngineOp
   // with a reference DSM, the tie points' registration to it).
   t0 = std::chrono::steady_clock::now();
   const std::string relative_dir = (o.lidar_sample.empty() ? rpc_dir : work / "relative").string();
+  core::LogInfo("run", "orientation: tie points of {} pairs, bias adjustment",
+                p.orientation_pairs.size());
   const Oriented oriented = OrientUsedViews(o, p, relative_dir);
   std::vector<core::RpcCamera> corrected;
   for (size_t i = 0; i < oriented.images.size(); ++i)
