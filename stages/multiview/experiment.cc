@@ -69,6 +69,7 @@ core::Status MakeLayers(const tiling::EngineOptions& eo, const std::string& fold
     writers.push_back(w);
   }
   core::Result<tiling::RunReport> r = l.engine->RunToFiles(pipeline, l.plan.grid, l.paths, writers);
+  l.engine.reset();  // its cache and sources: each fusion pass has an engine (and budget) of its own
   return r.ok() ? core::Status::Ok() : r.status();
 }
 

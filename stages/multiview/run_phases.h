@@ -93,7 +93,7 @@ core::Result<std::unique_ptr<DenseGraph>> BuildDenseGraph(const RunOptions& o, c
 std::vector<tiling::WriterOptions> ProductWriters(const RunOptions& o);
 
 // The rasters' figures: the valid and hole-filled cells of a fused DSM and its count layer.
-void CountCells(const std::string& dsm_path, const std::string& count_path, RunResult& res);
+uint64_t CountCells(const std::string& dsm_path, const std::string& count_path, RunResult& res);
 
 // The evaluation's figures of `dsm_path` against `truth` (least squares, 6 m blunders).
 core::Result<nlohmann::json> AccuracyAgainst(const std::string& dsm_path, const std::string& truth);

@@ -9,7 +9,7 @@
 #include <nlohmann/json.hpp>
 #include <sstream>
 
-#include "tests/apps/readme_scene.h"
+#include "tests/apps/run_scene.h"
 #include "tests/pixel_bits.h"
 #include "tests/test_support.h"
 
@@ -18,7 +18,7 @@ namespace {
 
 namespace fs = std::filesystem;
 
-using Scene = testing::ReadmeScene;
+using Scene = testing::RunScene;
 using testing::Seed2;
 
 std::string Common(const Scene& s) {

@@ -11,7 +11,7 @@
 #include "core/gdal_io.h"
 #include "stages/evaluation/dem_grid.h"
 #include "stages/evaluation/evaluate.h"
-#include "tests/apps/readme_scene.h"
+#include "tests/apps/run_scene.h"
 #include "tests/test_support.h"
 
 namespace sat2dsm {
@@ -19,7 +19,7 @@ namespace {
 
 namespace fs = std::filesystem;
 
-using Scene = testing::ReadmeScene;
+using Scene = testing::RunScene;
 using testing::Seed2;
 
 nlohmann::json ReadJson(const std::string& path) {

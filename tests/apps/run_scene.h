@@ -1,6 +1,5 @@
-// The README's main job scene (simulate --preset tiny --size-m 200 --seed 2: 4 views with biased
-// RPCs, two pairs in the 10-30 degree range), made once per test process through the CLI, for the
-// tests of `run` and `experiment`.
+// The simulated scene of the `run` CLI tests (200 m, 4 views with biased RPCs, seed 2, as the
+// README's main job), simulated once per test process.
 #pragma once
 
 #include <stdexcept>
@@ -10,10 +9,10 @@
 
 namespace sat2dsm::testing {
 
-struct ReadmeScene {
+struct RunScene {
   TempDir dir;
   std::string path(const std::string& f) const { return dir / ("scene/" + f); }
-  // "img_01.tif ... img_04.tif " (paths, each followed by a space).
+  // The four views, each followed by a space.
   std::string images() const {
     std::string s;
     for (int i = 1; i <= 4; ++i) s += path("img_0" + std::to_string(i) + ".tif") + " ";
@@ -21,9 +20,9 @@ struct ReadmeScene {
   }
 };
 
-inline const ReadmeScene& Seed2() {
-  static const ReadmeScene* s = [] {
-    auto* sc = new ReadmeScene;
+inline const RunScene& Seed2() {
+  static const RunScene* s = [] {
+    auto* sc = new RunScene;
     const CommandResult r = RunCli(
         "simulate --preset tiny --size-m 200 --seed 2 --threads 2 --out " + sc->dir / "scene");
     if (r.exit_code != 0) throw std::runtime_error(r.out);
