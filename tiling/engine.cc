@@ -154,7 +154,9 @@ core::Window Engine::NeededWindow(const Pipeline& pipeline, const core::Window& 
 
 core::Window Engine::BranchWindow(const Pipeline& pipeline, const core::Window& core) const {
   const core::Window w = NeededWindow(pipeline, core);
-  return pipeline.fusion ? pipeline.fusion->BranchFootprint(w).window(options_.drop_halo) : w;
+  return pipeline.fusion ? pipeline.fusion->BranchFootprint(w).window(options_.drop_halo ||
+                                                                      options_.drop_fusion_halo)
+                         : w;
 }
 
 namespace {

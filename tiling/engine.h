@@ -41,9 +41,11 @@ struct EngineOptions {
   int threads = 0;                         // worker threads; 0 = all hardware threads (--threads)
   size_t memory_budget = size_t{4} << 30;  // bytes: block cache + tiles in flight + GDAL cache
   TileErrorPolicy on_error = TileErrorPolicy::kStop;
-  uint64_t shuffle_seed = 0;  // != 0: tiles enter the graph in a shuffled order (seam tests)
-  bool drop_halo = false;     // negative control of the seam suite: read every window without
-                              // its halo (the suite must then fail); never for real runs
+  uint64_t shuffle_seed = 0;      // != 0: tiles enter the graph in a shuffled order (seam tests)
+  bool drop_halo = false;         // negative control of the seam suite: read every window without
+                                  // its halo (the suite must then fail); never for real runs
+  bool drop_fusion_halo = false;  // the same for the fusion node's filter window only (its
+                                  // BranchFootprint): the branches' own halos stay
   // Tiles are walked in vertical bands at most this many output pixels wide (rounded up to whole
   // tiles), row-major inside a band (TileGrid::BandOrder): the blocks the tiles in flight share,
   // hence the block cache and the writer's partial blocks, are bounded by the band, not by the
