@@ -19,15 +19,25 @@ struct TinyScene {
   std::string truth() const { return dir / "scene/truth_dsm.tif"; }
 };
 
+// Simulates `preset` with `seed` (side `size_m` metres; 0 = the preset's) on 2 threads into
+// `out_dir` (the bytes do not depend on the thread count); throws when it fails.
+inline simulation::ScenePlan SimulateInto(const std::string& out_dir, const std::string& preset,
+                                          uint64_t seed, double size_m = 0) {
+  simulation::SimulationOptions o;
+  o.preset = preset;
+  o.seed = seed;
+  o.size_m = size_m;
+  o.threads = 2;
+  o.out_dir = out_dir;
+  simulation::ScenePlan plan = std::move(simulation::PlanScene(o)).value();
+  simulation::WriteScene(plan).ThrowIfError();
+  return plan;
+}
+
 inline const TinyScene& Tiny() {
   static const TinyScene* s = [] {
     auto* sc = new TinyScene;
-    simulation::SimulationOptions o;
-    o.preset = "tiny";
-    o.threads = 2;
-    o.out_dir = sc->dir / "scene";
-    sc->plan = std::move(simulation::PlanScene(o)).value();
-    simulation::WriteScene(sc->plan).ThrowIfError();
+    sc->plan = SimulateInto(sc->dir / "scene", "tiny", 1);
     std::filesystem::create_directories(sc->orientation());
     for (const auto& v : sc->plan.views)
       core::WriteRpb(sc->orientation() + "/" + v.name + ".RPB", v.rpc_true).ThrowIfError();

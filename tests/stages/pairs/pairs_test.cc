@@ -19,6 +19,7 @@
 #include "core/rpc.h"
 #include "core/rpc_io.h"
 #include "stages/simulation/simulate.h"
+#include "tests/apps/tiny_scene.h"
 #include "tests/test_support.h"
 
 namespace sat2dsm::stages::pairs {
@@ -42,13 +43,7 @@ struct SimScene {
 const SimScene& Scene() {
   static const SimScene* s = [] {
     auto* sc = new SimScene;
-    simulation::SimulationOptions o;
-    o.preset = "tiny";
-    o.size_m = 200;
-    o.seed = 2;
-    o.threads = 2;
-    o.out_dir = sc->dir / "scene";
-    simulation::WriteScene(simulation::PlanScene(o).value()).ThrowIfError();
+    sat2dsm::testing::SimulateInto(sc->dir / "scene", "tiny", 2, 200);
     std::ifstream f(sc->dir / "scene/scene.json");
     sc->scene = nlohmann::json::parse(f);
     for (const nlohmann::json& v : sc->scene["views"]) {
