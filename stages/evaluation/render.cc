@@ -1,51 +1,68 @@
-// PNG output through GDAL's PNG driver (an in-memory RGB raster copied out, temp + rename).
+// PNG output through GDAL's PNG driver (an in-memory raster encoded into /vsimem/, then written
+// atomically).
 #include "stages/evaluation/render.h"
 
+#include <cpl_vsi.h>
 #include <gdal_priv.h>
 
 #include <algorithm>
+#include <atomic>
 #include <cmath>
 #include <cstdint>
-#include <filesystem>
 #include <vector>
 
+#include "core/file_io.h"
 #include "core/gdal_io.h"
 
 namespace sat2dsm::evaluation {
+
+core::Result<std::string> EncodePng(int64_t w, int64_t h, int bands,
+                                    const std::vector<uint8_t>& pixels) {
+  if ((bands != 1 && bands != 3) || w <= 0 || h <= 0 ||
+      pixels.size() != static_cast<size_t>(w * h * bands))
+    return core::Status::Failure("internal: a PNG needs 1 or 3 bands of w x h bytes");
+  core::InitGdal();
+  GDALDriver* mem = GetGDALDriverManager()->GetDriverByName("MEM");
+  GDALDriver* png = GetGDALDriverManager()->GetDriverByName("PNG");
+  if (!png) return core::Status::Failure("GDAL has no PNG driver; cannot encode a picture");
+  GDALDataset* ds =
+      mem->Create("", static_cast<int>(w), static_cast<int>(h), bands, GDT_Byte, nullptr);
+  int band_list[3] = {1, 2, 3};
+  CPLErr err =
+      ds->RasterIO(GF_Write, 0, 0, static_cast<int>(w), static_cast<int>(h),
+                   const_cast<uint8_t*>(pixels.data()), static_cast<int>(w), static_cast<int>(h),
+                   GDT_Byte, bands, band_list, bands, bands * w, 1, nullptr);
+  if (err != CE_None) {
+    GDALClose(ds);
+    return core::Status::Failure("internal: cannot fill the picture");
+  }
+  // A name of its own per call: /vsimem/ is one namespace for the whole process.
+  static std::atomic<int64_t> serial{0};
+  const std::string name = "/vsimem/sat2dsm_png_" + std::to_string(serial++) + ".png";
+  CPLErrorReset();
+  GDALDataset* out = png->CreateCopy(name.c_str(), ds, FALSE, nullptr, nullptr, nullptr);
+  GDALClose(ds);
+  if (!out) {
+    const std::string why = CPLGetLastErrorMsg();
+    VSIUnlink(name.c_str());
+    return core::Status::Failure("cannot encode the PNG (" + why + ")");
+  }
+  GDALClose(out);
+  vsi_l_offset size = 0;
+  GByte* bytes = VSIGetMemFileBuffer(name.c_str(), &size, FALSE);
+  std::string result(reinterpret_cast<const char*>(bytes), static_cast<size_t>(size));
+  VSIUnlink(name.c_str());
+  VSIUnlink((name + ".aux.xml").c_str());
+  return result;
+}
+
 namespace {
 
 core::Status WriteRgbPng(const std::string& path, int64_t w, int64_t h,
                          const std::vector<uint8_t>& rgb) {
-  core::InitGdal();
-  GDALDriver* mem = GetGDALDriverManager()->GetDriverByName("MEM");
-  GDALDriver* png = GetGDALDriverManager()->GetDriverByName("PNG");
-  if (!png) return core::Status::Failure("GDAL has no PNG driver; cannot write " + path);
-  GDALDataset* ds = mem->Create("", static_cast<int>(w), static_cast<int>(h), 3, GDT_Byte, nullptr);
-  int bands[3] = {1, 2, 3};
-  CPLErr err = ds->RasterIO(GF_Write, 0, 0, static_cast<int>(w), static_cast<int>(h),
-                            const_cast<uint8_t*>(rgb.data()), static_cast<int>(w),
-                            static_cast<int>(h), GDT_Byte, 3, bands, 3, 3 * w, 1, nullptr);
-  if (err != CE_None) {
-    GDALClose(ds);
-    return core::Status::Failure("internal: cannot fill the picture for " + path);
-  }
-  const std::string tmp = path + ".partial.png";
-  CPLErrorReset();
-  GDALDataset* out = png->CreateCopy(tmp.c_str(), ds, FALSE, nullptr, nullptr, nullptr);
-  GDALClose(ds);
-  std::error_code ec;
-  if (!out) {
-    const std::string why = CPLGetLastErrorMsg();
-    std::filesystem::remove(tmp, ec);
-    return core::Status::Failure(path + ": cannot write the PNG (" + why +
-                                 "); check that the folder exists, is writable and has free space");
-  }
-  if (core::Status st = core::CloseWritten(out, path); !st.ok()) {
-    std::filesystem::remove(tmp, ec);
-    return st;
-  }
-  std::filesystem::remove(tmp + ".aux.xml", ec);
-  return core::CommitFile(tmp, path);
+  core::Result<std::string> png = EncodePng(w, h, 3, rgb);
+  if (!png.ok()) return core::Status::Failure(path + ": " + png.message());
+  return core::WriteFileAtomic(path, *png);
 }
 
 }  // namespace
@@ -65,9 +82,7 @@ core::Raster<float> Hillshade(const DemGrid& grid, double azimuth_deg, double al
   return out;
 }
 
-core::Status WriteErrorMapPng(const std::string& path, const core::Raster<float>& error,
-                              double range_m) {
-  if (!(range_m > 0)) return core::Status::Failure("error map range must be > 0 metres");
+std::vector<uint8_t> ErrorMapRgb(const core::Raster<float>& error, double range_m) {
   std::vector<uint8_t> rgb(error.size() * 3, 0);
   for (size_t k = 0; k < error.size(); ++k) {
     const float e = error.data()[k];
@@ -81,10 +96,16 @@ core::Status WriteErrorMapPng(const std::string& path, const core::Raster<float>
       px[0] = fade, px[1] = fade, px[2] = 255;  // blue below
     }
   }
-  return WriteRgbPng(path, error.width(), error.height(), rgb);
+  return rgb;
 }
 
-core::Status WriteHillshadePng(const std::string& path, const DemGrid& grid) {
+core::Status WriteErrorMapPng(const std::string& path, const core::Raster<float>& error,
+                              double range_m) {
+  if (!(range_m > 0)) return core::Status::Failure("error map range must be > 0 metres");
+  return WriteRgbPng(path, error.width(), error.height(), ErrorMapRgb(error, range_m));
+}
+
+std::vector<uint8_t> HillshadeRgb(const DemGrid& grid) {
   const core::Raster<float> hs = Hillshade(grid);
   std::vector<uint8_t> rgb(hs.size() * 3, 0);
   for (size_t k = 0; k < hs.size(); ++k) {
@@ -93,7 +114,11 @@ core::Status WriteHillshadePng(const std::string& path, const DemGrid& grid) {
     const auto g = static_cast<uint8_t>(1 + std::lround(254 * v));
     rgb[3 * k] = rgb[3 * k + 1] = rgb[3 * k + 2] = g;
   }
-  return WriteRgbPng(path, hs.width(), hs.height(), rgb);
+  return rgb;
+}
+
+core::Status WriteHillshadePng(const std::string& path, const DemGrid& grid) {
+  return WriteRgbPng(path, grid.width(), grid.height(), HillshadeRgb(grid));
 }
 
 }  // namespace sat2dsm::evaluation
