@@ -9,6 +9,7 @@ packages=(
   libgtest-dev libgmock-dev libbenchmark-dev nlohmann-json3-dev libcli11-dev
   libspdlog-dev libfmt-dev libyaml-cpp-dev
   clang libclang-rt-14-dev  # .ci/fuzz.sh: clang++ and its libFuzzer / ASan / UBSan runtimes
+  chromium  # tests/apps/run_cli_test.cc renders report.html headless (skipped without it)
 )
 
 missing=()

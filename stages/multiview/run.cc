@@ -18,6 +18,7 @@
 #include "stages/fusion/fusion.h"
 #include "stages/orientation/registration.h"
 #include "stages/ortho/ortho.h"
+#include "stages/report/report.h"
 #include "tiling/footprint.h"
 #include "tiling/memory.h"
 
@@ -715,11 +716,20 @@ core::Result<RunResult> RunMultiView(const RunOptions& o, const tiling::EngineOp
     return s;
   const nlohmann::json j = ReportJson(o, learned, oriented.result, steps, pairs_json, res);
   res.json = j;
+  const std::string html = (dir / "report.html").string();
+  t0 = std::chrono::steady_clock::now();
+  if (core::Status s = report::WriteRunReportHtml(
+          {dsm_path, (dir / "ortho.tif").string(), count_path, o.truth, j}, html);
+      !s.ok())
+    return s;
+  core::LogInfo("run", "{} in {:.2f} s", html, Since(t0));
+  core::RemoveUnlessKept keep_html(html);
   if (core::Status s = tiling::WriteReportJson((dir / "report.json").string(), "", j); !s.ok())
     return s;
   keep_dsm.Keep();
   keep_count.Keep();
   keep_ortho.Keep();
+  keep_html.Keep();
   return res;
 }
 

@@ -98,7 +98,8 @@ struct RunResult {
 };
 
 // Runs everything and writes DIR/dsm.tif, count.tif, ortho.tif, pairs.json, rpc/ (corrected
-// RPCs and orientation.json), report.json (and pairs/ with keep_pair_dsms).
+// RPCs and orientation.json), report.html (stages/report), then report.json, the last file (and
+// pairs/ with keep_pair_dsms).
 core::Result<RunResult> RunMultiView(const RunOptions& options,
                                      const tiling::EngineOptions& engine);
 

@@ -1,12 +1,15 @@
 // sat2dsm run on a simulated scene whose RPCs carry pointing biases (200 m, 4 views, seed 2, as
 // the README's main job): the whole pipeline against the simulator's truth, adaptive against
 // median fusion, the learned ranking against the heuristic one, the outputs and their grid, the
-// same result on 1 and 2 threads, and the errors that must come before any output.
+// same result on 1 and 2 threads, the errors that must come before any output, and report.html
+// rendered by a real browser.
 #include <gtest/gtest.h>
 
+#include <cmath>
 #include <filesystem>
 #include <fstream>
 #include <nlohmann/json.hpp>
+#include <set>
 
 #include "core/gdal_io.h"
 #include "stages/evaluation/dem_grid.h"
@@ -177,6 +180,77 @@ TEST(RunCli, BadInputIsRefusedBeforeAnyOutput) {
   refused("run " + s.images() + "--out " + dir +
               " --aoi-utm 300000 3700000 300200 3700200 --epsg 32611",
           "run: 0 of the 4 images cover the AOI");
+}
+
+// Output (stdout and stderr) of a shell command.
+std::string Shell(const std::string& cmd) {
+  std::string out;
+  FILE* p = popen((cmd + " 2>&1").c_str(), "r");
+  std::array<char, 4096> buf;
+  size_t n;
+  while ((n = std::fread(buf.data(), 1, buf.size(), p)) > 0) out.append(buf.data(), n);
+  pclose(p);
+  return out;
+}
+
+TEST(RunCli, ReportHtmlRendersInChromium) {
+  const std::string chromium = "/usr/bin/chromium";
+  if (!fs::exists(chromium))
+    GTEST_SKIP() << chromium << " is absent (Debian package chromium, .ci/install-deps.sh)";
+  // The README's main job: the learned ranking on the sample, the accuracy against the truth.
+  const Scene& s = Seed2();
+  testing::TempDir out;
+  const std::string dir = out / "run";
+  const testing::CommandResult r =
+      testing::RunCli(RunArgs(s, dir, "--truth " + s.path("truth_dsm.tif")));
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  const std::string html = dir + "/report.html", shot = out / "report.png";
+  ASSERT_TRUE(fs::exists(html));
+  const std::string browser =
+      "timeout 120 " + chromium +
+      " --headless --no-sandbox --disable-gpu --user-data-dir=" + out / "profile" +
+      " --enable-logging=stderr --v=0 ";
+  // Console messages (script errors, failed loads) are logged as "CONSOLE(line)" lines.
+  const std::string log =
+      Shell(browser + "--screenshot=" + shot + " --window-size=1280,2400 file://" + html);
+  EXPECT_EQ(log.find("Uncaught"), std::string::npos) << log;
+  EXPECT_EQ(log.find(":CONSOLE"), std::string::npos) << log;
+  EXPECT_EQ(log.find("ERR_"), std::string::npos) << log;  // a resource that failed to load
+  // The DOM the browser built: every section, four decoded pictures, the SVG plots.
+  const std::string dom = Shell(browser + "--dump-dom file://" + html);
+  for (const std::string part : {"<h2>Summary</h2>", "<h2>Pictures</h2>", "<h2>Accuracy against",
+                                 "<h2>Pairs</h2>", "<h2>Time</h2>", "class=\"pair-used\""})
+    EXPECT_NE(dom.find(part), std::string::npos) << part;
+  int svgs = 0;
+  for (size_t at = dom.find("<svg"); at != std::string::npos; at = dom.find("<svg", at + 1)) ++svgs;
+  EXPECT_EQ(svgs, 6);  // the error map's colour bar, the histogram, the pair graph, 3 time bars
+  // The screenshot is not blank: decoded, its grey values spread and it has many colours.
+  ASSERT_TRUE(fs::exists(shot)) << log;
+  const core::Dataset png = core::Dataset::Open(shot).value();
+  ASSERT_GE(png.bands(), 3);
+  std::vector<core::Raster<float>> bands;
+  for (int b = 1; b <= 3; ++b) bands.push_back(png.ReadFloat(png.full_window(), b));
+  double sum = 0, sum2 = 0;
+  std::set<int> colours;
+  const size_t n = bands[0].size();
+  for (size_t i = 0; i < n; ++i) {
+    const double g = (bands[0].data()[i] + bands[1].data()[i] + bands[2].data()[i]) / 3;
+    sum += g, sum2 += g * g;
+    // Colours to 5 bits a channel.
+    colours.insert(static_cast<int>(bands[0].data()[i]) / 8 * 1024 +
+                   static_cast<int>(bands[1].data()[i]) / 8 * 32 +
+                   static_cast<int>(bands[2].data()[i]) / 8);
+  }
+  const double mean = sum / static_cast<double>(n);
+  const double stddev = std::sqrt(sum2 / static_cast<double>(n) - mean * mean);
+  std::printf("screenshot %lld x %lld: grey stddev %.1f, %zu colours (5 bits a channel)\n",
+              static_cast<long long>(png.width()), static_cast<long long>(png.height()), stddev,
+              colours.size());
+  // Measured: stddev 59.8, 321 colours (a blank page: 0 and 1; text alone: grey shades only).
+  // Margins: a third of each.
+  EXPECT_EQ(png.width(), 1280);
+  EXPECT_GT(stddev, 40);
+  EXPECT_GT(colours.size(), 210u);
 }
 
 TEST(RunCli, DefaultsFileIsTheEffectiveDefaultConfig) {
