@@ -230,16 +230,50 @@ std::string ErrorColourBar(double range_m) {
   return s + "<text x=\"190\" y=\"42\" text-anchor=\"middle\">error (m)</text></svg>";
 }
 
+// The error (aligned DSM - truth, metres) on the truth preview's grid and the figures of the table.
+// With report.json's accuracy (measured at full resolution) its shift is applied as it is, so the
+// map shows the errors the table measures; without, the preview grids are evaluated.
+struct PreviewError {
+  core::Raster<float> error;
+  nlohmann::json accuracy;
+  std::string source;
+};
+core::Result<PreviewError> ErrorOnTruthGrid(const RunReportInputs& in, const Preview& dsm,
+                                            const Preview& truth) {
+  PreviewError out;
+  out.accuracy = At(in.report, {"accuracy"});
+  const nlohmann::json dx = At(out.accuracy, {"dx"}), dy = At(out.accuracy, {"dy"}),
+                       dz = At(out.accuracy, {"dz"});
+  if (dx.is_number() && dy.is_number() && dz.is_number()) {
+    core::Result<evaluation::DemGrid> on =
+        evaluation::ResampleOnto(dsm.grid, truth.grid, {dx.get<double>(), dy.get<double>()});
+    if (!on.ok())
+      return core::Status::Failure("report.html, truth " + in.truth + ": " + on.message());
+    out.error = std::move(on->z);
+    for (size_t i = 0; i < out.error.size(); ++i)
+      out.error.data()[i] += static_cast<float>(dz.get<double>()) - truth.grid.z.data()[i];
+    out.source = "report.json (full resolution)";
+    return out;
+  }
+  const evaluation::EvaluateOptions options;
+  core::Result<evaluation::Evaluation> e = evaluation::Evaluate(dsm.grid, truth.grid, options);
+  if (!e.ok()) return core::Status::Failure("report.html, truth " + in.truth + ": " + e.message());
+  out.error = std::move(e->error);
+  out.accuracy = evaluation::ToJson(*e, truth.grid, options);
+  out.source = "the error map's grid";
+  return out;
+}
+
 core::Result<std::string> AccuracySection(const RunReportInputs& in, const Preview& dsm) {
   core::Result<Preview> truth = ReadPreview(in.truth, kMaxPicturePx);
   if (!truth.ok()) return truth.status();
-  const evaluation::EvaluateOptions options;
-  core::Result<evaluation::Evaluation> e = evaluation::Evaluate(dsm.grid, truth->grid, options);
-  if (!e.ok()) return core::Status::Failure("report.html, truth " + in.truth + ": " + e.message());
-  core::Result<std::string> png = Png(e->error.width(), e->error.height(), 3,
-                                      evaluation::ErrorMapRgb(e->error, kErrorRangeM), "error map");
+  core::Result<PreviewError> pe = ErrorOnTruthGrid(in, dsm, *truth);
+  if (!pe.ok()) return pe.status();
+  core::Result<std::string> png =
+      Png(pe->error.width(), pe->error.height(), 3,
+          evaluation::ErrorMapRgb(pe->error, kErrorRangeM), "error map");
   if (!png.ok()) return png.status();
-  const Histogram hist = ErrorHistogram(e->error, kErrorRangeM);
+  const Histogram hist = ErrorHistogram(pe->error, kErrorRangeM);
   std::string s = "<h2>Accuracy against " + Escape(in.truth) + "</h2>\n<div class=\"pictures\">\n";
   s += Figure(*png, "error map",
               fmt::format("DSM - truth after the least-squares alignment, clipped at ±{:.0f} m; "
@@ -248,13 +282,7 @@ core::Result<std::string> AccuracySection(const RunReportInputs& in, const Previ
                   SizeNote(*truth) + ".<br>" + ErrorColourBar(kErrorRangeM));
   s += "<figure>" + HistogramSvg(hist) + "<figcaption>Bins of 0.25 m on the grid of the error " +
        "map.</figcaption></figure>\n</div>\n";
-  // The figures of report.json (full resolution) when the run measured them, else the preview's.
-  nlohmann::json acc = At(in.report, {"accuracy"});
-  std::string source = "report.json (full resolution)";
-  if (!acc.is_object()) {
-    acc = evaluation::ToJson(*e, truth->grid, options);
-    source = "the error map's grid";
-  }
+  const nlohmann::json& acc = pe->accuracy;
   s += "<table>\n";
   s += Row("RMSE", Number(acc.value("rmse", nlohmann::json()), 3, " m"));
   s += Row("mean", Number(acc.value("mean", nlohmann::json()), 3, " m"));
@@ -271,7 +299,7 @@ core::Result<std::string> AccuracySection(const RunReportInputs& in, const Previ
                                              Number(acc.value("dz", nlohmann::json()), 3, " m"));
   s += Row("cells compared", Number(acc.value("count", nlohmann::json()), 0) + " of " +
                                  Number(acc.value("truth_cells", nlohmann::json()), 0));
-  return s + "</table>\n<p>Figures from " + source +
+  return s + "</table>\n<p>Figures from " + pe->source +
          "; alignment by least squares with a 6 m blunder threshold.</p>\n";
 }
 

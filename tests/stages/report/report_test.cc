@@ -223,6 +223,16 @@ TEST(WriteRunReportHtml, PlantedBlundersInTheHistogramAndEverythingEmbedded) {
   EXPECT_NE(html.find("20.0 deg, 1.25 m"), std::string::npos);  // the pair edge's label
   EXPECT_NE(html.find("<tr><th class=\"l\">|error| &lt; 1 m</th><td>99.3 %</td></tr>"),
             std::string::npos);  // 14300 of 14400 cells
+  // With the run's accuracy in report.json its shift is applied as measured (no new fit): dz = -1
+  // m moves the 14300 exact cells into the bin [-1, -0.75) (bin 16, x = 64 + 16 * 13.8).
+  in.report["accuracy"] = {{"dx", 0.0}, {"dy", 0.0}, {"dz", -1.0}, {"rmse", 0.5}};
+  ASSERT_TRUE(WriteRunReportHtml(in, out).ok());
+  std::ifstream g(out);
+  const std::string shifted((std::istreambuf_iterator<char>(g)), std::istreambuf_iterator<char>());
+  EXPECT_NE(shifted.find("data-count=\"14300\" x=\"284.8\""), std::string::npos);
+  EXPECT_NE(shifted.find("14400 cells; 0 below -5 m, 100 above +5 m"), std::string::npos);
+  EXPECT_NE(shifted.find("<td>0.500 m</td>"), std::string::npos);
+  EXPECT_NE(shifted.find("Figures from report.json (full resolution)"), std::string::npos);
   // A raster that cannot be read: the error names it.
   in.ortho = dir / "missing.tif";
   const core::Status s = WriteRunReportHtml(in, dir / "again.html");
