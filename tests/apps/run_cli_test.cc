@@ -206,6 +206,13 @@ TEST(RunCli, ReportHtmlRendersInChromium) {
   ASSERT_EQ(r.exit_code, 0) << r.out;
   const std::string html = dir + "/report.html", shot = out / "report.png";
   ASSERT_TRUE(fs::exists(html));
+  // The histogram counts the cells the run's accuracy compared (its shift applied, no new fit):
+  // measured 155136 cells, 951 below -5 m, 2016 above +5 m.
+  std::ifstream page(html);
+  const std::string text((std::istreambuf_iterator<char>(page)), std::istreambuf_iterator<char>());
+  const nlohmann::json rep = ReadJson(dir + "/report.json");
+  EXPECT_NE(text.find(std::to_string(rep["accuracy"]["count"].get<int64_t>()) + " cells; "),
+            std::string::npos);
   const std::string browser =
       "timeout 120 " + chromium +
       " --headless --no-sandbox --disable-gpu --user-data-dir=" + out / "profile" +
