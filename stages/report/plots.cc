@@ -84,13 +84,16 @@ std::string Marker(int shape, double x, double y, const char* colour) {
   }
 }
 
-// j[a][b], null when either is missing (report.json written by an older or other version).
-nlohmann::json Field(const nlohmann::json& j, const char* a, const char* b) {
-  if (!j.is_object() || !j.contains(a) || !j[a].is_object() || !j[a].contains(b)) return nullptr;
-  return j[a][b];
-}
-
 }  // namespace
+
+nlohmann::json JsonAt(const nlohmann::json& j, std::initializer_list<const char*> keys) {
+  const nlohmann::json* p = &j;
+  for (const char* k : keys) {
+    if (!p->is_object() || !p->contains(k)) return nullptr;
+    p = &(*p)[k];
+  }
+  return *p;
+}
 
 std::string Escape(const std::string& text) {
   std::string s;
@@ -271,7 +274,7 @@ std::string PairGraphSvg(const nlohmann::json& pj) {
   const double cx = 250, cy = 260, radius = 200;
   double max_inc = 10;
   for (const auto& v : views) {
-    const nlohmann::json inc = Field(v, "satellite", "incidence_deg");
+    const nlohmann::json inc = JsonAt(v, {"satellite", "incidence_deg"});
     if (inc.is_number()) max_inc = std::max(max_inc, inc.get<double>());
   }
   const double rings = std::ceil(max_inc / 10);
@@ -286,8 +289,8 @@ std::string PairGraphSvg(const nlohmann::json& pj) {
                    Num(cx), Num(cy - radius - 8));
   std::vector<std::pair<double, double>> xy;
   for (const auto& v : views) {
-    const nlohmann::json az = Field(v, "satellite", "azimuth_deg");
-    const nlohmann::json inc = Field(v, "satellite", "incidence_deg");
+    const nlohmann::json az = JsonAt(v, {"satellite", "azimuth_deg"});
+    const nlohmann::json inc = JsonAt(v, {"satellite", "incidence_deg"});
     const double a = az.is_number() ? az.get<double>() * M_PI / 180 : 0;
     const double d = inc.is_number() ? inc.get<double>() / (10 * rings) * radius : 0;
     xy.emplace_back(cx + d * std::sin(a), cy - d * std::cos(a));

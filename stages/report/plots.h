@@ -3,6 +3,7 @@
 #pragma once
 
 #include <cstdint>
+#include <initializer_list>
 #include <nlohmann/json.hpp>
 #include <string>
 #include <utility>
@@ -64,6 +65,9 @@ std::string BarsSvg(const std::vector<std::pair<std::string, double>>& bars,
 // labelled with the intersection angle and the score (sample RMSE when scored, else the heuristic
 // score), the other candidates as thin dashed edges.
 std::string PairGraphSvg(const nlohmann::json& pairs);
+
+// j[k0][k1]..., null when a key is missing (a report.json of an older or other version).
+nlohmann::json JsonAt(const nlohmann::json& j, std::initializer_list<const char*> keys);
 
 // Text escaped for HTML and SVG (&, <, >, ").
 std::string Escape(const std::string& text);

@@ -31,16 +31,6 @@ figcaption { font-size: 12px; max-width: 380px; }
 svg { break-inside: avoid; }
 )";
 
-// j[k0][k1]..., null when a key is missing.
-nlohmann::json At(const nlohmann::json& j, std::initializer_list<const char*> keys) {
-  const nlohmann::json* p = &j;
-  for (const char* k : keys) {
-    if (!p->is_object() || !p->contains(k)) return nullptr;
-    p = &(*p)[k];
-  }
-  return *p;
-}
-
 // A number with `decimals`, times `scale`, followed by `unit`; "-" when not a number.
 std::string Number(const nlohmann::json& v, int decimals, const std::string& unit = "",
                    double scale = 1) {
@@ -76,7 +66,7 @@ std::string SizeNote(const Preview& p) {
 
 std::vector<nlohmann::json> UsedPairs(const nlohmann::json& report) {
   std::vector<nlohmann::json> used;
-  const nlohmann::json pairs = At(report, {"pairs", "pairs"});
+  const nlohmann::json pairs = JsonAt(report, {"pairs", "pairs"});
   if (pairs.is_array())
     for (const auto& p : pairs)
       if (p.value("used", false)) used.push_back(p);
@@ -87,7 +77,7 @@ std::vector<nlohmann::json> UsedPairs(const nlohmann::json& report) {
 }
 
 std::string Stem(const nlohmann::json& report, const nlohmann::json& view) {
-  const nlohmann::json views = At(report, {"pairs", "views"});
+  const nlohmann::json views = JsonAt(report, {"pairs", "views"});
   if (!view.is_number_integer() || !views.is_array()) return "?";
   const auto i = view.get<size_t>();
   return i < views.size() ? views[i].value("stem", "?") : "?";
@@ -98,26 +88,27 @@ std::string Summary(const nlohmann::json& r, const std::vector<nlohmann::json>& 
   for (const auto& p : used)
     names += (names.empty() ? "" : ", ") + Stem(r, p["view1"]) + "-" + Stem(r, p["view2"]);
   std::string s = "<h2>Summary</h2>\n<table>\n";
-  s += Row("images", std::to_string(At(r, {"images"}).size()));
-  s += Row("area", Number(At(r, {"area_km2"}), 4, " km²") +
-                       " (EPSG:" + Number(At(r, {"plan", "aoi", "epsg"}), 0) + ")");
-  s += Row("grid", Number(At(r, {"plan", "grid", "width"}), 0) + " x " +
-                       Number(At(r, {"plan", "grid", "height"}), 0) + " cells of " +
-                       Number(At(r, {"plan", "grid", "resolution_m"}), 2, " m"));
-  s += Row("heights", Number(At(r, {"plan", "heights", "min_m"}), 1) + " .. " +
-                          Number(At(r, {"plan", "heights", "max_m"}), 1, " m") + " (" +
-                          Text(At(r, {"plan", "heights", "source"})) + ")");
+  s += Row("images", std::to_string(JsonAt(r, {"images"}).size()));
+  s += Row("area", Number(JsonAt(r, {"area_km2"}), 4, " km²") +
+                       " (EPSG:" + Number(JsonAt(r, {"plan", "aoi", "epsg"}), 0) + ")");
+  s += Row("grid", Number(JsonAt(r, {"plan", "grid", "width"}), 0) + " x " +
+                       Number(JsonAt(r, {"plan", "grid", "height"}), 0) + " cells of " +
+                       Number(JsonAt(r, {"plan", "grid", "resolution_m"}), 2, " m"));
+  s += Row("heights", Number(JsonAt(r, {"plan", "heights", "min_m"}), 1) + " .. " +
+                          Number(JsonAt(r, {"plan", "heights", "max_m"}), 1, " m") + " (" +
+                          Text(JsonAt(r, {"plan", "heights", "source"})) + ")");
   s += Row("pairs fused", std::to_string(used.size()) + (names.empty() ? "" : ": " + names));
+  s += Row("ranking / fusion",
+           Text(JsonAt(r, {"ranking"})) + " / " + Text(JsonAt(r, {"fusion", "method"})));
+  s += Row("cells with a height", Number(JsonAt(r, {"valid_fraction"}), 1, " %", 100) + " (" +
+                                      Number(JsonAt(r, {"filled_cells"}), 0) + " hole-filled)");
+  s += Row("wall time", Number(JsonAt(r, {"wall_seconds"}), 1, " s"));
+  s += Row("throughput", Number(JsonAt(r, {"km2_per_hour"}), 2, " km²/h"));
+  s += Row("peak RSS", Number(JsonAt(r, {"peak_rss_bytes"}), 2, " GiB", 1.0 / (1 << 30)));
+  s += Row("tiles / threads", Number(JsonAt(r, {"engine", "tiles"}), 0) + " / " +
+                                  Number(JsonAt(r, {"engine", "threads"}), 0));
   s +=
-      Row("ranking / fusion", Text(At(r, {"ranking"})) + " / " + Text(At(r, {"fusion", "method"})));
-  s += Row("cells with a height", Number(At(r, {"valid_fraction"}), 1, " %", 100) + " (" +
-                                      Number(At(r, {"filled_cells"}), 0) + " hole-filled)");
-  s += Row("wall time", Number(At(r, {"wall_seconds"}), 1, " s"));
-  s += Row("throughput", Number(At(r, {"km2_per_hour"}), 2, " km²/h"));
-  s += Row("peak RSS", Number(At(r, {"peak_rss_bytes"}), 2, " GiB", 1.0 / (1 << 30)));
-  s += Row("tiles / threads",
-           Number(At(r, {"engine", "tiles"}), 0) + " / " + Number(At(r, {"engine", "threads"}), 0));
-  s += Row("block cache hit rate", Number(At(r, {"engine", "cache", "hit_rate"}), 1, " %", 100));
+      Row("block cache hit rate", Number(JsonAt(r, {"engine", "cache", "hit_rate"}), 1, " %", 100));
   return s + "</table>\n";
 }
 
@@ -168,7 +159,7 @@ core::Result<std::string> Pictures(const RunReportInputs& in, const Preview& dsm
 
 std::string PairsSection(const nlohmann::json& r, const std::vector<nlohmann::json>& used) {
   std::string s = "<h2>Pairs</h2>\n<div class=\"pictures\">\n<figure>" +
-                  PairGraphSvg(At(r, {"pairs"})) + "</figure>\n<div>\n";
+                  PairGraphSvg(JsonAt(r, {"pairs"})) + "</figure>\n<div>\n";
   s += "<table>\n<tr><th>rank</th><th class=\"l\">pair</th><th>intersection (deg)</th>"
        "<th>B/H</th><th>heuristic score</th><th>sample RMSE (m)</th></tr>\n";
   for (const auto& p : used)
@@ -203,11 +194,11 @@ std::string TimesSection(const nlohmann::json& r) {
   const std::vector<std::string> phases = {"plan",  "orientation", "selection_registration",
                                            "dense", "ortho",       "pair_dsms"};
   return "<h2>Time</h2>\n<div class=\"pictures\">\n" +
-         Chart(BarsSvg(Bars(At(r, {"phase_wall_seconds"}), phases), "wall seconds"),
+         Chart(BarsSvg(Bars(JsonAt(r, {"phase_wall_seconds"}), phases), "wall seconds"),
                "Wall seconds per phase of the run, in run order.") +
-         Chart(BarsSvg(Bars(At(r, {"engine", "stage_seconds"})), "CPU seconds"),
+         Chart(BarsSvg(Bars(JsonAt(r, {"engine", "stage_seconds"})), "CPU seconds"),
                "CPU seconds per stage of the per-tile graph, summed over threads.") +
-         Chart(BarsSvg(Bars(At(r, {"pair_step_cpu_seconds"})), "CPU seconds"),
+         Chart(BarsSvg(Bars(JsonAt(r, {"pair_step_cpu_seconds"})), "CPU seconds"),
                "CPU seconds per step of the pair branches.") +
          "</div>\n";
 }
@@ -241,9 +232,9 @@ struct PreviewError {
 core::Result<PreviewError> ErrorOnTruthGrid(const RunReportInputs& in, const Preview& dsm,
                                             const Preview& truth) {
   PreviewError out;
-  out.accuracy = At(in.report, {"accuracy"});
-  const nlohmann::json dx = At(out.accuracy, {"dx"}), dy = At(out.accuracy, {"dy"}),
-                       dz = At(out.accuracy, {"dz"});
+  out.accuracy = JsonAt(in.report, {"accuracy"});
+  const nlohmann::json dx = JsonAt(out.accuracy, {"dx"}), dy = JsonAt(out.accuracy, {"dy"}),
+                       dz = JsonAt(out.accuracy, {"dz"});
   if (dx.is_number() && dy.is_number() && dz.is_number()) {
     core::Result<evaluation::DemGrid> on =
         evaluation::ResampleOnto(dsm.grid, truth.grid, {dx.get<double>(), dy.get<double>()});
