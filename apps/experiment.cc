@@ -8,6 +8,8 @@
 
 #include <cstdio>
 #include <filesystem>
+#include <fstream>
+#include <nlohmann/json.hpp>
 #include <sstream>
 #include <string>
 #include <vector>
@@ -155,6 +157,7 @@ void RegisterExperimentCommand(CLI::App& app, CommandContext& ctx) {
     ConfigArgs config;
     std::string k, fusions, selections, preset;
     int seed = 1;
+    bool replot = false;
   };
   auto a = std::make_shared<Args>();
   AddConfigArgs(sub, a->config, "configs/experiment/", {"--fusion", "--pairs"});
@@ -165,6 +168,9 @@ void RegisterExperimentCommand(CLI::App& app, CommandContext& ctx) {
   sub->add_option("--preset", a->preset,
                   "table1: simulate region1 and region2 (--seed) and study K = 1 .. 10 in --out");
   sub->add_option("--seed", a->seed, "the preset's simulation seed")->capture_default_str();
+  sub->add_flag("--replot", a->replot,
+                "only redraw figure5.svg and report.html of the study in --out from its "
+                "table.json (with --preset table1: of both regions)");
 
   SetRunner(sub, ctx, [a] {
     RunConfig c;
@@ -190,6 +196,20 @@ void RegisterExperimentCommand(CLI::App& app, CommandContext& ctx) {
     }
     FinishRunConfig(c);
     const tiling::EngineOptions e = ToEngineOptions(c.engine, "experiment");
+    if (a->replot) {
+      if (c.o.out_dir.empty()) throw core::Error("experiment --replot needs --out DIR");
+      std::vector<std::string> dirs = {c.o.out_dir};
+      if (a->preset == "table1")
+        dirs = {(fs::path(c.o.out_dir) / "region1").string(),
+                (fs::path(c.o.out_dir) / "region2").string()};
+      for (const std::string& d : dirs) {
+        std::ifstream f(fs::path(d) / "table.json");
+        if (!f) throw core::Error(d + "/table.json: cannot read it; run the study first");
+        mv::WriteStudyFigures(d, nlohmann::json::parse(f, nullptr, true)).ThrowIfError();
+        std::printf("%s/figure5.svg, %s/report.html\n", d.c_str(), d.c_str());
+      }
+      return 0;
+    }
     if (!a->preset.empty()) {
       if (a->preset != "table1")
         throw core::Error("experiment --preset '" + a->preset + "': the one preset is table1");

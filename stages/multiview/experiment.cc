@@ -12,6 +12,7 @@
 #include "core/file_io.h"
 #include "core/log.h"
 #include "stages/multiview/run_phases.h"
+#include "stages/report/report.h"
 #include "tiling/memory.h"
 #include "tiling/raster_source.h"
 
@@ -129,7 +130,7 @@ StudyRow RowOf(const nlohmann::json& a, int k, fusion::FusionMethod m, const std
   return row;
 }
 
-nlohmann::json RowJson(const StudyRow& r) {
+nlohmann::json RowJson(const StudyRow& r, const nlohmann::json& accuracy) {
   return {{"k", r.k},
           {"fusion", r.fusion},
           {"selection", r.selection},
@@ -141,7 +142,14 @@ nlohmann::json RowJson(const StudyRow& r) {
           {"within_2m", r.within_2},
           {"nodata", r.nodata},
           {"pairs", r.pairs},
-          {"dsm", fs::path(r.dsm).filename().string()}};
+          {"dsm", fs::path(r.dsm).lexically_relative(fs::path(r.dsm).parent_path().parent_path())
+                      .string()},
+          {"accuracy", accuracy}};
+}
+
+double Number(const nlohmann::json& j, const char* key) {
+  return j.contains(key) && j[key].is_number() ? j[key].get<double>()
+                                               : std::numeric_limits<double>::quiet_NaN();
 }
 
 }  // namespace
@@ -162,6 +170,57 @@ core::Status ExperimentOptions::Validate() const {
       return core::Status::Failure("experiment: --selection learned needs --lidar-sample FILE");
   }
   return run.Validate();
+}
+
+core::Status WriteStudyFigures(const std::string& dir, const nlohmann::json& table) {
+  std::vector<StudyRow> rows;
+  int best = -1;
+  for (const nlohmann::json& j : table.value("rows", nlohmann::json::array())) {
+    StudyRow r;
+    r.k = j.value("k", 0);
+    r.fusion = j.value("fusion", "");
+    r.selection = j.value("selection", "");
+    r.rmse = Number(j, "rmse_m");
+    r.mean = Number(j, "mean_m");
+    r.nmad = Number(j, "nmad_m");
+    r.within_05 = Number(j, "within_0.5m");
+    r.within_1 = Number(j, "within_1m");
+    r.within_2 = Number(j, "within_2m");
+    r.nodata = Number(j, "nodata");
+    r.pairs = j.value("pairs", std::vector<std::string>{});
+    r.dsm = (fs::path(dir) / j.value("dsm", "")).string();
+    if (best < 0 || r.rmse < rows[static_cast<size_t>(best)].rmse)
+      best = static_cast<int>(rows.size());
+    rows.push_back(std::move(r));
+  }
+  if (rows.empty())
+    return core::Status::Failure(dir + "/table.json: the study has no rows to plot");
+  const std::string title = "RMSE against the number of fused pairs (" +
+                            fs::path(dir).lexically_normal().filename().string() + ")";
+  if (core::Status s = core::WriteFileAtomic((fs::path(dir) / "figure5.svg").string(),
+                                             report::Figure5Svg(rows, title));
+      !s.ok())
+    return s;
+  // The run sections of the best DSM: its raster, count map and accuracy, its selection's plan.
+  const StudyRow& b = rows[static_cast<size_t>(best)];
+  const nlohmann::json& row = table["rows"][static_cast<size_t>(best)];
+  report::RunReportInputs in;
+  in.dsm = b.dsm;
+  in.count = (fs::path(b.dsm).parent_path() /
+              ("count_" + fs::path(b.dsm).filename().string().substr(4)))
+                 .string();
+  in.truth = table.value("truth", "");
+  const nlohmann::json sel = table["selections"].value(b.selection, nlohmann::json::object());
+  in.report = {{"command", "experiment"},
+               {"plan", sel.value("plan", nlohmann::json())},
+               {"pairs", sel.value("pairs", nlohmann::json())},
+               {"accuracy", row.value("accuracy", nlohmann::json())},
+               {"phase_wall_seconds", table.value("phase_wall_seconds", nlohmann::json())},
+               {"wall_seconds", table.value("wall_seconds", 0.0)},
+               {"peak_rss_bytes", table.value("peak_rss_bytes", 0)}};
+  return report::WriteStudyReportHtml(
+      rows, title + fmt::format("; below: K = {} {} ({})", b.k, b.fusion, b.selection), &in,
+      (fs::path(dir) / "report.html").string());
 }
 
 std::string StudyCsv(const std::vector<StudyRow>& rows) {
@@ -215,6 +274,7 @@ core::Result<ExperimentResult> RunExperiment(const ExperimentOptions& options,
   res.phase_seconds["orientation"] = Since(t0);
 
   nlohmann::json selections_json = nlohmann::json::object();
+  nlohmann::json rows = nlohmann::json::array();
   for (const std::string& sel : x.selections) {
     Layers l;
     l.options = o;
@@ -258,19 +318,20 @@ core::Result<ExperimentResult> RunExperiment(const ExperimentOptions& options,
         core::Result<nlohmann::json> acc = detail::AccuracyAgainst(dsm_path, o.truth);
         if (!acc.ok()) return acc.status();
         res.rows.push_back(RowOf(*acc, k, m, sel, l, dsm_path));
+        rows.push_back(RowJson(res.rows.back(), *acc));
         core::LogInfo("experiment", "{} K = {} {}: RMSE {:.3f} m, NMAD {:.3f} m", sel, k,
                       FusionName(m), res.rows.back().rmse, res.rows.back().nmad);
       }
     }
     res.phase_seconds["fusion_" + sel] = Since(t0);
-    selections_json[sel] = {{"plan", l.plan.ToJson()}, {"layers", l.paths.size()}};
+    selections_json[sel] = {{"plan", l.plan.ToJson()},
+                            {"pairs", pairs::ToJson(l.plan.views, l.plan.candidates)},
+                            {"layers", l.paths.size()}};
   }
   std::error_code ec;
   fs::remove_all(work, ec);
 
   res.wall_seconds = Since(t_start);
-  nlohmann::json rows = nlohmann::json::array();
-  for (const StudyRow& r : res.rows) rows.push_back(RowJson(r));
   res.json = {{"command", "experiment"},
               {"images", o.images},
               {"truth", o.truth},
@@ -284,6 +345,7 @@ core::Result<ExperimentResult> RunExperiment(const ExperimentOptions& options,
   if (core::Status s = core::WriteFileAtomic((dir / "table.csv").string(), StudyCsv(res.rows));
       !s.ok())
     return s;
+  if (core::Status s = WriteStudyFigures(dir.string(), res.json); !s.ok()) return s;
   if (core::Status s = tiling::WriteReportJson((dir / "table.json").string(), "", res.json);
       !s.ok())
     return s;

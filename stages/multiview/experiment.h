@@ -19,6 +19,7 @@
 #include "core/status.h"
 #include "stages/fusion/fusion.h"
 #include "stages/multiview/run.h"
+#include "stages/report/plots.h"
 #include "tiling/engine.h"
 
 namespace sat2dsm::stages::multiview {
@@ -38,15 +39,7 @@ struct ExperimentOptions {
 
 // One (K, fusion, selection) of the study, evaluated as the seed does (least squares alignment
 // ignoring residuals over 6 m, then the figures of all cells).
-struct StudyRow {
-  int k = 0;
-  std::string fusion, selection;
-  double rmse = 0, mean = 0, nmad = 0;
-  double within_05 = 0, within_1 = 0, within_2 = 0;  // fractions of the truth cells
-  double nodata = 0;                                 // fraction of the truth cells
-  std::vector<std::string> pairs;                    // the K pairs, best first
-  std::string dsm;                                   // its DSM (path)
-};
+using StudyRow = report::StudyRow;
 
 struct ExperimentResult {
   std::vector<StudyRow> rows;
@@ -55,10 +48,15 @@ struct ExperimentResult {
   nlohmann::json json;  // table.json
 };
 
-// Writes DIR/table.csv, DIR/table.json, DIR/<selection>/{rpc/, pairs.json, layers/,
-// dsm_k<K>_<fusion>.tif, count_k<K>_<fusion>.tif} (see README "experiment outputs").
+// Writes DIR/table.csv, DIR/table.json, DIR/figure5.svg, DIR/report.html, DIR/<selection>/{rpc/,
+// pairs.json, layers/, dsm_k<K>_<fusion>.tif, count_k<K>_<fusion>.tif} (README "Outputs").
 core::Result<ExperimentResult> RunExperiment(const ExperimentOptions& options,
                                              const tiling::EngineOptions& engine);
+
+// figure5.svg and report.html of the study in `dir` from its table.json (`table`): Figure 5, the
+// table, and the run sections of the row with the lowest RMSE (its DSM, count map and accuracy
+// against the truth).
+core::Status WriteStudyFigures(const std::string& dir, const nlohmann::json& table);
 
 // The table as CSV (header + one line per row).
 std::string StudyCsv(const std::vector<StudyRow>& rows);

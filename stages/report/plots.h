@@ -21,6 +21,7 @@ struct StudyRow {
   double within_05 = 0, within_1 = 0, within_2 = 0;  // fractions of the truth cells
   double nodata = 0;                                 // fraction of the truth cells
   std::vector<std::string> pairs;
+  std::string dsm;  // its fused DSM (path; empty when not kept)
 };
 
 // Size and margins of every plot, in SVG pixels.
