@@ -167,6 +167,10 @@ struct TileWork {
   core::Window branch;  // every branch's output window (needed grown by the fusion's halo)
   const std::vector<SourceRequest>* requests = nullptr;  // per branch, then the fusion's
   std::vector<core::Raster<float>> branch_out;
+  // Per branch: its source windows (until its first step ran) and its steps' state; a branch
+  // whose step failed or was stopped has no state and skips its remaining steps.
+  std::vector<std::vector<core::Raster<float>>> branch_inputs;
+  std::vector<StepData> branch_steps;
   std::vector<core::Raster<float>> result;  // the layers of the core tile
   std::atomic<int> pending{0};
   std::mutex error_mutex;
@@ -370,8 +374,14 @@ core::Result<RunReport> Engine::RunLayers(const Pipeline& pipeline, const Output
                 FormatBytes(plan->block_cache), plan->tokens, FormatBytes(plan->tile_bytes),
                 FormatBytes(plan->gdal_cache));
 
+  // Clocks: "read", each branch step ("<stage>" or "<stage>/<step>"), fusion, grid stages, write.
   std::vector<std::string> clock_names = {"read"};
-  for (const SourceStage* s : pipeline.branches) clock_names.push_back(s->name());
+  std::vector<size_t> step_clock0;  // per branch, the clock of its first step
+  for (const SourceStage* s : pipeline.branches) {
+    step_clock0.push_back(clock_names.size());
+    for (int k = 0; k < s->steps(); ++k)
+      clock_names.push_back(s->steps() == 1 ? s->name() : s->name() + "/" + s->step_name(k));
+  }
   clock_names.push_back(pipeline.fusion ? pipeline.fusion->name() : "fusion");
   for (const GridStage* s : pipeline.post) clock_names.push_back(s->name());
   clock_names.push_back("write");
@@ -415,6 +425,8 @@ core::Result<RunReport> Engine::RunLayers(const Pipeline& pipeline, const Output
       m->branch = branch[static_cast<size_t>(m->tile.id)];
       m->requests = &requests[static_cast<size_t>(m->tile.id) * nr];
       m->branch_out.resize(nb);
+      m->branch_inputs.resize(nb);
+      m->branch_steps.resize(nb);
       m->pending = static_cast<int>(nb);
       ++next;
       TsanRelease(m);
@@ -434,25 +446,46 @@ core::Result<RunReport> Engine::RunLayers(const Pipeline& pipeline, const Output
       }
       return inputs;
     };
-    // Branch b reads its windows through the cache and fills the needed window.
-    std::vector<std::unique_ptr<flow::function_node<Msg, Msg>>> branch_nodes;
+    // Branch b as a chain of its stage's steps: the first node reads its windows through the
+    // cache, the last one leaves the branch window's output for the gather.
+    std::vector<std::vector<std::unique_ptr<flow::function_node<Msg, Msg>>>> branch_nodes(nb);
     for (size_t b = 0; b < nb; ++b) {
-      branch_nodes.push_back(
-          std::make_unique<flow::function_node<Msg, Msg>>(g, flow::unlimited, [&, b](Msg m) -> Msg {
-            const NodeSync sync(m, &run_sync);
-            const SourceStage* stage = pipeline.branches[b];
-            try {
-              if (stop.load() && policy == TileErrorPolicy::kStop) return m;
-              std::vector<core::Raster<float>> inputs;
-              clock.Time(0, [&] { inputs = read(m->requests[b]); });
-              core::Raster<float> out(m->branch, std::numeric_limits<float>::quiet_NaN());
-              clock.Time(1 + b, [&] { stage->Process(inputs, out, scratch.local()); });
-              m->branch_out[b] = std::move(out);
-            } catch (const std::exception& e) {
-              m->Fail(stage->name(), e.what());
-            }
-            return m;
-          }));
+      const SourceStage* stage = pipeline.branches[b];
+      const int ns = stage->steps();
+      for (int k = 0; k < ns; ++k)
+        branch_nodes[b].push_back(std::make_unique<flow::function_node<Msg, Msg>>(
+            g, flow::unlimited, [&, b, k, ns, stage](Msg m) -> Msg {
+              const NodeSync sync(m, &run_sync);
+              StepData& d = m->branch_steps[b];
+              try {
+                if (k == 0) {
+                  if (stop.load() && policy == TileErrorPolicy::kStop) return m;
+                  clock.Time(0, [&] { m->branch_inputs[b] = read(m->requests[b]); });
+                  m->branch_out[b] =
+                      core::Raster<float>(m->branch, std::numeric_limits<float>::quiet_NaN());
+                  d.inputs = m->branch_inputs[b];
+                  d.out = &m->branch_out[b];
+                } else if (!d.out || (stop.load() && policy == TileErrorPolicy::kStop)) {
+                  d = {};
+                  return m;
+                }
+                clock.Time(step_clock0[b] + static_cast<size_t>(k),
+                           [&] { stage->Step(k, d, scratch.local()); });
+              } catch (const std::exception& e) {
+                m->Fail(stage->name(), e.what());
+                d = {};
+              }
+              if (k == 0) {  // the source windows are no longer needed
+                d.inputs = {};
+                m->branch_inputs[b].clear();
+                m->branch_inputs[b].shrink_to_fit();
+              }
+              if (k == ns - 1) d = {};
+              return m;
+            }));
+      for (int k = 1; k < ns; ++k)
+        flow::make_edge(*branch_nodes[b][static_cast<size_t>(k - 1)],
+                        *branch_nodes[b][static_cast<size_t>(k)]);
     }
     // Waits for all branches of a tile (they finish in any order).
     flow::multifunction_node<Msg, std::tuple<Msg>> gather(
@@ -462,7 +495,7 @@ core::Result<RunReport> Engine::RunLayers(const Pipeline& pipeline, const Output
           const NodeSync sync(m, &run_sync);
           if (--m->pending == 0) std::get<0>(ports).try_put(m);
         });
-    const size_t fuse_clock = 1 + nb;
+    const size_t fuse_clock = step_clock0.back() + pipeline.branches.back()->steps();
     flow::function_node<Msg, Msg> fuse(g, flow::unlimited, [&](Msg m) -> Msg {
       const NodeSync sync(m, &run_sync);
       std::string stage = pipeline.fusion ? pipeline.fusion->name() : "fusion";
@@ -553,9 +586,9 @@ core::Result<RunReport> Engine::RunLayers(const Pipeline& pipeline, const Output
     });
     flow::make_edge(source, limiter);
     flow::make_edge(limiter, fan);
-    for (auto& bn : branch_nodes) {
-      flow::make_edge(fan, *bn);
-      flow::make_edge(*bn, gather);
+    for (auto& chain : branch_nodes) {
+      flow::make_edge(fan, *chain.front());
+      flow::make_edge(*chain.back(), gather);
     }
     flow::make_edge(flow::output_port<0>(gather), fuse);
     flow::make_edge(fuse, sequencer);

@@ -1,8 +1,9 @@
 // The tiling engine: cuts the output grid into tiles, derives each tile's halo and input windows
 // from the stages' footprints, and streams the tiles through a bounded oneTBB flow graph
 //
-//   tiles (input_node) -> limiter (tokens from --memory-budget) -> per-branch nodes (one per view
-//   or pair, in parallel) -> gather -> fusion + grid stages -> sequencer -> ordered writer
+//   tiles (input_node) -> limiter (tokens from --memory-budget) -> per-branch chains (one per
+//   view or pair, in parallel; one node per step of the branch's stage, e.g. resampling ->
+//   matching -> triangulation) -> gather -> fusion + grid stages -> sequencer -> ordered writer
 //
 // The writer returns the token, so at most MemoryPlan::tokens tiles exist at once whatever the
 // scene size; with the bounded BlockCache this keeps memory flat. Exceptions inside a node become
@@ -99,7 +100,8 @@ struct RunReport {
   CacheStats cache;
   size_t peak_rss_bytes = 0;
   double wall_seconds = 0;
-  std::map<std::string, double> stage_seconds;  // CPU seconds summed over threads, per stage
+  // CPU seconds summed over threads, per stage ("<stage>/<step>" per step of a stage in steps)
+  std::map<std::string, double> stage_seconds;
   nlohmann::json ToJson() const;
 };
 

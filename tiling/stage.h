@@ -99,6 +99,20 @@ class Scratch {
   std::unordered_map<Key, std::shared_ptr<void>, KeyHash> objects_;
 };
 
+// What a stage computed in steps hands from one step to the next for one output window (e.g.
+// the epipolar images, then the disparities). Each stage derives its own.
+struct StepState {
+  virtual ~StepState() = default;
+};
+
+// One output window on its way through a stage's steps (SourceStage::Step).
+struct StepData {
+  std::span<const core::Raster<float>> inputs;  // Footprint's windows; step 0 only (then empty)
+  core::Raster<float>* out = nullptr;           // the output window, NaN-filled; the last step
+                                                // fills it, earlier steps read its window only
+  std::unique_ptr<StepState> state;             // made by step 0, handed along to the last
+};
+
 // A stage that reads sources (images, DEMs) and writes the output grid: ortho resampling,
 // triangulation of a pair, ... Implementations must be thread-safe for concurrent calls with
 // different windows and scratch objects; they keep no mutable state of their own.
@@ -113,8 +127,30 @@ class SourceStage {
   // window in output grid pixels); NaN marks "no value".
   virtual void Process(std::span<const core::Raster<float>> inputs, core::Raster<float>& out,
                        Scratch& scratch) const = 0;
-  // Bytes of scratch memory Process needs for an output window (for the memory plan).
+  // Bytes of scratch memory Process needs for an output window (for the memory plan); for a
+  // stage in steps, including the state a window holds between its steps.
   virtual size_t ScratchBytes(const core::Window& out) const { return 0; }
+
+  // A stage may be computed in steps (e.g. epipolar resampling -> matching -> triangulation):
+  // the engine runs each step as its own flow-graph node, so the branches of a tile can be at
+  // different steps at once and every step has its own CPU time in the report
+  // ("<name>/<step name>"). Step k runs on `data` after step k - 1 (on any thread, with that
+  // thread's scratch); Process must equal the steps run in order (RunSteps). Default: one step,
+  // Process.
+  virtual int steps() const { return 1; }
+  virtual std::string step_name(int k) const { return name(); }
+  virtual void Step(int k, StepData& data, Scratch& scratch) const {
+    Process(data.inputs, *data.out, scratch);
+  }
+  // Every step of `inputs` -> `out` in order on one thread: a stepped stage's Process.
+  void RunSteps(std::span<const core::Raster<float>> inputs, core::Raster<float>& out,
+                Scratch& scratch) const {
+    StepData data{inputs, &out, nullptr};
+    for (int k = 0; k < steps(); ++k) {
+      Step(k, data, scratch);
+      data.inputs = {};
+    }
+  }
 };
 
 // A stage from the output grid to the output grid (a filter, a fusion clean-up, ...). Its

@@ -672,124 +672,181 @@ std::vector<tiling::SourceRequest> PairDsmStage::Footprint(const core::Window& o
 }
 
 size_t PairDsmStage::ScratchBytes(const core::Window& out) const {
-  // Epipolar pair, disparity, points, and SGM's jagged volumes (pyramid-narrowed ranges of about
-  // 16 + 2 * refine_radius disparities per pixel, costs and sums) over the left window.
+  // Per piece (the pieces of a window are at the same step together): epipolar pair, disparity,
+  // points, and SGM's jagged volumes (pyramid-narrowed ranges of about 16 + 2 * refine_radius
+  // disparities per pixel, costs and sums) over the left window.
   const int64_t halo = sgm::HaloPixels(plan_.sgm);
-  const size_t w = static_cast<size_t>(out.width + 2 * (halo + vis_margin_) + 16);
-  const size_t h = static_cast<size_t>(out.height + 2 * (halo + vis_margin_) + 16);
   const size_t range = static_cast<size_t>(plan_.sgm.dmax - plan_.sgm.dmin + 1);
-  const size_t px = w * h;
   const size_t per_px_d = 32 + 2 * static_cast<size_t>(plan_.sgm.refine_radius);
-  return px * (2 * sizeof(float) + 16 + 24) + (w + range) * h * sizeof(float) + px * per_px_d * 3 +
-         8 * w * 3 * per_px_d * sizeof(uint16_t) * 16;
+  size_t bytes = 0;
+  for (const core::Window& piece : BlockPieces(out)) {
+    const size_t w = static_cast<size_t>(piece.width + 2 * (halo + vis_margin_) + 16);
+    const size_t h = static_cast<size_t>(piece.height + 2 * (halo + vis_margin_) + 16);
+    const size_t px = w * h;
+    bytes += px * (2 * sizeof(float) + 16 + 24) + (w + range) * h * sizeof(float) +
+             px * per_px_d * 3 + 8 * w * 3 * per_px_d * sizeof(uint16_t) * 16;
+  }
+  return bytes;
 }
+
+// One rectification block's part of an output window on its way through the steps.
+struct PairDsmStage::Piece {
+  core::Window window;  // output cells of the piece (inside one rectification block)
+  TileGeometry g;
+  bool active = false;  // seen by both views and both image windows read
+  // Resample -> match: both views on their epipolar windows (g.sgm.left / right), grey levels
+  // stretched; the masks of the pixels that came from the images, kept until triangulation.
+  core::Raster<float> left, right;
+  core::Raster<uint8_t> left_valid, right_valid;
+  core::Raster<float> disp;  // match -> triangulate: left epipolar pixels, NaN = no match
+};
+
+struct PairDsmStage::Work : tiling::StepState {
+  std::vector<Piece> pieces;
+};
 
 void PairDsmStage::Process(std::span<const core::Raster<float>> inputs, core::Raster<float>& out,
                            tiling::Scratch& scratch) const {
-  const std::vector<core::Window> pieces = BlockPieces(out.window());
-  if (pieces.size() == 1) return ProcessPiece(inputs, out, scratch);
-  // A tile across block borders: each piece through its own block's rectification, so that a
-  // cell's value never depends on which tile holds it.
-  for (const core::Window& piece : pieces) {
-    core::Raster<float> part(piece);
-    ProcessPiece(inputs, part, scratch);
-    for (int64_t y = 0; y < piece.height; ++y)
-      std::copy_n(part.row(y), piece.width,
-                  out.row(piece.y0 - out.window().y0 + y) + (piece.x0 - out.window().x0));
+  RunSteps(inputs, out, scratch);
+}
+
+std::string PairDsmStage::step_name(int k) const {
+  static const char* const kNames[kSteps] = {"resample", "match", "triangulate"};
+  return kNames[k];
+}
+
+void PairDsmStage::Step(int k, tiling::StepData& data, tiling::Scratch& scratch) const {
+  if (k == 0) {
+    // A tile across block borders: each piece through its own block's rectification, so that a
+    // cell's value never depends on which tile holds it.
+    auto work = std::make_unique<Work>();
+    for (const core::Window& w : BlockPieces(data.out->window())) {
+      work->pieces.emplace_back();
+      work->pieces.back().window = w;
+      Resample(data.inputs, work->pieces.back(), scratch);
+    }
+    data.state = std::move(work);
+    return;
+  }
+  Work& work = static_cast<Work&>(*data.state);
+  if (k == 1) {
+    for (Piece& p : work.pieces) Match(p, scratch);
+    return;
+  }
+  core::Raster<float>& out = *data.out;
+  if (work.pieces.size() == 1) return Triangulate(work.pieces[0], out, scratch);
+  for (const Piece& p : work.pieces) {
+    core::Raster<float> part(p.window);
+    Triangulate(p, part, scratch);
+    for (int64_t y = 0; y < p.window.height; ++y)
+      std::copy_n(part.row(y), p.window.width,
+                  out.row(p.window.y0 - out.window().y0 + y) + (p.window.x0 - out.window().x0));
   }
 }
 
-void PairDsmStage::ProcessPiece(std::span<const core::Raster<float>> inputs,
-                                core::Raster<float>& out, tiling::Scratch& scratch) const {
-  std::fill(out.values().begin(), out.values().end(), kNanF);
-  TileGeometry g;
+void PairDsmStage::Resample(std::span<const core::Raster<float>> inputs, Piece& p,
+                            tiling::Scratch& scratch) const {
   {
     CpuTimer t(ns_[0]);
     const tiling::CrsTransform& lonlat = scratch.Object<tiling::CrsTransform>(
         &plan_lonlat_, [&] { return std::make_unique<tiling::CrsTransform>(plan_.grid.wkt); });
-    g = GeometryWith(out.window(), lonlat);
+    p.g = GeometryWith(p.window, lonlat);
   }
-  if (!g.seen || inputs.size() < 2 || inputs[0].empty() || inputs[1].empty()) return;
-  const epipolar::Rectification& rect = g.rect;
-
-  // Both views on their epipolar windows, grey levels stretched scene-wide; NaN (outside the
-  // image or the read window) becomes 0 for the matcher and invalidates the pixels it touches.
-  core::Raster<float> left(g.sgm.left), right(g.sgm.right);
+  p.active = p.g.seen && inputs.size() >= 2 && !inputs[0].empty() && !inputs[1].empty();
+  if (!p.active) return;
+  const epipolar::Rectification& rect = p.g.rect;
+  // NaN (outside the image or the read window) becomes 0 for the matcher and invalidates the
+  // pixels it touches.
+  p.left = core::Raster<float>(p.g.sgm.left);
+  p.right = core::Raster<float>(p.g.sgm.right);
   {
     CpuTimer t(ns_[1]);
-    epipolar::ResampleEpipolar(rect.epi_to_img1, inputs[0], left);
-    epipolar::ResampleEpipolar(rect.epi_to_img2, inputs[1], right);
+    epipolar::ResampleEpipolar(rect.epi_to_img1, inputs[0], p.left);
+    epipolar::ResampleEpipolar(rect.epi_to_img2, inputs[1], p.right);
   }
-  core::Raster<uint8_t> right_valid(g.sgm.right, 0), left_valid(g.sgm.left, 0);
+  p.right_valid = core::Raster<uint8_t>(p.g.sgm.right, 0);
+  p.left_valid = core::Raster<uint8_t>(p.g.sgm.left, 0);
   const float lo = static_cast<float>(plan_.stretch_lo),
               gain = static_cast<float>(plan_.stretch_gain);
-  for (auto [img, valid] : {std::pair{&left, &left_valid}, std::pair{&right, &right_valid}})
+  for (auto [img, valid] : {std::pair{&p.left, &p.left_valid}, std::pair{&p.right, &p.right_valid}})
     for (size_t i = 0; i < img->size(); ++i) {
       float& v = img->data()[i];
       const bool ok = std::isfinite(v);
       valid->data()[i] = ok;
       v = ok ? (v - lo) * gain : 0.0f;
     }
-  DropFlatPixels(left, plan_.sgm.census_width, plan_.sgm.census_height, left_valid);
-  DropFlatPixels(right, plan_.sgm.census_width, plan_.sgm.census_height, right_valid);
-  FillNodataWithNoise(left_valid, 0x1ef7, left);
-  FillNodataWithNoise(right_valid, 0x5167, right);
+  DropFlatPixels(p.left, plan_.sgm.census_width, plan_.sgm.census_height, p.left_valid);
+  DropFlatPixels(p.right, plan_.sgm.census_width, plan_.sgm.census_height, p.right_valid);
+  FillNodataWithNoise(p.left_valid, 0x1ef7, p.left);
+  FillNodataWithNoise(p.right_valid, 0x5167, p.right);
+}
 
-  // Disparities over the left window plus the fattening band's context (inside SGM's halo).
-  core::Raster<float> disp(
-      g.left_out
-          .Expanded((options_.edge_band_px > 0
-                         ? options_.edge_band_px + options_.edge_max_gap_px + 1
-                         : 0) +
-                    (options_.wall_slope_m > 0 ? options_.wall_radius_px : 0) +
-                    options_.guided_radius + options_.ramp_radius_px +
-                    (options_.min_confidence > 0 ? options_.confidence_radius_px : 0))
-          .Intersect(g.sgm.left));
+int64_t PairDsmStage::DisparityContext() const {
+  return (options_.edge_band_px > 0 ? options_.edge_band_px + options_.edge_max_gap_px + 1 : 0) +
+         (options_.wall_slope_m > 0 ? options_.wall_radius_px : 0) + options_.guided_radius +
+         options_.ramp_radius_px +
+         (options_.min_confidence > 0 ? options_.confidence_radius_px : 0);
+}
+
+void PairDsmStage::Match(Piece& p, tiling::Scratch& scratch) const {
+  if (!p.active) return;
+  // Disparities over the left window plus the disparity filters' context (inside SGM's halo).
+  p.disp = core::Raster<float>(p.g.left_out.Expanded(DisparityContext()).Intersect(p.g.sgm.left));
   {
     CpuTimer t(ns_[2]);
     sgm::SgmContext& ctx =
         scratch.Object<sgm::SgmContext>(this, [] { return std::make_unique<sgm::SgmContext>(); });
     core::Raster<float> conf;
-    if (options_.min_confidence > 0) conf = core::Raster<float>(disp.window());
-    if (core::Status s = sgm::MatchTile(plan_.sgm, left, right, &disp,
+    if (options_.min_confidence > 0) conf = core::Raster<float>(p.disp.window());
+    if (core::Status s = sgm::MatchTile(plan_.sgm, p.left, p.right, &p.disp,
                                         options_.min_confidence > 0 ? &conf : nullptr, &ctx);
         !s.ok())
       throw core::Error(s.message());
-    if (options_.min_confidence > 0)
-      RemoveUnconfident(disp, conf, static_cast<float>(options_.min_confidence),
-                        options_.confidence_radius_px, edge_step_px_);
-    if (options_.guided_radius > 0)
-      GuidedMedian(disp, left, options_.guided_radius,
-                   static_cast<float>(options_.guided_sigma_grey));
-    if (options_.ramp_radius_px > 0)
-      RemoveRamps(disp, options_.ramp_radius_px, edge_step_px_,
-                  static_cast<float>(options_.ramp_tolerance_px));
-    if (options_.edge_band_px > 0) {
-      FatteningOptions f;
-      f.band = options_.edge_band_px;
-      f.step_px = edge_step_px_;
-      f.max_gap = options_.edge_max_gap_px;
-      f.occluded_side_only = options_.edge_occluded_side_only;
-      f.higher_is_larger = plan_.pair.k_min + plan_.pair.k_max > 0;
-      RemoveFatteningBand(disp, f);
-    }
-    if (options_.wall_slope_m > 0) {
-      // Metres per pixel to disparity pixels per pixel: the larger |disparity per metre|, so
-      // that nowhere in the scene a wall passes the limit.
-      const double k = std::max(std::abs(plan_.pair.k_min), std::abs(plan_.pair.k_max));
-      RemoveSteepDisparities(disp, options_.wall_radius_px,
-                             static_cast<float>(options_.wall_slope_m * k));
-    }
+    FilterDisparities(p.disp, conf, p.left);
   }
-  const core::Window& dw = disp.window();
+  // The grey levels are matched; triangulation needs the masks only.
+  p.left = {};
+  p.right = {};
+}
 
+void PairDsmStage::FilterDisparities(core::Raster<float>& disp, const core::Raster<float>& conf,
+                                     const core::Raster<float>& left) const {
+  if (options_.min_confidence > 0)
+    RemoveUnconfident(disp, conf, static_cast<float>(options_.min_confidence),
+                      options_.confidence_radius_px, edge_step_px_);
+  if (options_.guided_radius > 0)
+    GuidedMedian(disp, left, options_.guided_radius,
+                 static_cast<float>(options_.guided_sigma_grey));
+  if (options_.ramp_radius_px > 0)
+    RemoveRamps(disp, options_.ramp_radius_px, edge_step_px_,
+                static_cast<float>(options_.ramp_tolerance_px));
+  if (options_.edge_band_px > 0) {
+    FatteningOptions f;
+    f.band = options_.edge_band_px;
+    f.step_px = edge_step_px_;
+    f.max_gap = options_.edge_max_gap_px;
+    f.occluded_side_only = options_.edge_occluded_side_only;
+    f.higher_is_larger = plan_.pair.k_min + plan_.pair.k_max > 0;
+    RemoveFatteningBand(disp, f);
+  }
+  if (options_.wall_slope_m > 0) {
+    // Metres per pixel to disparity pixels per pixel: the larger |disparity per metre|, so
+    // that nowhere in the scene a wall passes the limit.
+    const double k = std::max(std::abs(plan_.pair.k_min), std::abs(plan_.pair.k_max));
+    RemoveSteepDisparities(disp, options_.wall_radius_px,
+                           static_cast<float>(options_.wall_slope_m * k));
+  }
+}
+
+void PairDsmStage::Triangulate(const Piece& p, core::Raster<float>& out,
+                               tiling::Scratch& scratch) const {
+  std::fill(out.values().begin(), out.values().end(), kNanF);
+  if (!p.active) return;
   // Valid disparities -> ground points (grid CRS x, y and height).
-  std::vector<double>& px = scratch.Doubles(0);
-  std::vector<double>& py = scratch.Doubles(1);
-  std::vector<double>& ph = scratch.Doubles(2);
-  px.clear();
-  py.clear();
-  ph.clear();
+  Points pts{scratch.Doubles(0), scratch.Doubles(1), scratch.Doubles(2)};
+  pts.x.clear();
+  pts.y.clear();
+  pts.h.clear();
   Transforms& tr = scratch.Object<Transforms>(&ns_[3], [&] {
     auto t = std::make_unique<Transforms>();
     t->to_grid = std::make_unique<tiling::CrsTransform>("", plan_.grid.wkt);  // WGS84 -> grid
@@ -797,204 +854,224 @@ void PairDsmStage::ProcessPiece(std::span<const core::Raster<float>> inputs,
   });
   {
     CpuTimer t(ns_[3]);
-    const core::Window& lw = g.left_out;
-    const core::Window& rw = g.sgm.right;
-    auto valid_at = [&](int64_t u, int64_t v, float d) {
-      if (!std::isfinite(d) || !left_valid(u - left.window().x0, v - left.window().y0))
-        return false;
-      const int64_t xr = static_cast<int64_t>(std::floor(u + 0.5 - d));
-      return xr >= rw.x0 && xr < rw.x1() && right_valid(xr - rw.x0, v - rw.y0);
-    };
     if (options_.exact_triangulation) {
-      for (int64_t v = lw.y0; v < lw.y1(); ++v)
-        for (int64_t u = lw.x0; u < lw.x1(); ++u) {
-          const float d = disp(u - dw.x0, v - dw.y0);
-          if (!valid_at(u, v, d)) continue;
-          const epipolar::GroundPoint q =
-              epipolar::Triangulate(rect, *plan_.camera1, *plan_.camera2, u + 0.5, v + 0.5, d);
-          if (!q.ok) continue;
-          px.push_back(q.lon);
-          py.push_back(q.lat);
-          ph.push_back(q.h);
-        }
-      tr.to_grid->Transform(px.size(), px.data(), py.data());
+      TriangulateExact(p, pts);
+      tr.to_grid->Transform(pts.x.size(), pts.x.data(), pts.y.data());
     } else {
-      // Lattice of exact triangulations, trilinear in between: nodes every options_.lattice_step_px
-      // epipolar pixels (u, v, on pixel centres) and options_.lattice_step_d disparities spanning
-      // [dmin, dmax]. The nodes sit on multiples of the step in the block's epipolar frame, not
-      // at the tile's corner, so that a pixel's point is the same whatever tile computes it
-      // (anchored at the tile, 59 % of the cells differed by millimetres between tilings).
-      const int64_t step = options_.lattice_step_px;
-      const int64_t ua = lw.x0 / step * step, va = lw.y0 / step * step;  // lw.x0, y0 > 0
-      const double u0 = ua + 0.5, v0 = va + 0.5;
-      const int nu = static_cast<int>((lw.x1() - 1 - ua + step - 1) / step) + 1;
-      const int nv = static_cast<int>((lw.y1() - 1 - va + step - 1) / step) + 1;
-      const int nd = (plan_.sgm.dmax - plan_.sgm.dmin + options_.lattice_step_d - 1) /
-                         options_.lattice_step_d +
-                     1;
-      const size_t nn = static_cast<size_t>(nu) * nv * nd;
-      std::vector<double>& nx = scratch.Doubles(3);
-      std::vector<double>& ny = scratch.Doubles(4);
-      std::vector<double>& nh = scratch.Doubles(5);
-      nx.assign(nn, kNan);
-      ny.assign(nn, kNan);
-      nh.assign(nn, kNan);
-      auto node = [&](int i, int j, int k) { return (static_cast<size_t>(j) * nu + i) * nd + k; };
-      for (int j = 0; j < nv; ++j)
-        for (int i = 0; i < nu; ++i)
-          for (int k = 0; k < nd; ++k) {
-            const epipolar::GroundPoint q = epipolar::Triangulate(
-                rect, *plan_.camera1, *plan_.camera2, u0 + i * options_.lattice_step_px,
-                v0 + j * options_.lattice_step_px, plan_.sgm.dmin + k * options_.lattice_step_d);
-            if (!q.ok) continue;
-            const size_t n = node(i, j, k);
-            nx[n] = q.lon;
-            ny[n] = q.lat;
-            nh[n] = q.h;
-          }
-      tr.to_grid->Transform(nn, nx.data(), ny.data());
-      for (int64_t v = lw.y0; v < lw.y1(); ++v) {
-        const double fv = (v + 0.5 - v0) / options_.lattice_step_px;
-        const int j = std::min(static_cast<int>(fv), std::max(nv - 2, 0));
-        const double bv = nv > 1 ? fv - j : 0;
-        for (int64_t u = lw.x0; u < lw.x1(); ++u) {
-          const float d = disp(u - dw.x0, v - dw.y0);
-          if (!valid_at(u, v, d)) continue;
-          const double fu = (u + 0.5 - u0) / options_.lattice_step_px;
-          const int i = std::min(static_cast<int>(fu), std::max(nu - 2, 0));
-          const double bu = nu > 1 ? fu - i : 0;
-          const double fd = (d - plan_.sgm.dmin) / options_.lattice_step_d;
-          const int k = std::clamp(static_cast<int>(std::floor(fd)), 0, std::max(nd - 2, 0));
-          const double bd = nd > 1 ? fd - k : 0;
-          double acc[3] = {0, 0, 0};
-          for (int c = 0; c < 8; ++c) {
-            const int di = c & 1, dj = (c >> 1) & 1, dk = (c >> 2) & 1;
-            const double w = (di ? bu : 1 - bu) * (dj ? bv : 1 - bv) * (dk ? bd : 1 - bd);
-            if (w == 0) continue;
-            const size_t n =
-                node(std::min(i + di, nu - 1), std::min(j + dj, nv - 1), std::min(k + dk, nd - 1));
-            acc[0] += w * nx[n];
-            acc[1] += w * ny[n];
-            acc[2] += w * nh[n];
-          }
-          px.push_back(acc[0]);
-          py.push_back(acc[1]);
-          ph.push_back(acc[2]);
-        }
-      }
+      TriangulateLattice(p, *tr.to_grid, scratch, pts);
     }
   }
+  CpuTimer t(ns_[4]);
+  Rasterize(pts, out);
+}
 
-  // Rasterisation: per cell, the median height of its points (RasterizeCells), over the tile
-  // plus the visibility margin; the tile's cells are written.
-  {
-    CpuTimer t(ns_[4]);
-    const core::Window& tw = out.window();
-    const core::Window w = tw.Expanded(vis_margin_).Intersect(plan_.grid.full_window());
-    std::vector<std::pair<int64_t, float>> cells;
-    std::vector<Eigen::Vector2d> at;  // cell-relative column, row of each entry of `cells`
-    cells.reserve(px.size());
-    for (size_t i = 0; i < px.size(); ++i) {
-      if (!std::isfinite(px[i]) || !std::isfinite(py[i]) || !std::isfinite(ph[i])) continue;
-      double c, r;
-      plan_.grid.transform.GeoToPixel(px[i], py[i], c, r);
-      c -= static_cast<double>(w.x0);
-      r -= static_cast<double>(w.y0);
-      const int64_t ci = static_cast<int64_t>(std::floor(c));
-      const int64_t ri = static_cast<int64_t>(std::floor(r));
-      if (ci < 0 || ri < 0 || ci >= w.width || ri >= w.height) continue;
-      cells.emplace_back(ri * w.width + ci, static_cast<float>(ph[i]));
-      at.emplace_back(c, r);
+bool PairDsmStage::ValidMatch(const Piece& p, int64_t u, int64_t v, float d) {
+  const core::Window& lw = p.left_valid.window();
+  const core::Window& rw = p.g.sgm.right;
+  if (!std::isfinite(d) || !p.left_valid(u - lw.x0, v - lw.y0)) return false;
+  const int64_t xr = static_cast<int64_t>(std::floor(u + 0.5 - d));
+  return xr >= rw.x0 && xr < rw.x1() && p.right_valid(xr - rw.x0, v - rw.y0);
+}
+
+void PairDsmStage::TriangulateExact(const Piece& p, Points& pts) const {
+  const core::Window& lw = p.g.left_out;
+  const core::Window& dw = p.disp.window();
+  for (int64_t v = lw.y0; v < lw.y1(); ++v)
+    for (int64_t u = lw.x0; u < lw.x1(); ++u) {
+      const float d = p.disp(u - dw.x0, v - dw.y0);
+      if (!ValidMatch(p, u, v, d)) continue;
+      const epipolar::GroundPoint q =
+          epipolar::Triangulate(p.g.rect, *plan_.camera1, *plan_.camera2, u + 0.5, v + 0.5, d);
+      if (!q.ok) continue;
+      pts.x.push_back(q.lon);
+      pts.y.push_back(q.lat);
+      pts.h.push_back(q.h);
     }
-    if (options_.visibility_tolerance_m > 0) {
-      // Occluding surface (the first DSM, or an upper envelope), then every point whose line of
-      // sight to a satellite passes more than the tolerance under it is dropped; repeated against
-      // the surface of the kept points. A pass tests the points within `margin` cells of the tile
-      // (the last pass the tile's only): each pass's lines of sight then stay inside the context.
-      const int64_t npx = w.width * w.height;
-      const int64_t pass_margin = vis_margin_ / options_.visibility_passes;
-      std::vector<float> surface(static_cast<size_t>(npx)), dilated;
-      float top = 0;  // highest cell of `surface`
-      // Whether point k's line of sight to either satellite passes more than the tolerance under
-      // `surface` (followed in half-cell steps up to kVisibilityHeightM above the point).
-      auto hidden = [&](size_t k) {
-        const double c = at[k].x(), r = at[k].y();
-        for (const Eigen::Vector2d& t : toward_sat_) {
-          const double per_cell = std::max(std::abs(t.x()), std::abs(t.y()));
-          if (per_cell <= 0) continue;
-          const double dh = 0.5 / per_cell;  // metres of height per half-cell step
-          for (int s = 1; s * dh <= kVisibilityHeightM; ++s) {
-            const double h = cells[k].second + s * dh;
-            if (h > top) break;
-            const double cc = c + t.x() * s * dh, rr = r + t.y() * s * dh;
-            if (cc < 0 || rr < 0 || cc >= static_cast<double>(w.width) ||
-                rr >= static_cast<double>(w.height))
-              break;
-            const int64_t idx = static_cast<int64_t>(rr) * w.width + static_cast<int64_t>(cc);
-            if (idx == cells[k].first) continue;
-            const float v = surface[static_cast<size_t>(idx)];
-            if (std::isfinite(v) && v > h + options_.visibility_tolerance_m) return true;
-          }
-        }
-        return false;
-      };
-      std::vector<uint8_t> keep(cells.size(), 1);
-      for (int pass = 0; pass < options_.visibility_passes; ++pass) {
-        std::vector<std::pair<int64_t, float>> kept;
-        kept.reserve(cells.size());
-        for (size_t k = 0; k < cells.size(); ++k)
-          if (keep[k]) kept.push_back(cells[k]);
-        std::fill(surface.begin(), surface.end(), kNanF);
-        if (options_.visibility_quantile > 0)
-          RasterizeCells(kept, 1e-9, options_.visibility_quantile, surface.data());
-        else
-          RasterizeCells(kept, options_.cell_spread_m, options_.cell_upper_quantile,
-                         surface.data());
-        if (const int dr = options_.visibility_dilate_cells; dr > 0) {
-          // Upper envelope: the (2 dr + 1)^2 maximum, no-data cells (as -inf) taking no part.
-          constexpr float kLow = -std::numeric_limits<float>::infinity();
-          for (float& v : surface)
-            if (!std::isfinite(v)) v = kLow;
-          dilated.resize(static_cast<size_t>(npx));
-          const int rows = static_cast<int>(w.height), cols = static_cast<int>(w.width);
-          cv::dilate(cv::Mat(rows, cols, CV_32F, surface.data()),
-                     cv::Mat(rows, cols, CV_32F, dilated.data()),
-                     cv::getStructuringElement(cv::MORPH_RECT, cv::Size(2 * dr + 1, 2 * dr + 1)));
-          for (float& v : dilated)
-            if (v == kLow) v = kNanF;
-          surface.swap(dilated);
-        }
-        top = -std::numeric_limits<float>::infinity();
-        for (float v : surface)
-          if (std::isfinite(v)) top = std::max(top, v);
-        const core::Window tested =
-            tw.Expanded(pass_margin * (options_.visibility_passes - 1 - pass));
-        for (size_t k = 0; k < cells.size(); ++k) {
-          if (!keep[k]) continue;
-          const int64_t ci = static_cast<int64_t>(at[k].x()) + w.x0,
-                        ri = static_cast<int64_t>(at[k].y()) + w.y0;
-          // Outside `tested`: context the next passes' lines of sight do not reach.
-          const bool inside =
-              ci >= tested.x0 && ri >= tested.y0 && ci < tested.x1() && ri < tested.y1();
-          if (!inside || hidden(k)) keep[k] = 0;
-        }
+}
+
+void PairDsmStage::TriangulateLattice(const Piece& p, const tiling::CrsTransform& to_grid,
+                                      tiling::Scratch& scratch, Points& pts) const {
+  // Lattice of exact triangulations, trilinear in between: nodes every options_.lattice_step_px
+  // epipolar pixels (u, v, on pixel centres) and options_.lattice_step_d disparities spanning
+  // [dmin, dmax]. The nodes sit on multiples of the step in the block's epipolar frame, not
+  // at the tile's corner, so that a pixel's point is the same whatever tile computes it
+  // (anchored at the tile, 59 % of the cells differed by millimetres between tilings).
+  const core::Window& lw = p.g.left_out;
+  const core::Window& dw = p.disp.window();
+  const int64_t step = options_.lattice_step_px;
+  const int64_t ua = lw.x0 / step * step, va = lw.y0 / step * step;  // lw.x0, y0 > 0
+  const double u0 = ua + 0.5, v0 = va + 0.5;
+  const int nu = static_cast<int>((lw.x1() - 1 - ua + step - 1) / step) + 1;
+  const int nv = static_cast<int>((lw.y1() - 1 - va + step - 1) / step) + 1;
+  const int nd =
+      (plan_.sgm.dmax - plan_.sgm.dmin + options_.lattice_step_d - 1) / options_.lattice_step_d + 1;
+  const size_t nn = static_cast<size_t>(nu) * nv * nd;
+  std::vector<double>& nx = scratch.Doubles(3);
+  std::vector<double>& ny = scratch.Doubles(4);
+  std::vector<double>& nh = scratch.Doubles(5);
+  nx.assign(nn, kNan);
+  ny.assign(nn, kNan);
+  nh.assign(nn, kNan);
+  auto node = [&](int i, int j, int k) { return (static_cast<size_t>(j) * nu + i) * nd + k; };
+  for (int j = 0; j < nv; ++j)
+    for (int i = 0; i < nu; ++i)
+      for (int k = 0; k < nd; ++k) {
+        const epipolar::GroundPoint q = epipolar::Triangulate(
+            p.g.rect, *plan_.camera1, *plan_.camera2, u0 + i * options_.lattice_step_px,
+            v0 + j * options_.lattice_step_px, plan_.sgm.dmin + k * options_.lattice_step_d);
+        if (!q.ok) continue;
+        const size_t n = node(i, j, k);
+        nx[n] = q.lon;
+        ny[n] = q.lat;
+        nh[n] = q.h;
       }
-      std::vector<std::pair<int64_t, float>> seen;
-      seen.reserve(cells.size());
-      for (size_t k = 0; k < cells.size(); ++k)
-        if (keep[k]) seen.push_back(cells[k]);
-      cells.swap(seen);
+  to_grid.Transform(nn, nx.data(), ny.data());
+  for (int64_t v = lw.y0; v < lw.y1(); ++v) {
+    const double fv = (v + 0.5 - v0) / options_.lattice_step_px;
+    const int j = std::min(static_cast<int>(fv), std::max(nv - 2, 0));
+    const double bv = nv > 1 ? fv - j : 0;
+    for (int64_t u = lw.x0; u < lw.x1(); ++u) {
+      const float d = p.disp(u - dw.x0, v - dw.y0);
+      if (!ValidMatch(p, u, v, d)) continue;
+      const double fu = (u + 0.5 - u0) / options_.lattice_step_px;
+      const int i = std::min(static_cast<int>(fu), std::max(nu - 2, 0));
+      const double bu = nu > 1 ? fu - i : 0;
+      const double fd = (d - plan_.sgm.dmin) / options_.lattice_step_d;
+      const int k = std::clamp(static_cast<int>(std::floor(fd)), 0, std::max(nd - 2, 0));
+      const double bd = nd > 1 ? fd - k : 0;
+      double acc[3] = {0, 0, 0};
+      for (int c = 0; c < 8; ++c) {
+        const int di = c & 1, dj = (c >> 1) & 1, dk = (c >> 2) & 1;
+        const double w = (di ? bu : 1 - bu) * (dj ? bv : 1 - bv) * (dk ? bd : 1 - bd);
+        if (w == 0) continue;
+        const size_t n =
+            node(std::min(i + di, nu - 1), std::min(j + dj, nv - 1), std::min(k + dk, nd - 1));
+        acc[0] += w * nx[n];
+        acc[1] += w * ny[n];
+        acc[2] += w * nh[n];
+      }
+      pts.x.push_back(acc[0]);
+      pts.y.push_back(acc[1]);
+      pts.h.push_back(acc[2]);
     }
-    // Keep the tile's cells, indexed in the tile.
-    std::vector<std::pair<int64_t, float>> own;
-    own.reserve(cells.size());
-    for (const auto& [idx, h] : cells) {
-      const int64_t ci = idx % w.width + w.x0 - tw.x0, ri = idx / w.width + w.y0 - tw.y0;
-      if (ci < 0 || ri < 0 || ci >= tw.width || ri >= tw.height) continue;
-      own.emplace_back(ri * tw.width + ci, h);
-    }
-    RasterizeCells(own, options_.cell_spread_m, options_.cell_upper_quantile, out.data());
   }
+}
+
+void PairDsmStage::Rasterize(const Points& pts, core::Raster<float>& out) const {
+  // Per cell, the median height of its points (RasterizeCells), over the tile plus the
+  // visibility margin; the tile's cells are written.
+  const core::Window& tw = out.window();
+  const core::Window w = tw.Expanded(vis_margin_).Intersect(plan_.grid.full_window());
+  std::vector<std::pair<int64_t, float>> cells;
+  std::vector<Eigen::Vector2d> at;  // cell-relative column, row of each entry of `cells`
+  cells.reserve(pts.x.size());
+  for (size_t i = 0; i < pts.x.size(); ++i) {
+    if (!std::isfinite(pts.x[i]) || !std::isfinite(pts.y[i]) || !std::isfinite(pts.h[i])) continue;
+    double c, r;
+    plan_.grid.transform.GeoToPixel(pts.x[i], pts.y[i], c, r);
+    c -= static_cast<double>(w.x0);
+    r -= static_cast<double>(w.y0);
+    const int64_t ci = static_cast<int64_t>(std::floor(c));
+    const int64_t ri = static_cast<int64_t>(std::floor(r));
+    if (ci < 0 || ri < 0 || ci >= w.width || ri >= w.height) continue;
+    cells.emplace_back(ri * w.width + ci, static_cast<float>(pts.h[i]));
+    at.emplace_back(c, r);
+  }
+  if (options_.visibility_tolerance_m > 0) DropHidden(tw, w, at, cells);
+  // Keep the tile's cells, indexed in the tile.
+  std::vector<std::pair<int64_t, float>> own;
+  own.reserve(cells.size());
+  for (const auto& [idx, h] : cells) {
+    const int64_t ci = idx % w.width + w.x0 - tw.x0, ri = idx / w.width + w.y0 - tw.y0;
+    if (ci < 0 || ri < 0 || ci >= tw.width || ri >= tw.height) continue;
+    own.emplace_back(ri * tw.width + ci, h);
+  }
+  RasterizeCells(own, options_.cell_spread_m, options_.cell_upper_quantile, out.data());
+}
+
+void PairDsmStage::OccludingSurface(const core::Window& w,
+                                    std::vector<std::pair<int64_t, float>> kept,
+                                    std::vector<float>& surface) const {
+  std::fill(surface.begin(), surface.end(), kNanF);
+  if (options_.visibility_quantile > 0)
+    RasterizeCells(kept, 1e-9, options_.visibility_quantile, surface.data());
+  else
+    RasterizeCells(kept, options_.cell_spread_m, options_.cell_upper_quantile, surface.data());
+  const int dr = options_.visibility_dilate_cells;
+  if (dr <= 0) return;
+  // Upper envelope: the (2 dr + 1)^2 maximum, no-data cells (as -inf) taking no part.
+  constexpr float kLow = -std::numeric_limits<float>::infinity();
+  for (float& v : surface)
+    if (!std::isfinite(v)) v = kLow;
+  std::vector<float> dilated(surface.size());
+  const int rows = static_cast<int>(w.height), cols = static_cast<int>(w.width);
+  cv::dilate(cv::Mat(rows, cols, CV_32F, surface.data()),
+             cv::Mat(rows, cols, CV_32F, dilated.data()),
+             cv::getStructuringElement(cv::MORPH_RECT, cv::Size(2 * dr + 1, 2 * dr + 1)));
+  for (float& v : dilated)
+    if (v == kLow) v = kNanF;
+  surface.swap(dilated);
+}
+
+void PairDsmStage::DropHidden(const core::Window& tw, const core::Window& w,
+                              const std::vector<Eigen::Vector2d>& at,
+                              std::vector<std::pair<int64_t, float>>& cells) const {
+  // Occluding surface (the first DSM, or an upper envelope), then every point whose line of
+  // sight to a satellite passes more than the tolerance under it is dropped; repeated against
+  // the surface of the kept points. A pass tests the points within `margin` cells of the tile
+  // (the last pass the tile's only): each pass's lines of sight then stay inside the context.
+  const int64_t pass_margin = vis_margin_ / options_.visibility_passes;
+  std::vector<float> surface(static_cast<size_t>(w.width * w.height));
+  float top = 0;  // highest cell of `surface`
+  // Whether point k's line of sight to either satellite passes more than the tolerance under
+  // `surface` (followed in half-cell steps up to kVisibilityHeightM above the point).
+  auto hidden = [&](size_t k) {
+    const double c = at[k].x(), r = at[k].y();
+    for (const Eigen::Vector2d& t : toward_sat_) {
+      const double per_cell = std::max(std::abs(t.x()), std::abs(t.y()));
+      if (per_cell <= 0) continue;
+      const double dh = 0.5 / per_cell;  // metres of height per half-cell step
+      for (int s = 1; s * dh <= kVisibilityHeightM; ++s) {
+        const double h = cells[k].second + s * dh;
+        if (h > top) break;
+        const double cc = c + t.x() * s * dh, rr = r + t.y() * s * dh;
+        if (cc < 0 || rr < 0 || cc >= static_cast<double>(w.width) ||
+            rr >= static_cast<double>(w.height))
+          break;
+        const int64_t idx = static_cast<int64_t>(rr) * w.width + static_cast<int64_t>(cc);
+        if (idx == cells[k].first) continue;
+        const float v = surface[static_cast<size_t>(idx)];
+        if (std::isfinite(v) && v > h + options_.visibility_tolerance_m) return true;
+      }
+    }
+    return false;
+  };
+  std::vector<uint8_t> keep(cells.size(), 1);
+  for (int pass = 0; pass < options_.visibility_passes; ++pass) {
+    std::vector<std::pair<int64_t, float>> kept;
+    kept.reserve(cells.size());
+    for (size_t k = 0; k < cells.size(); ++k)
+      if (keep[k]) kept.push_back(cells[k]);
+    OccludingSurface(w, std::move(kept), surface);
+    top = -std::numeric_limits<float>::infinity();
+    for (float v : surface)
+      if (std::isfinite(v)) top = std::max(top, v);
+    const core::Window tested = tw.Expanded(pass_margin * (options_.visibility_passes - 1 - pass));
+    for (size_t k = 0; k < cells.size(); ++k) {
+      if (!keep[k]) continue;
+      const int64_t ci = static_cast<int64_t>(at[k].x()) + w.x0,
+                    ri = static_cast<int64_t>(at[k].y()) + w.y0;
+      // Outside `tested`: context the next passes' lines of sight do not reach.
+      const bool inside =
+          ci >= tested.x0 && ri >= tested.y0 && ci < tested.x1() && ri < tested.y1();
+      if (!inside || hidden(k)) keep[k] = 0;
+    }
+  }
+  std::vector<std::pair<int64_t, float>> seen;
+  seen.reserve(cells.size());
+  for (size_t k = 0; k < cells.size(); ++k)
+    if (keep[k]) seen.push_back(cells[k]);
+  cells.swap(seen);
 }
 
 void RasterizeCells(std::vector<std::pair<int64_t, float>>& cells, double spread_m,

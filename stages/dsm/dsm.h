@@ -4,7 +4,8 @@
 // centre, so tiles of a block share their epipolar pixels) -> bicubic resampling of both views
 // (image windows read through the engine's block cache) -> coarse-to-fine SGM with its halo ->
 // triangulation of every valid disparity -> per-cell median of the 3D points -> small hole fill (a
-// grid stage).
+// grid stage). Resampling, matching and triangulation are separate steps of the branch stage,
+// hence separate nodes of the engine's graph (PairDsmStage).
 //
 // API for other stages (e.g. registration to a reference DSM, fusion):
 //   DsmOptions o; o.image1 = ...; o.image2 = ...; o.out = "dsm.tif";
@@ -162,6 +163,16 @@ struct StepSeconds {
 };
 
 // The branch stage: sources `source1` / `source2` are the two images registered with the engine.
+// It runs in three steps, each its own node of the engine's graph (tiling::SourceStage::Step),
+// per rectification-block piece of the window:
+//   0 "resample":    tile geometry (rectification, the footprints below), both views on their
+//                    epipolar windows (epipolar::ResampleEpipolar), stretch and validity masks;
+//   1 "match":       coarse-to-fine SGM (sgm::MatchTile) over the disparity window, the
+//                    disparity filters (discontinuity.h);
+//   2 "triangulate": valid disparities -> ground points (lattice or exact), the visibility
+//                    test and the per-cell rasterisation into the output window.
+// The footprints: TileGeometry::image1 / image2 (what resampling reads), sgm (the epipolar
+// windows matching reads), left_out (the left pixels triangulation needs).
 class PairDsmStage : public tiling::SourceStage {
  public:
   PairDsmStage(DsmPlan plan, const DsmOptions& options, int source1, int source2);
@@ -170,6 +181,10 @@ class PairDsmStage : public tiling::SourceStage {
   void Process(std::span<const core::Raster<float>> inputs, core::Raster<float>& out,
                tiling::Scratch& scratch) const override;
   size_t ScratchBytes(const core::Window& out) const override;
+  static constexpr int kSteps = 3;
+  int steps() const override { return kSteps; }
+  std::string step_name(int k) const override;
+  void Step(int k, tiling::StepData& data, tiling::Scratch& scratch) const override;
 
   const DsmPlan& plan() const { return plan_; }
   StepSeconds step_seconds() const;
@@ -189,10 +204,38 @@ class PairDsmStage : public tiling::SourceStage {
   std::vector<core::Window> BlockPieces(const core::Window& out) const;
 
  private:
-  // Process for a window inside one rectification block.
-  void ProcessPiece(std::span<const core::Raster<float>> inputs, core::Raster<float>& out,
-                    tiling::Scratch& scratch) const;
+  struct Piece;  // one rectification block's part of a window through the steps
+  struct Work;   // the pieces of a window (the steps' state)
+  // Ground points: grid CRS x, y (metres) and heights (metres), per-thread scratch.
+  struct Points {
+    std::vector<double>&x, &y, &h;
+  };
   TileGeometry GeometryWith(const core::Window& out, const tiling::CrsTransform& lonlat) const;
+  // The steps for one piece.
+  void Resample(std::span<const core::Raster<float>> inputs, Piece& p,
+                tiling::Scratch& scratch) const;
+  void Match(Piece& p, tiling::Scratch& scratch) const;
+  void Triangulate(const Piece& p, core::Raster<float>& out, tiling::Scratch& scratch) const;
+  // Epipolar pixels of context the disparity filters need around the left window.
+  int64_t DisparityContext() const;
+  void FilterDisparities(core::Raster<float>& disp, const core::Raster<float>& conf,
+                         const core::Raster<float>& left) const;
+  // Whether disparity d of left pixel (u, v) is triangulated: both pixels came from the images.
+  static bool ValidMatch(const Piece& p, int64_t u, int64_t v, float d);
+  void TriangulateExact(const Piece& p, Points& pts) const;  // lon/lat (degrees), h
+  void TriangulateLattice(const Piece& p, const tiling::CrsTransform& to_grid,
+                          tiling::Scratch& scratch, Points& pts) const;  // grid x, y, h
+  // The points' cells over out's window plus the visibility margin, the visibility test, the
+  // cell rule into `out`.
+  void Rasterize(const Points& pts, core::Raster<float>& out) const;
+  // The visibility test (DsmOptions::visibility_*) on `cells` (indices in `w`, the tile `tw`
+  // plus its margin; `at` their cell-relative positions): drops the hidden points.
+  void DropHidden(const core::Window& tw, const core::Window& w,
+                  const std::vector<Eigen::Vector2d>& at,
+                  std::vector<std::pair<int64_t, float>>& cells) const;
+  // The occluding surface of one visibility pass from the kept points, over `w`.
+  void OccludingSurface(const core::Window& w, std::vector<std::pair<int64_t, float>> kept,
+                        std::vector<float>& surface) const;
 
   DsmPlan plan_;
   DsmOptions options_;  // the run's settings (options_.sgm: use plan_.sgm, which has the range)

@@ -45,7 +45,9 @@ TEST(DsmCli, WritesACogAndAReport) {
   EXPECT_NEAR(j["pair"]["intersection_deg"].get<double>(), 26.6, 0.1);
   EXPECT_NE(j["pair"]["rpc1"].get<std::string>().find("orient/img_02.RPB"), std::string::npos);
   EXPECT_GT(j["dsm_step_cpu_seconds"]["match"].get<double>(), 0.0);
-  EXPECT_TRUE(j["stage_seconds"].contains("pair_dsm"));
+  // Resampling, matching and triangulation are nodes of their own, each with its CPU time.
+  for (const char* step : {"pair_dsm/resample", "pair_dsm/match", "pair_dsm/triangulate"})
+    EXPECT_GT(j["stage_seconds"].value(step, 0.0), 0.0) << step;
   EXPECT_GT(j["peak_rss_bytes"].get<double>(), 0.0);
   EXPECT_GT(j["valid_fraction"].get<double>(), 0.8);
   // The same accuracy as the stage test (measured nmad 0.27 m after alignment).

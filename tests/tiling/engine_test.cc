@@ -10,6 +10,7 @@
 #include <cstring>
 #include <filesystem>
 #include <numeric>
+#include <optional>
 #include <thread>
 
 #include "core/file_io.h"
@@ -172,6 +173,105 @@ TEST(Engine, TileErrorAsNodataWritesNaNAndReportsIt) {
   EXPECT_EQ(r->errors[0].tile, 3);
   EXPECT_EQ(r->ToJson()["tile_errors"][0]["message"],
             "tile 3 [192,0 64x64] in stage boom: synthetic failure");
+}
+
+// The warp in three steps, each a node of the graph: "copy" keeps the source window in the state,
+// "warp" warps it into the state (throwing for the window holding `fail_at`), "store" writes the
+// output. Counts the windows each step ran on; a later step seeing the source windows throws
+// (the engine hands them to the first step only).
+class SteppedWarp : public WarpStage {
+ public:
+  explicit SteppedWarp(core::Window e, std::optional<std::pair<int64_t, int64_t>> fail_at = {})
+      : WarpStage(e), fail_at_(fail_at) {}
+  struct State : StepState {
+    core::Raster<float> source, warped;
+  };
+  void Process(std::span<const core::Raster<float>> in, core::Raster<float>& out,
+               Scratch& s) const override {
+    RunSteps(in, out, s);
+  }
+  int steps() const override { return 3; }
+  std::string step_name(int k) const override {
+    return std::array<const char*, 3>{"copy", "warp", "store"}[static_cast<size_t>(k)];
+  }
+  void Step(int k, StepData& d, Scratch& s) const override {
+    ++calls[k];
+    if (k > 0 && !d.inputs.empty()) throw core::Error("step " + std::to_string(k) + " got inputs");
+    if (k == 0) {
+      auto st = std::make_unique<State>();
+      st->source = d.inputs[0];
+      d.state = std::move(st);
+      return;
+    }
+    State& st = static_cast<State&>(*d.state);
+    if (k == 1) {
+      if (fail_at_ && d.out->window().Contains(fail_at_->first, fail_at_->second))
+        throw core::Error("synthetic failure");
+      st.warped = core::Raster<float>(d.out->window());
+      WarpStage::Process(std::span<const core::Raster<float>>(&st.source, 1), st.warped, s);
+      st.source = {};
+      return;
+    }
+    std::copy(st.warped.values().begin(), st.warped.values().end(), d.out->data());
+  }
+  mutable std::atomic<int> calls[3] = {};
+
+ private:
+  std::optional<std::pair<int64_t, int64_t>> fail_at_;
+};
+
+// A stage in steps gives the one-step stage's output bit for bit (and passes the seam suite: tile
+// sizes, threads, tiny cache, shuffled order), and reports each step's CPU time under
+// "<stage>/<step>".
+TEST(EngineSteps, StepsAsNodesGiveTheSameOutputAndTheirOwnClocks) {
+  Fixture f;
+  SteppedWarp stepped(f.extent);
+  EngineOptions base;
+  base.memory_budget = size_t{256} << 20;
+  auto runner = [&](const SourceStage* s) -> testing::SeamRunner {
+    return [&, s](const EngineOptions& o, const auto& sink) {
+      Engine engine(o);
+      engine.AddSource(std::move(RasterSource::Open(f.image, 1, o.block_size)).value());
+      Pipeline p;
+      p.branches = {s};
+      p.post = {&f.box};
+      return engine.Run(p, f.grid, sink);
+    };
+  };
+  testing::ExpectSeamless(testing::RunSeamSuite(runner(&stepped), f.grid.full_window(), base));
+  const auto one = testing::RunIntoRaster(runner(&f.warp), Fixture::Small(), f.grid.full_window());
+  const auto three =
+      testing::RunIntoRaster(runner(&stepped), Fixture::Small(), f.grid.full_window());
+  ASSERT_TRUE(one.ok() && three.ok());
+  const testing::SeamComparison c = testing::CompareRasters(one->first, three->first);
+  EXPECT_EQ(c.differing, 0) << "of " << c.pixels;
+  // Every tile went through every step.
+  EXPECT_EQ(stepped.calls[0].load(), stepped.calls[2].load());
+  const std::map<std::string, double>& sec = three->second.stage_seconds;
+  for (const char* k : {"warp/copy", "warp/warp", "warp/store", "box"})
+    EXPECT_TRUE(sec.count(k)) << k;
+  EXPECT_FALSE(sec.count("warp"));
+  EXPECT_TRUE(one->second.stage_seconds.count("warp"));
+}
+
+// A step that throws fails its tile (the message names the stage) and the tile's later steps do
+// not run; the other tiles go on (kNodata).
+TEST(EngineSteps, FailingStepSkipsTheRestOfItsTile) {
+  Fixture f;
+  SteppedWarp stepped(f.extent, std::make_pair(int64_t{200}, int64_t{10}));
+  EngineOptions o = Fixture::Small();
+  o.on_error = TileErrorPolicy::kNodata;
+  auto engine = f.MakeEngine(o);
+  Pipeline p;
+  p.branches = {&stepped};
+  core::Result<RunReport> r =
+      engine->Run(p, f.grid, [](const auto&) { return core::Status::Ok(); });
+  ASSERT_TRUE(r.ok()) << r.message();
+  ASSERT_EQ(r->errors.size(), 1u);
+  EXPECT_EQ(r->errors[0].message, "tile 3 [192,0 64x64] in stage warp: synthetic failure");
+  EXPECT_EQ(stepped.calls[0].load(), 30);  // 6 x 5 tiles
+  EXPECT_EQ(stepped.calls[1].load(), 30);
+  EXPECT_EQ(stepped.calls[2].load(), 29);
 }
 
 // Counts the tiles between entering a branch and leaving the writer.
