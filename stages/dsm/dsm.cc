@@ -672,21 +672,23 @@ std::vector<tiling::SourceRequest> PairDsmStage::Footprint(const core::Window& o
 }
 
 size_t PairDsmStage::ScratchBytes(const core::Window& out) const {
-  // Per piece (the pieces of a window are at the same step together): epipolar pair, disparity,
-  // points, and SGM's jagged volumes (pyramid-narrowed ranges of about 16 + 2 * refine_radius
-  // disparities per pixel, costs and sums) over the left window.
+  // Per piece, the state it holds between the steps (the pieces of a window are at a step
+  // together): epipolar pair, masks, disparity. Once, for the largest piece (per-thread scratch
+  // reused piece after piece): its points and SGM's jagged volumes (pyramid-narrowed ranges of
+  // about 16 + 2 * refine_radius disparities per pixel, costs and sums) over the left window.
   const int64_t halo = sgm::HaloPixels(plan_.sgm);
   const size_t range = static_cast<size_t>(plan_.sgm.dmax - plan_.sgm.dmin + 1);
   const size_t per_px_d = 32 + 2 * static_cast<size_t>(plan_.sgm.refine_radius);
-  size_t bytes = 0;
+  size_t state = 0, working = 0;
   for (const core::Window& piece : BlockPieces(out)) {
     const size_t w = static_cast<size_t>(piece.width + 2 * (halo + vis_margin_) + 16);
     const size_t h = static_cast<size_t>(piece.height + 2 * (halo + vis_margin_) + 16);
     const size_t px = w * h;
-    bytes += px * (2 * sizeof(float) + 16 + 24) + (w + range) * h * sizeof(float) +
-             px * per_px_d * 3 + 8 * w * 3 * per_px_d * sizeof(uint16_t) * 16;
+    state += px * (2 * sizeof(float) + 16) + (w + range) * h * sizeof(float);
+    working = std::max(working,
+                       px * 24 + px * per_px_d * 3 + 8 * w * 3 * per_px_d * sizeof(uint16_t) * 16);
   }
-  return bytes;
+  return state + working;
 }
 
 // One rectification block's part of an output window on its way through the steps.
