@@ -70,7 +70,8 @@ core::Status MakeLayers(const tiling::EngineOptions& eo, const std::string& fold
     writers.push_back(w);
   }
   core::Result<tiling::RunReport> r = l.engine->RunToFiles(pipeline, l.plan.grid, l.paths, writers);
-  l.engine.reset();  // its cache and sources: each fusion pass has an engine (and budget) of its own
+  l.engine
+      .reset();  // its cache and sources: each fusion pass has an engine (and budget) of its own
   return r.ok() ? core::Status::Ok() : r.status();
 }
 
@@ -131,20 +132,21 @@ StudyRow RowOf(const nlohmann::json& a, int k, fusion::FusionMethod m, const std
 }
 
 nlohmann::json RowJson(const StudyRow& r, const nlohmann::json& accuracy) {
-  return {{"k", r.k},
-          {"fusion", r.fusion},
-          {"selection", r.selection},
-          {"rmse_m", r.rmse},
-          {"mean_m", r.mean},
-          {"nmad_m", r.nmad},
-          {"within_0.5m", r.within_05},
-          {"within_1m", r.within_1},
-          {"within_2m", r.within_2},
-          {"nodata", r.nodata},
-          {"pairs", r.pairs},
-          {"dsm", fs::path(r.dsm).lexically_relative(fs::path(r.dsm).parent_path().parent_path())
-                      .string()},
-          {"accuracy", accuracy}};
+  return {
+      {"k", r.k},
+      {"fusion", r.fusion},
+      {"selection", r.selection},
+      {"rmse_m", r.rmse},
+      {"mean_m", r.mean},
+      {"nmad_m", r.nmad},
+      {"within_0.5m", r.within_05},
+      {"within_1m", r.within_1},
+      {"within_2m", r.within_2},
+      {"nodata", r.nodata},
+      {"pairs", r.pairs},
+      {"dsm",
+       fs::path(r.dsm).lexically_relative(fs::path(r.dsm).parent_path().parent_path()).string()},
+      {"accuracy", accuracy}};
 }
 
 double Number(const nlohmann::json& j, const char* key) {
@@ -206,9 +208,9 @@ core::Status WriteStudyFigures(const std::string& dir, const nlohmann::json& tab
   const nlohmann::json& row = table["rows"][static_cast<size_t>(best)];
   report::RunReportInputs in;
   in.dsm = b.dsm;
-  in.count = (fs::path(b.dsm).parent_path() /
-              ("count_" + fs::path(b.dsm).filename().string().substr(4)))
-                 .string();
+  in.count =
+      (fs::path(b.dsm).parent_path() / ("count_" + fs::path(b.dsm).filename().string().substr(4)))
+          .string();
   in.truth = table.value("truth", "");
   const nlohmann::json sel = table["selections"].value(b.selection, nlohmann::json::object());
   in.report = {{"command", "experiment"},

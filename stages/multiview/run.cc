@@ -861,7 +861,8 @@ core::Result<RunResult> RunMultiView(const RunOptions& o, const tiling::EngineOp
       const pairs::PairCandidate& c = p.candidates[static_cast<size_t>(k)];
       const std::string out = (dir / "pairs" / (detail::PairName(p, c) + ".tif")).string();
       if (core::Result<dsm::DsmRun> d =
-              dsm::RunDsm(detail::PairOptions(o, p, c, rpc_dir.string(), p.aoi, out, false), detail::SubRun(eo));
+              dsm::RunDsm(detail::PairOptions(o, p, c, rpc_dir.string(), p.aoi, out, false),
+                          detail::SubRun(eo));
           !d.ok())
         return d.status();
     }

@@ -46,11 +46,12 @@ TEST(ExperimentCli, PerKDsmsAreTheRunsOfThoseK) {
                                              " --k 1,2 --selection learned,heuristic");
   ASSERT_EQ(r.exit_code, 0) << r.out;
   EXPECT_NE(r.out.find("study: 8 DSMs in "), std::string::npos) << r.out;
-  for (const std::string f : {"table.csv", "table.json", "config.yaml", "learned/pairs.json",
-                              "learned/layers/01_img_02_img_03.tif", "learned/rpc/orientation.json",
-                              "heuristic/rpc/orientation.json", "learned/dsm_k01_median.tif",
-                              "learned/dsm_k02_adaptive.tif", "heuristic/dsm_k02_median.tif",
-                              "learned/count_k02_adaptive.tif"})
+  for (const std::string f :
+       {"table.csv", "table.json", "figure5.svg", "report.html", "config.yaml",
+        "learned/pairs.json", "learned/layers/01_img_02_img_03.tif", "learned/rpc/orientation.json",
+        "heuristic/rpc/orientation.json", "learned/dsm_k01_median.tif",
+        "learned/dsm_k02_adaptive.tif", "heuristic/dsm_k02_median.tif",
+        "learned/count_k02_adaptive.tif"})
     EXPECT_TRUE(fs::exists(fs::path(study) / f)) << f;
   EXPECT_FALSE(fs::exists(fs::path(study) / "work"));
 
@@ -106,6 +107,26 @@ TEST(ExperimentCli, PerKDsmsAreTheRunsOfThoseK) {
               Row(t, k, "median", "learned")["nmad_m"].get<double>())
         << "K = " << k;
   EXPECT_EQ(k2["pairs"].size(), 2u);
+
+  // figure5.svg: one line per (fusion, selection), 2 points each; report.html: the figure, the
+  // table (8 rows) and the run sections of the best DSM (the lowest RMSE: K = 1 median).
+  std::ifstream svg_file(study + "/figure5.svg"), html_file(study + "/report.html");
+  const std::string svg((std::istreambuf_iterator<char>(svg_file)),
+                        std::istreambuf_iterator<char>()),
+      html((std::istreambuf_iterator<char>(html_file)), std::istreambuf_iterator<char>());
+  size_t lines_drawn = 0;
+  for (size_t at = svg.find("<polyline"); at != std::string::npos;
+       at = svg.find("<polyline", at + 1))
+    ++lines_drawn;
+  EXPECT_EQ(lines_drawn, 4u) << svg;
+  EXPECT_NE(html.find("<h2>RMSE against the number of images fused</h2>"), std::string::npos);
+  size_t table_rows = 0;
+  for (size_t at = html.find("<tr><td>"); at != std::string::npos;
+       at = html.find("<tr><td>", at + 1))
+    ++table_rows;
+  EXPECT_GE(table_rows, 8u);
+  EXPECT_NE(html.find("One DSM of the study: " + study + "/learned/dsm_k01_median.tif"),
+            std::string::npos);
 
   // table.csv: a header and one line per DSM.
   std::ifstream csv(study + "/table.csv");
