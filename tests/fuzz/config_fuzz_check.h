@@ -15,7 +15,7 @@ namespace sat2dsm::testing {
 struct FuzzConfigValues {
   std::vector<std::string> images;
   std::string out;
-  int band = 1;
+  int band = 0;
   std::vector<double> aoi_utm, aoi_lonlat;
   int epsg = 0;
   double resolution = 0;
@@ -31,8 +31,8 @@ struct FuzzConfigValues {
 inline void DeclareFuzzConfig(core::ConfigSchema& s, FuzzConfigValues& v) {
   s.Add("images", &v.images, "input images");
   s.Add("out", &v.out, "output folder");
-  s.Add("band", &v.band, "1-based band",
-        [](int b) { return b >= 1 ? "" : std::string("must be 1 or more"); });
+  s.Add("band", &v.band, "0 = luminance, or a 1-based band",
+        [](int b) { return b >= 0 ? "" : std::string("must be 0 (luminance) or more"); });
   s.Add("aoi.utm", &v.aoi_utm, "xmin ymin xmax ymax", 4);
   s.Add("aoi.lonlat", &v.aoi_lonlat, "lon_min lat_min lon_max lat_max", 4);
   s.Add("aoi.epsg", &v.epsg, "EPSG code");
@@ -74,7 +74,7 @@ inline std::string CheckFuzzConfigInput(const std::string& text) {
   } catch (const std::exception& e) {
     return std::string("exception escaped the loader: ") + e.what();
   }
-  if (v.band < 1 || v.pairs < 1 || v.resolution < 0 || !(v.gamma >= 0 && v.gamma <= 1))
+  if (v.band < 0 || v.pairs < 1 || v.resolution < 0 || !(v.gamma >= 0 && v.gamma <= 1))
     return "a value past its check";
   if ((!v.aoi_utm.empty() && v.aoi_utm.size() != 4) || v.angle_range.size() > 2 ||
       (v.angle_range.size() == 1))
