@@ -197,8 +197,9 @@ core::Status WriteStudyFigures(const std::string& dir, const nlohmann::json& tab
   }
   if (rows.empty())
     return core::Status::Failure(dir + "/table.json: the study has no rows to plot");
-  const std::string title = "RMSE against the number of fused pairs (" +
-                            fs::path(dir).lexically_normal().filename().string() + ")";
+  fs::path name = fs::path(dir).lexically_normal();
+  if (name.filename().empty()) name = name.parent_path();  // "DIR/"
+  const std::string title = "RMSE against K (" + name.filename().string() + ")";
   if (core::Status s = core::WriteFileAtomic((fs::path(dir) / "figure5.svg").string(),
                                              report::Figure5Svg(rows, title));
       !s.ok())
@@ -213,16 +214,22 @@ core::Status WriteStudyFigures(const std::string& dir, const nlohmann::json& tab
           .string();
   in.truth = table.value("truth", "");
   const nlohmann::json sel = table["selections"].value(b.selection, nlohmann::json::object());
+  const nlohmann::json plan = sel.value("plan", nlohmann::json());
+  const nlohmann::json aoi = plan.value("aoi", nlohmann::json::object());
+  const double km2 = (aoi.value("xmax", 0.0) - aoi.value("xmin", 0.0)) *
+                     (aoi.value("ymax", 0.0) - aoi.value("ymin", 0.0)) * 1e-6;
   in.report = {{"command", "experiment"},
-               {"plan", sel.value("plan", nlohmann::json())},
+               {"images", table.value("images", nlohmann::json::array())},
+               {"area_km2", km2},
+               {"ranking", b.selection},
+               {"fusion", {{"method", b.fusion}}},
+               {"plan", plan},
                {"pairs", sel.value("pairs", nlohmann::json())},
                {"accuracy", row.value("accuracy", nlohmann::json())},
                {"phase_wall_seconds", table.value("phase_wall_seconds", nlohmann::json())},
                {"wall_seconds", table.value("wall_seconds", 0.0)},
                {"peak_rss_bytes", table.value("peak_rss_bytes", 0)}};
-  return report::WriteStudyReportHtml(
-      rows, title + fmt::format("; below: K = {} {} ({})", b.k, b.fusion, b.selection), &in,
-      (fs::path(dir) / "report.html").string());
+  return report::WriteStudyReportHtml(rows, title, &in, (fs::path(dir) / "report.html").string());
 }
 
 std::string StudyCsv(const std::vector<StudyRow>& rows) {
