@@ -240,6 +240,49 @@ core::Result<RunReport> Engine::Run(
                    [&](std::span<const core::Raster<float>> layers) { return sink(layers[0]); });
 }
 
+namespace {
+
+// The largest number of distinct source blocks that three consecutive band rows (in processing
+// order) read: what the block cache can still reuse. `requests` holds `nr` request lists per tile.
+size_t CacheWorkingSet(const TileGrid& tiles, int64_t band_tiles,
+                       const std::vector<std::vector<SourceRequest>>& requests, size_t nr,
+                       int64_t bs, bool drop_halo) {
+  std::vector<std::vector<uint64_t>> row_blocks;  // per band row, in processing order
+  int64_t last_key = -1;
+  for (const int64_t id : tiles.BandOrder(band_tiles)) {
+    const int64_t key =
+        (id % tiles.tiles_x()) / band_tiles * tiles.tiles_y() + id / tiles.tiles_x();
+    if (key != last_key) row_blocks.emplace_back();
+    last_key = key;
+    auto& rb = row_blocks.back();
+    for (size_t b = 0; b < nr; ++b)
+      for (const SourceRequest& r : requests[static_cast<size_t>(id) * nr + b]) {
+        const core::Window w = r.window(drop_halo);
+        if (w.empty()) continue;
+        for (int64_t by = w.y0 / bs; by <= (w.y1() - 1) / bs; ++by)
+          for (int64_t bx = w.x0 / bs; bx <= (w.x1() - 1) / bs; ++bx)
+            rb.push_back((static_cast<uint64_t>(r.source) << 56) ^
+                         (static_cast<uint64_t>(by) << 28) ^ static_cast<uint64_t>(bx));
+      }
+  }
+  for (auto& rb : row_blocks) {
+    std::sort(rb.begin(), rb.end());
+    rb.erase(std::unique(rb.begin(), rb.end()), rb.end());
+  }
+  size_t working_set = 0;
+  for (size_t r = 0; r < row_blocks.size(); ++r) {
+    std::vector<uint64_t> u;
+    for (size_t k = r; k < std::min(r + 3, row_blocks.size()); ++k)
+      u.insert(u.end(), row_blocks[k].begin(), row_blocks[k].end());
+    std::sort(u.begin(), u.end());
+    working_set =
+        std::max(working_set, static_cast<size_t>(std::unique(u.begin(), u.end()) - u.begin()));
+  }
+  return working_set;
+}
+
+}  // namespace
+
 core::Result<RunReport> Engine::RunLayers(const Pipeline& pipeline, const OutputGrid& grid,
                                           const LayerSink& sink, std::span<const int64_t> done,
                                           const LayerSink& failed_sink) {
@@ -327,44 +370,12 @@ core::Result<RunReport> Engine::RunLayers(const Pipeline& pipeline, const Output
   // the largest union of blocks over three consecutive band rows in processing order (the
   // footprints give it exactly). The band bounds it, so memory stays flat whatever the scene
   // size.
-  {
-    std::vector<std::vector<uint64_t>> row_blocks;  // per band row, in processing order
-    int64_t last_key = -1;
-    for (const int64_t id : tiles.BandOrder(band_tiles)) {
-      const int64_t key =
-          (id % tiles.tiles_x()) / band_tiles * tiles.tiles_y() + id / tiles.tiles_x();
-      if (key != last_key) row_blocks.emplace_back();
-      last_key = key;
-      auto& rb = row_blocks.back();
-      for (size_t b = 0; b < nr; ++b)
-        for (const SourceRequest& r : requests[static_cast<size_t>(id) * nr + b]) {
-          const core::Window w = r.window(options_.drop_halo);
-          if (w.empty()) continue;
-          const int64_t bs = options_.block_size;
-          for (int64_t by = w.y0 / bs; by <= (w.y1() - 1) / bs; ++by)
-            for (int64_t bx = w.x0 / bs; bx <= (w.x1() - 1) / bs; ++bx)
-              rb.push_back((static_cast<uint64_t>(r.source) << 56) ^
-                           (static_cast<uint64_t>(by) << 28) ^ static_cast<uint64_t>(bx));
-        }
-    }
-    for (auto& rb : row_blocks) {
-      std::sort(rb.begin(), rb.end());
-      rb.erase(std::unique(rb.begin(), rb.end()), rb.end());
-    }
-    size_t working_set = 0;
-    for (size_t r = 0; r < row_blocks.size(); ++r) {
-      std::vector<uint64_t> u;
-      for (size_t k = r; k < std::min(r + 3, row_blocks.size()); ++k)
-        u.insert(u.end(), row_blocks[k].begin(), row_blocks[k].end());
-      std::sort(u.begin(), u.end());
-      working_set =
-          std::max(working_set, static_cast<size_t>(std::unique(u.begin(), u.end()) - u.begin()));
-    }
-    plan->working_set = working_set * block_bytes;
-    plan->block_cache =
-        std::min(plan->block_cache,
-                 std::max(plan->working_set, 4 * static_cast<size_t>(threads + 1) * block_bytes));
-  }
+  plan->working_set =
+      CacheWorkingSet(tiles, band_tiles, requests, nr, options_.block_size, options_.drop_halo) *
+      block_bytes;
+  plan->block_cache =
+      std::min(plan->block_cache,
+               std::max(plan->working_set, 4 * static_cast<size_t>(threads + 1) * block_bytes));
   if (options_.cache_bytes > 0) plan->block_cache = options_.cache_bytes;
   BlockCache cache(plan->block_cache, options_.compress_cache);
   core::InitGdal();

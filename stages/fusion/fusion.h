@@ -116,7 +116,6 @@ class AdaptiveFusionStage : public tiling::SourceStage {
   FusionCounts* counts_;
 };
 
-
 // Opens and checks the inputs (one grid, a CRS each) and builds the engine and the stage; shared
 // by RunFusion and the tests, which run the same pipeline into memory. Nothing is written.
 struct FusionSetup {

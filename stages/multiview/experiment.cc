@@ -13,6 +13,7 @@
 #include "core/log.h"
 #include "stages/multiview/run_phases.h"
 #include "stages/report/report.h"
+#include "tiling/layer_stack.h"
 #include "tiling/memory.h"
 #include "tiling/raster_source.h"
 
@@ -54,7 +55,7 @@ core::Status MakeLayers(const tiling::EngineOptions& eo, const std::string& fold
   l.branches = std::move(b).value();
   tiling::Pipeline pipeline;
   for (const auto& s : l.branches.stages) pipeline.branches.push_back(s.get());
-  const LayerStackStage stack(static_cast<int>(l.branches.stages.size()));
+  const tiling::LayerStack stack(static_cast<int>(l.branches.stages.size()));
   pipeline.fusion = &stack;
   std::vector<tiling::WriterOptions> writers;
   fs::create_directories(fs::path(folder) / "layers");

@@ -118,13 +118,4 @@ void LayerSourceStage::Process(std::span<const core::Raster<float>> inputs,
                       : kNanF;
 }
 
-void LayerStackStage::Process(std::span<const core::Raster<float>> branches,
-                              std::span<const core::Raster<float>>, core::Raster<float>& out,
-                              std::span<core::Raster<float>> extra, tiling::Scratch&) const {
-  for (size_t b = 0; b < branches.size(); ++b) {
-    core::Raster<float>& dst = b == 0 ? out : extra[b - 1];
-    std::copy(branches[b].data(), branches[b].data() + dst.size(), dst.data());
-  }
-}
-
 }  // namespace sat2dsm::stages::multiview

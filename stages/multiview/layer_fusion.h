@@ -72,22 +72,4 @@ class LayerSourceStage : public tiling::SourceStage {
   core::Window extent_;
 };
 
-// The fusion node that fuses nothing: branch b becomes output layer b (the main output is branch
-// 0, extra layer b - 1 branch b), so one pass writes every pair's height layer on the grid.
-class LayerStackStage : public tiling::FusionStage {
- public:
-  explicit LayerStackStage(int branches) : branches_(branches) {}
-  std::string name() const override { return "stack"; }
-  tiling::SourceRequest BranchFootprint(const core::Window& out) const override {
-    return {0, out, 0, {}};
-  }
-  int extra_layers() const override { return branches_ - 1; }
-  void Process(std::span<const core::Raster<float>> branches,
-               std::span<const core::Raster<float>> inputs, core::Raster<float>& out,
-               std::span<core::Raster<float>> extra, tiling::Scratch& scratch) const override;
-
- private:
-  int branches_;
-};
-
 }  // namespace sat2dsm::stages::multiview

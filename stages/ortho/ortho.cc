@@ -13,6 +13,7 @@
 #include "core/gdal_io.h"
 #include "core/log.h"
 #include "core/rpc_io.h"
+#include "tiling/layer_stack.h"
 
 namespace sat2dsm::stages::ortho {
 
@@ -182,31 +183,6 @@ void OrthoStage::Process(std::span<const core::Raster<float>> inputs, core::Rast
                    outside_footprint, have.x0);
 }
 
-namespace {
-
-// The bands of a tile as the output layers: band 1 the main output, the others the extra layers
-// (every branch computes exactly the output window: no halo).
-class BandStack : public tiling::FusionStage {
- public:
-  explicit BandStack(int bands) : bands_(bands) {}
-  std::string name() const override { return "ortho_bands"; }
-  tiling::SourceRequest BranchFootprint(const core::Window& out) const override {
-    return {0, out, 0, {}};
-  }
-  int extra_layers() const override { return bands_ - 1; }
-  void Process(std::span<const core::Raster<float>> branches, std::span<const core::Raster<float>>,
-               core::Raster<float>& out, std::span<core::Raster<float>> extra,
-               tiling::Scratch&) const override {
-    out = branches[0];
-    for (size_t k = 1; k < branches.size(); ++k) extra[k - 1] = branches[k];
-  }
-
- private:
-  int bands_;
-};
-
-}  // namespace
-
 core::Result<OrthoSetup> PrepareOrtho(const OrthoOptions& o, const tiling::EngineOptions& eo) {
   core::Status st = o.Validate();
   if (!st.ok()) return st;
@@ -311,7 +287,7 @@ core::Result<OrthoSetup> PrepareOrtho(const OrthoOptions& o, const tiling::Engin
     g.image_source = setup.engine->AddSource(std::move(s).value());
     setup.band_stages.push_back(std::make_unique<OrthoStage>(std::move(g), o.resampling));
   }
-  if (bands > 1) setup.stack = std::make_unique<BandStack>(bands);
+  if (bands > 1) setup.stack = std::make_unique<tiling::LayerStack>(bands, "ortho_bands");
   setup.stage = std::make_unique<OrthoStage>(std::move(geo), o.resampling);
   return setup;
 }
