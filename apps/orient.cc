@@ -19,6 +19,7 @@ void RegisterOrientCommand(CLI::App& app, CommandContext& ctx) {
     std::string out, model = "shift", features = "sift", loss = "huber", gauge = "reference";
     std::string reference, on_weak_view = "exclude", registration_loss = "truncated-lsq";
     std::string pairs;
+    bool no_progress = false;
     orientation::OrientOptions o;
   };
   auto a = std::make_shared<Args>();
@@ -104,6 +105,7 @@ void RegisterOrientCommand(CLI::App& app, CommandContext& ctx) {
       ->capture_default_str();
   sub->add_option("--prior-height", t.prior_height,
                   "expected mean scene height, metres (default: the RPC height offset)");
+  sub->add_flag("--no-progress", a->no_progress, "no progress bar or progress log lines");
 
   SetRunner(sub, ctx, [a] {
     orientation::OrientOptions o = a->o;
@@ -113,6 +115,7 @@ void RegisterOrientCommand(CLI::App& app, CommandContext& ctx) {
     o.bundle.gauge = orientation::ParseGauge(a->gauge, "--gauge");
     o.bundle.on_weak_view = orientation::ParseWeakViewPolicy(a->on_weak_view, "--on-weak-view");
     o.reference = a->reference;
+    o.progress = !a->no_progress;
     if (!a->pairs.empty()) {
       core::Result<std::vector<std::pair<int, int>>> pairs =
           orientation::ParsePairList(a->pairs, static_cast<int>(a->images.size()), "--pairs");

@@ -97,6 +97,18 @@ void DeclareRunKeys(core::ConfigSchema& s, RunConfig& c) {
         "visibility test tolerance, metres (0: off)", AtLeast(0));
   s.Add("matching.min_confidence", &o.pair.min_confidence, "SGM peak-ratio threshold 0..1 (0: off)",
         AtLeast(0));
+  s.Add("matching.lr_max_diff", &o.pair.sgm.lr_max_diff,
+        "left-right check tolerance, pixels (-1: no check)");
+  s.Add("matching.confidence_radius_px", &o.pair.confidence_radius_px,
+        "matching.min_confidence applies only this close to a disparity step, epipolar pixels "
+        "(0: everywhere)",
+        [](int v) { return v >= 0 ? "" : std::string("must be 0 or more"); });
+  s.Add("matching.edge_band_px", &o.pair.edge_band_px,
+        "disparities this close to a step down of more than 2 m are dropped, epipolar pixels "
+        "(0: off)",
+        [](int v) { return v >= 0 ? "" : std::string("must be 0 or more"); });
+  s.Add("matching.edge_both_sides", &c.edge_both_sides,
+        "matching.edge_band_px on both sides of a step (false: the occluded side only)");
   s.Add("matching.cell_spread_m", &o.pair.cell_spread_m,
         "points spreading more than this in a cell take their upper quantile (0: median)",
         AtLeast(0));
@@ -132,8 +144,10 @@ void FinishRunConfig(RunConfig& c) {
   o.orient.bundle.model =
       c.model == "affine" ? orientation::BiasModel::kAffine : orientation::BiasModel::kShift;
   o.pair.sgm.num_paths = c.sgm_paths;
+  o.pair.edge_occluded_side_only = !c.edge_both_sides;
   c.engine.tile_size = c.tile_size;
   c.engine.no_progress = !c.progress;
+  o.orient.progress = c.progress;
 }
 
 namespace {

@@ -24,6 +24,7 @@ struct RunConfig {
   std::vector<double> aoi_utm, aoi_lonlat, angle_range = {10, 30}, height_range;
   std::string fusion = "adaptive", feature = "sift", model = "shift";
   int sgm_paths = 8;
+  bool edge_both_sides = false;
   // Multi-view tracks by default: pairwise tie points leave each image's along-epipolar shift
   // free (on the Pleiades triplet the pair DSMs sat at +2.05 / -1.96 / +0.06 m from the peer's,
   // with 1 px tracks at +0.56 / +0.53 / +0.57 m: one consistent offset the registration removes).

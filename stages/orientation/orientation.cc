@@ -5,6 +5,7 @@
 #include <fmt/ranges.h>
 #include <tbb/parallel_for.h>
 #include <tbb/task_arena.h>
+#include <unistd.h>
 
 #include <chrono>
 #include <filesystem>
@@ -19,6 +20,7 @@
 #include "core/log.h"
 #include "core/rpc_fit.h"
 #include "core/rpc_io.h"
+#include "tiling/progress.h"
 
 namespace sat2dsm::orientation {
 namespace {
@@ -344,6 +346,8 @@ OrientResult Orient(const std::vector<std::string>& images, const OrientOptions&
     // One pair per task; each task opens its own GDAL handles (a dataset is not safe to read
     // from two threads at once). Pairs are independent, so the result is the same for any
     // number of threads.
+    tiling::Progress progress("orientation tie points", static_cast<int64_t>(jobs.size()),
+                              isatty(2) != 0, options.progress, "pairs");
     tbb::task_arena arena(options.threads > 0 ? options.threads : tbb::task_arena::automatic);
     arena.execute([&] {
       tbb::parallel_for(size_t{0}, jobs.size(), [&](size_t k) {
@@ -359,8 +363,10 @@ OrientResult Orient(const std::vector<std::string>& images, const OrientOptions&
                       r.stems[i], r.stems[j], p.matches.size(), p.windows_matched, p.windows,
                       p.median_cross_px, p.seconds);
         r.pairs[k] = std::move(p);
+        progress.Tick();
       });
     });
+    progress.Finish();
     r.tie_point_seconds = Seconds(t0);
 
     std::vector<ViewInput> views;

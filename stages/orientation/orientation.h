@@ -39,6 +39,9 @@ struct OrientOptions {
   // Worker threads for the tie points (pairs are matched in parallel, one pair per task; the
   // result does not depend on it); 0 = all cores.
   int threads = 0;
+  // A progress bar over the pairs' tie points on a terminal (pairs done, pairs/s, ETA), log lines
+  // every 10% or 30 s otherwise; false prints only the per-pair lines.
+  bool progress = false;
 
   core::Status Validate() const;
   nlohmann::json ToJson() const;

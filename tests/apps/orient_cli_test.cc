@@ -1,7 +1,7 @@
-// sat2dsm orient on the real Pleiades pair: exit code, printed summary, .RPB per image and
-// orientation.json; registration of a DSM made with an earlier orientation (--orientation, --dsm);
-// usage errors with clear messages. Issue 7's end-to-end chains on simulated scenes:
-// end_to_end_test.cc.
+// sat2dsm orient on the real Pleiades pair: exit code, printed summary, progress lines, .RPB per
+// image and orientation.json; registration of a DSM made with an earlier orientation
+// (--orientation, --dsm); usage errors with clear messages. Issue 7's end-to-end chains on
+// simulated scenes: end_to_end_test.cc.
 #include <gtest/gtest.h>
 
 #include <filesystem>
@@ -32,6 +32,9 @@ TEST(OrientCli, WritesRpbAndJsonForThePair) {
       RunCli("orient " + a + " " + b + " --out " + out.path() + " --features orb --grid 2");
   ASSERT_EQ(r.exit_code, 0) << r.out;
   EXPECT_NE(r.out.find("reference: img_01"), std::string::npos) << r.out;
+  // Not a terminal: the tie points' progress as log lines, the last one with the total time.
+  EXPECT_NE(r.out.find("orientation tie points: 1/1 pairs"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("done in"), std::string::npos) << r.out;
   EXPECT_TRUE(std::filesystem::exists(out / "img_01.RPB"));
   EXPECT_TRUE(std::filesystem::exists(out / "img_02.RPB"));
   std::ifstream f(out / "orientation.json");
@@ -45,8 +48,9 @@ TEST(OrientCli, WritesRpbAndJsonForThePair) {
   // The same pair named by --pairs (either order): the same tie points.
   testing::TempDir out2;
   const testing::CommandResult p = RunCli("orient " + a + " " + b + " --out " + out2.path() +
-                                          " --features orb --grid 2 --pairs 2-1");
+                                          " --features orb --grid 2 --pairs 2-1 --no-progress");
   ASSERT_EQ(p.exit_code, 0) << p.out;
+  EXPECT_EQ(p.out.find("orientation tie points"), std::string::npos) << p.out;
   std::ifstream f2(out2 / "orientation.json");
   const nlohmann::json j2 = nlohmann::json::parse(f2);
   EXPECT_EQ(j2["parameters"]["pairs"], nlohmann::json::parse("[[0, 1]]"));
