@@ -72,11 +72,11 @@ matching:
   # visibility test tolerance, metres (0: off)
   visibility_tolerance_m: 1
   # SGM peak-ratio threshold 0..1 (0: off)
-  min_confidence: 0
+  min_confidence: 0.45
   # left-right check tolerance, pixels (-1: no check)
   lr_max_diff: 1
   # matching.min_confidence applies only this close to a disparity step, epipolar pixels (0: everywhere)
-  confidence_radius_px: 0
+  confidence_radius_px: 4
   # disparities this close to a step down of more than 2 m are dropped, epipolar pixels (0: off)
   edge_band_px: 0
   # matching.edge_band_px on both sides of a step (false: the occluded side only)

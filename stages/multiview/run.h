@@ -31,6 +31,15 @@
 
 namespace sat2dsm::stages::multiview {
 
+// DsmOptions' defaults with run's confidence filter near steps (RunOptions::pair).
+inline dsm::DsmOptions StrictPairOptions() {
+  dsm::DsmOptions d;
+  d.min_confidence = 0.45;
+  d.confidence_radius_px = 4;
+  d.sgm.aggregation_halo = 64;
+  return d;
+}
+
 struct RunOptions {
   std::vector<std::string> images;  // two or more images with RPCs
   std::string out_dir;              // the run's folder (created; see README "run outputs")
@@ -69,7 +78,11 @@ struct RunOptions {
   double height_margin_m = 15.0;
   double height_margin_fraction = 0.2;
   orientation::OrientOptions orient;  // tie points, bundle (track merging on), registration
-  dsm::DsmOptions pair;               // per-pair matching/triangulation settings (no fill)
+  // Per-pair matching/triangulation settings (no fill). Stricter than `dsm`'s own defaults: a
+  // disparity whose SGM confidence is below 0.45 within 4 epipolar pixels of a height step (the
+  // shadowed and occluded strips beside walls, where the roof's disparity spreads over the
+  // ground) is dropped, since the other pairs and the hole fill cover its cell (README, Run).
+  dsm::DsmOptions pair = StrictPairOptions();
 
   core::Status Validate() const;
 };

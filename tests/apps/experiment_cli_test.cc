@@ -9,6 +9,7 @@
 #include <nlohmann/json.hpp>
 #include <sstream>
 
+#include "tests/apps/browser.h"
 #include "tests/apps/run_scene.h"
 #include "tests/pixel_bits.h"
 #include "tests/test_support.h"
@@ -90,18 +91,24 @@ TEST(ExperimentCli, PerKDsmsAreTheRunsOfThoseK) {
     EXPECT_DOUBLE_EQ(row["within_1m"].get<double>(), acc["completeness_1m"].get<double>());
   }
 
-  // Against the simulator's truth: K = 2 adaptive is the README's main job (rmse 1.433 m,
-  // nmad 0.329 m, 84.0% within 1 m); K = 1 median is the best pair alone (measured 1.399 m,
-  // 0.376 m). The adaptive median is below the median in NMAD at both K (measured 0.332 vs
-  // 0.376 m at K = 1, 0.329 vs 0.381 m at K = 2); on this scene the second pair does not lower
-  // the RMSE (1.445 m median at K = 2).
+  // Against the simulator's truth: K = 2 adaptive is the README's main job (rmse 1.161 m,
+  // nmad 0.316 m, 82.1% within 1 m); K = 1 median is the best pair alone (measured 1.053 m,
+  // 0.349 m). The adaptive median is below the median in NMAD at both K (measured 0.306 vs
+  // 0.349 m at K = 1, 0.316 vs 0.361 m at K = 2); on this scene the second pair does not lower
+  // the RMSE (1.129 m median at K = 2). Before run's confidence filter near steps: 1.433 /
+  // 0.329 m / 84.0% and 1.399 / 0.376 m.
   const nlohmann::json t = ReadJson(study + "/table.json");
+  for (const nlohmann::json& row : t["rows"])
+    std::printf("K = %d %s %s: rmse %.3f nmad %.3f within 1 m %.1f%%\n", row["k"].get<int>(),
+                row["fusion"].get<std::string>().c_str(),
+                row["selection"].get<std::string>().c_str(), row["rmse_m"].get<double>(),
+                row["nmad_m"].get<double>(), 100 * row["within_1m"].get<double>());
   const nlohmann::json& k2 = Row(t, 2, "adaptive", "learned");
-  EXPECT_NEAR(k2["rmse_m"].get<double>(), 1.433, 0.05);
-  EXPECT_NEAR(k2["nmad_m"].get<double>(), 0.329, 0.03);
-  EXPECT_NEAR(k2["within_1m"].get<double>(), 0.840, 0.01);
-  EXPECT_NEAR(Row(t, 1, "median", "learned")["rmse_m"].get<double>(), 1.399, 0.05);
-  EXPECT_NEAR(Row(t, 1, "median", "learned")["nmad_m"].get<double>(), 0.376, 0.03);
+  EXPECT_NEAR(k2["rmse_m"].get<double>(), 1.161, 0.05);
+  EXPECT_NEAR(k2["nmad_m"].get<double>(), 0.316, 0.03);
+  EXPECT_NEAR(k2["within_1m"].get<double>(), 0.821, 0.01);
+  EXPECT_NEAR(Row(t, 1, "median", "learned")["rmse_m"].get<double>(), 1.053, 0.05);
+  EXPECT_NEAR(Row(t, 1, "median", "learned")["nmad_m"].get<double>(), 0.349, 0.03);
   for (const int k : {1, 2})
     EXPECT_LT(Row(t, k, "adaptive", "learned")["nmad_m"].get<double>() + 0.03,
               Row(t, k, "median", "learned")["nmad_m"].get<double>())
@@ -127,6 +134,25 @@ TEST(ExperimentCli, PerKDsmsAreTheRunsOfThoseK) {
   EXPECT_GE(table_rows, 8u);
   EXPECT_NE(html.find("One DSM of the study: " + study + "/learned/dsm_k01_median.tif"),
             std::string::npos);
+  // The page in a real browser: no script or load error, the figure and the table in the DOM it
+  // built, a screenshot that is not blank.
+  if (fs::exists(testing::kChromium)) {
+    const testing::RenderedPage p = testing::RenderInChromium(study + "/report.html", out.path());
+    EXPECT_EQ(p.log.find("Uncaught"), std::string::npos) << p.log;
+    EXPECT_EQ(p.log.find(":CONSOLE"), std::string::npos) << p.log;
+    EXPECT_EQ(p.log.find("ERR_"), std::string::npos) << p.log;
+    EXPECT_NE(p.dom.find("<h2>RMSE against the number of images fused</h2>"), std::string::npos);
+    EXPECT_EQ(testing::CountOf(p.dom, "<polyline"), 4);
+    EXPECT_GE(testing::CountOf(p.dom, "<tr><td>"), 8);
+    // Figure 5 and the best DSM's run sections (error map colour bar, histogram, pair graph,
+    // time bars): measured 7.
+    EXPECT_EQ(testing::CountOf(p.dom, "<svg"), 7);
+    // Not blank. Measured: grey stddev 48.8, 504 colours (5 bits a channel); margins a third.
+    ASSERT_TRUE(p.screenshot) << p.log;
+    EXPECT_EQ(p.width, 1280);
+    EXPECT_GT(p.grey_stddev, 32);
+    EXPECT_GT(p.colours, 336u);
+  }
 
   // table.csv: a header and one line per DSM.
   std::ifstream csv(study + "/table.csv");

@@ -7,6 +7,9 @@
 #include <algorithm>
 #include <cmath>
 #include <filesystem>
+#include <set>
+#include <sstream>
+#include <string>
 #include <vector>
 
 #include "core/gdal_io.h"
@@ -85,12 +88,25 @@ TEST(RunBandsCli, RgbMatchedOnItsLuminanceEqualsTheGreyRun) {
   const std::string common = "--resolution 0.5 --lidar-sample " + s.path("truth_sample.tif") +
                              " --no-progress --memory-budget 1G --threads 2 --out ";
   const std::string grey = dir / "grey", rgb = dir / "rgbrun";
-  testing::CommandResult r = testing::RunCli("run " + s.images() + common + grey);
+  const testing::CommandResult gr = testing::RunCli("run " + s.images() + common + grey);
+  ASSERT_EQ(gr.exit_code, 0) << gr.out;
+  const testing::CommandResult r = testing::RunCli("run " + rgb_images + common + rgb);
   ASSERT_EQ(r.exit_code, 0) << r.out;
-  r = testing::RunCli("run " + rgb_images + common + rgb);
-  ASSERT_EQ(r.exit_code, 0) << r.out;
-  // The same pairs are chosen.
-  EXPECT_NE(r.out.find("2 pairs fused (img_02-img_03, img_02-img_04)"), std::string::npos) << r.out;
+  // The same two pairs are chosen (their sample RMSEs are close, so the order may swap; the
+  // fusion of two does not depend on it). Measured: img_02-img_03 and img_02-img_04.
+  auto fused_pairs = [](const std::string& out) {
+    const size_t at = out.find("2 pairs fused (");
+    if (at == std::string::npos) return std::set<std::string>{};
+    const size_t from = at + 15, to = out.find(')', from);
+    std::set<std::string> names;
+    std::stringstream list(out.substr(from, to - from));
+    for (std::string name; std::getline(list, name, ',');)
+      names.insert(name.substr(name.find_first_not_of(' ')));
+    return names;
+  };
+  const std::set<std::string> grey_pairs = fused_pairs(gr.out);
+  EXPECT_EQ(grey_pairs.size(), 2u) << gr.out;
+  EXPECT_EQ(fused_pairs(r.out), grey_pairs) << r.out;
 
   const Diff z = Compare(rgb + "/dsm.tif", 1, grey + "/dsm.tif", 1, 1.0);
   const evaluation::EvaluateOptions eo;
@@ -108,13 +124,14 @@ TEST(RunBandsCli, RgbMatchedOnItsLuminanceEqualsTheGreyRun) {
       ac.rmse, ag.rmse, ac.nmad, ag.nmad);
   // The luminance is the grey value to within 0.5 DN (the UInt16 rounding of the bands), which
   // moves tie points and the registration slightly: the two DSMs are not identical but equally
-  // accurate. Measured: |dz| median 0.080 m, p99 2.42 m (building edges), 1.7% of the cells valid
-  // in one only; rmse 1.467 vs 1.433 m, nmad 0.329 vs 0.329 m. Margins: 0.04 m, 1 m, 1 point,
-  // 0.04 m, 0.01 m.
-  EXPECT_LT(z.median, 0.12);
-  EXPECT_LT(z.p99, 3.5);
-  EXPECT_LT(static_cast<double>(z.only_one), 0.027 * static_cast<double>(z.common));
-  EXPECT_LT(ac.rmse, ag.rmse + 0.075);
+  // accurate. Measured: |dz| median 0.056 m, p99 1.40 m (building edges), 2.4% of the cells valid
+  // in one only; rmse 1.160 vs 1.161 m, nmad 0.310 vs 0.316 m (before run's confidence filter
+  // near steps: 0.080 m, 2.42 m, 1.7%, 1.467 vs 1.433 m). Margins: 0.04 m, 1 m, 1 point, 0.04 m,
+  // 0.01 m.
+  EXPECT_LT(z.median, 0.096);
+  EXPECT_LT(z.p99, 2.4);
+  EXPECT_LT(static_cast<double>(z.only_one), 0.034 * static_cast<double>(z.common));
+  EXPECT_LT(ac.rmse, ag.rmse + 0.04);
   EXPECT_NEAR(ac.nmad, ag.nmad, 0.01);
 
   // The orthophoto keeps the three bands: on one DSM and one geometry, band k is gain_k / gain_1

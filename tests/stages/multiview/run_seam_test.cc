@@ -105,8 +105,8 @@ void Suite(fusion::FusionMethod method, bool negative) {
   std::printf("without the fusion halo: %lld of %lld cells differ (max |diff| %.3f)\n",
               static_cast<long long>(c.differing), static_cast<long long>(c.pixels),
               c.max_abs_diff);
-  // Measured: 2632 of the 543632 dsm and count cells differ (max 1.95 m); the bound leaves a
-  // factor 2.6.
+  // Measured: 2612 of the 543632 dsm and count cells differ (max 3.74 m; 2632 before run's
+  // confidence filter near steps); the bound leaves a factor 2.6.
   EXPECT_GT(c.differing, 1000);
 }
 
