@@ -108,10 +108,13 @@ nlohmann::json RunReport::ToJson() const {
   j["wall_seconds"] = wall_seconds;
   j["tiles_per_second"] = wall_seconds > 0 ? static_cast<double>(tiles) / wall_seconds : 0.0;
   j["peak_rss_bytes"] = peak_rss_bytes;
-  j["memory"] = {
-      {"budget_bytes", memory.budget},           {"block_cache_bytes", memory.block_cache},
-      {"gdal_cache_bytes", memory.gdal_cache},   {"tile_bytes", memory.tile_bytes},
-      {"working_set_bytes", memory.working_set}, {"tiles_in_flight_max", memory.tokens}};
+  j["memory"] = {{"budget_bytes", memory.budget},
+                 {"block_cache_bytes", memory.block_cache},
+                 {"gdal_cache_bytes", memory.gdal_cache},
+                 {"tile_bytes", memory.tile_bytes},
+                 {"working_set_bytes", memory.working_set},
+                 {"tiles_in_flight_max", memory.tokens},
+                 {"thread_scratch_bytes", memory.thread_scratch}};
   j["cache"] = {{"hits", cache.hits},
                 {"cold_hits", cache.cold_hits},
                 {"misses", cache.misses},
@@ -306,6 +309,7 @@ core::Result<RunReport> Engine::RunLayers(const Pipeline& pipeline, const Output
   std::vector<core::Window> needed(static_cast<size_t>(n)), branch(static_cast<size_t>(n));
   std::vector<std::vector<SourceRequest>> requests(static_cast<size_t>(n) * nr);
   size_t tile_bytes = 0;
+  std::map<std::string, size_t> thread_scratch;  // per stage name: the largest per thread
   int64_t halo = 0;
   for (int64_t id = 0; id < n; ++id) {
     const Tile t = tiles.At(id);
@@ -332,6 +336,10 @@ core::Result<RunReport> Engine::RunLayers(const Pipeline& pipeline, const Output
       }
       bytes +=
           is_fusion ? pipeline.fusion->ScratchBytes(w) : pipeline.branches[b]->ScratchBytes(bw);
+      if (!is_fusion) {
+        size_t& t = thread_scratch[name];
+        t = std::max(t, pipeline.branches[b]->ThreadScratchBytes(bw));
+      }
     }
     tile_bytes = std::max(tile_bytes, bytes);
   }
@@ -361,9 +369,11 @@ core::Result<RunReport> Engine::RunLayers(const Pipeline& pipeline, const Output
   const int64_t band_px = std::min(grid.width, band_tiles * options_.tile_size);
   const size_t writer_bytes = 2 * static_cast<size_t>((band_px + kOutBlock - 1) / kOutBlock + 1) *
                               static_cast<size_t>(kOutBlock * kOutBlock) * sizeof(float);
+  size_t thread_bytes = 0;
+  for (const auto& [name, bytes] : thread_scratch) thread_bytes += bytes;
   core::Result<MemoryPlan> plan =
       PlanMemory(options_.memory_budget, tile_bytes, writer_bytes,
-                 4 * static_cast<size_t>(threads + 1) * block_bytes, threads);
+                 4 * static_cast<size_t>(threads + 1) * block_bytes, threads, thread_bytes);
   if (!plan.ok()) return plan.status();
   // A cache larger than the blocks the tiles in flight can still reuse only keeps dead blocks:
   // in band order a block is reused within a band row and by the next one, so cap the cache at
@@ -383,10 +393,10 @@ core::Result<RunReport> Engine::RunLayers(const Pipeline& pipeline, const Output
   GDALSetCacheMax64(static_cast<GIntBig>(plan->gdal_cache));
   core::LogInfo(options_.label,
                 "{} tiles of {} px (halo {} px, bands of {} tiles) on {} threads; budget {}: "
-                "cache {}, {} tiles in flight x {}, GDAL cache {}",
+                "cache {}, {} tiles in flight x {}, GDAL cache {}, threads' scratch {}",
                 n, options_.tile_size, halo, band_tiles, threads, FormatBytes(plan->budget),
                 FormatBytes(plan->block_cache), plan->tokens, FormatBytes(plan->tile_bytes),
-                FormatBytes(plan->gdal_cache));
+                FormatBytes(plan->gdal_cache), FormatBytes(plan->thread_scratch));
 
   // Clocks: "read", each branch step ("<stage>" or "<stage>/<step>"), fusion, grid stages, write.
   std::vector<std::string> clock_names = {"read"};

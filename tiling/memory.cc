@@ -81,22 +81,26 @@ size_t PeakRssBytes() { return StatusField("VmHWM"); }
 size_t CurrentRssBytes() { return StatusField("VmRSS"); }
 
 core::Result<MemoryPlan> PlanMemory(size_t budget, size_t tile_bytes, size_t writer_row_bytes,
-                                    size_t min_cache_bytes, int threads) {
+                                    size_t min_cache_bytes, int threads, size_t thread_bytes) {
   MemoryPlan p;
   p.budget = budget;
   p.tile_bytes = std::max<size_t>(tile_bytes, 1);
+  p.thread_scratch = static_cast<size_t>(std::max(threads, 1)) * thread_bytes;
   constexpr size_t kMiB = 1024 * 1024;
   // GDAL's cache only serves the streaming writer (and the COG copy): sources bypass it (see
   // RasterSource). Bigger would just fill with written blocks and make RSS grow with the scene.
   p.gdal_cache = std::clamp<size_t>(writer_row_bytes + 8 * kMiB, kMinGdalCacheBytes,
                                     std::max<size_t>(budget / 8, kMinGdalCacheBytes));
-  if (budget <= p.gdal_cache + min_cache_bytes + p.tile_bytes)
+  if (budget <= p.gdal_cache + min_cache_bytes + p.tile_bytes + p.thread_scratch)
     return core::Status::Failure(fmt::format(
-        "--memory-budget {} is too small: one tile needs {}, the caches at least {}; raise "
-        "--memory-budget or lower --tile-size",
-        FormatBytes(budget), FormatBytes(p.tile_bytes),
-        FormatBytes(p.gdal_cache + min_cache_bytes)));
-  const size_t left = budget - p.gdal_cache;
+        "--memory-budget {} is too small: one tile needs {}, the caches at least {}{}; raise "
+        "--memory-budget or lower --tile-size{}",
+        FormatBytes(budget), FormatBytes(p.tile_bytes), FormatBytes(p.gdal_cache + min_cache_bytes),
+        p.thread_scratch ? fmt::format(", the threads' scratch {} ({} per thread)",
+                                       FormatBytes(p.thread_scratch), FormatBytes(thread_bytes))
+                         : std::string(),
+        p.thread_scratch ? " or --threads" : ""));
+  const size_t left = budget - p.gdal_cache - p.thread_scratch;
   const size_t want = static_cast<size_t>(2 * std::max(threads, 1) + 1);
   const size_t fit = std::max<size_t>(1, (left - min_cache_bytes) / 2 / p.tile_bytes);
   p.tokens = static_cast<int>(std::min(want, fit));

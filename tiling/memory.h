@@ -23,17 +23,20 @@ size_t PeakRssBytes();
 size_t CurrentRssBytes();
 
 // How a run spends its budget. Everything the engine allocates per tile is covered by
-// tile_bytes * tokens; the fixed part of the process (code, GDAL/PROJ state, thread stacks) is
-// not in the budget and is measured by the benchmark.
+// tile_bytes * tokens, the stages' per-thread scratch by thread_scratch; the fixed part of the
+// process (code, GDAL/PROJ state, thread stacks) is not in the budget and is measured by the
+// benchmark.
 struct MemoryPlan {
-  size_t budget = 0;       // --memory-budget
-  size_t gdal_cache = 0;   // GDAL's own block cache (misaligned reads, the COG step) and the
-                           // streaming writer's partly filled blocks
-  size_t block_cache = 0;  // our BlockCache budget
-  size_t tile_bytes = 0;   // the largest tile's working set (inputs, outputs, scratch)
-  int tokens = 0;          // tiles in flight at most
-  size_t working_set = 0;  // bytes of the blocks three consecutive tile rows of a band read (the
-                           // block cache is capped to it: more would only hold dead blocks)
+  size_t budget = 0;          // --memory-budget
+  size_t gdal_cache = 0;      // GDAL's own block cache (misaligned reads, the COG step) and the
+                              // streaming writer's partly filled blocks
+  size_t block_cache = 0;     // our BlockCache budget
+  size_t tile_bytes = 0;      // the largest tile's working set (inputs, outputs, scratch)
+  int tokens = 0;             // tiles in flight at most
+  size_t thread_scratch = 0;  // the stages' per-thread scratch of all worker threads, held for
+                              // the run (SourceStage::ThreadScratchBytes times the threads)
+  size_t working_set = 0;     // bytes of the blocks three consecutive tile rows of a band read (the
+                              // block cache is capped to it: more would only hold dead blocks)
 };
 
 // The least GDAL block cache any plan assigns (PlanMemory's floor).
@@ -56,10 +59,10 @@ class GdalCacheLimit {
 
 // Splits `budget`: GDAL's cache gets what the writer holds (`writer_row_bytes`: the partly
 // filled output blocks of the tiles in flight) plus 8 MiB (at least 16 MiB, at most 1/8 of the
-// budget); up to 2 * threads + 1 tiles in
+// budget); each thread its `thread_bytes` of stage scratch; up to 2 * threads + 1 tiles in
 // flight, but no more than half of what is left; the block cache gets the rest. Errors say how much
 // is missing and what to change (--memory-budget, --tile-size, --threads).
 core::Result<MemoryPlan> PlanMemory(size_t budget, size_t tile_bytes, size_t writer_row_bytes,
-                                    size_t min_cache_bytes, int threads);
+                                    size_t min_cache_bytes, int threads, size_t thread_bytes = 0);
 
 }  // namespace sat2dsm::tiling

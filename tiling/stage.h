@@ -128,8 +128,15 @@ class SourceStage {
   virtual void Process(std::span<const core::Raster<float>> inputs, core::Raster<float>& out,
                        Scratch& scratch) const = 0;
   // Bytes of scratch memory Process needs for an output window (for the memory plan); for a
-  // stage in steps, including the state a window holds between its steps.
+  // stage in steps, including the state a window holds between its steps. Held per tile in
+  // flight.
   virtual size_t ScratchBytes(const core::Window& out) const { return 0; }
+  // Bytes of per-thread Scratch objects the stage keeps after processing `out` (buffers that are
+  // grown and never shrunk, e.g. a matcher's volumes): held for the whole run by every worker
+  // thread, whatever the number of tiles in flight. Stages of one name() share them (one object
+  // per thread for all branches of that stage), so the memory plan reserves, per stage name, the
+  // threads times the largest value over the tiles and branches.
+  virtual size_t ThreadScratchBytes(const core::Window& out) const { return 0; }
 
   // A stage may be computed in steps (e.g. epipolar resampling -> matching -> triangulation):
   // the engine runs each step as its own flow-graph node, so the branches of a tile can be at

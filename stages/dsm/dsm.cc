@@ -671,24 +671,52 @@ std::vector<tiling::SourceRequest> PairDsmStage::Footprint(const core::Window& o
   return {a, b};
 }
 
-size_t PairDsmStage::ScratchBytes(const core::Window& out) const {
-  // Per piece, the state it holds between the steps (the pieces of a window are at a step
-  // together): epipolar pair, masks, disparity. Once, for the largest piece (per-thread scratch
-  // reused piece after piece): its points and SGM's jagged volumes (pyramid-narrowed ranges of
-  // about 16 + 2 * refine_radius disparities per pixel, costs and sums) over the left window.
-  const int64_t halo = sgm::HaloPixels(plan_.sgm);
-  const size_t range = static_cast<size_t>(plan_.sgm.dmax - plan_.sgm.dmin + 1);
-  const size_t per_px_d = 32 + 2 * static_cast<size_t>(plan_.sgm.refine_radius);
-  size_t state = 0, working = 0;
+std::vector<PairDsmStage::TileGeometry> PairDsmStage::SeenPieces(const core::Window& out) const {
+  std::vector<TileGeometry> seen;
   for (const core::Window& piece : BlockPieces(out)) {
-    const size_t w = static_cast<size_t>(piece.width + 2 * (halo + vis_margin_) + 16);
-    const size_t h = static_cast<size_t>(piece.height + 2 * (halo + vis_margin_) + 16);
-    const size_t px = w * h;
-    state += px * (2 * sizeof(float) + 16) + (w + range) * h * sizeof(float);
-    working = std::max(working,
-                       px * 24 + px * per_px_d * 3 + 8 * w * 3 * per_px_d * sizeof(uint16_t) * 16);
+    try {
+      TileGeometry g = Geometry(piece);
+      if (g.seen) seen.push_back(std::move(g));
+    } catch (const std::exception&) {
+      // Process recomputes the geometry and reports the error as a tile error.
+    }
   }
-  return state + working;
+  return seen;
+}
+
+size_t PairDsmStage::ScratchBytes(const core::Window& out) const {
+  // The state the pieces of a window hold between the steps (the pieces of a window are at a
+  // step together), from their geometry: both epipolar images (float) and their masks (uint8),
+  // the disparities (and confidences) over the left window plus the filters' context.
+  size_t state = 0;
+  for (const TileGeometry& g : SeenPieces(out)) {
+    const size_t disp =
+        static_cast<size_t>(g.left_out.Expanded(DisparityContext()).Intersect(g.sgm.left).area());
+    state += static_cast<size_t>(g.sgm.left.area() + g.sgm.right.area()) * (sizeof(float) + 1) +
+             disp * sizeof(float) * (options_.min_confidence > 0 ? 2 : 1);
+  }
+  return state;
+}
+
+size_t PairDsmStage::ThreadScratchBytes(const core::Window& out) const {
+  // Per thread, shared by every pair stage (MatcherScratch, scratch.Doubles): SGM's context for
+  // the largest piece (sgm::MatchBytesBound) and triangulation's points, at most one per left
+  // pixel: x, y, h (24 bytes) and the rasterisation's cells, positions, own and kept copies
+  // (16 bytes each).
+  size_t most = 0;
+  for (const TileGeometry& g : SeenPieces(out))
+    most = std::max(most, sgm::MatchBytesBound(plan_.sgm, g.sgm.left.width, g.sgm.left.height,
+                                               g.sgm.right.width) +
+                              static_cast<size_t>(g.left_out.area()) * (24 + 4 * 16));
+  return most;
+}
+
+sgm::SgmContext& PairDsmStage::MatcherScratch(tiling::Scratch& scratch) {
+  // One per thread for all pair stages (owner: this function), not one per stage: a run of K
+  // pairs would otherwise keep K contexts per thread, each grown to its largest tile.
+  static const int kOwner = 0;
+  return scratch.Object<sgm::SgmContext>(&kOwner,
+                                         [] { return std::make_unique<sgm::SgmContext>(); });
 }
 
 // One rectification block's part of an output window on its way through the steps.
@@ -796,8 +824,7 @@ void PairDsmStage::Match(Piece& p, tiling::Scratch& scratch) const {
   p.disp = core::Raster<float>(p.g.left_out.Expanded(DisparityContext()).Intersect(p.g.sgm.left));
   {
     CpuTimer t(ns_[2]);
-    sgm::SgmContext& ctx =
-        scratch.Object<sgm::SgmContext>(this, [] { return std::make_unique<sgm::SgmContext>(); });
+    sgm::SgmContext& ctx = MatcherScratch(scratch);
     core::Raster<float> conf;
     if (options_.min_confidence > 0) conf = core::Raster<float>(p.disp.window());
     if (core::Status s = sgm::MatchTile(plan_.sgm, p.left, p.right, &p.disp,

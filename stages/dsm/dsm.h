@@ -181,6 +181,9 @@ class PairDsmStage : public tiling::SourceStage {
   void Process(std::span<const core::Raster<float>> inputs, core::Raster<float>& out,
                tiling::Scratch& scratch) const override;
   size_t ScratchBytes(const core::Window& out) const override;
+  size_t ThreadScratchBytes(const core::Window& out) const override;
+  // The SGM context of the thread that owns `scratch`, shared by all pair stages.
+  static sgm::SgmContext& MatcherScratch(tiling::Scratch& scratch);
   static constexpr int kSteps = 3;
   int steps() const override { return kSteps; }
   std::string step_name(int k) const override;
@@ -211,6 +214,8 @@ class PairDsmStage : public tiling::SourceStage {
     std::vector<double>&x, &y, &h;
   };
   TileGeometry GeometryWith(const core::Window& out, const tiling::CrsTransform& lonlat) const;
+  // The geometry of each piece of `out` seen by both views (the memory plan's figures).
+  std::vector<TileGeometry> SeenPieces(const core::Window& out) const;
   // The steps for one piece.
   void Resample(std::span<const core::Raster<float>> inputs, Piece& p,
                 tiling::Scratch& scratch) const;

@@ -627,6 +627,30 @@ int64_t HaloPixels(const SgmOptions& o) {
   return o.aggregation_halo + (CensusRadius(o) + 1) * scale;
 }
 
+size_t MatchBytesBound(const SgmOptions& o, int64_t left_width, int64_t height,
+                       int64_t right_width) {
+  const size_t w = static_cast<size_t>(std::max<int64_t>(left_width, 0));
+  const size_t h = static_cast<size_t>(std::max<int64_t>(height, 0));
+  const size_t wr = static_cast<size_t>(std::max<int64_t>(right_width, 0));
+  const size_t np = w * h, npr = wr * h;
+  // Disparities per pixel at most (MatchLevel: count = the needed range padded to kLanes).
+  const size_t n = static_cast<size_t>((o.dmax - o.dmin + 1 + kLanes - 1) / kLanes * kLanes);
+  const size_t nd = ForwardDirections(o.num_paths).size();
+  // Jagged volumes: cost (uint8) and forward sums (uint16).
+  const size_t volumes = np * n * 3;
+  // Per left pixel: offset 4, lo 4, count 2, census 8, integer winner 4, costs around it 8,
+  // nodata map 1 (+1 transient), speckle fixed point 2 and runs (at most one per pixel: 16),
+  // level disparities and confidence 12 (MatchTile's rasters).
+  const size_t per_left = np * 62;
+  // Per right pixel: census 8, winners 2, nodata map 1; the pyramid of both images (a third of
+  // the pixels, float).
+  const size_t per_right = npr * 11 + (np + npr) / 3 * sizeof(float) + 64;
+  // Path rings (up to 2 rows per direction with a y step) and one row of summed costs, uint16.
+  const size_t rows = (2 * nd + 1) * (w * n + 2 * w * kernels::kGuard + 64) * sizeof(uint16_t) +
+                      nd * 3 * w * sizeof(uint16_t);
+  return volumes + per_left + per_right + rows;
+}
+
 SgmFootprint Footprint(const SgmOptions& o, const Window& output, int64_t left_width,
                        int64_t left_height, int64_t right_width, int64_t right_height) {
   const int64_t scale = int64_t{1} << o.Levels();

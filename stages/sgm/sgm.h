@@ -71,6 +71,15 @@ SgmFootprint Footprint(const SgmOptions& options, const core::Window& output, in
 // Left-image margin around an output window in pixels (before alignment and clipping).
 int64_t HaloPixels(const SgmOptions& options);
 
+// Upper bound of the memory MatchTile uses for a left window of left_width x height pixels and a
+// right one of right_width x height, bytes: what the SgmContext holds afterwards (every buffer at
+// the full-resolution level with the whole padded range [dmin, dmax] at every pixel, the most a
+// per-pixel range can be; holes in the coarse disparities do get it) plus MatchTile's own
+// pyramid and level rasters. For the memory plan of a stage that matches (a context lives per
+// thread and never shrinks).
+size_t MatchBytesBound(const SgmOptions& options, int64_t left_width, int64_t height,
+                       int64_t right_width);
+
 // Per-thread scratch memory, reused across tiles (allocated once, grown on demand).
 class SgmContext {
  public:

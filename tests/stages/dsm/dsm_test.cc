@@ -18,6 +18,7 @@
 #include "stages/simulation/simulate.h"
 #include "tests/test_support.h"
 #include "tests/tiling/seam_suite.h"
+#include "tiling/block_cache.h"
 
 namespace sat2dsm::stages::dsm {
 namespace {
@@ -437,6 +438,62 @@ TEST(PairDsm, GridPastTheImagesPassesTheSeamSuite) {
   EXPECT_GT(strip, 0);
   EXPECT_EQ(strip_valid, 0);
   EXPECT_GT(static_cast<double>(inside_valid) / inside, 0.5);
+}
+
+// The memory plan against what a thread really keeps: SGM's context (sgm::MatchBytesBound per
+// piece, PairDsmStage::ThreadScratchBytes) is one per thread for all pair stages, so matching
+// a second pair on the same thread's scratch does not add a second context. Before, each stage
+// kept its own per thread and ScratchBytes assumed about 40 disparities per pixel: a `run` tile
+// of 10 pairs held 10 contexts per thread, 5.2 GiB at --memory-budget 4G (bench/RESULTS.md).
+TEST(PairDsm, MemoryPlanCoversTheMatcherScratchOfAllPairStages) {
+  const Scene& s = TinyScene();
+  testing::TempDir out;
+  const DsmOptions o23 = TinyOptions(s, out / "a.tif");
+  DsmOptions o13 = o23;
+  o13.image1 = s.Image(1);
+  const core::Window grid{0, 0, s.plan.truth_width, s.plan.truth_height};
+  tiling::Scratch scratch;  // one thread's, for every stage below
+  tiling::BlockCache cache(size_t{64} << 20);
+  size_t most = 0;
+  for (const auto& [opts, window] :
+       {std::pair{o23, grid}, std::pair{o13, grid}, std::pair{o23, core::Window{64, 64, 64, 64}}}) {
+    DsmSetup setup = std::move(PrepareDsm(opts, Quiet(512, 1))).value();
+    const PairDsmStage& stage = *setup.stage;
+    std::vector<core::Raster<float>> inputs;
+    for (const tiling::SourceRequest& r : stage.Footprint(window)) {
+      const core::Window w = r.window();
+      inputs.push_back(w.empty() ? core::Raster<float>(w)
+                                 : setup.engine->source(r.source).Read(w, cache, r.source));
+    }
+    core::Raster<float> dsm(window);
+    const size_t before = PairDsmStage::MatcherScratch(scratch).peak_bytes();
+    stage.Process(inputs, dsm, scratch);
+    const size_t planned = stage.ThreadScratchBytes(window);
+    const size_t held = PairDsmStage::MatcherScratch(scratch).peak_bytes();
+    most = std::max(most, planned);
+    std::printf("%s / %s %lldx%lld: SGM context %.2f MiB (was %.2f), planned per thread %.2f MiB\n",
+                stage.plan().name1.c_str(), stage.plan().name2.c_str(),
+                static_cast<long long>(window.width), static_cast<long long>(window.height),
+                held / 1048576.0, before / 1048576.0, planned / 1048576.0);
+    EXPECT_LE(held, most) << "a thread holds more than the largest planned context";
+    // Measured: the first window's context (a fresh one, so held = what it needed) 40.7 MiB
+    // against 58.0 MiB planned (1.42x: the full range at every pixel, and triangulation's
+    // points); img_01 / img_03 (range 145 px) then grows the same context to 114.7 MiB, under its
+    // 124.7 MiB.
+    if (before == 0) {
+      EXPECT_LE(planned, held * 1.5);
+    }
+  }
+  // The engine reserves it per thread, outside the tiles in flight, within the budget.
+  DsmSetup setup = std::move(PrepareDsm(o23, Quiet(512, 2))).value();
+  const core::Result<tiling::RunReport> r =
+      setup.engine->Run(setup.pipeline(), setup.plan.grid,
+                        [](const core::Raster<float>&) { return core::Status::Ok(); });
+  ASSERT_TRUE(r.ok()) << r.status().message();
+  const tiling::MemoryPlan& m = r->memory;
+  EXPECT_EQ(m.thread_scratch, 2 * setup.stage->ThreadScratchBytes(
+                                      setup.engine->BranchWindow(setup.pipeline(), grid)));
+  EXPECT_LE(m.gdal_cache + m.block_cache + m.tokens * m.tile_bytes + m.thread_scratch, m.budget);
 }
 
 TEST(PairDsm, BadInputGivesClearErrors) {

@@ -10,6 +10,7 @@
 #include <limits>
 #include <opencv2/calib3d.hpp>
 #include <random>
+#include <tuple>
 #include <type_traits>
 #include <vector>
 
@@ -632,6 +633,35 @@ TEST(SgmFootprint, CoversHaloAlignedAndClipped) {
   const SgmFootprint g = Footprint(o, Window{0, 0, 64, 64}, 100, 90, 100, 90);
   EXPECT_EQ(g.left, (Window{0, 0, 100, 90}));
   EXPECT_EQ(g.right, (Window{0, 0, 100, 90}));
+}
+
+// MatchBytesBound against a fresh context after one MatchTile (capacity bytes, so at least what
+// is resident): never below it, and near it where every pixel gets the whole range (one level,
+// or holes in the coarse disparities), far above it only where the pyramid narrows the ranges.
+TEST(SgmMemory, BoundCoversTheContext) {
+  const SyntheticPair p = MakePair(320, 256, 5);
+  SyntheticPair holes = MakePair(320, 256, 5);
+  const float nan = std::numeric_limits<float>::quiet_NaN();
+  for (int y = 0; y < 256; ++y)  // the right half of the left view is no data
+    for (int x = 160; x < 320; ++x) holes.left(x, y) = nan;
+  const SyntheticPair* const with_holes = &holes;
+  for (const auto& [name, pair, dmax, levels] :
+       {std::tuple{"one level", &p, 40, 0}, std::tuple{"one level, wide", &p, 120, 0},
+        std::tuple{"pyramid", &p, 120, -1}, std::tuple{"pyramid, holes", with_holes, 120, -1}}) {
+    SgmOptions o = Range(0, dmax);
+    o.pyramid_levels = levels;
+    SgmContext ctx;
+    Raster<float> d(pair->left.window());
+    ASSERT_TRUE(MatchTile(o, pair->left, pair->right, &d, nullptr, &ctx).ok());
+    const size_t bound = MatchBytesBound(o, 320, 256, 320);
+    std::printf("%s [0, %d]: context %.2f MiB, bound %.2f MiB (%.2fx)\n", name, dmax,
+                ctx.peak_bytes() / 1048576.0, bound / 1048576.0,
+                static_cast<double>(bound) / static_cast<double>(ctx.peak_bytes()));
+    EXPECT_GE(bound, ctx.peak_bytes()) << name;
+    // Measured: 1.16x and 1.07x at one level; with the pyramid 3.84x on the clean pair (its
+    // narrowed ranges), 1.55x with half the left view no data (full range in the holes).
+    if (levels == 0) EXPECT_LE(bound, ctx.peak_bytes() * 1.25) << name;
+  }
 }
 
 TEST(SgmErrors, BadInputsHaveClearMessages) {
