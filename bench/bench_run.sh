@@ -9,7 +9,7 @@
 #
 # --render simulates the region1 preset at SIZE_M metres into SCENE first (timed the same way;
 # skipped when SCENE/scene.json exists). OUT is the run's --out folder; beside it OUT.time
-# (time -v), OUT.rss.tsv (seconds since start, RSS KiB), OUT.log (stderr, each line prefixed with
+# (time -v), OUT.rss.tsv (seconds since start, RSS KiB, process CPU seconds), OUT.log (stderr, each line prefixed with
 # the seconds since start), OUT.summary.txt (what this script prints; --summarize prints it again
 # from those files without running). Not a test: run by hand; it runs at `nice -n 10`.
 set -euo pipefail
@@ -59,8 +59,9 @@ measure() {
     local tp pid=""; tp=$(pgrep -P "$job" -x time | head -1 || true)
     [[ -n "$tp" ]] && pid=$(pgrep -P "$tp" | head -1 || true)
     if [[ -n "$pid" ]]; then
-      local kb; kb=$(awk '/^VmRSS:/ {print $2}' "/proc/$pid/status" 2>/dev/null || true)
-      [[ -n "$kb" ]] && printf '%.1f\t%s\n' "$(echo "$(date +%s.%N) - $t0" | bc)" "$kb" >> "$prefix.rss.tsv"
+      local kb cpu; kb=$(awk '/^VmRSS:/ {print $2}' "/proc/$pid/status" 2>/dev/null || true)
+      cpu=$(awk -v hz="$(getconf CLK_TCK)" '{printf "%.2f", ($14 + $15) / hz}' "/proc/$pid/stat" 2>/dev/null || true)
+      [[ -n "$kb" ]] && printf '%.1f\t%s\t%s\n' "$(echo "$(date +%s.%N) - $t0" | bc)" "$kb" "$cpu" >> "$prefix.rss.tsv"
     fi
     sleep 0.5
   done
@@ -108,7 +109,15 @@ r="$out/report.json"
   echo "orientation: $(jq -r '.orientation | "\(.pairs_matched) pairs matched, tie points \(.tie_point_seconds | . * 10 | round / 10) s, adjustment \(.adjustment_seconds | . * 10 | round / 10) s"' "$r")"
   echo "memory plan: $(jq -r '.engine.memory | to_entries | map("\(.key) \(.value)") | join(", ")' "$r")"
   echo "accuracy: $(jq -c '.accuracy | {rmse, nmad, completeness_1m}' "$r" 2>/dev/null)"
+  # CPU seconds per phase: the sampled process CPU between the log lines that start the phases.
+  echo "phases (CPU s, sampled): $(awk -F'\t' 'NR == FNR { t[NR] = $1; c[NR] = $3; n = NR; next }
+    { split($0, a, " "); x = a[1] }
+    /run: orientation:/ && !o { o = x } /dsm: pair .* grid/ && !s { s = x }
+    /run: .* tiles of .* halo [1-9]/ && !d { d = x } /run ortho:/ && !h { h = x }
+    function at(x,   i) { for (i = 1; i <= n; i++) if (t[i] >= x) return c[i]; return c[n] }
+    END { printf "orientation %.1f, selection_registration %.1f, dense %.1f, ortho and report %.1f",
+          at(s) - at(o), at(d) - at(s), at(h) - at(d), c[n] - at(h) }' "$out.rss.tsv" "$out.log")"
   # The RSS peak and the log line last printed before it (the phase it fell in).
-  read -r pt pk < <(sort -t$'\t' -k2,2n "$out.rss.tsv" | tail -1)
+  read -r pt pk _ < <(sort -t$'\t' -k2,2n "$out.rss.tsv" | tail -1)
   echo "sampled RSS peak $((pk / 1024)) MiB at ${pt} s, after: $(awk -v t="$pt" '$1 <= t' "$out.log" | tail -1 | cut -c1-160)"
 } | tee "$out.summary.txt"
