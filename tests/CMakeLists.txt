@@ -46,6 +46,9 @@ foreach(d ${test_dirs})
     add_dependencies(${name} sat2dsm)
     set(label cli)
   endif()
-  gtest_discover_tests(${name} DISCOVERY_MODE PRE_TEST PROPERTIES TIMEOUT 600 LABELS ${label}
+  # No TIMEOUT property: a test's TIMEOUT overrides ctest's --timeout, so the test presets'
+  # `execution.timeout` (release 600 s, asan and tsan longer: their builds run several times
+  # slower) is the one place that sets it.
+  gtest_discover_tests(${name} DISCOVERY_MODE PRE_TEST PROPERTIES LABELS ${label}
                        WORKING_DIRECTORY ${CMAKE_BINARY_DIR})
 endforeach()

@@ -74,6 +74,16 @@ struct CommandResult {
   std::string out;  // stdout and stderr, merged
 };
 
+// True when a run's output holds a report of ASan, LeakSanitizer, UBSan or TSan (the asan and tsan
+// presets' builds). Checked on every CLI run: ASan, LeakSanitizer and UBSan exit with code 1, like
+// a clean refusal, so a bad-input test's exit-code check alone would pass over them.
+inline bool HasSanitizerReport(const std::string& out) {
+  for (const char* mark : {"ERROR: AddressSanitizer", "ERROR: LeakSanitizer",
+                           "WARNING: ThreadSanitizer", "ThreadSanitizer: ", ": runtime error: "})
+    if (out.find(mark) != std::string::npos) return true;
+  return false;
+}
+
 // Runs the sat2dsm binary with `args` (a shell-quoted string), optional stdin text. With
 // `file_limit_kib` > 0 it runs under `ulimit -f` (a full disk: writes past that size fail) through
 // bash -c '...', so `args` must then hold no single quote.
@@ -97,6 +107,8 @@ inline CommandResult RunCli(const std::string& args, const std::string& stdin_te
   while ((n = std::fread(buf.data(), 1, buf.size(), p)) > 0) r.out.append(buf.data(), n);
   const int status = pclose(p);
   r.exit_code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+  EXPECT_FALSE(HasSanitizerReport(r.out)) << "sanitizer report from: sat2dsm " << args << "\n"
+                                          << r.out;
   return r;
 }
 

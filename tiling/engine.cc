@@ -22,11 +22,8 @@
 #include "core/file_io.h"
 #include "core/gdal_io.h"
 #include "core/log.h"
+#include "tiling/parallel.h"
 #include "tiling/progress.h"
-
-#if defined(__SANITIZE_THREAD__)
-#include <sanitizer/tsan_interface.h>
-#endif
 
 namespace sat2dsm::tiling {
 
@@ -34,25 +31,12 @@ namespace flow = oneapi::tbb::flow;
 
 namespace {
 
-// ThreadSanitizer cannot see the synchronisation inside libtbb (it is not instrumented). These
-// annotations state to TSan exactly what oneTBB guarantees and nothing more: a node body finishes
-// before the message it returns is handed to the next node, the input node's body is serialised,
-// and wait_for_all() returns after every body finished. Bodies are never ordered against each
-// other by them, so races between our concurrent bodies are still reported. No-ops otherwise.
-inline void TsanRelease(const void* p) {
-#if defined(__SANITIZE_THREAD__)
-  __tsan_release(const_cast<void*>(p));
-#else
-  (void)p;
-#endif
-}
-inline void TsanAcquire(const void* p) {
-#if defined(__SANITIZE_THREAD__)
-  __tsan_acquire(const_cast<void*>(p));
-#else
-  (void)p;
-#endif
-}
+// ThreadSanitizer cannot see the synchronisation inside libtbb (it is not instrumented). The
+// graph's annotations (TsanRelease/TsanAcquire, tiling/parallel.h) state to TSan exactly what
+// oneTBB guarantees and nothing more: a node body finishes before the message it returns is handed
+// to the next node, the input node's body is serialised, and wait_for_all() returns after every
+// body finished. Bodies are never ordered against each other by them, so races between our
+// concurrent bodies are still reported. No-ops otherwise.
 // In a node body: acquires the incoming message, releases it and the run at the end.
 class NodeSync {
  public:

@@ -9,6 +9,8 @@ add_library(sat2dsm_stage_orientation
 )
 target_link_libraries(sat2dsm_stage_orientation
   PUBLIC sat2dsm_core
+  # tiling::ParallelFor (tiling/parallel.h) for the pairs.
+  PRIVATE sat2dsm_tiling
   # Registration of a DSM to a reference reuses the evaluation's least-squares 3D shift.
   PRIVATE sat2dsm_stage_evaluation
   PRIVATE ${OpenCV_LIBS} Ceres::ceres TBB::tbb GDAL::GDAL

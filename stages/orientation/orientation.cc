@@ -3,7 +3,6 @@
 
 #include <fmt/format.h>
 #include <fmt/ranges.h>
-#include <tbb/parallel_for.h>
 #include <tbb/task_arena.h>
 
 #include <chrono>
@@ -19,6 +18,7 @@
 #include "core/log.h"
 #include "core/rpc_fit.h"
 #include "core/rpc_io.h"
+#include "tiling/parallel.h"
 
 namespace sat2dsm::orientation {
 namespace {
@@ -346,7 +346,7 @@ OrientResult Orient(const std::vector<std::string>& images, const OrientOptions&
     // number of threads.
     tbb::task_arena arena(options.threads > 0 ? options.threads : tbb::task_arena::automatic);
     arena.execute([&] {
-      tbb::parallel_for(size_t{0}, jobs.size(), [&](size_t k) {
+      tiling::ParallelFor(jobs.size(), [&](size_t k) {
         const auto [i, j] = jobs[k];
         const core::Dataset a = core::Dataset::Open(images[i]).value();
         const core::Dataset b = core::Dataset::Open(images[j]).value();

@@ -3,7 +3,9 @@
 add_library(sat2dsm_stage_sgm sgm.cc sgm_kernels.cc sgm_kernels_avx2.cc sgm_kernels_avx512.cc
                               opencv_sgbm.cc synthetic_pair.cc)
 target_link_libraries(sat2dsm_stage_sgm
-  PUBLIC sat2dsm_core TBB::tbb opencv_core opencv_imgproc opencv_calib3d)
+  PUBLIC sat2dsm_core TBB::tbb opencv_core opencv_imgproc opencv_calib3d
+  # tiling::ParallelFor (tiling/parallel.h) for the tiles of MatchPair.
+  PRIVATE sat2dsm_tiling)
 target_include_directories(sat2dsm_stage_sgm SYSTEM PUBLIC ${OpenCV_INCLUDE_DIRS})
 # Only the AVX2 / AVX-512 kernels get that code generation (run-time dispatch keeps other CPUs
 # working). GCC 12 warns inside its own avx512fintrin.h (`__Y` of _mm512_undefined_*): silenced

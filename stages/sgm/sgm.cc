@@ -2,9 +2,7 @@
 // memory follows the pyramid ranges rather than W x H x D.
 #include "stages/sgm/sgm.h"
 
-#include <tbb/blocked_range.h>
 #include <tbb/enumerable_thread_specific.h>
-#include <tbb/parallel_for.h>
 
 #include <algorithm>
 #include <array>
@@ -18,6 +16,7 @@
 
 #include "core/log.h"
 #include "stages/sgm/sgm_kernels.h"
+#include "tiling/parallel.h"
 
 namespace sat2dsm::stages::sgm {
 
@@ -843,7 +842,7 @@ Result<MatchStats> MatchPair(const SgmOptions& o, const Raster<float>& left,
   }
   std::vector<Status> status(tiles.size());
   std::vector<uint64_t> evals(tiles.size(), 0);
-  tbb::parallel_for(size_t{0}, tiles.size(), [&](size_t i) {
+  tiling::ParallelFor(tiles.size(), [&](size_t i) {
     try {
       const Window& t = tiles[i];
       const SgmFootprint f = Footprint(o, t, W, H, right.width(), right.height());

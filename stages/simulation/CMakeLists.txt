@@ -7,5 +7,6 @@ add_library(sat2dsm_stage_simulation
 target_include_directories(sat2dsm_stage_simulation PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(sat2dsm_stage_simulation
   PUBLIC sat2dsm_core
-  PRIVATE TBB::tbb GDAL::GDAL nlohmann_json::nlohmann_json
+  # tiling/parallel.h: the TSan annotations of the tile pipeline.
+  PRIVATE sat2dsm_tiling TBB::tbb GDAL::GDAL nlohmann_json::nlohmann_json
 )

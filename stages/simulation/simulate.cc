@@ -24,6 +24,7 @@
 #include "core/rpc_fit.h"
 #include "core/rpc_io.h"
 #include "stages/simulation/ground_tile.h"
+#include "tiling/parallel.h"
 
 namespace sat2dsm::simulation {
 namespace {
@@ -1064,51 +1065,81 @@ Status WriteScene(const ScenePlan& plan, const ProgressFn& progress) {
 
     const int threads = o.threads > 0 ? o.threads : tbb::info::default_concurrency();
     tbb::task_arena arena(threads);
+    // The tokens are job indices; a tile's pixels wait in its slot of `results` until the writer
+    // has written and freed them (so at most 2 * threads slots hold pixels). ThreadSanitizer sees
+    // none of oneTBB's hand-over between the filters (libtbb is not instrumented): the
+    // annotations (tiling/parallel.h) state it. Each serial filter is ordered after its previous
+    // call; a render only after the set-up above and before the writer of its own slot; renders
+    // are not ordered with each other.
+    std::vector<JobResult> results(jobs.size());
+    const char start = 0, reader = 0, writer = 0;  // addresses for TSan's clocks
+    auto joined = [&] {  // the pipeline returned (or threw): every filter call is done
+      tiling::TsanAcquire(&reader);
+      tiling::TsanAcquire(&writer);
+      for (const JobResult& r : results) tiling::TsanAcquire(&r);
+    };
     size_t next = 0;
     int64_t done = 0;
     const auto total = static_cast<int64_t>(jobs.size());
-    arena.execute([&] {
-      tbb::parallel_pipeline(
-          static_cast<size_t>(2 * threads),
-          tbb::make_filter<void, Job>(tbb::filter_mode::serial_in_order,
-                                      [&](tbb::flow_control& fc) -> Job {
-                                        if (next >= jobs.size()) {
-                                          fc.stop();
-                                          return {};
-                                        }
-                                        return jobs[next++];
-                                      }) &
-              tbb::make_filter<Job, JobResult>(tbb::filter_mode::parallel,
-                                               [&](const Job& job) {
-                                                 JobResult r;
-                                                 r.job = job;
-                                                 if (job.target == 0)
-                                                   r.truth = RenderTruthWindow(plan, job.window);
-                                                 else
-                                                   r.image = RenderViewWindow(plan, job.target - 1,
-                                                                              job.window);
-                                                 return r;
-                                               }) &
-              tbb::make_filter<JobResult, void>(
-                  tbb::filter_mode::serial_in_order, [&](const JobResult& r) {
-                    auto& s = streams[static_cast<size_t>(r.job.target)];
-                    if (!s) s = open_stream(r.job.target);
-                    if (r.job.target == 0)
-                      s->Write(r.job.window, r.truth.data());
-                    else
-                      s->Write(r.job.window, r.image.data());
-                    if (r.job.last) {
-                      s->Commit();
-                      s.reset();
-                      if (r.job.target > 0) {
-                        const ViewPlan& vp = plan.views[static_cast<size_t>(r.job.target - 1)];
-                        WriteImd(o.out_dir + "/" + vp.name + ".IMD", plan, vp);
-                      }
+    tiling::TsanRelease(&start);
+    try {
+      arena.execute([&] {
+        tbb::parallel_pipeline(
+            static_cast<size_t>(2 * threads),
+            tbb::make_filter<void, size_t>(tbb::filter_mode::serial_in_order,
+                                           [&](tbb::flow_control& fc) -> size_t {
+                                             tiling::TsanAcquire(&start);
+                                             tiling::TsanAcquire(&reader);
+                                             size_t k = 0;
+                                             if (next >= jobs.size())
+                                               fc.stop();
+                                             else
+                                               k = next++;
+                                             tiling::TsanRelease(&reader);
+                                             return k;
+                                           }) &
+                tbb::make_filter<size_t, size_t>(
+                    tbb::filter_mode::parallel,
+                    [&](size_t k) {
+                      tiling::TsanAcquire(&start);
+                      JobResult& r = results[k];
+                      const tiling::TsanReleaseAtExit rendered(&r);
+                      r.job = jobs[k];
+                      if (r.job.target == 0)
+                        r.truth = RenderTruthWindow(plan, r.job.window);
+                      else
+                        r.image = RenderViewWindow(plan, r.job.target - 1, r.job.window);
+                      return k;
+                    }) &
+                tbb::make_filter<size_t, void>(tbb::filter_mode::serial_in_order, [&](size_t k) {
+                  tiling::TsanAcquire(&writer);
+                  tiling::TsanAcquire(&results[k]);
+                  const tiling::TsanReleaseAtExit written(&writer);
+                  JobResult& r = results[k];
+                  auto& s = streams[static_cast<size_t>(r.job.target)];
+                  if (!s) s = open_stream(r.job.target);
+                  if (r.job.target == 0)
+                    s->Write(r.job.window, r.truth.data());
+                  else
+                    s->Write(r.job.window, r.image.data());
+                  if (r.job.last) {
+                    s->Commit();
+                    s.reset();
+                    if (r.job.target > 0) {
+                      const ViewPlan& vp = plan.views[static_cast<size_t>(r.job.target - 1)];
+                      WriteImd(o.out_dir + "/" + vp.name + ".IMD", plan, vp);
                     }
-                    ++done;
-                    if (progress) progress(done, total);
-                  }));
-    });
+                  }
+                  r = JobResult();  // the tile's pixels are written: free them
+                  ++done;
+                  if (progress) progress(done, total);
+                }));
+      });
+    } catch (...) {
+      joined();
+      throw;
+    }
+    joined();
     WriteSceneJson(o.out_dir + "/scene.json", plan);
     return Status::Ok();
   } catch (const std::exception& e) {
