@@ -54,12 +54,15 @@ void ParallelFor(size_t n, const Body& body) {
     ~AcquireAtExit() { TsanAcquire(p); }
   };
   const AcquireAtExit joined{&done};  // also when a body threw and parallel_for rethrows it
-  TsanRelease(&start);
-  tbb::parallel_for(size_t{0}, n, [&](size_t i) {
+  const auto task = [&](size_t i) {
     TsanAcquire(&start);
     const TsanReleaseAtExit finished(&done);
     body(i);
-  });
+  };
+  // After the closure is built: oneTBB hands the workers a reference to it, and they read its
+  // captures before they can acquire.
+  TsanRelease(&start);
+  tbb::parallel_for(size_t{0}, n, task);
 }
 
 }  // namespace sat2dsm::tiling

@@ -1081,11 +1081,9 @@ Status WriteScene(const ScenePlan& plan, const ProgressFn& progress) {
     size_t next = 0;
     int64_t done = 0;
     const auto total = static_cast<int64_t>(jobs.size());
-    tiling::TsanRelease(&start);
     try {
       arena.execute([&] {
-        tbb::parallel_pipeline(
-            static_cast<size_t>(2 * threads),
+        const auto filters =
             tbb::make_filter<void, size_t>(tbb::filter_mode::serial_in_order,
                                            [&](tbb::flow_control& fc) -> size_t {
                                              tiling::TsanAcquire(&start);
@@ -1098,42 +1096,45 @@ Status WriteScene(const ScenePlan& plan, const ProgressFn& progress) {
                                              tiling::TsanRelease(&reader);
                                              return k;
                                            }) &
-                tbb::make_filter<size_t, size_t>(
-                    tbb::filter_mode::parallel,
-                    [&](size_t k) {
-                      tiling::TsanAcquire(&start);
-                      JobResult& r = results[k];
-                      const tiling::TsanReleaseAtExit rendered(&r);
-                      r.job = jobs[k];
-                      if (r.job.target == 0)
-                        r.truth = RenderTruthWindow(plan, r.job.window);
-                      else
-                        r.image = RenderViewWindow(plan, r.job.target - 1, r.job.window);
-                      return k;
-                    }) &
-                tbb::make_filter<size_t, void>(tbb::filter_mode::serial_in_order, [&](size_t k) {
-                  tiling::TsanAcquire(&writer);
-                  tiling::TsanAcquire(&results[k]);
-                  const tiling::TsanReleaseAtExit written(&writer);
-                  JobResult& r = results[k];
-                  auto& s = streams[static_cast<size_t>(r.job.target)];
-                  if (!s) s = open_stream(r.job.target);
-                  if (r.job.target == 0)
-                    s->Write(r.job.window, r.truth.data());
-                  else
-                    s->Write(r.job.window, r.image.data());
-                  if (r.job.last) {
-                    s->Commit();
-                    s.reset();
-                    if (r.job.target > 0) {
-                      const ViewPlan& vp = plan.views[static_cast<size_t>(r.job.target - 1)];
-                      WriteImd(o.out_dir + "/" + vp.name + ".IMD", plan, vp);
-                    }
-                  }
-                  r = JobResult();  // the tile's pixels are written: free them
-                  ++done;
-                  if (progress) progress(done, total);
-                }));
+            tbb::make_filter<size_t, size_t>(tbb::filter_mode::parallel,
+                                             [&](size_t k) {
+                                               tiling::TsanAcquire(&start);
+                                               JobResult& r = results[k];
+                                               const tiling::TsanReleaseAtExit rendered(&r);
+                                               r.job = jobs[k];
+                                               if (r.job.target == 0)
+                                                 r.truth = RenderTruthWindow(plan, r.job.window);
+                                               else
+                                                 r.image = RenderViewWindow(plan, r.job.target - 1,
+                                                                            r.job.window);
+                                               return k;
+                                             }) &
+            tbb::make_filter<size_t, void>(tbb::filter_mode::serial_in_order, [&](size_t k) {
+              tiling::TsanAcquire(&writer);
+              tiling::TsanAcquire(&results[k]);
+              const tiling::TsanReleaseAtExit written(&writer);
+              JobResult& r = results[k];
+              auto& s = streams[static_cast<size_t>(r.job.target)];
+              if (!s) s = open_stream(r.job.target);
+              if (r.job.target == 0)
+                s->Write(r.job.window, r.truth.data());
+              else
+                s->Write(r.job.window, r.image.data());
+              if (r.job.last) {
+                s->Commit();
+                s.reset();
+                if (r.job.target > 0) {
+                  const ViewPlan& vp = plan.views[static_cast<size_t>(r.job.target - 1)];
+                  WriteImd(o.out_dir + "/" + vp.name + ".IMD", plan, vp);
+                }
+              }
+              r = JobResult();  // the tile's pixels are written: free them
+              ++done;
+              if (progress) progress(done, total);
+            });
+        // After the filters are built: the workers read the copies of the bodies in them.
+        tiling::TsanRelease(&start);
+        tbb::parallel_pipeline(static_cast<size_t>(2 * threads), filters);
       });
     } catch (...) {
       joined();
