@@ -9,7 +9,7 @@ add_library(sat2dsm_stage_orientation
 )
 target_link_libraries(sat2dsm_stage_orientation
   PUBLIC sat2dsm_core
-  # The tie points' progress bar (tiling::Progress).
+  # tiling::ParallelFor (tiling/parallel.h) for the pairs, tiling::Progress for their progress.
   PRIVATE sat2dsm_tiling
   # Registration of a DSM to a reference reuses the evaluation's least-squares 3D shift.
   PRIVATE sat2dsm_stage_evaluation
