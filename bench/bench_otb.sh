@@ -4,30 +4,35 @@
 # of a finished `sat2dsm run`, on the run's grid, then both DSMs through `sat2dsm eval` against
 # the truth. See ../shared/peers/OTB.md for the command's settings and its known failures.
 #
-#   bench/bench_otb.sh [--rpc corrected|original] [--threads 2] [--bin PATH] SCENE RUN_DIR OUT
+#   bench/bench_otb.sh [--rpc corrected|original] [--threads 2] [--aoi-utm X0 Y0 X1 Y1] [--bin PATH]
+#                      SCENE RUN_DIR OUT
 #
 # SCENE: the simulated scene (img_*.tif, truth_dsm.tif); RUN_DIR: the run's --out (pairs.json,
 # report.json, rpc/); OUT: a new folder for OTB's inputs (symlinked images with an OSSIM .geom
 # sidecar each, the only RPC form OTB 8.1 reads), its DSM, the time -v file and eval's JSON.
 # --rpc corrected (default) gives OTB our run's bias-corrected, registered RPCs (rpc/<stem>.RPB;
 # OTB has no bias correction of its own), original the scene's biased ones. Heights: the run's
-# planned range. Not a test; run by hand at nice 10.
+# planned range. --aoi-utm: only that part of the run's grid (in the run's EPSG, on its cells;
+# our DSM is cropped to it for the evaluation), for a peer too slow for the whole AOI. Not a
+# test; run by hand (it runs at nice 10).
 set -euo pipefail
 
 bin=""
 rpc=corrected
 threads=2
+aoi=""
 while [[ $# -gt 0 ]]; do
   case "$1" in
     --rpc) rpc="$2"; shift 2 ;;
     --threads) threads="$2"; shift 2 ;;
+    --aoi-utm) aoi="$2 $3 $4 $5"; shift 5 ;;
     --bin) bin="$(realpath "$2")"; shift 2 ;;
-    -h|--help) sed -n '2,14p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,18p' "$0"; exit 0 ;;
     *) break ;;
   esac
 done
 if [[ $# -ne 3 ]]; then
-  echo "usage: $0 [--rpc corrected|original] [--threads N] [--bin PATH] SCENE RUN_DIR OUT" >&2
+  echo "usage: $0 [--rpc corrected|original] [--threads N] [--aoi-utm X0 Y0 X1 Y1] [--bin PATH] SCENE RUN_DIR OUT" >&2
   exit 2
 fi
 scene="$(realpath "$1")"; run="$(realpath "$2")"; out="$3"
@@ -89,6 +94,16 @@ done
 r="$run/report.json"
 read -r x0 y1 nx ny res epsg hmin hmax <<< "$(jq -r '.plan | [.aoi.xmin, .aoi.ymax, .grid.width,
   .grid.height, .grid.resolution_m, .aoi.epsg, .heights.min_m, .heights.max_m] | map(tostring) | join(" ")' "$r")"
+ours="$run/dsm.tif"
+km2=$(jq -r '.area_km2' "$r")
+if [[ -n "$aoi" ]]; then
+  read -r ax0 ay0 ax1 ay1 <<< "$aoi"
+  x0=$ax0; y1=$ay1
+  nx=$(echo "($ax1 - $ax0) / $res" | bc); ny=$(echo "($ay1 - $ay0) / $res" | bc)
+  km2=$(echo "($ax1 - $ax0) * ($ay1 - $ay0) / 1000000" | bc -l)
+  gdal_translate -q -projwin "$ax0" "$ay1" "$ax1" "$ay0" "$run/dsm.tif" "$out/ours_aoi.tif"
+  ours="$out/ours_aoi.tif"
+fi
 href=$(echo "($hmin + $hmax) / 2" | bc -l)
 il=""; co=""; i=0
 declare -A index
@@ -111,19 +126,18 @@ ITK_GLOBAL_DEFAULT_NUMBER_OF_THREADS=$threads /usr/bin/time -v -o "$out/otb.time
 uptime >> "$out/uptime.txt"
 
 "$bin" eval "$out/otb_dsm.tif" "$scene/truth_dsm.tif" --json "$out/eval_otb.json" > "$out/eval_otb.txt"
-"$bin" eval "$run/dsm.tif" "$scene/truth_dsm.tif" --json "$out/eval_ours.json" > "$out/eval_ours.txt"
+"$bin" eval "$ours" "$scene/truth_dsm.tif" --json "$out/eval_ours.json" > "$out/eval_ours.txt"
 
 wall() { awk -F': ' '/Elapsed \(wall/ {n=split($2, a, ":"); w=0; for (i=1; i<=n; i++) w = w*60 + a[i]} END {printf "%.1f", w}' "$1"; }
 cpu() { awk -F': ' '/User time/ {u=$2} /System time/ {s=$2} END {printf "%.1f", u+s}' "$1"; }
 rss() { awk -F': ' '/Maximum resident/ {printf "%d", $2 / 1024}' "$1"; }
-km2=$(jq -r '.area_km2' "$r")
 ow=$(wall "$out/otb.time"); oc=$(cpu "$out/otb.time")
 ours_w=$(jq -r '.wall_seconds' "$r")
 {
   echo "pairs: $(tr '\n' ',' < "$out/pairs.txt"); RPCs: $rpc; grid ${nx} x ${ny} at ${res} m, EPSG ${epsg}, heights [$hmin, $hmax] m"
   echo "load before / after OTB: $(tr '\n' '|' < "$out/uptime.txt" | sed 's/  */ /g')"
-  echo "OTB: wall ${ow} s, CPU ${oc} s, peak RSS $(rss "$out/otb.time") MiB, $(echo "$km2 * 3600 / $ow" | bc -l | xargs printf '%.2f') km2/h"
-  echo "ours (report.json): wall $(printf '%.1f' "$ours_w") s, $(jq -r '.km2_per_hour | . * 100 | round / 100' "$r") km2/h; ratio ours / OTB $(echo "$ow / $ours_w" | bc -l | xargs printf '%.1f')x"
+  echo "OTB over $(printf '%.4f' "$km2") km2: wall ${ow} s, CPU ${oc} s, peak RSS $(rss "$out/otb.time") MiB, $(echo "$km2 * 3600 / $ow" | bc -l | xargs printf '%.3f') km2/h (wall), $(echo "$km2 * 3600 / $oc" | bc -l | xargs printf '%.3f') km2 per CPU hour"
+  echo "ours (report.json, whole run over $(jq -r '.area_km2 | . * 1000 | round / 1000' "$r") km2): wall $(printf '%.1f' "$ours_w") s, $(jq -r '.km2_per_hour | . * 100 | round / 100' "$r") km2/h (wall)"
   for who in otb ours; do
     echo "eval $who: $(jq -c '{rmse, nmad, median, completeness_1m, nodata_fraction}' "$out/eval_$who.json")"
   done
