@@ -125,6 +125,8 @@ ITK_GLOBAL_DEFAULT_NUMBER_OF_THREADS=$threads /usr/bin/time -v -o "$out/otb.time
   { echo "$0: otbcli_StereoFramework failed; see $out/otb.log and $out/otb.time" >&2; tail -5 "$out/otb.log" >&2; exit 1; }
 uptime >> "$out/uptime.txt"
 
+# OTB 8.1 writes the DSM without a CRS.
+gdal_edit.py -a_srs "EPSG:$epsg" "$out/otb_dsm.tif"
 "$bin" eval "$out/otb_dsm.tif" "$scene/truth_dsm.tif" --json "$out/eval_otb.json" > "$out/eval_otb.txt"
 "$bin" eval "$ours" "$scene/truth_dsm.tif" --json "$out/eval_ours.json" > "$out/eval_ours.txt"
 
