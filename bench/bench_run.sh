@@ -109,14 +109,6 @@ r="$out/report.json"
   echo "orientation: $(jq -r '.orientation | "\(.pairs_matched) pairs matched, tie points \(.tie_point_seconds | . * 10 | round / 10) s, adjustment \(.adjustment_seconds | . * 10 | round / 10) s"' "$r")"
   echo "memory plan: $(jq -r '.engine.memory | to_entries | map("\(.key) \(.value)") | join(", ")' "$r")"
   echo "accuracy: $(jq -c '.accuracy | {rmse, nmad, completeness_1m}' "$r" 2>/dev/null)"
-  # CPU seconds per phase: the sampled process CPU between the log lines that start the phases.
-  echo "phases (CPU s, sampled): $(awk -F'\t' 'NR == FNR { t[NR] = $1; c[NR] = $3; n = NR; next }
-    { split($0, a, " "); x = a[1] }
-    /run: orientation:/ && !o { o = x } /dsm: pair .* grid/ && !s { s = x }
-    /run: .* tiles of .* halo [1-9]/ && !d { d = x } /run ortho:/ && !h { h = x }
-    function at(x,   i) { for (i = 1; i <= n; i++) if (t[i] >= x) return c[i]; return c[n] }
-    END { printf "orientation %.1f, selection_registration %.1f, dense %.1f, ortho and report %.1f",
-          at(s) - at(o), at(d) - at(s), at(h) - at(d), c[n] - at(h) }' "$out.rss.tsv" "$out.log")"
   # The RSS peak and the log line last printed before it (the phase it fell in).
   read -r pt pk _ < <(sort -t$'\t' -k2,2n "$out.rss.tsv" | tail -1)
   echo "sampled RSS peak $((pk / 1024)) MiB at ${pt} s, after: $(awk -v t="$pt" '$1 <= t' "$out.log" | tail -1 | cut -c1-160)"
