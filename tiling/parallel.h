@@ -47,21 +47,26 @@ class TsanReleaseAtExit {
 // other by this, so a race between two of them is still reported.
 template <class Body>
 void ParallelFor(size_t n, const Body& body) {
-  const char start = 0;  // two addresses for TSan's clocks
-  const char done = 0;
+  // oneTBB hands the workers a reference to `task`. Its own address is the start's: releasing it
+  // makes it escape, so the compiler finishes building it before the release (with a separate
+  // address it may not, and the workers' first reads of it were reported).
+  struct Task {
+    const Body& body;
+    const char* done;
+    void operator()(size_t i) const {
+      TsanAcquire(this);
+      const TsanReleaseAtExit finished(done);
+      body(i);
+    }
+  };
   struct AcquireAtExit {
     const void* p;
     ~AcquireAtExit() { TsanAcquire(p); }
   };
+  const char done = 0;                // an address for TSan's clock
   const AcquireAtExit joined{&done};  // also when a body threw and parallel_for rethrows it
-  const auto task = [&](size_t i) {
-    TsanAcquire(&start);
-    const TsanReleaseAtExit finished(&done);
-    body(i);
-  };
-  // After the closure is built: oneTBB hands the workers a reference to it, and they read its
-  // captures before they can acquire.
-  TsanRelease(&start);
+  const Task task{body, &done};
+  TsanRelease(&task);
   tbb::parallel_for(size_t{0}, n, task);
 }
 
