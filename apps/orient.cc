@@ -9,6 +9,48 @@
 
 namespace sat2dsm::apps {
 
+namespace {
+
+// The printed summary of an orientation: per pair, per image, the registration, the total.
+void PrintOrientSummary(const orientation::OrientResult& r, const std::string& out) {
+  const orientation::BundleResult& b = r.bundle;
+  std::printf("reference: %s\n", r.stems[b.reference].c_str());
+  for (size_t k = 0; k < r.pairs.size(); ++k) {
+    const orientation::PairResult& p = b.pairs[k];
+    std::printf(
+        "pair %s - %s: %d tie points, %d inliers, vertical parallax %.3f -> %.3f px "
+        "(median), %.3f -> %.3f px (rms)\n",
+        r.stems[p.image1].c_str(), r.stems[p.image2].c_str(), p.tie_points, p.inliers,
+        p.parallax_before.median_px, p.parallax_after.median_px, p.parallax_before.rms_px,
+        p.parallax_after.rms_px);
+  }
+  for (size_t i = 0; i < r.images.size(); ++i) {
+    const orientation::ViewResult& v = b.views[i];
+    if (v.excluded) {
+      std::printf("image %s: excluded (%s)\n", r.stems[i].c_str(), v.reason.c_str());
+      continue;
+    }
+    std::printf(
+        "image %s: shift %+.3f %+.3f px, residual rms %.3f -> %.3f px over %d tie "
+        "points\n",
+        r.stems[i].c_str(), r.corrections[i].b.x(), r.corrections[i].b.y(), v.before.rms_px,
+        v.after.rms_px, v.tie_points);
+  }
+  if (r.registration) {
+    const orientation::Registration& g = *r.registration;
+    std::printf(
+        "registration of %s to %s: shift east %+.3f north %+.3f up %+.3f m from %d of %d %s, "
+        "|dh| rms %.3f -> %.3f m\n",
+        g.method == "dsm" ? g.dsm.c_str() : "the tie points", g.reference.c_str(), g.enu_m.x(),
+        g.enu_m.y(), g.enu_m.z(), g.inliers, g.points, g.method == "dsm" ? "cells" : "tie points",
+        g.before_m.rms_px, g.after_m.rms_px);
+  }
+  std::printf("overall residual rms %.3f -> %.3f px; wrote %s/orientation.json\n", b.before.rms_px,
+              b.after.rms_px, out.c_str());
+}
+
+}  // namespace
+
 void RegisterOrientCommand(CLI::App& app, CommandContext& ctx) {
   CLI::App* sub = app.add_subcommand(
       "orient",
@@ -127,40 +169,7 @@ void RegisterOrientCommand(CLI::App& app, CommandContext& ctx) {
     if (core::Status s = o.Validate(); !s.ok()) throw core::Error("orient: " + s.message());
     const orientation::OrientResult r = orientation::Orient(a->images, o);
     orientation::WriteOrientation(r, o, a->out);
-    const orientation::BundleResult& b = r.bundle;
-    std::printf("reference: %s\n", r.stems[b.reference].c_str());
-    for (size_t k = 0; k < r.pairs.size(); ++k) {
-      const orientation::PairResult& p = b.pairs[k];
-      std::printf(
-          "pair %s - %s: %d tie points, %d inliers, vertical parallax %.3f -> %.3f px "
-          "(median), %.3f -> %.3f px (rms)\n",
-          r.stems[p.image1].c_str(), r.stems[p.image2].c_str(), p.tie_points, p.inliers,
-          p.parallax_before.median_px, p.parallax_after.median_px, p.parallax_before.rms_px,
-          p.parallax_after.rms_px);
-    }
-    for (size_t i = 0; i < r.images.size(); ++i) {
-      const orientation::ViewResult& v = b.views[i];
-      if (v.excluded) {
-        std::printf("image %s: excluded (%s)\n", r.stems[i].c_str(), v.reason.c_str());
-        continue;
-      }
-      std::printf(
-          "image %s: shift %+.3f %+.3f px, residual rms %.3f -> %.3f px over %d tie "
-          "points\n",
-          r.stems[i].c_str(), r.corrections[i].b.x(), r.corrections[i].b.y(), v.before.rms_px,
-          v.after.rms_px, v.tie_points);
-    }
-    if (r.registration) {
-      const orientation::Registration& g = *r.registration;
-      std::printf(
-          "registration of %s to %s: shift east %+.3f north %+.3f up %+.3f m from %d of %d %s, "
-          "|dh| rms %.3f -> %.3f m\n",
-          g.method == "dsm" ? g.dsm.c_str() : "the tie points", g.reference.c_str(), g.enu_m.x(),
-          g.enu_m.y(), g.enu_m.z(), g.inliers, g.points, g.method == "dsm" ? "cells" : "tie points",
-          g.before_m.rms_px, g.after_m.rms_px);
-    }
-    std::printf("overall residual rms %.3f -> %.3f px; wrote %s/orientation.json\n",
-                b.before.rms_px, b.after.rms_px, a->out.c_str());
+    PrintOrientSummary(r, a->out);
     return 0;
   });
 }

@@ -4,11 +4,11 @@
 // The study costs about one run per selection, not one per K: the planning, orientation and
 // height range are made once; per selection the ranking and the registration to the sample (which
 // do not depend on K: RunOptions::registration_pairs) once; then ONE dense pass makes the height
-// layers of the Kmax best pairs on the grid (a tiling::LayerStack graph), and every (K, fusion) is a
-// pass of the run's own fusion node and hole fill over the first K layers. So the DSM of
-// (K, fusion) is the one `run --pairs K --fusion F` makes with the same settings (with the
-// heuristic selection, `--set pairs.oriented_candidates=N` as the study's orientation; see the
-// README), which a test checks bit for bit.
+// layers of the Kmax best pairs on the grid (a tiling::LayerStack graph), and every (K, fusion) is
+// a pass of the run's own fusion node and hole fill over the first K layers. So the DSM of (K,
+// fusion) is the one `run --pairs K --fusion F` makes with the same settings (with the heuristic
+// selection, `--set pairs.oriented_candidates=N` as the study's orientation; see the README), which
+// a test checks bit for bit.
 #pragma once
 
 #include <map>
