@@ -418,6 +418,10 @@ core::Result<DsmPlan> PlanDsm(const DsmOptions& o) {
   p.sgm = o.sgm;
   p.sgm.dmin = p.pair.dmin;
   p.sgm.dmax = p.pair.dmax;
+  // The confidence filter thresholds SGM's peak ratio, which depends on where the paths enter a
+  // tile more than the winning disparity does: with 48 px of aggregation context 3 of 543 632
+  // cells of run's seam suite differed between tilings, with 64 px none.
+  if (o.min_confidence > 0) p.sgm.aggregation_halo = std::max(p.sgm.aggregation_halo, 64);
   if (core::Status s = p.sgm.Validate(); !s.ok())
     return core::Status::Failure(
         fmt::format("pair {} / {}: disparity range [{}, {}] px from heights [{}, {}] m: {} (narrow "

@@ -36,7 +36,6 @@ inline dsm::DsmOptions StrictPairOptions() {
   dsm::DsmOptions d;
   d.min_confidence = 0.45;
   d.confidence_radius_px = 4;
-  d.sgm.aggregation_halo = 64;
   return d;
 }
 
