@@ -28,6 +28,10 @@ std::function<std::string(double)> AtLeast(double lo) {
   return [lo](double v) { return v >= lo ? "" : fmt::format("must be >= {}", lo); };
 }
 
+std::function<std::string(int)> OddCensus() {
+  return [](int v) { return v >= 1 && v % 2 == 1 ? "" : std::string("must be odd and >= 1"); };
+}
+
 }  // namespace
 
 void DeclareRunKeys(core::ConfigSchema& s, RunConfig& c) {
@@ -93,6 +97,10 @@ void DeclareRunKeys(core::ConfigSchema& s, RunConfig& c) {
         "(pixels; 0: pairwise)",
         AtLeast(0));
   s.Add("matching.sgm_paths", &c.sgm_paths, "SGM paths: 4, 8 or 16");
+  s.Add("matching.census_width", &o.pair.sgm.census_width,
+        "census window width, epipolar pixels (odd; width x height at most 65)", OddCensus());
+  s.Add("matching.census_height", &o.pair.sgm.census_height,
+        "census window height, epipolar pixels (odd)", OddCensus());
   s.Add("matching.visibility_tolerance_m", &o.pair.visibility_tolerance_m,
         "visibility test tolerance, metres (0: off)", AtLeast(0));
   s.Add("matching.min_confidence", &o.pair.min_confidence, "SGM peak-ratio threshold 0..1 (0: off)",

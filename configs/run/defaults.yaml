@@ -69,6 +69,10 @@ orientation:
 matching:
   # SGM paths: 4, 8 or 16
   sgm_paths: 8
+  # census window width, epipolar pixels (odd; width x height at most 65)
+  census_width: 9
+  # census window height, epipolar pixels (odd)
+  census_height: 7
   # visibility test tolerance, metres (0: off)
   visibility_tolerance_m: 1
   # SGM peak-ratio threshold 0..1 (0: off)

@@ -161,12 +161,16 @@ core::Status WriteReportImages(const Evaluation& e, const DemGrid& truth, const 
   if (!s.ok()) return s;
   s = WriteHillshadePng(dir + "/hillshade_dsm.png", e.aligned);
   if (!s.ok()) return s;
+  return WriteErrorTiff(e, truth, dir + "/error.tif");
+}
+
+core::Status WriteErrorTiff(const Evaluation& e, const DemGrid& truth, const std::string& path) {
   core::GeoTiffOptions go;
   go.wkt = truth.wkt;
   go.transform = truth.transform;
   go.nodata = NAN;
   go.metadata["SAT2DSM_CONTENT"] = "aligned DSM minus truth, metres";
-  return core::WriteGeoTiff(dir + "/error.tif", e.error, go);
+  return core::WriteGeoTiff(path, e.error, go);
 }
 
 }  // namespace sat2dsm::evaluation

@@ -44,4 +44,8 @@ nlohmann::json ToJson(const Evaluation& e, const DemGrid& truth, const EvaluateO
 core::Status WriteReportImages(const Evaluation& e, const DemGrid& truth, const std::string& dir,
                                double range_m);
 
+// Writes e.error (aligned DSM minus truth, metres, NaN = no value) to `path` as a float GeoTIFF
+// georeferenced like the truth.
+core::Status WriteErrorTiff(const Evaluation& e, const DemGrid& truth, const std::string& path);
+
 }  // namespace sat2dsm::evaluation

@@ -144,6 +144,8 @@ nlohmann::json RowJson(const StudyRow& r, const nlohmann::json& accuracy) {
       {"within_1m", r.within_1},
       {"within_2m", r.within_2},
       {"nodata", r.nodata},
+      {"rmse_common_m", r.rmse_common},
+      {"within_1m_common", r.within_1_common},
       {"pairs", r.pairs},
       {"dsm",
        fs::path(r.dsm).lexically_relative(fs::path(r.dsm).parent_path().parent_path()).string()},
@@ -153,6 +155,44 @@ nlohmann::json RowJson(const StudyRow& r, const nlohmann::json& accuracy) {
 double Number(const nlohmann::json& j, const char* key) {
   return j.contains(key) && j[key].is_number() ? j[key].get<double>()
                                                : std::numeric_limits<double>::quiet_NaN();
+}
+
+// The study's common cells: the truth cells where every row's aligned error (`errors`, one
+// GeoTIFF per row, in row order) is finite. Sets each row's rmse_common and within_1_common over
+// them and returns their number.
+core::Result<uint64_t> CommonCellFigures(const std::vector<std::string>& errors,
+                                         std::vector<StudyRow>& rows) {
+  auto read = [](const std::string& path) -> core::Result<core::Raster<float>> {
+    core::Result<core::Dataset> d = core::Dataset::Open(path);
+    if (!d.ok()) return d.status();
+    return d->ReadFloat(d->full_window(), 1, std::nanf(""));
+  };
+  std::vector<uint8_t> common;  // one raster in memory at a time: two passes over the files
+  for (const std::string& path : errors) {
+    core::Result<core::Raster<float>> e = read(path);
+    if (!e.ok()) return e.status();
+    if (common.empty()) common.assign(e->size(), 1);
+    if (e->size() != common.size())
+      return core::Status::Failure(path + ": not on the truth grid of the study's first error");
+    for (size_t i = 0; i < common.size(); ++i) common[i] = common[i] && std::isfinite(e->data()[i]);
+  }
+  const uint64_t n = static_cast<uint64_t>(std::count(common.begin(), common.end(), 1));
+  for (size_t r = 0; r < errors.size(); ++r) {
+    core::Result<core::Raster<float>> e = read(errors[r]);
+    if (!e.ok()) return e.status();
+    double sse = 0;
+    uint64_t within = 0;
+    for (size_t i = 0; i < common.size(); ++i)
+      if (common[i]) {
+        const double v = e->data()[i];
+        sse += v * v;
+        within += std::fabs(v) < 1.0;  // as evaluation's completeness
+      }
+    rows[r].rmse_common = n ? std::sqrt(sse / static_cast<double>(n)) : std::nan("");
+    rows[r].within_1_common =
+        n ? static_cast<double>(within) / static_cast<double>(n) : std::nan("");
+  }
+  return n;
 }
 
 }  // namespace
@@ -190,6 +230,8 @@ core::Status WriteStudyFigures(const std::string& dir, const nlohmann::json& tab
     r.within_1 = Number(j, "within_1m");
     r.within_2 = Number(j, "within_2m");
     r.nodata = Number(j, "nodata");
+    r.rmse_common = Number(j, "rmse_common_m");
+    r.within_1_common = Number(j, "within_1m_common");
     r.pairs = j.value("pairs", std::vector<std::string>{});
     r.dsm = (fs::path(dir) / j.value("dsm", "")).string();
     if (best < 0 || r.rmse < rows[static_cast<size_t>(best)].rmse)
@@ -203,6 +245,11 @@ core::Status WriteStudyFigures(const std::string& dir, const nlohmann::json& tab
   const std::string title = "RMSE against K (" + name.filename().string() + ")";
   if (core::Status s = core::WriteFileAtomic((fs::path(dir) / "figure5.svg").string(),
                                              report::Figure5Svg(rows, title));
+      !s.ok())
+    return s;
+  if (core::Status s = core::WriteFileAtomic(
+          (fs::path(dir) / "figure5_common.svg").string(),
+          report::Figure5Svg(rows, title + ", common cells", &StudyRow::rmse_common));
       !s.ok())
     return s;
   // The run sections of the best DSM: its raster, count map and accuracy, its selection's plan.
@@ -235,13 +282,15 @@ core::Status WriteStudyFigures(const std::string& dir, const nlohmann::json& tab
 
 std::string StudyCsv(const std::vector<StudyRow>& rows) {
   std::string csv =
-      "k,fusion,selection,rmse_m,mean_m,nmad_m,within_0.5m,within_1m,within_2m,nodata,pairs\n";
+      "k,fusion,selection,rmse_m,mean_m,nmad_m,within_0.5m,within_1m,within_2m,nodata,"
+      "rmse_common_m,within_1m_common,pairs\n";
   for (const StudyRow& r : rows) {
     std::string pairs;
     for (const std::string& p : r.pairs) pairs += (pairs.empty() ? "" : ";") + p;
-    csv += fmt::format("{},{},{},{:.4f},{:.4f},{:.4f},{:.4f},{:.4f},{:.4f},{:.4f},{}\n", r.k,
-                       r.fusion, r.selection, r.rmse, r.mean, r.nmad, r.within_05, r.within_1,
-                       r.within_2, r.nodata, pairs);
+    csv +=
+        fmt::format("{},{},{},{:.4f},{:.4f},{:.4f},{:.4f},{:.4f},{:.4f},{:.4f},{:.4f},{:.4f},{}\n",
+                    r.k, r.fusion, r.selection, r.rmse, r.mean, r.nmad, r.within_05, r.within_1,
+                    r.within_2, r.nodata, r.rmse_common, r.within_1_common, pairs);
   }
   return csv;
 }
@@ -285,6 +334,7 @@ core::Result<ExperimentResult> RunExperiment(const ExperimentOptions& options,
 
   nlohmann::json selections_json = nlohmann::json::object();
   nlohmann::json rows = nlohmann::json::array();
+  std::vector<std::string> errors;  // per row: its aligned error on the truth grid (work/)
   for (const std::string& sel : x.selections) {
     Layers l;
     l.options = o;
@@ -325,7 +375,9 @@ core::Result<ExperimentResult> RunExperiment(const ExperimentOptions& options,
         const std::string dsm_path = (folder / ("dsm_" + stem + ".tif")).string();
         const std::string count_path = (folder / ("count_" + stem + ".tif")).string();
         if (core::Status s = FuseLayers(l, k, m, quiet, dsm_path, count_path); !s.ok()) return s;
-        core::Result<nlohmann::json> acc = detail::AccuracyAgainst(dsm_path, o.truth);
+        errors.push_back((sel_work / ("error_" + stem + ".tif")).string());
+        core::Result<nlohmann::json> acc =
+            detail::AccuracyAgainst(dsm_path, o.truth, errors.back());
         if (!acc.ok()) return acc.status();
         res.rows.push_back(RowOf(*acc, k, m, sel, l, dsm_path));
         rows.push_back(RowJson(res.rows.back(), *acc));
@@ -338,6 +390,12 @@ core::Result<ExperimentResult> RunExperiment(const ExperimentOptions& options,
                             {"pairs", pairs::ToJson(l.plan.views, l.plan.candidates)},
                             {"layers", l.paths.size()}};
   }
+  core::Result<uint64_t> common = CommonCellFigures(errors, res.rows);
+  if (!common.ok()) return common.status();
+  for (size_t r = 0; r < res.rows.size(); ++r) {
+    rows[r]["rmse_common_m"] = res.rows[r].rmse_common;
+    rows[r]["within_1m_common"] = res.rows[r].within_1_common;
+  }
   std::error_code ec;
   fs::remove_all(work, ec);
 
@@ -348,6 +406,7 @@ core::Result<ExperimentResult> RunExperiment(const ExperimentOptions& options,
               {"lidar_sample", o.lidar_sample},
               {"ks", x.ks},
               {"rows", rows},
+              {"common_cells", *common},
               {"selections", selections_json},
               {"phase_wall_seconds", res.phase_seconds},
               {"wall_seconds", res.wall_seconds},

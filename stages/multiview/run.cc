@@ -494,8 +494,8 @@ core::Result<bool> DenseProductsDone(const std::string& dsm_path, const std::str
 }
 
 // The evaluation's figures of `dsm_path` against `truth` (least squares, 6 m blunders).
-core::Result<nlohmann::json> AccuracyAgainst(const std::string& dsm_path,
-                                             const std::string& truth) {
+core::Result<nlohmann::json> AccuracyAgainst(const std::string& dsm_path, const std::string& truth,
+                                             const std::string& error_tif) {
   core::Result<evaluation::DemGrid> d = evaluation::LoadDem(dsm_path);
   core::Result<evaluation::DemGrid> t = evaluation::LoadDem(truth);
   if (!d.ok()) return d.status();
@@ -503,6 +503,8 @@ core::Result<nlohmann::json> AccuracyAgainst(const std::string& dsm_path,
   const evaluation::EvaluateOptions eval;
   core::Result<evaluation::Evaluation> e = evaluation::Evaluate(*d, *t, eval);
   if (!e.ok()) return core::Status::Failure("--truth " + truth + ": " + e.message());
+  if (!error_tif.empty())
+    if (core::Status s = evaluation::WriteErrorTiff(*e, *t, error_tif); !s.ok()) return s;
   return evaluation::ToJson(*e, *t, eval);
 }
 
@@ -725,6 +727,8 @@ core::Status RunOptions::Validate() const {
     return core::Status::Failure(
         "run: give --lidar-sample or --reference-dsm, not both (both register the block)");
   if (core::Status s = adaptive.Validate(); !s.ok()) return s;
+  if (core::Status s = pair.sgm.Validate(); !s.ok())
+    return core::Status::Failure("matching: " + s.message());
   if (fill_radius < 0 || fill_radius > 32)
     return core::Status::Failure("--fill-radius must be 0..32 cells");
   if (height_range && !((*height_range)[1] > (*height_range)[0]))

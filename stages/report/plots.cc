@@ -131,7 +131,8 @@ Axis NiceAxis(double lo, double hi, int ticks) {
   return {std::floor(lo / step + 1e-9) * step, std::ceil(hi / step - 1e-9) * step, step};
 }
 
-std::string Figure5Svg(const std::vector<StudyRow>& rows, const std::string& title) {
+std::string Figure5Svg(const std::vector<StudyRow>& rows, const std::string& title,
+                       double StudyRow::*metric) {
   const PlotFrame f;
   std::vector<std::string> series;
   std::map<std::string, std::vector<std::pair<int, double>>> points;
@@ -140,9 +141,10 @@ std::string Figure5Svg(const std::vector<StudyRow>& rows, const std::string& tit
   for (const StudyRow& r : rows) {
     const std::string key = r.fusion + (r.selection.empty() ? "" : " / " + r.selection);
     if (!points.count(key)) series.push_back(key);
-    if (!std::isfinite(r.rmse)) continue;
-    points[key].emplace_back(r.k, r.rmse);
-    kmin = std::min(kmin, r.k), kmax = std::max(kmax, r.k), rmax = std::max(rmax, r.rmse);
+    const double rmse = r.*metric;
+    if (!std::isfinite(rmse)) continue;
+    points[key].emplace_back(r.k, rmse);
+    kmin = std::min(kmin, r.k), kmax = std::max(kmax, r.k), rmax = std::max(rmax, rmse);
   }
   std::string s = Open(f, title);
   if (kmax < kmin) return s + "<text x=\"64\" y=\"80\">no finite RMSE to plot</text>\n</svg>\n";

@@ -4,6 +4,7 @@
 
 #include <cstdint>
 #include <initializer_list>
+#include <limits>
 #include <nlohmann/json.hpp>
 #include <string>
 #include <utility>
@@ -20,6 +21,10 @@ struct StudyRow {
   double rmse = 0, mean = 0, nmad = 0;               // metres
   double within_05 = 0, within_1 = 0, within_2 = 0;  // fractions of the truth cells
   double nodata = 0;                                 // fraction of the truth cells
+  // The same alignment's RMSE and fraction within 1 m over the study's common cells only (the
+  // truth cells where every DSM of the study has a height): the Ks compared on equal support.
+  double rmse_common = std::numeric_limits<double>::quiet_NaN();
+  double within_1_common = std::numeric_limits<double>::quiet_NaN();
   std::vector<std::string> pairs;
   std::string dsm;  // its fused DSM (path; empty when not kept)
 };
@@ -42,8 +47,10 @@ Axis NiceAxis(double lo, double hi, int ticks = 5);
 // RMSE (m) against K, one line per (fusion, selection) in the order first met, with markers;
 // x from the smallest to the largest K (ticks at every K up to 12 values), y from NiceAxis(0,
 // max RMSE). Points land at x = left + (k - kmin) / (kmax - kmin) * plot_width, y = top + (1 -
-// rmse / y.hi) * plot_height, written with one decimal.
-std::string Figure5Svg(const std::vector<StudyRow>& rows, const std::string& title);
+// rmse / y.hi) * plot_height, written with one decimal. `metric`: the RMSE plotted (all cells, or
+// StudyRow::rmse_common).
+std::string Figure5Svg(const std::vector<StudyRow>& rows, const std::string& title,
+                       double StudyRow::*metric = &StudyRow::rmse);
 
 // Counts of finite errors (metres) in bins of bin_m over [-range_m, range_m]; values outside go
 // to below / above (the +range_m edge itself into the last bin). NaN cells are not counted.

@@ -298,17 +298,18 @@ std::string StudyTable(const std::vector<StudyRow>& rows) {
   std::string s =
       "<table>\n<tr><th>K</th><th class=\"l\">fusion</th><th class=\"l\">selection</th>"
       "<th>RMSE (m)</th><th>mean (m)</th><th>NMAD (m)</th><th>&lt; 0.5 m (%)</th>"
-      "<th>&lt; 1 m (%)</th><th>&lt; 2 m (%)</th><th>no data (%)</th><th class=\"l\">pairs</th>"
-      "</tr>\n";
+      "<th>&lt; 1 m (%)</th><th>&lt; 2 m (%)</th><th>no data (%)</th><th>RMSE common (m)</th>"
+      "<th>&lt; 1 m common (%)</th><th class=\"l\">pairs</th></tr>\n";
   for (const StudyRow& r : rows) {
     std::string pairs;
     for (const std::string& p : r.pairs) pairs += (pairs.empty() ? "" : ", ") + p;
     s += fmt::format(
         "<tr><td>{}</td><td class=\"l\">{}</td><td class=\"l\">{}</td><td>{:.3f}</td>"
         "<td>{:.3f}</td><td>{:.3f}</td><td>{:.1f}</td><td>{:.1f}</td><td>{:.1f}</td>"
-        "<td>{:.1f}</td><td class=\"l\">{}</td></tr>\n",
+        "<td>{:.1f}</td><td>{:.3f}</td><td>{:.1f}</td><td class=\"l\">{}</td></tr>\n",
         r.k, Escape(r.fusion), Escape(r.selection), r.rmse, r.mean, r.nmad, 100 * r.within_05,
-        100 * r.within_1, 100 * r.within_2, 100 * r.nodata, Escape(pairs));
+        100 * r.within_1, 100 * r.within_2, 100 * r.nodata, r.rmse_common, 100 * r.within_1_common,
+        Escape(pairs));
   }
   return s + "</table>\n";
 }
@@ -340,8 +341,13 @@ core::Status WriteRunReportHtml(const RunReportInputs& in, const std::string& ou
 
 core::Status WriteStudyReportHtml(const std::vector<StudyRow>& rows, const std::string& title,
                                   const RunReportInputs* best, const std::string& out_html) {
-  std::string body = "<h2>RMSE against the number of images fused</h2>\n" +
-                     Figure5Svg(rows, title) + StudyTable(rows);
+  std::string body =
+      "<h2>RMSE against the number of images fused</h2>\n" + Figure5Svg(rows, title) +
+      "<h2>The same on the common cells</h2>\n<p>RMSE over the truth cells where "
+      "every DSM of the study has a height (the same alignment per DSM): the Ks "
+      "compared on equal support. The RMSE of all cells above also grows with "
+      "the cells a larger K fills, mostly beside walls.</p>\n" +
+      Figure5Svg(rows, title + ", common cells", &StudyRow::rmse_common) + StudyTable(rows);
   if (best) {
     core::Result<std::string> run = RunReportSections(*best);
     if (!run.ok()) return run.status();

@@ -2,6 +2,7 @@
 // the 10-30 degree range): the study's per-K DSMs are the ones `run --pairs K` makes, bit for
 // bit, for both fusions and both selections; its table holds the evaluation of each; bad study
 // settings are refused before anything is written.
+#include <fmt/format.h>
 #include <gtest/gtest.h>
 
 #include <filesystem>
@@ -9,6 +10,7 @@
 #include <nlohmann/json.hpp>
 #include <sstream>
 
+#include "core/gdal_io.h"
 #include "tests/apps/browser.h"
 #include "tests/apps/run_scene.h"
 #include "tests/pixel_bits.h"
@@ -115,6 +117,42 @@ TEST(ExperimentCli, PerKDsmsAreTheRunsOfThoseK) {
         << "K = " << k;
   EXPECT_EQ(k2["pairs"].size(), 2u);
 
+  // The common cells (every DSM of the study has a height there), recomputed from `sat2dsm
+  // eval`'s own error maps of the four learned DSMs (the heuristic rows are the same pairs here).
+  std::vector<std::vector<float>> errors;
+  const std::vector<std::pair<int, std::string>> learned = {
+      {1, "median"}, {1, "adaptive"}, {2, "median"}, {2, "adaptive"}};
+  for (const auto& [k, fusion] : learned) {
+    const std::string png = out / ("eval_k" + std::to_string(k) + fusion);
+    r = testing::RunCli(fmt::format("eval {}/learned/dsm_k0{}_{}.tif {} --png {} --json {}.json",
+                                    study, k, fusion, s.path("truth_dsm.tif"), png, png));
+    ASSERT_EQ(r.exit_code, 0) << r.out;
+    const core::Dataset d = core::Dataset::Open(png + "/error.tif").value();
+    const core::Raster<float> e = d.ReadFloat(d.full_window(), 1, std::nanf(""));
+    errors.emplace_back(e.values().begin(), e.values().end());
+  }
+  size_t common = 0;
+  std::vector<double> sse(errors.size(), 0);
+  for (size_t c = 0; c < errors[0].size(); ++c) {
+    bool all = true;
+    for (const std::vector<float>& e : errors) all = all && std::isfinite(e[c]);
+    if (!all) continue;
+    ++common;
+    for (size_t i = 0; i < errors.size(); ++i) sse[i] += double(errors[i][c]) * errors[i][c];
+  }
+  EXPECT_EQ(t["common_cells"].get<size_t>(), common);
+  for (size_t i = 0; i < errors.size(); ++i)
+    EXPECT_NEAR(Row(t, learned[i].first, learned[i].second, "learned")["rmse_common_m"],
+                std::sqrt(sse[i] / static_cast<double>(common)), 1e-4)
+        << learned[i].second << " K = " << learned[i].first;
+  // On those cells the second pair lowers the RMSE of both fusions (measured 1.023 -> 0.994 m
+  // median, 1.062 -> 1.033 m adaptive, over 139 580 cells, 87.2% of the truth), while the RMSE
+  // of all cells rises with the 3 points of completeness K = 2 adds.
+  for (const std::string fusion : {"median", "adaptive"})
+    EXPECT_LT(Row(t, 2, fusion, "learned")["rmse_common_m"].get<double>() + 0.02,
+              Row(t, 1, fusion, "learned")["rmse_common_m"].get<double>())
+        << fusion;
+
   // figure5.svg: one line per (fusion, selection), 2 points each; report.html: the figure, the
   // table (8 rows) and the run sections of the best DSM (the lowest RMSE: K = 1 median).
   std::ifstream svg_file(study + "/figure5.svg"), html_file(study + "/report.html");
@@ -126,6 +164,7 @@ TEST(ExperimentCli, PerKDsmsAreTheRunsOfThoseK) {
        at = svg.find("<polyline", at + 1))
     ++lines_drawn;
   EXPECT_EQ(lines_drawn, 4u) << svg;
+  EXPECT_TRUE(fs::exists(fs::path(study) / "figure5_common.svg"));
   EXPECT_NE(html.find("<h2>RMSE against the number of images fused</h2>"), std::string::npos);
   size_t table_rows = 0;
   for (size_t at = html.find("<tr><td>"); at != std::string::npos;
@@ -142,11 +181,11 @@ TEST(ExperimentCli, PerKDsmsAreTheRunsOfThoseK) {
     EXPECT_EQ(p.log.find(":CONSOLE"), std::string::npos) << p.log;
     EXPECT_EQ(p.log.find("ERR_"), std::string::npos) << p.log;
     EXPECT_NE(p.dom.find("<h2>RMSE against the number of images fused</h2>"), std::string::npos);
-    EXPECT_EQ(testing::CountOf(p.dom, "<polyline"), 4);
+    EXPECT_EQ(testing::CountOf(p.dom, "<polyline"), 8);  // the figure of all and of common cells
     EXPECT_GE(testing::CountOf(p.dom, "<tr><td>"), 8);
-    // Figure 5 and the best DSM's run sections (error map colour bar, histogram, pair graph,
-    // time bars): measured 7.
-    EXPECT_EQ(testing::CountOf(p.dom, "<svg"), 7);
+    // Figure 5 of all and of the common cells and the best DSM's run sections (error map colour
+    // bar, histogram, pair graph, time bars): measured 8.
+    EXPECT_EQ(testing::CountOf(p.dom, "<svg"), 8);
     // Not blank. Measured: grey stddev 48.8, 504 colours (5 bits a channel); margins a third.
     ASSERT_TRUE(p.screenshot) << p.log;
     EXPECT_EQ(p.width, 1280);
@@ -159,7 +198,8 @@ TEST(ExperimentCli, PerKDsmsAreTheRunsOfThoseK) {
   std::string line;
   std::getline(csv, line);
   EXPECT_EQ(line,
-            "k,fusion,selection,rmse_m,mean_m,nmad_m,within_0.5m,within_1m,within_2m,nodata,pairs");
+            "k,fusion,selection,rmse_m,mean_m,nmad_m,within_0.5m,within_1m,within_2m,nodata,"
+            "rmse_common_m,within_1m_common,pairs");
   int lines = 0;
   while (std::getline(csv, line)) ++lines;
   EXPECT_EQ(lines, 8);

@@ -240,6 +240,10 @@ TEST(RunCli, BadInputIsRefusedBeforeAnyOutput) {
               ": unknown key 'fusion.gama' (see `sat2dsm run --help-config` for the keys)");
   refused("run " + s.images() + "--out " + dir + " --set pairs.count=many",
           "--set pairs.count: expected an integer, got 'many'");
+  refused("run " + s.images() + "--out " + dir + " --set matching.census_width=11",
+          "matching: sgm options: census window 11x7 must have between 8 and 64 neighbours");
+  refused("run " + s.images() + "--out " + dir + " --set matching.census_height=4",
+          "--set matching.census_height: must be odd and >= 1");
   refused("run " + s.path("img_02.tif") + " --out " + dir,
           "run: 1 image(s) given; a DSM needs at least 2 images with RPCs");
   refused("run " + s.images() + "--out " + dir + " --angle-range 70 89",
