@@ -196,9 +196,7 @@ class StageClock {
       : names_(std::move(names)), ns_(names_.size()) {
     for (auto& a : ns_) a = 0;
   }
-  size_t index(const std::string& name) const {
-    return static_cast<size_t>(std::find(names_.begin(), names_.end(), name) - names_.begin());
-  }
+  size_t size() const { return names_.size(); }
   template <typename F>
   void Time(size_t i, F&& f) {
     CpuTimer t(ns_[i]);
@@ -270,94 +268,107 @@ size_t CacheWorkingSet(const TileGrid& tiles, int64_t band_tiles,
 
 }  // namespace
 
-core::Result<RunReport> Engine::RunLayers(const Pipeline& pipeline, const OutputGrid& grid,
-                                          const LayerSink& sink, std::span<const int64_t> done,
-                                          const LayerSink& failed_sink) {
-  const auto wall0 = std::chrono::steady_clock::now();
-  if (pipeline.branches.empty())
-    return core::Status::Failure("internal: a pipeline needs at least one branch");
-  if (!pipeline.fusion && pipeline.branches.size() != 1)
-    return core::Status::Failure("internal: several branches need a fusion stage");
-  if (grid.width <= 0 || grid.height <= 0)
-    return core::Status::Failure("the output grid is empty; check the AOI / DEM extent");
-  const int threads =
-      options_.threads > 0 ? options_.threads : oneapi::tbb::info::default_concurrency();
-  const size_t nb = pipeline.branches.size();
-  const size_t nr = nb + 1;  // request lists per tile: one per branch, then the fusion's
-  const size_t nl = static_cast<size_t>(pipeline.layers());
+namespace {
 
-  // Planning pass (once, before any tile runs): halos and input windows of every tile from the
-  // footprints, and the largest tile working set for the memory plan.
-  const TileGrid tiles(grid.width, grid.height, options_.tile_size);
-  const int64_t n = tiles.count();
-  std::vector<core::Window> needed(static_cast<size_t>(n)), branch(static_cast<size_t>(n));
-  std::vector<std::vector<SourceRequest>> requests(static_cast<size_t>(n) * nr);
+// The planning pass of a run (once, before any tile): every tile's windows and source requests
+// from the footprints, the tile halo and the largest tile working set for the memory plan.
+struct TilePlan {
+  TileGrid tiles;
+  size_t nr = 0;  // request lists per tile: one per branch, then the fusion's
+  std::vector<core::Window> needed, branch;          // per tile id (TileWork::needed, ::branch)
+  std::vector<std::vector<SourceRequest>> requests;  // nr per tile id
   size_t tile_bytes = 0;
-  std::map<std::string, size_t> thread_scratch;  // per stage name: the largest per thread
+  size_t thread_bytes = 0;  // per thread: the sum over stage names of the largest scratch
   int64_t halo = 0;
+};
+
+core::Result<TilePlan> PlanTiles(const Engine& engine, const Pipeline& pipeline,
+                                 const OutputGrid& grid, size_t sources) {
+  const EngineOptions& o = engine.options();
+  const size_t nb = pipeline.branches.size();
+  const size_t nl = static_cast<size_t>(pipeline.layers());
+  TilePlan p{TileGrid(grid.width, grid.height, o.tile_size)};
+  const int64_t n = p.tiles.count();
+  p.nr = nb + 1;
+  p.needed.resize(static_cast<size_t>(n));
+  p.branch.resize(static_cast<size_t>(n));
+  p.requests.resize(static_cast<size_t>(n) * p.nr);
+  std::map<std::string, size_t> thread_scratch;  // per stage name: the largest per thread
   for (int64_t id = 0; id < n; ++id) {
-    const Tile t = tiles.At(id);
-    const core::Window w = NeededWindow(pipeline, t.core);
-    const core::Window bw = BranchWindow(pipeline, t.core);
-    needed[static_cast<size_t>(id)] = w;
-    branch[static_cast<size_t>(id)] = bw;
-    halo = std::max(
-        {halo, t.core.x0 - bw.x0, t.core.y0 - bw.y0, bw.x1() - t.core.x1(), bw.y1() - t.core.y1()});
+    const Tile t = p.tiles.At(id);
+    const core::Window w = engine.NeededWindow(pipeline, t.core);
+    const core::Window bw = engine.BranchWindow(pipeline, t.core);
+    p.needed[static_cast<size_t>(id)] = w;
+    p.branch[static_cast<size_t>(id)] = bw;
+    p.halo = std::max({p.halo, t.core.x0 - bw.x0, t.core.y0 - bw.y0, bw.x1() - t.core.x1(),
+                       bw.y1() - t.core.y1()});
     // Branch outputs, the fused layers and the grid stages' copy.
     size_t bytes = static_cast<size_t>(bw.area()) * sizeof(float) * nb +
                    static_cast<size_t>(w.area()) * sizeof(float) * (nl + 1);
-    for (size_t b = 0; b < nr; ++b) {
-      auto& req = requests[static_cast<size_t>(id) * nr + b];
+    for (size_t b = 0; b < p.nr; ++b) {
+      auto& req = p.requests[static_cast<size_t>(id) * p.nr + b];
       const bool is_fusion = b == nb;
       if (is_fusion && !pipeline.fusion) continue;
       req = is_fusion ? pipeline.fusion->Footprint(w) : pipeline.branches[b]->Footprint(bw);
       const std::string name = is_fusion ? pipeline.fusion->name() : pipeline.branches[b]->name();
       for (const SourceRequest& r : req) {
-        if (r.source < 0 || static_cast<size_t>(r.source) >= sources_.size())
+        if (r.source < 0 || static_cast<size_t>(r.source) >= sources)
           return core::Status::Failure("internal: stage " + name + " asked for unknown source " +
                                        std::to_string(r.source));
-        bytes += static_cast<size_t>(r.window(options_.drop_halo).area()) * sizeof(float);
+        bytes += static_cast<size_t>(r.window(o.drop_halo).area()) * sizeof(float);
       }
       bytes +=
           is_fusion ? pipeline.fusion->ScratchBytes(w) : pipeline.branches[b]->ScratchBytes(bw);
       if (!is_fusion) {
-        size_t& t = thread_scratch[name];
-        t = std::max(t, pipeline.branches[b]->ThreadScratchBytes(bw));
+        size_t& s = thread_scratch[name];
+        s = std::max(s, pipeline.branches[b]->ThreadScratchBytes(bw));
       }
     }
-    tile_bytes = std::max(tile_bytes, bytes);
+    p.tile_bytes = std::max(p.tile_bytes, bytes);
   }
-  // Tile order: bands of bounded width (see EngineOptions::band_width), or shuffled (seam tests).
-  const int64_t band_tiles =
-      options_.band_width > 0
-          ? std::min(tiles.tiles_x(),
-                     std::max<int64_t>(
-                         1, (options_.band_width + options_.tile_size - 1) / options_.tile_size))
-          : tiles.tiles_x();
-  std::vector<int64_t> order = tiles.BandOrder(band_tiles);
-  if (options_.shuffle_seed != 0)
-    std::shuffle(order.begin(), order.end(), std::mt19937_64(options_.shuffle_seed));
-  // Tiles an earlier run finished (the resume journal) never enter the graph.
-  std::vector<bool> is_done(static_cast<size_t>(n), false);
-  for (const int64_t id : done)
-    if (id >= 0 && id < n) is_done[static_cast<size_t>(id)] = true;
-  std::erase_if(order, [&](int64_t id) { return is_done[static_cast<size_t>(id)]; });
-  const int64_t n_run = static_cast<int64_t>(order.size());
+  for (const auto& [name, bytes] : thread_scratch) p.thread_bytes += bytes;
+  return p;
+}
 
-  const size_t block_bytes =
-      static_cast<size_t>(options_.block_size * options_.block_size) * sizeof(float) +
-      BlockCache::kEntryOverhead;
+// Tiles per band (EngineOptions::band_width), and the processing order: bands of that width, or
+// shuffled (seam tests); tiles an earlier run finished (the resume journal) are left out.
+int64_t BandTiles(const TilePlan& p, const EngineOptions& o) {
+  return o.band_width > 0
+             ? std::min(p.tiles.tiles_x(),
+                        std::max<int64_t>(1, (o.band_width + o.tile_size - 1) / o.tile_size))
+             : p.tiles.tiles_x();
+}
+
+std::vector<int64_t> TileOrder(const TilePlan& p, int64_t band_tiles, const EngineOptions& o,
+                               std::span<const int64_t> done) {
+  std::vector<int64_t> order = p.tiles.BandOrder(band_tiles);
+  if (o.shuffle_seed != 0)
+    std::shuffle(order.begin(), order.end(), std::mt19937_64(o.shuffle_seed));
+  std::vector<bool> is_done(static_cast<size_t>(p.tiles.count()), false);
+  for (const int64_t id : done)
+    if (id >= 0 && id < p.tiles.count()) is_done[static_cast<size_t>(id)] = true;
+  std::erase_if(order, [&](int64_t id) { return is_done[static_cast<size_t>(id)]; });
+  return order;
+}
+
+size_t BlockBytes(const EngineOptions& o) {
+  return static_cast<size_t>(o.block_size * o.block_size) * sizeof(float) +
+         BlockCache::kEntryOverhead;
+}
+
+// The memory plan of the run: tiles in flight, threads' scratch, GDAL's and the block cache.
+core::Result<MemoryPlan> PlanRunMemory(const TilePlan& p, const OutputGrid& grid,
+                                       const EngineOptions& o, int threads, int64_t band_tiles) {
+  const size_t block_bytes = BlockBytes(o);
   // The writer holds the output blocks (256 px) that tiles in flight filled partly: at most two
   // rows of them across a band (one more column for a band not aligned to the blocks).
   constexpr int64_t kOutBlock = 256;
-  const int64_t band_px = std::min(grid.width, band_tiles * options_.tile_size);
+  const int64_t band_px = std::min(grid.width, band_tiles * o.tile_size);
   const size_t writer_bytes = 2 * static_cast<size_t>((band_px + kOutBlock - 1) / kOutBlock + 1) *
                               static_cast<size_t>(kOutBlock * kOutBlock) * sizeof(float);
-  size_t thread_bytes = 0;
-  for (const auto& [name, bytes] : thread_scratch) thread_bytes += bytes;
+  const size_t min_cache = 4 * static_cast<size_t>(threads + 1) * block_bytes;
   core::Result<MemoryPlan> plan =
-      PlanMemory(options_.memory_budget, tile_bytes, writer_bytes,
-                 4 * static_cast<size_t>(threads + 1) * block_bytes, threads, thread_bytes);
+      PlanMemory(o.memory_budget, p.tile_bytes, writer_bytes, min_cache, threads, p.thread_bytes);
   if (!plan.ok()) return plan.status();
   // A cache larger than the blocks the tiles in flight can still reuse only keeps dead blocks:
   // in band order a block is reused within a band row and by the next one, so cap the cache at
@@ -365,232 +376,280 @@ core::Result<RunReport> Engine::RunLayers(const Pipeline& pipeline, const Output
   // footprints give it exactly). The band bounds it, so memory stays flat whatever the scene
   // size.
   plan->working_set =
-      CacheWorkingSet(tiles, band_tiles, requests, nr, options_.block_size, options_.drop_halo) *
+      CacheWorkingSet(p.tiles, band_tiles, p.requests, p.nr, o.block_size, o.drop_halo) *
       block_bytes;
-  plan->block_cache =
-      std::min(plan->block_cache,
-               std::max(plan->working_set, 4 * static_cast<size_t>(threads + 1) * block_bytes));
-  if (options_.cache_bytes > 0) plan->block_cache = options_.cache_bytes;
-  BlockCache cache(plan->block_cache, options_.compress_cache);
-  core::InitGdal();
-  const GIntBig old_gdal_cache = GDALGetCacheMax64();
-  GDALSetCacheMax64(static_cast<GIntBig>(plan->gdal_cache));
-  core::LogInfo(options_.label,
-                "{} tiles of {} px (halo {} px, bands of {} tiles) on {} threads; budget {}: "
-                "cache {}, {} tiles in flight x {}, GDAL cache {}, threads' scratch {}",
-                n, options_.tile_size, halo, band_tiles, threads, FormatBytes(plan->budget),
-                FormatBytes(plan->block_cache), plan->tokens, FormatBytes(plan->tile_bytes),
-                FormatBytes(plan->gdal_cache), FormatBytes(plan->thread_scratch));
+  plan->block_cache = std::min(plan->block_cache, std::max(plan->working_set, min_cache));
+  if (o.cache_bytes > 0) plan->block_cache = o.cache_bytes;
+  return plan;
+}
 
-  // Clocks: "read", each branch step ("<stage>" or "<stage>/<step>"), fusion, grid stages, write.
-  std::vector<std::string> clock_names = {"read"};
-  std::vector<size_t> step_clock0;  // per branch, the clock of its first step
+// Clocks: "read", each branch step ("<stage>" or "<stage>/<step>"), fusion, grid stages, write.
+// `step_clock0`: per branch, the clock of its first step.
+std::vector<std::string> ClockNames(const Pipeline& pipeline, std::vector<size_t>& step_clock0) {
+  std::vector<std::string> names = {"read"};
   for (const SourceStage* s : pipeline.branches) {
-    step_clock0.push_back(clock_names.size());
+    step_clock0.push_back(names.size());
     for (int k = 0; k < s->steps(); ++k)
-      clock_names.push_back(s->steps() == 1 ? s->name() : s->name() + "/" + s->step_name(k));
+      names.push_back(s->steps() == 1 ? s->name() : s->name() + "/" + s->step_name(k));
   }
-  clock_names.push_back(pipeline.fusion ? pipeline.fusion->name() : "fusion");
-  for (const GridStage* s : pipeline.post) clock_names.push_back(s->name());
-  clock_names.push_back("write");
-  StageClock clock(clock_names);
+  names.push_back(pipeline.fusion ? pipeline.fusion->name() : "fusion");
+  for (const GridStage* s : pipeline.post) names.push_back(s->name());
+  names.push_back("write");
+  return names;
+}
 
-  oneapi::tbb::enumerable_thread_specific<Scratch> scratch;
-  std::atomic<bool> stop{false};
-  std::vector<TileError> errors;
-  std::string first_error;
-  Progress progress(options_.label, n_run, isatty(2) != 0, options_.progress);
-  const bool drop_halo = options_.drop_halo;
-  const TileErrorPolicy policy = options_.on_error;
+// One run's flow graph: source -> limiter (the plan's tokens) -> every branch as a chain of its
+// stage's steps -> gather -> fusion and grid stages -> sequencer -> serial writer, whose
+// completions give the tokens back. The node bodies are the member functions below.
+class TileFlow {
+ public:
+  TileFlow(const Pipeline& pipeline, const TilePlan& plan, const std::vector<int64_t>& order,
+           const std::vector<std::unique_ptr<RasterSource>>& sources, BlockCache& cache,
+           const EngineOptions& options, const Engine::LayerSink& sink,
+           const Engine::LayerSink& failed_sink, Progress& progress)
+      : pipeline_(pipeline),
+        plan_(plan),
+        order_(order),
+        sources_(sources),
+        cache_(cache),
+        options_(options),
+        sink_(sink),
+        failed_sink_(failed_sink),
+        progress_(progress),
+        nb_(pipeline.branches.size()),
+        nl_(static_cast<size_t>(pipeline.layers())),
+        clock_(ClockNames(pipeline, step_clock0_)),
+        works_(order.size()) {}
 
+  // Runs every tile of `order` through the graph on `threads` threads.
+  void Run(int threads, int tokens);
+  std::vector<TileError>& errors() { return errors_; }
+  const std::string& first_error() const { return first_error_; }
+  std::map<std::string, double> Seconds() const { return clock_.Seconds(); }
+
+ private:
+  bool Stopped() const { return stop_.load() && options_.on_error == TileErrorPolicy::kStop; }
+  Msg NextTile(oneapi::tbb::flow_control& fc);
+  std::vector<core::Raster<float>> Read(const std::vector<SourceRequest>& requests);
+  Msg BranchStep(size_t b, int k, Msg m);
+  Msg Fuse(Msg m);
+  void Write(Msg m);
+
+  const Pipeline& pipeline_;
+  const TilePlan& plan_;
+  const std::vector<int64_t>& order_;
+  const std::vector<std::unique_ptr<RasterSource>>& sources_;
+  BlockCache& cache_;
+  const EngineOptions& options_;
+  const Engine::LayerSink& sink_;
+  const Engine::LayerSink& failed_sink_;
+  Progress& progress_;
+  const size_t nb_, nl_;
+  std::vector<size_t> step_clock0_;
+  StageClock clock_;
+  oneapi::tbb::enumerable_thread_specific<Scratch> scratch_;
+  std::atomic<bool> stop_{false};
+  std::vector<TileError> errors_;
+  std::string first_error_;
+  std::vector<std::unique_ptr<TileWork>> works_;
+  int64_t next_ = 0;
+  // TSan: the addresses every body releases (the run) and the writer releases (its tokens).
+  const int run_sync_ = 0, writer_sync_ = 0;
+};
+
+Msg TileFlow::NextTile(oneapi::tbb::flow_control& fc) {
+  TsanAcquire(&next_);
+  TsanAcquire(&writer_sync_);  // a token comes back only after the writer freed its tile
+  struct Done {
+    const void* next;
+    const void* run;
+    ~Done() {
+      TsanRelease(next);
+      TsanRelease(run);
+    }
+  } done{&next_, &run_sync_};
+  if (next_ >= static_cast<int64_t>(order_.size()) || stop_.load()) {
+    fc.stop();
+    return nullptr;
+  }
+  works_[static_cast<size_t>(next_)] = std::make_unique<TileWork>();
+  TileWork* m = works_[static_cast<size_t>(next_)].get();
+  m->seq = next_;
+  m->tile = plan_.tiles.At(order_[static_cast<size_t>(next_)]);
+  m->needed = plan_.needed[static_cast<size_t>(m->tile.id)];
+  m->branch = plan_.branch[static_cast<size_t>(m->tile.id)];
+  m->requests = &plan_.requests[static_cast<size_t>(m->tile.id) * plan_.nr];
+  m->branch_out.resize(nb_);
+  m->branch_inputs.resize(nb_);
+  m->branch_steps.resize(nb_);
+  m->pending = static_cast<int>(nb_);
+  ++next_;
+  TsanRelease(m);
+  return m;
+}
+
+// A stage's source windows, read through the block cache.
+std::vector<core::Raster<float>> TileFlow::Read(const std::vector<SourceRequest>& requests) {
+  std::vector<core::Raster<float>> inputs;
+  inputs.reserve(requests.size());
+  for (const SourceRequest& r : requests) {
+    const core::Window w = r.window(options_.drop_halo);
+    inputs.push_back(w.empty()
+                         ? core::Raster<float>(w)
+                         : sources_[static_cast<size_t>(r.source)]->Read(w, cache_, r.source));
+  }
+  return inputs;
+}
+
+// Step k of branch b: the first reads the stage's windows through the cache, the last leaves
+// the branch window's output for the gather. A failed or stopped branch skips its other steps.
+Msg TileFlow::BranchStep(size_t b, int k, Msg m) {
+  const NodeSync sync(m, &run_sync_);
+  const SourceStage* stage = pipeline_.branches[b];
+  StepData& d = m->branch_steps[b];
+  try {
+    if (k == 0) {
+      if (Stopped()) return m;
+      clock_.Time(0, [&] { m->branch_inputs[b] = Read(m->requests[b]); });
+      m->branch_out[b] = core::Raster<float>(m->branch, std::numeric_limits<float>::quiet_NaN());
+      d.inputs = m->branch_inputs[b];
+      d.out = &m->branch_out[b];
+    } else if (!d.out || Stopped()) {
+      d = {};
+      return m;
+    }
+    clock_.Time(step_clock0_[b] + static_cast<size_t>(k),
+                [&] { stage->Step(k, d, scratch_.local()); });
+  } catch (const std::exception& e) {
+    m->Fail(stage->name(), e.what());
+    d = {};
+  }
+  if (k == 0) {  // the source windows are no longer needed
+    d.inputs = {};
+    m->branch_inputs[b].clear();
+    m->branch_inputs[b].shrink_to_fit();
+  }
+  if (k == stage->steps() - 1) d = {};
+  return m;
+}
+
+// The fusion of the tile's branch outputs, then the grid stages, cropped to the core tile.
+Msg TileFlow::Fuse(Msg m) {
+  const NodeSync sync(m, &run_sync_);
+  const size_t fuse_clock = step_clock0_.back() + pipeline_.branches.back()->steps();
+  std::string stage = pipeline_.fusion ? pipeline_.fusion->name() : "fusion";
+  try {
+    if (m->failed() || Stopped()) return m;
+    core::Raster<float> cur;
+    std::vector<core::Raster<float>> extra;
+    if (pipeline_.fusion) {
+      std::vector<core::Raster<float>> inputs;
+      clock_.Time(0, [&] { inputs = Read(m->requests[nb_]); });
+      cur = core::Raster<float>(m->needed, std::numeric_limits<float>::quiet_NaN());
+      for (size_t k = 1; k < nl_; ++k)
+        extra.emplace_back(m->needed, std::numeric_limits<float>::quiet_NaN());
+      clock_.Time(fuse_clock, [&] {
+        pipeline_.fusion->Process(m->branch_out, inputs, cur, extra, scratch_.local());
+      });
+    } else {
+      cur = std::move(m->branch_out[0]);
+    }
+    m->branch_out.clear();
+    m->branch_out.shrink_to_fit();
+    // Grid stages: each output window is the next stage's footprint (computed forward from the
+    // same footprints the planning pass inverted).
+    std::vector<core::Window> windows(pipeline_.post.size() + 1);
+    windows.back() = m->tile.core;
+    for (size_t k = pipeline_.post.size(); k-- > 0;)
+      windows[k] = pipeline_.post[k]->Footprint(windows[k + 1]).window(options_.drop_halo);
+    for (size_t k = 0; k < pipeline_.post.size(); ++k) {
+      stage = pipeline_.post[k]->name();
+      core::Raster<float> out(windows[k + 1], std::numeric_limits<float>::quiet_NaN());
+      clock_.Time(fuse_clock + 1 + k,
+                  [&] { pipeline_.post[k]->Process(cur, out, scratch_.local()); });
+      cur = std::move(out);
+    }
+    // Crop the halo away: the tile writes its core only.
+    m->result.push_back(CropTo(std::move(cur), m->tile.core));
+    for (core::Raster<float>& e : extra) m->result.push_back(CropTo(std::move(e), m->tile.core));
+  } catch (const std::exception& e) {
+    m->Fail(stage, e.what());
+  }
+  return m;
+}
+
+// The serial writer: a failed tile stops the run or becomes no data (the policy); a finished
+// one goes to the sink; the tile is freed and its token returned.
+void TileFlow::Write(Msg m) {
+  TsanAcquire(m);
+  TsanAcquire(&writer_sync_);  // serial node: each call follows the previous one
+  const bool skipped = m->result.empty() && !m->failed();  // stopped before it ran
+  if (m->failed()) {
+    std::string err;
+    {
+      std::lock_guard<std::mutex> lock(m->error_mutex);
+      err = m->error;
+    }
+    errors_.push_back({m->tile.id, m->tile.core, err});
+    if (options_.on_error == TileErrorPolicy::kStop) {
+      if (first_error_.empty()) first_error_ = err;
+      stop_ = true;
+    } else {
+      core::LogWarn(options_.label, "{} (written as nodata)", err);
+      m->result.assign(nl_,
+                       core::Raster<float>(m->tile.core, std::numeric_limits<float>::quiet_NaN()));
+    }
+  }
+  if (!m->result.empty() && !Stopped()) {
+    core::Status st;
+    const Engine::LayerSink& to = m->failed() && failed_sink_ ? failed_sink_ : sink_;
+    clock_.Time(clock_.size() - 1, [&] { st = to(m->result); });  // "write", the last
+    if (!st.ok()) {
+      if (first_error_.empty()) first_error_ = st.message();
+      stop_ = true;
+    }
+  }
+  if (!skipped) progress_.Tick();
+  core::LogDebug(options_.label, "tile {} [{},{} {}x{}] done", m->tile.id, m->tile.core.x0,
+                 m->tile.core.y0, m->tile.core.width, m->tile.core.height);
+  m->result.clear();
+  TsanRelease(m);
+  works_[static_cast<size_t>(m->seq)].reset();
+  TsanRelease(&writer_sync_);
+  TsanRelease(&run_sync_);
+  // Give the pages freed by this tile back to the system. glibc keeps freed memory in per-thread
+  // arenas (and raises its mmap threshold after the first large free), so without this RSS
+  // creeps up over a long run with fragmentation while the live bytes stay flat.
+  malloc_trim(0);
+}
+
+void TileFlow::Run(int threads, int tokens) {
   oneapi::tbb::task_arena arena(threads);
   arena.execute([&] {
     flow::graph g;
-    int64_t next = 0;
-    const int run_sync = 0,
-              writer_sync = 0;  // TSan: the address every body releases, acquired at the end
-    std::vector<std::unique_ptr<TileWork>> works(static_cast<size_t>(n_run));
-    flow::input_node<Msg> source(g, [&](oneapi::tbb::flow_control& fc) -> Msg {
-      TsanAcquire(&next);
-      TsanAcquire(&writer_sync);  // a token comes back only after the writer freed its tile
-      struct Done {
-        const void* next;
-        const void* run;
-        ~Done() {
-          TsanRelease(next);
-          TsanRelease(run);
-        }
-      } done{&next, &run_sync};
-      if (next >= n_run || stop.load()) {
-        fc.stop();
-        return nullptr;
-      }
-      works[static_cast<size_t>(next)] = std::make_unique<TileWork>();
-      TileWork* m = works[static_cast<size_t>(next)].get();
-      m->seq = next;
-      m->tile = tiles.At(order[static_cast<size_t>(next)]);
-      m->needed = needed[static_cast<size_t>(m->tile.id)];
-      m->branch = branch[static_cast<size_t>(m->tile.id)];
-      m->requests = &requests[static_cast<size_t>(m->tile.id) * nr];
-      m->branch_out.resize(nb);
-      m->branch_inputs.resize(nb);
-      m->branch_steps.resize(nb);
-      m->pending = static_cast<int>(nb);
-      ++next;
-      TsanRelease(m);
-      return m;
-    });
-    flow::limiter_node<Msg> limiter(g, static_cast<size_t>(plan->tokens));
+    flow::input_node<Msg> source(g, [this](oneapi::tbb::flow_control& fc) { return NextTile(fc); });
+    flow::limiter_node<Msg> limiter(g, static_cast<size_t>(tokens));
     flow::broadcast_node<Msg> fan(g);
-    // A stage's source windows, read through the block cache.
-    auto read = [&](const std::vector<SourceRequest>& reqs) {
-      std::vector<core::Raster<float>> inputs;
-      inputs.reserve(reqs.size());
-      for (const SourceRequest& r : reqs) {
-        const core::Window w = r.window(drop_halo);
-        inputs.push_back(w.empty()
-                             ? core::Raster<float>(w)
-                             : sources_[static_cast<size_t>(r.source)]->Read(w, cache, r.source));
-      }
-      return inputs;
-    };
-    // Branch b as a chain of its stage's steps: the first node reads its windows through the
-    // cache, the last one leaves the branch window's output for the gather.
-    std::vector<std::vector<std::unique_ptr<flow::function_node<Msg, Msg>>>> branch_nodes(nb);
-    for (size_t b = 0; b < nb; ++b) {
-      const SourceStage* stage = pipeline.branches[b];
-      const int ns = stage->steps();
-      for (int k = 0; k < ns; ++k)
+    std::vector<std::vector<std::unique_ptr<flow::function_node<Msg, Msg>>>> branch_nodes(nb_);
+    for (size_t b = 0; b < nb_; ++b) {
+      for (int k = 0; k < pipeline_.branches[b]->steps(); ++k) {
         branch_nodes[b].push_back(std::make_unique<flow::function_node<Msg, Msg>>(
-            g, flow::unlimited, [&, b, k, ns, stage](Msg m) -> Msg {
-              const NodeSync sync(m, &run_sync);
-              StepData& d = m->branch_steps[b];
-              try {
-                if (k == 0) {
-                  if (stop.load() && policy == TileErrorPolicy::kStop) return m;
-                  clock.Time(0, [&] { m->branch_inputs[b] = read(m->requests[b]); });
-                  m->branch_out[b] =
-                      core::Raster<float>(m->branch, std::numeric_limits<float>::quiet_NaN());
-                  d.inputs = m->branch_inputs[b];
-                  d.out = &m->branch_out[b];
-                } else if (!d.out || (stop.load() && policy == TileErrorPolicy::kStop)) {
-                  d = {};
-                  return m;
-                }
-                clock.Time(step_clock0[b] + static_cast<size_t>(k),
-                           [&] { stage->Step(k, d, scratch.local()); });
-              } catch (const std::exception& e) {
-                m->Fail(stage->name(), e.what());
-                d = {};
-              }
-              if (k == 0) {  // the source windows are no longer needed
-                d.inputs = {};
-                m->branch_inputs[b].clear();
-                m->branch_inputs[b].shrink_to_fit();
-              }
-              if (k == ns - 1) d = {};
-              return m;
-            }));
-      for (int k = 1; k < ns; ++k)
-        flow::make_edge(*branch_nodes[b][static_cast<size_t>(k - 1)],
-                        *branch_nodes[b][static_cast<size_t>(k)]);
+            g, flow::unlimited, [this, b, k](Msg m) { return BranchStep(b, k, m); }));
+        if (k > 0)
+          flow::make_edge(*branch_nodes[b][static_cast<size_t>(k - 1)], *branch_nodes[b].back());
+      }
     }
     // Waits for all branches of a tile (they finish in any order).
-    flow::multifunction_node<Msg, std::tuple<Msg>> gather(
-        g, flow::unlimited,
-        [&](const Msg& m,
-            flow::multifunction_node<Msg, std::tuple<Msg>>::output_ports_type& ports) {
-          const NodeSync sync(m, &run_sync);
-          if (--m->pending == 0) std::get<0>(ports).try_put(m);
-        });
-    const size_t fuse_clock = step_clock0.back() + pipeline.branches.back()->steps();
-    flow::function_node<Msg, Msg> fuse(g, flow::unlimited, [&](Msg m) -> Msg {
-      const NodeSync sync(m, &run_sync);
-      std::string stage = pipeline.fusion ? pipeline.fusion->name() : "fusion";
-      try {
-        if (m->failed() || (stop.load() && policy == TileErrorPolicy::kStop)) return m;
-        core::Raster<float> cur;
-        std::vector<core::Raster<float>> extra;
-        if (pipeline.fusion) {
-          std::vector<core::Raster<float>> inputs;
-          clock.Time(0, [&] { inputs = read(m->requests[nb]); });
-          cur = core::Raster<float>(m->needed, std::numeric_limits<float>::quiet_NaN());
-          for (size_t k = 1; k < nl; ++k)
-            extra.emplace_back(m->needed, std::numeric_limits<float>::quiet_NaN());
-          clock.Time(fuse_clock, [&] {
-            pipeline.fusion->Process(m->branch_out, inputs, cur, extra, scratch.local());
-          });
-        } else {
-          cur = std::move(m->branch_out[0]);
-        }
-        m->branch_out.clear();
-        m->branch_out.shrink_to_fit();
-        // Grid stages: each output window is the next stage's footprint (computed forward from
-        // the same footprints the planning pass inverted).
-        std::vector<core::Window> windows(pipeline.post.size() + 1);
-        windows.back() = m->tile.core;
-        for (size_t k = pipeline.post.size(); k-- > 0;)
-          windows[k] = pipeline.post[k]->Footprint(windows[k + 1]).window(drop_halo);
-        for (size_t k = 0; k < pipeline.post.size(); ++k) {
-          stage = pipeline.post[k]->name();
-          core::Raster<float> out(windows[k + 1], std::numeric_limits<float>::quiet_NaN());
-          clock.Time(fuse_clock + 1 + k,
-                     [&] { pipeline.post[k]->Process(cur, out, scratch.local()); });
-          cur = std::move(out);
-        }
-        // Crop the halo away: the tile writes its core only.
-        m->result.push_back(CropTo(std::move(cur), m->tile.core));
-        for (core::Raster<float>& e : extra)
-          m->result.push_back(CropTo(std::move(e), m->tile.core));
-      } catch (const std::exception& e) {
-        m->Fail(stage, e.what());
-      }
-      return m;
+    using Gather = flow::multifunction_node<Msg, std::tuple<Msg>>;
+    Gather gather(g, flow::unlimited, [this](const Msg& m, Gather::output_ports_type& ports) {
+      const NodeSync sync(m, &run_sync_);
+      if (--m->pending == 0) std::get<0>(ports).try_put(m);
     });
+    flow::function_node<Msg, Msg> fuse(g, flow::unlimited, [this](Msg m) { return Fuse(m); });
     flow::sequencer_node<Msg> sequencer(g,
                                         [](const Msg& m) { return static_cast<size_t>(m->seq); });
-    const size_t write_clock = clock_names.size() - 1;
-    flow::function_node<Msg, flow::continue_msg> writer(g, flow::serial, [&](Msg m) {
-      TsanAcquire(m);
-      TsanAcquire(&writer_sync);  // serial node: each call follows the previous one
-      const bool skipped = m->result.empty() && !m->failed();  // stopped before it ran
-      if (m->failed()) {
-        std::string err;
-        {
-          std::lock_guard<std::mutex> lock(m->error_mutex);
-          err = m->error;
-        }
-        errors.push_back({m->tile.id, m->tile.core, err});
-        if (policy == TileErrorPolicy::kStop) {
-          if (first_error.empty()) first_error = err;
-          stop = true;
-        } else {
-          core::LogWarn(options_.label, "{} (written as nodata)", err);
-          m->result.assign(
-              nl, core::Raster<float>(m->tile.core, std::numeric_limits<float>::quiet_NaN()));
-        }
-      }
-      if (!m->result.empty() && !(stop.load() && policy == TileErrorPolicy::kStop)) {
-        core::Status st;
-        const LayerSink& to = m->failed() && failed_sink ? failed_sink : sink;
-        clock.Time(write_clock, [&] { st = to(m->result); });
-        if (!st.ok()) {
-          if (first_error.empty()) first_error = st.message();
-          stop = true;
-        }
-      }
-      if (!skipped) progress.Tick();
-      core::LogDebug(options_.label, "tile {} [{},{} {}x{}] done", m->tile.id, m->tile.core.x0,
-                     m->tile.core.y0, m->tile.core.width, m->tile.core.height);
-      m->result.clear();
-      TsanRelease(m);
-      works[static_cast<size_t>(m->seq)].reset();
-      TsanRelease(&writer_sync);
-      TsanRelease(&run_sync);
-      // Give the pages freed by this tile back to the system. glibc keeps freed memory in
-      // per-thread arenas (and raises its mmap threshold after the first large free), so without
-      // this RSS creeps up over a long run with fragmentation while the live bytes stay flat.
-      malloc_trim(0);
+    flow::function_node<Msg, flow::continue_msg> writer(g, flow::serial, [this](Msg m) {
+      Write(m);
       return flow::continue_msg();
     });
     flow::make_edge(source, limiter);
@@ -605,8 +664,47 @@ core::Result<RunReport> Engine::RunLayers(const Pipeline& pipeline, const Output
     flow::make_edge(writer, limiter.decrementer());
     source.activate();
     g.wait_for_all();
-    TsanAcquire(&run_sync);
+    TsanAcquire(&run_sync_);
   });
+}
+
+}  // namespace
+
+core::Result<RunReport> Engine::RunLayers(const Pipeline& pipeline, const OutputGrid& grid,
+                                          const LayerSink& sink, std::span<const int64_t> done,
+                                          const LayerSink& failed_sink) {
+  const auto wall0 = std::chrono::steady_clock::now();
+  if (pipeline.branches.empty())
+    return core::Status::Failure("internal: a pipeline needs at least one branch");
+  if (!pipeline.fusion && pipeline.branches.size() != 1)
+    return core::Status::Failure("internal: several branches need a fusion stage");
+  if (grid.width <= 0 || grid.height <= 0)
+    return core::Status::Failure("the output grid is empty; check the AOI / DEM extent");
+  const int threads =
+      options_.threads > 0 ? options_.threads : oneapi::tbb::info::default_concurrency();
+
+  core::Result<TilePlan> tiles = PlanTiles(*this, pipeline, grid, sources_.size());
+  if (!tiles.ok()) return tiles.status();
+  const int64_t band_tiles = BandTiles(*tiles, options_);
+  const std::vector<int64_t> order = TileOrder(*tiles, band_tiles, options_, done);
+  core::Result<MemoryPlan> plan = PlanRunMemory(*tiles, grid, options_, threads, band_tiles);
+  if (!plan.ok()) return plan.status();
+  BlockCache cache(plan->block_cache, options_.compress_cache);
+  core::InitGdal();
+  const GIntBig old_gdal_cache = GDALGetCacheMax64();
+  GDALSetCacheMax64(static_cast<GIntBig>(plan->gdal_cache));
+  const int64_t n = tiles->tiles.count();
+  core::LogInfo(options_.label,
+                "{} tiles of {} px (halo {} px, bands of {} tiles) on {} threads; budget {}: "
+                "cache {}, {} tiles in flight x {}, GDAL cache {}, threads' scratch {}",
+                n, options_.tile_size, tiles->halo, band_tiles, threads, FormatBytes(plan->budget),
+                FormatBytes(plan->block_cache), plan->tokens, FormatBytes(plan->tile_bytes),
+                FormatBytes(plan->gdal_cache), FormatBytes(plan->thread_scratch));
+
+  const int64_t n_run = static_cast<int64_t>(order.size());
+  Progress progress(options_.label, n_run, isatty(2) != 0, options_.progress);
+  TileFlow flow(pipeline, *tiles, order, sources_, cache, options_, sink, failed_sink, progress);
+  flow.Run(threads, plan->tokens);
   GDALSetCacheMax64(old_gdal_cache);
   progress.Finish();
 
@@ -614,21 +712,22 @@ core::Result<RunReport> Engine::RunLayers(const Pipeline& pipeline, const Output
   report.tiles = n;
   report.tiles_skipped = n - n_run;
   report.tiles_resumed = options_.resume ? n_run : 0;
+  std::vector<TileError>& errors = flow.errors();
   std::sort(errors.begin(), errors.end(),
             [](const TileError& a, const TileError& b) { return a.tile < b.tile; });
   report.tiles_failed = static_cast<int64_t>(errors.size());
   report.errors = errors;
   report.tile_size = options_.tile_size;
   report.threads = threads;
-  report.halo_px = halo;
+  report.halo_px = tiles->halo;
   report.band_tiles = band_tiles;
   report.memory = *plan;
   report.cache = cache.stats();
   report.peak_rss_bytes = PeakRssBytes();
-  report.stage_seconds = clock.Seconds();
+  report.stage_seconds = flow.Seconds();
   report.wall_seconds =
       std::chrono::duration<double>(std::chrono::steady_clock::now() - wall0).count();
-  if (!first_error.empty()) return core::Status::Failure(first_error);
+  if (!flow.first_error().empty()) return core::Status::Failure(flow.first_error());
   return report;
 }
 
