@@ -12,7 +12,9 @@ void AddEngineOptions(CLI::App* sub, EngineCliArgs& a) {
                   "512M)")
       ->capture_default_str();
   sub->add_option("--threads", a.threads, "worker threads; 0 = all cores")->capture_default_str();
-  sub->add_option("--tile-size", a.tile_size, "output tile side, pixels")->capture_default_str();
+  sub->add_option("--tile-size", a.tile_size,
+                  "output tile side, pixels (halved down to 128 when the budget needs it)")
+      ->capture_default_str();
   sub->add_option("--on-tile-error", a.on_error,
                   "stop (the run fails naming the tile) or nodata (the tile is written as NaN "
                   "and listed in the report)")

@@ -122,7 +122,8 @@ void DeclareRunKeys(core::ConfigSchema& s, RunConfig& c) {
         AtLeast(0));
   s.Add("engine.threads", &c.engine.threads, "worker threads (0: all cores)", AtLeast(0));
   s.Add("engine.memory_budget", &c.engine.memory_budget, "memory budget, e.g. 4G or 512M");
-  s.Add("engine.tile_size", &c.tile_size, "output tile side, cells");
+  s.Add("engine.tile_size", &c.tile_size,
+        "output tile side, cells (halved down to 128 when the memory budget needs it)");
   s.Add("engine.on_tile_error", &c.engine.on_error,
         "stop (the run fails naming the tile) or nodata (the tile is written as NaN, listed in "
         "report.json, and retried by a resume)",

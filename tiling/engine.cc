@@ -283,11 +283,11 @@ struct TilePlan {
 };
 
 core::Result<TilePlan> PlanTiles(const Engine& engine, const Pipeline& pipeline,
-                                 const OutputGrid& grid, size_t sources) {
+                                 const OutputGrid& grid, size_t sources, int64_t tile_size) {
   const EngineOptions& o = engine.options();
   const size_t nb = pipeline.branches.size();
   const size_t nl = static_cast<size_t>(pipeline.layers());
-  TilePlan p{TileGrid(grid.width, grid.height, o.tile_size)};
+  TilePlan p{TileGrid(grid.width, grid.height, tile_size)};
   const int64_t n = p.tiles.count();
   p.nr = nb + 1;
   p.needed.resize(static_cast<size_t>(n));
@@ -332,10 +332,10 @@ core::Result<TilePlan> PlanTiles(const Engine& engine, const Pipeline& pipeline,
 
 // Tiles per band (EngineOptions::band_width), and the processing order: bands of that width, or
 // shuffled (seam tests); tiles an earlier run finished (the resume journal) are left out.
-int64_t BandTiles(const TilePlan& p, const EngineOptions& o) {
+int64_t BandTiles(const TilePlan& p, const EngineOptions& o, int64_t tile_size) {
   return o.band_width > 0
              ? std::min(p.tiles.tiles_x(),
-                        std::max<int64_t>(1, (o.band_width + o.tile_size - 1) / o.tile_size))
+                        std::max<int64_t>(1, (o.band_width + tile_size - 1) / tile_size))
              : p.tiles.tiles_x();
 }
 
@@ -358,12 +358,13 @@ size_t BlockBytes(const EngineOptions& o) {
 
 // The memory plan of the run: tiles in flight, threads' scratch, GDAL's and the block cache.
 core::Result<MemoryPlan> PlanRunMemory(const TilePlan& p, const OutputGrid& grid,
-                                       const EngineOptions& o, int threads, int64_t band_tiles) {
+                                       const EngineOptions& o, int threads, int64_t band_tiles,
+                                       int64_t tile_size) {
   const size_t block_bytes = BlockBytes(o);
   // The writer holds the output blocks (256 px) that tiles in flight filled partly: at most two
   // rows of them across a band (one more column for a band not aligned to the blocks).
   constexpr int64_t kOutBlock = 256;
-  const int64_t band_px = std::min(grid.width, band_tiles * o.tile_size);
+  const int64_t band_px = std::min(grid.width, band_tiles * tile_size);
   const size_t writer_bytes = 2 * static_cast<size_t>((band_px + kOutBlock - 1) / kOutBlock + 1) *
                               static_cast<size_t>(kOutBlock * kOutBlock) * sizeof(float);
   const size_t min_cache = 4 * static_cast<size_t>(threads + 1) * block_bytes;
@@ -670,24 +671,65 @@ void TileFlow::Run(int threads, int tokens) {
 
 }  // namespace
 
-core::Result<RunReport> Engine::RunLayers(const Pipeline& pipeline, const OutputGrid& grid,
-                                          const LayerSink& sink, std::span<const int64_t> done,
-                                          const LayerSink& failed_sink) {
-  const auto wall0 = std::chrono::steady_clock::now();
+int Engine::Threads() const {
+  return options_.threads > 0 ? options_.threads : oneapi::tbb::info::default_concurrency();
+}
+
+core::Status Engine::CheckPipeline(const Pipeline& pipeline, const OutputGrid& grid) {
   if (pipeline.branches.empty())
     return core::Status::Failure("internal: a pipeline needs at least one branch");
   if (!pipeline.fusion && pipeline.branches.size() != 1)
     return core::Status::Failure("internal: several branches need a fusion stage");
   if (grid.width <= 0 || grid.height <= 0)
     return core::Status::Failure("the output grid is empty; check the AOI / DEM extent");
-  const int threads =
-      options_.threads > 0 ? options_.threads : oneapi::tbb::info::default_concurrency();
+  return core::Status::Ok();
+}
 
-  core::Result<TilePlan> tiles = PlanTiles(*this, pipeline, grid, sources_.size());
+core::Result<int64_t> Engine::FitTileSize(const Pipeline& pipeline, const OutputGrid& grid) const {
+  std::string refused;  // the plan's message at the asked tile size
+  for (int64_t t = options_.tile_size;; t /= 2) {
+    core::Result<TilePlan> tiles = PlanTiles(*this, pipeline, grid, sources_.size(), t);
+    if (!tiles.ok()) return tiles.status();
+    const core::Result<MemoryPlan> plan =
+        PlanRunMemory(*tiles, grid, options_, Threads(), BandTiles(*tiles, options_, t), t);
+    if (plan.ok()) {
+      if (t != options_.tile_size)
+        core::LogWarn(options_.label,
+                      "--tile-size {}: {}; tiles of {} px fit (the output does not depend on "
+                      "the tile size, the time does)",
+                      options_.tile_size, refused, t);
+      return t;
+    }
+    if (refused.empty()) refused = plan.message();
+    if (t / 2 < options_.min_tile_size || t / 2 < 16)
+      return t == options_.tile_size
+                 ? plan.status()
+                 : core::Status::Failure(
+                       fmt::format("{} (tiles down to {} px do not fit either)", refused, t));
+  }
+}
+
+core::Result<RunReport> Engine::RunLayers(const Pipeline& pipeline, const OutputGrid& grid,
+                                          const LayerSink& sink, std::span<const int64_t> done,
+                                          const LayerSink& failed_sink) {
+  if (core::Status s = CheckPipeline(pipeline, grid); !s.ok()) return s;
+  core::Result<int64_t> tile_size = FitTileSize(pipeline, grid);
+  if (!tile_size.ok()) return tile_size.status();
+  return RunLayersAt(pipeline, grid, *tile_size, sink, done, failed_sink);
+}
+
+core::Result<RunReport> Engine::RunLayersAt(const Pipeline& pipeline, const OutputGrid& grid,
+                                            int64_t tile_size, const LayerSink& sink,
+                                            std::span<const int64_t> done,
+                                            const LayerSink& failed_sink) {
+  const auto wall0 = std::chrono::steady_clock::now();
+  const int threads = Threads();
+  core::Result<TilePlan> tiles = PlanTiles(*this, pipeline, grid, sources_.size(), tile_size);
   if (!tiles.ok()) return tiles.status();
-  const int64_t band_tiles = BandTiles(*tiles, options_);
+  const int64_t band_tiles = BandTiles(*tiles, options_, tile_size);
   const std::vector<int64_t> order = TileOrder(*tiles, band_tiles, options_, done);
-  core::Result<MemoryPlan> plan = PlanRunMemory(*tiles, grid, options_, threads, band_tiles);
+  core::Result<MemoryPlan> plan =
+      PlanRunMemory(*tiles, grid, options_, threads, band_tiles, tile_size);
   if (!plan.ok()) return plan.status();
   BlockCache cache(plan->block_cache, options_.compress_cache);
   core::InitGdal();
@@ -697,7 +739,7 @@ core::Result<RunReport> Engine::RunLayers(const Pipeline& pipeline, const Output
   core::LogInfo(options_.label,
                 "{} tiles of {} px (halo {} px, bands of {} tiles) on {} threads; budget {}: "
                 "cache {}, {} tiles in flight x {}, GDAL cache {}, threads' scratch {}",
-                n, options_.tile_size, tiles->halo, band_tiles, threads, FormatBytes(plan->budget),
+                n, tile_size, tiles->halo, band_tiles, threads, FormatBytes(plan->budget),
                 FormatBytes(plan->block_cache), plan->tokens, FormatBytes(plan->tile_bytes),
                 FormatBytes(plan->gdal_cache), FormatBytes(plan->thread_scratch));
 
@@ -717,7 +759,7 @@ core::Result<RunReport> Engine::RunLayers(const Pipeline& pipeline, const Output
             [](const TileError& a, const TileError& b) { return a.tile < b.tile; });
   report.tiles_failed = static_cast<int64_t>(errors.size());
   report.errors = errors;
-  report.tile_size = options_.tile_size;
+  report.tile_size = tile_size;
   report.threads = threads;
   report.halo_px = tiles->halo;
   report.band_tiles = band_tiles;
@@ -739,6 +781,10 @@ core::Result<RunReport> Engine::RunToFiles(const Pipeline& pipeline, const Outpu
     return core::Status::Failure("internal: " + std::to_string(nl) +
                                  " output layers need as many "
                                  "paths and writer options");
+  if (core::Status s = CheckPipeline(pipeline, grid); !s.ok()) return s;
+  core::Result<int64_t> fitted = FitTileSize(pipeline, grid);
+  if (!fitted.ok()) return fitted.status();
+  const int64_t tile_size = *fitted;
   std::error_code ec;
   const bool had_partial = std::filesystem::exists(paths[0] + ".partial.tif", ec);
   // A fresh partial every time: a resumed run replays the journaled tiles into it (see
@@ -756,17 +802,16 @@ core::Result<RunReport> Engine::RunToFiles(const Pipeline& pipeline, const Outpu
     return core::Status::Ok();
   };
   core::Result<std::unique_ptr<TileJournal>> journal =
-      OpenJournal(grid, paths[0], nl, had_partial,
+      OpenJournal(grid, paths[0], nl, had_partial, tile_size,
                   [&](int64_t, std::span<const core::Raster<float>> l) { return write(l); });
   if (!journal.ok()) return journal.status();
-  const TileGrid tiles(grid.width, grid.height, options_.tile_size);
-  core::Result<RunReport> r = RunLayers(
-      pipeline, grid,
+  const TileGrid tiles(grid.width, grid.height, tile_size);
+  core::Result<RunReport> r = RunLayersAt(
+      pipeline, grid, tile_size,
       [&](std::span<const core::Raster<float>> layers) {
         if (core::Status st = write(layers); !st.ok()) return st;
         const core::Window& c = layers[0].window();
-        return (*journal)->Append(
-            c.y0 / options_.tile_size * tiles.tiles_x() + c.x0 / options_.tile_size, layers);
+        return (*journal)->Append(c.y0 / tile_size * tiles.tiles_x() + c.x0 / tile_size, layers);
       },
       (*journal)->finished(), write);
   // The writers' destructors remove the partial files; a journal holding finished tiles stays
@@ -815,14 +860,14 @@ core::Result<RunReport> Engine::RunToFiles(const Pipeline& pipeline, const Outpu
 
 core::Result<std::unique_ptr<TileJournal>> Engine::OpenJournal(
     const OutputGrid& grid, const std::string& out, size_t layers, bool had_partial,
-    const TileJournal::Replay& replay) const {
+    int64_t tile_size, const TileJournal::Replay& replay) const {
   const std::string path = TileJournal::PathFor(out);
-  const JournalKey key{grid.width, grid.height, options_.tile_size, static_cast<int>(layers),
+  const JournalKey key{grid.width, grid.height, tile_size, static_cast<int>(layers),
                        Fnv1a64(options_.settings)};
   std::error_code ec;
   const bool have_journal = std::filesystem::exists(path, ec);
   if (options_.resume && have_journal) {
-    const TileGrid tiles(grid.width, grid.height, options_.tile_size);
+    const TileGrid tiles(grid.width, grid.height, tile_size);
     core::Result<std::unique_ptr<TileJournal>> j = TileJournal::Open(
         path, key, [&](int64_t id) { return tiles.At(id).core; }, replay);
     if (j.ok())

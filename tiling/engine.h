@@ -38,7 +38,11 @@ enum class TileErrorPolicy {
 };
 
 struct EngineOptions {
-  int64_t tile_size = 512;                 // core tile side, output-grid pixels (--tile-size)
+  int64_t tile_size = 512;  // core tile side, output-grid pixels (--tile-size)
+  // When the memory plan cannot hold a tile of tile_size, the engine halves it, down to this
+  // side, before refusing the budget (logged; the outputs do not depend on the tile size: the
+  // seam suites). A tile_size at or below it is never lowered.
+  int64_t min_tile_size = 128;
   int threads = 0;                         // worker threads; 0 = all hardware threads (--threads)
   size_t memory_budget = size_t{4} << 30;  // bytes: block cache + tiles in flight + GDAL cache
   TileErrorPolicy on_error = TileErrorPolicy::kStop;
@@ -165,8 +169,17 @@ class Engine {
   // tiles go to `replay`) or new. `had_partial`: <out>.partial.tif existed before this run.
   core::Result<std::unique_ptr<TileJournal>> OpenJournal(const OutputGrid& grid,
                                                          const std::string& out, size_t layers,
-                                                         bool had_partial,
+                                                         bool had_partial, int64_t tile_size,
                                                          const TileJournal::Replay& replay) const;
+  int Threads() const;
+  static core::Status CheckPipeline(const Pipeline& pipeline, const OutputGrid& grid);
+  // The tile side of a run: options_.tile_size, or the largest halving of it (down to
+  // min_tile_size) whose memory plan fits the budget; the budget's error when none does.
+  core::Result<int64_t> FitTileSize(const Pipeline& pipeline, const OutputGrid& grid) const;
+  // RunLayers at a tile side FitTileSize chose.
+  core::Result<RunReport> RunLayersAt(const Pipeline& pipeline, const OutputGrid& grid,
+                                      int64_t tile_size, const LayerSink& sink,
+                                      std::span<const int64_t> done, const LayerSink& failed_sink);
   EngineOptions options_;
   std::unique_ptr<GdalCacheLimit> gdal_cache_limit_;
   std::vector<std::unique_ptr<RasterSource>> sources_;

@@ -92,7 +92,7 @@ engine:
   threads: 0
   # memory budget, e.g. 4G or 512M
   memory_budget: "4G"
-  # output tile side, cells
+  # output tile side, cells (halved down to 128 when the memory budget needs it)
   tile_size: 512
   # stop (the run fails naming the tile) or nodata (the tile is written as NaN, listed in report.json, and retried by a resume)
   on_tile_error: "stop"

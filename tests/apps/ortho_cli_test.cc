@@ -66,10 +66,19 @@ TEST(OrthoCli, ClearErrors) {
                           "--aoi-utm needs --epsg N (the UTM zone of the AOI, e.g. 32740)");
   testing::ExpectCliError(base + " --tile-size 8",
                           "ortho: --tile-size 8: must be between 16 and 16384 pixels");
-  testing::ExpectCliError(base + " --memory-budget 70M --tile-size 16384 --resolution 0.05",
-                          "--memory-budget 70.0 MiB is too small: one tile needs");
   EXPECT_FALSE(std::filesystem::exists(dir / "o.tif"));
   EXPECT_FALSE(std::filesystem::exists(dir / "o.tif.partial.tif"));
+  // A tile the budget cannot hold is not an error: the engine halves it until one fits, and says
+  // so (measured: 16384 px needs 156.8 MiB at 0.1 m; 1024 px, 12.4 MiB, fits in 64M).
+  const testing::CommandResult r = testing::RunCli(
+      "ortho " + image + " --dem " + dem + " --out " + (dir / "lowered.tif") +
+      " --memory-budget 64M --tile-size 16384 --resolution 0.1 --no-progress");
+  EXPECT_EQ(r.exit_code, 0) << r.out;
+  EXPECT_NE(r.out.find("--tile-size 16384: --memory-budget 64.0 MiB is too small: one tile needs"),
+            std::string::npos)
+      << r.out;
+  EXPECT_NE(r.out.find("tiles of 1024 px fit"), std::string::npos) << r.out;
+  EXPECT_TRUE(std::filesystem::exists(dir / "lowered.tif"));
 }
 
 }  // namespace

@@ -554,6 +554,7 @@ TEST(Engine, BudgetTooSmallForOneTileIsAClearError) {
   EngineOptions o;
   o.memory_budget = size_t{64} << 20;
   o.tile_size = 4096;
+  o.min_tile_size = 4096;  // never lowered
   o.progress = false;
   Engine engine(o);
   engine.AddSource(std::move(RasterSource::Open(f.image)).value());
@@ -566,6 +567,42 @@ TEST(Engine, BudgetTooSmallForOneTileIsAClearError) {
   EXPECT_NE(r.message().find("--memory-budget 64.0 MiB is too small: one tile needs"),
             std::string::npos)
       << r.message();
+}
+
+// A tile the budget cannot hold is halved until one fits; the output equals a run at a tile size
+// that fits from the start, bit for bit; below min_tile_size the budget is refused.
+TEST(Engine, TileTooLargeForTheBudgetIsHalvedWithTheSameOutput) {
+  Fixture f;
+  OutputGrid big = f.grid;
+  big.width = big.height = 2048;
+  const auto run = [&](const EngineOptions& o, const auto& sink) {
+    Engine engine(o);
+    engine.AddSource(std::move(RasterSource::Open(f.image, 1, o.block_size)).value());
+    Pipeline p;
+    p.branches = {&f.warp};
+    p.post = {&f.box};
+    return engine.Run(p, big, sink);
+  };
+  EngineOptions o = Fixture::Small(4096);
+  o.memory_budget = size_t{64} << 20;
+  const auto lowered = testing::RunIntoRaster(run, o, big.full_window());
+  ASSERT_TRUE(lowered.ok()) << lowered.message();
+  // Measured: 4096 and 2048 px (one tile of the whole grid: 48.5 MiB + 19 MiB of caches) are
+  // refused, 1024 px (12.4 MiB) fits.
+  EXPECT_EQ(lowered->second.tile_size, 1024);
+  const auto reference = testing::RunIntoRaster(run, Fixture::Small(256), big.full_window());
+  ASSERT_TRUE(reference.ok()) << reference.message();
+  const testing::SeamComparison c = testing::CompareRasters(reference->first, lowered->first);
+  EXPECT_EQ(c.differing, 0);
+  o.min_tile_size = 2048;
+  const auto refused = testing::RunIntoRaster(run, o, big.full_window());
+  ASSERT_FALSE(refused.ok());
+  EXPECT_NE(refused.message().find("--memory-budget 64.0 MiB is too small: one tile needs"),
+            std::string::npos)
+      << refused.message();
+  EXPECT_NE(refused.message().find("(tiles down to 2048 px do not fit either)"),
+            std::string::npos)
+      << refused.message();
 }
 
 TEST(TileGrid, CoresPartitionTheGrid) {
