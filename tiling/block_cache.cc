@@ -154,6 +154,16 @@ BlockCache::Handle BlockCache::Get(const BlockKey& key, const core::Window& wind
     auto it = map_.find(key);
     if (it != map_.end()) {
       Entry* e = it->second.get();
+      // A key whose block covers another window is a second set of sources in one cache (source
+      // ids are per engine): its pixels would be another file's, and a caller copying `window`
+      // out of it would read past the block (ASan, tests/stages/dsm/dsm_test.cc).
+      if (e->window != window)
+        throw core::Error("internal: block cache key (source " + std::to_string(key.source) +
+                          ", block " + std::to_string(key.bx) + "," + std::to_string(key.by) +
+                          ") holds a " + std::to_string(e->window.width) + " x " +
+                          std::to_string(e->window.height) + " window, asked for " +
+                          std::to_string(window.width) + " x " + std::to_string(window.height) +
+                          ": one cache serves one set of sources");
       if (e->state == State::kLoading) {
         cv_.wait(lock);
         continue;

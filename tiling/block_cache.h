@@ -81,7 +81,7 @@ class BlockCache {
   // The block `key` covering `window` of its source, loaded by `load` on a miss (outside the
   // cache lock; concurrent callers of the same key wait for the one load). Exceptions from `load`
   // propagate to the caller and leave no entry behind. Blocks of one key must always have the
-  // same window.
+  // same window: another one throws core::Error (the cache is then shared by two sets of sources).
   Handle Get(const BlockKey& key, const core::Window& window, const Loader& load);
 
   CacheStats stats() const;

@@ -153,6 +153,26 @@ TEST(BlockCache, LoaderFailureLeavesNoEntry) {
   EXPECT_TRUE(Correct(k, h.raster()));
 }
 
+// One key, two windows: what a cache shared by two engines' sources gives (their source ids
+// collide). Before, Get returned the other block and RasterSource::Read copied past its end
+// (ASan: tests/stages/dsm/dsm_test.cc's memory-plan test, img_02's edge block read as img_01's).
+TEST(BlockCache, OneKeyWithAnotherWindowIsAnError) {
+  BlockCache cache(4 * kBlockBytes);
+  const BlockKey k{0, 0, 0};
+  BlockCache::Handle h = cache.Get(k, BlockWindow(0, 0), Fill(k));
+  try {
+    cache.Get(k, core::Window{0, 0, 40, kB}, Fill(k));
+    FAIL() << "expected an error";
+  } catch (const core::Error& e) {
+    EXPECT_EQ(std::string(e.what()),
+              "internal: block cache key (source 0, block 0,0) holds a 64 x 64 window, asked for "
+              "40 x 64: one cache serves one set of sources");
+  }
+  h.Release();
+  EXPECT_EQ(cache.stats().pinned_bytes, 0u);  // the failed request pinned nothing
+  EXPECT_TRUE(Correct(k, cache.Get(k, BlockWindow(0, 0), Fill(k)).raster()));
+}
+
 // A compressed block that does not decode is an error for that request only: the block is not
 // left pinned (before the fix it stayed pinned for good and every later request threw again), it
 // is reloaded from its source on the next request, and the cache still evicts within its budget.

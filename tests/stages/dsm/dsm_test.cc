@@ -453,12 +453,14 @@ TEST(PairDsm, MemoryPlanCoversTheMatcherScratchOfAllPairStages) {
   o13.image1 = s.Image(1);
   const core::Window grid{0, 0, s.plan.truth_width, s.plan.truth_height};
   tiling::Scratch scratch;  // one thread's, for every stage below
-  tiling::BlockCache cache(size_t{64} << 20);
   size_t most = 0;
   for (const auto& [opts, window] :
        {std::pair{o23, grid}, std::pair{o13, grid}, std::pair{o23, core::Window{64, 64, 64, 64}}}) {
     DsmSetup setup = std::move(PrepareDsm(opts, Quiet(512, 1))).value();
     const PairDsmStage& stage = *setup.stage;
+    // One cache per setup, as the engine has: source ids are per engine (0 is img_02 here and
+    // img_01 in o13), so a shared cache would hand one file's blocks to the other.
+    tiling::BlockCache cache(size_t{64} << 20);
     std::vector<core::Raster<float>> inputs;
     for (const tiling::SourceRequest& r : stage.Footprint(window)) {
       const core::Window w = r.window();
@@ -478,8 +480,8 @@ TEST(PairDsm, MemoryPlanCoversTheMatcherScratchOfAllPairStages) {
     EXPECT_LE(held, most) << "a thread holds more than the largest planned context";
     // Measured: the first window's context (a fresh one, so held = what it needed) 40.7 MiB
     // against 58.0 MiB planned (1.42x: the full range at every pixel, and triangulation's
-    // points); img_01 / img_03 (range 145 px) then grows the same context to 114.7 MiB, under its
-    // 124.7 MiB.
+    // points); img_01 / img_03 (range 145 px) then grows the same context to 102.4 MiB, under its
+    // 124.7 MiB (114.7 MiB when the shared cache fed it img_02's blocks as img_01's).
     if (before == 0) {
       EXPECT_LE(planned, held * 1.5);
     }
