@@ -41,6 +41,40 @@ const nlohmann::json& Row(const nlohmann::json& table, int k, const std::string&
   throw std::runtime_error("no row");
 }
 
+// The common cells (every DSM of the study has a height there) and each row's RMSE over them,
+// recomputed from `sat2dsm eval`'s own error maps of the four learned DSMs (the heuristic rows
+// are the same pairs on the README scene).
+void ExpectCommonCellsAsEvalsErrorMaps(const Scene& s, const std::string& study,
+                                       const std::string& out, const nlohmann::json& t) {
+  std::vector<std::vector<float>> errors;
+  const std::vector<std::pair<int, std::string>> learned = {
+      {1, "median"}, {1, "adaptive"}, {2, "median"}, {2, "adaptive"}};
+  for (const auto& [k, fusion] : learned) {
+    const std::string png = out + "/eval_k" + std::to_string(k) + fusion;
+    const testing::CommandResult r =
+        testing::RunCli(fmt::format("eval {}/learned/dsm_k0{}_{}.tif {} --png {} --json {}.json",
+                                    study, k, fusion, s.path("truth_dsm.tif"), png, png));
+    ASSERT_EQ(r.exit_code, 0) << r.out;
+    const core::Dataset d = core::Dataset::Open(png + "/error.tif").value();
+    const core::Raster<float> e = d.ReadFloat(d.full_window(), 1, std::nanf(""));
+    errors.emplace_back(e.values().begin(), e.values().end());
+  }
+  size_t common = 0;
+  std::vector<double> sse(errors.size(), 0);
+  for (size_t c = 0; c < errors[0].size(); ++c) {
+    bool all = true;
+    for (const std::vector<float>& e : errors) all = all && std::isfinite(e[c]);
+    if (!all) continue;
+    ++common;
+    for (size_t i = 0; i < errors.size(); ++i) sse[i] += double(errors[i][c]) * errors[i][c];
+  }
+  EXPECT_EQ(t["common_cells"].get<size_t>(), common);
+  for (size_t i = 0; i < errors.size(); ++i)
+    EXPECT_NEAR(Row(t, learned[i].first, learned[i].second, "learned")["rmse_common_m"],
+                std::sqrt(sse[i] / static_cast<double>(common)), 1e-4)
+        << learned[i].second << " K = " << learned[i].first;
+}
+
 TEST(ExperimentCli, PerKDsmsAreTheRunsOfThoseK) {
   const Scene& s = Seed2();
   testing::TempDir out;
@@ -117,34 +151,7 @@ TEST(ExperimentCli, PerKDsmsAreTheRunsOfThoseK) {
         << "K = " << k;
   EXPECT_EQ(k2["pairs"].size(), 2u);
 
-  // The common cells (every DSM of the study has a height there), recomputed from `sat2dsm
-  // eval`'s own error maps of the four learned DSMs (the heuristic rows are the same pairs here).
-  std::vector<std::vector<float>> errors;
-  const std::vector<std::pair<int, std::string>> learned = {
-      {1, "median"}, {1, "adaptive"}, {2, "median"}, {2, "adaptive"}};
-  for (const auto& [k, fusion] : learned) {
-    const std::string png = out / ("eval_k" + std::to_string(k) + fusion);
-    r = testing::RunCli(fmt::format("eval {}/learned/dsm_k0{}_{}.tif {} --png {} --json {}.json",
-                                    study, k, fusion, s.path("truth_dsm.tif"), png, png));
-    ASSERT_EQ(r.exit_code, 0) << r.out;
-    const core::Dataset d = core::Dataset::Open(png + "/error.tif").value();
-    const core::Raster<float> e = d.ReadFloat(d.full_window(), 1, std::nanf(""));
-    errors.emplace_back(e.values().begin(), e.values().end());
-  }
-  size_t common = 0;
-  std::vector<double> sse(errors.size(), 0);
-  for (size_t c = 0; c < errors[0].size(); ++c) {
-    bool all = true;
-    for (const std::vector<float>& e : errors) all = all && std::isfinite(e[c]);
-    if (!all) continue;
-    ++common;
-    for (size_t i = 0; i < errors.size(); ++i) sse[i] += double(errors[i][c]) * errors[i][c];
-  }
-  EXPECT_EQ(t["common_cells"].get<size_t>(), common);
-  for (size_t i = 0; i < errors.size(); ++i)
-    EXPECT_NEAR(Row(t, learned[i].first, learned[i].second, "learned")["rmse_common_m"],
-                std::sqrt(sse[i] / static_cast<double>(common)), 1e-4)
-        << learned[i].second << " K = " << learned[i].first;
+  ExpectCommonCellsAsEvalsErrorMaps(s, study, out.path(), t);
   // On those cells the second pair lowers the RMSE of the adaptive fusion, run's default
   // (measured 1.062 -> 1.033 m over 139 580 cells, 87.2% of the truth), while the RMSE of all
   // cells rises with the 3 points of completeness K = 2 adds. The median's gain (1.023 -> 0.994

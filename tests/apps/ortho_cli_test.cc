@@ -70,9 +70,9 @@ TEST(OrthoCli, ClearErrors) {
   EXPECT_FALSE(std::filesystem::exists(dir / "o.tif.partial.tif"));
   // A tile the budget cannot hold is not an error: the engine halves it until one fits, and says
   // so (measured: 16384 px needs 156.8 MiB at 0.1 m; 1024 px, 12.4 MiB, fits in 64M).
-  const testing::CommandResult r = testing::RunCli(
-      "ortho " + image + " --dem " + dem + " --out " + (dir / "lowered.tif") +
-      " --memory-budget 64M --tile-size 16384 --resolution 0.1 --no-progress");
+  const testing::CommandResult r =
+      testing::RunCli("ortho " + image + " --dem " + dem + " --out " + (dir / "lowered.tif") +
+                      " --memory-budget 64M --tile-size 16384 --resolution 0.1 --no-progress");
   EXPECT_EQ(r.exit_code, 0) << r.out;
   EXPECT_NE(r.out.find("--tile-size 16384: --memory-budget 64.0 MiB is too small: one tile needs"),
             std::string::npos)

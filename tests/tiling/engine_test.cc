@@ -600,8 +600,7 @@ TEST(Engine, TileTooLargeForTheBudgetIsHalvedWithTheSameOutput) {
   EXPECT_NE(refused.message().find("--memory-budget 64.0 MiB is too small: one tile needs"),
             std::string::npos)
       << refused.message();
-  EXPECT_NE(refused.message().find("(tiles down to 2048 px do not fit either)"),
-            std::string::npos)
+  EXPECT_NE(refused.message().find("(tiles down to 2048 px do not fit either)"), std::string::npos)
       << refused.message();
 }
 
