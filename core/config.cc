@@ -120,6 +120,8 @@ void ConfigSchema::Add(const std::string& key, std::vector<double>* f, const std
                   for (const YAML::Node& x : n) {
                     double d = 0;
                     std::string e = ScalarAs(x, "a number in the list", d);
+                    if (e.empty() && !std::isfinite(d))
+                      e = "expected finite numbers in the list, got '" + x.Scalar() + "'";
                     if (!e.empty()) return e;
                     v.push_back(d);
                   }

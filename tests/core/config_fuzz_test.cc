@@ -18,7 +18,7 @@ TEST(ConfigFuzzCorpus, EverySeedPassesTheFuzzerChecks) {
   std::vector<fs::path> seeds = SourceFilesUnder("tests/fuzz/corpus/config");
   for (const fs::path& p : SourceFilesUnder("tests/fuzz/regressions/config")) seeds.push_back(p);
   seeds.push_back(SourcePath("configs/run/defaults.yaml"));
-  EXPECT_EQ(seeds.size(), 9u);
+  EXPECT_EQ(seeds.size(), 10u);
   for (const fs::path& p : seeds) EXPECT_EQ(CheckFuzzConfigInput(ReadFileBytes(p)), "") << p;
 }
 
@@ -71,6 +71,22 @@ TEST(ConfigFuzzRegressions, ListOrMappingKeysAreRefusedNamingTheLine) {
     EXPECT_EQ(s.LoadYamlFile(path).message(),
               path + ": " + what + "; keys are names like fusion.gamma");
   }
+}
+
+// The crasher of CI's fuzz run: `.inf` in a list of numbers was taken (the scalar keys refused it),
+// and the effective config then printed `inf`, which does not load back. Now refused, naming the
+// key, from the file and from --set alike.
+TEST(ConfigFuzzRegressions, NonFiniteNumbersInAListAreRefused) {
+  const std::string path = SourcePath("tests/fuzz/regressions/config/list_with_inf.yaml");
+  FuzzConfigValues v;
+  core::ConfigSchema s;
+  DeclareFuzzConfig(s, v);
+  EXPECT_EQ(s.LoadYamlFile(path).message(),
+            path + ": key 'aoi.lonlat': expected finite numbers in the list, got '.inf'");
+  EXPECT_TRUE(v.aoi_lonlat.empty());
+  EXPECT_EQ(s.Set("pairs.angle_range=[10, .nan]").message(),
+            "--set pairs.angle_range: expected finite numbers in the list, got '.nan'");
+  EXPECT_EQ(v.angle_range, (std::vector<double>{10, 30}));
 }
 
 }  // namespace
