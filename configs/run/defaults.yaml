@@ -23,7 +23,7 @@ pairs:
   # heuristic or learned (by each pair's DSM against the LiDAR sample); empty: learned when a sample is given
   ranking: ""
   # candidates (best by the heuristic) scored on the sample by the learned ranking
-  ranked_candidates: 15
+  ranked_candidates: 8
   # at least this many of the heuristic's best candidates are tied by the orientation (0: pairs.count, or pairs.ranked_candidates with the learned ranking)
   oriented_candidates: 0
 registration:

@@ -55,7 +55,7 @@ struct RunOptions {
   // "heuristic" or "learned" (needs lidar_sample); empty = learned with a sample, else heuristic.
   std::string ranking;
   // The learned ranking scores this many candidates (the best by the heuristic) on the sample.
-  int ranked_candidates = 15;
+  int ranked_candidates = 8;
   // The orientation ties (and a heuristic ranking with a sample scores) at least this many of the
   // heuristic's best candidates; 0: K, or ranked_candidates with the learned ranking. A study
   // over K sets it so that the orientation does not depend on K.

@@ -93,14 +93,14 @@ TEST(ExperimentCli, PerKDsmsAreTheRunsOfThoseK) {
   EXPECT_FALSE(fs::exists(fs::path(study) / "work"));
 
   // The same K, fusion and selection through `run` (its defaults: learned with the sample). The
-  // heuristic study's orientation ties the learned one's 15 candidates: the same key for run.
+  // heuristic study's orientation ties the learned one's 8 candidates: the same key for run.
   struct Case {
     std::string args, study_dsm;
   };
   const std::vector<Case> cases = {
       {"--pairs 2", "learned/dsm_k02_adaptive.tif"},
       {"--pairs 1 --fusion median", "learned/dsm_k01_median.tif"},
-      {"--pairs 2 --ranking heuristic --fusion median --set pairs.oriented_candidates=15",
+      {"--pairs 2 --ranking heuristic --fusion median --set pairs.oriented_candidates=8",
        "heuristic/dsm_k02_median.tif"},
   };
   for (size_t i = 0; i < cases.size(); ++i) {
