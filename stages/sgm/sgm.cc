@@ -310,54 +310,48 @@ void NodataMap(const Raster<float>& img, int cw, int ch, std::vector<uint8_t>* o
   }
 }
 
-// One level: census, then the fused kernels (costs + forward paths; backward paths + winners),
-// then the left-right check and sub-pixel refinement. Ranges (ctx->lo, ctx->count) are set by
-// the caller. Writes disparities of this level.
-uint64_t MatchLevel(const SgmOptions& o, const Level& lv, Raster<float>* disp, Raster<float>* conf,
-                    SgmContext* ctx) {
-  const Raster<float>& L = *lv.left;
-  const Raster<float>& R = *lv.right;
-  const int w = static_cast<int>(L.width()), h = static_cast<int>(L.height());
-  const int wr = static_cast<int>(R.width());
-  const size_t np = static_cast<size_t>(w) * h;
-  // Right-local column of left-local column x at disparity d is x + shift - d.
-  const int shift = static_cast<int>(L.window().x0 - R.window().x0);
+// Extent of one level's jagged volumes.
+struct VolumeShape {
+  uint64_t total = 0;  // entries of each volume (sum of the per-pixel counts)
+  size_t max_row = 0;  // largest number of entries of one image row
+  int max_count = 0;   // largest per-pixel count
+};
 
-  // Offsets of each pixel's range in the jagged volumes (uniform ranges: p * n, kept from the
-  // previous level of the same shape).
+// Offsets of each pixel's range (ctx->lo, ctx->count) in the jagged volumes, w x h + 1 entries
+// (uniform ranges: p * n, kept from the previous level of the same shape).
+VolumeShape RangeOffsets(const Level& lv, int w, int h, SgmContext* ctx) {
+  const size_t np = static_cast<size_t>(w) * h;
   AtLeast(ctx->offset, np + 1);
-  uint64_t total = 0;
-  size_t max_row = 0;
-  int max_count = 0;
+  VolumeShape v;
   const bool keep_offsets = lv.uniform && ctx->uniform_offsets;
   if (keep_offsets) {
-    max_count = ctx->count[0];
-    max_row = static_cast<size_t>(w) * max_count;
-    total = static_cast<uint64_t>(np) * max_count;
+    v.max_count = ctx->count[0];
+    v.max_row = static_cast<size_t>(w) * v.max_count;
+    v.total = static_cast<uint64_t>(np) * v.max_count;
   }
   for (int y = 0; y < (keep_offsets ? 0 : h); ++y) {
-    const uint64_t row_start = total;
+    const uint64_t row_start = v.total;
     for (int x = 0; x < w; ++x) {
       const size_t p = static_cast<size_t>(y) * w + x;
-      ctx->offset[p] = static_cast<uint32_t>(total);
-      total += ctx->count[p];
-      max_count = std::max<int>(max_count, ctx->count[p]);
+      ctx->offset[p] = static_cast<uint32_t>(v.total);
+      v.total += ctx->count[p];
+      v.max_count = std::max<int>(v.max_count, ctx->count[p]);
     }
-    max_row = std::max<size_t>(max_row, total - row_start);
-    if (total > std::numeric_limits<uint32_t>::max())
+    v.max_row = std::max<size_t>(v.max_row, v.total - row_start);
+    if (v.total > std::numeric_limits<uint32_t>::max())
       throw core::Error("sgm: tile cost volume over 4 G entries; use smaller tiles");
   }
-  ctx->offset[np] = static_cast<uint32_t>(total);
+  ctx->offset[np] = static_cast<uint32_t>(v.total);
   if (lv.uniform) ctx->uniform_offsets = true;
+  return v;
+}
 
-  using Clock = std::chrono::steady_clock;
-  auto ms = [](Clock::time_point a, Clock::time_point b) {
-    return std::chrono::duration<double, std::milli>(b - a).count();
-  };
-  const auto t_start = Clock::now();
-  // Census of both images and their nodata masks.
-  const int bits = o.census_width * o.census_height - 1;
-  AtLeast(ctx->census_left, np);
+// Census of both images of a level and their nodata masks, into the context.
+void CensusAndNodata(const SgmOptions& o, const Raster<float>& L, const Raster<float>& R,
+                     SgmContext* ctx) {
+  const int w = static_cast<int>(L.width()), h = static_cast<int>(L.height());
+  const int wr = static_cast<int>(R.width());
+  AtLeast(ctx->census_left, static_cast<size_t>(w) * h);
   AtLeast(ctx->census_right, static_cast<size_t>(wr) * h);
   kernels::Census(L.data(), w, h, o.census_width, o.census_height, ctx->census_left.data(),
                   IsaOf(o.simd), &ctx->census_padded);
@@ -365,76 +359,61 @@ uint64_t MatchLevel(const SgmOptions& o, const Level& lv, Raster<float>* disp, R
                   IsaOf(o.simd), &ctx->census_padded);
   NodataMap(L, o.census_width, o.census_height, &ctx->invalid_left, &ctx->valid_left);
   NodataMap(R, o.census_width, o.census_height, &ctx->invalid_right, &ctx->valid_right);
+}
 
-  const auto t_census = Clock::now();
-  const auto dirs = ForwardDirections(o.num_paths);
-  const int nd = static_cast<int>(dirs.size());
-  int dir_array[8][2];
-  int rings = 0;
-  for (int k = 0; k < nd; ++k) {
-    dir_array[k][0] = dirs[k][0];
-    dir_array[k][1] = dirs[k][1];
-    rings += dirs[k][1] != 0 ? 1 : 0;
+// The forward path steps in the kernels' form, and the ring shape they need.
+struct PathSteps {
+  int dirs[8][2];     // (dx, dy) per forward step
+  int num = 0;        // forward steps (half the paths)
+  int rings = 0;      // steps with dy != 0: each keeps a ring of rows
+  int ring_rows = 1;  // rows per ring: the current row and the largest dy before it
+};
+
+PathSteps Steps(int num_paths) {
+  const auto dirs = ForwardDirections(num_paths);
+  PathSteps s;
+  s.num = static_cast<int>(dirs.size());
+  for (int k = 0; k < s.num; ++k) {
+    s.dirs[k][0] = dirs[k][0];
+    s.dirs[k][1] = dirs[k][1];
+    s.rings += dirs[k][1] != 0 ? 1 : 0;
+    s.ring_rows = std::max(s.ring_rows, 1 + dirs[k][1]);
   }
-  // Whole cache lines per ring row (kernels::kLineEntries entries) so that every row starts on one.
-  const size_t ring_row =
-      kernels::RoundUpToLine(max_row + (2 * static_cast<size_t>(w) + 2) * kernels::kGuard);
-  // Rows per ring: the current row and the largest dy of the forward steps before it.
-  int ring_rows = 1;
-  for (int k = 0; k < nd; ++k) ring_rows = std::max(ring_rows, 1 + dirs[k][1]);
-  const size_t frame = static_cast<size_t>(max_count) + 2;
-  // Volumes and rings are always written before they are read: grown, never filled.
-  AtLeast64(ctx->cost, total);
-  AtLeast64(ctx->sum, total);
-  AtLeast64(ctx->path_rows, static_cast<size_t>(rings) * ring_rows * ring_row);
-  AtLeast(ctx->path_min, static_cast<size_t>(nd) * 3 * w);
-  AtLeast64(ctx->path_line, static_cast<size_t>(nd) * 2 * kernels::LineSlot(max_count));
-  AtLeast(ctx->framed, static_cast<size_t>(nd) * frame);
-  if (ctx->zeros.size() < frame) ctx->zeros.assign(frame, 0);  // never written
-  AtLeast64(ctx->row_total, max_row + kLanes);
-  AtLeast(ctx->best_right, static_cast<size_t>(wr) + 2 * kernels::kRightPad);
-  AtLeast(ctx->right_row, static_cast<size_t>(wr) + 2 * kernels::kRightPad);
-  AtLeast(ctx->disp_right, static_cast<size_t>(wr) * h);
-  AtLeast(ctx->disp_left, np);
-  AtLeast(ctx->win_cost, np);
-  AtLeast(ctx->win_below, np);
-  AtLeast(ctx->win_above, np);
-  const bool want_second = lv.last && conf;
-  ctx->win_second.resize(want_second ? np : 0);
-  kernels::LevelInput in;
-  in.width = w;
-  in.height = h;
-  in.right_width = wr;
-  in.shift = shift;
-  in.dmin = lv.dmin;
-  in.dmax = lv.dmax;
-  in.lo = ctx->lo.data();
-  in.count = ctx->count.data();
-  in.offset = ctx->offset.data();
-  in.max_row = max_row;
-  in.max_count = max_count;
-  in.census_left = ctx->census_left.data();
-  in.census_right = ctx->census_right.data();
-  in.left_invalid = ctx->invalid_left.data();
-  in.right_invalid = ctx->invalid_right.data();
-  in.bad_cost = static_cast<uint8_t>(bits);
-  in.image = L.data();
-  in.dirs = dir_array;
-  in.num_dirs = nd;
-  in.p1 = static_cast<uint16_t>(o.p1);
-  in.p2_max = static_cast<uint16_t>(o.p2);
-  // P2 per intensity step |dI| (grey levels, clamped to 255).
+  return s;
+}
+
+// P2 per intensity step |dI| (grey levels, clamped to 255).
+std::array<uint16_t, 256> P2OfStep(const SgmOptions& o) {
   std::array<uint16_t, 256> p2_of_step;
   for (int g = 0; g < 256; ++g) {
     const float f = o.p2_gradient_scale > 0 ? 1.0f + g / o.p2_gradient_scale : 1.0f;
     p2_of_step[g] = static_cast<uint16_t>(std::max(o.p1 + 1, static_cast<int>(o.p2 / f)));
   }
-  in.p2_of_step = p2_of_step.data();
-  in.want_second = want_second;
-  in.uniform = lv.uniform || (std::all_of(ctx->lo.begin(), ctx->lo.begin() + np,
-                                          [&](int32_t v) { return v == ctx->lo[0]; }) &&
-                              std::all_of(ctx->count.begin(), ctx->count.begin() + np,
-                                          [&](uint16_t v) { return v == ctx->count[0]; }));
+  return p2_of_step;
+}
+
+// Grows the sweeps' scratch for a level of w (left) and wr (right) columns and points the
+// kernels at it. Volumes and rings are always written before they are read: grown, never filled.
+kernels::LevelScratch SweepScratch(const PathSteps& s, const VolumeShape& v, int w, int wr,
+                                   SgmContext* ctx) {
+  // Whole cache lines per ring row (kernels::kLineEntries entries) so that every row starts on one.
+  const size_t ring_row =
+      kernels::RoundUpToLine(v.max_row + (2 * static_cast<size_t>(w) + 2) * kernels::kGuard);
+  const size_t frame = static_cast<size_t>(v.max_count) + 2;
+  AtLeast64(ctx->cost, v.total);
+  AtLeast64(ctx->sum, v.total);
+  AtLeast64(ctx->path_rows, static_cast<size_t>(s.rings) * s.ring_rows * ring_row);
+  AtLeast(ctx->path_min, static_cast<size_t>(s.num) * 3 * w);
+  AtLeast64(ctx->path_line, static_cast<size_t>(s.num) * 2 * kernels::LineSlot(v.max_count));
+  AtLeast(ctx->framed, static_cast<size_t>(s.num) * frame);
+  if (ctx->zeros.size() < frame) ctx->zeros.assign(frame, 0);  // never written
+  AtLeast64(ctx->row_total, v.max_row + kLanes);
+  AtLeast(ctx->best_right, static_cast<size_t>(wr) + 2 * kernels::kRightPad);
+  AtLeast(ctx->right_row, static_cast<size_t>(wr) + 2 * kernels::kRightPad);
+  AtLeast(ctx->census_reversed, static_cast<size_t>(wr));
+  AtLeast(ctx->invalid_reversed, static_cast<size_t>(wr));
+  ctx->p2_rows.resize(static_cast<size_t>(s.num) * w);
+  AtLeast(ctx->row_best, static_cast<size_t>(w));
   kernels::LevelScratch scratch;
   scratch.cost = Aligned64(ctx->cost);
   scratch.forward = Aligned64(ctx->sum);
@@ -447,14 +426,21 @@ uint64_t MatchLevel(const SgmOptions& o, const Level& lv, Raster<float>* disp, R
   scratch.row_total = Aligned64(ctx->row_total);
   scratch.best_right = ctx->best_right.data();
   scratch.right_row = ctx->right_row.data();
-  AtLeast(ctx->census_reversed, static_cast<size_t>(wr));
-  AtLeast(ctx->invalid_reversed, static_cast<size_t>(wr));
   scratch.census_reversed = ctx->census_reversed.data();
-  ctx->p2_rows.resize(static_cast<size_t>(nd) * w);
   scratch.p2_rows = ctx->p2_rows.data();
-  AtLeast(ctx->row_best, static_cast<size_t>(w));
   scratch.row_best = ctx->row_best.data();
   scratch.invalid_reversed = ctx->invalid_reversed.data();
+  return scratch;
+}
+
+// Grows the winner buffers (np left pixels, wr x h right ones) and points the kernels at them.
+kernels::LevelWinners WinnerBuffers(size_t np, int wr, int h, bool want_second, SgmContext* ctx) {
+  AtLeast(ctx->disp_right, static_cast<size_t>(wr) * h);
+  AtLeast(ctx->disp_left, np);
+  AtLeast(ctx->win_cost, np);
+  AtLeast(ctx->win_below, np);
+  AtLeast(ctx->win_above, np);
+  ctx->win_second.resize(want_second ? np : 0);
   kernels::LevelWinners win;
   win.disparity = ctx->disp_left.data();
   win.cost = ctx->win_cost.data();
@@ -462,87 +448,165 @@ uint64_t MatchLevel(const SgmOptions& o, const Level& lv, Raster<float>* disp, R
   win.above = ctx->win_above.data();
   win.second = want_second ? ctx->win_second.data() : nullptr;
   win.right = ctx->disp_right.data();
+  return win;
+}
+
+// What the kernels read for a level: its images, ranges, offsets, census and penalties.
+// `p2_of_step` must outlive the sweeps.
+kernels::LevelInput SweepInput(const SgmOptions& o, const Level& lv, const PathSteps& s,
+                               const VolumeShape& v, const uint16_t* p2_of_step, bool want_second,
+                               const SgmContext& ctx) {
+  const Raster<float>& L = *lv.left;
+  const Raster<float>& R = *lv.right;
+  const size_t np = static_cast<size_t>(L.width()) * L.height();
+  kernels::LevelInput in;
+  in.width = static_cast<int>(L.width());
+  in.height = static_cast<int>(L.height());
+  in.right_width = static_cast<int>(R.width());
+  // Right-local column of left-local column x at disparity d is x + shift - d.
+  in.shift = static_cast<int>(L.window().x0 - R.window().x0);
+  in.dmin = lv.dmin;
+  in.dmax = lv.dmax;
+  in.lo = ctx.lo.data();
+  in.count = ctx.count.data();
+  in.offset = ctx.offset.data();
+  in.max_row = v.max_row;
+  in.max_count = v.max_count;
+  in.census_left = ctx.census_left.data();
+  in.census_right = ctx.census_right.data();
+  in.left_invalid = ctx.invalid_left.data();
+  in.right_invalid = ctx.invalid_right.data();
+  in.bad_cost = static_cast<uint8_t>(o.census_width * o.census_height - 1);  // census bits
+  in.image = L.data();
+  in.dirs = s.dirs;
+  in.num_dirs = s.num;
+  in.p1 = static_cast<uint16_t>(o.p1);
+  in.p2_max = static_cast<uint16_t>(o.p2);
+  in.p2_of_step = p2_of_step;
+  in.want_second = want_second;
+  in.uniform = lv.uniform || (std::all_of(ctx.lo.begin(), ctx.lo.begin() + np,
+                                          [&](int32_t x) { return x == ctx.lo[0]; }) &&
+                              std::all_of(ctx.count.begin(), ctx.count.begin() + np,
+                                          [&](uint16_t x) { return x == ctx.count[0]; }));
+  return in;
+}
+
+// Left-right check, sub-pixel parabola, confidence of one level from the sweeps' winners into
+// disp (and conf): computed for every pixel and selected without branches (which pixels fail the
+// check is data-dependent and mispredicted often); the row of right winners is widened to 32
+// bits and indexed in range for every pixel so that the compiler vectorises the loop (gathers on
+// AVX-512; this loop was ~4% of a single-level call). One instantiation per combination of the
+// loop-invariant options (the compiler does not vectorise a loop with branches in it): kRefine
+// sub-pixel, kSecond confidence from the second costs, kConf confidence output without them.
+template <bool kRefine, bool kSecond, bool kConf>
+void CheckWinners(const Level& lv, int lr, int shift, Raster<float>* disp, Raster<float>* conf,
+                  SgmContext* ctx) {
+  const int w = static_cast<int>(lv.left->width()), h = static_cast<int>(lv.left->height());
+  const int wr = static_cast<int>(lv.right->width());
+  const float nan = std::numeric_limits<float>::quiet_NaN();
+  AtLeast(ctx->right_wide, static_cast<size_t>(wr));
+  int32_t* right_wide = ctx->right_wide.data();
+  for (int y = 0; y < h; ++y) {
+    const size_t row = static_cast<size_t>(y) * w;
+    const int32_t* left_d = ctx->disp_left.data() + row;
+    const int16_t* right_d = ctx->disp_right.data() + static_cast<size_t>(y) * wr;
+    std::copy(right_d, right_d + wr, right_wide);
+    const int32_t* lo = ctx->lo.data() + row;
+    const uint16_t* count = ctx->count.data() + row;
+    const uint16_t* below = ctx->win_below.data() + row;
+    const uint16_t* cost = ctx->win_cost.data() + row;
+    const uint16_t* above = ctx->win_above.data() + row;
+    const uint16_t* second = kSecond ? ctx->win_second.data() + row : nullptr;
+    float* out = disp->row(y);
+    float* conf_out = kSecond || kConf ? conf->row(y) : nullptr;
+    for (int x = 0; x < w; ++x) {
+      const bool has = left_d[x] != kernels::kNoDisparity;
+      const int d = has ? left_d[x] : 0;
+      // Right x = x + shift - d (in the image for every pixel with a disparity).
+      const int at = x + shift - d;
+      const int dr = right_wide[at < 0 ? 0 : (at > wr - 1 ? wr - 1 : at)];
+      const bool consistent =
+          has & ((lr < 0) | ((dr != kernels::kNoRightDisparity) & (std::abs(dr - d) <= lr)));
+      float v = static_cast<float>(d);
+      if constexpr (kRefine) {
+        const int k = d - lo[x];
+        const float a = below[x], b = cost[x], e = above[x];
+        const float denom = a - 2 * b + e;
+        const bool fit = (k > 0) & (k + 1 < count[x]) & (d > lv.dmin) & (d < lv.dmax) & (denom > 0);
+        // std::clamp by value (it returns a reference, which the vectoriser does not take);
+        // the same for every finite quotient, and only those are used (denom > 0).
+        const float q = (a - e) / (2 * denom);
+        const float below_half = q > 0.5f ? 0.5f : q;  // comparisons unconditional
+        const float t = q < -0.5f ? -0.5f : below_half;
+        v += fit ? t : 0.0f;
+      }
+      out[x] = consistent ? v : nan;
+      if constexpr (kSecond) {
+        // Peak ratio against the best cost outside the winner's +-1 neighbourhood.
+        const uint16_t s2 = second[x];
+        const float q = static_cast<float>(s2 - cost[x]) / s2;  // finite where used (s2 > 0)
+        const float below_one = q > 1.0f ? 1.0f : q;
+        const float ratio = q < 0.0f ? 0.0f : below_one;
+        conf_out[x] = consistent & (s2 != kernels::kInfinity) & (s2 > 0) ? ratio : 0.0f;
+      } else if constexpr (kConf) {
+        conf_out[x] = 0.0f;
+      }
+    }
+  }
+}
+
+// CheckWinners for the options of this level.
+void CheckLevel(const SgmOptions& o, const Level& lv, int shift, bool want_second,
+                Raster<float>* disp, Raster<float>* conf, SgmContext* ctx) {
+  const bool refine = lv.last && o.subpixel;
+  const int lr = o.lr_max_diff;
+  if (want_second)
+    refine ? CheckWinners<true, true, false>(lv, lr, shift, disp, conf, ctx)
+           : CheckWinners<false, true, false>(lv, lr, shift, disp, conf, ctx);
+  else if (conf)
+    refine ? CheckWinners<true, false, true>(lv, lr, shift, disp, conf, ctx)
+           : CheckWinners<false, false, true>(lv, lr, shift, disp, conf, ctx);
+  else
+    refine ? CheckWinners<true, false, false>(lv, lr, shift, disp, conf, ctx)
+           : CheckWinners<false, false, false>(lv, lr, shift, disp, conf, ctx);
+}
+
+// One level: census, then the fused kernels (costs + forward paths; backward paths + winners),
+// then the left-right check and sub-pixel refinement. Ranges (ctx->lo, ctx->count) are set by
+// the caller. Writes disparities of this level; returns its cost evaluations.
+uint64_t MatchLevel(const SgmOptions& o, const Level& lv, Raster<float>* disp, Raster<float>* conf,
+                    SgmContext* ctx) {
+  const int w = static_cast<int>(lv.left->width()), h = static_cast<int>(lv.left->height());
+  const int wr = static_cast<int>(lv.right->width());
+  const size_t np = static_cast<size_t>(w) * h;
+  const VolumeShape shape = RangeOffsets(lv, w, h, ctx);
+
+  using Clock = std::chrono::steady_clock;
+  auto ms = [](Clock::time_point a, Clock::time_point b) {
+    return std::chrono::duration<double, std::milli>(b - a).count();
+  };
+  const auto t_start = Clock::now();
+  CensusAndNodata(o, *lv.left, *lv.right, ctx);
+
+  const auto t_census = Clock::now();
+  const bool want_second = lv.last && conf;
+  const PathSteps steps = Steps(o.num_paths);
+  const kernels::LevelScratch scratch = SweepScratch(steps, shape, w, wr, ctx);
+  const kernels::LevelWinners win = WinnerBuffers(np, wr, h, want_second, ctx);
+  const std::array<uint16_t, 256> p2_of_step = P2OfStep(o);
+  const kernels::LevelInput in =
+      SweepInput(o, lv, steps, shape, p2_of_step.data(), want_second, *ctx);
   kernels::SweepLevel(in, scratch, win, IsaOf(o.simd));
 
   const auto t_sweeps = Clock::now();
-  // Left-right check, sub-pixel parabola, confidence: computed for every pixel and selected
-  // without branches (which pixels fail the check is data-dependent and mispredicted often); the
-  // row of right winners is widened to 32 bits and indexed in range for every pixel so that the
-  // compiler vectorises the loop (gathers on AVX-512; this loop was ~4% of a single-level call).
-  const float nan = std::numeric_limits<float>::quiet_NaN();
-  const bool refine = lv.last && o.subpixel;
-  const int lr = o.lr_max_diff;
-  AtLeast(ctx->right_wide, static_cast<size_t>(wr));
-  int32_t* right_wide = ctx->right_wide.data();
-  // One loop per combination of the loop-invariant options (the compiler does not vectorise a
-  // loop with branches in it).
-  auto check = [&](auto refine_c, auto second_c, auto conf_c) {
-    constexpr bool kRefine = decltype(refine_c)::value, kSecond = decltype(second_c)::value;
-    constexpr bool kConf = decltype(conf_c)::value;  // confidence output without second costs
-    for (int y = 0; y < h; ++y) {
-      const size_t row = static_cast<size_t>(y) * w;
-      const int32_t* left_d = ctx->disp_left.data() + row;
-      const int16_t* right_d = ctx->disp_right.data() + static_cast<size_t>(y) * wr;
-      std::copy(right_d, right_d + wr, right_wide);
-      const int32_t* lo = ctx->lo.data() + row;
-      const uint16_t* count = ctx->count.data() + row;
-      const uint16_t* below = ctx->win_below.data() + row;
-      const uint16_t* cost = ctx->win_cost.data() + row;
-      const uint16_t* above = ctx->win_above.data() + row;
-      const uint16_t* second = kSecond ? ctx->win_second.data() + row : nullptr;
-      float* out = disp->row(y);
-      float* conf_out = kSecond || kConf ? conf->row(y) : nullptr;
-      for (int x = 0; x < w; ++x) {
-        const bool has = left_d[x] != kernels::kNoDisparity;
-        const int d = has ? left_d[x] : 0;
-        // Right x = x + shift - d (in the image for every pixel with a disparity).
-        const int at = x + shift - d;
-        const int dr = right_wide[at < 0 ? 0 : (at > wr - 1 ? wr - 1 : at)];
-        const bool consistent =
-            has & ((lr < 0) | ((dr != kernels::kNoRightDisparity) & (std::abs(dr - d) <= lr)));
-        float v = static_cast<float>(d);
-        if constexpr (kRefine) {
-          const int k = d - lo[x];
-          const float a = below[x], b = cost[x], e = above[x];
-          const float denom = a - 2 * b + e;
-          const bool fit =
-              (k > 0) & (k + 1 < count[x]) & (d > lv.dmin) & (d < lv.dmax) & (denom > 0);
-          // std::clamp by value (it returns a reference, which the vectoriser does not take);
-          // the same for every finite quotient, and only those are used (denom > 0).
-          const float q = (a - e) / (2 * denom);
-          const float below_half = q > 0.5f ? 0.5f : q;  // comparisons unconditional
-          const float t = q < -0.5f ? -0.5f : below_half;
-          v += fit ? t : 0.0f;
-        }
-        out[x] = consistent ? v : nan;
-        if constexpr (kSecond) {
-          // Peak ratio against the best cost outside the winner's +-1 neighbourhood.
-          const uint16_t s2 = second[x];
-          const float q = static_cast<float>(s2 - cost[x]) / s2;  // finite where used (s2 > 0)
-          const float below_one = q > 1.0f ? 1.0f : q;
-          const float ratio = q < 0.0f ? 0.0f : below_one;
-          conf_out[x] = consistent & (s2 != kernels::kInfinity) & (s2 > 0) ? ratio : 0.0f;
-        } else if constexpr (kConf) {
-          conf_out[x] = 0.0f;
-        }
-      }
-    }
-  };
-  using T = std::true_type;
-  using F = std::false_type;
-  if (want_second)
-    refine ? check(T{}, T{}, F{}) : check(F{}, T{}, F{});
-  else if (conf)
-    refine ? check(T{}, F{}, T{}) : check(F{}, F{}, T{});
-  else
-    refine ? check(T{}, F{}, F{}) : check(F{}, F{}, F{});
+  CheckLevel(o, lv, in.shift, want_second, disp, conf, ctx);
   ctx->Track();
   core::LogDebug("sgm",
                  "level {}x{}: {} evaluations ({:.1f}/px), census {:.1f} ms, sweeps (cost, paths, "
                  "winners) {:.1f} ms, checks {:.1f} ms",
-                 w, h, total, static_cast<double>(total) / np, ms(t_start, t_census),
+                 w, h, shape.total, static_cast<double>(shape.total) / np, ms(t_start, t_census),
                  ms(t_census, t_sweeps), ms(t_sweeps, Clock::now()));
-  return total;
+  return shape.total;
 }
 
 }  // namespace
