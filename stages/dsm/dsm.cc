@@ -271,15 +271,18 @@ core::Status CheckHeightRange(const DsmPlan& p) {
   return core::Status::Ok();
 }
 
-}  // namespace
-
-core::Result<DsmPlan> PlanDsm(const DsmOptions& o) {
-  if (core::Status s = o.Validate(); !s.ok()) return s;
-  DsmPlan p;
-  p.name1 = Stem(o.image1);
-  p.name2 = Stem(o.image2);
+// Sample type and bit depth of each image of a pair.
+struct SampleTypes {
   int bits[2] = {0, 0};
   std::string types[2];
+};
+
+// Opens both images and their RPCs (through the orientation folder when given): the plan's
+// names, cameras, extents and RPC sources.
+core::Result<SampleTypes> OpenPair(const DsmOptions& o, DsmPlan* p) {
+  p->name1 = Stem(o.image1);
+  p->name2 = Stem(o.image2);
+  SampleTypes t;
   for (int k = 0; k < 2; ++k) {
     const std::string& path = k == 0 ? o.image1 : o.image2;
     core::Result<core::Dataset> ds = core::Dataset::Open(path);
@@ -287,36 +290,62 @@ core::Result<DsmPlan> PlanDsm(const DsmOptions& o) {
     if (o.band > ds->bands())
       return core::Status::Failure(
           fmt::format("{}: --band {} but the image has {} band(s)", path, o.band, ds->bands()));
-    bits[k] = ds->bit_depth();
-    types[k] = ds->data_type();
+    t.bits[k] = ds->bit_depth();
+    t.types[k] = ds->data_type();
     core::Result<core::RpcCamera> cam = core::LoadRpcCamera(path, o.orientation);
     if (!cam.ok()) return cam.status();
-    (k == 0 ? p.camera1 : p.camera2).emplace(*cam);
-    (k == 0 ? p.extent1 : p.extent2) = ds->full_window();
-    (k == 0 ? p.rpc_source1 : p.rpc_source2) = cam->source();
+    (k == 0 ? p->camera1 : p->camera2).emplace(*cam);
+    (k == 0 ? p->extent1 : p->extent2) = ds->full_window();
+    (k == 0 ? p->rpc_source1 : p->rpc_source2) = cam->source();
   }
-  if (p.name1 == p.name2 && !o.orientation.empty())
-    return core::Status::Failure("dsm: both images have the stem '" + p.name1 +
+  if (p->name1 == p->name2 && !o.orientation.empty())
+    return core::Status::Failure("dsm: both images have the stem '" + p->name1 +
                                  "': --orientation cannot tell their RPBs apart");
+  return t;
+}
 
-  // Heights: given, or where both RPCs are valid.
+// Heights: given, or where both RPCs are valid.
+core::Status PlanHeights(const DsmOptions& o, DsmPlan* p) {
   if (o.height_range) {
-    p.h_min = (*o.height_range)[0];
-    p.h_max = (*o.height_range)[1];
-    if (core::Status s = CheckHeightRange(p); !s.ok()) return s;
-  } else {
-    p.h_min = std::max(p.camera1->min_height(), p.camera2->min_height());
-    p.h_max = std::min(p.camera1->max_height(), p.camera2->max_height());
-    if (!(p.h_max > p.h_min))
-      return core::Status::Failure(fmt::format(
-          "the RPC height ranges of {} [{}, {}] m and {} [{}, {}] m do not overlap; give "
-          "--height-range HMIN HMAX",
-          p.name1, p.camera1->min_height(), p.camera1->max_height(), p.name2,
-          p.camera2->min_height(), p.camera2->max_height()));
+    p->h_min = (*o.height_range)[0];
+    p->h_max = (*o.height_range)[1];
+    return CheckHeightRange(*p);
   }
-  const double h_mid = 0.5 * (p.h_min + p.h_max);
+  p->h_min = std::max(p->camera1->min_height(), p->camera2->min_height());
+  p->h_max = std::min(p->camera1->max_height(), p->camera2->max_height());
+  if (!(p->h_max > p->h_min))
+    return core::Status::Failure(
+        fmt::format("the RPC height ranges of {} [{}, {}] m and {} [{}, {}] m do not overlap; give "
+                    "--height-range HMIN HMAX",
+                    p->name1, p->camera1->min_height(), p->camera1->max_height(), p->name2,
+                    p->camera2->min_height(), p->camera2->max_height()));
+  return core::Status::Ok();
+}
 
-  // Footprints at the middle height; the AOI defaults to their common bounding box.
+// Bounding box {xmin, ymin, xmax, ymax} in the grid CRS of a footprint in longitude, latitude.
+std::array<double, 4> GridBox(const tiling::CrsTransform& to_grid,
+                              const std::vector<Eigen::Vector2d>& f) {
+  std::vector<double> x, y;
+  for (const auto& q : f) x.push_back(q.x()), y.push_back(q.y());
+  to_grid.Transform(x.size(), x.data(), y.data());
+  std::array<double, 4> b = {1e300, 1e300, -1e300, -1e300};
+  for (size_t i = 0; i < x.size(); ++i) {
+    if (!std::isfinite(x[i]) || !std::isfinite(y[i])) continue;
+    b = {std::min(b[0], x[i]), std::min(b[1], y[i]), std::max(b[2], x[i]), std::max(b[3], y[i])};
+  }
+  return b;
+}
+
+// Where the DSM grid lies: its CRS and the area {xmin, ymin, xmax, ymax} in it (metres).
+struct GroundArea {
+  int epsg = 0;
+  std::string wkt;
+  std::array<double, 4> aoi;
+};
+
+// The CRS (given, else the UTM zone of the footprints' centre) and the area: --aoi-utm, else the
+// bounding box common to both footprints at the middle height `h_mid`.
+core::Result<GroundArea> CommonFootprint(const DsmOptions& o, const DsmPlan& p, double h_mid) {
   const std::vector<Eigen::Vector2d> f1 = ImageFootprint(*p.camera1, p.extent1, h_mid);
   const std::vector<Eigen::Vector2d> f2 = ImageFootprint(*p.camera2, p.extent2, h_mid);
   if (f1.empty() || f2.empty())
@@ -328,65 +357,63 @@ core::Result<DsmPlan> PlanDsm(const DsmOptions& o) {
   for (const auto& q : f1) c1 += q / static_cast<double>(f1.size());
   for (const auto& q : f2) c2 += q / static_cast<double>(f2.size());
   const Eigen::Vector2d centre = 0.5 * (c1 + c2);
-  const int epsg =
-      o.aoi ? o.epsg : (o.epsg ? o.epsg : tiling::UtmEpsgForLonLat(centre.x(), centre.y()));
-  core::Result<std::string> wkt = tiling::WktFromEpsg(epsg);
+  GroundArea a;
+  a.epsg = o.aoi ? o.epsg : (o.epsg ? o.epsg : tiling::UtmEpsgForLonLat(centre.x(), centre.y()));
+  core::Result<std::string> wkt = tiling::WktFromEpsg(a.epsg);
   if (!wkt.ok()) return wkt.status();
-  tiling::CrsTransform to_grid("", *wkt);  // WGS84 -> grid
-  auto bbox = [&](const std::vector<Eigen::Vector2d>& f) {
-    std::vector<double> x, y;
-    for (const auto& q : f) x.push_back(q.x()), y.push_back(q.y());
-    to_grid.Transform(x.size(), x.data(), y.data());
-    std::array<double, 4> b = {1e300, 1e300, -1e300, -1e300};
-    for (size_t i = 0; i < x.size(); ++i) {
-      if (!std::isfinite(x[i]) || !std::isfinite(y[i])) continue;
-      b = {std::min(b[0], x[i]), std::min(b[1], y[i]), std::max(b[2], x[i]), std::max(b[3], y[i])};
-    }
-    return b;
-  };
-  const std::array<double, 4> b1 = bbox(f1), b2 = bbox(f2);
-  std::array<double, 4> aoi = {std::max(b1[0], b2[0]), std::max(b1[1], b2[1]),
-                               std::min(b1[2], b2[2]), std::min(b1[3], b2[3])};
-  if (!(aoi[2] > aoi[0]) || !(aoi[3] > aoi[1]))
+  a.wkt = *wkt;
+  const tiling::CrsTransform to_grid("", a.wkt);  // WGS84 -> grid
+  const std::array<double, 4> b1 = GridBox(to_grid, f1), b2 = GridBox(to_grid, f2);
+  a.aoi = {std::max(b1[0], b2[0]), std::max(b1[1], b2[1]), std::min(b1[2], b2[2]),
+           std::min(b1[3], b2[3])};
+  const std::array<double, 4>& c = a.aoi;
+  if (!(c[2] > c[0]) || !(c[3] > c[1]))
     return core::Status::Failure(fmt::format(
         "pair {} / {}: the images do not overlap on the ground (footprints at h = {:.0f} m: "
         "x [{:.0f}, {:.0f}] y [{:.0f}, {:.0f}] and x [{:.0f}, {:.0f}] y [{:.0f}, {:.0f}] m, "
         "EPSG:{}); choose two images of the same area",
-        p.name1, p.name2, h_mid, b1[0], b1[2], b1[1], b1[3], b2[0], b2[2], b2[1], b2[3], epsg));
+        p.name1, p.name2, h_mid, b1[0], b1[2], b1[1], b1[3], b2[0], b2[2], b2[1], b2[3], a.epsg));
   if (o.aoi) {
-    const std::array<double, 4>& a = *o.aoi;
-    if (a[0] >= aoi[2] || a[2] <= aoi[0] || a[1] >= aoi[3] || a[3] <= aoi[1])
+    const std::array<double, 4>& g = *o.aoi;
+    if (g[0] >= c[2] || g[2] <= c[0] || g[1] >= c[3] || g[3] <= c[1])
       return core::Status::Failure(fmt::format(
           "--aoi-utm {} {} {} {} (EPSG:{}) lies outside the pair's common footprint x [{:.0f}, "
           "{:.0f}] y [{:.0f}, {:.0f}] m; give an AOI that overlaps it, or drop --aoi-utm for all "
           "of it",
-          a[0], a[1], a[2], a[3], epsg, aoi[0], aoi[2], aoi[1], aoi[3]));
-    aoi = a;
+          g[0], g[1], g[2], g[3], a.epsg, c[0], c[2], c[1], c[3]));
+    a.aoi = g;
   }
+  return a;
+}
 
-  // One grey stretch serves both images (a per-image one would change with the content): with
-  // different sample types (8-bit Byte and 11-bit UInt16, say) one image would come out nearly
-  // black and match badly. The same type with different NBITS runs (NBITS is often missing).
-  if (types[0] != types[1])
-    return core::Status::Failure(fmt::format(
-        "{} has {}-bit {} samples but {} has {}-bit {}: dsm stretches the pair with one grey "
-        "mapping, so both need the same sample type; convert one (e.g. gdal_translate -ot {} "
-        "-scale)",
-        o.image1, bits[0], types[0], o.image2, bits[1], types[1],
-        types[bits[0] > bits[1] ? 0 : 1]));
+// One grey stretch serves both images (a per-image one would change with the content): with
+// different sample types (8-bit Byte and 11-bit UInt16, say) one image would come out nearly
+// black and match badly. The same type with different NBITS runs (NBITS is often missing).
+core::Status CheckSampleTypes(const DsmOptions& o, const SampleTypes& t) {
+  if (t.types[0] == t.types[1]) return core::Status::Ok();
+  return core::Status::Failure(fmt::format(
+      "{} has {}-bit {} samples but {} has {}-bit {}: dsm stretches the pair with one grey "
+      "mapping, so both need the same sample type; convert one (e.g. gdal_translate -ot {} "
+      "-scale)",
+      o.image1, t.bits[0], t.types[0], o.image2, t.bits[1], t.types[1],
+      t.types[t.bits[0] > t.bits[1] ? 0 : 1]));
+}
 
-  // Resolution: the mean GSD at the scene centre (rounded to the centimetre).
+// The plan's GSDs at the area's centre and its grid: --resolution, else the mean GSD (rounded to
+// the centimetre).
+core::Status PlanGrid(const DsmOptions& o, const GroundArea& area, double h_mid, DsmPlan* p) {
+  std::array<double, 4> aoi = area.aoi;
   {
     std::vector<double> x = {0.5 * (aoi[0] + aoi[2])}, y = {0.5 * (aoi[1] + aoi[3])};
-    tiling::CrsTransform(*wkt).Transform(1, x.data(), y.data());
-    p.gsd1 = GsdAt(*p.camera1, x[0], y[0], h_mid);
-    p.gsd2 = GsdAt(*p.camera2, x[0], y[0], h_mid);
+    tiling::CrsTransform(area.wkt).Transform(1, x.data(), y.data());
+    p->gsd1 = GsdAt(*p->camera1, x[0], y[0], h_mid);
+    p->gsd2 = GsdAt(*p->camera2, x[0], y[0], h_mid);
   }
   double res = o.resolution;
   if (res == 0) {
-    if (!std::isfinite(p.gsd1) || !std::isfinite(p.gsd2))
+    if (!std::isfinite(p->gsd1) || !std::isfinite(p->gsd2))
       return core::Status::Failure("cannot derive the GSD from the RPCs; give --resolution M");
-    res = std::max(0.01, std::round(50.0 * (p.gsd1 + p.gsd2)) / 100.0);
+    res = std::max(0.01, std::round(50.0 * (p->gsd1 + p->gsd2)) / 100.0);
   }
   if (!o.aoi) {
     // A derived AOI is widened to whole multiples of the resolution, so that the DSMs of pairs
@@ -395,46 +422,54 @@ core::Result<DsmPlan> PlanDsm(const DsmOptions& o) {
            std::ceil(aoi[2] / res) * res, std::ceil(aoi[3] / res) * res};
   }
   core::Result<tiling::OutputGrid> grid =
-      tiling::GridFromAoi(aoi[0], aoi[1], aoi[2], aoi[3], res, epsg);
+      tiling::GridFromAoi(aoi[0], aoi[1], aoi[2], aoi[3], res, area.epsg);
   if (!grid.ok()) return grid.status();
-  p.grid = *grid;
+  p->grid = *grid;
+  return core::Status::Ok();
+}
 
-  // The pair plan over the whole grid (never per tile).
-  const epipolar::View v1{&*p.camera1, p.extent1, p.name1}, v2{&*p.camera2, p.extent2, p.name2};
+// The pair plan over the whole grid (never per tile), and the matcher options with its range.
+core::Status PlanPairAndMatcher(const DsmOptions& o, DsmPlan* p) {
+  const epipolar::View v1{&*p->camera1, p->extent1, p->name1};
+  const epipolar::View v2{&*p->camera2, p->extent2, p->name2};
   double gx0, gy0, gx1, gy1;
-  p.grid.transform.PixelToGeo(0, 0, gx0, gy1);
-  p.grid.transform.PixelToGeo(static_cast<double>(p.grid.width), static_cast<double>(p.grid.height),
-                              gx1, gy0);
-  const epipolar::GroundTile scene{epsg, gx0, gy0, gx1, gy1, p.h_min, p.h_max};
+  p->grid.transform.PixelToGeo(0, 0, gx0, gy1);
+  p->grid.transform.PixelToGeo(static_cast<double>(p->grid.width),
+                               static_cast<double>(p->grid.height), gx1, gy0);
+  const epipolar::GroundTile scene{p->grid.epsg, gx0, gy0, gx1, gy1, p->h_min, p->h_max};
   core::Result<epipolar::PairPlan> plan = epipolar::PlanPair(v1, v2, scene);
   if (!plan.ok()) return plan.status();
-  p.pair = *plan;
-  if (p.pair.intersection_deg < o.min_intersection_deg)
+  p->pair = *plan;
+  if (p->pair.intersection_deg < o.min_intersection_deg)
     return core::Status::Failure(fmt::format(
         "pair {} / {}: the lines of sight meet at {:.2f} degrees at the scene centre, below the "
         "minimum {:g} degrees (--min-intersection-deg): heights would be too noisy; choose a pair "
         "with a wider baseline",
-        p.name1, p.name2, p.pair.intersection_deg, o.min_intersection_deg));
-  p.sgm = o.sgm;
-  p.sgm.dmin = p.pair.dmin;
-  p.sgm.dmax = p.pair.dmax;
+        p->name1, p->name2, p->pair.intersection_deg, o.min_intersection_deg));
+  p->sgm = o.sgm;
+  p->sgm.dmin = p->pair.dmin;
+  p->sgm.dmax = p->pair.dmax;
   // The confidence filter thresholds SGM's peak ratio, which depends on where the paths enter a
   // tile more than the winning disparity does: with 48 px of aggregation context 3 of 543 632
   // cells of run's seam suite differed between tilings, with 64 px none.
-  if (o.min_confidence > 0) p.sgm.aggregation_halo = std::max(p.sgm.aggregation_halo, 64);
-  if (core::Status s = p.sgm.Validate(); !s.ok())
-    return core::Status::Failure(
-        fmt::format("pair {} / {}: disparity range [{}, {}] px from heights [{}, {}] m: {} (narrow "
-                    "--height-range)",
-                    p.name1, p.name2, p.pair.dmin, p.pair.dmax, p.h_min, p.h_max, s.message()));
+  if (o.min_confidence > 0) p->sgm.aggregation_halo = std::max(p->sgm.aggregation_halo, 64);
+  if (core::Status s = p->sgm.Validate(); !s.ok())
+    return core::Status::Failure(fmt::format(
+        "pair {} / {}: disparity range [{}, {}] px from heights [{}, {}] m: {} (narrow "
+        "--height-range)",
+        p->name1, p->name2, p->pair.dmin, p->pair.dmax, p->h_min, p->h_max, s.message()));
+  return core::Status::Ok();
+}
 
-  // Scene-wide grey stretch from both images over the grid (a per-tile stretch would seam).
+// Scene-wide grey stretch from both images over the grid (a per-tile stretch would seam): the
+// joint 0.5 / 99.5 percentiles of the image windows the grid projects to at `h_mid`.
+core::Status PlanStretch(const DsmOptions& o, double h_mid, DsmPlan* p) {
   std::vector<core::Window> windows;
   for (int k = 0; k < 2; ++k) {
-    const core::RpcCamera& cam = k == 0 ? *p.camera1 : *p.camera2;
-    tiling::CrsTransform to_ll(p.grid.wkt);
+    const core::RpcCamera& cam = k == 0 ? *p->camera1 : *p->camera2;
+    tiling::CrsTransform to_ll(p->grid.wkt);
     std::vector<double> x, y;
-    tiling::SampleWindowCentres(p.grid, p.grid.full_window(), 64, 256, x, y);
+    tiling::SampleWindowCentres(p->grid, p->grid.full_window(), 64, 256, x, y);
     to_ll.Transform(x.size(), x.data(), y.data());
     std::vector<double> col, row;
     for (size_t i = 0; i < x.size(); ++i) {
@@ -442,7 +477,7 @@ core::Result<DsmPlan> PlanDsm(const DsmOptions& o) {
       col.push_back(q.x());
       row.push_back(q.y());
     }
-    windows.push_back(tiling::BoundingWindow(col, row).Intersect(k == 0 ? p.extent1 : p.extent2));
+    windows.push_back(tiling::BoundingWindow(col, row).Intersect(k == 0 ? p->extent1 : p->extent2));
   }
   double lo = 0, hi = 0;
   if (core::Status s = core::SampledPercentiles(
@@ -452,9 +487,27 @@ core::Result<DsmPlan> PlanDsm(const DsmOptions& o) {
   if (!(hi > lo))
     return core::Status::Failure(fmt::format(
         "pair {} / {}: the images are flat over the area (grey levels {} .. {}): nothing to match",
-        p.name1, p.name2, lo, hi));
-  p.stretch_lo = lo;
-  p.stretch_gain = 255.0 / (hi - lo);
+        p->name1, p->name2, lo, hi));
+  p->stretch_lo = lo;
+  p->stretch_gain = 255.0 / (hi - lo);
+  return core::Status::Ok();
+}
+
+}  // namespace
+
+core::Result<DsmPlan> PlanDsm(const DsmOptions& o) {
+  if (core::Status s = o.Validate(); !s.ok()) return s;
+  DsmPlan p;
+  const core::Result<SampleTypes> types = OpenPair(o, &p);
+  if (!types.ok()) return types.status();
+  if (core::Status s = PlanHeights(o, &p); !s.ok()) return s;
+  const double h_mid = 0.5 * (p.h_min + p.h_max);
+  const core::Result<GroundArea> area = CommonFootprint(o, p, h_mid);
+  if (!area.ok()) return area.status();
+  if (core::Status s = CheckSampleTypes(o, *types); !s.ok()) return s;
+  if (core::Status s = PlanGrid(o, *area, h_mid, &p); !s.ok()) return s;
+  if (core::Status s = PlanPairAndMatcher(o, &p); !s.ok()) return s;
+  if (core::Status s = PlanStretch(o, h_mid, &p); !s.ok()) return s;
   return p;
 }
 
