@@ -274,24 +274,18 @@ Status SimulationOptions::Validate() const {
   return Status::Ok();
 }
 
-Result<ScenePlan> PlanScene(const SimulationOptions& options) {
-  Status st = options.Validate();
-  if (!st.ok()) return st;
-  const ScenePreset pd = *ResolvePreset(options.preset);
-  ScenePlan plan;
-  plan.preset = pd;
-  plan.options = options;
-  if (plan.options.views == 0) plan.options.views = pd.views;
-  if (plan.options.size_m == 0) plan.options.size_m = pd.size_m;
-  const SimulationOptions& o = plan.options;
-  const int k_views = o.views;
+namespace {
 
-  UtmTransform utm(plan.epsg);
+// The terrain and city parameters (`utm`: the plan's CRS) (drawn from the seed's surface stream),
+// the scene centre, the truth grid around it and the height bounds of everything a view can see.
+void PlanSurface(const UtmTransform& utm, ScenePlan* plan) {
+  const SimulationOptions& o = plan->options;
+  const ScenePreset& pd = plan->preset;
   Eigen::Vector2d c = utm.ToUtm(kLon, kLat);
   c = (c / 100.0).array().round() * 100.0;
 
   Rng rng{o.seed, 0x5CE7E};
-  SurfaceParams& sp = plan.surface;
+  SurfaceParams& sp = plan->surface;
   sp.seed = o.seed;
   sp.origin_e = c.x();
   sp.origin_n = c.y();
@@ -308,228 +302,298 @@ Result<ScenePlan> PlanScene(const SimulationOptions& options) {
   sp.tower_fraction = pd.tower_fraction;
 
   const Eigen::Vector2d ll = utm.ToLonLat(sp.origin_e, sp.origin_n);
-  plan.centre = {ll.x(), ll.y(), sp.base_height};
-  plan.truth_res = 0.5;
-  plan.truth_width = plan.truth_height = std::llround(o.size_m / plan.truth_res);
-  plan.truth_x_min = sp.origin_e - 0.5 * static_cast<double>(plan.truth_width) * plan.truth_res;
-  plan.truth_y_max = sp.origin_n + 0.5 * static_cast<double>(plan.truth_height) * plan.truth_res;
+  plan->centre = {ll.x(), ll.y(), sp.base_height};
+  plan->truth_res = 0.5;
+  plan->truth_width = plan->truth_height = std::llround(o.size_m / plan->truth_res);
+  plan->truth_x_min = sp.origin_e - 0.5 * static_cast<double>(plan->truth_width) * plan->truth_res;
+  plan->truth_y_max = sp.origin_n + 0.5 * static_cast<double>(plan->truth_height) * plan->truth_res;
 
   // Height bounds anywhere a view can see (the truth square plus what oblique rays and shadows
   // reach), from the analytic bounds of the terrain.
   const double reach = 0.5 * o.size_m * std::sqrt(2.0) + 400.0;
   const double relief = (std::abs(sp.slope_e) + std::abs(sp.slope_n)) * reach + sp.undulation;
-  plan.h_min = sp.base_height - relief - 0.5;
-  plan.h_max = sp.base_height + relief + sp.MaxObjectHeight() + 0.5;
-  plan.rpc_h_min = std::floor(plan.h_min - 10.0);
-  plan.rpc_h_max = std::ceil(plan.h_max + 10.0);
+  plan->h_min = sp.base_height - relief - 0.5;
+  plan->h_max = sp.base_height + relief + sp.MaxObjectHeight() + 0.5;
+  plan->rpc_h_min = std::floor(plan->h_min - 10.0);
+  plan->rpc_h_max = std::ceil(plan->h_max + 10.0);
+}
 
-  // Viewing geometry: off-nadir 5-35 degrees at varied azimuths, redrawn until the pairwise
-  // intersection angles span a few degrees to over 40 (when there are 3 or more views).
-  std::vector<double> off(k_views), az(k_views), zen(k_views), alt(k_views);
-  Eigen::MatrixXd angles = Eigen::MatrixXd::Zero(k_views, k_views);
-  Rng grng{o.seed, 0x6E0};
+// Per view: off-nadir angle at the satellite, azimuth and zenith of the line of sight at the
+// scene centre (degrees), orbit altitude (metres).
+struct ViewAngles {
+  std::vector<double> off, az, zen, alt;
+};
+
+// Off-nadir 5-35 degrees at varied azimuths, redrawn until the pairwise intersection angles span
+// a few degrees to over 40 (when there are 3 or more views).
+ViewAngles DrawViewAngles(uint64_t seed, int k_views) {
+  ViewAngles g{std::vector<double>(k_views), std::vector<double>(k_views),
+               std::vector<double>(k_views), std::vector<double>(k_views)};
+  Rng grng{seed, 0x6E0};
   for (int attempt = 0; attempt < 100000; ++attempt) {
     for (int i = 0; i < k_views; ++i) {
-      alt[i] = grng.U() < 0.6 ? 617000.0 : 770000.0;  // WorldView-3 / WorldView-2 orbits
-      off[i] = grng.U(5, 35);
-      az[i] = grng.U(0, 360);
-      zen[i] = std::asin(std::sin(off[i] * kDeg) * (kEarthRadius + alt[i]) / kEarthRadius) / kDeg;
+      g.alt[i] = grng.U() < 0.6 ? 617000.0 : 770000.0;  // WorldView-3 / WorldView-2 orbits
+      g.off[i] = grng.U(5, 35);
+      g.az[i] = grng.U(0, 360);
+      g.zen[i] =
+          std::asin(std::sin(g.off[i] * kDeg) * (kEarthRadius + g.alt[i]) / kEarthRadius) / kDeg;
     }
     double lo = 180, hi = 0;
     for (int i = 0; i < k_views; ++i)
-      for (int j = 0; j < k_views; ++j) {
+      for (int j = i + 1; j < k_views; ++j) {
         const double a =
-            std::acos(
-                std::clamp(LineOfSight(zen[i], az[i]).dot(LineOfSight(zen[j], az[j])), -1.0, 1.0)) /
+            std::acos(std::clamp(LineOfSight(g.zen[i], g.az[i]).dot(LineOfSight(g.zen[j], g.az[j])),
+                                 -1.0, 1.0)) /
             kDeg;
-        angles(i, j) = a;
-        if (i < j) {
-          lo = std::min(lo, a);
-          hi = std::max(hi, a);
-        }
+        lo = std::min(lo, a);
+        hi = std::max(hi, a);
       }
     if (k_views < 3 || (lo < 8.0 && hi > 40.0)) break;
   }
+  return g;
+}
 
-  LocalFrame frame(plan.centre);
-  Rng drng{o.seed, 0xDA7E};
+// Where the acquisition dates are up to: the day of the last new pass (days since 1970), the
+// last acquisition time (unix seconds) and the number of distinct dates so far.
+struct DateWalk {
   double day = static_cast<double>(DaysFromCivil(2015, 1, 10));
   double prev_time = 0;
   int date_index = 0;
-  for (int i = 0; i < k_views; ++i) {
-    ViewPlan vp;
-    char name[16];
-    std::snprintf(name, sizeof(name), "img_%02d", i + 1);
-    vp.name = name;
-    // Dates: roughly monthly over about two years; one in four shares the previous pass
-    // (same-orbit stereo, a minute apart).
-    if (i > 0 && drng.U() < 0.25) {
-      vp.unix_time = prev_time + drng.U(40, 120);
-    } else {
-      if (i > 0) day += std::floor(drng.U(8, 75));
-      vp.unix_time = day * 86400.0 + (18.58 + drng.U(-0.25, 0.25)) * 3600.0;
-      if (i > 0) ++date_index;
-    }
-    prev_time = vp.unix_time;
-    const int doy = DayOfYear(vp.unix_time);
-    vp.date.date_index = date_index;
-    vp.date.leaf_on = 0.5 - 0.5 * std::cos(2 * M_PI * (doy - 20) / 365.0);
-    vp.date.grass_green = 0.5 + 0.5 * std::cos(2 * M_PI * (doy - 60) / 365.0);
-    const Eigen::Vector2d sun = SunAzimuthElevation(vp.unix_time, plan.centre.lon, plan.centre.lat);
-    vp.sun_azimuth_deg = sun.x();
-    vp.sun_elevation_deg = sun.y();
+};
 
-    vp.off_nadir_deg = off[i];
-    vp.zenith_deg = zen[i];
-    vp.sat_azimuth_deg = az[i];
-    vp.sat_elevation_deg = 90.0 - zen[i];
-    vp.altitude_m = alt[i];
-    vp.scan_azimuth_deg = 192.0 + drng.U(-10, 10);  // descending sun-synchronous pass
-
-    // Rigorous camera: satellite on the line of sight through the scene centre.
-    const Eigen::Vector3d u = LineOfSight(zen[i], az[i]);
-    const double cz = std::cos(zen[i] * kDeg), R = kEarthRadius, H = alt[i];
-    const double rho = -R * cz + std::sqrt(R * R * cz * cz + 2 * R * H + H * H);
-    PushbroomCamera& cam = vp.camera;
-    cam.frame = frame;
-    const Eigen::Vector3d zc = -u;
-    const double hd = vp.scan_azimuth_deg * kDeg;
-    const Eigen::Vector3d vdir(std::sin(hd), std::cos(hd), 0.0);
-    const Eigen::Vector3d y = (vdir - vdir.dot(zc) * zc).normalized();
-    const Eigen::Vector3d x = y.cross(zc);
-    cam.r.col(0) = x;
-    cam.r.col(1) = y;
-    cam.r.col(2) = zc;
-    cam.ifov = o.gsd / H;
-    cam.v = vdir * (o.gsd * rho / H);
-    cam.s0 = rho * u;
-    cam.col_ref = 0;
-    // Angles in the satellite frame: forward-looking in-track is positive.
-    const Eigen::Vector2d gh(std::sin(az[i] * kDeg), std::cos(az[i] * kDeg));
-    const Eigen::Vector2d th(std::sin(hd), std::cos(hd));
-    const double s_off = std::sin(off[i] * kDeg), c_off = std::cos(off[i] * kDeg);
-    vp.in_track_deg = std::atan2(-s_off * gh.dot(th), c_off) / kDeg;
-    vp.cross_track_deg = std::atan2(s_off * (gh.x() * th.y() - gh.y() * th.x()), c_off) / kDeg;
-
-    // Image extent: everything the truth square (plus 10 m) projects to at any height.
-    double cmin = 1e300, cmax = -1e300, rmin = 1e300, rmax = -1e300;
-    const double m = 10.0;
-    for (int cx = 0; cx < 2; ++cx)
-      for (int cy = 0; cy < 2; ++cy)
-        for (double hh : {plan.h_min, plan.h_max}) {
-          const double e = plan.truth_x_min - m + cx * (o.size_m + 2 * m);
-          const double nn = plan.truth_y_max + m - cy * (o.size_m + 2 * m);
-          const Eigen::Vector2d gll = utm.ToLonLat(e, nn);
-          const Eigen::Vector2d p = cam.Project({gll.x(), gll.y(), hh});
-          cmin = std::min(cmin, p.x());
-          cmax = std::max(cmax, p.x());
-          rmin = std::min(rmin, p.y());
-          rmax = std::max(rmax, p.y());
-        }
-    const double c0 = std::floor(cmin), r0 = std::floor(rmin);
-    cam.col_ref -= c0;
-    cam.s0 += cam.v * r0;
-    vp.width = static_cast<int64_t>(std::ceil(cmax) - c0);
-    vp.height = static_cast<int64_t>(std::ceil(rmax) - r0);
-
-    // Vendor-style terrain-independent RPC fit on a 21 x 21 x 7 grid over the image and the
-    // height range, checked on an offset 20 x 20 x 6 grid.
-    std::vector<Eigen::Vector3d> ground;
-    std::vector<Eigen::Vector2d> pixels;
-    const double w = static_cast<double>(vp.width), hgt = static_cast<double>(vp.height);
-    for (int iy = 0; iy <= 20; ++iy)
-      for (int ix = 0; ix <= 20; ++ix)
-        for (int ih = 0; ih <= 6; ++ih) {
-          const double hh = plan.rpc_h_min + (plan.rpc_h_max - plan.rpc_h_min) * ih / 6.0;
-          const Geodetic g = cam.LocalizeAtHeight(w * ix / 20.0, hgt * iy / 20.0, hh);
-          ground.emplace_back(g.lon, g.lat, g.h);
-          pixels.push_back(cam.Project(g));
-        }
-    Result<core::RpcFitResult> fit = core::FitRpc(ground, pixels);
-    if (!fit.ok()) return Status::Failure("simulate: " + vp.name + ": " + fit.message());
-    vp.rpc_true = fit->coefficients;
-    vp.fit_rms_px = fit->rms_px;
-    vp.fit_max_px = fit->max_px;
-    const core::RpcCamera rpc_cam(vp.rpc_true, vp.name);
-    double sum2 = 0;
-    int count = 0;
-    for (int iy = 0; iy < 20; ++iy)
-      for (int ix = 0; ix < 20; ++ix)
-        for (int ih = 0; ih < 6; ++ih) {
-          const double hh = plan.rpc_h_min + (plan.rpc_h_max - plan.rpc_h_min) * (ih + 0.5) / 6.0;
-          const Geodetic g =
-              cam.LocalizeAtHeight(w * (ix + 0.5) / 20.0, hgt * (iy + 0.5) / 20.0, hh);
-          const double err = (rpc_cam.Project(g.lon, g.lat, g.h) - cam.Project(g)).norm();
-          sum2 += err * err;
-          vp.check_max_px = std::max(vp.check_max_px, err);
-          ++count;
-        }
-    vp.check_rms_px = std::sqrt(sum2 / count);
-
-    // Pointing bias of a few pixels, folded into the delivered RPC as real vendors' are.
-    const double mag = drng.U(1.5, 4.5), dir = drng.U(0, 2 * M_PI);
-    vp.bias_col = mag * std::cos(dir);
-    vp.bias_row = mag * std::sin(dir);
-    core::RpcCamera biased(vp.rpc_true, vp.name);
-    biased.set_correction(core::ImageCorrection::Shift(vp.bias_col, vp.bias_row));
-    vp.rpc_written = biased.CorrectedCoefficients();
-
-    Radiometry& rad = vp.radiometry;
-    rad.gain = drng.U(1500, 2000);
-    rad.dark = 40 + std::floor(drng.U(-5, 6));
-    rad.hazy = drng.U() < 0.3;
-    rad.transmittance = rad.hazy ? drng.U(0.55, 0.8) : drng.U(0.92, 1.0);
-    rad.path = rad.hazy ? drng.U(0.04, 0.09) : drng.U(0.005, 0.02);
-    rad.sky = rad.hazy ? 0.3 : 0.18;
-    rad.psf_sigma_px = drng.U(0.45, 0.6);
-    plan.views.push_back(vp);
+// Date, season and sun of view i. Dates: roughly monthly over about two years; one in four
+// shares the previous pass (same-orbit stereo, a minute apart).
+void PlanDate(int i, const Geodetic& centre, Rng& drng, DateWalk* walk, ViewPlan* vp) {
+  if (i > 0 && drng.U() < 0.25) {
+    vp->unix_time = walk->prev_time + drng.U(40, 120);
+  } else {
+    if (i > 0) walk->day += std::floor(drng.U(8, 75));
+    vp->unix_time = walk->day * 86400.0 + (18.58 + drng.U(-0.25, 0.25)) * 3600.0;
+    if (i > 0) ++walk->date_index;
   }
+  walk->prev_time = vp->unix_time;
+  const int doy = DayOfYear(vp->unix_time);
+  vp->date.date_index = walk->date_index;
+  vp->date.leaf_on = 0.5 - 0.5 * std::cos(2 * M_PI * (doy - 20) / 365.0);
+  vp->date.grass_green = 0.5 + 0.5 * std::cos(2 * M_PI * (doy - 60) / 365.0);
+  const Eigen::Vector2d sun = SunAzimuthElevation(vp->unix_time, centre.lon, centre.lat);
+  vp->sun_azimuth_deg = sun.x();
+  vp->sun_elevation_deg = sun.y();
+}
 
-  plan.intersection_deg = Eigen::MatrixXd::Zero(k_views, k_views);
-  plan.min_intersection_deg = 180;
-  plan.max_intersection_deg = 0;
+// The rigorous camera of view i (vp->scan_azimuth_deg set): satellite on the line of sight
+// through the scene centre, image rows along the scan; and the view's angles.
+void PlaceCamera(const SimulationOptions& o, const LocalFrame& frame, const ViewAngles& g, int i,
+                 ViewPlan* vp) {
+  vp->off_nadir_deg = g.off[i];
+  vp->zenith_deg = g.zen[i];
+  vp->sat_azimuth_deg = g.az[i];
+  vp->sat_elevation_deg = 90.0 - g.zen[i];
+  vp->altitude_m = g.alt[i];
+  const Eigen::Vector3d u = LineOfSight(g.zen[i], g.az[i]);
+  const double cz = std::cos(g.zen[i] * kDeg), R = kEarthRadius, H = g.alt[i];
+  const double rho = -R * cz + std::sqrt(R * R * cz * cz + 2 * R * H + H * H);
+  PushbroomCamera& cam = vp->camera;
+  cam.frame = frame;
+  const Eigen::Vector3d zc = -u;
+  const double hd = vp->scan_azimuth_deg * kDeg;
+  const Eigen::Vector3d vdir(std::sin(hd), std::cos(hd), 0.0);
+  const Eigen::Vector3d y = (vdir - vdir.dot(zc) * zc).normalized();
+  const Eigen::Vector3d x = y.cross(zc);
+  cam.r.col(0) = x;
+  cam.r.col(1) = y;
+  cam.r.col(2) = zc;
+  cam.ifov = o.gsd / H;
+  cam.v = vdir * (o.gsd * rho / H);
+  cam.s0 = rho * u;
+  cam.col_ref = 0;
+  // Angles in the satellite frame: forward-looking in-track is positive.
+  const Eigen::Vector2d gh(std::sin(g.az[i] * kDeg), std::cos(g.az[i] * kDeg));
+  const Eigen::Vector2d th(std::sin(hd), std::cos(hd));
+  const double s_off = std::sin(g.off[i] * kDeg), c_off = std::cos(g.off[i] * kDeg);
+  vp->in_track_deg = std::atan2(-s_off * gh.dot(th), c_off) / kDeg;
+  vp->cross_track_deg = std::atan2(s_off * (gh.x() * th.y() - gh.y() * th.x()), c_off) / kDeg;
+}
+
+// Image extent: everything the truth square (plus 10 m) projects to at any height; the camera's
+// origin moved to the extent's first pixel.
+void FrameImage(const ScenePlan& plan, const UtmTransform& utm, ViewPlan* vp) {
+  PushbroomCamera& cam = vp->camera;
+  const double size_m = plan.options.size_m;
+  double cmin = 1e300, cmax = -1e300, rmin = 1e300, rmax = -1e300;
+  const double m = 10.0;
+  for (int cx = 0; cx < 2; ++cx)
+    for (int cy = 0; cy < 2; ++cy)
+      for (double hh : {plan.h_min, plan.h_max}) {
+        const double e = plan.truth_x_min - m + cx * (size_m + 2 * m);
+        const double nn = plan.truth_y_max + m - cy * (size_m + 2 * m);
+        const Eigen::Vector2d gll = utm.ToLonLat(e, nn);
+        const Eigen::Vector2d p = cam.Project({gll.x(), gll.y(), hh});
+        cmin = std::min(cmin, p.x());
+        cmax = std::max(cmax, p.x());
+        rmin = std::min(rmin, p.y());
+        rmax = std::max(rmax, p.y());
+      }
+  const double c0 = std::floor(cmin), r0 = std::floor(rmin);
+  cam.col_ref -= c0;
+  cam.s0 += cam.v * r0;
+  vp->width = static_cast<int64_t>(std::ceil(cmax) - c0);
+  vp->height = static_cast<int64_t>(std::ceil(rmax) - r0);
+}
+
+// Vendor-style terrain-independent RPC fit on a 21 x 21 x 7 grid over the image and the height
+// range, checked on an offset 20 x 20 x 6 grid.
+Status FitViewRpc(const ScenePlan& plan, ViewPlan* vp) {
+  const PushbroomCamera& cam = vp->camera;
+  std::vector<Eigen::Vector3d> ground;
+  std::vector<Eigen::Vector2d> pixels;
+  const double w = static_cast<double>(vp->width), hgt = static_cast<double>(vp->height);
+  for (int iy = 0; iy <= 20; ++iy)
+    for (int ix = 0; ix <= 20; ++ix)
+      for (int ih = 0; ih <= 6; ++ih) {
+        const double hh = plan.rpc_h_min + (plan.rpc_h_max - plan.rpc_h_min) * ih / 6.0;
+        const Geodetic g = cam.LocalizeAtHeight(w * ix / 20.0, hgt * iy / 20.0, hh);
+        ground.emplace_back(g.lon, g.lat, g.h);
+        pixels.push_back(cam.Project(g));
+      }
+  Result<core::RpcFitResult> fit = core::FitRpc(ground, pixels);
+  if (!fit.ok()) return Status::Failure("simulate: " + vp->name + ": " + fit.message());
+  vp->rpc_true = fit->coefficients;
+  vp->fit_rms_px = fit->rms_px;
+  vp->fit_max_px = fit->max_px;
+  const core::RpcCamera rpc_cam(vp->rpc_true, vp->name);
+  double sum2 = 0;
+  int count = 0;
+  for (int iy = 0; iy < 20; ++iy)
+    for (int ix = 0; ix < 20; ++ix)
+      for (int ih = 0; ih < 6; ++ih) {
+        const double hh = plan.rpc_h_min + (plan.rpc_h_max - plan.rpc_h_min) * (ih + 0.5) / 6.0;
+        const Geodetic g = cam.LocalizeAtHeight(w * (ix + 0.5) / 20.0, hgt * (iy + 0.5) / 20.0, hh);
+        const double err = (rpc_cam.Project(g.lon, g.lat, g.h) - cam.Project(g)).norm();
+        sum2 += err * err;
+        vp->check_max_px = std::max(vp->check_max_px, err);
+        ++count;
+      }
+  vp->check_rms_px = std::sqrt(sum2 / count);
+  return Status::Ok();
+}
+
+// Pointing bias of a few pixels, folded into the delivered RPC as real vendors' are.
+void FoldPointingBias(Rng& drng, ViewPlan* vp) {
+  const double mag = drng.U(1.5, 4.5), dir = drng.U(0, 2 * M_PI);
+  vp->bias_col = mag * std::cos(dir);
+  vp->bias_row = mag * std::sin(dir);
+  core::RpcCamera biased(vp->rpc_true, vp->name);
+  biased.set_correction(core::ImageCorrection::Shift(vp->bias_col, vp->bias_row));
+  vp->rpc_written = biased.CorrectedCoefficients();
+}
+
+// Gain, dark level, haze and blur of one acquisition.
+Radiometry DrawRadiometry(Rng& drng) {
+  Radiometry rad;
+  rad.gain = drng.U(1500, 2000);
+  rad.dark = 40 + std::floor(drng.U(-5, 6));
+  rad.hazy = drng.U() < 0.3;
+  rad.transmittance = rad.hazy ? drng.U(0.55, 0.8) : drng.U(0.92, 1.0);
+  rad.path = rad.hazy ? drng.U(0.04, 0.09) : drng.U(0.005, 0.02);
+  rad.sky = rad.hazy ? 0.3 : 0.18;
+  rad.psf_sigma_px = drng.U(0.45, 0.6);
+  return rad;
+}
+
+// View i: date, camera, extent, RPC fit, bias and radiometry. `drng` is the scene's date stream,
+// drawn from in this order for every view.
+Result<ViewPlan> PlanView(const ScenePlan& plan, const ViewAngles& g, int i,
+                          const UtmTransform& utm, const LocalFrame& frame, Rng& drng,
+                          DateWalk* walk) {
+  ViewPlan vp;
+  char name[16];
+  std::snprintf(name, sizeof(name), "img_%02d", i + 1);
+  vp.name = name;
+  PlanDate(i, plan.centre, drng, walk, &vp);
+  vp.scan_azimuth_deg = 192.0 + drng.U(-10, 10);  // descending sun-synchronous pass
+  PlaceCamera(plan.options, frame, g, i, &vp);
+  FrameImage(plan, utm, &vp);
+  if (Status st = FitViewRpc(plan, &vp); !st.ok()) return st;
+  FoldPointingBias(drng, &vp);
+  vp.radiometry = DrawRadiometry(drng);
+  return vp;
+}
+
+// Pairwise angles between the views' lines of sight at the scene centre, and their range.
+void IntersectionAngles(ScenePlan* plan) {
+  const int k_views = static_cast<int>(plan->views.size());
+  auto dir = [&](const ViewPlan& vp) {
+    const Eigen::Vector2d p = vp.camera.Project(plan->centre);
+    Eigen::Vector3d oo, d;
+    vp.camera.Ray(p.x(), p.y(), oo, d);
+    return Eigen::Vector3d(-d);
+  };
+  plan->intersection_deg = Eigen::MatrixXd::Zero(k_views, k_views);
+  plan->min_intersection_deg = 180;
+  plan->max_intersection_deg = 0;
   for (int i = 0; i < k_views; ++i)
     for (int j = 0; j < k_views; ++j) {
-      auto dir = [&](const ViewPlan& vp) {
-        const Eigen::Vector2d p = vp.camera.Project(plan.centre);
-        Eigen::Vector3d oo, d;
-        vp.camera.Ray(p.x(), p.y(), oo, d);
-        return Eigen::Vector3d(-d);
-      };
       const double a =
-          std::acos(std::clamp(dir(plan.views[i]).dot(dir(plan.views[j])), -1.0, 1.0)) / kDeg;
-      plan.intersection_deg(i, j) = a;
+          std::acos(std::clamp(dir(plan->views[i]).dot(dir(plan->views[j])), -1.0, 1.0)) / kDeg;
+      plan->intersection_deg(i, j) = a;
       if (i < j) {
-        plan.min_intersection_deg = std::min(plan.min_intersection_deg, a);
-        plan.max_intersection_deg = std::max(plan.max_intersection_deg, a);
+        plan->min_intersection_deg = std::min(plan->min_intersection_deg, a);
+        plan->max_intersection_deg = std::max(plan->max_intersection_deg, a);
       }
     }
-  if (k_views < 2) plan.min_intersection_deg = plan.max_intersection_deg = 0;
+  if (k_views < 2) plan->min_intersection_deg = plan->max_intersection_deg = 0;
+}
 
-  // Sample LiDAR patch: the corner (of four) with the most roof pixels.
-  {
-    const double side = std::clamp(0.25 * o.size_m, 40.0, 200.0);
-    const int64_t np = std::min<int64_t>(plan.truth_width, std::llround(side / plan.truth_res));
-    SurfaceEvaluator ev(plan.surface);
-    int64_t best = -1;
-    for (int corner = 0; corner < 4; ++corner) {
-      const int64_t x0 = (corner % 2) ? plan.truth_width - np : 0;
-      const int64_t y0 = (corner / 2) ? plan.truth_height - np : 0;
-      int64_t roofs = 0;
-      for (int64_t j = 0; j < np; j += 2)
-        for (int64_t i = 0; i < np; i += 2) {
-          const double e = plan.truth_x_min + (static_cast<double>(x0 + i) + 0.5) * plan.truth_res;
-          const double nn = plan.truth_y_max - (static_cast<double>(y0 + j) + 0.5) * plan.truth_res;
-          const Material mat = ev.Sample(e, nn, DateState{}).material;
-          roofs += mat == Material::kFlatRoof || mat == Material::kGableRoof ||
-                   mat == Material::kParapet || mat == Material::kRoofUnit;
-        }
-      if (roofs > best) {
-        best = roofs;
-        plan.sample_window = {x0, y0, np, np};
+// Sample LiDAR patch: the corner (of four) with the most roof pixels.
+void ChooseSampleWindow(ScenePlan* plan) {
+  const double side = std::clamp(0.25 * plan->options.size_m, 40.0, 200.0);
+  const int64_t np = std::min<int64_t>(plan->truth_width, std::llround(side / plan->truth_res));
+  SurfaceEvaluator ev(plan->surface);
+  int64_t best = -1;
+  for (int corner = 0; corner < 4; ++corner) {
+    const int64_t x0 = (corner % 2) ? plan->truth_width - np : 0;
+    const int64_t y0 = (corner / 2) ? plan->truth_height - np : 0;
+    int64_t roofs = 0;
+    for (int64_t j = 0; j < np; j += 2)
+      for (int64_t i = 0; i < np; i += 2) {
+        const double e = plan->truth_x_min + (static_cast<double>(x0 + i) + 0.5) * plan->truth_res;
+        const double nn = plan->truth_y_max - (static_cast<double>(y0 + j) + 0.5) * plan->truth_res;
+        const Material mat = ev.Sample(e, nn, DateState{}).material;
+        roofs += mat == Material::kFlatRoof || mat == Material::kGableRoof ||
+                 mat == Material::kParapet || mat == Material::kRoofUnit;
       }
+    if (roofs > best) {
+      best = roofs;
+      plan->sample_window = {x0, y0, np, np};
     }
   }
+}
+
+}  // namespace
+
+Result<ScenePlan> PlanScene(const SimulationOptions& options) {
+  Status st = options.Validate();
+  if (!st.ok()) return st;
+  ScenePlan plan;
+  plan.preset = *ResolvePreset(options.preset);
+  plan.options = options;
+  if (plan.options.views == 0) plan.options.views = plan.preset.views;
+  if (plan.options.size_m == 0) plan.options.size_m = plan.preset.size_m;
+  const UtmTransform utm(plan.epsg);
+  PlanSurface(utm, &plan);
+
+  const ViewAngles angles = DrawViewAngles(plan.options.seed, plan.options.views);
+  const LocalFrame frame(plan.centre);
+  Rng drng{plan.options.seed, 0xDA7E};
+  DateWalk walk;
+  for (int i = 0; i < plan.options.views; ++i) {
+    Result<ViewPlan> vp = PlanView(plan, angles, i, utm, frame, drng, &walk);
+    if (!vp.ok()) return vp.status();
+    plan.views.push_back(std::move(*vp));
+  }
+  IntersectionAngles(&plan);
+  ChooseSampleWindow(&plan);
   return plan;
 }
 
