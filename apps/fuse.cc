@@ -58,6 +58,10 @@ void RegisterFuseCommand(CLI::App& app, CommandContext& ctx) {
                   "adaptive: a window cell is used where its weight exceeds this (eq. 3; >= 1: "
                   "the cell itself only)")
       ->capture_default_str();
+  sub->add_option("--height-guard", ad.height_guard_m,
+                  "adaptive: where a cell has 2+ heights of its own, its window's heights farther "
+                  "than this from their median are left out, metres (0: off, the seed's window)")
+      ->capture_default_str();
   AddEngineOptions(sub, a->engine);
   sub->add_option("--report", a->o.report, "run report JSON (default: <out stem>.report.json)");
 

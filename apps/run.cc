@@ -79,6 +79,9 @@ void DeclareRunKeys(core::ConfigSchema& s, RunConfig& c) {
   s.Add("fusion.sigma_c", &o.adaptive.sigma_c, "intensity sigma of eq. 2, grey levels (0..255)");
   s.Add("fusion.gamma", &o.adaptive.gamma, "weight threshold of eq. 3 (0..1)");
   s.Add("fusion.min_count", &o.adaptive.min_count, "heights a cell needs (1..K)");
+  s.Add("fusion.height_guard_m", &o.adaptive.height_guard_m,
+        "adaptive: where a cell has 2+ heights of its own, its window's heights farther than "
+        "this from their median are left out, metres (0: off, the seed's window)");
   s.Add("fusion.fill_radius", &o.fill_radius,
         "hole fill after fusion, cells (0: off; filled cells have count 0)");
   s.Add("lidar_sample", &o.lidar_sample, "small LiDAR DSM: learned ranking and registration");

@@ -42,6 +42,8 @@ fusion:
   gamma: 0.5
   # heights a cell needs (1..K)
   min_count: 1
+  # adaptive: where a cell has 2+ heights of its own, its window's heights farther than this from their median are left out, metres (0: off, the seed's window)
+  height_guard_m: 0
   # hole fill after fusion, cells (0: off; filled cells have count 0)
   fill_radius: 3
 # small LiDAR DSM: learned ranking and registration

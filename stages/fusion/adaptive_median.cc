@@ -39,6 +39,7 @@ struct Buffers {
   std::vector<float> heights;  // `stride` per packed cell, the finite ones first
   std::vector<double> guide;   // C per packed cell (double: eq. 2's arithmetic), NaN outside L
   std::vector<float> candidates;
+  std::vector<float> centre;  // x0's own heights, for the height guard's median
   std::vector<Offset> offsets;
 };
 const char kScratchOwner = 0;
@@ -113,6 +114,22 @@ double GuideDistance2(const double* a, const double* b, size_t bands) {
   return c2;
 }
 
+// The height guard (AdaptiveMedianOptions::height_guard_m): keeps, in place, the candidates within
+// `guard` metres of the median of the first `own` ones (x0's heights; `centre` holds their copy,
+// since MedianOf reorders); returns how many are kept. None that close (two own heights farther
+// apart than twice the guard, and nothing between them): all n are kept, the unguarded AW.
+size_t GuardHeights(double guard, size_t own, size_t n, float* cand, float* centre) {
+  std::copy_n(cand, own, centre);
+  const double m0 = MedianOf(std::span<float>(centre, own));
+  size_t kept = 0;
+  for (size_t i = 0; i < n; ++i) kept += std::abs(cand[i] - m0) <= guard ? 1 : 0;
+  if (kept == 0) return n;
+  kept = 0;
+  for (size_t i = 0; i < n; ++i)
+    if (std::abs(cand[i] - m0) <= guard) cand[kept++] = cand[i];
+  return kept;
+}
+
 // The output window, row by row. kBands: the guide's band count when known at compile time
 // (1, 3), else 0.
 template <int kBands>
@@ -124,6 +141,7 @@ void FuseRows(const Kernel& k, core::Raster<float>& out, core::Raster<float>* co
   // `stride` slack: every window cell copies all its slots (whole 32-byte blocks, no branch) and
   // advances by its finite count only when it is in AW.
   b.candidates.resize(b.stride * (b.offsets.size() + 1));
+  b.centre.resize(b.stride);
   const double two_c2 = 2 * o.sigma_c * o.sigma_c;
   const float* heights = b.heights.data();
   const uint8_t* counts = b.count.data();
@@ -153,6 +171,8 @@ void FuseRows(const Kernel& k, core::Raster<float>& out, core::Raster<float>* co
         std::copy_n(heights + j * stride, stride, cand + n);
         n += in ? counts[j] : 0;
       }
+      if (o.height_guard_m > 0 && counts[j0] >= 2)
+        n = GuardHeights(o.height_guard_m, counts[j0], n, cand, b.centre.data());
       const float z =
           static_cast<int>(n) >= o.min_count ? MedianOf(std::span<float>(cand, n), hint) : kNan;
       dst[x] = z;
@@ -200,6 +220,10 @@ core::Status AdaptiveMedianOptions::Validate() const {
   if (min_count < 1)
     return core::Status::Failure("--min-count " + std::to_string(min_count) +
                                  ": give at least 1 candidate height");
+  if (!(height_guard_m >= 0) || !std::isfinite(height_guard_m))
+    return core::Status::Failure(
+        fmt::format("--height-guard {:g}: give metres >= 0 (0: off, the seed's window as written)",
+                    height_guard_m));
   return core::Status::Ok();
 }
 

@@ -26,6 +26,13 @@ struct AdaptiveMedianOptions {
   double sigma_c = 12;
   double gamma = 0.5;  // AW = {x : W(x) > gamma} (eq. 3; Figure 2 uses 0.5); >= 1: AW = {x0}
   int min_count = 1;   // a cell needs at least this many candidate heights
+  // Height guard (not in the seed; 0 = off, eqs. 2-3 as written): where x0 itself has 2 or more
+  // heights, AW's heights farther than this (metres) from the median of x0's own heights are
+  // left out, so that a window whose guide cannot tell a roof from the ground beside it (shadow,
+  // similar colour) does not carry the roof onto the ground cell. A cell with 0 or 1 height of
+  // its own keeps the whole AW (there the window is what corrects a lone blunder), and so does
+  // a cell where no height is that close to its median (two own heights far apart).
+  double height_guard_m = 0;
 
   core::Status Validate() const;  // messages name the CLI option (--fusion-radius, --sigma-s, ...)
 };
@@ -38,9 +45,10 @@ struct AdaptiveMedianOptions {
 //   W(x) = exp(-|x - x0|^2 / (2 sigma_s^2) - |I(x) - I(x0)|^2 / (2 sigma_c^2))
 // (|I(x) - I(x0)|^2 summed over the C bands in order, in double); AW = {x in the (2r+1)^2 window :
 // W(x) > gamma}, x0 always in AW; the fused height is MedianOf the finite heights of ALL K layers
-// at the cells of AW; NaN when fewer than min_count. Bit-equal to evaluating that W with std::exp
-// at every window cell (the kernel compares squared guide differences against per-offset
-// thresholds and evaluates exp only within 1e-9 of a threshold).
+// at the cells of AW (with height_guard_m > 0 and 2 or more heights at x0: only those within
+// height_guard_m of the median of x0's heights); NaN when fewer than min_count. Bit-equal to
+// evaluating that W with std::exp at every window cell (the kernel compares squared guide
+// differences against per-offset thresholds and evaluates exp only within 1e-9 of a threshold).
 // `count` (optional, same window as out): number of layers with a finite value at x0 itself.
 // Throws core::Error when the windows do not fit as described (a caller's bug).
 void AdaptiveMedian(std::span<const core::Raster<float>> layers,

@@ -25,8 +25,9 @@ namespace {
 using namespace fixtures;  // NOLINT: the shared fusion test helpers
 
 // Eq. 2 and 3 as written: W with std::exp at every cell of the (2r+1)^2 window inside L, AW =
-// {W > gamma} plus x0, the finite heights of every layer over AW sorted, the middle one(s).
-// `aw_sizes` (optional) gets |AW| per output cell.
+// {W > gamma} plus x0, the finite heights of every layer over AW sorted, the middle one(s). With
+// o.height_guard_m > 0 and 2 or more finite heights at x0: only the heights within the guard of
+// the median of x0's own (all of them when none is). `aw_sizes` (optional) gets |AW| per cell.
 core::Raster<float> BruteForce(const std::vector<core::Raster<float>>& layers,
                                const std::vector<core::Raster<float>>& guide,
                                const AdaptiveMedianOptions& o, const core::Window& out,
@@ -55,6 +56,17 @@ core::Raster<float> BruteForce(const std::vector<core::Raster<float>>& layers,
           for (const auto& h : layers) v.push_back(h(x - l.x0, y - l.y0));
         }
       if (aw_sizes) aw_sizes->push_back(aw);
+      std::vector<float> own;
+      for (const auto& h : layers)
+        if (std::isfinite(h(x0 - l.x0, y0 - l.y0))) own.push_back(h(x0 - l.x0, y0 - l.y0));
+      if (o.height_guard_m > 0 && own.size() >= 2) {
+        const double m0 = ReferenceMedian(own, 1);
+        std::vector<float> near;
+        for (float h : v)
+          if (std::isfinite(h) && std::abs(static_cast<double>(h) - m0) <= o.height_guard_m)
+            near.push_back(h);
+        if (!near.empty()) v = near;
+      }
       r(x0 - out.x0, y0 - out.y0) = ReferenceMedian(v, o.min_count);
     }
   return r;
@@ -154,6 +166,38 @@ TEST(AdaptiveMedian, BitEqualToBruteForce) {
   EXPECT_GT(single, 100);
 }
 
+// The height guard against the brute force: guards of 0.05 / 0.2 / 1 m over the random layers
+// (heights spread over metres, 15 % NaN, so cells with 0, 1 and 2+ own heights all occur), radii
+// 2 and 3, C = 1 and 3; and the guard changes a real share of the cells.
+TEST(AdaptiveMedian, HeightGuardBitEqualToBruteForce) {
+  const core::Window l{5, 9, 37, 31};
+  int64_t cells = 0, changed = 0;
+  for (int bands : {1, 3}) {
+    std::vector<core::Raster<float>> guide;
+    for (int c = 0; c < bands; ++c) guide.push_back(Guide(l, 60 + c, 0.03));
+    const std::vector<core::Raster<float>> layers = Layers(l, 5, 80 + bands);
+    for (int radius : {2, 3})
+      for (double guard : {0.05, 0.2, 1.0})
+        for (int min_count : {1, 3}) {
+          AdaptiveMedianOptions o;
+          o.radius = radius;
+          o.min_count = min_count;
+          AdaptiveMedianOptions plain = o;
+          o.height_guard_m = guard;
+          ASSERT_TRUE(o.Validate().ok());
+          SCOPED_TRACE(fmt::format("C {} r {} guard {} min {}", bands, radius, guard, min_count));
+          const core::Window out = l.Expanded(-radius);
+          const core::Raster<float> got = Fuse(layers, guide, o, out);
+          EXPECT_EQ(Differing(got, BruteForce(layers, guide, o, out)), 0);
+          changed += Differing(got, Fuse(layers, guide, plain, out));
+          cells += out.area();
+        }
+  }
+  std::printf("%lld cells compared, %lld changed by the guard\n", static_cast<long long>(cells),
+              static_cast<long long>(changed));
+  EXPECT_GT(changed, cells / 2);  // measured 14679 of 19992
+}
+
 // A constant guide and a tiny gamma: every cell of the window is in AW (the corner's weight is
 // exp(-18 / 32) = 0.57 with sigma_s 4), so the result is the plain median over the square window.
 TEST(AdaptiveMedian, ConstantGuideAndTinyGammaIsTheSquareWindowMedian) {
@@ -226,6 +270,15 @@ TEST(AdaptiveMedian, GuideEdgesKeepHeightStepsSharp) {
   const core::Raster<float> blurred = Fuse(layers, {flat_guide}, square, l);
   EXPECT_EQ(off_side(adaptive), 0);
   EXPECT_EQ(off_side(blurred), 20);
+  // The guide cannot tell the block from the ground (flat) and the window is the whole square:
+  // the height guard (2 m) keeps every cell on its side where it has its 3 own heights. The block
+  // corner cell left with one height of its own keeps the whole window (rounded off, 1 cell).
+  AdaptiveMedianOptions guarded = square;
+  guarded.height_guard_m = 2;
+  EXPECT_EQ(off_side(Fuse(layers, {flat_guide}, guarded, l)), 0);
+  layers[1](14, 14) = layers[2](14, 14) = std::numeric_limits<float>::quiet_NaN();
+  EXPECT_EQ(off_side(Fuse(layers, {flat_guide}, guarded, l)), 1);
+  EXPECT_EQ(off_side(Fuse(layers, {flat_guide}, square, l)), 20);
 }
 
 // AdaptiveFusionStage through PrepareFusion on 3 DSMs of 300 x 200 cells and a 3-band guide (a
@@ -298,6 +351,8 @@ TEST(AdaptiveMedian, OptionErrorsNameTheOption) {
   EXPECT_EQ(message([](auto& o) { o.gamma = 0; }),
             "--gamma 0: give a weight threshold > 0 (the paper's 0.5; >= 1 keeps the "
             "centre cell only)");
+  EXPECT_EQ(message([](auto& o) { o.height_guard_m = -1; }),
+            "--height-guard -1: give metres >= 0 (0: off, the seed's window as written)");
   EXPECT_TRUE(AdaptiveMedianOptions{}.Validate().ok());
 }
 
