@@ -759,6 +759,138 @@ nlohmann::json RunPlan::ToJson() const {
   return j;
 }
 
+namespace {
+
+// The files of a run under --out.
+struct RunPaths {
+  explicit RunPaths(const std::string& out)
+      : dir(out),
+        work(dir / "work"),
+        rpc_dir(dir / "rpc"),
+        dsm((dir / "dsm.tif").string()),
+        count((dir / "count.tif").string()),
+        ortho((dir / "ortho.tif").string()) {}
+  fs::path dir, work, rpc_dir;
+  std::string dsm, count, ortho;
+};
+
+// What the dense pass leaves for the later phases.
+struct DensePass {
+  std::string settings;    // what made the dense products (their hash is in their metadata)
+  bool resumed = false;    // --resume: the products were complete with these settings; kept
+  dsm::StepSeconds steps;  // CPU seconds of the pair steps, summed over the branches
+};
+
+dsm::StepSeconds SumStepSeconds(const detail::PairBranches& branches) {
+  dsm::StepSeconds steps;
+  for (const auto& s : branches.stages) {
+    const dsm::StepSeconds q = s->step_seconds();
+    steps.rectify += q.rectify, steps.resample += q.resample, steps.match += q.match;
+    steps.triangulate += q.triangulate, steps.rasterize += q.rasterize;
+  }
+  return steps;
+}
+
+// 5. The dense graph (one branch per selected pair, the fusion node, the hole fill) run into the
+// DSM and its count layer, or on --resume the complete products of an interrupted run kept;
+// fills res.report.
+core::Result<DensePass> RunDensePass(const RunOptions& o, const tiling::EngineOptions& eo,
+                                     const RunPaths& f, tiling::Engine& engine, RunResult& res) {
+  RunPlan& p = res.plan;
+  p.guide_view = detail::MostNadirUsedView(p, p.used);
+  core::Result<std::unique_ptr<detail::DenseGraph>> graph =
+      detail::BuildDenseGraph(o, p, f.rpc_dir.string(), eo, engine);
+  if (!graph.ok()) return graph.status();
+  DensePass d;
+  d.settings = detail::DenseSettings(eo, p, f.rpc_dir.string());
+  const std::string hash = fmt::format("{:016x}", tiling::Fnv1a64(d.settings));
+  std::vector<tiling::WriterOptions> writers = detail::ProductWriters(o);
+  writers[0].metadata["SAT2DSM_RUN_SETTINGS"] = writers[1].metadata["SAT2DSM_RUN_SETTINGS"] = hash;
+  core::Result<bool> done = false;
+  if (eo.resume) done = detail::DenseProductsDone(f.dsm, f.count, hash);
+  if (!done.ok()) return done.status();
+  core::Result<tiling::RunReport> r = tiling::RunReport{};
+  if (*done) {
+    // Killed after the dense pass: its products are complete and were made with these settings.
+    core::LogInfo("run", "resume: {} and {} are complete with these settings; kept", f.dsm,
+                  f.count);
+    r->tiles = r->tiles_skipped =
+        tiling::TileGrid(p.grid.width, p.grid.height, eo.tile_size).count();
+    r->tile_size = eo.tile_size;
+  } else {
+    engine.set_settings(d.settings);
+    r = engine.RunToFiles((*graph)->pipeline, p.grid, {f.dsm, f.count}, writers);
+  }
+  if (!r.ok()) return r.status();
+  res.report = *r;
+  d.resumed = *done;
+  d.steps = SumStepSeconds((*graph)->branches);
+  return d;
+}
+
+// 6. The orthophoto of the guide view on the fused DSM (`dsm_hash`: its cells' hash).
+core::Status WriteOrthoPhase(const RunOptions& o, const tiling::EngineOptions& eo,
+                             const RunPaths& f, const DensePass& dense, uint64_t dsm_hash,
+                             RunResult& res) {
+  // The orthophoto resumes only on dense products taken as they were: a dense pass that computed
+  // tiles now made a DSM that no earlier orthophoto tile was made from.
+  tiling::EngineOptions ortho_eo = eo;
+  ortho_eo.settings = dense.settings;
+  ortho_eo.resume = eo.resume && dense.resumed;
+  core::Result<tiling::RunReport> ortho =
+      detail::WriteOrtho(o, res.plan, f.dsm, f.dir.string(), f.work.string(), ortho_eo, dsm_hash);
+  if (!ortho.ok()) return ortho.status();
+  res.ortho_tiles_skipped = ortho->tiles_skipped;
+  return core::Status::Ok();
+}
+
+// Per-pair DSMs on request (one more pass per pair, on the same grid) in pairs/.
+core::Status WritePairDsms(const RunOptions& o, const tiling::EngineOptions& eo, const RunPaths& f,
+                           const RunPlan& p) {
+  std::error_code ec;
+  fs::create_directories(f.dir / "pairs", ec);
+  for (const int k : p.used) {
+    const pairs::PairCandidate& c = p.candidates[static_cast<size_t>(k)];
+    const std::string out = (f.dir / "pairs" / (detail::PairName(p, c) + ".tif")).string();
+    if (core::Result<dsm::DsmRun> d =
+            dsm::RunDsm(detail::PairOptions(o, p, c, f.rpc_dir.string(), p.aoi, out, false),
+                        detail::SubRun(eo));
+        !d.ok())
+      return d.status();
+  }
+  return core::Status::Ok();
+}
+
+// pairs.json, report.html and report.json (the last file written: a run without it is
+// incomplete); the wall time and the area rate in res first, report.json's contents in res.json.
+core::Status WriteReports(const RunOptions& o, bool learned, const detail::Oriented& oriented,
+                          const dsm::StepSeconds& steps, const RunPaths& f,
+                          std::chrono::steady_clock::time_point t_start, RunResult& res) {
+  const RunPlan& p = res.plan;
+  res.wall_seconds = Since(t_start);
+  const double km2 = (p.aoi[2] - p.aoi[0]) * (p.aoi[3] - p.aoi[1]) * 1e-6;
+  res.km2_per_hour = res.wall_seconds > 0 ? km2 / (res.wall_seconds / 3600.0) : 0;
+  nlohmann::json pairs_json = pairs::ToJson(p.views, p.candidates);
+  if (core::Status s = tiling::WriteReportJson((f.dir / "pairs.json").string(), "", pairs_json);
+      !s.ok())
+    return s;
+  const nlohmann::json j = detail::ReportJson(o, learned, oriented.result, steps, pairs_json, res);
+  res.json = j;
+  const std::string html = (f.dir / "report.html").string();
+  const auto t0 = std::chrono::steady_clock::now();
+  if (core::Status s = report::WriteRunReportHtml({f.dsm, f.ortho, f.count, o.truth, j}, html);
+      !s.ok())
+    return s;
+  core::LogInfo("run", "{} in {:.2f} s", html, Since(t0));
+  core::RemoveUnlessKept keep_html(html);
+  if (core::Status s = tiling::WriteReportJson((f.dir / "report.json").string(), "", j); !s.ok())
+    return s;
+  keep_html.Keep();
+  return core::Status::Ok();
+}
+
+}  // namespace
+
 core::Result<RunResult> RunMultiView(const RunOptions& o, const tiling::EngineOptions& eo) {
   const auto t_start = std::chrono::steady_clock::now();
   if (core::Status s = o.Validate(); !s.ok()) return s;
@@ -775,14 +907,14 @@ core::Result<RunResult> RunMultiView(const RunOptions& o, const tiling::EngineOp
   p = std::move(planned).value();
   res.phase_seconds["plan"] = Since(t0);
 
-  const fs::path dir(o.out_dir);
-  const fs::path work = dir / "work", rpc_dir = dir / "rpc";
-  if (core::Status s = detail::CreateFolder(work.string(), o.out_dir); !s.ok()) return s;
+  const RunPaths f(o.out_dir);
+  if (core::Status s = detail::CreateFolder(f.work.string(), o.out_dir); !s.ok()) return s;
 
   // 2. Orientation: tie points of the pairs that need them, the bias bundle adjustment (and,
   // with a reference DSM, the tie points' registration to it).
   t0 = std::chrono::steady_clock::now();
-  const std::string relative_dir = (o.lidar_sample.empty() ? rpc_dir : work / "relative").string();
+  const std::string relative_dir =
+      (o.lidar_sample.empty() ? f.rpc_dir : f.work / "relative").string();
   core::LogInfo("run", "orientation: tie points of {} pairs, bias adjustment",
                 p.orientation_pairs.size());
   const detail::Oriented oriented = detail::OrientAndHeights(o, relative_dir, p);
@@ -792,118 +924,41 @@ core::Result<RunResult> RunMultiView(const RunOptions& o, const tiling::EngineOp
   // are computed once, with the registered RPCs).
   t0 = std::chrono::steady_clock::now();
   if (core::Status st = detail::SelectPairs(o, learned, oriented.images, relative_dir,
-                                            work.string(), rpc_dir.string(), eo, p);
+                                            f.work.string(), f.rpc_dir.string(), eo, p);
       !st.ok())
     return st;
-  const std::vector<int>& used = p.used;
   res.phase_seconds["selection_registration"] = Since(t0);
 
-  // 5. The dense graph: one branch per selected pair, the fusion node, the hole fill.
   t0 = std::chrono::steady_clock::now();
-  p.guide_view = detail::MostNadirUsedView(p, p.used);
-  core::Result<std::unique_ptr<detail::DenseGraph>> graph =
-      detail::BuildDenseGraph(o, p, rpc_dir.string(), eo, engine);
-  if (!graph.ok()) return graph.status();
-  const tiling::Pipeline& pipeline = (*graph)->pipeline;
-  const auto& stages = (*graph)->branches.stages;
-  const std::string dsm_path = (dir / "dsm.tif").string(),
-                    count_path = (dir / "count.tif").string();
-  const std::string settings = detail::DenseSettings(eo, p, rpc_dir.string());
-  const std::string hash = fmt::format("{:016x}", tiling::Fnv1a64(settings));
-  std::vector<tiling::WriterOptions> writers = detail::ProductWriters(o);
-  writers[0].metadata["SAT2DSM_RUN_SETTINGS"] = writers[1].metadata["SAT2DSM_RUN_SETTINGS"] = hash;
-  core::Result<bool> done = false;
-  if (eo.resume) done = detail::DenseProductsDone(dsm_path, count_path, hash);
-  if (!done.ok()) return done.status();
-  core::Result<tiling::RunReport> r = tiling::RunReport{};
-  if (*done) {
-    // Killed after the dense pass: its products are complete and were made with these settings.
-    core::LogInfo("run", "resume: {} and {} are complete with these settings; kept", dsm_path,
-                  count_path);
-    r->tiles = r->tiles_skipped =
-        tiling::TileGrid(p.grid.width, p.grid.height, eo.tile_size).count();
-    r->tile_size = eo.tile_size;
-  } else {
-    engine.set_settings(settings);
-    r = engine.RunToFiles(pipeline, p.grid, {dsm_path, count_path}, writers);
-  }
-  if (!r.ok()) return r.status();
+  core::Result<DensePass> dense = RunDensePass(o, eo, f, engine, res);
+  if (!dense.ok()) return dense.status();
   // The products stay only when the run completes (its report.json is the last file written).
-  core::RemoveUnlessKept keep_dsm(dsm_path), keep_count(count_path),
-      keep_ortho((dir / "ortho.tif").string());
-  res.report = *r;
+  core::RemoveUnlessKept keep_dsm(f.dsm), keep_count(f.count), keep_ortho(f.ortho);
   res.phase_seconds["dense"] = Since(t0);
-  dsm::StepSeconds steps;
-  for (const auto& s : stages) {
-    const dsm::StepSeconds q = s->step_seconds();
-    steps.rectify += q.rectify, steps.resample += q.resample, steps.match += q.match;
-    steps.triangulate += q.triangulate, steps.rasterize += q.rasterize;
-  }
+  const uint64_t dsm_hash = detail::CountCells(f.dsm, f.count, res);
 
-  const uint64_t dsm_hash = detail::CountCells(dsm_path, count_path, res);
-
-  // 6. The orthophoto of the guide view on the fused DSM.
   t0 = std::chrono::steady_clock::now();
-  // The orthophoto resumes only on dense products taken as they were: a dense pass that computed
-  // tiles now made a DSM that no earlier orthophoto tile was made from.
-  tiling::EngineOptions ortho_eo = eo;
-  ortho_eo.settings = settings;
-  ortho_eo.resume = eo.resume && *done;
-  core::Result<tiling::RunReport> ortho =
-      detail::WriteOrtho(o, p, dsm_path, dir.string(), work.string(), ortho_eo, dsm_hash);
-  if (!ortho.ok()) return ortho.status();
-  res.ortho_tiles_skipped = ortho->tiles_skipped;
+  if (core::Status s = WriteOrthoPhase(o, eo, f, *dense, dsm_hash, res); !s.ok()) return s;
   res.phase_seconds["ortho"] = Since(t0);
   std::error_code ec;
-  if (!o.keep_pair_dsms) fs::remove_all(work, ec);  // sample DSMs, relative orientation
-
-  // Per-pair DSMs on request (one more pass per pair, on the same grid).
+  if (!o.keep_pair_dsms) fs::remove_all(f.work, ec);  // sample DSMs, relative orientation
   if (o.keep_pair_dsms) {
     t0 = std::chrono::steady_clock::now();
-    fs::create_directories(dir / "pairs", ec);
-    for (const int k : used) {
-      const pairs::PairCandidate& c = p.candidates[static_cast<size_t>(k)];
-      const std::string out = (dir / "pairs" / (detail::PairName(p, c) + ".tif")).string();
-      if (core::Result<dsm::DsmRun> d =
-              dsm::RunDsm(detail::PairOptions(o, p, c, rpc_dir.string(), p.aoi, out, false),
-                          detail::SubRun(eo));
-          !d.ok())
-        return d.status();
-    }
+    if (core::Status s = WritePairDsms(o, eo, f, p); !s.ok()) return s;
     res.phase_seconds["pair_dsms"] = Since(t0);
   }
 
   // Accuracy against the truth.
   if (!o.truth.empty()) {
-    core::Result<nlohmann::json> acc = detail::AccuracyAgainst(dsm_path, o.truth);
+    core::Result<nlohmann::json> acc = detail::AccuracyAgainst(f.dsm, o.truth);
     if (!acc.ok()) return acc.status();
     res.accuracy = *acc;
   }
-
-  // Reports.
-  res.wall_seconds = Since(t_start);
-  const double km2 = (p.aoi[2] - p.aoi[0]) * (p.aoi[3] - p.aoi[1]) * 1e-6;
-  res.km2_per_hour = res.wall_seconds > 0 ? km2 / (res.wall_seconds / 3600.0) : 0;
-  nlohmann::json pairs_json = pairs::ToJson(p.views, p.candidates);
-  if (core::Status s = tiling::WriteReportJson((dir / "pairs.json").string(), "", pairs_json);
-      !s.ok())
-    return s;
-  const nlohmann::json j = detail::ReportJson(o, learned, oriented.result, steps, pairs_json, res);
-  res.json = j;
-  const std::string html = (dir / "report.html").string();
-  t0 = std::chrono::steady_clock::now();
-  if (core::Status s = report::WriteRunReportHtml(
-          {dsm_path, (dir / "ortho.tif").string(), count_path, o.truth, j}, html);
-      !s.ok())
-    return s;
-  core::LogInfo("run", "{} in {:.2f} s", html, Since(t0));
-  core::RemoveUnlessKept keep_html(html);
-  if (core::Status s = tiling::WriteReportJson((dir / "report.json").string(), "", j); !s.ok())
+  if (core::Status s = WriteReports(o, learned, oriented, dense->steps, f, t_start, res); !s.ok())
     return s;
   keep_dsm.Keep();
   keep_count.Keep();
   keep_ortho.Keep();
-  keep_html.Keep();
   return res;
 }
 
