@@ -295,9 +295,11 @@ std::string StudyCsv(const std::vector<StudyRow>& rows) {
   return csv;
 }
 
-core::Result<ExperimentResult> RunExperiment(const ExperimentOptions& options,
-                                             const tiling::EngineOptions& eo) {
-  const auto t_start = std::chrono::steady_clock::now();
+namespace {
+
+// The options with the defaults a study fills: the selection (learned with a sample), K = 1 .. 10,
+// a run asking for Kmax pairs, and one orientation for every selection and K.
+ExperimentOptions StudyDefaults(const ExperimentOptions& options) {
   ExperimentOptions x = options;
   if (x.selections.empty()) x.selections = {x.run.lidar_sample.empty() ? "heuristic" : "learned"};
   // K: given, or 1 .. 10; the study's run asks for Kmax pairs.
@@ -312,7 +314,133 @@ core::Result<ExperimentResult> RunExperiment(const ExperimentOptions& options,
   // Kmax (heuristic only) candidates of the heuristic.
   o.oriented_candidates =
       std::max(o.oriented_candidates, HasLearned(x) ? o.ranked_candidates : o.selection.pairs);
+  return x;
+}
+
+// The study's shared state: the plan and orientation every selection starts from, the folders.
+struct Study {
+  const ExperimentOptions& x;
+  const tiling::EngineOptions& eo;
+  RunPlan plan;
+  detail::Oriented oriented;
+  std::string relative_dir;
+  fs::path dir, work;
+};
+
+// What the selections add to table.json: per selection its plan, per row its figures, and per row
+// its aligned error on the truth grid (in work/, for the common-cell figures).
+struct StudyTables {
+  nlohmann::json selections = nlohmann::json::object();
+  nlohmann::json rows = nlohmann::json::array();
+  std::vector<std::string> errors;
+};
+
+// The selection `sel`'s ranking and registration (its rpc/ and pairs.json), then its height
+// layers.
+core::Status PrepareSelection(const Study& st, const std::string& sel, Layers& l,
+                              ExperimentResult& res) {
+  l.options = st.x.run;
+  l.options.ranking = sel;
+  l.plan = st.plan;
+  const fs::path folder = st.dir / sel;
+  l.rpc_dir = (folder / "rpc").string();
+  auto t0 = std::chrono::steady_clock::now();
+  const fs::path sel_work = st.work / sel;
+  if (core::Status s = detail::CreateFolder(sel_work.string(), st.x.run.out_dir); !s.ok()) return s;
+  if (core::Status s =
+          detail::SelectPairs(l.options, sel == "learned", st.oriented.images, st.relative_dir,
+                              sel_work.string(), l.rpc_dir, st.eo, l.plan);
+      !s.ok())
+    return s;
+  res.phase_seconds["selection_registration_" + sel] = Since(t0);
+  if (core::Status s = tiling::WriteReportJson((folder / "pairs.json").string(), "",
+                                               pairs::ToJson(l.plan.views, l.plan.candidates));
+      !s.ok())
+    return s;
+
+  t0 = std::chrono::steady_clock::now();
+  if (core::Status s = MakeLayers(st.eo, folder.string(), l); !s.ok()) return s;
+  res.phase_seconds["layers_" + sel] = Since(t0);
+  core::LogInfo("experiment", "{}: height layers of {} pairs made", sel, l.paths.size());
+  return core::Status::Ok();
+}
+
+// Per K (those the selection has enough pairs for) and fusion: the fused DSM of the K best
+// layers, its accuracy against the truth, its row.
+core::Status FuseEveryK(const Study& st, const std::string& sel, const Layers& l,
+                        ExperimentResult& res, StudyTables& t) {
+  const fs::path folder = st.dir / sel, sel_work = st.work / sel;
+  tiling::EngineOptions quiet = st.eo;
+  quiet.progress = false;
+  for (const int k : st.x.ks) {
+    if (k > static_cast<int>(l.paths.size())) {
+      core::LogWarn("experiment", "{}: K = {} skipped: only {} pairs are eligible", sel, k,
+                    l.paths.size());
+      continue;
+    }
+    for (const fusion::FusionMethod m : st.x.fusions) {
+      const std::string stem = fmt::format("k{:02d}_{}", k, FusionName(m));
+      const std::string dsm_path = (folder / ("dsm_" + stem + ".tif")).string();
+      const std::string count_path = (folder / ("count_" + stem + ".tif")).string();
+      if (core::Status s = FuseLayers(l, k, m, quiet, dsm_path, count_path); !s.ok()) return s;
+      t.errors.push_back((sel_work / ("error_" + stem + ".tif")).string());
+      core::Result<nlohmann::json> acc =
+          detail::AccuracyAgainst(dsm_path, st.x.run.truth, t.errors.back());
+      if (!acc.ok()) return acc.status();
+      res.rows.push_back(RowOf(*acc, k, m, sel, l, dsm_path));
+      t.rows.push_back(RowJson(res.rows.back(), *acc));
+      core::LogInfo("experiment", "{} K = {} {}: RMSE {:.3f} m, NMAD {:.3f} m", sel, k,
+                    FusionName(m), res.rows.back().rmse, res.rows.back().nmad);
+    }
+  }
+  return core::Status::Ok();
+}
+
+// One selection of the study: prepared, fused for every K, its plan in t.selections.
+core::Status StudySelection(const Study& st, const std::string& sel, ExperimentResult& res,
+                            StudyTables& t) {
+  Layers l;
+  if (core::Status s = PrepareSelection(st, sel, l, res); !s.ok()) return s;
+  const auto t0 = std::chrono::steady_clock::now();
+  if (core::Status s = FuseEveryK(st, sel, l, res, t); !s.ok()) return s;
+  res.phase_seconds["fusion_" + sel] = Since(t0);
+  t.selections[sel] = {{"plan", l.plan.ToJson()},
+                       {"pairs", pairs::ToJson(l.plan.views, l.plan.candidates)},
+                       {"layers", l.paths.size()}};
+  return core::Status::Ok();
+}
+
+// table.json's contents in res.json, then table.csv, the figures and table.json.
+core::Status WriteStudy(const Study& st, uint64_t common_cells, StudyTables& t,
+                        std::chrono::steady_clock::time_point t_start, ExperimentResult& res) {
+  const RunOptions& o = st.x.run;
+  res.wall_seconds = Since(t_start);
+  res.json = {{"command", "experiment"},
+              {"images", o.images},
+              {"truth", o.truth},
+              {"lidar_sample", o.lidar_sample},
+              {"ks", st.x.ks},
+              {"rows", t.rows},
+              {"common_cells", common_cells},
+              {"selections", t.selections},
+              {"phase_wall_seconds", res.phase_seconds},
+              {"wall_seconds", res.wall_seconds},
+              {"peak_rss_bytes", tiling::PeakRssBytes()}};
+  if (core::Status s = core::WriteFileAtomic((st.dir / "table.csv").string(), StudyCsv(res.rows));
+      !s.ok())
+    return s;
+  if (core::Status s = WriteStudyFigures(st.dir.string(), res.json); !s.ok()) return s;
+  return tiling::WriteReportJson((st.dir / "table.json").string(), "", res.json);
+}
+
+}  // namespace
+
+core::Result<ExperimentResult> RunExperiment(const ExperimentOptions& options,
+                                             const tiling::EngineOptions& eo) {
+  const auto t_start = std::chrono::steady_clock::now();
+  const ExperimentOptions x = StudyDefaults(options);
   if (core::Status s = x.Validate(); !s.ok()) return s;
+  const RunOptions& o = x.run;
   ExperimentResult res;
   tiling::Engine planning(eo);  // holds GDAL's cache inside the memory plan while planning
 
@@ -321,103 +449,29 @@ core::Result<ExperimentResult> RunExperiment(const ExperimentOptions& options,
   first.ranking = x.selections.front();
   core::Result<RunPlan> planned = detail::PlanRun(first, first.ranking == "learned");
   if (!planned.ok()) return planned.status();
-  RunPlan p = std::move(planned).value();
+  Study st{x, eo, std::move(planned).value(), {}, {}, o.out_dir, fs::path(o.out_dir) / "work"};
   res.phase_seconds["plan"] = Since(t0);
-  const fs::path dir(o.out_dir), work = dir / "work";
-  if (core::Status s = detail::CreateFolder(work.string(), o.out_dir); !s.ok()) return s;
+  if (core::Status s = detail::CreateFolder(st.work.string(), o.out_dir); !s.ok()) return s;
 
   t0 = std::chrono::steady_clock::now();
-  const std::string relative_dir =
-      (o.lidar_sample.empty() ? dir / x.selections.front() / "rpc" : work / "relative").string();
-  const detail::Oriented oriented = detail::OrientAndHeights(o, relative_dir, p);
+  st.relative_dir =
+      (o.lidar_sample.empty() ? st.dir / x.selections.front() / "rpc" : st.work / "relative")
+          .string();
+  st.oriented = detail::OrientAndHeights(o, st.relative_dir, st.plan);
   res.phase_seconds["orientation"] = Since(t0);
 
-  nlohmann::json selections_json = nlohmann::json::object();
-  nlohmann::json rows = nlohmann::json::array();
-  std::vector<std::string> errors;  // per row: its aligned error on the truth grid (work/)
-  for (const std::string& sel : x.selections) {
-    Layers l;
-    l.options = o;
-    l.options.ranking = sel;
-    l.plan = p;
-    const fs::path folder = dir / sel;
-    l.rpc_dir = (folder / "rpc").string();
-    t0 = std::chrono::steady_clock::now();
-    const fs::path sel_work = work / sel;
-    if (core::Status s = detail::CreateFolder(sel_work.string(), o.out_dir); !s.ok()) return s;
-    if (core::Status s =
-            detail::SelectPairs(l.options, sel == "learned", oriented.images, relative_dir,
-                                sel_work.string(), l.rpc_dir, eo, l.plan);
-        !s.ok())
-      return s;
-    res.phase_seconds["selection_registration_" + sel] = Since(t0);
-    if (core::Status s = tiling::WriteReportJson((folder / "pairs.json").string(), "",
-                                                 pairs::ToJson(l.plan.views, l.plan.candidates));
-        !s.ok())
-      return s;
-
-    t0 = std::chrono::steady_clock::now();
-    if (core::Status s = MakeLayers(eo, folder.string(), l); !s.ok()) return s;
-    res.phase_seconds["layers_" + sel] = Since(t0);
-    core::LogInfo("experiment", "{}: height layers of {} pairs made", sel, l.paths.size());
-
-    t0 = std::chrono::steady_clock::now();
-    tiling::EngineOptions quiet = eo;
-    quiet.progress = false;
-    for (const int k : x.ks) {
-      if (k > static_cast<int>(l.paths.size())) {
-        core::LogWarn("experiment", "{}: K = {} skipped: only {} pairs are eligible", sel, k,
-                      l.paths.size());
-        continue;
-      }
-      for (const fusion::FusionMethod m : x.fusions) {
-        const std::string stem = fmt::format("k{:02d}_{}", k, FusionName(m));
-        const std::string dsm_path = (folder / ("dsm_" + stem + ".tif")).string();
-        const std::string count_path = (folder / ("count_" + stem + ".tif")).string();
-        if (core::Status s = FuseLayers(l, k, m, quiet, dsm_path, count_path); !s.ok()) return s;
-        errors.push_back((sel_work / ("error_" + stem + ".tif")).string());
-        core::Result<nlohmann::json> acc =
-            detail::AccuracyAgainst(dsm_path, o.truth, errors.back());
-        if (!acc.ok()) return acc.status();
-        res.rows.push_back(RowOf(*acc, k, m, sel, l, dsm_path));
-        rows.push_back(RowJson(res.rows.back(), *acc));
-        core::LogInfo("experiment", "{} K = {} {}: RMSE {:.3f} m, NMAD {:.3f} m", sel, k,
-                      FusionName(m), res.rows.back().rmse, res.rows.back().nmad);
-      }
-    }
-    res.phase_seconds["fusion_" + sel] = Since(t0);
-    selections_json[sel] = {{"plan", l.plan.ToJson()},
-                            {"pairs", pairs::ToJson(l.plan.views, l.plan.candidates)},
-                            {"layers", l.paths.size()}};
-  }
-  core::Result<uint64_t> common = CommonCellFigures(errors, res.rows);
+  StudyTables t;
+  for (const std::string& sel : x.selections)
+    if (core::Status s = StudySelection(st, sel, res, t); !s.ok()) return s;
+  core::Result<uint64_t> common = CommonCellFigures(t.errors, res.rows);
   if (!common.ok()) return common.status();
   for (size_t r = 0; r < res.rows.size(); ++r) {
-    rows[r]["rmse_common_m"] = res.rows[r].rmse_common;
-    rows[r]["within_1m_common"] = res.rows[r].within_1_common;
+    t.rows[r]["rmse_common_m"] = res.rows[r].rmse_common;
+    t.rows[r]["within_1m_common"] = res.rows[r].within_1_common;
   }
   std::error_code ec;
-  fs::remove_all(work, ec);
-
-  res.wall_seconds = Since(t_start);
-  res.json = {{"command", "experiment"},
-              {"images", o.images},
-              {"truth", o.truth},
-              {"lidar_sample", o.lidar_sample},
-              {"ks", x.ks},
-              {"rows", rows},
-              {"common_cells", *common},
-              {"selections", selections_json},
-              {"phase_wall_seconds", res.phase_seconds},
-              {"wall_seconds", res.wall_seconds},
-              {"peak_rss_bytes", tiling::PeakRssBytes()}};
-  if (core::Status s = core::WriteFileAtomic((dir / "table.csv").string(), StudyCsv(res.rows));
-      !s.ok())
-    return s;
-  if (core::Status s = WriteStudyFigures(dir.string(), res.json); !s.ok()) return s;
-  if (core::Status s = tiling::WriteReportJson((dir / "table.json").string(), "", res.json);
-      !s.ok())
-    return s;
+  fs::remove_all(st.work, ec);
+  if (core::Status s = WriteStudy(st, *common, t, t_start, res); !s.ok()) return s;
   return res;
 }
 
