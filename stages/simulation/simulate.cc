@@ -611,26 +611,25 @@ core::Raster<float> RenderTruthWindow(const ScenePlan& plan, const core::Window&
   return out;
 }
 
-core::Raster<uint16_t> RenderViewWindow(const ScenePlan& plan, int view,
-                                        const core::Window& window) {
-  const ViewPlan& vp = plan.views.at(static_cast<size_t>(view));
-  const PushbroomCamera& cam = vp.camera;
-  const core::Window wr = window.Expanded(kHalo);
-  // Rays are traced between two heights bounding the surface under this tile: first the
-  // scene-wide bounds give the footprint, then the terrain over that footprint (sampled every
-  // 8 m; it is smooth at that scale) tightens them.
-  double h_top = plan.h_max + 0.5, h_bot = plan.h_min - 0.5;
-  const int64_t nc0 = FloorDiv(wr.x0, kNodeStep), nr0 = FloorDiv(wr.y0, kNodeStep);
-  const int64_t nc1 = FloorDiv(wr.x1() + kNodeStep - 1, kNodeStep) + 1;
-  const int64_t nr1 = FloorDiv(wr.y1() + kNodeStep - 1, kNodeStep) + 1;
-  const int64_t ncols = nc1 - nc0 + 1, nrows = nr1 - nr0 + 1;
-  const size_t nn = static_cast<size_t>(ncols * nrows);
-  std::vector<double> te(nn), tn(nn), be(nn), bn(nn);
-  double emin = 1e300, emax = -1e300, nmin = 1e300, nmax = -1e300;
-  UtmTransform utm(plan.epsg);
-  // Exact rays at the nodes of a global 16-pixel grid; bilinear in between (the pixel -> ground
-  // map at fixed height is smooth to < 1e-4 px over a node cell).
-  auto trace_nodes = [&] {
+namespace {
+
+// Exact rays at the nodes of a global kNodeStep-pixel grid covering a window, traced between two
+// heights; bilinear in between (the pixel -> ground map at fixed height is smooth to < 1e-4 px
+// over a node cell).
+struct RayNodes {
+  explicit RayNodes(const core::Window& wr)
+      : nc0(FloorDiv(wr.x0, kNodeStep)),
+        nr0(FloorDiv(wr.y0, kNodeStep)),
+        ncols(FloorDiv(wr.x1() + kNodeStep - 1, kNodeStep) + 1 - nc0 + 1),
+        nrows(FloorDiv(wr.y1() + kNodeStep - 1, kNodeStep) + 1 - nr0 + 1),
+        te(static_cast<size_t>(ncols * nrows)),
+        tn(te.size()),
+        be(te.size()),
+        bn(te.size()) {}
+
+  // Traces every node at h_top and h_bot into UTM and sets the bounds.
+  void Trace(const PushbroomCamera& cam, const UtmTransform& utm, double h_top, double h_bot) {
+    const size_t nn = te.size();
     for (int64_t j = 0; j < nrows; ++j)
       for (int64_t i = 0; i < ncols; ++i) {
         const double c = static_cast<double>((nc0 + i) * kNodeStep);
@@ -653,41 +652,49 @@ core::Raster<uint16_t> RenderViewWindow(const ScenePlan& plan, int view,
       nmin = std::min({nmin, tn[k], bn[k]});
       nmax = std::max({nmax, tn[k], bn[k]});
     }
-  };
-  trace_nodes();
-  {
-    SurfaceEvaluator ev(plan.surface);
-    double tmin = 1e300, tmax = -1e300;
-    const double pad = 60.0;  // buildings stand on the terrain at their centre, metres
-    for (double n = nmin - pad; n <= nmax + pad + 8.0; n += 8.0)
-      for (double e = emin - pad; e <= emax + pad + 8.0; e += 8.0) {
-        const double t = ev.Terrain(e, n);
-        tmin = std::min(tmin, t);
-        tmax = std::max(tmax, t);
-      }
-    const double lo = tmin - 0.5, hi = tmax + plan.surface.MaxObjectHeight() + 0.5;
-    if (lo > h_bot || hi < h_top) {
-      h_bot = std::max(h_bot, lo);
-      h_top = std::min(h_top, hi);
-      trace_nodes();
-    }
   }
-  // Shadow rays leave the footprint toward the sun until they clear the highest point.
-  const double saz = vp.sun_azimuth_deg * kDeg;
-  const double reach = (h_top - h_bot) / std::tan(vp.sun_elevation_deg * kDeg) + 2.0;
-  const double sx = std::sin(saz) * reach, sy = std::cos(saz) * reach;
-  static thread_local GroundTile g;
-  BuildGroundTile(plan, vp, emin - 2 + std::min(0.0, sx), emax + 2 + std::max(0.0, sx),
-                  nmin - 2 + std::min(0.0, sy), nmax + 2 + std::max(0.0, sy), emin - 2, emax + 2,
-                  nmin - 2, nmax + 2, g);
 
+  // The longest ground track between the two heights, metres.
+  double LongestTrack() const {
+    double track = 0;
+    for (size_t k = 0; k < te.size(); ++k)
+      track = std::max(track, std::hypot(be[k] - te[k], bn[k] - tn[k]));
+    return track;
+  }
+
+  const int64_t nc0, nr0, ncols, nrows;
+  std::vector<double> te, tn, be, bn;  // UTM east, north at h_top (t) and h_bot (b)
+  double emin = 1e300, emax = -1e300, nmin = 1e300, nmax = -1e300;  // their bounds
+};
+
+// Tightens [h_bot, h_top] to the terrain under the nodes' footprint (sampled every 8 m; it is
+// smooth at that scale) plus the tallest object; true when it changed them.
+bool TightenHeights(const ScenePlan& plan, const RayNodes& nodes, double& h_bot, double& h_top) {
+  SurfaceEvaluator ev(plan.surface);
+  double tmin = 1e300, tmax = -1e300;
+  const double pad = 60.0;  // buildings stand on the terrain at their centre, metres
+  for (double n = nodes.nmin - pad; n <= nodes.nmax + pad + 8.0; n += 8.0)
+    for (double e = nodes.emin - pad; e <= nodes.emax + pad + 8.0; e += 8.0) {
+      const double t = ev.Terrain(e, n);
+      tmin = std::min(tmin, t);
+      tmax = std::max(tmax, t);
+    }
+  const double lo = tmin - 0.5, hi = tmax + plan.surface.MaxObjectHeight() + 0.5;
+  if (!(lo > h_bot || hi < h_top)) return false;
+  h_bot = std::max(h_bot, lo);
+  h_top = std::min(h_top, hi);
+  return true;
+}
+
+// The supersampled radiance of every pixel of `wr`: each sample's ray (bilinear between the
+// nodes) walked down the ground tile's pyramid from `level` to its first hit.
+void RenderLuminance(const ScenePlan& plan, const ViewPlan& vp, const GroundTile& g,
+                     const RayNodes& nodes, double h_top, double h_bot, int level,
+                     const core::Window& wr, std::vector<float>& lum) {
   const int ss = plan.options.supersampling;
   const double r = g.r;
-  // Rays start the pyramid walk where one cell spans the longest ground track of the tile.
-  double track = 0;
-  for (size_t k = 0; k < nn; ++k) track = std::max(track, std::hypot(be[k] - te[k], bn[k] - tn[k]));
-  const int level = 1 + static_cast<int>(std::ceil(std::log2(1.0 + track / r)));
-  static thread_local std::vector<float> lum;
+  const int64_t nc0 = nodes.nc0, nr0 = nodes.nr0, ncols = nodes.ncols;
+  const std::vector<double>&te = nodes.te, &tn = nodes.tn, &be = nodes.be, &bn = nodes.bn;
   lum.resize(static_cast<size_t>(wr.area()));
   for (int64_t y = 0; y < wr.height; ++y)
     for (int64_t x = 0; x < wr.width; ++x) {
@@ -723,15 +730,27 @@ core::Raster<uint16_t> RenderViewWindow(const ScenePlan& plan, int view,
         }
       lum[static_cast<size_t>(y * wr.width + x)] = static_cast<float>(acc / (ss * ss));
     }
+}
 
-  // Haze, PSF (separable Gaussian), shot + read noise, 11-bit quantisation.
-  const Radiometry& rad = vp.radiometry;
-  double kernel[2 * kHalo + 1], ksum = 0;
+// The normalised separable Gaussian PSF of the view, taps -kHalo .. kHalo.
+std::array<double, 2 * kHalo + 1> PsfKernel(const Radiometry& rad) {
+  std::array<double, 2 * kHalo + 1> kernel;
+  double ksum = 0;
   for (int d = -kHalo; d <= kHalo; ++d) {
     kernel[d + kHalo] = std::exp(-0.5 * d * d / (rad.psf_sigma_px * rad.psf_sigma_px));
     ksum += kernel[d + kHalo];
   }
   for (double& kv : kernel) kv /= ksum;
+  return kernel;
+}
+
+// The sensor on the luminance of `window` expanded by kHalo: haze, the PSF (separable), shot +
+// read noise (hashed per pixel: the same in any tiling), 11-bit quantisation.
+core::Raster<uint16_t> Expose(const ScenePlan& plan, int view, const std::vector<float>& lum,
+                              const core::Window& window) {
+  const Radiometry& rad = plan.views.at(static_cast<size_t>(view)).radiometry;
+  const core::Window wr = window.Expanded(kHalo);
+  const std::array<double, 2 * kHalo + 1> kernel = PsfKernel(rad);
   static thread_local std::vector<double> hpass;
   hpass.resize(static_cast<size_t>(window.width * wr.height));
   for (int64_t y = 0; y < wr.height; ++y)
@@ -758,6 +777,35 @@ core::Raster<uint16_t> RenderViewWindow(const ScenePlan& plan, int view,
       out(x, y) = static_cast<uint16_t>(std::clamp<long>(std::lround(dn_value), 0, kMaxDn));
     }
   return out;
+}
+
+}  // namespace
+
+core::Raster<uint16_t> RenderViewWindow(const ScenePlan& plan, int view,
+                                        const core::Window& window) {
+  const ViewPlan& vp = plan.views.at(static_cast<size_t>(view));
+  const core::Window wr = window.Expanded(kHalo);
+  // Rays are traced between two heights bounding the surface under this tile: first the
+  // scene-wide bounds give the footprint, then the terrain over that footprint tightens them.
+  double h_top = plan.h_max + 0.5, h_bot = plan.h_min - 0.5;
+  RayNodes nodes(wr);
+  const UtmTransform utm(plan.epsg);
+  nodes.Trace(vp.camera, utm, h_top, h_bot);
+  if (TightenHeights(plan, nodes, h_bot, h_top)) nodes.Trace(vp.camera, utm, h_top, h_bot);
+  // Shadow rays leave the footprint toward the sun until they clear the highest point.
+  const double saz = vp.sun_azimuth_deg * kDeg;
+  const double reach = (h_top - h_bot) / std::tan(vp.sun_elevation_deg * kDeg) + 2.0;
+  const double sx = std::sin(saz) * reach, sy = std::cos(saz) * reach;
+  static thread_local GroundTile g;
+  const double emin = nodes.emin, emax = nodes.emax, nmin = nodes.nmin, nmax = nodes.nmax;
+  BuildGroundTile(plan, vp, emin - 2 + std::min(0.0, sx), emax + 2 + std::max(0.0, sx),
+                  nmin - 2 + std::min(0.0, sy), nmax + 2 + std::max(0.0, sy), emin - 2, emax + 2,
+                  nmin - 2, nmax + 2, g);
+  // Rays start the pyramid walk where one cell spans the longest ground track of the tile.
+  const int level = 1 + static_cast<int>(std::ceil(std::log2(1.0 + nodes.LongestTrack() / g.r)));
+  static thread_local std::vector<float> lum;
+  RenderLuminance(plan, vp, g, nodes, h_top, h_bot, level, wr, lum);
+  return Expose(plan, view, lum, window);
 }
 
 // ---------------------------------------------------------------------------------------------
