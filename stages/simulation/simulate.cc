@@ -1113,6 +1113,164 @@ struct JobResult {
   core::Raster<uint16_t> image;
 };
 
+// The sample LiDAR patch is small: one piece, truth_sample.tif.
+void WriteTruthSample(const ScenePlan& plan, const UtmTransform& utm) {
+  core::GeoTiffOptions gopt;
+  gopt.wkt = utm.wkt();
+  const core::Window sw = plan.sample_window;
+  gopt.transform = core::GeoTransform::NorthUp(
+      plan.truth_x_min + static_cast<double>(sw.x0) * plan.truth_res,
+      plan.truth_y_max - static_cast<double>(sw.y0) * plan.truth_res, plan.truth_res);
+  core::Raster<float> sample = RenderTruthWindow(plan, sw);
+  sample.set_origin(0, 0);
+  core::WriteGeoTiff(plan.options.out_dir + "/truth_sample.tif", sample, gopt).ThrowIfError();
+}
+
+// Work list in file order: truth tiles, then each view's tiles.
+std::vector<Job> SceneJobs(const ScenePlan& plan) {
+  std::vector<Job> jobs;
+  auto add_tiles = [&](int target, int64_t w, int64_t h, int64_t ts) {
+    for (int64_t y = 0; y < h; y += ts)
+      for (int64_t x = 0; x < w; x += ts)
+        jobs.push_back({target, {x, y, std::min(ts, w - x), std::min(ts, h - y)}, false});
+    jobs.back().last = true;
+  };
+  add_tiles(0, plan.truth_width, plan.truth_height, plan.options.tile_size);
+  for (size_t v = 0; v < plan.views.size(); ++v)
+    add_tiles(static_cast<int>(v + 1), plan.views[v].width, plan.views[v].height,
+              plan.options.tile_size);
+  return jobs;
+}
+
+// The job's pixels: a truth DSM tile or a view's image tile.
+void RenderJob(const ScenePlan& plan, JobResult& r) {
+  if (r.job.target == 0)
+    r.truth = RenderTruthWindow(plan, r.job.window);
+  else
+    r.image = RenderViewWindow(plan, r.job.target - 1, r.job.window);
+}
+
+// The scene's files being written, tile by tile in file order: truth_dsm.tif and per view its
+// image (RPCs in its .RPB) and, once complete, its .IMD.
+class SceneFiles {
+ public:
+  SceneFiles(const ScenePlan& plan, const UtmTransform& utm)
+      : plan_(plan), utm_(utm), streams_(plan.views.size() + 1) {}
+
+  // Writes the job's pixels (opening its file at its first tile, committing it at its last).
+  void Write(const JobResult& r) {
+    auto& s = streams_[static_cast<size_t>(r.job.target)];
+    if (!s) s = Open(r.job.target);
+    if (r.job.target == 0)
+      s->Write(r.job.window, r.truth.data());
+    else
+      s->Write(r.job.window, r.image.data());
+    if (!r.job.last) return;
+    s->Commit();
+    s.reset();
+    if (r.job.target > 0) {
+      const ViewPlan& vp = plan_.views[static_cast<size_t>(r.job.target - 1)];
+      WriteImd(plan_.options.out_dir + "/" + vp.name + ".IMD", plan_, vp);
+    }
+  }
+
+ private:
+  std::unique_ptr<TiffStream> Open(int target) const {
+    const std::string& dir = plan_.options.out_dir;
+    if (target == 0) {
+      const core::GeoTransform gt =
+          core::GeoTransform::NorthUp(plan_.truth_x_min, plan_.truth_y_max, plan_.truth_res);
+      auto s = std::make_unique<TiffStream>(
+          dir + "/truth_dsm.tif", plan_.truth_width, plan_.truth_height, GDT_Float32, 256,
+          std::map<std::string, std::string>{{"COMPRESS", "DEFLATE"}, {"PREDICTOR", "3"}});
+      s->ds()->SetGeoTransform(const_cast<double*>(gt.c.data()));
+      s->ds()->SetProjection(utm_.wkt().c_str());
+      return s;
+    }
+    const ViewPlan& vp = plan_.views[static_cast<size_t>(target - 1)];
+    auto s = std::make_unique<TiffStream>(
+        dir + "/" + vp.name + ".tif", vp.width, vp.height, GDT_UInt16, 256,
+        std::map<std::string, std::string>{
+            {"NBITS", "11"}, {"COMPRESS", "DEFLATE"}, {"RPB", "YES"}});
+    CPLStringList md;
+    for (const auto& [k, val] : core::RpcToGdalMetadata(vp.rpc_written))
+      md.SetNameValue(k.c_str(), val.c_str());
+    s->ds()->SetMetadata(md.List(), "RPC");
+    return s;
+  }
+
+  const ScenePlan& plan_;
+  const UtmTransform& utm_;
+  std::vector<std::unique_ptr<TiffStream>> streams_;
+};
+
+// Renders the jobs in parallel and writes them in order through `files`, reporting progress per
+// job written.
+void RenderAndWrite(const ScenePlan& plan, const std::vector<Job>& jobs, SceneFiles& files,
+                    const ProgressFn& progress) {
+  const int threads =
+      plan.options.threads > 0 ? plan.options.threads : tbb::info::default_concurrency();
+  tbb::task_arena arena(threads);
+  // The tokens are job indices; a tile's pixels wait in its slot of `results` until the writer
+  // has written and freed them (so at most 2 * threads slots hold pixels). ThreadSanitizer sees
+  // none of oneTBB's hand-over between the filters (libtbb is not instrumented): the
+  // annotations (tiling/parallel.h) state it. Each serial filter is ordered after its previous
+  // call; a render only after the set-up above and before the writer of its own slot; renders
+  // are not ordered with each other.
+  std::vector<JobResult> results(jobs.size());
+  const char start = 0, reader = 0, writer = 0;  // addresses for TSan's clocks
+  auto joined = [&] {  // the pipeline returned (or threw): every filter call is done
+    tiling::TsanAcquire(&reader);
+    tiling::TsanAcquire(&writer);
+    for (const JobResult& r : results) tiling::TsanAcquire(&r);
+  };
+  size_t next = 0;
+  int64_t done = 0;
+  const auto total = static_cast<int64_t>(jobs.size());
+  try {
+    arena.execute([&] {
+      const auto filters =
+          tbb::make_filter<void, size_t>(tbb::filter_mode::serial_in_order,
+                                         [&](tbb::flow_control& fc) -> size_t {
+                                           tiling::TsanAcquire(&start);
+                                           tiling::TsanAcquire(&reader);
+                                           size_t k = 0;
+                                           if (next >= jobs.size())
+                                             fc.stop();
+                                           else
+                                             k = next++;
+                                           tiling::TsanRelease(&reader);
+                                           return k;
+                                         }) &
+          tbb::make_filter<size_t, size_t>(tbb::filter_mode::parallel,
+                                           [&](size_t k) {
+                                             tiling::TsanAcquire(&start);
+                                             JobResult& r = results[k];
+                                             const tiling::TsanReleaseAtExit rendered(&r);
+                                             r.job = jobs[k];
+                                             RenderJob(plan, r);
+                                             return k;
+                                           }) &
+          tbb::make_filter<size_t, void>(tbb::filter_mode::serial_in_order, [&](size_t k) {
+            tiling::TsanAcquire(&writer);
+            tiling::TsanAcquire(&results[k]);
+            const tiling::TsanReleaseAtExit written(&writer);
+            files.Write(results[k]);
+            results[k] = JobResult();  // the tile's pixels are written: free them
+            ++done;
+            if (progress) progress(done, total);
+          });
+      // After the filters are built: the workers read the copies of the bodies in them.
+      tiling::TsanRelease(&start);
+      tbb::parallel_pipeline(static_cast<size_t>(2 * threads), filters);
+    });
+  } catch (...) {
+    joined();
+    throw;
+  }
+  joined();
+}
+
 }  // namespace
 
 Status WriteScene(const ScenePlan& plan, const ProgressFn& progress) {
@@ -1124,135 +1282,10 @@ Status WriteScene(const ScenePlan& plan, const ProgressFn& progress) {
       return Status::Failure("simulate: cannot create --out folder " + o.out_dir + ": " +
                              ec.message() + "; give a folder that can be created and written");
     core::InitGdal();
-    UtmTransform utm(plan.epsg);
-    const core::GeoTransform gt =
-        core::GeoTransform::NorthUp(plan.truth_x_min, plan.truth_y_max, plan.truth_res);
-
-    // The sample LiDAR patch is small: one piece.
-    {
-      core::GeoTiffOptions gopt;
-      gopt.wkt = utm.wkt();
-      const core::Window sw = plan.sample_window;
-      gopt.transform = core::GeoTransform::NorthUp(
-          plan.truth_x_min + static_cast<double>(sw.x0) * plan.truth_res,
-          plan.truth_y_max - static_cast<double>(sw.y0) * plan.truth_res, plan.truth_res);
-      core::Raster<float> sample = RenderTruthWindow(plan, sw);
-      sample.set_origin(0, 0);
-      core::WriteGeoTiff(o.out_dir + "/truth_sample.tif", sample, gopt).ThrowIfError();
-    }
-
-    // Work list in file order: truth tiles, then each view's tiles.
-    std::vector<Job> jobs;
-    auto add_tiles = [&](int target, int64_t w, int64_t h, int64_t ts) {
-      for (int64_t y = 0; y < h; y += ts)
-        for (int64_t x = 0; x < w; x += ts)
-          jobs.push_back({target, {x, y, std::min(ts, w - x), std::min(ts, h - y)}, false});
-      jobs.back().last = true;
-    };
-    add_tiles(0, plan.truth_width, plan.truth_height, o.tile_size);
-    for (size_t v = 0; v < plan.views.size(); ++v)
-      add_tiles(static_cast<int>(v + 1), plan.views[v].width, plan.views[v].height, o.tile_size);
-
-    std::vector<std::unique_ptr<TiffStream>> streams(plan.views.size() + 1);
-    auto open_stream = [&](int target) {
-      if (target == 0) {
-        auto s = std::make_unique<TiffStream>(
-            o.out_dir + "/truth_dsm.tif", plan.truth_width, plan.truth_height, GDT_Float32, 256,
-            std::map<std::string, std::string>{{"COMPRESS", "DEFLATE"}, {"PREDICTOR", "3"}});
-        s->ds()->SetGeoTransform(const_cast<double*>(gt.c.data()));
-        s->ds()->SetProjection(utm.wkt().c_str());
-        return s;
-      }
-      const ViewPlan& vp = plan.views[static_cast<size_t>(target - 1)];
-      auto s = std::make_unique<TiffStream>(
-          o.out_dir + "/" + vp.name + ".tif", vp.width, vp.height, GDT_UInt16, 256,
-          std::map<std::string, std::string>{
-              {"NBITS", "11"}, {"COMPRESS", "DEFLATE"}, {"RPB", "YES"}});
-      CPLStringList md;
-      for (const auto& [k, val] : core::RpcToGdalMetadata(vp.rpc_written))
-        md.SetNameValue(k.c_str(), val.c_str());
-      s->ds()->SetMetadata(md.List(), "RPC");
-      return s;
-    };
-
-    const int threads = o.threads > 0 ? o.threads : tbb::info::default_concurrency();
-    tbb::task_arena arena(threads);
-    // The tokens are job indices; a tile's pixels wait in its slot of `results` until the writer
-    // has written and freed them (so at most 2 * threads slots hold pixels). ThreadSanitizer sees
-    // none of oneTBB's hand-over between the filters (libtbb is not instrumented): the
-    // annotations (tiling/parallel.h) state it. Each serial filter is ordered after its previous
-    // call; a render only after the set-up above and before the writer of its own slot; renders
-    // are not ordered with each other.
-    std::vector<JobResult> results(jobs.size());
-    const char start = 0, reader = 0, writer = 0;  // addresses for TSan's clocks
-    auto joined = [&] {  // the pipeline returned (or threw): every filter call is done
-      tiling::TsanAcquire(&reader);
-      tiling::TsanAcquire(&writer);
-      for (const JobResult& r : results) tiling::TsanAcquire(&r);
-    };
-    size_t next = 0;
-    int64_t done = 0;
-    const auto total = static_cast<int64_t>(jobs.size());
-    try {
-      arena.execute([&] {
-        const auto filters =
-            tbb::make_filter<void, size_t>(tbb::filter_mode::serial_in_order,
-                                           [&](tbb::flow_control& fc) -> size_t {
-                                             tiling::TsanAcquire(&start);
-                                             tiling::TsanAcquire(&reader);
-                                             size_t k = 0;
-                                             if (next >= jobs.size())
-                                               fc.stop();
-                                             else
-                                               k = next++;
-                                             tiling::TsanRelease(&reader);
-                                             return k;
-                                           }) &
-            tbb::make_filter<size_t, size_t>(tbb::filter_mode::parallel,
-                                             [&](size_t k) {
-                                               tiling::TsanAcquire(&start);
-                                               JobResult& r = results[k];
-                                               const tiling::TsanReleaseAtExit rendered(&r);
-                                               r.job = jobs[k];
-                                               if (r.job.target == 0)
-                                                 r.truth = RenderTruthWindow(plan, r.job.window);
-                                               else
-                                                 r.image = RenderViewWindow(plan, r.job.target - 1,
-                                                                            r.job.window);
-                                               return k;
-                                             }) &
-            tbb::make_filter<size_t, void>(tbb::filter_mode::serial_in_order, [&](size_t k) {
-              tiling::TsanAcquire(&writer);
-              tiling::TsanAcquire(&results[k]);
-              const tiling::TsanReleaseAtExit written(&writer);
-              JobResult& r = results[k];
-              auto& s = streams[static_cast<size_t>(r.job.target)];
-              if (!s) s = open_stream(r.job.target);
-              if (r.job.target == 0)
-                s->Write(r.job.window, r.truth.data());
-              else
-                s->Write(r.job.window, r.image.data());
-              if (r.job.last) {
-                s->Commit();
-                s.reset();
-                if (r.job.target > 0) {
-                  const ViewPlan& vp = plan.views[static_cast<size_t>(r.job.target - 1)];
-                  WriteImd(o.out_dir + "/" + vp.name + ".IMD", plan, vp);
-                }
-              }
-              r = JobResult();  // the tile's pixels are written: free them
-              ++done;
-              if (progress) progress(done, total);
-            });
-        // After the filters are built: the workers read the copies of the bodies in them.
-        tiling::TsanRelease(&start);
-        tbb::parallel_pipeline(static_cast<size_t>(2 * threads), filters);
-      });
-    } catch (...) {
-      joined();
-      throw;
-    }
-    joined();
+    const UtmTransform utm(plan.epsg);
+    WriteTruthSample(plan, utm);
+    SceneFiles files(plan, utm);
+    RenderAndWrite(plan, SceneJobs(plan), files, progress);
     WriteSceneJson(o.out_dir + "/scene.json", plan);
     return Status::Ok();
   } catch (const std::exception& e) {
