@@ -791,6 +791,31 @@ dsm::StepSeconds SumStepSeconds(const detail::PairBranches& branches) {
   return steps;
 }
 
+// 2. Orientation: tie points of the pairs that need them, the bias bundle adjustment (and,
+// with a reference DSM, the tie points' registration to it). 3. Selection and 4. registration to
+// the sample (from the sample-extent DSMs: the full DSMs are computed once, with the registered
+// RPCs). Sets res.plan's heights and used pairs.
+core::Result<detail::Oriented> OrientAndSelect(const RunOptions& o, bool learned,
+                                               const tiling::EngineOptions& eo, const RunPaths& f,
+                                               RunResult& res) {
+  RunPlan& p = res.plan;
+  auto t0 = std::chrono::steady_clock::now();
+  const std::string relative_dir =
+      (o.lidar_sample.empty() ? f.rpc_dir : f.work / "relative").string();
+  core::LogInfo("run", "orientation: tie points of {} pairs, bias adjustment",
+                p.orientation_pairs.size());
+  detail::Oriented oriented = detail::OrientAndHeights(o, relative_dir, p);
+  res.phase_seconds["orientation"] = Since(t0);
+
+  t0 = std::chrono::steady_clock::now();
+  if (core::Status st = detail::SelectPairs(o, learned, oriented.images, relative_dir,
+                                            f.work.string(), f.rpc_dir.string(), eo, p);
+      !st.ok())
+    return st;
+  res.phase_seconds["selection_registration"] = Since(t0);
+  return oriented;
+}
+
 // 5. The dense graph (one branch per selected pair, the fusion node, the hole fill) run into the
 // DSM and its count layer, or on --resume the complete products of an interrupted run kept;
 // fills res.report.
@@ -910,24 +935,8 @@ core::Result<RunResult> RunMultiView(const RunOptions& o, const tiling::EngineOp
   const RunPaths f(o.out_dir);
   if (core::Status s = detail::CreateFolder(f.work.string(), o.out_dir); !s.ok()) return s;
 
-  // 2. Orientation: tie points of the pairs that need them, the bias bundle adjustment (and,
-  // with a reference DSM, the tie points' registration to it).
-  t0 = std::chrono::steady_clock::now();
-  const std::string relative_dir =
-      (o.lidar_sample.empty() ? f.rpc_dir : f.work / "relative").string();
-  core::LogInfo("run", "orientation: tie points of {} pairs, bias adjustment",
-                p.orientation_pairs.size());
-  const detail::Oriented oriented = detail::OrientAndHeights(o, relative_dir, p);
-  res.phase_seconds["orientation"] = Since(t0);
-
-  // 3. Selection and 4. registration to the sample (from the sample-extent DSMs: the full DSMs
-  // are computed once, with the registered RPCs).
-  t0 = std::chrono::steady_clock::now();
-  if (core::Status st = detail::SelectPairs(o, learned, oriented.images, relative_dir,
-                                            f.work.string(), f.rpc_dir.string(), eo, p);
-      !st.ok())
-    return st;
-  res.phase_seconds["selection_registration"] = Since(t0);
+  core::Result<detail::Oriented> oriented = OrientAndSelect(o, learned, eo, f, res);
+  if (!oriented.ok()) return oriented.status();
 
   t0 = std::chrono::steady_clock::now();
   core::Result<DensePass> dense = RunDensePass(o, eo, f, engine, res);
@@ -954,7 +963,7 @@ core::Result<RunResult> RunMultiView(const RunOptions& o, const tiling::EngineOp
     if (!acc.ok()) return acc.status();
     res.accuracy = *acc;
   }
-  if (core::Status s = WriteReports(o, learned, oriented, dense->steps, f, t_start, res); !s.ok())
+  if (core::Status s = WriteReports(o, learned, *oriented, dense->steps, f, t_start, res); !s.ok())
     return s;
   keep_dsm.Keep();
   keep_count.Keep();
