@@ -611,26 +611,25 @@ core::Raster<float> RenderTruthWindow(const ScenePlan& plan, const core::Window&
   return out;
 }
 
-core::Raster<uint16_t> RenderViewWindow(const ScenePlan& plan, int view,
-                                        const core::Window& window) {
-  const ViewPlan& vp = plan.views.at(static_cast<size_t>(view));
-  const PushbroomCamera& cam = vp.camera;
-  const core::Window wr = window.Expanded(kHalo);
-  // Rays are traced between two heights bounding the surface under this tile: first the
-  // scene-wide bounds give the footprint, then the terrain over that footprint (sampled every
-  // 8 m; it is smooth at that scale) tightens them.
-  double h_top = plan.h_max + 0.5, h_bot = plan.h_min - 0.5;
-  const int64_t nc0 = FloorDiv(wr.x0, kNodeStep), nr0 = FloorDiv(wr.y0, kNodeStep);
-  const int64_t nc1 = FloorDiv(wr.x1() + kNodeStep - 1, kNodeStep) + 1;
-  const int64_t nr1 = FloorDiv(wr.y1() + kNodeStep - 1, kNodeStep) + 1;
-  const int64_t ncols = nc1 - nc0 + 1, nrows = nr1 - nr0 + 1;
-  const size_t nn = static_cast<size_t>(ncols * nrows);
-  std::vector<double> te(nn), tn(nn), be(nn), bn(nn);
-  double emin = 1e300, emax = -1e300, nmin = 1e300, nmax = -1e300;
-  UtmTransform utm(plan.epsg);
-  // Exact rays at the nodes of a global 16-pixel grid; bilinear in between (the pixel -> ground
-  // map at fixed height is smooth to < 1e-4 px over a node cell).
-  auto trace_nodes = [&] {
+namespace {
+
+// Exact rays at the nodes of a global kNodeStep-pixel grid covering a window, traced between two
+// heights; bilinear in between (the pixel -> ground map at fixed height is smooth to < 1e-4 px
+// over a node cell).
+struct RayNodes {
+  explicit RayNodes(const core::Window& wr)
+      : nc0(FloorDiv(wr.x0, kNodeStep)),
+        nr0(FloorDiv(wr.y0, kNodeStep)),
+        ncols(FloorDiv(wr.x1() + kNodeStep - 1, kNodeStep) + 1 - nc0 + 1),
+        nrows(FloorDiv(wr.y1() + kNodeStep - 1, kNodeStep) + 1 - nr0 + 1),
+        te(static_cast<size_t>(ncols * nrows)),
+        tn(te.size()),
+        be(te.size()),
+        bn(te.size()) {}
+
+  // Traces every node at h_top and h_bot into UTM and sets the bounds.
+  void Trace(const PushbroomCamera& cam, const UtmTransform& utm, double h_top, double h_bot) {
+    const size_t nn = te.size();
     for (int64_t j = 0; j < nrows; ++j)
       for (int64_t i = 0; i < ncols; ++i) {
         const double c = static_cast<double>((nc0 + i) * kNodeStep);
@@ -653,41 +652,49 @@ core::Raster<uint16_t> RenderViewWindow(const ScenePlan& plan, int view,
       nmin = std::min({nmin, tn[k], bn[k]});
       nmax = std::max({nmax, tn[k], bn[k]});
     }
-  };
-  trace_nodes();
-  {
-    SurfaceEvaluator ev(plan.surface);
-    double tmin = 1e300, tmax = -1e300;
-    const double pad = 60.0;  // buildings stand on the terrain at their centre, metres
-    for (double n = nmin - pad; n <= nmax + pad + 8.0; n += 8.0)
-      for (double e = emin - pad; e <= emax + pad + 8.0; e += 8.0) {
-        const double t = ev.Terrain(e, n);
-        tmin = std::min(tmin, t);
-        tmax = std::max(tmax, t);
-      }
-    const double lo = tmin - 0.5, hi = tmax + plan.surface.MaxObjectHeight() + 0.5;
-    if (lo > h_bot || hi < h_top) {
-      h_bot = std::max(h_bot, lo);
-      h_top = std::min(h_top, hi);
-      trace_nodes();
-    }
   }
-  // Shadow rays leave the footprint toward the sun until they clear the highest point.
-  const double saz = vp.sun_azimuth_deg * kDeg;
-  const double reach = (h_top - h_bot) / std::tan(vp.sun_elevation_deg * kDeg) + 2.0;
-  const double sx = std::sin(saz) * reach, sy = std::cos(saz) * reach;
-  static thread_local GroundTile g;
-  BuildGroundTile(plan, vp, emin - 2 + std::min(0.0, sx), emax + 2 + std::max(0.0, sx),
-                  nmin - 2 + std::min(0.0, sy), nmax + 2 + std::max(0.0, sy), emin - 2, emax + 2,
-                  nmin - 2, nmax + 2, g);
 
+  // The longest ground track between the two heights, metres.
+  double LongestTrack() const {
+    double track = 0;
+    for (size_t k = 0; k < te.size(); ++k)
+      track = std::max(track, std::hypot(be[k] - te[k], bn[k] - tn[k]));
+    return track;
+  }
+
+  const int64_t nc0, nr0, ncols, nrows;
+  std::vector<double> te, tn, be, bn;  // UTM east, north at h_top (t) and h_bot (b)
+  double emin = 1e300, emax = -1e300, nmin = 1e300, nmax = -1e300;  // their bounds
+};
+
+// Tightens [h_bot, h_top] to the terrain under the nodes' footprint (sampled every 8 m; it is
+// smooth at that scale) plus the tallest object; true when it changed them.
+bool TightenHeights(const ScenePlan& plan, const RayNodes& nodes, double& h_bot, double& h_top) {
+  SurfaceEvaluator ev(plan.surface);
+  double tmin = 1e300, tmax = -1e300;
+  const double pad = 60.0;  // buildings stand on the terrain at their centre, metres
+  for (double n = nodes.nmin - pad; n <= nodes.nmax + pad + 8.0; n += 8.0)
+    for (double e = nodes.emin - pad; e <= nodes.emax + pad + 8.0; e += 8.0) {
+      const double t = ev.Terrain(e, n);
+      tmin = std::min(tmin, t);
+      tmax = std::max(tmax, t);
+    }
+  const double lo = tmin - 0.5, hi = tmax + plan.surface.MaxObjectHeight() + 0.5;
+  if (!(lo > h_bot || hi < h_top)) return false;
+  h_bot = std::max(h_bot, lo);
+  h_top = std::min(h_top, hi);
+  return true;
+}
+
+// The supersampled radiance of every pixel of `wr`: each sample's ray (bilinear between the
+// nodes) walked down the ground tile's pyramid from `level` to its first hit.
+void RenderLuminance(const ScenePlan& plan, const ViewPlan& vp, const GroundTile& g,
+                     const RayNodes& nodes, double h_top, double h_bot, int level,
+                     const core::Window& wr, std::vector<float>& lum) {
   const int ss = plan.options.supersampling;
   const double r = g.r;
-  // Rays start the pyramid walk where one cell spans the longest ground track of the tile.
-  double track = 0;
-  for (size_t k = 0; k < nn; ++k) track = std::max(track, std::hypot(be[k] - te[k], bn[k] - tn[k]));
-  const int level = 1 + static_cast<int>(std::ceil(std::log2(1.0 + track / r)));
-  static thread_local std::vector<float> lum;
+  const int64_t nc0 = nodes.nc0, nr0 = nodes.nr0, ncols = nodes.ncols;
+  const std::vector<double>&te = nodes.te, &tn = nodes.tn, &be = nodes.be, &bn = nodes.bn;
   lum.resize(static_cast<size_t>(wr.area()));
   for (int64_t y = 0; y < wr.height; ++y)
     for (int64_t x = 0; x < wr.width; ++x) {
@@ -723,15 +730,27 @@ core::Raster<uint16_t> RenderViewWindow(const ScenePlan& plan, int view,
         }
       lum[static_cast<size_t>(y * wr.width + x)] = static_cast<float>(acc / (ss * ss));
     }
+}
 
-  // Haze, PSF (separable Gaussian), shot + read noise, 11-bit quantisation.
-  const Radiometry& rad = vp.radiometry;
-  double kernel[2 * kHalo + 1], ksum = 0;
+// The normalised separable Gaussian PSF of the view, taps -kHalo .. kHalo.
+std::array<double, 2 * kHalo + 1> PsfKernel(const Radiometry& rad) {
+  std::array<double, 2 * kHalo + 1> kernel;
+  double ksum = 0;
   for (int d = -kHalo; d <= kHalo; ++d) {
     kernel[d + kHalo] = std::exp(-0.5 * d * d / (rad.psf_sigma_px * rad.psf_sigma_px));
     ksum += kernel[d + kHalo];
   }
   for (double& kv : kernel) kv /= ksum;
+  return kernel;
+}
+
+// The sensor on the luminance of `window` expanded by kHalo: haze, the PSF (separable), shot +
+// read noise (hashed per pixel: the same in any tiling), 11-bit quantisation.
+core::Raster<uint16_t> Expose(const ScenePlan& plan, int view, const std::vector<float>& lum,
+                              const core::Window& window) {
+  const Radiometry& rad = plan.views.at(static_cast<size_t>(view)).radiometry;
+  const core::Window wr = window.Expanded(kHalo);
+  const std::array<double, 2 * kHalo + 1> kernel = PsfKernel(rad);
   static thread_local std::vector<double> hpass;
   hpass.resize(static_cast<size_t>(window.width * wr.height));
   for (int64_t y = 0; y < wr.height; ++y)
@@ -758,6 +777,35 @@ core::Raster<uint16_t> RenderViewWindow(const ScenePlan& plan, int view,
       out(x, y) = static_cast<uint16_t>(std::clamp<long>(std::lround(dn_value), 0, kMaxDn));
     }
   return out;
+}
+
+}  // namespace
+
+core::Raster<uint16_t> RenderViewWindow(const ScenePlan& plan, int view,
+                                        const core::Window& window) {
+  const ViewPlan& vp = plan.views.at(static_cast<size_t>(view));
+  const core::Window wr = window.Expanded(kHalo);
+  // Rays are traced between two heights bounding the surface under this tile: first the
+  // scene-wide bounds give the footprint, then the terrain over that footprint tightens them.
+  double h_top = plan.h_max + 0.5, h_bot = plan.h_min - 0.5;
+  RayNodes nodes(wr);
+  const UtmTransform utm(plan.epsg);
+  nodes.Trace(vp.camera, utm, h_top, h_bot);
+  if (TightenHeights(plan, nodes, h_bot, h_top)) nodes.Trace(vp.camera, utm, h_top, h_bot);
+  // Shadow rays leave the footprint toward the sun until they clear the highest point.
+  const double saz = vp.sun_azimuth_deg * kDeg;
+  const double reach = (h_top - h_bot) / std::tan(vp.sun_elevation_deg * kDeg) + 2.0;
+  const double sx = std::sin(saz) * reach, sy = std::cos(saz) * reach;
+  static thread_local GroundTile g;
+  const double emin = nodes.emin, emax = nodes.emax, nmin = nodes.nmin, nmax = nodes.nmax;
+  BuildGroundTile(plan, vp, emin - 2 + std::min(0.0, sx), emax + 2 + std::max(0.0, sx),
+                  nmin - 2 + std::min(0.0, sy), nmax + 2 + std::max(0.0, sy), emin - 2, emax + 2,
+                  nmin - 2, nmax + 2, g);
+  // Rays start the pyramid walk where one cell spans the longest ground track of the tile.
+  const int level = 1 + static_cast<int>(std::ceil(std::log2(1.0 + nodes.LongestTrack() / g.r)));
+  static thread_local std::vector<float> lum;
+  RenderLuminance(plan, vp, g, nodes, h_top, h_bot, level, wr, lum);
+  return Expose(plan, view, lum, window);
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -1065,6 +1113,164 @@ struct JobResult {
   core::Raster<uint16_t> image;
 };
 
+// The sample LiDAR patch is small: one piece, truth_sample.tif.
+void WriteTruthSample(const ScenePlan& plan, const UtmTransform& utm) {
+  core::GeoTiffOptions gopt;
+  gopt.wkt = utm.wkt();
+  const core::Window sw = plan.sample_window;
+  gopt.transform = core::GeoTransform::NorthUp(
+      plan.truth_x_min + static_cast<double>(sw.x0) * plan.truth_res,
+      plan.truth_y_max - static_cast<double>(sw.y0) * plan.truth_res, plan.truth_res);
+  core::Raster<float> sample = RenderTruthWindow(plan, sw);
+  sample.set_origin(0, 0);
+  core::WriteGeoTiff(plan.options.out_dir + "/truth_sample.tif", sample, gopt).ThrowIfError();
+}
+
+// Work list in file order: truth tiles, then each view's tiles.
+std::vector<Job> SceneJobs(const ScenePlan& plan) {
+  std::vector<Job> jobs;
+  auto add_tiles = [&](int target, int64_t w, int64_t h, int64_t ts) {
+    for (int64_t y = 0; y < h; y += ts)
+      for (int64_t x = 0; x < w; x += ts)
+        jobs.push_back({target, {x, y, std::min(ts, w - x), std::min(ts, h - y)}, false});
+    jobs.back().last = true;
+  };
+  add_tiles(0, plan.truth_width, plan.truth_height, plan.options.tile_size);
+  for (size_t v = 0; v < plan.views.size(); ++v)
+    add_tiles(static_cast<int>(v + 1), plan.views[v].width, plan.views[v].height,
+              plan.options.tile_size);
+  return jobs;
+}
+
+// The job's pixels: a truth DSM tile or a view's image tile.
+void RenderJob(const ScenePlan& plan, JobResult& r) {
+  if (r.job.target == 0)
+    r.truth = RenderTruthWindow(plan, r.job.window);
+  else
+    r.image = RenderViewWindow(plan, r.job.target - 1, r.job.window);
+}
+
+// The scene's files being written, tile by tile in file order: truth_dsm.tif and per view its
+// image (RPCs in its .RPB) and, once complete, its .IMD.
+class SceneFiles {
+ public:
+  SceneFiles(const ScenePlan& plan, const UtmTransform& utm)
+      : plan_(plan), utm_(utm), streams_(plan.views.size() + 1) {}
+
+  // Writes the job's pixels (opening its file at its first tile, committing it at its last).
+  void Write(const JobResult& r) {
+    auto& s = streams_[static_cast<size_t>(r.job.target)];
+    if (!s) s = Open(r.job.target);
+    if (r.job.target == 0)
+      s->Write(r.job.window, r.truth.data());
+    else
+      s->Write(r.job.window, r.image.data());
+    if (!r.job.last) return;
+    s->Commit();
+    s.reset();
+    if (r.job.target > 0) {
+      const ViewPlan& vp = plan_.views[static_cast<size_t>(r.job.target - 1)];
+      WriteImd(plan_.options.out_dir + "/" + vp.name + ".IMD", plan_, vp);
+    }
+  }
+
+ private:
+  std::unique_ptr<TiffStream> Open(int target) const {
+    const std::string& dir = plan_.options.out_dir;
+    if (target == 0) {
+      const core::GeoTransform gt =
+          core::GeoTransform::NorthUp(plan_.truth_x_min, plan_.truth_y_max, plan_.truth_res);
+      auto s = std::make_unique<TiffStream>(
+          dir + "/truth_dsm.tif", plan_.truth_width, plan_.truth_height, GDT_Float32, 256,
+          std::map<std::string, std::string>{{"COMPRESS", "DEFLATE"}, {"PREDICTOR", "3"}});
+      s->ds()->SetGeoTransform(const_cast<double*>(gt.c.data()));
+      s->ds()->SetProjection(utm_.wkt().c_str());
+      return s;
+    }
+    const ViewPlan& vp = plan_.views[static_cast<size_t>(target - 1)];
+    auto s = std::make_unique<TiffStream>(
+        dir + "/" + vp.name + ".tif", vp.width, vp.height, GDT_UInt16, 256,
+        std::map<std::string, std::string>{
+            {"NBITS", "11"}, {"COMPRESS", "DEFLATE"}, {"RPB", "YES"}});
+    CPLStringList md;
+    for (const auto& [k, val] : core::RpcToGdalMetadata(vp.rpc_written))
+      md.SetNameValue(k.c_str(), val.c_str());
+    s->ds()->SetMetadata(md.List(), "RPC");
+    return s;
+  }
+
+  const ScenePlan& plan_;
+  const UtmTransform& utm_;
+  std::vector<std::unique_ptr<TiffStream>> streams_;
+};
+
+// Renders the jobs in parallel and writes them in order through `files`, reporting progress per
+// job written.
+void RenderAndWrite(const ScenePlan& plan, const std::vector<Job>& jobs, SceneFiles& files,
+                    const ProgressFn& progress) {
+  const int threads =
+      plan.options.threads > 0 ? plan.options.threads : tbb::info::default_concurrency();
+  tbb::task_arena arena(threads);
+  // The tokens are job indices; a tile's pixels wait in its slot of `results` until the writer
+  // has written and freed them (so at most 2 * threads slots hold pixels). ThreadSanitizer sees
+  // none of oneTBB's hand-over between the filters (libtbb is not instrumented): the
+  // annotations (tiling/parallel.h) state it. Each serial filter is ordered after its previous
+  // call; a render only after the set-up above and before the writer of its own slot; renders
+  // are not ordered with each other.
+  std::vector<JobResult> results(jobs.size());
+  const char start = 0, reader = 0, writer = 0;  // addresses for TSan's clocks
+  auto joined = [&] {  // the pipeline returned (or threw): every filter call is done
+    tiling::TsanAcquire(&reader);
+    tiling::TsanAcquire(&writer);
+    for (const JobResult& r : results) tiling::TsanAcquire(&r);
+  };
+  size_t next = 0;
+  int64_t done = 0;
+  const auto total = static_cast<int64_t>(jobs.size());
+  try {
+    arena.execute([&] {
+      const auto filters =
+          tbb::make_filter<void, size_t>(tbb::filter_mode::serial_in_order,
+                                         [&](tbb::flow_control& fc) -> size_t {
+                                           tiling::TsanAcquire(&start);
+                                           tiling::TsanAcquire(&reader);
+                                           size_t k = 0;
+                                           if (next >= jobs.size())
+                                             fc.stop();
+                                           else
+                                             k = next++;
+                                           tiling::TsanRelease(&reader);
+                                           return k;
+                                         }) &
+          tbb::make_filter<size_t, size_t>(tbb::filter_mode::parallel,
+                                           [&](size_t k) {
+                                             tiling::TsanAcquire(&start);
+                                             JobResult& r = results[k];
+                                             const tiling::TsanReleaseAtExit rendered(&r);
+                                             r.job = jobs[k];
+                                             RenderJob(plan, r);
+                                             return k;
+                                           }) &
+          tbb::make_filter<size_t, void>(tbb::filter_mode::serial_in_order, [&](size_t k) {
+            tiling::TsanAcquire(&writer);
+            tiling::TsanAcquire(&results[k]);
+            const tiling::TsanReleaseAtExit written(&writer);
+            files.Write(results[k]);
+            results[k] = JobResult();  // the tile's pixels are written: free them
+            ++done;
+            if (progress) progress(done, total);
+          });
+      // After the filters are built: the workers read the copies of the bodies in them.
+      tiling::TsanRelease(&start);
+      tbb::parallel_pipeline(static_cast<size_t>(2 * threads), filters);
+    });
+  } catch (...) {
+    joined();
+    throw;
+  }
+  joined();
+}
+
 }  // namespace
 
 Status WriteScene(const ScenePlan& plan, const ProgressFn& progress) {
@@ -1076,135 +1282,10 @@ Status WriteScene(const ScenePlan& plan, const ProgressFn& progress) {
       return Status::Failure("simulate: cannot create --out folder " + o.out_dir + ": " +
                              ec.message() + "; give a folder that can be created and written");
     core::InitGdal();
-    UtmTransform utm(plan.epsg);
-    const core::GeoTransform gt =
-        core::GeoTransform::NorthUp(plan.truth_x_min, plan.truth_y_max, plan.truth_res);
-
-    // The sample LiDAR patch is small: one piece.
-    {
-      core::GeoTiffOptions gopt;
-      gopt.wkt = utm.wkt();
-      const core::Window sw = plan.sample_window;
-      gopt.transform = core::GeoTransform::NorthUp(
-          plan.truth_x_min + static_cast<double>(sw.x0) * plan.truth_res,
-          plan.truth_y_max - static_cast<double>(sw.y0) * plan.truth_res, plan.truth_res);
-      core::Raster<float> sample = RenderTruthWindow(plan, sw);
-      sample.set_origin(0, 0);
-      core::WriteGeoTiff(o.out_dir + "/truth_sample.tif", sample, gopt).ThrowIfError();
-    }
-
-    // Work list in file order: truth tiles, then each view's tiles.
-    std::vector<Job> jobs;
-    auto add_tiles = [&](int target, int64_t w, int64_t h, int64_t ts) {
-      for (int64_t y = 0; y < h; y += ts)
-        for (int64_t x = 0; x < w; x += ts)
-          jobs.push_back({target, {x, y, std::min(ts, w - x), std::min(ts, h - y)}, false});
-      jobs.back().last = true;
-    };
-    add_tiles(0, plan.truth_width, plan.truth_height, o.tile_size);
-    for (size_t v = 0; v < plan.views.size(); ++v)
-      add_tiles(static_cast<int>(v + 1), plan.views[v].width, plan.views[v].height, o.tile_size);
-
-    std::vector<std::unique_ptr<TiffStream>> streams(plan.views.size() + 1);
-    auto open_stream = [&](int target) {
-      if (target == 0) {
-        auto s = std::make_unique<TiffStream>(
-            o.out_dir + "/truth_dsm.tif", plan.truth_width, plan.truth_height, GDT_Float32, 256,
-            std::map<std::string, std::string>{{"COMPRESS", "DEFLATE"}, {"PREDICTOR", "3"}});
-        s->ds()->SetGeoTransform(const_cast<double*>(gt.c.data()));
-        s->ds()->SetProjection(utm.wkt().c_str());
-        return s;
-      }
-      const ViewPlan& vp = plan.views[static_cast<size_t>(target - 1)];
-      auto s = std::make_unique<TiffStream>(
-          o.out_dir + "/" + vp.name + ".tif", vp.width, vp.height, GDT_UInt16, 256,
-          std::map<std::string, std::string>{
-              {"NBITS", "11"}, {"COMPRESS", "DEFLATE"}, {"RPB", "YES"}});
-      CPLStringList md;
-      for (const auto& [k, val] : core::RpcToGdalMetadata(vp.rpc_written))
-        md.SetNameValue(k.c_str(), val.c_str());
-      s->ds()->SetMetadata(md.List(), "RPC");
-      return s;
-    };
-
-    const int threads = o.threads > 0 ? o.threads : tbb::info::default_concurrency();
-    tbb::task_arena arena(threads);
-    // The tokens are job indices; a tile's pixels wait in its slot of `results` until the writer
-    // has written and freed them (so at most 2 * threads slots hold pixels). ThreadSanitizer sees
-    // none of oneTBB's hand-over between the filters (libtbb is not instrumented): the
-    // annotations (tiling/parallel.h) state it. Each serial filter is ordered after its previous
-    // call; a render only after the set-up above and before the writer of its own slot; renders
-    // are not ordered with each other.
-    std::vector<JobResult> results(jobs.size());
-    const char start = 0, reader = 0, writer = 0;  // addresses for TSan's clocks
-    auto joined = [&] {  // the pipeline returned (or threw): every filter call is done
-      tiling::TsanAcquire(&reader);
-      tiling::TsanAcquire(&writer);
-      for (const JobResult& r : results) tiling::TsanAcquire(&r);
-    };
-    size_t next = 0;
-    int64_t done = 0;
-    const auto total = static_cast<int64_t>(jobs.size());
-    try {
-      arena.execute([&] {
-        const auto filters =
-            tbb::make_filter<void, size_t>(tbb::filter_mode::serial_in_order,
-                                           [&](tbb::flow_control& fc) -> size_t {
-                                             tiling::TsanAcquire(&start);
-                                             tiling::TsanAcquire(&reader);
-                                             size_t k = 0;
-                                             if (next >= jobs.size())
-                                               fc.stop();
-                                             else
-                                               k = next++;
-                                             tiling::TsanRelease(&reader);
-                                             return k;
-                                           }) &
-            tbb::make_filter<size_t, size_t>(tbb::filter_mode::parallel,
-                                             [&](size_t k) {
-                                               tiling::TsanAcquire(&start);
-                                               JobResult& r = results[k];
-                                               const tiling::TsanReleaseAtExit rendered(&r);
-                                               r.job = jobs[k];
-                                               if (r.job.target == 0)
-                                                 r.truth = RenderTruthWindow(plan, r.job.window);
-                                               else
-                                                 r.image = RenderViewWindow(plan, r.job.target - 1,
-                                                                            r.job.window);
-                                               return k;
-                                             }) &
-            tbb::make_filter<size_t, void>(tbb::filter_mode::serial_in_order, [&](size_t k) {
-              tiling::TsanAcquire(&writer);
-              tiling::TsanAcquire(&results[k]);
-              const tiling::TsanReleaseAtExit written(&writer);
-              JobResult& r = results[k];
-              auto& s = streams[static_cast<size_t>(r.job.target)];
-              if (!s) s = open_stream(r.job.target);
-              if (r.job.target == 0)
-                s->Write(r.job.window, r.truth.data());
-              else
-                s->Write(r.job.window, r.image.data());
-              if (r.job.last) {
-                s->Commit();
-                s.reset();
-                if (r.job.target > 0) {
-                  const ViewPlan& vp = plan.views[static_cast<size_t>(r.job.target - 1)];
-                  WriteImd(o.out_dir + "/" + vp.name + ".IMD", plan, vp);
-                }
-              }
-              r = JobResult();  // the tile's pixels are written: free them
-              ++done;
-              if (progress) progress(done, total);
-            });
-        // After the filters are built: the workers read the copies of the bodies in them.
-        tiling::TsanRelease(&start);
-        tbb::parallel_pipeline(static_cast<size_t>(2 * threads), filters);
-      });
-    } catch (...) {
-      joined();
-      throw;
-    }
-    joined();
+    const UtmTransform utm(plan.epsg);
+    WriteTruthSample(plan, utm);
+    SceneFiles files(plan, utm);
+    RenderAndWrite(plan, SceneJobs(plan), files, progress);
     WriteSceneJson(o.out_dir + "/scene.json", plan);
     return Status::Ok();
   } catch (const std::exception& e) {
