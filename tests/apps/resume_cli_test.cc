@@ -31,11 +31,11 @@ namespace {
 namespace fs = std::filesystem;
 
 // Starts `sat2dsm ARGS` (split at spaces; output discarded) and SIGKILLs it `extra` after the
-// journal `journal` first grows past its size at the start (a tile finished in this run), so the
-// kill lands inside the tile loop; with no journal, `extra` after the start. Returns true when the
-// kill ended it (false: it finished first).
+// journal `journal` has grown past its size at the start `records` times (each growth is a tile
+// finished in this run: one write(2) per record), so the kill lands inside the tile loop; with no
+// journal, `extra` after the start. Returns true when the kill ended it (false: it finished first).
 bool RunAndKill(const std::string& args, const std::string& journal,
-                std::chrono::microseconds extra) {
+                std::chrono::microseconds extra, int records = 1) {
   std::vector<std::string> words = {SAT2DSM_BINARY};
   std::istringstream in(args);
   for (std::string w; in >> w;) words.push_back(w);
@@ -61,7 +61,11 @@ bool RunAndKill(const std::string& args, const std::string& journal,
       if (std::getline(f, header) && !f.eof()) after = header.size() + 1;
       continue;
     }
-    if (fs::exists(journal, ec) && fs::file_size(journal, ec) > after && !ec) break;
+    const uintmax_t size = fs::exists(journal, ec) ? fs::file_size(journal, ec) : 0;
+    if (!ec && size > after) {
+      if (--records <= 0) break;
+      after = size;
+    }
     std::this_thread::sleep_for(std::chrono::microseconds(500));
   }
   const auto deadline = std::chrono::steady_clock::now() + extra;
@@ -136,15 +140,18 @@ TEST(ResumeCli, DsmKilledOnceResumesBitIdentical) {
   testing::CommandResult r = testing::RunCli(base + " --threads 1 --out " + ref);
   ASSERT_EQ(r.exit_code, 0) << r.out;
   const std::string journal = out + ".partial.tiles";
+  // Killed 300 ms after its second journaled tile (not after a fixed time: a tile takes 40 ms in
+  // release, over 1 s under TSan on a loaded machine).
   EXPECT_TRUE(
-      RunAndKill(base + " --threads 2 --out " + out, journal, std::chrono::milliseconds(300)));
+      RunAndKill(base + " --threads 2 --out " + out, journal, std::chrono::milliseconds(300), 2));
   ASSERT_FALSE(fs::exists(out));
   r = testing::RunCli(base + " --threads 2 --resume --out " + out);
   ASSERT_EQ(r.exit_code, 0) << r.out;
   const nlohmann::json j = Report(dir / "out.report.json");
   // 200 x 200 cells in 32-px tiles: 49 tiles.
   EXPECT_EQ(j["tiles"].get<int>(), 49);
-  // 300 ms after its first tile: several tiles of about 40 ms on 2 threads, far from all 49.
+  // At least the two journaled tiles; 300 ms later, several more of about 40 ms on 2 threads
+  // (release), far from all 49.
   EXPECT_GE(j["tiles_skipped"].get<int>(), 2) << j.dump();
   EXPECT_LT(j["tiles_skipped"].get<int>(), 49) << j.dump();
   EXPECT_EQ(j["tiles_resumed"].get<int>() + j["tiles_skipped"].get<int>(), 49);
