@@ -62,10 +62,6 @@ void RegisterFuseCommand(CLI::App& app, CommandContext& ctx) {
                   "adaptive: where a cell has 2+ heights of its own, its window's heights farther "
                   "than this from their median are left out, metres (0: off, the seed's window)")
       ->capture_default_str();
-  sub->add_option("--min-own-count", ad.min_own_count,
-                  "adaptive: a cell with fewer values of its own is no data instead of taking its "
-                  "window's median (0: off, the seed's window)")
-      ->capture_default_str();
   AddEngineOptions(sub, a->engine);
   sub->add_option("--report", a->o.report, "run report JSON (default: <out stem>.report.json)");
 

@@ -82,9 +82,6 @@ void DeclareRunKeys(core::ConfigSchema& s, RunConfig& c) {
   s.Add("fusion.height_guard_m", &o.adaptive.height_guard_m,
         "adaptive: where a cell has 2+ heights of its own, its window's heights farther than "
         "this from their median are left out, metres (0: off, the seed's window)");
-  s.Add("fusion.min_own_count", &o.adaptive.min_own_count,
-        "adaptive: a cell with fewer heights of its own is left to the hole fill instead of "
-        "taking its window's median (0: off, the seed's window)");
   s.Add("fusion.fill_radius", &o.fill_radius,
         "hole fill after fusion, cells (0: off; filled cells have count 0)");
   s.Add("lidar_sample", &o.lidar_sample, "small LiDAR DSM: learned ranking and registration");

@@ -44,8 +44,6 @@ fusion:
   min_count: 1
   # adaptive: where a cell has 2+ heights of its own, its window's heights farther than this from their median are left out, metres (0: off, the seed's window)
   height_guard_m: 0
-  # adaptive: a cell with fewer heights of its own is left to the hole fill instead of taking its window's median (0: off, the seed's window)
-  min_own_count: 0
   # hole fill after fusion, cells (0: off; filled cells have count 0)
   fill_radius: 3
 # small LiDAR DSM: learned ranking and registration

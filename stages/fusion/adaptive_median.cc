@@ -155,10 +155,6 @@ void FuseRows(const Kernel& k, core::Raster<float>& out, core::Raster<float>* co
     for (int64_t x = 0; x < w.width; ++x) {
       const int64_t j0 = (y + o.radius) * k.region_width + (x + o.radius);
       if (cnt) cnt[x] = counts[j0];
-      if (counts[j0] < o.min_own_count) {
-        dst[x] = kNan;
-        continue;
-      }
       std::copy_n(heights + j0 * stride, stride, cand);
       size_t n = counts[j0];  // x0 is always in AW
       const double* g0 = g + j0 * bands;
@@ -224,9 +220,6 @@ core::Status AdaptiveMedianOptions::Validate() const {
   if (min_count < 1)
     return core::Status::Failure("--min-count " + std::to_string(min_count) +
                                  ": give at least 1 candidate height");
-  if (min_own_count < 0)
-    return core::Status::Failure("--min-own-count " + std::to_string(min_own_count) +
-                                 ": give 0 (off) or more heights of the cell's own");
   if (!(height_guard_m >= 0) || !std::isfinite(height_guard_m))
     return core::Status::Failure(
         fmt::format("--height-guard {:g}: give metres >= 0 (0: off, the seed's window as written)",

@@ -33,10 +33,6 @@ struct AdaptiveMedianOptions {
   // its own keeps the whole AW (there the window is what corrects a lone blunder), and so does
   // a cell where no height is that close to its median (two own heights far apart).
   double height_guard_m = 0;
-  // Heights a cell needs of its own (not in the seed; 0 = off): a cell with fewer is no data,
-  // left to the hole fill after the fusion, instead of taking the window's median (beside a
-  // tower, the cells no pair saw are the occluded ground, and the window holds the roof).
-  int min_own_count = 0;
 
   core::Status Validate() const;  // messages name the CLI option (--fusion-radius, --sigma-s, ...)
 };
@@ -50,8 +46,7 @@ struct AdaptiveMedianOptions {
 // (|I(x) - I(x0)|^2 summed over the C bands in order, in double); AW = {x in the (2r+1)^2 window :
 // W(x) > gamma}, x0 always in AW; the fused height is MedianOf the finite heights of ALL K layers
 // at the cells of AW (with height_guard_m > 0 and 2 or more heights at x0: only those within
-// height_guard_m of the median of x0's heights); NaN when fewer than min_count, or when x0 has
-// fewer than min_own_count heights of its own. Bit-equal to
+// height_guard_m of the median of x0's heights); NaN when fewer than min_count. Bit-equal to
 // evaluating that W with std::exp at every window cell (the kernel compares squared guide
 // differences against per-offset thresholds and evaluates exp only within 1e-9 of a threshold).
 // `count` (optional, same window as out): number of layers with a finite value at x0 itself.

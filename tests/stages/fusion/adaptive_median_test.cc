@@ -67,9 +67,7 @@ core::Raster<float> BruteForce(const std::vector<core::Raster<float>>& layers,
             near.push_back(h);
         if (!near.empty()) v = near;
       }
-      r(x0 - out.x0, y0 - out.y0) = static_cast<int>(own.size()) < o.min_own_count
-                                        ? std::numeric_limits<float>::quiet_NaN()
-                                        : ReferenceMedian(v, o.min_count);
+      r(x0 - out.x0, y0 - out.y0) = ReferenceMedian(v, o.min_count);
     }
   return r;
 }
@@ -170,8 +168,8 @@ TEST(AdaptiveMedian, BitEqualToBruteForce) {
 
 // The height guard against the brute force: guards of 0.05 / 0.2 / 1 m over the random layers
 // (heights spread over metres, 15 % NaN, so cells with 0, 1 and 2+ own heights all occur), radii
-// 2 and 3, C = 1 and 3, min_own_count 0 and 2; and the guard changes a real share of the cells.
-TEST(AdaptiveMedian, HeightGuardAndOwnCountBitEqualToBruteForce) {
+// 2 and 3, C = 1 and 3; and the guard changes a real share of the cells.
+TEST(AdaptiveMedian, HeightGuardBitEqualToBruteForce) {
   const core::Window l{5, 9, 37, 31};
   int64_t cells = 0, changed = 0;
   for (int bands : {1, 3}) {
@@ -184,7 +182,6 @@ TEST(AdaptiveMedian, HeightGuardAndOwnCountBitEqualToBruteForce) {
           AdaptiveMedianOptions o;
           o.radius = radius;
           o.min_count = min_count;
-          o.min_own_count = min_count - 1;  // 0 (off) and 2
           AdaptiveMedianOptions plain = o;
           o.height_guard_m = guard;
           ASSERT_TRUE(o.Validate().ok());
@@ -354,8 +351,6 @@ TEST(AdaptiveMedian, OptionErrorsNameTheOption) {
   EXPECT_EQ(message([](auto& o) { o.gamma = 0; }),
             "--gamma 0: give a weight threshold > 0 (the paper's 0.5; >= 1 keeps the "
             "centre cell only)");
-  EXPECT_EQ(message([](auto& o) { o.min_own_count = -1; }),
-            "--min-own-count -1: give 0 (off) or more heights of the cell's own");
   EXPECT_EQ(message([](auto& o) { o.height_guard_m = -1; }),
             "--height-guard -1: give metres >= 0 (0: off, the seed's window as written)");
   EXPECT_TRUE(AdaptiveMedianOptions{}.Validate().ok());
