@@ -39,7 +39,6 @@ struct Buffers {
   std::vector<float> heights;  // `stride` per packed cell, the finite ones first
   std::vector<double> guide;   // C per packed cell (double: eq. 2's arithmetic), NaN outside L
   std::vector<float> candidates;
-  std::vector<float> centre;  // x0's own heights, for the height guard's median
   std::vector<Offset> offsets;
 };
 const char kScratchOwner = 0;
@@ -115,12 +114,12 @@ double GuideDistance2(const double* a, const double* b, size_t bands) {
 }
 
 // The height guard (AdaptiveMedianOptions::height_guard_m): keeps, in place, the candidates within
-// `guard` metres of the median of the first `own` ones (x0's heights; `centre` holds their copy,
-// since MedianOf reorders); returns how many are kept. None that close (two own heights farther
-// apart than twice the guard, and nothing between them): all n are kept, the unguarded AW.
-size_t GuardHeights(double guard, size_t own, size_t n, float* cand, float* centre) {
-  std::copy_n(cand, own, centre);
-  const double m0 = MedianOf(std::span<float>(centre, own));
+// `guard` metres of the median of the first `own` ones (x0's heights; MedianOf reorders them
+// among themselves, which changes neither that median nor the candidates' median after);
+// returns how many are kept. None that close (two own heights farther apart than twice the
+// guard, and nothing between them): all n are kept, the unguarded AW.
+size_t GuardHeights(double guard, size_t own, size_t n, float* cand) {
+  const double m0 = MedianOf(std::span<float>(cand, own));
   size_t kept = 0;
   for (size_t i = 0; i < n; ++i) kept += std::abs(cand[i] - m0) <= guard ? 1 : 0;
   if (kept == 0) return n;
@@ -141,7 +140,6 @@ void FuseRows(const Kernel& k, core::Raster<float>& out, core::Raster<float>* co
   // `stride` slack: every window cell copies all its slots (whole 32-byte blocks, no branch) and
   // advances by its finite count only when it is in AW.
   b.candidates.resize(b.stride * (b.offsets.size() + 1));
-  b.centre.resize(b.stride);
   const double two_c2 = 2 * o.sigma_c * o.sigma_c;
   const float* heights = b.heights.data();
   const uint8_t* counts = b.count.data();
@@ -172,7 +170,7 @@ void FuseRows(const Kernel& k, core::Raster<float>& out, core::Raster<float>* co
         n += in ? counts[j] : 0;
       }
       if (o.height_guard_m > 0 && counts[j0] >= 2)
-        n = GuardHeights(o.height_guard_m, counts[j0], n, cand, b.centre.data());
+        n = GuardHeights(o.height_guard_m, counts[j0], n, cand);
       const float z =
           static_cast<int>(n) >= o.min_count ? MedianOf(std::span<float>(cand, n), hint) : kNan;
       dst[x] = z;
