@@ -949,12 +949,13 @@ core::Result<RunResult> RunMultiView(const RunOptions& o, const tiling::EngineOp
   t0 = std::chrono::steady_clock::now();
   if (core::Status s = WriteOrthoPhase(o, eo, f, *dense, dsm_hash, res); !s.ok()) return s;
   res.phase_seconds["ortho"] = Since(t0);
-  std::error_code ec;
-  if (!o.keep_pair_dsms) fs::remove_all(f.work, ec);  // sample DSMs, relative orientation
   if (o.keep_pair_dsms) {
     t0 = std::chrono::steady_clock::now();
     if (core::Status s = WritePairDsms(o, eo, f, p); !s.ok()) return s;
     res.phase_seconds["pair_dsms"] = Since(t0);
+  } else {
+    std::error_code ec;
+    fs::remove_all(f.work, ec);  // sample DSMs, relative orientation
   }
 
   // Accuracy against the truth.
