@@ -84,6 +84,9 @@ void DeclareRunKeys(core::ConfigSchema& s, RunConfig& c) {
         "this from their median are left out, metres (0: off, the seed's window)");
   s.Add("fusion.fill_radius", &o.fill_radius,
         "hole fill after fusion, cells (0: off; filled cells have count 0)");
+  s.Add("fusion.fill_max_step_m", &o.fill_max_step_m,
+        "the fill interpolates only between sides this close, metres (0: across steps too)",
+        AtLeast(0));
   s.Add("lidar_sample", &o.lidar_sample, "small LiDAR DSM: learned ranking and registration");
   s.Add("reference_dsm", &o.reference_dsm, "reference DSM the tie points are registered to");
   s.Add("truth", &o.truth, "truth DSM: the accuracy goes into report.json and the last line");
@@ -120,6 +123,11 @@ void DeclareRunKeys(core::ConfigSchema& s, RunConfig& c) {
         [](int v) { return v >= 0 ? "" : std::string("must be 0 or more"); });
   s.Add("matching.edge_both_sides", &c.edge_both_sides,
         "matching.edge_band_px on both sides of a step (false: the occluded side only)");
+  s.Add("matching.speckle_window", &o.pair.sgm.speckle_window,
+        "largest disparity blob removed as a speckle, epipolar pixels (0: off)",
+        [](int v) { return v >= 0 ? "" : std::string("must be 0 or more"); });
+  s.Add("matching.p1", &o.pair.sgm.p1, "SGM penalty of a 1-pixel disparity change, census bits");
+  s.Add("matching.p2", &o.pair.sgm.p2, "SGM penalty of a larger jump, census bits");
   s.Add("matching.cell_spread_m", &o.pair.cell_spread_m,
         "points spreading more than this in a cell take their upper quantile (0: median)",
         AtLeast(0));

@@ -46,6 +46,8 @@ fusion:
   height_guard_m: 0
   # hole fill after fusion, cells (0: off; filled cells have count 0)
   fill_radius: 3
+  # the fill interpolates only between sides this close, metres (0: across steps too)
+  fill_max_step_m: 1
 # small LiDAR DSM: learned ranking and registration
 lidar_sample: ""
 # reference DSM the tie points are registered to
@@ -87,6 +89,12 @@ matching:
   edge_band_px: 0
   # matching.edge_band_px on both sides of a step (false: the occluded side only)
   edge_both_sides: false
+  # largest disparity blob removed as a speckle, epipolar pixels (0: off)
+  speckle_window: 100
+  # SGM penalty of a 1-pixel disparity change, census bits
+  p1: 10
+  # SGM penalty of a larger jump, census bits
+  p2: 120
   # points spreading more than this in a cell take their upper quantile (0: median)
   cell_spread_m: 2
 engine:

@@ -1208,10 +1208,10 @@ void HoleFillStage::Process(const core::Raster<float>& in, core::Raster<float>& 
           for (int k = 1; k <= radius_ && kb == 0; ++k)
             if (float s = at(x - k * d[0], y - k * d[1]); !std::isnan(s)) kb = k, b = s;
           if (ka == 0 || kb == 0) continue;
-          // Across a step the hole is the lower side's (occluded or fattened ground).
-          const bool step = step_m_ > 0 && std::abs(a - b) > step_m_;
-          best = std::min(best,
-                          step ? std::min(a, b) : (a * kb + b * ka) / static_cast<float>(ka + kb));
+          // Across a step the hole's surface is unknown (which side reaches how far is not
+          // in the data): this direction says nothing.
+          if (step_m_ > 0 && std::abs(a - b) > step_m_) continue;
+          best = std::min(best, (a * kb + b * ka) / static_cast<float>(ka + kb));
         }
         if (std::isfinite(best)) v = best;
       }

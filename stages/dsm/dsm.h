@@ -64,9 +64,10 @@ struct DsmOptions {
   // column or diagonal within this many cells (linear interpolation, lowest of the directions:
   // holes are mostly occluded ground). 0 disables the fill.
   int fill_radius = 3;
-  // A hole between two cells whose heights differ by more than this (metres) is a step (a wall
-  // with the occluded or removed strip beside it): it is filled with the LOWER side's height,
-  // never with a ramp toward the roof. 0 interpolates across steps too.
+  // A direction whose two sides differ by more than this (metres) crosses a step (a wall with
+  // the occluded or removed strip beside it, a tree no pair matched): it gives the hole no
+  // value, and a hole every direction of which crosses a step stays empty. 0 interpolates
+  // across steps too.
   double fill_step_m = 0;
   // Foreground fattening at walls (discontinuity.h): disparities within `edge_band_px` epipolar
   // pixels of a step down by more than `edge_step_m` metres are removed before triangulation
@@ -268,7 +269,8 @@ void RasterizeCells(std::vector<std::pair<int64_t, float>>& cells, double spread
 // Fills small holes (see DsmOptions::fill_radius); a grid stage, so the tile halo follows.
 class HoleFillStage : public tiling::GridStage {
  public:
-  // `step_m`: see DsmOptions::fill_step_m (0 = interpolate across steps).
+  // `step_m`: see DsmOptions::fill_step_m (0 = interpolate across steps; otherwise steps are
+  // not bridged).
   HoleFillStage(int radius, core::Window grid, double step_m = 0)
       : radius_(radius), grid_(grid), step_m_(step_m) {}
   std::string name() const override { return "hole_fill"; }

@@ -553,7 +553,7 @@ FusionTail::FusionTail(const RunOptions& o, const RunPlan& p, GuideView guide)
     : fusion(o.fusion, o.adaptive, p.grid, std::move(guide), p.h_min, p.h_max) {
   if (o.fill_radius > 0)
     fill = std::make_unique<dsm::HoleFillStage>(o.fill_radius, p.grid.full_window(),
-                                                o.pair.fill_step_m);
+                                                o.fill_max_step_m);
 }
 
 void FusionTail::Attach(tiling::Pipeline& pipeline) const {
@@ -669,7 +669,8 @@ nlohmann::json ReportJson(const RunOptions& o, bool learned,
                  {"sigma_c", o.adaptive.sigma_c},
                  {"gamma", o.adaptive.gamma},
                  {"min_count", o.adaptive.min_count},
-                 {"fill_radius_cells", o.fill_radius}};
+                 {"fill_radius_cells", o.fill_radius},
+                 {"fill_max_step_m", o.fill_max_step_m}};
   j["orientation"] = {{"tie_point_seconds", oriented.tie_point_seconds},
                       {"adjustment_seconds", oriented.adjustment_seconds},
                       {"pairs_matched", oriented.pairs.size()}};
@@ -731,6 +732,8 @@ core::Status RunOptions::Validate() const {
     return core::Status::Failure("matching: " + s.message());
   if (fill_radius < 0 || fill_radius > 32)
     return core::Status::Failure("--fill-radius must be 0..32 cells");
+  if (!(fill_max_step_m >= 0))
+    return core::Status::Failure("fusion.fill_max_step_m must be 0 or more metres");
   if (height_range && !((*height_range)[1] > (*height_range)[0]))
     return core::Status::Failure("--height-range HMIN HMAX: needs HMIN < HMAX (metres)");
   if (!(height_percentile >= 0 && height_percentile < 50) || !(height_margin_m >= 0) ||

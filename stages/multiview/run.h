@@ -65,7 +65,10 @@ struct RunOptions {
   int registration_pairs = 5;
   fusion::FusionMethod fusion = fusion::FusionMethod::kAdaptive;
   fusion::AdaptiveMedianOptions adaptive;
-  int fill_radius = 3;        // hole fill after fusion (cells; 0 = off); filled cells have count 0
+  int fill_radius = 3;  // hole fill after fusion (cells; 0 = off); filled cells have count 0
+  // The fill interpolates only between sides within this many metres of each other (a hole
+  // across a wall or a tree crown no pair matched stays empty); 0 = across steps too.
+  double fill_max_step_m = 1;
   std::string lidar_sample;   // small LiDAR DSM: learned ranking + registration
   std::string reference_dsm;  // reference DSM: registration of the tie points (no sample)
   std::string truth;          // full truth DSM: the accuracy goes into the report

@@ -127,12 +127,13 @@ TEST(ExperimentCli, PerKDsmsAreTheRunsOfThoseK) {
     EXPECT_DOUBLE_EQ(row["within_1m"].get<double>(), acc["completeness_1m"].get<double>());
   }
 
-  // Against the simulator's truth: K = 2 adaptive is the README's main job (rmse 1.161 m,
-  // nmad 0.316 m, 82.1% within 1 m); K = 1 median is the best pair alone (measured 1.053 m,
-  // 0.349 m). The adaptive median is below the median in NMAD at both K (measured 0.306 vs
-  // 0.349 m at K = 1, 0.316 vs 0.361 m at K = 2); on this scene the second pair does not lower
-  // the RMSE (1.129 m median at K = 2). Before run's confidence filter near steps: 1.433 /
-  // 0.329 m / 84.0% and 1.399 / 0.376 m.
+  // Against the simulator's truth: K = 2 adaptive is the README's main job (rmse 1.041 m,
+  // nmad 0.296 m, 81.9% within 1 m); K = 1 median is the best pair alone (measured 0.913 m,
+  // 0.346 m). The adaptive median is below the median in NMAD at both K (measured 0.292 vs
+  // 0.346 m at K = 1, 0.296 vs 0.354 m at K = 2); on this scene the second pair does not lower
+  // the RMSE (0.991 m median at K = 2). With the fill across steps (fusion.fill_max_step_m 0)
+  // 1.161 / 0.316 m / 82.1% and 1.053 / 0.349 m; before run's confidence filter near steps
+  // 1.433 / 0.329 m / 84.0% and 1.399 / 0.376 m.
   const nlohmann::json t = ReadJson(study + "/table.json");
   for (const nlohmann::json& row : t["rows"])
     std::printf("K = %d %s %s: rmse %.3f nmad %.3f within 1 m %.1f%%\n", row["k"].get<int>(),
@@ -140,11 +141,11 @@ TEST(ExperimentCli, PerKDsmsAreTheRunsOfThoseK) {
                 row["selection"].get<std::string>().c_str(), row["rmse_m"].get<double>(),
                 row["nmad_m"].get<double>(), 100 * row["within_1m"].get<double>());
   const nlohmann::json& k2 = Row(t, 2, "adaptive", "learned");
-  EXPECT_NEAR(k2["rmse_m"].get<double>(), 1.161, 0.05);
-  EXPECT_NEAR(k2["nmad_m"].get<double>(), 0.316, 0.03);
-  EXPECT_NEAR(k2["within_1m"].get<double>(), 0.821, 0.01);
-  EXPECT_NEAR(Row(t, 1, "median", "learned")["rmse_m"].get<double>(), 1.053, 0.05);
-  EXPECT_NEAR(Row(t, 1, "median", "learned")["nmad_m"].get<double>(), 0.349, 0.03);
+  EXPECT_NEAR(k2["rmse_m"].get<double>(), 1.041, 0.05);
+  EXPECT_NEAR(k2["nmad_m"].get<double>(), 0.296, 0.03);
+  EXPECT_NEAR(k2["within_1m"].get<double>(), 0.819, 0.01);
+  EXPECT_NEAR(Row(t, 1, "median", "learned")["rmse_m"].get<double>(), 0.913, 0.05);
+  EXPECT_NEAR(Row(t, 1, "median", "learned")["nmad_m"].get<double>(), 0.346, 0.03);
   for (const int k : {1, 2})
     EXPECT_LT(Row(t, k, "adaptive", "learned")["nmad_m"].get<double>() + 0.03,
               Row(t, k, "median", "learned")["nmad_m"].get<double>())
@@ -152,13 +153,13 @@ TEST(ExperimentCli, PerKDsmsAreTheRunsOfThoseK) {
   EXPECT_EQ(k2["pairs"].size(), 2u);
 
   ExpectCommonCellsAsEvalsErrorMaps(s, study, out.path(), t);
-  // On those cells the second pair lowers the RMSE of the adaptive fusion, run's default
-  // (measured 1.062 -> 1.033 m over 139 580 cells, 87.2% of the truth), while the RMSE of all
-  // cells rises with the 3 points of completeness K = 2 adds. The median's gain (1.023 -> 0.994
-  // m in the release build) is not asserted: in the asan preset's build (other float
-  // contraction, so slightly other disparities) it is a loss (0.998 -> 1.012 m).
-  EXPECT_LT(Row(t, 2, "adaptive", "learned")["rmse_common_m"].get<double>() + 0.02,
-            Row(t, 1, "adaptive", "learned")["rmse_common_m"].get<double>());
+  // On those cells the second pair does not lower the RMSE of the adaptive fusion, run's
+  // default, on this 2-pair scene: measured 0.794 -> 0.805 m. (When the fill bridged steps the
+  // common cells held more of the hard ones, and it did: 1.062 -> 1.033 m.) Bounds 0.03 m: the
+  // asan preset's build (other float contraction, so slightly other disparities) moves these
+  // figures by about 0.015 m.
+  EXPECT_NEAR(Row(t, 1, "adaptive", "learned")["rmse_common_m"].get<double>(), 0.794, 0.03);
+  EXPECT_NEAR(Row(t, 2, "adaptive", "learned")["rmse_common_m"].get<double>(), 0.805, 0.03);
 
   // figure5.svg: one line per (fusion, selection), 2 points each; report.html: the figure, the
   // table (8 rows) and the run sections of the best DSM (the lowest RMSE: K = 1 median).

@@ -10,6 +10,9 @@
 #include <filesystem>
 #include <fstream>
 #include <nlohmann/json.hpp>
+#include <sstream>
+#include <string>
+#include <vector>
 
 #include "core/gdal_io.h"
 #include "stages/evaluation/dem_grid.h"
@@ -101,16 +104,18 @@ TEST(RunCli, SimulatedSceneAgainstTheTruth) {
       "adaptive: rmse %.3f nmad %.3f <1m %.1f%%; median: rmse %.3f nmad %.3f <1m %.1f%%; "
       "heuristic ranking: rmse %.3f\n",
       a.rmse, a.nmad, 100 * a.completeness_1, m.rmse, m.nmad, 100 * m.completeness_1, h.rmse);
-  // Measured: adaptive rmse 1.161 m, nmad 0.316 m, 82.1% within 1 m; median 1.129 / 0.361 m,
-  // 81.2% (before run's confidence filter near steps: 1.433 / 0.329 m / 84.0% and 1.445 /
-  // 0.381 m / 82.8%). Margins: 0.09 m on the RMSE, 0.04 m on the NMAD, 2 points.
-  EXPECT_LT(a.rmse, 1.25);
-  EXPECT_LT(a.nmad, 0.36);
+  // Measured: adaptive rmse 1.041 m, nmad 0.296 m, 81.9% within 1 m; median 0.991 / 0.354 m,
+  // 80.8% (with the fill across steps, fusion.fill_max_step_m 0: 1.161 / 0.316 m / 82.1% and
+  // 1.129 / 0.361 m / 81.2%; before run's confidence filter near steps: 1.433 / 0.329 m /
+  // 84.0% and 1.445 / 0.381 m / 82.8%). Margins: 0.09 m on the RMSE, 0.04 m on the NMAD, 2
+  // points.
+  EXPECT_LT(a.rmse, 1.13);
+  EXPECT_LT(a.nmad, 0.34);
   EXPECT_GT(a.completeness_1, 0.80);
   EXPECT_LT(a.nmad, m.nmad - 0.02);  // the adaptive median's smoothness
-  // In RMSE the adaptive median is 0.032 m above the median on this 2-pair scene (where two
-  // values meet, the median is their mean; region1 and region2 at K = 5 have it below: README).
-  EXPECT_LT(a.rmse, m.rmse + 0.05);
+  // In RMSE the adaptive median is 0.050 m above the median on this 2-pair scene (where two
+  // values meet, the median is their mean; region1 at K = 5 has it below: README).
+  EXPECT_LT(a.rmse, m.rmse + 0.07);
   EXPECT_GE(a.completeness_1, m.completeness_1);
   EXPECT_LE(a.rmse, h.rmse + 0.01);  // learned no worse than heuristic
 }
@@ -195,12 +200,13 @@ TEST(RunCli, PleiadesTripletAgainstThePeer) {
   const double ours = valid(run + "/dsm.tif"), theirs = valid(peer);
   std::printf("median |ours - peer| %.3f m over %zu cells; valid %.2f%% (peer %.2f%%)\n",
               median_abs, dh.size(), 100 * ours, 100 * theirs);
-  // Measured: 0.360 m (0.357 m before run's confidence filter near steps; 0.616 m unregistered,
-  // where the median difference is -0.58 m): issue 15's 0.3 m is NOT met; bound 0.02 m above
-  // the measured value. Valid 99.19% against 57.96%: met.
-  EXPECT_LT(median_abs, 0.38);
+  // Measured: 0.358 m (0.360 m when the fill bridged steps, 0.357 m before run's confidence
+  // filter near steps; 0.616 m unregistered, where the median difference is -0.58 m): issue
+  // 15's 0.3 m is NOT met; bound 0.02 m above the measured value. Valid 97.25% against 57.96%:
+  // met (99.19% when the fill bridged steps, fusion.fill_max_step_m 0).
+  EXPECT_LT(median_abs, 0.378);
   EXPECT_GE(ours, theirs);
-  EXPECT_GT(ours, 0.99);
+  EXPECT_GT(ours, 0.965);
 }
 
 TEST(RunCli, OneAndTwoThreadsGiveTheSameDsm) {
@@ -313,6 +319,32 @@ TEST(RunCli, DefaultsFileIsTheEffectiveDefaultConfig) {
       " --set fusion.gamma=0.25");
   ASSERT_EQ(back.exit_code, 0) << back.out;
   EXPECT_NE(back.out.find("  gamma: 0.25\n"), std::string::npos) << back.out;
+}
+
+TEST(RunCli, ReadmeKeyTableIsTheHelpConfig) {
+  // The README's table of run keys carries --help-config's key, type and default columns, row
+  // for row and in its order (the README may add notes to a description, nothing else): a key
+  // or a default that changes without the README fails here.
+  const testing::CommandResult r = testing::RunCli("run --help-config");
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  auto columns = [](const std::string& row) {  // "| key | type | default |" of a table row
+    size_t bar = 0;
+    for (int k = 0; k < 3 && bar != std::string::npos; ++k) bar = row.find('|', bar + 1);
+    return bar == std::string::npos ? row : row.substr(0, bar + 1);
+  };
+  std::vector<std::string> help, readme;
+  std::istringstream hs(r.out);
+  for (std::string line; std::getline(hs, line);)
+    if (line.rfind("| `", 0) == 0) help.push_back(columns(line));
+  ASSERT_GT(help.size(), 40u);
+  std::ifstream f(testing::SourcePath("README.md"));
+  bool in_table = false;
+  for (std::string line; std::getline(f, line);) {
+    if (line.rfind(help.front(), 0) == 0) in_table = true;
+    if (in_table && line.rfind("| `", 0) != 0) break;
+    if (in_table) readme.push_back(columns(line));
+  }
+  EXPECT_EQ(readme, help);
 }
 
 }  // namespace

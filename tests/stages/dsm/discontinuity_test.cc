@@ -101,7 +101,7 @@ TEST(SteepDisparities, RemovesRampsSteeperThanTheLimit) {
   EXPECT_EQ(removed, 9);
 }
 
-TEST(HoleFill, StepsAreFilledWithTheLowerSide) {
+TEST(HoleFill, StepsAreNotBridged) {
   // Roof 10 m (x 0-4), hole (x 5-6), ground 0 m (x 7-11); one row, so only the row direction
   // sees both sides.
   const core::Raster<float> in = Row({10, 10, 10, 10, 10, kNan, kNan, 0, 0, 0, 0, 0});
@@ -111,9 +111,36 @@ TEST(HoleFill, StepsAreFilledWithTheLowerSide) {
   HoleFillStage(3, in.window(), 2.0).Process(in, step, scratch);
   EXPECT_NEAR(ramp(5, 0), 20.0f / 3, 1e-5);
   EXPECT_NEAR(ramp(6, 0), 10.0f / 3, 1e-5);
-  EXPECT_EQ(step(5, 0), 0.0f);
-  EXPECT_EQ(step(6, 0), 0.0f);
+  EXPECT_TRUE(std::isnan(step(5, 0)));
+  EXPECT_TRUE(std::isnan(step(6, 0)));
   EXPECT_EQ(step(4, 0), 10.0f);
+  EXPECT_EQ(step(7, 0), 0.0f);
+  // Sides 0.5 m apart are not a step at 2 m: the same linear interpolation as without the rule.
+  const core::Raster<float> gentle = Row({10, 10, kNan, kNan, 10.5f, 10.5f});
+  core::Raster<float> g(gentle.window());
+  HoleFillStage(3, gentle.window(), 2.0).Process(gentle, g, scratch);
+  EXPECT_NEAR(g(2, 0), 10.0f + 0.5f / 3, 1e-5);
+  EXPECT_NEAR(g(3, 0), 10.0f + 1.0f / 3, 1e-5);
+}
+
+TEST(HoleFill, AHoleTakesTheDirectionsThatCrossNoStep) {
+  // A hole at the centre of a 3 x 3 block on a roof's edge: its row runs from the roof (16 m,
+  // left) to the ground (0 m, right), its column along the roof (16 and 16.4 m). With the step
+  // rule only the column interpolates (16.2 m); without it the row's ramp (8 m) is the lowest.
+  core::Raster<float> in(core::Window{0, 0, 3, 3});
+  std::fill(in.values().begin(), in.values().end(), kNan);
+  in(0, 1) = 16;
+  in(2, 1) = 0;
+  in(1, 0) = 16;
+  in(1, 2) = 16.4f;
+  tiling::Scratch scratch;
+  core::Raster<float> rule(in.window()), ramp(in.window());
+  HoleFillStage(1, in.window(), 2.0).Process(in, rule, scratch);
+  HoleFillStage(1, in.window()).Process(in, ramp, scratch);
+  EXPECT_NEAR(rule(1, 1), 16.2f, 1e-5);
+  EXPECT_NEAR(ramp(1, 1), 8.0f, 1e-5);
+  // The corners see no pair of opposite sides: they stay empty.
+  EXPECT_TRUE(std::isnan(rule(0, 0)));
 }
 
 TEST(Ramps, RemovesValuesBetweenTheTwoSurfaces) {
