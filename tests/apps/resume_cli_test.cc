@@ -12,6 +12,7 @@
 #include <cstring>
 #include <filesystem>
 #include <fstream>
+#include <iterator>
 #include <nlohmann/json.hpp>
 #include <random>
 #include <sstream>
@@ -30,12 +31,13 @@ namespace {
 
 namespace fs = std::filesystem;
 
-// Starts `sat2dsm ARGS` (split at spaces; output discarded) and SIGKILLs it `extra` after the
-// journal `journal` has grown past its size at the start `records` times (each growth is a tile
-// finished in this run: one write(2) per record), so the kill lands inside the tile loop; with no
-// journal, `extra` after the start. Returns true when the kill ended it (false: it finished first).
-bool RunAndKill(const std::string& args, const std::string& journal,
-                std::chrono::microseconds extra, int records = 1) {
+// Starts `sat2dsm ARGS` (split at spaces; stdout and stderr to the file `log`) and SIGKILLs it
+// `extra` after the journal `journal` has grown past its size at the start `records` times (each
+// growth is a tile finished in this run: one write(2) per record), so the kill lands inside the
+// tile loop; with no journal, `extra` after the start. Returns true when the kill ended it (false:
+// it finished first).
+bool SpawnAndKill(const std::string& args, const std::string& journal,
+                  std::chrono::microseconds extra, int records, const std::string& log) {
   std::vector<std::string> words = {SAT2DSM_BINARY};
   std::istringstream in(args);
   for (std::string w; in >> w;) words.push_back(w);
@@ -46,8 +48,8 @@ bool RunAndKill(const std::string& args, const std::string& journal,
   const uintmax_t size0 = fs::exists(journal, ec) ? fs::file_size(journal, ec) : 0;
   posix_spawn_file_actions_t fa;
   posix_spawn_file_actions_init(&fa);
-  posix_spawn_file_actions_addopen(&fa, 1, "/dev/null", O_WRONLY, 0);
-  posix_spawn_file_actions_addopen(&fa, 2, "/dev/null", O_WRONLY, 0);
+  posix_spawn_file_actions_addopen(&fa, 1, log.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
+  posix_spawn_file_actions_adddup2(&fa, 1, 2);
   pid_t pid = 0;
   EXPECT_EQ(posix_spawn(&pid, argv[0], &fa, nullptr, argv.data(), environ), 0);
   posix_spawn_file_actions_destroy(&fa);
@@ -76,6 +78,22 @@ bool RunAndKill(const std::string& args, const std::string& journal,
   kill(pid, SIGKILL);
   waitpid(pid, &status, 0);
   return WIFSIGNALED(status) && WTERMSIG(status) == SIGKILL;
+}
+
+// SpawnAndKill, its output checked for a sanitizer report as RunCli checks a run's: the killed
+// runs do most of the work, so a report in them would otherwise pass unseen (the asan and tsan
+// presets' builds).
+bool RunAndKill(const std::string& args, const std::string& journal,
+                std::chrono::microseconds extra, int records = 1) {
+  testing::TempDir tmp;
+  const std::string log = tmp / "out.txt";
+  const bool killed = SpawnAndKill(args, journal, extra, records, log);
+  std::ifstream f(log);
+  const std::string out((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
+  EXPECT_FALSE(testing::HasSanitizerReport(out))
+      << "sanitizer report from: sat2dsm " << args << (killed ? " (killed)" : "") << "\n"
+      << out;
+  return killed;
 }
 
 nlohmann::json Report(const std::string& path) {
