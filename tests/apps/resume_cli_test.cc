@@ -31,11 +31,38 @@ namespace {
 
 namespace fs = std::filesystem;
 
+// Whole records in the tile journal `journal` (0 when absent): those whose bytes are all written.
+// A record is one write(2), but the file grows page by page while it is copied, so a size that
+// has grown is only a record begun (a kill then tears it and the resume drops it). The layout is
+// tiling/tile_journal.cc's: the header line, then per record a 24-byte RecordHeader {uint32
+// magic, uint32 layers, int64 tile, uint64 checksum}, `layers` uint32 compressed sizes, the
+// payloads. A resumed run cuts a torn tail off and appends there, so counting from the start stays
+// right across runs.
+int WholeRecords(const std::string& journal) {
+  std::error_code ec;
+  const uintmax_t size = fs::exists(journal, ec) ? fs::file_size(journal, ec) : 0;
+  std::ifstream f(journal, std::ios::binary);
+  std::string header;
+  if (ec || !std::getline(f, header) || f.eof()) return 0;
+  int n = 0;
+  for (uintmax_t at = header.size() + 1;; ++n) {
+    uint32_t head[6];  // magic, layers, tile (2 words), checksum (2 words)
+    f.seekg(static_cast<std::streamoff>(at));
+    if (!f.read(reinterpret_cast<char*>(head), sizeof head) || head[1] > 16) return n;
+    std::vector<uint32_t> sizes(head[1]);
+    if (!f.read(reinterpret_cast<char*>(sizes.data()),
+                static_cast<std::streamsize>(sizes.size() * sizeof(uint32_t))))
+      return n;
+    at += sizeof head + sizes.size() * sizeof(uint32_t);
+    for (const uint32_t b : sizes) at += b;
+    if (at > size) return n;
+  }
+}
+
 // Starts `sat2dsm ARGS` (split at spaces; stdout and stderr to the file `log`) and SIGKILLs it
-// `extra` after the journal `journal` has grown past its size at the start `records` times (each
-// growth is a tile finished in this run: one write(2) per record), so the kill lands inside the
-// tile loop; with no journal, `extra` after the start. Returns true when the kill ended it (false:
-// it finished first).
+// `extra` after the journal `journal` holds `records` more whole records (tiles finished in this
+// run) than at the start, so the kill lands inside the tile loop; with no journal, `extra` after
+// the start. Returns true when the kill ended it (false: it finished first).
 bool SpawnAndKill(const std::string& args, const std::string& journal,
                   std::chrono::microseconds extra, int records, const std::string& log) {
   std::vector<std::string> words = {SAT2DSM_BINARY};
@@ -44,8 +71,7 @@ bool SpawnAndKill(const std::string& args, const std::string& journal,
   std::vector<char*> argv;
   for (std::string& w : words) argv.push_back(w.data());
   argv.push_back(nullptr);
-  std::error_code ec;
-  const uintmax_t size0 = fs::exists(journal, ec) ? fs::file_size(journal, ec) : 0;
+  const int records0 = journal.empty() ? 0 : WholeRecords(journal);
   posix_spawn_file_actions_t fa;
   posix_spawn_file_actions_init(&fa);
   posix_spawn_file_actions_addopen(&fa, 1, log.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
@@ -54,20 +80,9 @@ bool SpawnAndKill(const std::string& args, const std::string& journal,
   EXPECT_EQ(posix_spawn(&pid, argv[0], &fa, nullptr, argv.data(), environ), 0);
   posix_spawn_file_actions_destroy(&fa);
   int status = 0;
-  for (uintmax_t after = size0;
-       !journal.empty();) {  // until a tile of this run is journaled (or the run ends)
+  // Until this run's tiles are journaled (or the run ends).
+  while (!journal.empty() && WholeRecords(journal) < records0 + records) {
     if (waitpid(pid, &status, WNOHANG) == pid) return false;
-    if (after == 0) {  // a new journal: the first record follows its header line
-      std::ifstream f(journal);
-      std::string header;
-      if (std::getline(f, header) && !f.eof()) after = header.size() + 1;
-      continue;
-    }
-    const uintmax_t size = fs::exists(journal, ec) ? fs::file_size(journal, ec) : 0;
-    if (!ec && size > after) {
-      if (--records <= 0) break;
-      after = size;
-    }
     std::this_thread::sleep_for(std::chrono::microseconds(500));
   }
   const auto deadline = std::chrono::steady_clock::now() + extra;
