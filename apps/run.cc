@@ -28,6 +28,10 @@ std::function<std::string(double)> AtLeast(double lo) {
   return [lo](double v) { return v >= lo ? "" : fmt::format("must be >= {}", lo); };
 }
 
+std::function<std::string(int)> AtLeastCount(int lo) {
+  return [lo](int v) { return v >= lo ? "" : fmt::format("must be {} or more", lo); };
+}
+
 std::function<std::string(int)> OddCensus() {
   return [](int v) { return v >= 1 && v % 2 == 1 ? "" : std::string("must be odd and >= 1"); };
 }
@@ -53,8 +57,7 @@ void DeclareRunKeys(core::ConfigSchema& s, RunConfig& c) {
   s.Add("aoi.epsg", &o.epsg, "EPSG code of the output grid (0: the UTM zone of the AOI)");
   s.Add("resolution", &o.resolution, "metres per output cell (0: the images' median GSD)",
         AtLeast(0));
-  s.Add("pairs.count", &o.selection.pairs, "K: pairs fused",
-        [](int v) { return v >= 1 ? "" : std::string("must be 1 or more"); });
+  s.Add("pairs.count", &o.selection.pairs, "K: pairs fused", AtLeastCount(1));
   s.Add("pairs.angle_range", &c.angle_range,
         "intersection angle filter, degrees (the seed's 10 30)", 2);
   s.Add("pairs.min_aoi_overlap", &o.selection.min_aoi_overlap,
@@ -68,10 +71,10 @@ void DeclareRunKeys(core::ConfigSchema& s, RunConfig& c) {
   s.Add("pairs.oriented_candidates", &o.oriented_candidates,
         "at least this many of the heuristic's best candidates are tied by the orientation "
         "(0: pairs.count, or pairs.ranked_candidates with the learned ranking)",
-        [](int v) { return v >= 0 ? "" : std::string("must be 0 or more"); });
+        AtLeastCount(0));
   s.Add("registration.pairs", &o.registration_pairs,
         "the best pairs whose sample DSMs are fused for the registration to the LiDAR sample",
-        [](int v) { return v >= 1 ? "" : std::string("must be 1 or more"); });
+        AtLeastCount(1));
   s.Add("fusion.method", &c.fusion, "adaptive (the seed's eqs. 2-3) or median",
         {"adaptive", "median"});
   s.Add("fusion.radius", &o.adaptive.radius, "adaptive window half side, cells");
@@ -116,16 +119,15 @@ void DeclareRunKeys(core::ConfigSchema& s, RunConfig& c) {
   s.Add("matching.confidence_radius_px", &o.pair.confidence_radius_px,
         "matching.min_confidence applies only this close to a disparity step, epipolar pixels "
         "(0: everywhere)",
-        [](int v) { return v >= 0 ? "" : std::string("must be 0 or more"); });
+        AtLeastCount(0));
   s.Add("matching.edge_band_px", &o.pair.edge_band_px,
         "disparities this close to a step down of more than 2 m are dropped, epipolar pixels "
         "(0: off)",
-        [](int v) { return v >= 0 ? "" : std::string("must be 0 or more"); });
+        AtLeastCount(0));
   s.Add("matching.edge_both_sides", &c.edge_both_sides,
         "matching.edge_band_px on both sides of a step (false: the occluded side only)");
   s.Add("matching.speckle_window", &o.pair.sgm.speckle_window,
-        "largest disparity blob removed as a speckle, epipolar pixels (0: off)",
-        [](int v) { return v >= 0 ? "" : std::string("must be 0 or more"); });
+        "largest disparity blob removed as a speckle, epipolar pixels (0: off)", AtLeastCount(0));
   s.Add("matching.p1", &o.pair.sgm.p1, "SGM penalty of a 1-pixel disparity change, census bits");
   s.Add("matching.p2", &o.pair.sgm.p2, "SGM penalty of a larger jump, census bits");
   s.Add("matching.cell_spread_m", &o.pair.cell_spread_m,

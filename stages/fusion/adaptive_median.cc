@@ -117,16 +117,13 @@ double GuideDistance2(const double* a, const double* b, size_t bands) {
 // `guard` metres of the median of the first `own` ones (x0's heights; MedianOf reorders them
 // among themselves, which changes neither that median nor the candidates' median after);
 // returns how many are kept. None that close (two own heights farther apart than twice the
-// guard, and nothing between them): all n are kept, the unguarded AW.
+// guard, and nothing between them): nothing was moved, and all n are kept, the unguarded AW.
 size_t GuardHeights(double guard, size_t own, size_t n, float* cand) {
   const double m0 = MedianOf(std::span<float>(cand, own));
   size_t kept = 0;
-  for (size_t i = 0; i < n; ++i) kept += std::abs(cand[i] - m0) <= guard ? 1 : 0;
-  if (kept == 0) return n;
-  kept = 0;
   for (size_t i = 0; i < n; ++i)
     if (std::abs(cand[i] - m0) <= guard) cand[kept++] = cand[i];
-  return kept;
+  return kept == 0 ? n : kept;
 }
 
 // The output window, row by row. kBands: the guide's band count when known at compile time

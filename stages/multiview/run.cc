@@ -669,6 +669,7 @@ nlohmann::json ReportJson(const RunOptions& o, bool learned,
                  {"sigma_c", o.adaptive.sigma_c},
                  {"gamma", o.adaptive.gamma},
                  {"min_count", o.adaptive.min_count},
+                 {"height_guard_m", o.adaptive.height_guard_m},
                  {"fill_radius_cells", o.fill_radius},
                  {"fill_max_step_m", o.fill_max_step_m}};
   j["orientation"] = {{"tie_point_seconds", oriented.tie_point_seconds},

@@ -507,13 +507,23 @@ std::vector<Eigen::Vector3d> TiePointsOnGround(const std::vector<core::RpcCamera
   return out;
 }
 
-Registration RegisterToReference(const std::vector<Eigen::Vector3d>& points,
-                                 const std::string& path, const std::vector<core::RpcCamera>& cams,
-                                 const RegistrationOptions& options) {
+namespace {
+
+// What both registrations start with: the options checked, GDAL ready, the reference named.
+Registration StartRegistration(const std::string& path, const RegistrationOptions& options) {
   if (core::Status s = options.Validate(); !s.ok()) throw core::Error("orient: " + s.message());
   core::InitGdal();
   Registration r;
   r.reference = path;
+  return r;
+}
+
+}  // namespace
+
+Registration RegisterToReference(const std::vector<Eigen::Vector3d>& points,
+                                 const std::string& path, const std::vector<core::RpcCamera>& cams,
+                                 const RegistrationOptions& options) {
+  Registration r = StartRegistration(path, options);
   r.estimator = "hard-cut-lsq";
   r.points = static_cast<int>(points.size());
   if (points.empty())
@@ -535,10 +545,7 @@ Registration RegisterToReference(const std::vector<Eigen::Vector3d>& points,
 Registration RegisterDsmToReference(const std::string& dsm_path, const std::string& path,
                                     const std::vector<core::RpcCamera>& cams,
                                     const RegistrationOptions& options) {
-  if (core::Status s = options.Validate(); !s.ok()) throw core::Error("orient: " + s.message());
-  core::InitGdal();
-  Registration r;
-  r.reference = path;
+  Registration r = StartRegistration(path, options);
   r.method = "dsm";
   r.dsm = dsm_path;
   const auto [dsm, ref] = LoadDsmAndReference(dsm_path, path);
