@@ -86,10 +86,25 @@ void DeclareRunKeys(core::ConfigSchema& s, RunConfig& c) {
         "adaptive: where a cell has 2+ heights of its own, its window's heights farther than "
         "this from their median are left out, metres (0: off, the seed's window)");
   s.Add("fusion.fill_radius", &o.fill_radius,
-        "hole fill after fusion, cells (0: off; filled cells have count 0)");
+        "hole fill of the fusion node, cells (0: off; filled cells have count 0); holes and "
+        "steps are the per-cell median's, heights the fusion's");
   s.Add("fusion.fill_max_step_m", &o.fill_max_step_m,
         "the fill interpolates only between sides this close, metres (0: across steps too)",
         AtLeast(0));
+  s.Add("fusion.raised_step_m", &o.raised_step_m,
+        "a cell this far above the lowest median height within fusion.raised_radius needs "
+        "fusion.raised_min_count pair heights, or it is no data, metres (0: off)",
+        AtLeast(0));
+  s.Add("fusion.raised_radius", &o.raised_radius, "see fusion.raised_step_m, cells",
+        AtLeastCount(1));
+  s.Add("fusion.raised_min_count", &o.raised_min_count, "see fusion.raised_step_m, heights",
+        AtLeastCount(1));
+  s.Add("fusion.step_guard_m", &o.step_guard_m,
+        "adaptive: where the median surface spans more than this within "
+        "fusion.step_guard_radius, the cell's own median, metres (0: off, the seed's window)",
+        AtLeast(0));
+  s.Add("fusion.step_guard_radius", &o.step_guard_radius, "see fusion.step_guard_m, cells",
+        AtLeastCount(1));
   s.Add("lidar_sample", &o.lidar_sample, "small LiDAR DSM: learned ranking and registration");
   s.Add("reference_dsm", &o.reference_dsm, "reference DSM the tie points are registered to");
   s.Add("truth", &o.truth, "truth DSM: the accuracy goes into report.json and the last line");

@@ -44,10 +44,20 @@ fusion:
   min_count: 1
   # adaptive: where a cell has 2+ heights of its own, its window's heights farther than this from their median are left out, metres (0: off, the seed's window)
   height_guard_m: 0
-  # hole fill after fusion, cells (0: off; filled cells have count 0)
+  # hole fill of the fusion node, cells (0: off; filled cells have count 0); holes and steps are the per-cell median's, heights the fusion's
   fill_radius: 3
   # the fill interpolates only between sides this close, metres (0: across steps too)
   fill_max_step_m: 1
+  # a cell this far above the lowest median height within fusion.raised_radius needs fusion.raised_min_count pair heights, or it is no data, metres (0: off)
+  raised_step_m: 2
+  # see fusion.raised_step_m, cells
+  raised_radius: 2
+  # see fusion.raised_step_m, heights
+  raised_min_count: 2
+  # adaptive: where the median surface spans more than this within fusion.step_guard_radius, the cell's own median, metres (0: off, the seed's window)
+  step_guard_m: 5
+  # see fusion.step_guard_m, cells
+  step_guard_radius: 2
 # small LiDAR DSM: learned ranking and registration
 lidar_sample: ""
 # reference DSM the tie points are registered to

@@ -1186,37 +1186,46 @@ tiling::SourceRequest HoleFillStage::Footprint(const core::Window& out) const {
   return r;
 }
 
-void HoleFillStage::Process(const core::Raster<float>& in, core::Raster<float>& out,
-                            tiling::Scratch&) const {
+void FillHoles(const core::Raster<float>& values, const core::Raster<float>& decide, int radius,
+               double step_m, core::Raster<float>& out) {
   const core::Window& w = out.window();
-  const core::Window& iw = in.window();
-  auto at = [&](int64_t x, int64_t y) {
-    if (x < iw.x0 || y < iw.y0 || x >= iw.x1() || y >= iw.y1()) return kNanF;
-    return in(x - iw.x0, y - iw.y0);
+  auto at = [](const core::Raster<float>& r, int64_t x, int64_t y) {
+    const core::Window& rw = r.window();
+    if (x < rw.x0 || y < rw.y0 || x >= rw.x1() || y >= rw.y1()) return kNanF;
+    return r(x - rw.x0, y - rw.y0);
   };
   static constexpr int kDirs[4][2] = {{1, 0}, {0, 1}, {1, 1}, {1, -1}};
   for (int64_t y = w.y0; y < w.y1(); ++y)
     for (int64_t x = w.x0; x < w.x1(); ++x) {
-      float v = at(x, y);
-      if (std::isnan(v) && radius_ > 0) {
-        float best = std::numeric_limits<float>::infinity();
-        for (const auto& d : kDirs) {
-          int ka = 0, kb = 0;
-          float a = kNanF, b = kNanF;
-          for (int k = 1; k <= radius_ && ka == 0; ++k)
-            if (float s = at(x + k * d[0], y + k * d[1]); !std::isnan(s)) ka = k, a = s;
-          for (int k = 1; k <= radius_ && kb == 0; ++k)
-            if (float s = at(x - k * d[0], y - k * d[1]); !std::isnan(s)) kb = k, b = s;
-          if (ka == 0 || kb == 0) continue;
-          // Across a step the hole's surface is unknown (which side reaches how far is not
-          // in the data): this direction says nothing.
-          if (step_m_ > 0 && std::abs(a - b) > step_m_) continue;
-          best = std::min(best, (a * kb + b * ka) / static_cast<float>(ka + kb));
-        }
-        if (std::isfinite(best)) v = best;
+      if (!std::isnan(at(decide, x, y))) {
+        out(x - w.x0, y - w.y0) = at(values, x, y);
+        continue;
       }
-      out(x - w.x0, y - w.y0) = v;
+      float best = std::numeric_limits<float>::infinity();
+      for (const auto& d : kDirs) {
+        int ka = 0, kb = 0;
+        float a = kNanF, b = kNanF;
+        for (int k = 1; k <= radius && ka == 0; ++k)
+          if (float s = at(decide, x + k * d[0], y + k * d[1]); !std::isnan(s)) ka = k, a = s;
+        for (int k = 1; k <= radius && kb == 0; ++k)
+          if (float s = at(decide, x - k * d[0], y - k * d[1]); !std::isnan(s)) kb = k, b = s;
+        if (ka == 0 || kb == 0) continue;
+        // Across a step the hole's surface is unknown (which side reaches how far is not in
+        // the data): this direction says nothing.
+        if (step_m > 0 && std::abs(a - b) > step_m) continue;
+        if (&values != &decide) {
+          a = at(values, x + ka * d[0], y + ka * d[1]);
+          b = at(values, x - kb * d[0], y - kb * d[1]);
+        }
+        best = std::min(best, (a * kb + b * ka) / static_cast<float>(ka + kb));
+      }
+      out(x - w.x0, y - w.y0) = std::isfinite(best) ? best : kNanF;
     }
+}
+
+void HoleFillStage::Process(const core::Raster<float>& in, core::Raster<float>& out,
+                            tiling::Scratch&) const {
+  FillHoles(in, in, radius_, step_m_, out);
 }
 
 tiling::Pipeline DsmSetup::pipeline() const {

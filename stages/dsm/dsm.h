@@ -266,6 +266,17 @@ class PairDsmStage : public tiling::SourceStage {
 void RasterizeCells(std::vector<std::pair<int64_t, float>>& cells, double spread_m,
                     double upper_quantile, float* out);
 
+// The hole fill (see DsmOptions::fill_radius, fill_step_m) over out's window. A hole is a cell
+// where `decide` is NaN; its sides along a row, column or diagonal are the nearest cells within
+// `radius` where `decide` is finite, a direction whose sides' `decide` heights differ by more
+// than `step_m` (> 0) is skipped, and the hole takes the lowest of the remaining directions'
+// linear interpolations of `values` at the sides (NaN when none remains). Every other cell takes
+// `values`. Cells outside a raster's window are NaN; `values` must be finite where `decide` is.
+// `decide` == `values` is the plain fill; the fusion node decides on the per-cell median surface
+// and interpolates its fused heights.
+void FillHoles(const core::Raster<float>& values, const core::Raster<float>& decide, int radius,
+               double step_m, core::Raster<float>& out);
+
 // Fills small holes (see DsmOptions::fill_radius); a grid stage, so the tile halo follows.
 class HoleFillStage : public tiling::GridStage {
  public:

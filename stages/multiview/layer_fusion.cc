@@ -3,8 +3,11 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdint>
 #include <limits>
+#include <vector>
 
+#include "stages/dsm/dsm.h"
 #include "stages/fusion/fusion.h"
 #include "stages/ortho/ortho.h"
 
@@ -12,27 +15,59 @@ namespace sat2dsm::stages::multiview {
 
 namespace {
 constexpr float kNanF = std::numeric_limits<float>::quiet_NaN();
+
+// The lowest and highest finite value of `z` within `r` cells of each cell (row-major over z's
+// window; +inf / -inf where there is none), separably: along rows, then along columns.
+void WindowMinMax(const core::Raster<float>& z, int r, std::vector<float>& lo,
+                  std::vector<float>& hi) {
+  const int64_t w = z.window().width, h = z.window().height;
+  constexpr float kInf = std::numeric_limits<float>::infinity();
+  std::vector<float> rlo(z.size()), rhi(z.size());
+  for (int64_t y = 0; y < h; ++y)
+    for (int64_t x = 0; x < w; ++x) {
+      float a = kInf, b = -kInf;
+      for (int64_t k = std::max<int64_t>(0, x - r); k <= std::min(w - 1, x + r); ++k) {
+        const float v = z(k, y);  // NaN: neither comparison holds
+        if (v < a) a = v;
+        if (v > b) b = v;
+      }
+      rlo[static_cast<size_t>(y * w + x)] = a;
+      rhi[static_cast<size_t>(y * w + x)] = b;
+    }
+  lo.assign(z.size(), kInf);
+  hi.assign(z.size(), -kInf);
+  for (int64_t y = 0; y < h; ++y)
+    for (int64_t x = 0; x < w; ++x) {
+      const size_t i = static_cast<size_t>(y * w + x);
+      for (int64_t k = std::max<int64_t>(0, y - r); k <= std::min(h - 1, y + r); ++k) {
+        lo[i] = std::min(lo[i], rlo[static_cast<size_t>(k * w + x)]);
+        hi[i] = std::max(hi[i], rhi[static_cast<size_t>(k * w + x)]);
+      }
+    }
+}
+
 }  // namespace
 
 LayerFusionStage::LayerFusionStage(fusion::FusionMethod method,
                                    fusion::AdaptiveMedianOptions options, tiling::OutputGrid grid,
-                                   GuideView guide, double h_min, double h_max)
+                                   GuideView guide, double h_min, double h_max, SurfaceRules rules)
     : method_(method),
       options_(options),
       grid_(std::move(grid)),
       guide_(std::move(guide)),
       h_min_(h_min),
       h_max_(h_max),
+      rules_(rules),
       plan_lonlat_(std::make_unique<tiling::CrsTransform>(grid_.wkt)) {}
 
 tiling::SourceRequest LayerFusionStage::BranchFootprint(const core::Window& out) const {
-  return {0, out, radius(), grid_.full_window()};
+  return {0, out, halo(), grid_.full_window()};
 }
 
 std::vector<tiling::SourceRequest> LayerFusionStage::Footprint(const core::Window& out) const {
   if (method_ != fusion::FusionMethod::kAdaptive) return {};
   // The guide is needed over the whole adaptive window of every output cell.
-  const core::Window w = out.Expanded(radius()).Intersect(grid_.full_window());
+  const core::Window w = out.Expanded(halo()).Intersect(grid_.full_window());
   std::lock_guard<std::mutex> lock(plan_mutex_);
   return {tiling::RpcFootprint(guide_.camera, grid_, *plan_lonlat_, w, h_min_, h_max_,
                                ortho::KernelRadius(ortho::Resampling::kBilinear), guide_.extent,
@@ -70,6 +105,33 @@ void LayerFusionStage::Guide(const core::Raster<float>& first, const core::Raste
   }
 }
 
+void LayerFusionStage::Fuse(std::span<const core::Raster<float>> branches,
+                            const core::Raster<float>& first,
+                            std::span<const core::Raster<float>> inputs, core::Raster<float>& fused,
+                            tiling::Scratch& scratch) const {
+  const core::Window& w = fused.window();
+  const core::Window& bw = first.window();
+  if (method_ == fusion::FusionMethod::kMedian) {
+    for (int64_t y = 0; y < w.height; ++y)
+      for (int64_t x = 0; x < w.width; ++x) fused(x, y) = first(w.x0 - bw.x0 + x, w.y0 - bw.y0 + y);
+    return;
+  }
+  core::Raster<float> guide(bw, kNanF);
+  Guide(first, inputs[0], guide, scratch);
+  const core::Raster<float> guides[1] = {std::move(guide)};
+  fusion::AdaptiveMedian(branches, guides, options_, fused, nullptr, scratch);
+  if (rules_.step_guard_m <= 0) return;
+  // The step guard: where the first surface spans more than step_guard_m within
+  // step_guard_radius cells, the cell's own heights (AW = {x0}, the per-cell median).
+  std::vector<float> lo, hi;
+  WindowMinMax(first, rules_.step_guard_radius, lo, hi);
+  for (int64_t y = 0; y < w.height; ++y)
+    for (int64_t x = 0; x < w.width; ++x) {
+      const size_t i = static_cast<size_t>((w.y0 - bw.y0 + y) * bw.width + w.x0 - bw.x0 + x);
+      if (hi[i] - lo[i] > rules_.step_guard_m) fused(x, y) = first.data()[i];
+    }
+}
+
 void LayerFusionStage::Process(std::span<const core::Raster<float>> branches,
                                std::span<const core::Raster<float>> inputs,
                                core::Raster<float>& out, std::span<core::Raster<float>> extra,
@@ -77,30 +139,49 @@ void LayerFusionStage::Process(std::span<const core::Raster<float>> branches,
   // The first surface: the per-cell median over the whole branch window.
   const core::Window& bw = branches[0].window();
   core::Raster<float> first(bw, kNanF);
+  std::vector<uint8_t> counts(first.size());
   std::vector<float> v;
   for (size_t i = 0; i < first.size(); ++i) {
     v.clear();
     for (const core::Raster<float>& b : branches)
       if (std::isfinite(b.data()[i])) v.push_back(b.data()[i]);
+    counts[i] = static_cast<uint8_t>(std::min<size_t>(v.size(), 255));
     if (static_cast<int>(v.size()) >= options_.min_count) first.data()[i] = fusion::MedianOf(v);
   }
-  core::Raster<float>& count = extra[0];
   const core::Window& w = out.window();
-  if (method_ == fusion::FusionMethod::kMedian) {
-    for (int64_t y = 0; y < w.height; ++y)
-      for (int64_t x = 0; x < w.width; ++x) {
-        const int64_t fx = w.x0 - bw.x0 + x, fy = w.y0 - bw.y0 + y;
-        out(x, y) = first(fx, fy);
-        float c = 0;
-        for (const core::Raster<float>& b : branches) c += std::isfinite(b(fx, fy)) ? 1.0f : 0.0f;
-        count(x, y) = c;
+  core::Raster<float>& count = extra[0];
+  for (int64_t y = 0; y < w.height; ++y)
+    for (int64_t x = 0; x < w.width; ++x)
+      count(x, y) = counts[static_cast<size_t>((w.y0 - bw.y0 + y) * bw.width + w.x0 - bw.x0 + x)];
+  // Unconfirmed raised cells leave the surface and the layers.
+  std::vector<uint8_t> drop;
+  std::vector<core::Raster<float>> kept;
+  if (rules_.raised_step_m > 0) {
+    std::vector<float> lo, hi;
+    WindowMinMax(first, rules_.raised_radius, lo, hi);
+    // One pair cannot confirm itself: the count asked for is at most K.
+    const int need = std::min(rules_.raised_min_count, static_cast<int>(branches.size()));
+    drop.assign(first.size(), 0);
+    for (size_t i = 0; i < first.size(); ++i)  // NaN: not raised
+      drop[i] = counts[i] < need && first.data()[i] - lo[i] > rules_.raised_step_m;
+    kept.assign(branches.begin(), branches.end());
+    for (size_t i = 0; i < drop.size(); ++i)
+      if (drop[i]) {
+        first.data()[i] = kNanF;
+        for (core::Raster<float>& b : kept) b.data()[i] = kNanF;
       }
-    return;
   }
-  core::Raster<float> guide(bw, kNanF);
-  Guide(first, inputs[0], guide, scratch);
-  const core::Raster<float> guides[1] = {std::move(guide)};
-  fusion::AdaptiveMedian(branches, guides, options_, out, &count, scratch);
+  const std::span<const core::Raster<float>> layers =
+      drop.empty() ? branches : std::span<const core::Raster<float>>(kept);
+  // The fused heights where the fill reads them; the cells and the fill's steps come from first.
+  core::Raster<float> fused(w.Expanded(rules_.fill_radius).Intersect(bw), kNanF);
+  Fuse(layers, first, inputs, fused, scratch);
+  dsm::FillHoles(fused, first, rules_.fill_radius, rules_.fill_step_m, out);
+  if (!drop.empty())
+    for (int64_t y = 0; y < w.height; ++y)
+      for (int64_t x = 0; x < w.width; ++x)
+        if (drop[static_cast<size_t>((w.y0 - bw.y0 + y) * bw.width + w.x0 - bw.x0 + x)])
+          out(x, y) = kNanF;
 }
 
 std::vector<tiling::SourceRequest> LayerSourceStage::Footprint(const core::Window& out) const {

@@ -550,16 +550,13 @@ GuideView GuideFor(const RunPlan& p, const std::vector<int>& used, const PairBra
 }
 
 FusionTail::FusionTail(const RunOptions& o, const RunPlan& p, GuideView guide)
-    : fusion(o.fusion, o.adaptive, p.grid, std::move(guide), p.h_min, p.h_max) {
-  if (o.fill_radius > 0)
-    fill = std::make_unique<dsm::HoleFillStage>(o.fill_radius, p.grid.full_window(),
-                                                o.fill_max_step_m);
-}
+    : fusion(o.fusion, o.adaptive, p.grid, std::move(guide), p.h_min, p.h_max,
+             SurfaceRules{o.fill_radius, o.fill_max_step_m, o.raised_step_m, o.raised_radius,
+                          o.raised_min_count, o.step_guard_m, o.step_guard_radius}) {}
 
 void FusionTail::Attach(tiling::Pipeline& pipeline) const {
   pipeline.fusion = &fusion;
   pipeline.post.clear();
-  if (fill) pipeline.post = {fill.get()};
 }
 
 core::Result<std::unique_ptr<DenseGraph>> BuildDenseGraph(const RunOptions& o, const RunPlan& p,
@@ -671,7 +668,12 @@ nlohmann::json ReportJson(const RunOptions& o, bool learned,
                  {"min_count", o.adaptive.min_count},
                  {"height_guard_m", o.adaptive.height_guard_m},
                  {"fill_radius_cells", o.fill_radius},
-                 {"fill_max_step_m", o.fill_max_step_m}};
+                 {"fill_max_step_m", o.fill_max_step_m},
+                 {"raised_step_m", o.raised_step_m},
+                 {"raised_radius_cells", o.raised_radius},
+                 {"raised_min_count", o.raised_min_count},
+                 {"step_guard_m", o.step_guard_m},
+                 {"step_guard_radius_cells", o.step_guard_radius}};
   j["orientation"] = {{"tie_point_seconds", oriented.tie_point_seconds},
                       {"adjustment_seconds", oriented.adjustment_seconds},
                       {"pairs_matched", oriented.pairs.size()}};
@@ -735,6 +737,16 @@ core::Status RunOptions::Validate() const {
     return core::Status::Failure("--fill-radius must be 0..32 cells");
   if (!(fill_max_step_m >= 0))
     return core::Status::Failure("fusion.fill_max_step_m must be 0 or more metres");
+  if (!(raised_step_m >= 0))
+    return core::Status::Failure("fusion.raised_step_m must be 0 (off) or more metres");
+  if (raised_radius < 1 || raised_radius > 16)
+    return core::Status::Failure("fusion.raised_radius must be 1..16 cells");
+  if (raised_min_count < 1)
+    return core::Status::Failure("fusion.raised_min_count must be 1 or more heights");
+  if (!(step_guard_m >= 0))
+    return core::Status::Failure("fusion.step_guard_m must be 0 (off) or more metres");
+  if (step_guard_radius < 1 || step_guard_radius > 16)
+    return core::Status::Failure("fusion.step_guard_radius must be 1..16 cells");
   if (height_range && !((*height_range)[1] > (*height_range)[0]))
     return core::Status::Failure("--height-range HMIN HMAX: needs HMIN < HMAX (metres)");
   if (!(height_percentile >= 0 && height_percentile < 50) || !(height_margin_m >= 0) ||

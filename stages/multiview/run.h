@@ -65,10 +65,23 @@ struct RunOptions {
   int registration_pairs = 5;
   fusion::FusionMethod fusion = fusion::FusionMethod::kAdaptive;
   fusion::AdaptiveMedianOptions adaptive;
-  int fill_radius = 3;  // hole fill after fusion (cells; 0 = off); filled cells have count 0
+  // The hole fill of the fusion node (cells; 0 = off; dsm::FillHoles); filled cells have count
+  // 0. Holes, sides and steps are the per-cell median surface's for both fusions (so the
+  // adaptive median has the median's cells), the interpolated heights the fusion's.
+  int fill_radius = 3;
   // The fill interpolates only between sides within this many metres of each other (a hole
   // across a wall or a tree crown no pair matched stays empty); 0 = across steps too.
   double fill_max_step_m = 1;
+  // Unconfirmed raised cells (SurfaceRules, layer_fusion.h): a cell more than raised_step_m above
+  // the lowest per-cell median height within raised_radius cells needs raised_min_count pair
+  // heights, or it is no data (0 m = off).
+  double raised_step_m = 2;
+  int raised_radius = 2;
+  int raised_min_count = 2;
+  // The adaptive median's step guard (SurfaceRules): where the per-cell median surface spans
+  // more than step_guard_m within step_guard_radius cells, the cell's own median (0 m = off).
+  double step_guard_m = 5;
+  int step_guard_radius = 2;
   std::string lidar_sample;   // small LiDAR DSM: learned ranking + registration
   std::string reference_dsm;  // reference DSM: registration of the tie points (no sample)
   std::string truth;          // full truth DSM: the accuracy goes into the report

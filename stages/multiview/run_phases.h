@@ -69,12 +69,11 @@ core::Result<PairBranches> MakePairBranches(const RunOptions& o, const RunPlan& 
 GuideView GuideFor(const RunPlan& p, const std::vector<int>& used, const PairBranches& b,
                    int source);
 
-// The fusion node (o.fusion, o.adaptive) and the hole fill after it (o.fill_radius).
+// The fusion node (o.fusion, o.adaptive) with the hole fill (o.fill_radius, o.fill_max_step_m).
 struct FusionTail {
   FusionTail(const RunOptions& o, const RunPlan& p, GuideView guide);
-  void Attach(tiling::Pipeline& pipeline) const;  // sets pipeline.fusion and .post
-  LayerFusionStage fusion;
-  std::unique_ptr<dsm::HoleFillStage> fill;
+  void Attach(tiling::Pipeline& pipeline) const;  // sets pipeline.fusion, clears .post
+  LayerFusionStage fusion;                        // the hole fill included
 };
 
 // The dense pass of `run`: one PairDsmStage branch per used pair, the fusion node guided by

@@ -127,23 +127,27 @@ TEST(ExperimentCli, PerKDsmsAreTheRunsOfThoseK) {
     EXPECT_DOUBLE_EQ(row["within_1m"].get<double>(), acc["completeness_1m"].get<double>());
   }
 
-  // Against the simulator's truth: K = 2 adaptive is the README's main job (rmse 1.041 m,
-  // nmad 0.296 m, 81.9% within 1 m); K = 1 median is the best pair alone (measured 0.913 m,
-  // 0.346 m). The adaptive median is below the median in NMAD at both K (measured 0.292 vs
-  // 0.346 m at K = 1, 0.296 vs 0.354 m at K = 2); on this scene the second pair does not lower
-  // the RMSE (0.991 m median at K = 2). With the fill across steps (fusion.fill_max_step_m 0)
-  // 1.161 / 0.316 m / 82.1% and 1.053 / 0.349 m; before run's confidence filter near steps
-  // 1.433 / 0.329 m / 84.0% and 1.399 / 0.376 m.
+  // Against the simulator's truth: K = 2 adaptive is the README's main job (rmse 0.906 m,
+  // nmad 0.296 m, 80.7% within 1 m); K = 1 median is the best pair alone (measured 0.913 m,
+  // 0.346 m). The adaptive median is below the median in NMAD at both K (measured 0.294 vs
+  // 0.346 m at K = 1, 0.296 vs 0.361 m at K = 2); in RMSE the second pair now lowers it a little
+  // (0.905 m median at K = 2). Before the unconfirmed raised cells became no data and the step
+  // guard (fusion.raised_step_m 0, fusion.step_guard_m 0): 1.029 / 0.298 m / 81.6%, median
+  // 0.991 m; before the fill was decided on the median surface (the adaptive heights' own
+  // fill): 1.041 / 0.296 m / 81.9%; with the fill across steps
+  // (fusion.fill_max_step_m 0) 1.161 / 0.316 m / 82.1% and 1.053 / 0.349 m; before run's
+  // confidence filter near steps 1.433 / 0.329 m / 84.0% and 1.399 / 0.376 m.
   const nlohmann::json t = ReadJson(study + "/table.json");
   for (const nlohmann::json& row : t["rows"])
-    std::printf("K = %d %s %s: rmse %.3f nmad %.3f within 1 m %.1f%%\n", row["k"].get<int>(),
-                row["fusion"].get<std::string>().c_str(),
+    std::printf("K = %d %s %s: rmse %.3f nmad %.3f within 1 m %.1f%%, common cells rmse %.3f\n",
+                row["k"].get<int>(), row["fusion"].get<std::string>().c_str(),
                 row["selection"].get<std::string>().c_str(), row["rmse_m"].get<double>(),
-                row["nmad_m"].get<double>(), 100 * row["within_1m"].get<double>());
+                row["nmad_m"].get<double>(), 100 * row["within_1m"].get<double>(),
+                row["rmse_common_m"].get<double>());
   const nlohmann::json& k2 = Row(t, 2, "adaptive", "learned");
-  EXPECT_NEAR(k2["rmse_m"].get<double>(), 1.041, 0.05);
+  EXPECT_NEAR(k2["rmse_m"].get<double>(), 0.906, 0.05);
   EXPECT_NEAR(k2["nmad_m"].get<double>(), 0.296, 0.03);
-  EXPECT_NEAR(k2["within_1m"].get<double>(), 0.819, 0.01);
+  EXPECT_NEAR(k2["within_1m"].get<double>(), 0.807, 0.01);
   EXPECT_NEAR(Row(t, 1, "median", "learned")["rmse_m"].get<double>(), 0.913, 0.05);
   EXPECT_NEAR(Row(t, 1, "median", "learned")["nmad_m"].get<double>(), 0.346, 0.03);
   for (const int k : {1, 2})
@@ -154,15 +158,18 @@ TEST(ExperimentCli, PerKDsmsAreTheRunsOfThoseK) {
 
   ExpectCommonCellsAsEvalsErrorMaps(s, study, out.path(), t);
   // On those cells the second pair does not lower the RMSE of the adaptive fusion, run's
-  // default, on this 2-pair scene: measured 0.794 -> 0.805 m. (When the fill bridged steps the
-  // common cells held more of the hard ones, and it did: 1.062 -> 1.033 m.) Bounds 0.03 m: the
-  // asan preset's build (other float contraction, so slightly other disparities) moves these
-  // figures by about 0.015 m.
-  EXPECT_NEAR(Row(t, 1, "adaptive", "learned")["rmse_common_m"].get<double>(), 0.794, 0.03);
-  EXPECT_NEAR(Row(t, 2, "adaptive", "learned")["rmse_common_m"].get<double>(), 0.805, 0.03);
+  // default, on this 2-pair scene: measured 0.825 -> 0.827 m (0.833 -> 0.835 m before the
+  // raised-cell rule and the step guard; both fusions have the same cells, so the common cells
+  // are the median's: 0.794 -> 0.805 m when the adaptive fill was its own; 1.062 -> 1.033 m
+  // when the fill bridged steps). Bounds 0.03 m: the asan preset's
+  // build (other float contraction, so slightly other disparities) moves these figures by about
+  // 0.015 m.
+  EXPECT_NEAR(Row(t, 1, "adaptive", "learned")["rmse_common_m"].get<double>(), 0.825, 0.03);
+  EXPECT_NEAR(Row(t, 2, "adaptive", "learned")["rmse_common_m"].get<double>(), 0.827, 0.03);
 
   // figure5.svg: one line per (fusion, selection), 2 points each; report.html: the figure, the
-  // table (8 rows) and the run sections of the best DSM (the lowest RMSE: K = 1 median).
+  // table (8 rows) and the run sections of the best DSM (the lowest RMSE of the table; measured
+  // K = 2 median, 0.905 m, against K = 2 adaptive 0.906 m, so taken from the table).
   std::ifstream svg_file(study + "/figure5.svg"), html_file(study + "/report.html");
   const std::string svg((std::istreambuf_iterator<char>(svg_file)),
                         std::istreambuf_iterator<char>()),
@@ -179,8 +186,15 @@ TEST(ExperimentCli, PerKDsmsAreTheRunsOfThoseK) {
        at = html.find("<tr><td>", at + 1))
     ++table_rows;
   EXPECT_GE(table_rows, 8u);
-  EXPECT_NE(html.find("One DSM of the study: " + study + "/learned/dsm_k01_median.tif"),
-            std::string::npos);
+  const nlohmann::json* best = &t["rows"][0];
+  for (const nlohmann::json& row : t["rows"])
+    if (row["rmse_m"].get<double>() < (*best)["rmse_m"].get<double>()) best = &row;
+  char best_name[64];
+  std::snprintf(best_name, sizeof best_name, "/%s/dsm_k%02d_%s.tif",
+                (*best)["selection"].get<std::string>().c_str(), (*best)["k"].get<int>(),
+                (*best)["fusion"].get<std::string>().c_str());
+  EXPECT_NE(html.find("One DSM of the study: " + study + best_name), std::string::npos)
+      << best_name;
   // The page in a real browser: no script or load error, the figure and the table in the DOM it
   // built, a screenshot that is not blank.
   if (fs::exists(testing::kChromium)) {

@@ -124,14 +124,17 @@ TEST(RunBandsCli, RgbMatchedOnItsLuminanceEqualsTheGreyRun) {
       ac.rmse, ag.rmse, ac.nmad, ag.nmad);
   // The luminance is the grey value to within 0.5 DN (the UInt16 rounding of the bands), which
   // moves tie points and the registration slightly: the two DSMs are not identical but equally
-  // accurate. Measured: |dz| median 0.054 m, p99 0.66 m (building edges), 3.4% of the cells valid
-  // in one only; rmse 1.067 vs 1.041 m, nmad 0.294 vs 0.296 m (with the fill across steps:
+  // accurate. Measured: |dz| median 0.054 m, p99 0.58 m (building edges), 4.7% of the cells valid
+  // in one only (which raised cells lack a second height differs); rmse 0.956 vs 0.906 m, nmad
+  // 0.290 vs 0.296 m (before the raised-cell rule and the step guard: p99 0.72 m, 3.5%, rmse
+  // 1.045 vs 1.029 m; before the fill was decided on the median surface: p99 0.66 m, rmse 1.067
+  // vs 1.041 m; with the fill across steps:
   // 0.056 m, 1.40 m, 2.4%, 1.160 vs 1.161 m; before run's confidence filter near steps: 0.080
   // m, 2.42 m, 1.7%, 1.467 vs 1.433 m). Margins: 0.04 m, 1 m, 1 point, 0.04 m, 0.01 m.
   EXPECT_LT(z.median, 0.094);
   EXPECT_LT(z.p99, 1.66);
-  EXPECT_LT(static_cast<double>(z.only_one), 0.044 * static_cast<double>(z.common));
-  EXPECT_LT(ac.rmse, ag.rmse + 0.066);
+  EXPECT_LT(static_cast<double>(z.only_one), 0.057 * static_cast<double>(z.common));
+  EXPECT_LT(ac.rmse, ag.rmse + 0.09);
   EXPECT_NEAR(ac.nmad, ag.nmad, 0.01);
 
   // The orthophoto keeps the three bands: on one DSM and one geometry, band k is gain_k / gain_1

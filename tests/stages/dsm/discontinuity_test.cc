@@ -143,6 +143,27 @@ TEST(HoleFill, AHoleTakesTheDirectionsThatCrossNoStep) {
   EXPECT_TRUE(std::isnan(rule(0, 0)));
 }
 
+TEST(HoleFill, DecidedOnOneSurfaceFilledFromAnother) {
+  // The fusion node's fill: holes, sides and steps from `decide`, heights from `values`. Row:
+  // sides 10 / 10.5 m in `decide` (no step at 1 m) carrying 20 / 23 m in `values`: the hole
+  // interpolates the values (21, 22 m). Second row: `decide` steps 10 -> 12 m where `values` is
+  // flat (20 m): no fill, the step is `decide`'s.
+  const core::Raster<float> decide = Row({10, 10, kNan, kNan, 10.5f, 10.5f});
+  const core::Raster<float> values = Row({20, 20, 7, 7, 23, 23});  // 7: ignored (a hole)
+  core::Raster<float> out(decide.window());
+  FillHoles(values, decide, 3, 1.0, out);
+  EXPECT_EQ(out(1, 0), 20.0f);
+  EXPECT_NEAR(out(2, 0), 21.0f, 1e-5);
+  EXPECT_NEAR(out(3, 0), 22.0f, 1e-5);
+  EXPECT_EQ(out(4, 0), 23.0f);
+  const core::Raster<float> stepped = Row({10, 10, kNan, kNan, 12, 12});
+  const core::Raster<float> flat = Row({20, 20, 20, 20, 20, 20});
+  FillHoles(flat, stepped, 3, 1.0, out);
+  EXPECT_TRUE(std::isnan(out(2, 0)));
+  EXPECT_TRUE(std::isnan(out(3, 0)));
+  EXPECT_EQ(out(0, 0), 20.0f);
+}
+
 TEST(Ramps, RemovesValuesBetweenTheTwoSurfaces) {
   // Ground d = 0, a 3-px smear 3, 5, 7, roof d = 10.
   core::Raster<float> r = Row({0, 0, 0, 0, 0, 0, 3, 5, 7, 10, 10, 10, 10, 10, 10});

@@ -64,7 +64,8 @@ struct Fixture {
   }
   // Runs the fusion of the three layers through the engine into memory.
   core::Result<std::pair<core::Raster<float>, tiling::RunReport>> Run(
-      fusion::FusionMethod method, const tiling::EngineOptions& eo) const {
+      fusion::FusionMethod method, const tiling::EngineOptions& eo,
+      const SurfaceRules& rules = {}) const {
     auto fuse = [&](const tiling::EngineOptions& o, const auto& sink) {
       tiling::Engine engine(o);
       std::vector<std::unique_ptr<LayerSourceStage>> copies;
@@ -75,7 +76,7 @@ struct Fixture {
         p.branches.push_back(copies.back().get());
       }
       const int img = engine.AddSource(tiling::RasterSource::Open(image, 1, o.block_size).value());
-      const LayerFusionStage f(method, {}, grid, Guide(img), 250, 380);
+      const LayerFusionStage f(method, {}, grid, Guide(img), 250, 380, rules);
       p.fusion = &f;
       return engine.RunLayers(
           p, grid, [&](std::span<const core::Raster<float>> layers) { return sink(layers[0]); });
@@ -91,6 +92,13 @@ tiling::EngineOptions Base() {
   o.tile_size = 64;
   return o;
 }
+
+// The node's rules as run sets them (fill 3 cells, 1 m; raised cells 2 m, 2 cells, 2 heights;
+// step guard 5 m, 2 cells), one at a time.
+SurfaceRules Fill() { return {3, 1.0}; }
+SurfaceRules Raised() { return {0, 0, 2.0, 2, 2}; }
+SurfaceRules Guard() { return {0, 0, 0, 2, 2, 5.0, 2}; }
+SurfaceRules AllRules() { return {3, 1.0, 2.0, 2, 2, 5.0, 2}; }
 
 // RMSE and NMAD (metres) of z - truth over the truth cells where z has a value; `nodata`: the
 // fraction of truth cells without one.
@@ -148,14 +156,199 @@ TEST(LayerFusion, AdaptiveMedianAgainstTheTruth) {
   EXPECT_TRUE(ada->second.stage_seconds.count("fusion"));
 }
 
+TEST(LayerFusion, BothFusionsHaveTheMedianSurfacesCellsAndFill) {
+  // Where there is a surface, and which holes the fill closes, is decided on the per-cell median
+  // for both fusions: the adaptive median has exactly the median's cells, filled or not, and
+  // its own heights on them. Planted: the layers' holes coincide on a 3 x 3 block every 25 cells
+  // (besides their 5% random holes), which the fill (radius 3) closes where no step is beside it.
+  Fixture f;
+  int64_t planted = 0;
+  for (std::string& l : f.layers) {
+    core::Raster<float> z = evaluation::LoadDem(l).value().z;
+    planted = 0;
+    for (int64_t y = 10; y + 3 < z.window().height; y += 25)
+      for (int64_t x = 10; x + 3 < z.window().width; x += 25, planted += 9)
+        for (int64_t dy = 0; dy < 3; ++dy)
+          for (int64_t dx = 0; dx < 3; ++dx) z(x + dx, y + dy) = kNan;
+    core::GeoTiffOptions o;
+    o.wkt = f.truth.wkt;
+    o.transform = f.truth.transform;
+    o.block_size = 64;
+    core::WriteGeoTiff(l, z, o).ThrowIfError();
+  }
+  auto med0 = f.Run(fusion::FusionMethod::kMedian, Base());
+  auto med = f.Run(fusion::FusionMethod::kMedian, Base(), Fill());
+  auto ada0 = f.Run(fusion::FusionMethod::kAdaptive, Base());
+  auto ada = f.Run(fusion::FusionMethod::kAdaptive, Base(), Fill());
+  for (const auto* r : {&med0, &med, &ada0, &ada}) ASSERT_TRUE(r->ok()) << r->message();
+  int64_t holes = 0, filled = 0, masks_differ = 0, kept_differ = 0;
+  for (size_t i = 0; i < med->first.size(); ++i) {
+    const bool hole = std::isnan(med0->first.data()[i]);
+    holes += hole;
+    filled += hole && std::isfinite(med->first.data()[i]);
+    masks_differ += std::isnan(med->first.data()[i]) != std::isnan(ada->first.data()[i]);
+    masks_differ += std::isnan(med0->first.data()[i]) != std::isnan(ada0->first.data()[i]);
+    // The fill leaves every cell that has a height as the fusion made it.
+    if (!hole) kept_differ += ada->first.data()[i] != ada0->first.data()[i];
+  }
+  std::printf("planted %lld, holes %lld, filled %lld\n", static_cast<long long>(planted),
+              static_cast<long long>(holes), static_cast<long long>(filled));
+  EXPECT_EQ(masks_differ, 0);
+  EXPECT_EQ(kept_differ, 0);
+  // The planted blocks plus the few cells all three layers miss by chance; most closed.
+  EXPECT_GE(holes, planted);
+  EXPECT_GT(filled, holes / 2);
+  // The filled cells against the truth: the interpolation of the adaptive heights beside a hole
+  // against that of the median's (same cells, same directions).
+  auto filled_rmse = [&](const core::Raster<float>& z) {
+    double s = 0;
+    int64_t n = 0;
+    for (size_t i = 0; i < z.size(); ++i)
+      if (std::isnan(med0->first.data()[i]) && std::isfinite(z.data()[i]) &&
+          std::isfinite(f.truth.z.data()[i])) {
+        const double e = z.data()[i] - f.truth.z.data()[i];
+        s += e * e;
+        ++n;
+      }
+    return std::sqrt(s / static_cast<double>(n));
+  };
+  const double fa = filled_rmse(ada->first), fm = filled_rmse(med->first);
+  std::printf("filled cells: adaptive rmse %.3f m, median %.3f m\n", fa, fm);
+  // Measured 0.773 / 0.654 m (the layers' noise and the fixture's roof edges; the adaptive
+  // heights are higher beside unseparated edges, as in AdaptiveMedianAgainstTheTruth): margin
+  // 10%. A fill across the fixture's roof edges would reach metres.
+  EXPECT_LT(fa, 0.85);
+  EXPECT_LT(fm, 0.72);
+}
+
+// Writes layer `k` of the fixture back after `edit` changed it.
+template <typename Edit>
+void EditLayers(Fixture& f, Edit edit) {
+  for (size_t k = 0; k < f.layers.size(); ++k) {
+    core::Raster<float> z = evaluation::LoadDem(f.layers[k]).value().z;
+    edit(k, z);
+    core::GeoTiffOptions o;
+    o.wkt = f.truth.wkt;
+    o.transform = f.truth.transform;
+    o.block_size = 64;
+    core::WriteGeoTiff(f.layers[k], z, o).ThrowIfError();
+  }
+}
+
+TEST(LayerFusion, UnconfirmedRaisedCellsAreNoData) {
+  // Planted fattening: every ground cell beside a wall (a 4-neighbour 3 m or more above it in the
+  // truth) gets that roof's height in layer 0 and no height in layers 1 and 2, as when one pair
+  // spreads the roof over the strip the other pairs cannot see. The rule (2 m above the lowest
+  // median height within 2 cells, fewer than 2 heights) turns those cells into no data, the
+  // median's other cells keep their values bit for bit, and the adaptive median's RMSE against
+  // the truth falls with them.
+  Fixture f;
+  const core::Raster<float>& t = f.truth.z;
+  const int64_t W = t.window().width, H = t.window().height;
+  std::vector<float> roof(t.size(), kNan);
+  int64_t planted = 0;
+  for (int64_t y = 1; y + 1 < H; ++y)
+    for (int64_t x = 1; x + 1 < W; ++x) {
+      const int64_t n[4][2] = {{x - 1, y}, {x + 1, y}, {x, y - 1}, {x, y + 1}};
+      for (const auto& q : n)
+        if (t(q[0], q[1]) - t(x, y) >= 3) roof[static_cast<size_t>(y * W + x)] = t(q[0], q[1]);
+      planted += std::isfinite(roof[static_cast<size_t>(y * W + x)]);
+    }
+  EditLayers(f, [&](size_t k, core::Raster<float>& z) {
+    for (size_t i = 0; i < z.size(); ++i)
+      if (std::isfinite(roof[i])) z.data()[i] = k == 0 ? roof[i] : kNan;
+  });
+  auto med_off = f.Run(fusion::FusionMethod::kMedian, Base());
+  auto med_on = f.Run(fusion::FusionMethod::kMedian, Base(), Raised());
+  auto ada_off = f.Run(fusion::FusionMethod::kAdaptive, Base());
+  auto ada_on = f.Run(fusion::FusionMethod::kAdaptive, Base(), Raised());
+  for (const auto* r : {&med_off, &med_on, &ada_off, &ada_on}) ASSERT_TRUE(r->ok()) << r->message();
+  int64_t planted_dropped = 0, other_dropped = 0, other_changed = 0;
+  for (size_t i = 0; i < t.size(); ++i) {
+    const float off = med_off->first.data()[i], on = med_on->first.data()[i];
+    if (std::isfinite(roof[i])) {
+      planted_dropped += std::isnan(on);
+    } else if (std::isfinite(off)) {
+      other_dropped += std::isnan(on);
+      other_changed += std::isfinite(on) && on != off;
+    }
+  }
+  const Errors mo = Compare(med_off->first, t), mn = Compare(med_on->first, t);
+  const Errors ao = Compare(ada_off->first, t), an = Compare(ada_on->first, t);
+  std::printf(
+      "planted %lld, dropped %lld; other cells dropped %lld, changed %lld; median rmse %.3f -> "
+      "%.3f m (no data %.2f%% -> %.2f%%), adaptive %.3f -> %.3f m\n",
+      static_cast<long long>(planted), static_cast<long long>(planted_dropped),
+      static_cast<long long>(other_dropped), static_cast<long long>(other_changed), mo.rmse,
+      mn.rmse, 100 * mo.nodata, 100 * mn.nodata, ao.rmse, an.rmse);
+  // Measured: 1270 planted, all dropped; 64 other cells dropped, none changed; median RMSE
+  // 1.605 -> 0.479 m (no data 0.01% -> 3.35%), adaptive 1.248 -> 0.401 m.
+  ASSERT_GT(planted, 500);              // the fixture's roofs have that much wall
+  EXPECT_EQ(planted_dropped, planted);  // the ground beyond each strip is within 2 cells
+  EXPECT_EQ(other_changed, 0);          // the per-cell median of a kept cell is its own
+  // Cells with one height (one layer's, the other two in random holes: 0.7% of the cells) that
+  // stand above a lower cell: true roof edges the rule cannot tell from a fattened strip.
+  // Measured 5% of the planted count; bound 7%.
+  EXPECT_LT(other_dropped, planted * 7 / 100);
+  EXPECT_LT(mn.rmse, mo.rmse - 1.0);   // measured -1.126 m
+  EXPECT_LT(an.rmse, ao.rmse - 0.75);  // measured -0.847 m
+  // Both fusions have the same cells.
+  for (size_t i = 0; i < t.size(); ++i)
+    ASSERT_EQ(std::isnan(med_on->first.data()[i]), std::isnan(ada_on->first.data()[i])) << i;
+}
+
+TEST(LayerFusion, TheStepGuardKeepsTheWindowOffSteps) {
+  // The fixture's adaptive median is above the median in RMSE where the guide does not separate
+  // a roof from the ground beside it (AdaptiveMedianAgainstTheTruth). With the step guard the
+  // cells whose median surface spans more than 5 m within 2 cells take the median's value (bit
+  // for bit: both are the median of the cell's own heights), the others keep the adaptive
+  // median's; against the truth the RMSE falls below the median's and the NMAD stays the
+  // adaptive median's.
+  Fixture f;
+  auto med = f.Run(fusion::FusionMethod::kMedian, Base());
+  auto ada = f.Run(fusion::FusionMethod::kAdaptive, Base());
+  auto grd = f.Run(fusion::FusionMethod::kAdaptive, Base(), Guard());
+  for (const auto* r : {&med, &ada, &grd}) ASSERT_TRUE(r->ok()) << r->message();
+  const core::Raster<float>& m = med->first;
+  int64_t guarded = 0, wrong = 0;
+  for (int64_t y = 0; y < m.window().height; ++y)
+    for (int64_t x = 0; x < m.window().width; ++x) {
+      float lo = std::numeric_limits<float>::infinity(), hi = -lo;
+      for (int64_t v = std::max<int64_t>(0, y - 2); v <= std::min(m.window().height - 1, y + 2); ++v)
+        for (int64_t u = std::max<int64_t>(0, x - 2); u <= std::min(m.window().width - 1, x + 2);
+             ++u)
+          if (std::isfinite(m(u, v))) lo = std::min(lo, m(u, v)), hi = std::max(hi, m(u, v));
+      const bool step = hi - lo > 5;
+      guarded += step;
+      const float want = step ? m(x, y) : ada->first(x, y);
+      wrong += !(want == grd->first(x, y) || (std::isnan(want) && std::isnan(grd->first(x, y))));
+    }
+  const Errors em = Compare(m, f.truth.z), ea = Compare(ada->first, f.truth.z),
+               eg = Compare(grd->first, f.truth.z);
+  std::printf("guarded %lld cells; rmse median %.3f, adaptive %.3f, guarded %.3f m; nmad %.3f / "
+              "%.3f / %.3f m\n",
+              static_cast<long long>(guarded), em.rmse, ea.rmse, eg.rmse, em.nmad, ea.nmad,
+              eg.nmad);
+  // Measured: 8473 cells guarded; RMSE 0.489 / 0.633 / 0.372 m, NMAD 0.211 / 0.045 / 0.048 m.
+  EXPECT_EQ(wrong, 0);
+  EXPECT_GT(guarded, 8000);
+  EXPECT_LT(eg.rmse, em.rmse - 0.09);  // measured 0.117 m below
+  EXPECT_LT(eg.nmad, 0.055);
+}
+
 TEST(LayerFusion, AdaptiveFusionIsSeamlessAndTheNegativeControlIsNot) {
   Fixture f;
   // The seam suite's variants, each against one big tile.
-  const auto ref = f.Run(fusion::FusionMethod::kAdaptive, [] {
-    tiling::EngineOptions o = Base();
-    o.tile_size = 4096;
-    return o;
-  }());
+  // With every rule of the node: the halo holds the adaptive window, the fill's reach, the
+  // raised-cell rule's and the step guard's.
+  const auto ref = f.Run(
+      fusion::FusionMethod::kAdaptive,
+      [] {
+        tiling::EngineOptions o = Base();
+        o.tile_size = 4096;
+        return o;
+      }(),
+      AllRules());
   ASSERT_TRUE(ref.ok()) << ref.message();
   for (const testing::SeamVariant& v : testing::DefaultSeamVariants()) {
     tiling::EngineOptions o = Base();
@@ -163,7 +356,7 @@ TEST(LayerFusion, AdaptiveFusionIsSeamlessAndTheNegativeControlIsNot) {
     o.threads = v.threads;
     o.shuffle_seed = v.shuffle_seed;
     if (v.tiny_cache) o.cache_bytes = 6 * (size_t{256} * 256 * 4 + 256);
-    auto got = f.Run(fusion::FusionMethod::kAdaptive, o);
+    auto got = f.Run(fusion::FusionMethod::kAdaptive, o, AllRules());
     ASSERT_TRUE(got.ok()) << got.message();
     testing::SeamComparison c = testing::CompareRasters(ref->first, got->first);
     c.variant = v.name();
@@ -171,7 +364,7 @@ TEST(LayerFusion, AdaptiveFusionIsSeamlessAndTheNegativeControlIsNot) {
     if (v.tile_size >= f.grid.width) continue;  // one tile: no halo to drop
     tiling::EngineOptions no_halo = o;
     no_halo.drop_halo = true;
-    auto cut = f.Run(fusion::FusionMethod::kAdaptive, no_halo);
+    auto cut = f.Run(fusion::FusionMethod::kAdaptive, no_halo, AllRules());
     ASSERT_TRUE(cut.ok()) << cut.message();
     EXPECT_GT(testing::CompareRasters(ref->first, cut->first).differing, 100) << v.name();
   }
