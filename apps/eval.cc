@@ -86,7 +86,8 @@ void RegisterEvalCommand(CLI::App& app, CommandContext& ctx) {
   sub->add_option("--png-range", args->png_range,
                   "metres of error at full colour in error_map.png (default: the blunder "
                   "threshold)");
-  sub->add_option("--align", args->align, "lsq (the seed's least squares), nuth-kaab or none")
+  sub->add_option("--align", args->align,
+                  "lsq (the seed's least squares), nuth-kaab, vertical (dz only) or none")
       ->capture_default_str();
   sub->add_option("--outlier-sigma", args->outlier_sigma,
                   "drop errors beyond this many standard deviations from the mean before the "

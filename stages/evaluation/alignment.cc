@@ -329,14 +329,44 @@ core::Result<Alignment> NuthKaab(const DemGrid& dsm, const DemGrid& truth, const
   return a;
 }
 
+// kVertical: dz = mean of truth - DSM over the cells within o.blunder_m of the current dz,
+// from the median difference, until it moves by less than o.tolerance_m.
+core::Result<Alignment> VerticalOffset(const DemGrid& dsm, const DemGrid& truth,
+                                       const AlignOptions& o, Alignment a) {
+  auto w0 = Shifted(dsm, truth, 0, 0);
+  if (!w0.ok()) return w0.status();
+  const core::Raster<float>& t = truth.z;
+  a.dz = MedianDifference(w0->z, t);
+  if (std::isnan(a.dz)) return TooFewCells(dsm, truth, 0, o.blunder_m);
+  for (a.iterations = 1; a.iterations <= o.max_iterations; ++a.iterations) {
+    double sum = 0;
+    int64_t n = 0;
+    for (size_t k = 0; k < t.size(); ++k) {
+      const float tv = t.data()[k], dv = w0->z.data()[k];
+      if (Valid(tv) && Valid(dv) && std::fabs(tv - dv - a.dz) <= o.blunder_m) sum += tv - dv, ++n;
+    }
+    if (n == 0) return TooFewCells(dsm, truth, n, o.blunder_m);
+    const double dz = sum / static_cast<double>(n);
+    const bool done = std::fabs(dz - a.dz) < o.tolerance_m;
+    a.dz = dz;
+    a.inliers = n;
+    if (done) {
+      a.converged = true;
+      break;
+    }
+  }
+  return a;
+}
+
 }  // namespace
 
 core::Result<AlignMethod> ParseAlignMethod(const std::string& name) {
   if (name == "lsq") return AlignMethod::kLeastSquares;
   if (name == "nuth-kaab") return AlignMethod::kNuthKaab;
   if (name == "none") return AlignMethod::kNone;
+  if (name == "vertical") return AlignMethod::kVertical;
   return core::Status::Failure("unknown alignment method '" + name +
-                               "' (--align): use lsq, nuth-kaab or none");
+                               "' (--align): use lsq, nuth-kaab, vertical or none");
 }
 
 std::string AlignMethodName(AlignMethod m) {
@@ -347,6 +377,8 @@ std::string AlignMethodName(AlignMethod m) {
       return "nuth-kaab";
     case AlignMethod::kNone:
       return "none";
+    case AlignMethod::kVertical:
+      return "vertical";
   }
   return "none";
 }
@@ -377,6 +409,7 @@ core::Result<Alignment> Align(const DemGrid& dsm, const DemGrid& truth,
   Alignment a;
   a.method = options.method;
   if (options.method == AlignMethod::kNone) return a;
+  if (options.method == AlignMethod::kVertical) return VerticalOffset(dsm, truth, options, a);
 
   auto w0 = Shifted(dsm, truth, 0, 0);
   if (!w0.ok()) return w0.status();

@@ -15,9 +15,13 @@ enum class AlignMethod {
   kLeastSquares,  // Gauss-Newton on (dx, dy, dz) minimising sum of squared height residuals
   kNuthKaab,      // dh / tan(slope) = a cos(b - aspect) + c, iterated
   kNone,          // no alignment: the statistics of the DSM as it is
+  // The DSM stays where it is horizontally (where its registration put it); dz by least squares
+  // over the cells within blunder_m of it (iterated from the median difference). For comparing
+  // DSMs of the same pairs without each getting its own horizontal shift.
+  kVertical,
 };
 
-// "lsq", "nuth-kaab" or "none"; the error names the option.
+// "lsq", "nuth-kaab", "vertical" or "none"; the error names the option.
 core::Result<AlignMethod> ParseAlignMethod(const std::string& name);
 std::string AlignMethodName(AlignMethod m);
 

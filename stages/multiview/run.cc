@@ -495,12 +495,14 @@ core::Result<bool> DenseProductsDone(const std::string& dsm_path, const std::str
 
 // The evaluation's figures of `dsm_path` against `truth` (least squares, 6 m blunders).
 core::Result<nlohmann::json> AccuracyAgainst(const std::string& dsm_path, const std::string& truth,
-                                             const std::string& error_tif) {
+                                             const std::string& error_tif,
+                                             evaluation::AlignMethod method) {
   core::Result<evaluation::DemGrid> d = evaluation::LoadDem(dsm_path);
   core::Result<evaluation::DemGrid> t = evaluation::LoadDem(truth);
   if (!d.ok()) return d.status();
   if (!t.ok()) return core::Status::Failure("--truth " + truth + ": " + t.message());
-  const evaluation::EvaluateOptions eval;
+  evaluation::EvaluateOptions eval;
+  eval.align.method = method;
   core::Result<evaluation::Evaluation> e = evaluation::Evaluate(*d, *t, eval);
   if (!e.ok()) return core::Status::Failure("--truth " + truth + ": " + e.message());
   if (!error_tif.empty())

@@ -12,6 +12,7 @@
 
 #include "core/status.h"
 #include "stages/dsm/dsm.h"
+#include "stages/evaluation/alignment.h"
 #include "stages/multiview/layer_fusion.h"
 #include "stages/multiview/run.h"
 #include "stages/orientation/orientation.h"
@@ -94,10 +95,11 @@ std::vector<tiling::WriterOptions> ProductWriters(const RunOptions& o);
 // The rasters' figures: the valid and hole-filled cells of a fused DSM and its count layer.
 uint64_t CountCells(const std::string& dsm_path, const std::string& count_path, RunResult& res);
 
-// The evaluation's figures of `dsm_path` against `truth` (least squares, 6 m blunders). With
-// `error_tif`, the aligned DSM minus the truth (metres, on the truth's grid, NaN where either has
-// no value) is also written there.
-core::Result<nlohmann::json> AccuracyAgainst(const std::string& dsm_path, const std::string& truth,
-                                             const std::string& error_tif = "");
+// The evaluation's figures of `dsm_path` against `truth` (`method`: the seed's least squares by
+// default; 6 m blunders). With `error_tif`, the aligned DSM minus the truth (metres, on the
+// truth's grid, NaN where either has no value) is also written there.
+core::Result<nlohmann::json> AccuracyAgainst(
+    const std::string& dsm_path, const std::string& truth, const std::string& error_tif = "",
+    evaluation::AlignMethod method = evaluation::AlignMethod::kLeastSquares);
 
 }  // namespace sat2dsm::stages::multiview::detail

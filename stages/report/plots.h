@@ -25,6 +25,9 @@ struct StudyRow {
   // truth cells where every DSM of the study has a height): the Ks compared on equal support.
   double rmse_common = std::numeric_limits<double>::quiet_NaN();
   double within_1_common = std::numeric_limits<double>::quiet_NaN();
+  // The RMSE of all cells after the vertical offset only (evaluation's kVertical: no horizontal
+  // shift): the DSMs of one study compared without each taking its own least-squares shift.
+  double rmse_vertical = std::numeric_limits<double>::quiet_NaN();
   std::vector<std::string> pairs;
   std::string dsm;  // its fused DSM (path; empty when not kept)
 };

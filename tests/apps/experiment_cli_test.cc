@@ -139,11 +139,13 @@ TEST(ExperimentCli, PerKDsmsAreTheRunsOfThoseK) {
   // confidence filter near steps 1.433 / 0.329 m / 84.0% and 1.399 / 0.376 m.
   const nlohmann::json t = ReadJson(study + "/table.json");
   for (const nlohmann::json& row : t["rows"])
-    std::printf("K = %d %s %s: rmse %.3f nmad %.3f within 1 m %.1f%%, common cells rmse %.3f\n",
-                row["k"].get<int>(), row["fusion"].get<std::string>().c_str(),
-                row["selection"].get<std::string>().c_str(), row["rmse_m"].get<double>(),
-                row["nmad_m"].get<double>(), 100 * row["within_1m"].get<double>(),
-                row["rmse_common_m"].get<double>());
+    std::printf(
+        "K = %d %s %s: rmse %.3f nmad %.3f within 1 m %.1f%%, common cells rmse %.3f, dz only "
+        "rmse %.3f\n",
+        row["k"].get<int>(), row["fusion"].get<std::string>().c_str(),
+        row["selection"].get<std::string>().c_str(), row["rmse_m"].get<double>(),
+        row["nmad_m"].get<double>(), 100 * row["within_1m"].get<double>(),
+        row["rmse_common_m"].get<double>(), row["rmse_vertical_m"].get<double>());
   const nlohmann::json& k2 = Row(t, 2, "adaptive", "learned");
   EXPECT_NEAR(k2["rmse_m"].get<double>(), 0.906, 0.05);
   EXPECT_NEAR(k2["nmad_m"].get<double>(), 0.296, 0.03);
@@ -166,6 +168,14 @@ TEST(ExperimentCli, PerKDsmsAreTheRunsOfThoseK) {
   // 0.015 m.
   EXPECT_NEAR(Row(t, 1, "adaptive", "learned")["rmse_common_m"].get<double>(), 0.825, 0.03);
   EXPECT_NEAR(Row(t, 2, "adaptive", "learned")["rmse_common_m"].get<double>(), 0.827, 0.03);
+  // With the vertical offset only (no DSM takes its own horizontal shift) the adaptive median is
+  // below the median at both K: measured 0.921 / 0.936 m (K = 1) and 0.906 / 0.921 m (K = 2),
+  // where eval's least squares has them level (0.911 / 0.913, 0.906 / 0.905 m).
+  for (const int k : {1, 2})
+    EXPECT_LT(Row(t, k, "adaptive", "learned")["rmse_vertical_m"].get<double>() + 0.008,
+              Row(t, k, "median", "learned")["rmse_vertical_m"].get<double>())
+        << "K = " << k;
+  EXPECT_NEAR(Row(t, 2, "adaptive", "learned")["rmse_vertical_m"].get<double>(), 0.906, 0.03);
 
   // figure5.svg: one line per (fusion, selection), 2 points each; report.html: the figure, the
   // table (8 rows) and the run sections of the best DSM (the lowest RMSE of the table; measured
@@ -221,7 +231,7 @@ TEST(ExperimentCli, PerKDsmsAreTheRunsOfThoseK) {
   std::getline(csv, line);
   EXPECT_EQ(line,
             "k,fusion,selection,rmse_m,mean_m,nmad_m,within_0.5m,within_1m,within_2m,nodata,"
-            "rmse_common_m,within_1m_common,pairs");
+            "rmse_common_m,within_1m_common,rmse_vertical_m,pairs");
   int lines = 0;
   while (std::getline(csv, line)) ++lines;
   EXPECT_EQ(lines, 8);

@@ -338,6 +338,29 @@ TEST(Synthetic, BlundersAreCountedInTheRmse) {
   EXPECT_NEAR(e.accuracy.all.completeness_1, 0.95 * (1 - e.accuracy.all.nodata_fraction), 0.02);
 }
 
+TEST(Synthetic, VerticalAlignmentFitsDzOnlyAndLeavesTheDsmInPlace) {
+  const DemGrid truth = MakeTruth();
+  // No planimetric shift, whole-cell grid phase; the DSM 1.7 m too high, 0.3 m noise, 5% 20 m
+  // blunders: dz -1.7 m from the cells within 6 m (the blunders out of it, unlike Nuth & Kaab's
+  // mean), shift exactly 0, and the RMSE the planted errors' as with the least squares.
+  const Planted p = MakeDsm(0, 0, -1.7, 0.3, 0.05, 11, 10.0, -8.0);
+  EvaluateOptions o;
+  o.align.method = AlignMethod::kVertical;
+  const Evaluation e = Evaluate(p.dsm, truth, o).value();
+  EXPECT_TRUE(e.alignment.converged);
+  EXPECT_EQ(e.alignment.dx_px, 0.0);
+  EXPECT_EQ(e.alignment.dy_px, 0.0);
+  EXPECT_NEAR(e.alignment.dz, -1.7, 0.01);  // 0.3 m / sqrt(40k cells) of noise in the mean
+  EXPECT_NEAR(e.accuracy.all.rmse, p.rms_expected, 0.03 * p.rms_expected);
+  EXPECT_EQ(AlignMethodName(AlignMethod::kVertical), "vertical");
+  EXPECT_EQ(ParseAlignMethod("vertical").value(), AlignMethod::kVertical);
+  // A DSM shifted by 3 m east keeps its shift: the RMSE shows it (the terrain's slopes).
+  const Planted moved = MakeDsm(3.0, 0, -1.7, 0.3, 0.05, 11, 10.0, -8.0);
+  const Evaluation m = Evaluate(moved.dsm, truth, o).value();
+  EXPECT_EQ(m.alignment.dx_px, 0.0);
+  EXPECT_GT(m.accuracy.all.nmad, 2 * e.accuracy.all.nmad);
+}
+
 TEST(Synthetic, NuthKaabRecoversTheSameShift) {
   const DemGrid truth = MakeTruth();
   const Planted p = MakeDsm(-4.2, 6.4, 0.8, 0.2, 0.02, 5);
@@ -699,7 +722,7 @@ TEST(BadInput, BadOptions) {
   o.align.blunder_m = 0;
   EXPECT_EQ(o.Validate().message(), "the blunder threshold (--blunder) must be > 0 metres, got 0");
   EXPECT_EQ(ParseAlignMethod("icp").message(),
-            "unknown alignment method 'icp' (--align): use lsq, nuth-kaab or none");
+            "unknown alignment method 'icp' (--align): use lsq, nuth-kaab, vertical or none");
   o = EvaluateOptions{};
   o.metrics.outlier_sigma = -1;
   EXPECT_EQ(o.Validate().message(), "outlier sigma must be >= 0 (0 keeps every cell), got -1");
