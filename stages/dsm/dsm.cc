@@ -1213,10 +1213,8 @@ void FillHoles(const core::Raster<float>& values, const core::Raster<float>& dec
         // Across a step the hole's surface is unknown (which side reaches how far is not in
         // the data): this direction says nothing.
         if (step_m > 0 && std::abs(a - b) > step_m) continue;
-        if (&values != &decide) {
-          a = at(values, x + ka * d[0], y + ka * d[1]);
-          b = at(values, x - kb * d[0], y - kb * d[1]);
-        }
+        a = at(values, x + ka * d[0], y + ka * d[1]);
+        b = at(values, x - kb * d[0], y - kb * d[1]);
         best = std::min(best, (a * kb + b * ka) / static_cast<float>(ka + kb));
       }
       out(x - w.x0, y - w.y0) = std::isfinite(best) ? best : kNanF;

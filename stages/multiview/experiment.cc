@@ -374,6 +374,10 @@ core::Status FuseEveryK(const Study& st, const std::string& sel, const Layers& l
   const fs::path folder = st.dir / sel, sel_work = st.work / sel;
   tiling::EngineOptions quiet = st.eo;
   quiet.progress = false;
+  // The truth once for every row, each DSM once for its two evaluations.
+  core::Result<evaluation::DemGrid> truth = evaluation::LoadDem(st.x.run.truth);
+  if (!truth.ok())
+    return core::Status::Failure("--truth " + st.x.run.truth + ": " + truth.message());
   for (const int k : st.x.ks) {
     if (k > static_cast<int>(l.paths.size())) {
       core::LogWarn("experiment", "{}: K = {} skipped: only {} pairs are eligible", sel, k,
@@ -386,11 +390,13 @@ core::Status FuseEveryK(const Study& st, const std::string& sel, const Layers& l
       const std::string count_path = (folder / ("count_" + stem + ".tif")).string();
       if (core::Status s = FuseLayers(l, k, m, quiet, dsm_path, count_path); !s.ok()) return s;
       t.errors.push_back((sel_work / ("error_" + stem + ".tif")).string());
-      core::Result<nlohmann::json> acc =
-          detail::AccuracyAgainst(dsm_path, st.x.run.truth, t.errors.back());
+      core::Result<evaluation::DemGrid> dsm = evaluation::LoadDem(dsm_path);
+      if (!dsm.ok()) return dsm.status();
+      core::Result<nlohmann::json> acc = detail::AccuracyAgainst(
+          *dsm, *truth, t.errors.back(), evaluation::AlignMethod::kLeastSquares);
       if (!acc.ok()) return acc.status();
       core::Result<nlohmann::json> vertical =
-          detail::AccuracyAgainst(dsm_path, st.x.run.truth, "", evaluation::AlignMethod::kVertical);
+          detail::AccuracyAgainst(*dsm, *truth, "", evaluation::AlignMethod::kVertical);
       if (!vertical.ok()) return vertical.status();
       res.rows.push_back(RowOf(*acc, k, m, sel, l, dsm_path));
       res.rows.back().rmse_vertical = Number(*vertical, "rmse");

@@ -16,6 +16,11 @@ namespace sat2dsm::stages::multiview {
 namespace {
 constexpr float kNanF = std::numeric_limits<float>::quiet_NaN();
 
+// Row-major index in `outer` of the cell (x, y) of the window `inner` (inside `outer`).
+size_t IndexIn(const core::Window& outer, const core::Window& inner, int64_t x, int64_t y) {
+  return static_cast<size_t>((inner.y0 - outer.y0 + y) * outer.width + inner.x0 - outer.x0 + x);
+}
+
 // The lowest and highest finite value of `z` within `r` cells of each cell (row-major over z's
 // window; +inf / -inf where there is none), separably: along rows, then along columns.
 void WindowMinMax(const core::Raster<float>& z, int r, std::vector<float>& lo,
@@ -113,7 +118,7 @@ void LayerFusionStage::Fuse(std::span<const core::Raster<float>> branches,
   const core::Window& bw = first.window();
   if (method_ == fusion::FusionMethod::kMedian) {
     for (int64_t y = 0; y < w.height; ++y)
-      for (int64_t x = 0; x < w.width; ++x) fused(x, y) = first(w.x0 - bw.x0 + x, w.y0 - bw.y0 + y);
+      for (int64_t x = 0; x < w.width; ++x) fused(x, y) = first.data()[IndexIn(bw, w, x, y)];
     return;
   }
   core::Raster<float> guide(bw, kNanF);
@@ -126,10 +131,9 @@ void LayerFusionStage::Fuse(std::span<const core::Raster<float>> branches,
   std::vector<float> lo, hi;
   WindowMinMax(first, rules_.step_guard_radius, lo, hi);
   for (int64_t y = 0; y < w.height; ++y)
-    for (int64_t x = 0; x < w.width; ++x) {
-      const size_t i = static_cast<size_t>((w.y0 - bw.y0 + y) * bw.width + w.x0 - bw.x0 + x);
-      if (hi[i] - lo[i] > rules_.step_guard_m) fused(x, y) = first.data()[i];
-    }
+    for (int64_t x = 0; x < w.width; ++x)
+      if (const size_t i = IndexIn(bw, w, x, y); hi[i] - lo[i] > rules_.step_guard_m)
+        fused(x, y) = first.data()[i];
 }
 
 void LayerFusionStage::Process(std::span<const core::Raster<float>> branches,
@@ -151,8 +155,7 @@ void LayerFusionStage::Process(std::span<const core::Raster<float>> branches,
   const core::Window& w = out.window();
   core::Raster<float>& count = extra[0];
   for (int64_t y = 0; y < w.height; ++y)
-    for (int64_t x = 0; x < w.width; ++x)
-      count(x, y) = counts[static_cast<size_t>((w.y0 - bw.y0 + y) * bw.width + w.x0 - bw.x0 + x)];
+    for (int64_t x = 0; x < w.width; ++x) count(x, y) = counts[IndexIn(bw, w, x, y)];
   // Unconfirmed raised cells leave the surface and the layers.
   std::vector<uint8_t> drop;
   std::vector<core::Raster<float>> kept;
@@ -162,14 +165,19 @@ void LayerFusionStage::Process(std::span<const core::Raster<float>> branches,
     // One pair cannot confirm itself: the count asked for is at most K.
     const int need = std::min(rules_.raised_min_count, static_cast<int>(branches.size()));
     drop.assign(first.size(), 0);
+    size_t dropped = 0;
     for (size_t i = 0; i < first.size(); ++i)  // NaN: not raised
-      drop[i] = counts[i] < need && first.data()[i] - lo[i] > rules_.raised_step_m;
-    kept.assign(branches.begin(), branches.end());
-    for (size_t i = 0; i < drop.size(); ++i)
-      if (drop[i]) {
-        first.data()[i] = kNanF;
-        for (core::Raster<float>& b : kept) b.data()[i] = kNanF;
-      }
+      dropped += drop[i] = counts[i] < need && first.data()[i] - lo[i] > rules_.raised_step_m;
+    if (dropped == 0) {
+      drop.clear();  // nothing leaves: the layers as they are, no copy
+    } else {
+      kept.assign(branches.begin(), branches.end());
+      for (size_t i = 0; i < drop.size(); ++i)
+        if (drop[i]) {
+          first.data()[i] = kNanF;
+          for (core::Raster<float>& b : kept) b.data()[i] = kNanF;
+        }
+    }
   }
   const std::span<const core::Raster<float>> layers =
       drop.empty() ? branches : std::span<const core::Raster<float>>(kept);
@@ -180,8 +188,7 @@ void LayerFusionStage::Process(std::span<const core::Raster<float>> branches,
   if (!drop.empty())
     for (int64_t y = 0; y < w.height; ++y)
       for (int64_t x = 0; x < w.width; ++x)
-        if (drop[static_cast<size_t>((w.y0 - bw.y0 + y) * bw.width + w.x0 - bw.x0 + x)])
-          out(x, y) = kNanF;
+        if (drop[IndexIn(bw, w, x, y)]) out(x, y) = kNanF;
 }
 
 std::vector<tiling::SourceRequest> LayerSourceStage::Footprint(const core::Window& out) const {

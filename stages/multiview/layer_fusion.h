@@ -73,10 +73,9 @@ class LayerFusionStage : public tiling::FusionStage {
   // The branch halo: the first surface is exact where the rules read it (the fill's reach, the
   // raised cells' and the step guard's windows) and the layers where the adaptive window does.
   int64_t halo() const {
-    const int64_t guard =
-        method_ == fusion::FusionMethod::kAdaptive && rules_.step_guard_m > 0
-            ? rules_.step_guard_radius
-            : 0;
+    const int64_t guard = method_ == fusion::FusionMethod::kAdaptive && rules_.step_guard_m > 0
+                              ? rules_.step_guard_radius
+                              : 0;
     return rules_.fill_radius + (rules_.raised_step_m > 0 ? rules_.raised_radius : 0) +
            std::max(radius(), guard);
   }

@@ -501,13 +501,20 @@ core::Result<nlohmann::json> AccuracyAgainst(const std::string& dsm_path, const 
   core::Result<evaluation::DemGrid> t = evaluation::LoadDem(truth);
   if (!d.ok()) return d.status();
   if (!t.ok()) return core::Status::Failure("--truth " + truth + ": " + t.message());
+  return AccuracyAgainst(*d, *t, error_tif, method);
+}
+
+core::Result<nlohmann::json> AccuracyAgainst(const evaluation::DemGrid& dsm,
+                                             const evaluation::DemGrid& truth,
+                                             const std::string& error_tif,
+                                             evaluation::AlignMethod method) {
   evaluation::EvaluateOptions eval;
   eval.align.method = method;
-  core::Result<evaluation::Evaluation> e = evaluation::Evaluate(*d, *t, eval);
-  if (!e.ok()) return core::Status::Failure("--truth " + truth + ": " + e.message());
+  core::Result<evaluation::Evaluation> e = evaluation::Evaluate(dsm, truth, eval);
+  if (!e.ok()) return core::Status::Failure("--truth " + truth.name + ": " + e.message());
   if (!error_tif.empty())
-    if (core::Status s = evaluation::WriteErrorTiff(*e, *t, error_tif); !s.ok()) return s;
-  return evaluation::ToJson(*e, *t, eval);
+    if (core::Status s = evaluation::WriteErrorTiff(*e, truth, error_tif); !s.ok()) return s;
+  return evaluation::ToJson(*e, truth, eval);
 }
 
 core::Result<PairBranches> MakePairBranches(const RunOptions& o, const RunPlan& p,

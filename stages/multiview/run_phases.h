@@ -13,6 +13,7 @@
 #include "core/status.h"
 #include "stages/dsm/dsm.h"
 #include "stages/evaluation/alignment.h"
+#include "stages/evaluation/dem_grid.h"
 #include "stages/multiview/layer_fusion.h"
 #include "stages/multiview/run.h"
 #include "stages/orientation/orientation.h"
@@ -101,5 +102,11 @@ uint64_t CountCells(const std::string& dsm_path, const std::string& count_path, 
 core::Result<nlohmann::json> AccuracyAgainst(
     const std::string& dsm_path, const std::string& truth, const std::string& error_tif = "",
     evaluation::AlignMethod method = evaluation::AlignMethod::kLeastSquares);
+// The same on loaded grids (`truth.name` in the messages), for a caller that evaluates one DSM
+// several ways or many DSMs against one truth.
+core::Result<nlohmann::json> AccuracyAgainst(const evaluation::DemGrid& dsm,
+                                             const evaluation::DemGrid& truth,
+                                             const std::string& error_tif,
+                                             evaluation::AlignMethod method);
 
 }  // namespace sat2dsm::stages::multiview::detail

@@ -158,7 +158,9 @@ TEST(EvalCli, ErrorsExitOneWithAClearLine) {
 
   r = RunCli("eval " + truth + " " + truth + " --align icp");
   EXPECT_EQ(r.exit_code, 1);
-  EXPECT_EQ(r.out, "error: unknown alignment method 'icp' (--align): use lsq, nuth-kaab, vertical or none\n");
+  EXPECT_EQ(
+      r.out,
+      "error: unknown alignment method 'icp' (--align): use lsq, nuth-kaab, vertical or none\n");
 
   r = RunCli("eval " + truth + " " + truth + " --blunder -1");
   EXPECT_EQ(r.exit_code, 1);

@@ -75,6 +75,70 @@ void ExpectCommonCellsAsEvalsErrorMaps(const Scene& s, const std::string& study,
         << learned[i].second << " K = " << learned[i].first;
 }
 
+// The study's figures, report.html (also in a real browser) and table.csv, for the 8-DSM study of
+// PerKDsmsAreTheRunsOfThoseK (`t`: its table.json; `work`: a folder for the browser).
+void ExpectStudyFiguresReportAndCsv(const std::string& study, const fs::path& work,
+                                    const nlohmann::json& t) {
+  // figure5.svg: one line per (fusion, selection), 2 points each; report.html: the figure, the
+  // table (8 rows) and the run sections of the best DSM (the lowest RMSE of the table; measured
+  // K = 2 median, 0.905 m, against K = 2 adaptive 0.906 m, so taken from the table).
+  std::ifstream svg_file(study + "/figure5.svg"), html_file(study + "/report.html");
+  const std::string svg((std::istreambuf_iterator<char>(svg_file)),
+                        std::istreambuf_iterator<char>()),
+      html((std::istreambuf_iterator<char>(html_file)), std::istreambuf_iterator<char>());
+  size_t lines_drawn = 0;
+  for (size_t at = svg.find("<polyline"); at != std::string::npos;
+       at = svg.find("<polyline", at + 1))
+    ++lines_drawn;
+  EXPECT_EQ(lines_drawn, 4u) << svg;
+  EXPECT_TRUE(fs::exists(fs::path(study) / "figure5_common.svg"));
+  EXPECT_NE(html.find("<h2>RMSE against the number of images fused</h2>"), std::string::npos);
+  size_t table_rows = 0;
+  for (size_t at = html.find("<tr><td>"); at != std::string::npos;
+       at = html.find("<tr><td>", at + 1))
+    ++table_rows;
+  EXPECT_GE(table_rows, 8u);
+  const nlohmann::json* best = &t["rows"][0];
+  for (const nlohmann::json& row : t["rows"])
+    if (row["rmse_m"].get<double>() < (*best)["rmse_m"].get<double>()) best = &row;
+  char best_name[64];
+  std::snprintf(best_name, sizeof best_name, "/%s/dsm_k%02d_%s.tif",
+                (*best)["selection"].get<std::string>().c_str(), (*best)["k"].get<int>(),
+                (*best)["fusion"].get<std::string>().c_str());
+  EXPECT_NE(html.find("One DSM of the study: " + study + best_name), std::string::npos)
+      << best_name;
+  // The page in a real browser: no script or load error, the figure and the table in the DOM it
+  // built, a screenshot that is not blank.
+  if (fs::exists(testing::kChromium)) {
+    const testing::RenderedPage p = testing::RenderInChromium(study + "/report.html", work);
+    EXPECT_EQ(p.log.find("Uncaught"), std::string::npos) << p.log;
+    EXPECT_EQ(p.log.find(":CONSOLE"), std::string::npos) << p.log;
+    EXPECT_EQ(p.log.find("ERR_"), std::string::npos) << p.log;
+    EXPECT_NE(p.dom.find("<h2>RMSE against the number of images fused</h2>"), std::string::npos);
+    EXPECT_EQ(testing::CountOf(p.dom, "<polyline"), 8);  // the figure of all and of common cells
+    EXPECT_GE(testing::CountOf(p.dom, "<tr><td>"), 8);
+    // Figure 5 of all and of the common cells and the best DSM's run sections (error map colour
+    // bar, histogram, pair graph, time bars): measured 8.
+    EXPECT_EQ(testing::CountOf(p.dom, "<svg"), 8);
+    // Not blank. Measured: grey stddev 48.8, 504 colours (5 bits a channel); margins a third.
+    ASSERT_TRUE(p.screenshot) << p.log;
+    EXPECT_EQ(p.width, 1280);
+    EXPECT_GT(p.grey_stddev, 32);
+    EXPECT_GT(p.colours, 336u);
+  }
+
+  // table.csv: a header and one line per DSM.
+  std::ifstream csv(study + "/table.csv");
+  std::string line;
+  std::getline(csv, line);
+  EXPECT_EQ(line,
+            "k,fusion,selection,rmse_m,mean_m,nmad_m,within_0.5m,within_1m,within_2m,nodata,"
+            "rmse_common_m,within_1m_common,rmse_vertical_m,pairs");
+  int lines = 0;
+  while (std::getline(csv, line)) ++lines;
+  EXPECT_EQ(lines, 8);
+}
+
 TEST(ExperimentCli, PerKDsmsAreTheRunsOfThoseK) {
   const Scene& s = Seed2();
   testing::TempDir out;
@@ -177,64 +241,7 @@ TEST(ExperimentCli, PerKDsmsAreTheRunsOfThoseK) {
         << "K = " << k;
   EXPECT_NEAR(Row(t, 2, "adaptive", "learned")["rmse_vertical_m"].get<double>(), 0.906, 0.03);
 
-  // figure5.svg: one line per (fusion, selection), 2 points each; report.html: the figure, the
-  // table (8 rows) and the run sections of the best DSM (the lowest RMSE of the table; measured
-  // K = 2 median, 0.905 m, against K = 2 adaptive 0.906 m, so taken from the table).
-  std::ifstream svg_file(study + "/figure5.svg"), html_file(study + "/report.html");
-  const std::string svg((std::istreambuf_iterator<char>(svg_file)),
-                        std::istreambuf_iterator<char>()),
-      html((std::istreambuf_iterator<char>(html_file)), std::istreambuf_iterator<char>());
-  size_t lines_drawn = 0;
-  for (size_t at = svg.find("<polyline"); at != std::string::npos;
-       at = svg.find("<polyline", at + 1))
-    ++lines_drawn;
-  EXPECT_EQ(lines_drawn, 4u) << svg;
-  EXPECT_TRUE(fs::exists(fs::path(study) / "figure5_common.svg"));
-  EXPECT_NE(html.find("<h2>RMSE against the number of images fused</h2>"), std::string::npos);
-  size_t table_rows = 0;
-  for (size_t at = html.find("<tr><td>"); at != std::string::npos;
-       at = html.find("<tr><td>", at + 1))
-    ++table_rows;
-  EXPECT_GE(table_rows, 8u);
-  const nlohmann::json* best = &t["rows"][0];
-  for (const nlohmann::json& row : t["rows"])
-    if (row["rmse_m"].get<double>() < (*best)["rmse_m"].get<double>()) best = &row;
-  char best_name[64];
-  std::snprintf(best_name, sizeof best_name, "/%s/dsm_k%02d_%s.tif",
-                (*best)["selection"].get<std::string>().c_str(), (*best)["k"].get<int>(),
-                (*best)["fusion"].get<std::string>().c_str());
-  EXPECT_NE(html.find("One DSM of the study: " + study + best_name), std::string::npos)
-      << best_name;
-  // The page in a real browser: no script or load error, the figure and the table in the DOM it
-  // built, a screenshot that is not blank.
-  if (fs::exists(testing::kChromium)) {
-    const testing::RenderedPage p = testing::RenderInChromium(study + "/report.html", out.path());
-    EXPECT_EQ(p.log.find("Uncaught"), std::string::npos) << p.log;
-    EXPECT_EQ(p.log.find(":CONSOLE"), std::string::npos) << p.log;
-    EXPECT_EQ(p.log.find("ERR_"), std::string::npos) << p.log;
-    EXPECT_NE(p.dom.find("<h2>RMSE against the number of images fused</h2>"), std::string::npos);
-    EXPECT_EQ(testing::CountOf(p.dom, "<polyline"), 8);  // the figure of all and of common cells
-    EXPECT_GE(testing::CountOf(p.dom, "<tr><td>"), 8);
-    // Figure 5 of all and of the common cells and the best DSM's run sections (error map colour
-    // bar, histogram, pair graph, time bars): measured 8.
-    EXPECT_EQ(testing::CountOf(p.dom, "<svg"), 8);
-    // Not blank. Measured: grey stddev 48.8, 504 colours (5 bits a channel); margins a third.
-    ASSERT_TRUE(p.screenshot) << p.log;
-    EXPECT_EQ(p.width, 1280);
-    EXPECT_GT(p.grey_stddev, 32);
-    EXPECT_GT(p.colours, 336u);
-  }
-
-  // table.csv: a header and one line per DSM.
-  std::ifstream csv(study + "/table.csv");
-  std::string line;
-  std::getline(csv, line);
-  EXPECT_EQ(line,
-            "k,fusion,selection,rmse_m,mean_m,nmad_m,within_0.5m,within_1m,within_2m,nodata,"
-            "rmse_common_m,within_1m_common,rmse_vertical_m,pairs");
-  int lines = 0;
-  while (std::getline(csv, line)) ++lines;
-  EXPECT_EQ(lines, 8);
+  ExpectStudyFiguresReportAndCsv(study, out.path(), t);
 }
 
 TEST(ExperimentCli, RefusesBadStudiesBeforeWriting) {

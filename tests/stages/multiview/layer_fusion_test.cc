@@ -314,7 +314,8 @@ TEST(LayerFusion, TheStepGuardKeepsTheWindowOffSteps) {
   for (int64_t y = 0; y < m.window().height; ++y)
     for (int64_t x = 0; x < m.window().width; ++x) {
       float lo = std::numeric_limits<float>::infinity(), hi = -lo;
-      for (int64_t v = std::max<int64_t>(0, y - 2); v <= std::min(m.window().height - 1, y + 2); ++v)
+      for (int64_t v = std::max<int64_t>(0, y - 2); v <= std::min(m.window().height - 1, y + 2);
+           ++v)
         for (int64_t u = std::max<int64_t>(0, x - 2); u <= std::min(m.window().width - 1, x + 2);
              ++u)
           if (std::isfinite(m(u, v))) lo = std::min(lo, m(u, v)), hi = std::max(hi, m(u, v));
@@ -325,10 +326,10 @@ TEST(LayerFusion, TheStepGuardKeepsTheWindowOffSteps) {
     }
   const Errors em = Compare(m, f.truth.z), ea = Compare(ada->first, f.truth.z),
                eg = Compare(grd->first, f.truth.z);
-  std::printf("guarded %lld cells; rmse median %.3f, adaptive %.3f, guarded %.3f m; nmad %.3f / "
-              "%.3f / %.3f m\n",
-              static_cast<long long>(guarded), em.rmse, ea.rmse, eg.rmse, em.nmad, ea.nmad,
-              eg.nmad);
+  std::printf(
+      "guarded %lld cells; rmse median %.3f, adaptive %.3f, guarded %.3f m; nmad %.3f / "
+      "%.3f / %.3f m\n",
+      static_cast<long long>(guarded), em.rmse, ea.rmse, eg.rmse, em.nmad, ea.nmad, eg.nmad);
   // Measured: 8473 cells guarded; RMSE 0.489 / 0.633 / 0.372 m, NMAD 0.211 / 0.045 / 0.048 m.
   EXPECT_EQ(wrong, 0);
   EXPECT_GT(guarded, 8000);
