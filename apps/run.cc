@@ -116,11 +116,20 @@ void DeclareRunKeys(core::ConfigSchema& s, RunConfig& c) {
         "fraction of the tie points' span added on both sides", AtLeast(0));
   s.Add("orientation.feature", &c.feature, "tie point detector", {"sift", "orb", "akaze"});
   s.Add("orientation.model", &c.model, "RPC bias model", {"shift", "affine"});
+  s.Add("orientation.windows", &o.orient.tie_points.max_grid,
+        "tie point windows per side of each pair's overlap (at most windows x windows)",
+        AtLeastCount(1));
+  s.Add("orientation.max_features", &o.orient.tie_points.max_features,
+        "features detected per tie point window and image", AtLeastCount(16));
   s.Add("orientation.track_merge_px", &o.orient.bundle.track_merge_px,
         "matches of different pairs this close in a shared view become one multi-view track "
         "(pixels; 0: pairwise)",
         AtLeast(0));
   s.Add("matching.sgm_paths", &c.sgm_paths, "SGM paths: 4, 8 or 16");
+  s.Add("matching.subpixel_fit", &c.subpixel_fit,
+        "sub-pixel disparity from the winner's aggregated cost and its neighbours: equiangular "
+        "(the symmetric V) or parabola",
+        {"equiangular", "parabola"});
   s.Add("matching.census_width", &o.pair.sgm.census_width,
         "census window width, epipolar pixels (odd; width x height at most 65)", OddCensus());
   s.Add("matching.census_height", &o.pair.sgm.census_height,
@@ -181,6 +190,7 @@ void FinishRunConfig(RunConfig& c) {
   o.orient.bundle.model =
       c.model == "affine" ? orientation::BiasModel::kAffine : orientation::BiasModel::kShift;
   o.pair.sgm.num_paths = c.sgm_paths;
+  o.pair.sgm.subpixel_fit = stages::sgm::ParseSubpixelFit(c.subpixel_fit, "matching.subpixel_fit");
   o.pair.edge_occluded_side_only = !c.edge_both_sides;
   c.engine.tile_size = c.tile_size;
   c.engine.no_progress = !c.progress;

@@ -12,6 +12,7 @@
 #include "apps/engine_cli.h"
 #include "core/config.h"
 #include "stages/multiview/run.h"
+#include "stages/sgm/sgm.h"
 
 namespace sat2dsm::apps {
 
@@ -22,7 +23,8 @@ struct RunConfig {
   int tile_size = 512;
   bool progress = true;
   std::vector<double> aoi_utm, aoi_lonlat, angle_range = {10, 30}, height_range;
-  std::string fusion = "adaptive", feature = "sift", model = "shift";
+  std::string fusion = "adaptive", feature = "sift", model = "shift",
+              subpixel_fit = stages::sgm::SubpixelFitName(o.pair.sgm.subpixel_fit);
   int sgm_paths = 8;
   bool edge_both_sides = false;
   // Multi-view tracks by default: pairwise tie points leave each image's along-epipolar shift

@@ -26,6 +26,7 @@ struct StereoArgs {
   int tile = 512;
   int threads = 0;
   bool no_subpixel = false;
+  std::string subpixel_fit = stages::sgm::SubpixelFitName(stages::sgm::SgmOptions{}.subpixel_fit);
   stages::sgm::SgmOptions sgm;
 };
 
@@ -54,8 +55,8 @@ std::map<std::string, std::string> Provenance(const StereoArgs& a) {
         ", levels " + std::to_string(o.Levels()) + ", refine_radius " +
         std::to_string(o.refine_radius) + ", halo " + std::to_string(o.aggregation_halo) +
         ", lr_max_diff " + std::to_string(o.lr_max_diff) + ", subpixel " +
-        (o.subpixel ? "yes" : "no") + ", speckle " + std::to_string(o.speckle_window) + "/" +
-        std::to_string(o.speckle_range) + ", tile " + std::to_string(a.tile);
+        (o.subpixel ? a.subpixel_fit : "no") + ", speckle " + std::to_string(o.speckle_window) +
+        "/" + std::to_string(o.speckle_range) + ", tile " + std::to_string(a.tile);
   } else {
     m["SAT2DSM_OPENCV"] = "mode " + a.opencv_mode + ", block " + std::to_string(a.opencv_block);
   }
@@ -64,6 +65,7 @@ std::map<std::string, std::string> Provenance(const StereoArgs& a) {
 
 int RunStereo(StereoArgs& a) {
   if (a.no_subpixel) a.sgm.subpixel = false;
+  a.sgm.subpixel_fit = stages::sgm::ParseSubpixelFit(a.subpixel_fit, "--subpixel-fit");
   core::InitGdal();
   std::unique_ptr<tbb::global_control> limit;
   if (a.threads > 0)
@@ -187,6 +189,10 @@ void RegisterStereoCommand(CLI::App& app, CommandContext& ctx) {
   sub->add_option("--lr-max-diff", o.lr_max_diff, "left-right check tolerance, pixels; -1 = off")
       ->capture_default_str();
   sub->add_flag("--no-subpixel", args->no_subpixel, "integer disparities only");
+  sub->add_option("--subpixel-fit", args->subpixel_fit,
+                  "sub-pixel fit on the aggregated costs: equiangular (the V) or parabola")
+      ->check(CLI::IsMember({"equiangular", "parabola"}))
+      ->capture_default_str();
   sub->add_option("--speckle-window", o.speckle_window,
                   "largest removed blob, pixels; 0 = no speckle removal")
       ->capture_default_str();

@@ -78,11 +78,17 @@ orientation:
   feature: "sift"
   # RPC bias model
   model: "shift"
+  # tie point windows per side of each pair's overlap (at most windows x windows)
+  windows: 4
+  # features detected per tie point window and image
+  max_features: 2000
   # matches of different pairs this close in a shared view become one multi-view track (pixels; 0: pairwise)
   track_merge_px: 1
 matching:
   # SGM paths: 4, 8 or 16
   sgm_paths: 8
+  # sub-pixel disparity from the winner's aggregated cost and its neighbours: equiangular (the symmetric V) or parabola
+  subpixel_fit: "equiangular"
   # census window width, epipolar pixels (odd; width x height at most 65)
   census_width: 9
   # census window height, epipolar pixels (odd)

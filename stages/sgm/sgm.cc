@@ -499,8 +499,8 @@ kernels::LevelInput SweepInput(const SgmOptions& o, const Level& lv, const PathS
 // loop-invariant options (the compiler does not vectorise a loop with branches in it): kRefine
 // sub-pixel, kSecond confidence from the second costs, kConf confidence output without them.
 template <bool kRefine, bool kSecond, bool kConf>
-void CheckWinners(const Level& lv, int lr, int shift, Raster<float>* disp, Raster<float>* conf,
-                  SgmContext* ctx) {
+void CheckWinners(const Level& lv, int lr, bool equiangular, int shift, Raster<float>* disp,
+                  Raster<float>* conf, SgmContext* ctx) {
   const int w = static_cast<int>(lv.left->width()), h = static_cast<int>(lv.left->height());
   const int wr = static_cast<int>(lv.right->width());
   const float nan = std::numeric_limits<float>::quiet_NaN();
@@ -535,7 +535,9 @@ void CheckWinners(const Level& lv, int lr, int shift, Raster<float>* disp, Raste
         const bool fit = (k > 0) & (k + 1 < count[x]) & (d > lv.dmin) & (d < lv.dmax) & (denom > 0);
         // std::clamp by value (it returns a reference, which the vectoriser does not take);
         // the same for every finite quotient, and only those are used (denom > 0).
-        const float q = (a - e) / (2 * denom);
+        // Parabola, or V with the steeper side's slope (> 0 wherever denom > 0).
+        const float slope = a > e ? a - b : e - b;
+        const float q = (a - e) / (2 * (equiangular ? slope : denom));
         const float below_half = q > 0.5f ? 0.5f : q;  // comparisons unconditional
         const float t = q < -0.5f ? -0.5f : below_half;
         v += fit ? t : 0.0f;
@@ -560,15 +562,16 @@ void CheckLevel(const SgmOptions& o, const Level& lv, int shift, bool want_secon
                 Raster<float>* disp, Raster<float>* conf, SgmContext* ctx) {
   const bool refine = lv.last && o.subpixel;
   const int lr = o.lr_max_diff;
+  const bool eq = o.subpixel_fit == SgmOptions::SubpixelFit::kEquiangular;
   if (want_second)
-    refine ? CheckWinners<true, true, false>(lv, lr, shift, disp, conf, ctx)
-           : CheckWinners<false, true, false>(lv, lr, shift, disp, conf, ctx);
+    refine ? CheckWinners<true, true, false>(lv, lr, eq, shift, disp, conf, ctx)
+           : CheckWinners<false, true, false>(lv, lr, eq, shift, disp, conf, ctx);
   else if (conf)
-    refine ? CheckWinners<true, false, true>(lv, lr, shift, disp, conf, ctx)
-           : CheckWinners<false, false, true>(lv, lr, shift, disp, conf, ctx);
+    refine ? CheckWinners<true, false, true>(lv, lr, eq, shift, disp, conf, ctx)
+           : CheckWinners<false, false, true>(lv, lr, eq, shift, disp, conf, ctx);
   else
-    refine ? CheckWinners<true, false, false>(lv, lr, shift, disp, conf, ctx)
-           : CheckWinners<false, false, false>(lv, lr, shift, disp, conf, ctx);
+    refine ? CheckWinners<true, false, false>(lv, lr, eq, shift, disp, conf, ctx)
+           : CheckWinners<false, false, false>(lv, lr, eq, shift, disp, conf, ctx);
 }
 
 // One level: census, then the fused kernels (costs + forward paths; backward paths + winners),
@@ -631,6 +634,16 @@ void SgmContext::Track() {
        run_parent.capacity() + run_size.capacity() + run_row.capacity()) *
           sizeof(int32_t);
   peak_bytes_ = std::max(peak_bytes_, b);
+}
+
+const char* SubpixelFitName(SgmOptions::SubpixelFit fit) {
+  return fit == SgmOptions::SubpixelFit::kParabola ? "parabola" : "equiangular";
+}
+
+SgmOptions::SubpixelFit ParseSubpixelFit(const std::string& name, const std::string& option) {
+  if (name == "equiangular") return SgmOptions::SubpixelFit::kEquiangular;
+  if (name == "parabola") return SgmOptions::SubpixelFit::kParabola;
+  throw core::Error(option + ": unknown sub-pixel fit '" + name + "'; use equiangular or parabola");
 }
 
 bool UsesAvx2(SgmOptions::Simd simd) { return IsaOf(simd) != kernels::Isa::kPortable; }

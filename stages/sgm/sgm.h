@@ -40,8 +40,15 @@ struct SgmOptions {
   // it have converged; the only tunable halo (the footprint adds census and pyramid margins).
   int aggregation_halo = 48;
 
-  int lr_max_diff = 1;         // left-right check tolerance, pixels; < 0 disables the check
-  bool subpixel = true;        // parabola fit on the aggregated costs
+  int lr_max_diff = 1;   // left-right check tolerance, pixels; < 0 disables the check
+  bool subpixel = true;  // sub-pixel fit on the aggregated costs
+  // The fit through the winner's cost and its two neighbours: the symmetric V (equiangular
+  // lines, the steeper side's slope on both) or a parabola. On census costs the parabola's
+  // offsets lock to whole pixels (Cones: 0.27 px mean error at half-pixel truths, 0.13 px at
+  // whole ones; the V 0.22 / 0.18 px at the same mean), which the DSM of a narrow pair shows as
+  // height terraces (the Pleiades triplet's 6-13 degree pairs: about 4 m of height per pixel).
+  enum class SubpixelFit { kEquiangular, kParabola };
+  SubpixelFit subpixel_fit = SubpixelFit::kEquiangular;
   int speckle_window = 100;    // max area of a removed disparity blob, pixels; 0 disables
   float speckle_range = 2.0f;  // max disparity step inside one blob, pixels
 
@@ -184,6 +191,10 @@ core::Result<MatchStats> MatchPair(const SgmOptions& options, const core::Raster
 void StretchPair(core::Raster<float>* left, core::Raster<float>* right);
 
 // Whether the AVX2 (or wider) kernels are used on this CPU under `simd`.
+// "equiangular" / "parabola"; Parse throws naming `option` for another name.
+const char* SubpixelFitName(SgmOptions::SubpixelFit fit);
+SgmOptions::SubpixelFit ParseSubpixelFit(const std::string& name, const std::string& option);
+
 bool UsesAvx2(SgmOptions::Simd simd);
 // Instruction set of the kernels used on this CPU under `simd`: "avx512", "avx2" or "portable".
 const char* KernelIsa(SgmOptions::Simd simd);

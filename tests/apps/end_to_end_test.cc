@@ -161,26 +161,26 @@ class Chain {
 // oriented views; DSM1 vs truth (x, y, z) m; registered to the whole truth, what is left
 // (predicted: DSM1 minus the applied shift); registered to the sample, what the re-run DSM leaves
 // (horizontal / vertical):
-//   seed 2: (-0.393, -0.052, -1.532); whole 0.002 / 0.000 m; sample 0.138 / 0.028 m [lands]
-//   seed 3: (-1.882, -1.349, -0.747); whole 0.000 / 0.000 m; sample 0.627 / 0.021 m
-//   seed 4: (-0.269, +1.263, -0.019); whole 0.002 / 0.000 m; sample 0.696 / 0.131 m
+//   seed 2: (-0.393, -0.052, -1.532); whole 0.002 / 0.000 m; sample 0.138 / 0.028 m [landed, with
+//   the parabola fit] seed 3: (-1.882, -1.349, -0.747); whole 0.000 / 0.000 m; sample 0.627 / 0.021
+//   m seed 4: (-0.269, +1.263, -0.019); whole 0.002 / 0.000 m; sample 0.696 / 0.131 m
 // On seeds 3 and 4 the sample's DSM bias differs from the scene's by 0.62 and 0.73 m: SGM's
 // errors at walls, tree crowns and shadows that differ between dates vary from building to
 // building, and one to three buildings do not average them (bench/RESULTS.md, dsm, "Where issue
 // 7's sample gap comes from"; with the truth's own disparities the sample lands 4 of 5 seeds, not
 // seed 4's one long rotated building). Seeds 1-5 after the simulator fix of 804ce6c: 0.483 /
-// 0.093, 0.138 / 0.028, 0.618 / 0.014, 0.734 / 0.126, 0.954 / 0.474 m. The fused 800 m chain
-// below is the case that meets the issue's bound. Seeds 2 (lands) and 4 (does not) run here.
-struct SinglePairCase {
-  int seed;
-  bool sample_lands;  // the sample registration meets the bounds on this scene
-};
-
-class SinglePair : public ::testing::TestWithParam<SinglePairCase> {};
+// 0.093, 0.138 / 0.028, 0.618 / 0.014, 0.734 / 0.126, 0.954 / 0.474 m. With the equiangular
+// sub-pixel fit (SGM's default since 2026-12-24, for its lower noise on real images) the sample
+// leaves 0.707 / 0.129, 0.272 / 0.009, 0.633 / 0.007, 0.556 / 0.110, 0.409 / 0.322 m: no seed
+// lands within the issue's 0.25 m, seed 2 moved from 0.138 to 0.272 m, seeds 4 and 5 came
+// closer; on seed 5 (no pair in 10-30 degrees) even the whole truth leaves 0.379 m. One to three
+// buildings are no sample for one pair; the fused 800 m chain below is the case that meets the
+// issue's bound, on all five seeds. Here seeds 2 and 4 check the estimator on the whole truth
+// and the registered re-run.
+class SinglePair : public ::testing::TestWithParam<int> {};
 
 TEST_P(SinglePair, RegistrationLandsTheDsmInPlace) {
-  const SinglePairCase c = GetParam();
-  Chain chain(200, c.seed);
+  Chain chain(200, GetParam());
   ASSERT_EQ(chain.scene()["truth"]["sample_window"]["width"].get<int>(), 100);  // 50 m at 0.5 m
   chain.Orient("o1");
   chain.Dsm({2, 3}, "o1", "dsm1.tif");
@@ -188,13 +188,12 @@ TEST_P(SinglePair, RegistrationLandsTheDsmInPlace) {
   const Eigen::Vector3d ideal = chain.Register("o1", chain.truth(), "dsm1.tif", "o3");
   chain.Dsm({2, 3}, "o2", "dsm2.tif");
   chain.Check("pair img_02 / img_03, 200 m", chain.Shift("dsm1.tif"), applied,
-              chain.Shift("dsm2.tif"), ideal, c.sample_lands);
+              chain.Shift("dsm2.tif"), ideal, false);
 }
 
-INSTANTIATE_TEST_SUITE_P(Seeds, SinglePair,
-                         ::testing::Values(SinglePairCase{2, true}, SinglePairCase{4, false}),
-                         [](const ::testing::TestParamInfo<SinglePairCase>& i) {
-                           return fmt::format("Seed{}", i.param.seed);
+INSTANTIATE_TEST_SUITE_P(Seeds, SinglePair, ::testing::Values(2, 4),
+                         [](const ::testing::TestParamInfo<int>& i) {
+                           return fmt::format("Seed{}", i.param);
                          });
 
 // The paper's chain on 800 m scenes (a 200 m sample: several street blocks): the pairs of the

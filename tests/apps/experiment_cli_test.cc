@@ -81,7 +81,8 @@ void ExpectStudyFiguresReportAndCsv(const std::string& study, const fs::path& wo
                                     const nlohmann::json& t) {
   // figure5.svg: one line per (fusion, selection), 2 points each; report.html: the figure, the
   // table (8 rows) and the run sections of the best DSM (the lowest RMSE of the table; measured
-  // K = 2 median, 0.905 m, against K = 2 adaptive 0.906 m, so taken from the table).
+  // K = 2 adaptive, 0.915 m, against K = 1 adaptive 0.920 m; with the parabola fit K = 2
+  // median, 0.905 m, against K = 2 adaptive 0.906 m, so taken from the table).
   std::ifstream svg_file(study + "/figure5.svg"), html_file(study + "/report.html");
   const std::string svg((std::istreambuf_iterator<char>(svg_file)),
                         std::istreambuf_iterator<char>()),
@@ -191,12 +192,13 @@ TEST(ExperimentCli, PerKDsmsAreTheRunsOfThoseK) {
     EXPECT_DOUBLE_EQ(row["within_1m"].get<double>(), acc["completeness_1m"].get<double>());
   }
 
-  // Against the simulator's truth: K = 2 adaptive is the README's main job (rmse 0.906 m,
-  // nmad 0.296 m, 80.7% within 1 m); K = 1 median is the best pair alone (measured 0.913 m,
-  // 0.346 m). The adaptive median is below the median in NMAD at both K (measured 0.294 vs
-  // 0.346 m at K = 1, 0.296 vs 0.361 m at K = 2); in RMSE the second pair now lowers it a little
-  // (0.905 m median at K = 2). Before the unconfirmed raised cells became no data and the step
-  // guard (fusion.raised_step_m 0, fusion.step_guard_m 0): 1.029 / 0.298 m / 81.6%, median
+  // Against the simulator's truth: K = 2 adaptive is the README's main job (rmse 0.915 m,
+  // nmad 0.227 m, 80.7% within 1 m); K = 1 median is the best pair alone (measured 0.927 m,
+  // 0.320 m). The adaptive median is below the median in NMAD at both K (measured 0.229 vs
+  // 0.320 m at K = 1, 0.227 vs 0.342 m at K = 2) and in RMSE (0.920 vs 0.927, 0.915 vs 0.926
+  // m). With the parabola sub-pixel fit: 0.906 / 0.296 m / 80.7%, best pair 0.913 / 0.346 m,
+  // median at K = 2 0.905 / 0.361 m. Before the unconfirmed raised cells became no data and the
+  // step guard (fusion.raised_step_m 0, fusion.step_guard_m 0): 1.029 / 0.298 m / 81.6%, median
   // 0.991 m; before the fill was decided on the median surface (the adaptive heights' own
   // fill): 1.041 / 0.296 m / 81.9%; with the fill across steps
   // (fusion.fill_max_step_m 0) 1.161 / 0.316 m / 82.1% and 1.053 / 0.349 m; before run's
@@ -211,11 +213,11 @@ TEST(ExperimentCli, PerKDsmsAreTheRunsOfThoseK) {
         row["nmad_m"].get<double>(), 100 * row["within_1m"].get<double>(),
         row["rmse_common_m"].get<double>(), row["rmse_vertical_m"].get<double>());
   const nlohmann::json& k2 = Row(t, 2, "adaptive", "learned");
-  EXPECT_NEAR(k2["rmse_m"].get<double>(), 0.906, 0.05);
-  EXPECT_NEAR(k2["nmad_m"].get<double>(), 0.296, 0.03);
+  EXPECT_NEAR(k2["rmse_m"].get<double>(), 0.915, 0.05);
+  EXPECT_NEAR(k2["nmad_m"].get<double>(), 0.227, 0.03);
   EXPECT_NEAR(k2["within_1m"].get<double>(), 0.807, 0.01);
-  EXPECT_NEAR(Row(t, 1, "median", "learned")["rmse_m"].get<double>(), 0.913, 0.05);
-  EXPECT_NEAR(Row(t, 1, "median", "learned")["nmad_m"].get<double>(), 0.346, 0.03);
+  EXPECT_NEAR(Row(t, 1, "median", "learned")["rmse_m"].get<double>(), 0.927, 0.05);
+  EXPECT_NEAR(Row(t, 1, "median", "learned")["nmad_m"].get<double>(), 0.320, 0.03);
   for (const int k : {1, 2})
     EXPECT_LT(Row(t, k, "adaptive", "learned")["nmad_m"].get<double>() + 0.03,
               Row(t, k, "median", "learned")["nmad_m"].get<double>())
@@ -223,23 +225,23 @@ TEST(ExperimentCli, PerKDsmsAreTheRunsOfThoseK) {
   EXPECT_EQ(k2["pairs"].size(), 2u);
 
   ExpectCommonCellsAsEvalsErrorMaps(s, study, out.path(), t);
-  // On those cells the second pair does not lower the RMSE of the adaptive fusion, run's
-  // default, on this 2-pair scene: measured 0.825 -> 0.827 m (0.833 -> 0.835 m before the
-  // raised-cell rule and the step guard; both fusions have the same cells, so the common cells
-  // are the median's: 0.794 -> 0.805 m when the adaptive fill was its own; 1.062 -> 1.033 m
-  // when the fill bridged steps). Bounds 0.03 m: the asan preset's
-  // build (other float contraction, so slightly other disparities) moves these figures by about
-  // 0.015 m.
-  EXPECT_NEAR(Row(t, 1, "adaptive", "learned")["rmse_common_m"].get<double>(), 0.825, 0.03);
-  EXPECT_NEAR(Row(t, 2, "adaptive", "learned")["rmse_common_m"].get<double>(), 0.827, 0.03);
+  // On those cells the second pair lowers the RMSE of the adaptive fusion, run's default, only a
+  // little on this 2-pair scene: measured 0.834 -> 0.830 m (0.825 -> 0.827 m with the parabola
+  // fit; 0.833 -> 0.835 m before the raised-cell rule and the step guard; both fusions have the
+  // same cells, so the common cells are the median's: 0.794 -> 0.805 m when the adaptive fill was
+  // its own; 1.062 -> 1.033 m when the fill bridged steps). Bounds 0.03 m: the asan preset's build
+  // (other float contraction, so slightly other disparities) moves these figures by about 0.015 m.
+  EXPECT_NEAR(Row(t, 1, "adaptive", "learned")["rmse_common_m"].get<double>(), 0.834, 0.03);
+  EXPECT_NEAR(Row(t, 2, "adaptive", "learned")["rmse_common_m"].get<double>(), 0.830, 0.03);
   // With the vertical offset only (no DSM takes its own horizontal shift) the adaptive median is
-  // below the median at both K: measured 0.921 / 0.936 m (K = 1) and 0.906 / 0.921 m (K = 2),
-  // where eval's least squares has them level (0.911 / 0.913, 0.906 / 0.905 m).
+  // below the median at both K: measured 0.928 / 0.952 m (K = 1) and 0.919 / 0.942 m (K = 2)
+  // (with the parabola fit 0.921 / 0.936 and 0.906 / 0.921 m, where eval's least squares had
+  // them level: 0.911 / 0.913, 0.906 / 0.905 m).
   for (const int k : {1, 2})
     EXPECT_LT(Row(t, k, "adaptive", "learned")["rmse_vertical_m"].get<double>() + 0.008,
               Row(t, k, "median", "learned")["rmse_vertical_m"].get<double>())
         << "K = " << k;
-  EXPECT_NEAR(Row(t, 2, "adaptive", "learned")["rmse_vertical_m"].get<double>(), 0.906, 0.03);
+  EXPECT_NEAR(Row(t, 2, "adaptive", "learned")["rmse_vertical_m"].get<double>(), 0.919, 0.03);
 
   ExpectStudyFiguresReportAndCsv(study, out.path(), t);
 }

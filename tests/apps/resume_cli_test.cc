@@ -62,9 +62,11 @@ int WholeRecords(const std::string& journal) {
 // Starts `sat2dsm ARGS` (split at spaces; stdout and stderr to the file `log`) and SIGKILLs it
 // `extra` after the journal `journal` holds `records` more whole records (tiles finished in this
 // run) than at the start, so the kill lands inside the tile loop; with no journal, `extra` after
-// the start. Returns true when the kill ended it (false: it finished first).
+// the start. When the file `cut_short`, absent at the start, appears before that time, the kill
+// comes at once. Returns true when the kill ended it (false: it finished first).
 bool SpawnAndKill(const std::string& args, const std::string& journal,
-                  std::chrono::microseconds extra, int records, const std::string& log) {
+                  std::chrono::microseconds extra, int records, const std::string& cut_short,
+                  const std::string& log) {
   std::vector<std::string> words = {SAT2DSM_BINARY};
   std::istringstream in(args);
   for (std::string w; in >> w;) words.push_back(w);
@@ -72,6 +74,7 @@ bool SpawnAndKill(const std::string& args, const std::string& journal,
   for (std::string& w : words) argv.push_back(w.data());
   argv.push_back(nullptr);
   const int records0 = journal.empty() ? 0 : WholeRecords(journal);
+  const bool watch = !cut_short.empty() && !fs::exists(cut_short);
   posix_spawn_file_actions_t fa;
   posix_spawn_file_actions_init(&fa);
   posix_spawn_file_actions_addopen(&fa, 1, log.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
@@ -86,7 +89,7 @@ bool SpawnAndKill(const std::string& args, const std::string& journal,
     std::this_thread::sleep_for(std::chrono::microseconds(500));
   }
   const auto deadline = std::chrono::steady_clock::now() + extra;
-  while (std::chrono::steady_clock::now() < deadline) {
+  while (std::chrono::steady_clock::now() < deadline && !(watch && fs::exists(cut_short))) {
     if (waitpid(pid, &status, WNOHANG) == pid) return false;
     std::this_thread::sleep_for(std::chrono::microseconds(500));
   }
@@ -99,10 +102,11 @@ bool SpawnAndKill(const std::string& args, const std::string& journal,
 // runs do most of the work, so a report in them would otherwise pass unseen (the asan and tsan
 // presets' builds).
 bool RunAndKill(const std::string& args, const std::string& journal,
-                std::chrono::microseconds extra, int records = 1) {
+                std::chrono::microseconds extra, int records = 1,
+                const std::string& cut_short = "") {
   testing::TempDir tmp;
   const std::string log = tmp / "out.txt";
-  const bool killed = SpawnAndKill(args, journal, extra, records, log);
+  const bool killed = SpawnAndKill(args, journal, extra, records, cut_short, log);
   std::ifstream f(log);
   const std::string out((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
   EXPECT_FALSE(testing::HasSanitizerReport(out))
@@ -229,8 +233,10 @@ TEST(ResumeCli, RunSurvivesTenKillsBitIdentical) {
   for (int i = 0; i < 10; ++i) {
     const std::string args = base + out + (i ? " --resume" : "");
     if (i < 3) {  // anywhere in the planning phases (they take most of a run here)
+      // The time is drawn from the reference run's planning; a run that gets more of the
+      // machine than it did is killed when its dense pass begins, not after it has finished.
       const int ms = std::uniform_int_distribution<int>(0, static_cast<int>(900 * planning_s))(rng);
-      killed += RunAndKill(args, "", std::chrono::milliseconds(ms));
+      killed += RunAndKill(args, "", std::chrono::milliseconds(ms), 1, dense);
     } else if (i < 9) {  // inside the dense pass: up to 40 ms after one of its tiles finished
       const int us = std::uniform_int_distribution<int>(0, 40000)(rng);
       killed += RunAndKill(args, dense, std::chrono::microseconds(us));

@@ -104,22 +104,24 @@ TEST(RunCli, SimulatedSceneAgainstTheTruth) {
       "adaptive: rmse %.3f nmad %.3f <1m %.1f%%; median: rmse %.3f nmad %.3f <1m %.1f%%; "
       "heuristic ranking: rmse %.3f\n",
       a.rmse, a.nmad, 100 * a.completeness_1, m.rmse, m.nmad, 100 * m.completeness_1, h.rmse);
-  // Measured: adaptive rmse 0.906 m, nmad 0.296 m, 80.7% within 1 m; median 0.905 / 0.361 m,
-  // 79.9% (before the raised-cell rule and the step guard: 1.029 / 0.298 m / 81.6% and 0.991 /
+  // Measured: adaptive rmse 0.915 m, nmad 0.227 m, 80.7% within 1 m; median 0.926 / 0.342 m,
+  // 79.7% (before the equiangular sub-pixel fit: 0.906 / 0.296 m / 80.7% and 0.905 / 0.361 m /
+  // 79.9%; before the raised-cell rule and the step guard: 1.029 / 0.298 m / 81.6% and 0.991 /
   // 0.354 m / 80.8%; adaptive before the fill was decided on the median surface: 1.041 / 0.296 m
   // / 81.9%;
   // with the fill across steps, fusion.fill_max_step_m 0: 1.161 / 0.316 m / 82.1% and
   // 1.129 / 0.361 m / 81.2%; before run's confidence filter near steps: 1.433 / 0.329 m /
-  // 84.0% and 1.445 / 0.381 m / 82.8%). Margins: 0.09 m on the RMSE, 0.04 m on the NMAD, 2
+  // 84.0% and 1.445 / 0.381 m / 82.8%). Margins: 0.085 m on the RMSE, 0.04 m on the NMAD, 2
   // points.
   EXPECT_LT(a.rmse, 1.0);
-  EXPECT_LT(a.nmad, 0.34);
+  EXPECT_LT(a.nmad, 0.27);
   EXPECT_GT(a.completeness_1, 0.787);
-  EXPECT_LT(a.nmad, m.nmad - 0.02);  // the adaptive median's smoothness
-  // In RMSE the adaptive median is 0.001 m above the median on this 2-pair scene (0.038 m before
-  // the step guard; where two values meet, the median is their mean; region1 and region2 at
-  // K = 5 have it below: README). Margin 0.02 m.
-  EXPECT_LT(a.rmse, m.rmse + 0.02);
+  EXPECT_LT(a.nmad, m.nmad - 0.08);  // the adaptive median's smoothness: measured 0.115 m lower
+  // In RMSE the adaptive median is 0.011 m below the median on this 2-pair scene (0.001 m above
+  // with the parabola fit, 0.038 m above before the step guard; where two values meet, the
+  // median is their mean). Margin 0.016 m: the asan preset's build moves these figures by about
+  // 0.015 m.
+  EXPECT_LT(a.rmse, m.rmse + 0.005);
   EXPECT_GE(a.completeness_1, m.completeness_1);
   EXPECT_LE(a.rmse, h.rmse + 0.01);  // learned no worse than heuristic
 }
@@ -204,15 +206,16 @@ TEST(RunCli, PleiadesTripletAgainstThePeer) {
   const double ours = valid(run + "/dsm.tif"), theirs = valid(peer);
   std::printf("median |ours - peer| %.3f m over %zu cells; valid %.2f%% (peer %.2f%%)\n",
               median_abs, dh.size(), 100 * ours, 100 * theirs);
-  // Measured: 0.352 m (0.350 m without the step guard, 0.357 m without the raised-cell rule
-  // too, 0.358 m before the fill was decided on the median surface, 0.360 m when the fill
-  // bridged steps; 0.616 m unregistered, where the median difference is -0.58 m): issue 15's
-  // 0.3 m is NOT met; bound 0.02 m above the measured value. Valid 89.52% against 57.96%: met
-  // (96.74% without the raised-cell rule, which turns 7.2% of the cells into no data: raised
-  // cells one pair alone saw; 99.19% when the fill bridged steps). Margin 1 point.
-  EXPECT_LT(median_abs, 0.372);
+  // Measured: 0.325 m (0.352 m with the parabola sub-pixel fit, 0.350 m without the step
+  // guard, 0.357 m without the raised-cell rule too, 0.358 m before the fill was decided on the
+  // median surface, 0.360 m when the fill bridged steps; 0.616 m unregistered, where the median
+  // difference is -0.58 m): issue 15's 0.3 m is NOT met; bound 0.02 m above the measured value.
+  // Valid 89.10% against 57.96%: met (89.52% with the parabola; 96.74% without the raised-cell
+  // rule, which turns 7.2% of the cells into no data: raised cells one pair alone saw; 99.19%
+  // when the fill bridged steps). Margin 1 point.
+  EXPECT_LT(median_abs, 0.345);
   EXPECT_GE(ours, theirs);
-  EXPECT_GT(ours, 0.885);
+  EXPECT_GT(ours, 0.881);
 }
 
 TEST(RunCli, OneAndTwoThreadsGiveTheSameDsm) {

@@ -412,9 +412,11 @@ TEST(PairDsm, GridPastTheImagesPassesTheSeamSuite) {
   // Known residual (not explained yet): at tiles 97, 128 and 160 the same 27 cells of one roof
   // edge, 14..33 cells from a tile corner and 20..33 cells inside the footprint's east edge,
   // differ by up to 0.326 m (cm mostly); SGM's aggregation halo at 96 instead of 48 px removes it
-  // at 97 and 128, not at 160. Bound: measured 27 cells, 0.326 m.
-  EXPECT_LE(res_cmp[2].differing, 40);
-  EXPECT_LT(res_cmp[2].max_abs_diff, 0.5);
+  // at 97 and 128, not at 160. Bound: measured 35 cells, 0.746 m with the equiangular sub-pixel
+  // fit (27 cells, 0.326 m with the parabola: the V's offset moves more with a small change of
+  // the three costs it is fitted to).
+  EXPECT_LE(res_cmp[2].differing, 45);
+  EXPECT_LT(res_cmp[2].max_abs_diff, 0.9);
 
   // The case is real: the widened strips hold no data (beyond the footprint, 10 m of slack for
   // the footprint's height), the footprint mostly does.

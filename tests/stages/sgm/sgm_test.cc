@@ -217,6 +217,64 @@ TEST(SgmSynthetic, KnownDisparityErrorStatistics) {
   EXPECT_LT(ctx.last_full_res_evaluations(), 0.5 * 320 * 256 * 48);
 }
 
+// Sub-pixel error of one fit against a truth: the mean |error| over the valid pixels matched
+// within 1 px, and that mean for truths within 0.15 px of a whole pixel and for truths 0.35-0.5
+// px from one. Pixel locking (offsets piled up at whole pixels) shows as a mean |error| that
+// grows with the truth's distance from a whole pixel.
+struct FitErrors {
+  double mean = 0, near_whole = 0, between = 0;
+};
+
+FitErrors SubpixelErrors(SgmOptions::SubpixelFit fit, int dmax, const Raster<float>& left,
+                         const Raster<float>& right, const Raster<float>& truth,
+                         const Raster<float>& mask) {
+  SgmOptions o = Range(0, dmax);
+  o.subpixel_fit = fit;
+  Raster<float> out;
+  EXPECT_TRUE(MatchPair(o, left, right, 0, &out, nullptr).ok());
+  double sum = 0, n = 0, near_sum = 0, near_n = 0, mid_sum = 0, mid_n = 0;
+  for (int64_t y = 0; y < out.height(); ++y)
+    for (int64_t x = 0; x < out.width(); ++x) {
+      if (mask(x, y) <= 0 || !(truth(x, y) > 0) || !std::isfinite(out(x, y))) continue;
+      const double err = std::abs(out(x, y) - truth(x, y));
+      if (err > 1) continue;
+      const double t = truth(x, y), frac = std::abs(t - std::round(t));
+      sum += err, ++n;
+      if (frac < 0.15) near_sum += err, ++near_n;
+      if (frac > 0.35) mid_sum += err, ++mid_n;
+    }
+  return {sum / n, near_sum / near_n, mid_sum / mid_n};
+}
+
+// Cones' truth has quarter-pixel steps: "near whole" is its whole-pixel truths, "between" its
+// half-pixel ones. Measured (mean |error| px, near whole / between): parabola 0.198 (0.125 /
+// 0.271), equiangular 0.200 (0.176 / 0.222): the V locks a third as much at the same mean. (On
+// the synthetic pair's blurred texture the V over-corrects: parabola 0.136 (0.118 / 0.153), V
+// 0.140 (0.167 / 0.111); on the real Pleiades triplet the V lowers the median |difference| to the
+// peer's DSM from 0.352 to 0.325 m: bench/RESULTS.md.)
+TEST(SgmSubpixel, EquiangularFitLocksLessOnCones) {
+  const std::string dir = testing::DataPath("middlebury-cones/");
+  SAT2DSM_REQUIRE_FILE(dir + "Cones_LEFT.tif");
+  Raster<float> left = Read(dir + "Cones_LEFT.tif"), right = Read(dir + "Cones_RIGHT.tif");
+  StretchPair(&left, &right);
+  const Raster<float> truth = Read(dir + "Cones_LEFT_GT.tif");
+  const Raster<float> nonocc = Read(dir + "Occlusion_LEFT.png");
+  const FitErrors par =
+      SubpixelErrors(SgmOptions::SubpixelFit::kParabola, 63, left, right, truth, nonocc);
+  const FitErrors v =
+      SubpixelErrors(SgmOptions::SubpixelFit::kEquiangular, 63, left, right, truth, nonocc);
+  std::printf(
+      "cones mean |error| px: parabola %.4f (near whole %.4f, between %.4f), equiangular %.4f "
+      "(near whole %.4f, between %.4f)\n",
+      par.mean, par.near_whole, par.between, v.mean, v.near_whole, v.between);
+  // Locking: 0.146 px (parabola), 0.047 px (V); bounds with 0.02 px of margin.
+  EXPECT_GT(par.between - par.near_whole, 0.125);
+  EXPECT_LT(v.between - v.near_whole, 0.067);
+  EXPECT_GT(v.between - v.near_whole, 0.0);  // not over-corrected here
+  // The same mean (0.198 / 0.200 px), within 0.01 px.
+  EXPECT_LT(std::abs(v.mean - par.mean), 0.01);
+}
+
 // Right pixels outside the image after epipolar resampling are NaN: no disparity may point into
 // them (nor to a right pixel whose census window touches one), and the rest keeps its accuracy.
 // Left NaN pixels (and their census neighbourhood) get no disparity.
