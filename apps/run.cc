@@ -32,6 +32,12 @@ std::function<std::string(int)> AtLeastCount(int lo) {
   return [lo](int v) { return v >= lo ? "" : fmt::format("must be {} or more", lo); };
 }
 
+std::function<std::string(int)> CountIn(int lo, int hi) {
+  return [lo, hi](int v) {
+    return v >= lo && v <= hi ? "" : fmt::format("must be in [{}, {}]", lo, hi);
+  };
+}
+
 std::function<std::string(int)> OddCensus() {
   return [](int v) { return v >= 1 && v % 2 == 1 ? "" : std::string("must be odd and >= 1"); };
 }
@@ -118,7 +124,7 @@ void DeclareRunKeys(core::ConfigSchema& s, RunConfig& c) {
   s.Add("orientation.model", &c.model, "RPC bias model", {"shift", "affine"});
   s.Add("orientation.windows", &o.orient.tie_points.max_grid,
         "tie point windows per side of each pair's overlap (at most windows x windows)",
-        AtLeastCount(1));
+        CountIn(1, 64));
   s.Add("orientation.max_features", &o.orient.tie_points.max_features,
         "features detected per tie point window and image", AtLeastCount(16));
   s.Add("orientation.track_merge_px", &o.orient.bundle.track_merge_px,

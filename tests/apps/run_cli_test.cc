@@ -259,6 +259,12 @@ TEST(RunCli, BadInputIsRefusedBeforeAnyOutput) {
           "matching: sgm options: census window 11x7 must have between 8 and 64 neighbours");
   refused("run " + s.images() + "--out " + dir + " --set matching.census_height=4",
           "--set matching.census_height: must be odd and >= 1");
+  refused("run " + s.images() + "--out " + dir + " --set orientation.windows=100",
+          "--set orientation.windows: must be in [1, 64]");
+  refused("run " + s.images() + "--out " + dir + " --set orientation.max_features=8",
+          "--set orientation.max_features: must be 16 or more");
+  refused("run " + s.images() + "--out " + dir + " --set matching.subpixel_fit=cubic",
+          "--set matching.subpixel_fit: 'cubic' is not one of equiangular parabola");
   refused("run " + s.path("img_02.tif") + " --out " + dir,
           "run: 1 image(s) given; a DSM needs at least 2 images with RPCs");
   refused("run " + s.images() + "--out " + dir + " --angle-range 70 89",
