@@ -171,6 +171,10 @@ core::Result<RunPlan> PlanViews(const RunOptions& o) {
   return p;
 }
 
+// Tie points a given AOI needs over it (within its margin) for its own height range.
+constexpr int kMinAoiTiePoints = 100;
+constexpr double kAoiHeightMarginM = 50;
+
 // The scene's height range from the tie points intersected with the corrected cameras.
 void HeightsFromTiePoints(const RunOptions& o, const orientation::OrientResult& r,
                           const std::vector<core::RpcCamera>& corrected, RunPlan& p) {
@@ -181,8 +185,37 @@ void HeightsFromTiePoints(const RunOptions& o, const orientation::OrientResult& 
     return;
   }
   std::vector<double> h;
-  for (const Eigen::Vector3d& q : orientation::TiePointsOnGround(corrected, r.pairs, r.bundle))
+  const std::vector<Eigen::Vector3d> ground =
+      orientation::TiePointsOnGround(corrected, r.pairs, r.bundle);
+  for (const Eigen::Vector3d& q : ground)
     if (std::isfinite(q.z())) h.push_back(q.z());
+  std::string source = "tie points";
+  if (o.aoi_utm || o.aoi_lonlat) {
+    // A given AOI (a part of the scene): the heights of the tie points over it, within a margin
+    // of a tenth of its side (at least 50 m), so that a small AOI of a large scene does not get
+    // the whole scene's relief (the disparity range, and with it SGM's time and memory, follows
+    // the height range). Too few there: all of them.
+    std::vector<double> x(ground.size()), y(ground.size());
+    for (size_t k = 0; k < ground.size(); ++k) x[k] = ground[k].x(), y[k] = ground[k].y();
+    tiling::CrsTransform("", tiling::WktFromEpsg(p.epsg).value())
+        .Transform(x.size(), x.data(), y.data());
+    const double m =
+        std::max(kAoiHeightMarginM, 0.1 * std::max(p.aoi[2] - p.aoi[0], p.aoi[3] - p.aoi[1]));
+    std::vector<double> inside;
+    for (size_t k = 0; k < ground.size(); ++k)
+      if (std::isfinite(ground[k].z()) && x[k] >= p.aoi[0] - m && x[k] <= p.aoi[2] + m &&
+          y[k] >= p.aoi[1] - m && y[k] <= p.aoi[3] + m)
+        inside.push_back(ground[k].z());
+    if (static_cast<int>(inside.size()) >= kMinAoiTiePoints) {
+      h.swap(inside);
+      source = "tie points over the AOI";
+    } else {
+      core::LogInfo("run",
+                    "{} tie points over the AOI (fewer than {}): the height range is that of all "
+                    "{} tie points",
+                    inside.size(), kMinAoiTiePoints, h.size());
+    }
+  }
   p.tie_points = static_cast<int>(h.size());
   if (h.size() < 20) {
     core::LogWarn("run",
@@ -202,7 +235,7 @@ void HeightsFromTiePoints(const RunOptions& o, const orientation::OrientResult& 
   const double margin = o.height_margin_m + o.height_margin_fraction * (hi - lo);
   p.h_min = std::max(p.h_min, lo - margin);
   p.h_max = std::min(p.h_max, hi + margin);
-  p.height_source = "tie points";
+  p.height_source = source;
 }
 
 dsm::DsmOptions PairOptions(const RunOptions& o, const RunPlan& p, const pairs::PairCandidate& c,

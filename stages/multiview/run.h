@@ -112,7 +112,7 @@ struct RunPlan {
   double resolution = 0;
   tiling::OutputGrid grid;
   double h_min = 0, h_max = 0;  // metres above the ellipsoid
-  std::string height_source;    // "tie points", "given"
+  std::string height_source;    // "tie points", "tie points over the AOI", "given", "rpc validity"
   int tie_points = 0;           // used for the height range
   std::vector<pairs::ViewGeometry> views;
   std::vector<pairs::PairCandidate> candidates;

@@ -206,11 +206,12 @@ TEST(RunCli, PleiadesTripletAgainstThePeer) {
   const double ours = valid(run + "/dsm.tif"), theirs = valid(peer);
   std::printf("median |ours - peer| %.3f m over %zu cells; valid %.2f%% (peer %.2f%%)\n",
               median_abs, dh.size(), 100 * ours, 100 * theirs);
-  // Measured: 0.325 m (0.352 m with the parabola sub-pixel fit, 0.350 m without the step
-  // guard, 0.357 m without the raised-cell rule too, 0.358 m before the fill was decided on the
-  // median surface, 0.360 m when the fill bridged steps; 0.616 m unregistered, where the median
-  // difference is -0.58 m): issue 15's 0.3 m is NOT met; bound 0.02 m above the measured value.
-  // Valid 89.10% against 57.96%: met (89.52% with the parabola; 96.74% without the raised-cell
+  // Measured: 0.326 m (0.325 m with the whole scene's tie points for the height range, 0.352 m
+  // with the parabola sub-pixel fit, 0.350 m without the step guard, 0.357 m without the
+  // raised-cell rule too, 0.358 m before the fill was decided on the median surface, 0.360 m
+  // when the fill bridged steps; 0.616 m unregistered, where the median difference is -0.58 m):
+  // issue 15's 0.3 m is NOT met; bound 0.02 m above the measured value.
+  // Valid 89.13% against 57.96%: met (89.52% with the parabola; 96.74% without the raised-cell
   // rule, which turns 7.2% of the cells into no data: raised cells one pair alone saw; 99.19%
   // when the fill bridged steps). Margin 1 point.
   EXPECT_LT(median_abs, 0.345);
