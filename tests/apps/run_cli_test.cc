@@ -3,9 +3,11 @@
 // median fusion, the learned ranking against the heuristic one, the outputs and their grid, the
 // same result on 1 and 2 threads, the errors that must come before any output, and report.html
 // rendered by a real browser.
+#include <fmt/format.h>
 #include <gtest/gtest.h>
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <filesystem>
 #include <fstream>
@@ -235,6 +237,50 @@ TEST(RunCli, OneAndTwoThreadsGiveTheSameDsm) {
     sums.push_back(bytes);
   }
   EXPECT_TRUE(sums[0] == sums[1]);
+}
+
+TEST(RunCli, AGivenAoiGetsTheHeightsOfItsTiePoints) {
+  // A 50 m AOI in a corner of the 200 m scene: its height range comes from the tie points over
+  // it and 50 m around it (measured 176 of the scene's 1227), and still holds the truth's heights
+  // there (the simulator's truth DSM, 1st-99th percentile: an independent figure). This scene's
+  // relief is the same everywhere (both ranges about [269, 334] m); where it is not, the range
+  // narrows (bench/RESULTS.md: a 1 km² AOI of the 13.5 km² region1 scene, [278, 362] m against
+  // [255, 404] m).
+  const Scene& s = Seed2();
+  testing::TempDir out;
+  const std::array<double, 4> aoi = {361870, 3796300, 361920, 3796350};
+  const std::string common = "run " + s.images() + "--resolution 0.5 --ranking heuristic " +
+                             "--no-progress --memory-budget 1G --out ";
+  testing::CommandResult r = testing::RunCli(common + out / "all");
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  r = testing::RunCli(
+      common + out / "aoi" +
+      fmt::format(" --aoi-utm {} {} {} {} --epsg 32611", aoi[0], aoi[1], aoi[2], aoi[3]));
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  const nlohmann::json all = ReadJson(out / "all/report.json")["plan"]["heights"];
+  const nlohmann::json part = ReadJson(out / "aoi/report.json")["plan"]["heights"];
+  std::printf(
+      "heights: whole scene [%.1f, %.1f] m from %d tie points, AOI [%.1f, %.1f] m from %d\n",
+      all["min_m"].get<double>(), all["max_m"].get<double>(), all["tie_points"].get<int>(),
+      part["min_m"].get<double>(), part["max_m"].get<double>(), part["tie_points"].get<int>());
+  EXPECT_EQ(all["source"], "tie points");
+  EXPECT_EQ(part["source"], "tie points over the AOI");
+  EXPECT_GE(part["tie_points"].get<int>(), 100);
+  EXPECT_LT(part["tie_points"].get<int>(), all["tie_points"].get<int>());
+  const core::Dataset t = core::Dataset::Open(s.path("truth_dsm.tif")).value();
+  const core::Raster<float> z = t.ReadFloat(t.full_window(), 1);
+  std::vector<float> h;
+  for (int64_t y = 0; y < z.height(); ++y)
+    for (int64_t x = 0; x < z.width(); ++x) {
+      double gx = 0, gy = 0;
+      t.geotransform().PixelToGeo(x + 0.5, y + 0.5, gx, gy);
+      if (gx >= aoi[0] && gx <= aoi[2] && gy >= aoi[1] && gy <= aoi[3] && std::isfinite(z(x, y)))
+        h.push_back(z(x, y));
+    }
+  ASSERT_GT(h.size(), 3000u);
+  std::sort(h.begin(), h.end());
+  EXPECT_LE(part["min_m"].get<double>(), h[h.size() / 100]);
+  EXPECT_GE(part["max_m"].get<double>(), h[h.size() - 1 - h.size() / 100]);
 }
 
 TEST(RunCli, BadInputIsRefusedBeforeAnyOutput) {
