@@ -528,13 +528,12 @@ core::Result<bool> DenseProductsDone(const std::string& dsm_path, const std::str
 
 // The evaluation's figures of `dsm_path` against `truth` (least squares, 6 m blunders).
 core::Result<nlohmann::json> AccuracyAgainst(const std::string& dsm_path, const std::string& truth,
-                                             const std::string& error_tif,
-                                             evaluation::AlignMethod method) {
+                                             const std::string& error_tif) {
   core::Result<evaluation::DemGrid> d = evaluation::LoadDem(dsm_path);
   core::Result<evaluation::DemGrid> t = evaluation::LoadDem(truth);
   if (!d.ok()) return d.status();
   if (!t.ok()) return core::Status::Failure("--truth " + truth + ": " + t.message());
-  return AccuracyAgainst(*d, *t, error_tif, method);
+  return AccuracyAgainst(*d, *t, error_tif, evaluation::AlignMethod::kLeastSquares);
 }
 
 core::Result<nlohmann::json> AccuracyAgainst(const evaluation::DemGrid& dsm,

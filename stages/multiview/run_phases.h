@@ -96,14 +96,13 @@ std::vector<tiling::WriterOptions> ProductWriters(const RunOptions& o);
 // The rasters' figures: the valid and hole-filled cells of a fused DSM and its count layer.
 uint64_t CountCells(const std::string& dsm_path, const std::string& count_path, RunResult& res);
 
-// The evaluation's figures of `dsm_path` against `truth` (`method`: the seed's least squares by
-// default; 6 m blunders). With `error_tif`, the aligned DSM minus the truth (metres, on the
-// truth's grid, NaN where either has no value) is also written there.
-core::Result<nlohmann::json> AccuracyAgainst(
-    const std::string& dsm_path, const std::string& truth, const std::string& error_tif = "",
-    evaluation::AlignMethod method = evaluation::AlignMethod::kLeastSquares);
-// The same on loaded grids (`truth.name` in the messages), for a caller that evaluates one DSM
-// several ways or many DSMs against one truth.
+// The evaluation's figures of `dsm_path` against `truth` (the seed's least squares, 6 m
+// blunders). With `error_tif`, the aligned DSM minus the truth (metres, on the truth's grid, NaN
+// where either has no value) is also written there.
+core::Result<nlohmann::json> AccuracyAgainst(const std::string& dsm_path, const std::string& truth,
+                                             const std::string& error_tif = "");
+// The same on loaded grids with alignment `method` (`truth.name` in the messages), for a caller
+// that evaluates one DSM several ways or many DSMs against one truth.
 core::Result<nlohmann::json> AccuracyAgainst(const evaluation::DemGrid& dsm,
                                              const evaluation::DemGrid& truth,
                                              const std::string& error_tif,

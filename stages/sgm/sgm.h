@@ -190,11 +190,11 @@ core::Result<MatchStats> MatchPair(const SgmOptions& options, const core::Raster
 // that P2's gradient scale means the same for 8-bit, 12-bit and 16-bit inputs).
 void StretchPair(core::Raster<float>* left, core::Raster<float>* right);
 
-// Whether the AVX2 (or wider) kernels are used on this CPU under `simd`.
 // "equiangular" / "parabola"; Parse throws naming `option` for another name.
 const char* SubpixelFitName(SgmOptions::SubpixelFit fit);
 SgmOptions::SubpixelFit ParseSubpixelFit(const std::string& name, const std::string& option);
 
+// Whether the AVX2 (or wider) kernels are used on this CPU under `simd`.
 bool UsesAvx2(SgmOptions::Simd simd);
 // Instruction set of the kernels used on this CPU under `simd`: "avx512", "avx2" or "portable".
 const char* KernelIsa(SgmOptions::Simd simd);
