@@ -1,6 +1,10 @@
 // sat2dsm: one binary, one subcommand per job. Exit codes: 0 success, 1 error, 2 usage.
+#include <malloc.h>
+
 #include <csignal>
 #include <cstdio>
+#include <cstdlib>
+#include <cstring>
 #include <exception>
 #include <string>
 
@@ -24,8 +28,27 @@ int RunGuarded(const std::function<int()>& body) {
 
 }  // namespace sat2dsm::apps
 
+namespace {
+
+// glibc returns every freed block above its mmap threshold (128 KiB at start) to the system and
+// trims an arena's top above 128 KiB, so OpenCV's per-window SIFT pyramids and the stages'
+// scratch rasters, allocated and freed thousands of times, are page-faulted in anew each time:
+// on the orientation's tie points that was a third of the CPU time (4.1 -> 2.6 s wall for one
+// pair, bench/RESULTS.md). Blocks below 32 MiB now stay in the heap and up to 64 MiB of free top
+// is kept; the tiling engine still gives freed pages back after every tile (malloc_trim), so the
+// resident set stays flat. A user's own GLIBC_TUNABLES for malloc wins.
+void TuneAllocator() {
+  const char* tunables = std::getenv("GLIBC_TUNABLES");
+  if (tunables && std::strstr(tunables, "glibc.malloc.")) return;
+  mallopt(M_MMAP_THRESHOLD, 32 << 20);
+  mallopt(M_TRIM_THRESHOLD, 64 << 20);
+}
+
+}  // namespace
+
 int main(int argc, char** argv) {
   using namespace sat2dsm;
+  TuneAllocator();
   // A file size limit (ulimit -f) must fail the write with EFBIG and run the error path (clear
   // message, partial files removed), not kill the process silently with SIGXFSZ.
   std::signal(SIGXFSZ, SIG_IGN);
