@@ -3,6 +3,7 @@
 //
 //   bench_tiling [--dir DIR] [--budget 256M] [--areas 1,4,16] [--tiles 128,256,512,1024]
 //   bench_tiling --make-input DIR [--size W[xH]]   (only the input, e.g. 40000 for a full scene)
+//   bench_tiling --make-pair DIR [--size W[xH]]    (a stereo pair for `run`, issue 15's full scale)
 //
 // The input (made once in DIR, default /tmp/sat2dsm_bench_tiling): a 10000 x 10000 UInt16 image
 // at 0.5 m with an RPC fitted (core/rpc_fit.h) to a pushbroom-like geometry (off-nadir view,
@@ -26,6 +27,7 @@
 #include <sstream>
 #include <stdexcept>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include "core/gdal_io.h"
@@ -51,28 +53,22 @@ constexpr double kGsd = 0.5;                   // metres
 constexpr double kLon0 = 5.40, kLat0 = 43.25;  // scene centre (UTM 31N)
 constexpr int kEpsg = 32631;
 
-// Pushbroom-like ground -> image: 0.5 m across and along track, 15 deg off-nadir across track
-// (height parallax 0.27 px per metre), a slow along-track curvature.
-Eigen::Vector2d Sensor(double lon, double lat, double h) {
-  const Eigen::Vector2d mpd = core::MetresPerDegree(kLat0);
-  const double e = (lon - kLon0) * mpd.x(), n = (lat - kLat0) * mpd.y();
+// Pushbroom-like ground -> image: 0.5 m across and along track, `off_nadir` degrees across track
+// (15: height parallax 0.27 px per metre), a slow along-track curvature.
+Eigen::Vector2d SensorEn(double e, double n, double h, double off_nadir = 15) {
   const double col =
-      g_width / 2.0 + e / kGsd + std::tan(15 * M_PI / 180) * h / kGsd + 1e-6 * e * n / kGsd;
+      g_width / 2.0 + e / kGsd + std::tan(off_nadir * M_PI / 180) * h / kGsd + 1e-6 * e * n / kGsd;
   const double row = g_height / 2.0 - n / kGsd + 2e-6 * e * e / kGsd;
   return {col, row};
 }
 
-double Hill(double e, double n) {
-  return 300 + 80 * std::sin(e / 700) * std::cos(n / 900) + 20 * std::sin((e + n) / 150);
+Eigen::Vector2d Sensor(double lon, double lat, double h, double off_nadir = 15) {
+  const Eigen::Vector2d mpd = core::MetresPerDegree(kLat0);
+  return SensorEn((lon - kLon0) * mpd.x(), (lat - kLat0) * mpd.y(), h, off_nadir);
 }
 
-void MakeInput(const std::string& dir) {
-  core::InitGdal();
-  std::filesystem::create_directories(dir);
-  const std::string img = dir + "/image.tif", dem = dir + "/dem.tif";
-  if (std::filesystem::exists(img) && std::filesystem::exists(dem)) return;
-  std::printf("making the input in %s ...\n", dir.c_str());
-  // RPC fitted to the sensor model over the scene volume.
+// RPC fitted to the sensor model over the scene volume (21 x 21 x 7 points, heights 100-600 m).
+core::RpcFitResult FitSensorRpc(double off_nadir) {
   std::vector<Eigen::Vector3d> ground;
   std::vector<Eigen::Vector2d> pixels;
   const Eigen::Vector2d mpd = core::MetresPerDegree(kLat0);
@@ -84,9 +80,34 @@ void MakeInput(const std::string& dir) {
         const double lat = kLat0 + (-half_y + 2 * half_y * j / 20) / mpd.y();
         const double h = 100 + 500.0 * k / 6;
         ground.emplace_back(lon, lat, h);
-        pixels.push_back(Sensor(lon, lat, h));
+        pixels.push_back(Sensor(lon, lat, h, off_nadir));
       }
-  const core::RpcFitResult fit = core::FitRpc(ground, pixels).value();
+  return core::FitRpc(ground, pixels).value();
+}
+
+double Hill(double e, double n) {
+  return 300 + 80 * std::sin(e / 700) * std::cos(n / 900) + 20 * std::sin((e + n) / 150);
+}
+
+// The scene centre (kLon0, kLat0) in UTM 31N metres.
+Eigen::Vector2d CentreUtm() {
+  OGRSpatialReference wgs, utm;
+  wgs.SetWellKnownGeogCS("WGS84");
+  wgs.SetAxisMappingStrategy(OAMS_TRADITIONAL_GIS_ORDER);
+  utm.importFromEPSG(kEpsg);
+  std::unique_ptr<OGRCoordinateTransformation> ct(OGRCreateCoordinateTransformation(&wgs, &utm));
+  double x = kLon0, y = kLat0;
+  ct->Transform(1, &x, &y);
+  return {x, y};
+}
+
+void MakeInput(const std::string& dir) {
+  core::InitGdal();
+  std::filesystem::create_directories(dir);
+  const std::string img = dir + "/image.tif", dem = dir + "/dem.tif";
+  if (std::filesystem::exists(img) && std::filesystem::exists(dem)) return;
+  std::printf("making the input in %s ...\n", dir.c_str());
+  const core::RpcFitResult fit = FitSensorRpc(15);
   std::printf("RPC fit: rms %.2e px, max %.2e px\n", fit.rms_px, fit.max_px);
   GDALDriver* gtiff = GetGDALDriverManager()->GetDriverByName("GTiff");
   const char* co[] = {"TILED=YES", "COMPRESS=LZW", "PREDICTOR=2", nullptr};
@@ -112,18 +133,10 @@ void MakeInput(const std::string& dir) {
   GDALClose(ds);
   std::filesystem::rename(img + ".tmp.tif", img);
   // DEM: 2 m cells over 4.4 km around the centre, UTM 31N, heights above the ellipsoid.
-  tiling::OutputGrid g;
-  {
-    OGRSpatialReference wgs, utm;
-    wgs.SetWellKnownGeogCS("WGS84");
-    wgs.SetAxisMappingStrategy(OAMS_TRADITIONAL_GIS_ORDER);
-    utm.importFromEPSG(kEpsg);
-    std::unique_ptr<OGRCoordinateTransformation> ct(OGRCreateCoordinateTransformation(&wgs, &utm));
-    double x = kLon0, y = kLat0;
-    ct->Transform(1, &x, &y);
-    const double hx = g_width * kGsd / 2 - 300, hy = g_height * kGsd / 2 - 300;
-    g = tiling::GridFromAoi(x - hx, y - hy, x + hx, y + hy, 2.0, kEpsg).value();
-  }
+  const Eigen::Vector2d c = CentreUtm();
+  const double hx = g_width * kGsd / 2 - 300, hy = g_height * kGsd / 2 - 300;
+  const tiling::OutputGrid g =
+      tiling::GridFromAoi(c.x() - hx, c.y() - hy, c.x() + hx, c.y() + hy, 2.0, kEpsg).value();
   core::Raster<float> h(g.width, g.height);
   for (int64_t y = 0; y < g.height; ++y)
     for (int64_t x = 0; x < g.width; ++x) h(x, y) = static_cast<float>(Hill(x * 2.0, y * 2.0));
@@ -131,6 +144,120 @@ void MakeInput(const std::string& dir) {
   o.transform = g.transform;
   o.wkt = g.wkt;
   core::WriteGeoTiff(dem, h, o).ThrowIfError();
+}
+
+// Ground texture for the stereo pair: value noise on lattices of 0.8, 2.6, 9 and 37 m plus a
+// field pattern, a function of the ground position only, so both views see the same surface.
+double Hash01(int64_t i, int64_t j, uint32_t octave) {
+  uint64_t h = static_cast<uint64_t>(i) * 0x9E3779B97F4A7C15ull ^
+               static_cast<uint64_t>(j) * 0xC2B2AE3D27D4EB4Full ^ (uint64_t{octave} << 56);
+  h ^= h >> 31;
+  h *= 0xBF58476D1CE4E5B9ull;
+  h ^= h >> 29;
+  return static_cast<double>(h >> 11) * (1.0 / 9007199254740992.0);
+}
+
+double ValueNoise(double x, double y, uint32_t octave) {
+  const double fx = std::floor(x), fy = std::floor(y);
+  const double tx = x - fx, ty = y - fy;
+  const auto i = static_cast<int64_t>(fx), j = static_cast<int64_t>(fy);
+  return (1 - ty) * ((1 - tx) * Hash01(i, j, octave) + tx * Hash01(i + 1, j, octave)) +
+         ty * ((1 - tx) * Hash01(i, j + 1, octave) + tx * Hash01(i + 1, j + 1, octave));
+}
+
+double Albedo(double e, double n) {
+  return 0.35 * ValueNoise(e / 0.8, n / 0.8, 0) + 0.25 * ValueNoise(e / 2.6, n / 2.6, 1) +
+         0.2 * ValueNoise(e / 9.0, n / 9.0, 2) + 0.2 * ValueNoise(e / 37.0, n / 37.0, 3) +
+         0.1 * std::sin(e / 23.0) * std::cos(n / 31.0);
+}
+
+// Two views of the hills (Hill) across track at -11 and +11 degrees off nadir (22 degrees of
+// intersection, 0.78 px of disparity per metre), each a UInt16 GeoTIFF with its fitted RPC, and
+// the truth at 0.5 m over the central 1 km x 1 km. Each pixel is the albedo at the ground point
+// its ray meets on the hills (a fixed-point search: the terrain is smooth, nothing occludes), at
+// 2 threads; about 0.1 us per pixel.
+void MakePair(const std::string& dir) {
+  core::InitGdal();
+  std::filesystem::create_directories(dir);
+  const Eigen::Vector2d mpd = core::MetresPerDegree(kLat0);
+  GDALDriver* gtiff = GetGDALDriverManager()->GetDriverByName("GTiff");
+  for (const auto& [name, off_nadir] : {std::pair<std::string, double>{"view_a", -11.0},
+                                        std::pair<std::string, double>{"view_b", 11.0}}) {
+    const std::string img = dir + "/" + name + ".tif";
+    if (std::filesystem::exists(img)) continue;
+    const auto t0 = std::chrono::steady_clock::now();
+    const core::RpcFitResult fit = FitSensorRpc(off_nadir);
+    const char* co[] = {"TILED=YES", "COMPRESS=DEFLATE", "PREDICTOR=2", "BIGTIFF=YES", nullptr};
+    GDALDataset* ds =
+        gtiff->Create((img + ".tmp.tif").c_str(), static_cast<int>(g_width),
+                      static_cast<int>(g_height), 1, GDT_UInt16, const_cast<char**>(co));
+    if (!ds) throw std::runtime_error("bench_tiling: cannot create " + img);
+    CPLStringList md;
+    for (const auto& [k, v] : core::RpcToGdalMetadata(fit.coefficients))
+      md.SetNameValue(k.c_str(), v.c_str());
+    ds->SetMetadata(md.List(), "RPC");
+    const double t = std::tan(off_nadir * M_PI / 180);
+    // Hill is in metres from the grid origin of the truth: (e, n) relative to the centre here.
+    auto height = [&](double e, double n) { return Hill(e + 10000, n + 10000); };
+    constexpr int64_t kRows = 256;
+    std::vector<uint16_t> block(static_cast<size_t>(g_width * kRows));
+    for (int64_t y0 = 0; y0 < g_height; y0 += kRows) {
+      const int64_t rows = std::min(kRows, g_height - y0);
+      auto work = [&](int64_t r0, int64_t r1) {
+        for (int64_t y = r0; y < r1; ++y) {
+          for (int64_t x = 0; x < g_width; ++x) {
+            const double col = x + 0.5, row = y0 + y + 0.5;
+            double e = (col - g_width / 2.0) * kGsd - t * 300, n = (g_height / 2.0 - row) * kGsd;
+            for (int it = 0; it < 4; ++it) {
+              const double h = height(e, n);
+              n = (g_height / 2.0 - row) * kGsd + 2e-6 * e * e;
+              e = ((col - g_width / 2.0) * kGsd - t * h) / (1 + 1e-6 * n);
+            }
+            const double a = Albedo(e, n);
+            block[static_cast<size_t>(y * g_width + x)] =
+                static_cast<uint16_t>(std::clamp(300 + 1400 * a, 0.0, 2047.0));
+          }
+        }
+      };
+      std::thread other(work, rows / 2, rows);
+      work(0, rows / 2);
+      other.join();
+      if (ds->GetRasterBand(1)->RasterIO(
+              GF_Write, 0, static_cast<int>(y0), static_cast<int>(g_width), static_cast<int>(rows),
+              block.data(), static_cast<int>(g_width), static_cast<int>(rows), GDT_UInt16, 0, 0,
+              nullptr) != CE_None)
+        throw std::runtime_error("bench_tiling: cannot write rows of " + img);
+    }
+    GDALClose(ds);
+    std::filesystem::rename(img + ".tmp.tif", img);
+    std::printf("%s: %lld x %lld px, %.0f deg off nadir, RPC fit rms %.2e px (max %.2e), %.0f s\n",
+                name.c_str(), static_cast<long long>(g_width), static_cast<long long>(g_height),
+                off_nadir, fit.rms_px, fit.max_px,
+                std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+  }
+  // Truth: the hills at 0.5 m over the central 1 km.
+  const Eigen::Vector2d c = CentreUtm();
+  const tiling::OutputGrid g =
+      tiling::GridFromAoi(c.x() - 500, c.y() - 500, c.x() + 500, c.y() + 500, kGsd, kEpsg).value();
+  OGRSpatialReference wgs, utm;
+  wgs.SetWellKnownGeogCS("WGS84");
+  wgs.SetAxisMappingStrategy(OAMS_TRADITIONAL_GIS_ORDER);
+  utm.importFromEPSG(kEpsg);
+  std::unique_ptr<OGRCoordinateTransformation> back(OGRCreateCoordinateTransformation(&utm, &wgs));
+  core::Raster<float> h(g.width, g.height);
+  for (int64_t y = 0; y < g.height; ++y)
+    for (int64_t x = 0; x < g.width; ++x) {
+      // Cell centre -> lon/lat -> the sensor model's local east/north.
+      double lon = g.transform.c[0] + (x + 0.5) * g.transform.c[1],
+             lat = g.transform.c[3] + (y + 0.5) * g.transform.c[5];
+      back->Transform(1, &lon, &lat);
+      h(x, y) = static_cast<float>(
+          Hill((lon - kLon0) * mpd.x() + 10000, (lat - kLat0) * mpd.y() + 10000));
+    }
+  core::GeoTiffOptions o;
+  o.transform = g.transform;
+  o.wkt = g.wkt;
+  core::WriteGeoTiff(dir + "/truth_1km.tif", h, o).ThrowIfError();
 }
 
 // Square AOI of `km2` around the scene centre, in UTM metres.
@@ -230,6 +357,10 @@ int main(int argc, char** argv) {
                    argv[i + 5]);
     if (a == "--make-input" && i + 1 < argc) {
       MakeInput(argv[i + 1]);
+      return 0;
+    }
+    if (a == "--make-pair" && i + 1 < argc) {
+      MakePair(argv[i + 1]);
       return 0;
     }
     if (a == "--dir" && i + 1 < argc) dir = argv[++i];
