@@ -193,6 +193,9 @@ void FinishRunConfig(RunConfig& c) {
   o.fusion = c.fusion == "median" ? stages::fusion::FusionMethod::kMedian
                                   : stages::fusion::FusionMethod::kAdaptive;
   o.orient.tie_points.feature = orientation::ParseFeatureType(c.feature, "orientation.feature");
+  o.orient.registration.tie_point_remedy =
+      "Use more tie points (a larger orientation.max_features or orientation.windows), or give a "
+      "part of the reference as --lidar-sample (its DSMs are registered cell by cell)";
   o.orient.bundle.model =
       c.model == "affine" ? orientation::BiasModel::kAffine : orientation::BiasModel::kShift;
   o.pair.sgm.num_paths = c.sgm_paths;

@@ -317,7 +317,7 @@ Eigen::Vector3d FitTiePointShift(const TiePointsOnSurface& tp, const Registratio
   CheckDetermined(
       r, options,
       fmt::format("orient: --reference-dsm {}: the {} tie points over it", path, r.inliers),
-      "Use more tie points (--features sift, a larger --grid) or register a DSM (--dsm)");
+      options.tie_point_remedy);
   // As for a DSM: a shift that has not settled is no measurement, and is not applied.
   if (!r.converged) {
     Eigen::Vector3d m = shift;
@@ -325,8 +325,8 @@ Eigen::Vector3d FitTiePointShift(const TiePointsOnSurface& tp, const Registratio
     throw core::Error(fmt::format(
         "orient: --reference-dsm {}: the least-squares shift of the {} tie points over it did "
         "not converge in {} iterations (last ({:.3f}, {:.3f}, {:.3f}) m); nothing was applied. "
-        "Use more tie points (--features sift, a larger --grid) or register a DSM (--dsm)",
-        path, r.inliers, options.max_iterations, m.x(), m.y(), m.z()));
+        "{}",
+        path, r.inliers, options.max_iterations, m.x(), m.y(), m.z(), options.tie_point_remedy));
   }
   r.threshold_m = threshold;
   return shift;

@@ -43,6 +43,10 @@ struct RegistrationOptions {
   double max_std_error_m = 0.2;
   enum class Loss { kTruncated, kTukey };
   Loss loss = Loss::kTruncated;
+  // What the user can do when the tie points leave the shift undetermined or unsettled, in the
+  // caller's terms (run sets its config keys).
+  std::string tie_point_remedy =
+      "Use more tie points (--features sift, a larger --grid) or register a DSM (--dsm)";
 
   core::Status Validate() const;
 };

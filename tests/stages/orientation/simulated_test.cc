@@ -228,6 +228,28 @@ TEST(Registration, ClearErrors) {
                   "below the slope limit (1); check that it covers the scene and uses "
                   "ellipsoidal heights");
   }
+  // The scene's own adjusted tie points, one Gauss-Newton iteration: not settled, refused with
+  // the caller's remedy (run names its config keys, orient its flags).
+  std::vector<core::ImageCorrection> bundle_only;
+  for (const ViewResult& v : s.result.bundle.views) bundle_only.push_back(v.correction);
+  const std::vector<core::RpcCamera> adjusted = FinalCameras(s, bundle_only);
+  RegistrationOptions one;
+  one.max_iterations = 1;
+  one.tie_point_remedy = "Do what the caller says.";
+  try {
+    RegisterToReference(TiePointsOnGround(adjusted, s.result.pairs, s.result.bundle), full,
+                        adjusted, one);
+    ADD_FAILURE() << "no error for a shift that did not converge";
+  } catch (const core::Error& e) {
+    const std::string m = e.what();
+    EXPECT_EQ(m.rfind("orient: --reference-dsm " + full + ": the least-squares shift of the ", 0),
+              0u)
+        << m;
+    EXPECT_NE(m.find(" tie points over it did not converge in 1 iterations (last ("),
+              std::string::npos)
+        << m;
+    EXPECT_EQ(m.substr(m.size() - 45), "nothing was applied. Do what the caller says.") << m;
+  }
   RegistrationOptions bad;
   bad.blunder_m = 0;
   EXPECT_EQ(bad.Validate().message(),
