@@ -169,15 +169,39 @@ Status SampledPercentiles(const std::vector<BandWindow>& bands, double q_lo, dou
     const bool luminance = bw.band == kLuminanceBand && ds->bands() >= 3;
     const int sw = static_cast<int>(std::min<int64_t>(w.width, 1024));
     const int sh = static_cast<int>(std::min<int64_t>(w.height, 1024));
-    // The window decimated to sw x sh, nodata as NaN.
+    // A decimated read decodes every block the sampled rows cross, i.e. the whole window: cheap
+    // up to kDecimatedMaxPixels, minutes of one core for a 40000-px scene. Beyond, a grid of
+    // kPatches x kPatches patches of kPatchPx pixels (the same 1 M samples, a few % of the
+    // blocks).
+    constexpr int64_t kDecimatedMaxPixels = int64_t{8192} * 8192;
+    constexpr int kPatches = 16, kPatchPx = 64;
+    const bool patches = w.area() > kDecimatedMaxPixels;
+    const int pw = static_cast<int>(std::min<int64_t>(w.width, kPatchPx));
+    const int ph = static_cast<int>(std::min<int64_t>(w.height, kPatchPx));
+    // The window's samples, nodata as NaN.
     auto read = [&](int band, std::vector<float>& buf) {
       GDALRasterBand* b = ds->get()->GetRasterBand(band);
       if (!b) return Status::Failure(bw.path + ": no band " + std::to_string(band));
-      buf.resize(static_cast<size_t>(sw) * sh);
-      if (b->RasterIO(GF_Read, static_cast<int>(w.x0), static_cast<int>(w.y0),
-                      static_cast<int>(w.width), static_cast<int>(w.height), buf.data(), sw, sh,
-                      GDT_Float32, 0, 0, nullptr) != CE_None)
-        return Status::Failure(ReadFailedMessage(bw.path));
+      if (!patches) {
+        buf.resize(static_cast<size_t>(sw) * sh);
+        if (b->RasterIO(GF_Read, static_cast<int>(w.x0), static_cast<int>(w.y0),
+                        static_cast<int>(w.width), static_cast<int>(w.height), buf.data(), sw, sh,
+                        GDT_Float32, 0, 0, nullptr) != CE_None)
+          return Status::Failure(ReadFailedMessage(bw.path));
+      } else {
+        buf.resize(static_cast<size_t>(kPatches) * kPatches * pw * ph);
+        float* dst = buf.data();
+        for (int j = 0; j < kPatches; ++j)
+          for (int i = 0; i < kPatches; ++i, dst += static_cast<size_t>(pw) * ph) {
+            const int64_t x0 = std::clamp<int64_t>(
+                w.x0 + (2 * i + 1) * w.width / (2 * kPatches) - pw / 2, w.x0, w.x1() - pw);
+            const int64_t y0 = std::clamp<int64_t>(
+                w.y0 + (2 * j + 1) * w.height / (2 * kPatches) - ph / 2, w.y0, w.y1() - ph);
+            if (b->RasterIO(GF_Read, static_cast<int>(x0), static_cast<int>(y0), pw, ph, dst, pw,
+                            ph, GDT_Float32, 0, 0, nullptr) != CE_None)
+              return Status::Failure(ReadFailedMessage(bw.path));
+          }
+      }
       int has_nodata = 0;
       const double nd = b->GetNoDataValue(&has_nodata);
       if (has_nodata)

@@ -100,7 +100,9 @@ struct BandWindow {
 
 // Joint percentiles `q_lo` and `q_hi` (fractions, 0..1) of the valid values (finite, not the
 // band's nodata) of every band over its window, each read decimated to at most 1024 x 1024
-// samples: a scene-wide grey-level range in one cheap pass (a per-tile range would seam).
+// samples (windows above 8192 x 8192 pixels: 16 x 16 patches of 64 x 64 pixels, so that a
+// WorldView-size scene is not decoded whole): a scene-wide grey-level range in one cheap pass (a
+// per-tile range would seam).
 Status SampledPercentiles(const std::vector<BandWindow>& bands, double q_lo, double q_hi,
                           double* lo, double* hi);
 
