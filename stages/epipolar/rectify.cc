@@ -7,6 +7,8 @@
 #include <algorithm>
 #include <cmath>
 #include <limits>
+#include <map>
+#include <memory>
 #include <opencv2/features2d.hpp>
 
 #include "stages/sgm/sgm.h"
@@ -22,10 +24,19 @@ struct LonLat {
   double lon, lat;
 };
 
+// Grid CRS (EPSG code) -> lon/lat, one per thread and code: making one (a proj.db look-up, WKT
+// parsed twice) takes milliseconds, and the plan of a 40000-px scene rectifies each of its
+// thousands of tiles (44 s of one core for 6480 tiles when each call made its own).
+const tiling::CrsTransform& ToLonLat(int epsg) {
+  thread_local std::map<int, std::unique_ptr<tiling::CrsTransform>> cache;
+  std::unique_ptr<tiling::CrsTransform>& t = cache[epsg];
+  if (!t) t = std::make_unique<tiling::CrsTransform>(tiling::WktFromEpsg(epsg).value());
+  return *t;
+}
+
 // Ground samples of a tile: an n x n grid of UTM points (corners included) as lon/lat.
 std::vector<LonLat> SampleTile(const GroundTile& t, int n) {
-  const std::string wkt = tiling::WktFromEpsg(t.epsg).value();
-  tiling::CrsTransform to_ll(wkt);
+  const tiling::CrsTransform& to_ll = ToLonLat(t.epsg);
   std::vector<double> x, y;
   for (int j = 0; j < n; ++j)
     for (int i = 0; i < n; ++i) {
