@@ -35,10 +35,12 @@ int Run(const EvalArgs& a) {
   o.metrics.outlier_sigma = a.outlier_sigma;
   o.Validate().ThrowIfError();
 
-  auto dsm = evaluation::LoadDem(a.dsm);
-  if (!dsm.ok()) throw core::Error(dsm.message());
+  // The DSM only under the truth (and the alignment's margin): a whole-scene DSM against a 1 km
+  // truth reads 1 km.
   auto truth = evaluation::LoadDem(a.truth);
   if (!truth.ok()) throw core::Error(truth.message());
+  auto dsm = evaluation::LoadDemOver(a.dsm, &*truth);
+  if (!dsm.ok()) throw core::Error(dsm.message());
   auto ev = evaluation::Evaluate(*dsm, *truth, o);
   if (!ev.ok()) throw core::Error(ev.message());
   nlohmann::json j = evaluation::ToJson(*ev, *truth, o);

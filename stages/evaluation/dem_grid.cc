@@ -114,7 +114,9 @@ float BilinearValidWeights(const core::Raster<float>& z, double u, double v) {
 
 }  // namespace
 
-core::Result<DemGrid> LoadDem(const std::string& path) {
+core::Result<DemGrid> LoadDem(const std::string& path) { return LoadDemOver(path, nullptr); }
+
+core::Result<DemGrid> LoadDemOver(const std::string& path, const DemGrid* over, int margin_cells) {
   auto ds = core::Dataset::Open(path);
   if (!ds.ok()) return ds.status();
   if (!ds->has_geotransform())
@@ -124,7 +126,41 @@ core::Result<DemGrid> LoadDem(const std::string& path) {
   g.name = path;
   g.transform = ds->geotransform();
   g.wkt = ds->projection_wkt();
-  g.z = ds->ReadFloat(ds->full_window(), 1, kNaN);
+  core::Window w = ds->full_window();
+  // The part under `over`: its footprint in this raster's CRS, as pixels of this raster, grown
+  // by margin_cells of `over` (in this raster's pixels). No overlap: the whole raster, so that
+  // CheckComparable's message gives its extent.
+  if (over && !over->z.empty()) {
+    const Box b = Footprint(*over, g);
+    core::Window part;
+    if (b.valid()) {
+      double u[4], v[4];
+      const double xs[4] = {b.x0, b.x1, b.x0, b.x1}, ys[4] = {b.y0, b.y0, b.y1, b.y1};
+      for (int k = 0; k < 4; ++k) g.transform.GeoToPixel(xs[k], ys[k], u[k], v[k]);
+      const double cell = std::max((b.x1 - b.x0) / static_cast<double>(over->width()),
+                                   (b.y1 - b.y0) / static_cast<double>(over->height()));
+      const double m = std::ceil(margin_cells * cell / std::abs(g.transform.PixelSizeX())) + 2;
+      const double u0 = std::floor(*std::min_element(u, u + 4) - m),
+                   v0 = std::floor(*std::min_element(v, v + 4) - m);
+      const double u1 = std::ceil(*std::max_element(u, u + 4) + m),
+                   v1 = std::ceil(*std::max_element(v, v + 4) + m);
+      const double big = static_cast<double>(std::max(w.width, w.height)) + 1;
+      const auto clamp = [&](double x) {
+        return static_cast<int64_t>(std::clamp(x, -big, 2 * big));
+      };
+      part = core::Window{clamp(u0), clamp(v0), clamp(u1) - clamp(u0), clamp(v1) - clamp(v0)}
+                 .Intersect(w);
+    }
+    if (!part.empty()) {
+      w = part;
+      g.transform.c[0] += static_cast<double>(w.x0) * g.transform.c[1] +
+                          static_cast<double>(w.y0) * g.transform.c[2];
+      g.transform.c[3] += static_cast<double>(w.x0) * g.transform.c[4] +
+                          static_cast<double>(w.y0) * g.transform.c[5];
+    }
+  }
+  g.z = ds->ReadFloat(w, 1, kNaN);
+  g.z.set_origin(0, 0);  // the grid is the window: its transform starts there
   if (const auto nd = ds->nodata()) {
     const float v = static_cast<float>(*nd);
     if (!std::isnan(v))

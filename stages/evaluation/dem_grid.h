@@ -24,6 +24,15 @@ struct DemGrid {
 // Reads band 1 of a georeferenced raster as float; the band's nodata value becomes NaN.
 core::Result<DemGrid> LoadDem(const std::string& path);
 
+// Like LoadDem, but only the part of the raster under `over` (its footprint in this raster's CRS,
+// grown by `margin_cells` of `over`'s cells), the transform moved to that window: all that
+// ResampleOnto(result, *over, shift) reads for any shift within the margin (the evaluation's
+// alignment searches +-10 cells, then refines), so a whole-scene DSM compared with a 1 km truth
+// reads 1 km, not the scene (a 40000-px DSM is 6.7 GB as float). No overlap, or `over` null or
+// empty: the whole raster.
+core::Result<DemGrid> LoadDemOver(const std::string& path, const DemGrid* over,
+                                  int margin_cells = 64);
+
 // A planimetric shift in the target grid's CRS units (x east, y north for north-up grids).
 struct GeoShift {
   double x = 0;

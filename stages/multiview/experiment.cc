@@ -390,7 +390,7 @@ core::Status FuseEveryK(const Study& st, const std::string& sel, const Layers& l
       const std::string count_path = (folder / ("count_" + stem + ".tif")).string();
       if (core::Status s = FuseLayers(l, k, m, quiet, dsm_path, count_path); !s.ok()) return s;
       t.errors.push_back((sel_work / ("error_" + stem + ".tif")).string());
-      core::Result<evaluation::DemGrid> dsm = evaluation::LoadDem(dsm_path);
+      core::Result<evaluation::DemGrid> dsm = evaluation::LoadDemOver(dsm_path, &*truth);
       if (!dsm.ok()) return dsm.status();
       core::Result<nlohmann::json> acc = detail::AccuracyAgainst(
           *dsm, *truth, t.errors.back(), evaluation::AlignMethod::kLeastSquares);

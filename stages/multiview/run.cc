@@ -529,10 +529,11 @@ core::Result<bool> DenseProductsDone(const std::string& dsm_path, const std::str
 // The evaluation's figures of `dsm_path` against `truth` (least squares, 6 m blunders).
 core::Result<nlohmann::json> AccuracyAgainst(const std::string& dsm_path, const std::string& truth,
                                              const std::string& error_tif) {
-  core::Result<evaluation::DemGrid> d = evaluation::LoadDem(dsm_path);
+  // The DSM only under the truth: a whole-scene DSM against a 1 km truth reads 1 km.
   core::Result<evaluation::DemGrid> t = evaluation::LoadDem(truth);
-  if (!d.ok()) return d.status();
   if (!t.ok()) return core::Status::Failure("--truth " + truth + ": " + t.message());
+  core::Result<evaluation::DemGrid> d = evaluation::LoadDemOver(dsm_path, &*t);
+  if (!d.ok()) return d.status();
   return AccuracyAgainst(*d, *t, error_tif, evaluation::AlignMethod::kLeastSquares);
 }
 

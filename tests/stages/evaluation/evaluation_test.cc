@@ -591,6 +591,68 @@ TEST(Synthetic, ReprojectsAGeographicDsmOntoAProjectedTruth) {
   EXPECT_LT(e.accuracy.all.nodata_fraction, 0.05);
 }
 
+// A DSM over a much larger area than the truth: LoadDemOver reads the part under the truth
+// (plus the alignment's margin) and the evaluation gives what the whole DSM gives.
+TEST(LoadDemOver, ReadsThePartUnderTheTruthAndEvaluatesTheSame) {
+  const DemGrid truth = MakeTruth();  // 480 x 440 m at (500000, 4800000)
+  // The planted DSM (4.3 m east, 2.1 m south, 1.2 m low, 0.2 m noise) on 2 m cells from 2 km
+  // west and 1.5 km north of the truth's corner, 1600 x 1400 cells.
+  DemGrid big;
+  big.wkt = Wkt(32631);
+  big.transform = core::GeoTransform::NorthUp(500000 - 2000 + 0.7, 4800000 + 1500 - 0.3, 2.0);
+  big.z = core::Raster<float>(1600, 1400);
+  std::mt19937 rng(5);
+  std::normal_distribution<double> noise(0, 0.2);
+  for (int64_t r = 0; r < big.height(); ++r)
+    for (int64_t c = 0; c < big.width(); ++c) {
+      double x, y;
+      big.transform.PixelToGeo(c + 0.5, r + 0.5, x, y);
+      big.z(c, r) = static_cast<float>(Terrain(x + 4.3, y - 2.1) + 1.2 + noise(rng));
+    }
+  TempDir dir;
+  const std::string path = dir / "big.tif";
+  core::GeoTiffOptions go;
+  go.transform = big.transform;
+  go.wkt = big.wkt;
+  ASSERT_TRUE(core::WriteGeoTiff(path, big.z, go).ok());
+
+  const DemGrid whole = LoadDem(path).value();
+  const DemGrid part = LoadDemOver(path, &truth).value();
+  // The truth spans DSM pixels 999.65..1239.65 x 749.85..969.85 (the DSM's origin is 0.35 and
+  // 0.15 cell off the truth's): 64 truth cells (64 DSM cells) and 2 more on each side, out to
+  // whole pixels, are 373 x 353 cells from (933, 683).
+  EXPECT_EQ(whole.width(), 1600);
+  EXPECT_EQ(part.width(), 373);
+  EXPECT_EQ(part.height(), 353);
+  EXPECT_DOUBLE_EQ(part.transform.c[0], big.transform.c[0] + 933 * 2.0);
+  EXPECT_DOUBLE_EQ(part.transform.c[3], big.transform.c[3] - 683 * 2.0);
+  EXPECT_EQ(part.z(0, 0), whole.z(933, 683));
+  EXPECT_EQ(part.z(372, 352), whole.z(933 + 372, 683 + 352));
+
+  const Evaluation a = Evaluate(whole, truth, EvaluateOptions{}).value();
+  const Evaluation b = Evaluate(part, truth, EvaluateOptions{}).value();
+  std::printf(
+      "whole: shift (%.4f, %.4f, %.4f) m, rmse %.6f m; part: (%.4f, %.4f, %.4f) m, "
+      "rmse %.6f m\n",
+      a.alignment.shift.x, a.alignment.shift.y, a.alignment.dz, a.accuracy.all.rmse,
+      b.alignment.shift.x, b.alignment.shift.y, b.alignment.dz, b.accuracy.all.rmse);
+  // The planted shift, found by both (the truth's own answer, not the code's).
+  EXPECT_NEAR(a.alignment.shift.x, 4.3, 0.05);
+  EXPECT_NEAR(a.alignment.shift.y, -2.1, 0.05);
+  EXPECT_NEAR(a.alignment.dz, -1.2, 0.02);
+  // The same cells compared: the figures agree to rounding (the moved origin changes the
+  // transformer's arithmetic in the last bits).
+  EXPECT_NEAR(b.alignment.shift.x, a.alignment.shift.x, 1e-6);
+  EXPECT_NEAR(b.alignment.shift.y, a.alignment.shift.y, 1e-6);
+  EXPECT_NEAR(b.accuracy.all.rmse, a.accuracy.all.rmse, 1e-6);
+  EXPECT_EQ(b.accuracy.all.count, a.accuracy.all.count);
+
+  // A truth away from the DSM: the whole DSM, for the no-overlap message.
+  DemGrid away = truth;
+  away.transform = core::GeoTransform::NorthUp(600000, 4800000, 2.0);
+  EXPECT_EQ(LoadDemOver(path, &away).value().width(), 1600);
+}
+
 TEST(Synthetic, ReportImagesAreWritten) {
   const DemGrid truth = MakeTruth();
   const Planted p = MakeDsm(1, 1, 0, 0.2, 0.01, 2);
