@@ -409,14 +409,38 @@ TEST(PairDsm, GridPastTheImagesPassesTheSeamSuite) {
         c.variant.c_str(), static_cast<long long>(c.differing), static_cast<long long>(c.pixels),
         c.max_abs_diff);
   testing::ExpectSeamless({res_cmp[0], res_cmp[1]});
-  // Known residual (not explained yet): at tiles 97, 128 and 160 the same 27 cells of one roof
-  // edge, 14..33 cells from a tile corner and 20..33 cells inside the footprint's east edge,
-  // differ by up to 0.326 m (cm mostly); SGM's aggregation halo at 96 instead of 48 px removes it
-  // at 97 and 128, not at 160. Bound: measured 35 cells, 0.746 m with the equiangular sub-pixel
-  // fit (27 cells, 0.326 m with the parabola: the V's offset moves more with a small change of
-  // the three costs it is fitted to).
+  // The residual at 97-cell tiles (27-35 cells of one roof edge, 14..33 cells from a tile corner
+  // and 20..33 cells inside the footprint's east edge) is SGM's path memory beyond its
+  // aggregation halo. A pixel's aggregated costs depend on its paths back to the image border;
+  // the halo (48 px, sgm::SgmOptions::aggregation_halo) bounds that only where the paths'
+  // relative cost profiles have coalesced before the tile's window starts, which nothing
+  // guarantees. Over the hashed noise that fills the no-data strips (FillNodataWithNoise) the
+  // census costs say little, so paths there coalesce slowly. Measured on this case (2026-12-24):
+  // the same suite with the speckle filter off differs at tiles 64 / 97 in 74 / 235 cells at
+  // 48 px, 249 / 235 at 64 px (up to 53 m), 57 / 31 at 96 px and none at 192 px; with the
+  // speckle filter on, in none from 128 px (the control below). Restarting the paths at no-data
+  // pixels changed nothing: the noise leaves no pixel without candidates. A 128 px halo costs (512
+  // + 256)^2 / (512 + 96)^2 = 1.6x the epipolar area of a 512-cell tile, so the default stays at 48
+  // px and this residual is bounded. Bound: measured 35 cells, 0.746 m with the equiangular
+  // sub-pixel fit (27 cells, 0.326 m with the parabola: the V's offset moves more with a small
+  // change of the three costs it is fitted to).
   EXPECT_LE(res_cmp[2].differing, 45);
   EXPECT_LT(res_cmp[2].max_abs_diff, 0.9);
+  {
+    // The control: the same tilings with 128 px of aggregation context are bit-identical.
+    DsmOptions wide = o;
+    wide.sgm.aggregation_halo = 128;
+    const testing::SeamRunner run_wide = [&](const tiling::EngineOptions& eo, const auto& sink) {
+      DsmSetup setup = std::move(PrepareDsm(wide, eo)).value();
+      return setup.engine->Run(setup.pipeline(), setup.plan.grid, sink);
+    };
+    const std::vector<testing::SeamComparison> wide_cmp =
+        testing::RunSeamSuite(run_wide, grid, Quiet(), {{64, 1, false, 0}, {97, 1, false, 0}});
+    for (const testing::SeamComparison& c : wide_cmp)
+      std::printf("aggregation halo 128 px, %s: %lld cells not bit-identical to one tile\n",
+                  c.variant.c_str(), static_cast<long long>(c.differing));
+    testing::ExpectSeamless(wide_cmp);
+  }
 
   // The case is real: the widened strips hold no data (beyond the footprint, 10 m of slack for
   // the footprint's height), the footprint mostly does.
