@@ -139,6 +139,9 @@ void RegisterOrientCommand(CLI::App& app, CommandContext& ctx) {
       ->capture_default_str();
   sub->add_option("--max-features", t.max_features, "features per window and image")
       ->capture_default_str();
+  sub->add_option("--detect-downsample", t.detect_downsample,
+                  "detect features on windows reduced by this factor (1 or 2)")
+      ->capture_default_str();
   sub->add_option("--pairs", a->pairs,
                   "match only these pairs, 1-based as the images are listed (e.g. 1-2,2-3); they "
                   "must tie every image into one block; default: every pair");

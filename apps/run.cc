@@ -127,6 +127,10 @@ void DeclareRunKeys(core::ConfigSchema& s, RunConfig& c) {
         CountIn(1, 64));
   s.Add("orientation.max_features", &o.orient.tie_points.max_features,
         "features detected per tie point window and image", AtLeastCount(16));
+  s.Add("orientation.detect_downsample", &o.orient.tie_points.detect_downsample,
+        "tie point features detected on windows reduced by this factor (1 or 2), mapped back to "
+        "full-resolution pixels",
+        CountIn(1, 2));
   s.Add("orientation.track_merge_px", &o.orient.bundle.track_merge_px,
         "matches of different pairs this close in a shared view become one multi-view track "
         "(pixels; 0: pairwise)",

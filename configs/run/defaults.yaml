@@ -82,6 +82,8 @@ orientation:
   windows: 4
   # features detected per tie point window and image
   max_features: 2000
+  # tie point features detected on windows reduced by this factor (1 or 2), mapped back to full-resolution pixels
+  detect_downsample: 1
   # matches of different pairs this close in a shared view become one multi-view track (pixels; 0: pairwise)
   track_merge_px: 1
 matching:

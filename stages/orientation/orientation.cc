@@ -260,6 +260,7 @@ nlohmann::json OrientOptions::ToJson() const {
             {"margin_px", t.margin},
             {"max_grid", t.max_grid},
             {"max_features", t.max_features},
+            {"detect_downsample", t.detect_downsample},
             {"ratio", t.ratio},
             {"ransac_threshold_px", t.ransac_threshold_px},
             {"pair_threshold_px", t.pair_threshold_px},

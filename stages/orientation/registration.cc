@@ -265,8 +265,12 @@ void CheckTiePointRelief(const ShiftNormals& q, const Registration& r, const Tie
   r.weakest_direction_en = relief.eigenvectors().col(0);
 }
 
-// One Gauss-Newton pass from `shift` with `threshold`, until the step is below tolerance_m
-// (r.converged) or max_iterations; fills r's counts, residuals, precision and history.
+// A tie-point shift has settled when its step is below this fraction of its standard error.
+constexpr double kSettledFraction = 0.1;
+
+// One Gauss-Newton pass from `shift` with `threshold`, until the step is below tolerance_m or
+// kSettledFraction of the shift's standard error (r.converged), or max_iterations; fills r's
+// counts, residuals, precision and history.
 void GaussNewtonPass(const TiePointsOnSurface& tp, int pass, double threshold,
                      const RegistrationOptions& options, const std::string& path,
                      Eigen::Vector3d& shift, Registration& r) {
@@ -290,9 +294,14 @@ void GaussNewtonPass(const TiePointsOnSurface& tp, int pass, double threshold,
     step_m.x() *= tp.unit_m, step_m.y() *= tp.unit_m;
     core::LogDebug("orientation",
                    "registration pass {} iteration {}: shift ({:.4f}, {:.4f}, {:.4f}), step "
-                   "{:.2e} m, {} inliers",
-                   pass, it + 1, shift.x(), shift.y(), shift.z(), step_m.norm(), r.inliers);
-    if (step_m.norm() < options.tolerance_m) {
+                   "{:.2e} m, {} inliers, standard error ({:.4f}, {:.4f}, {:.4f}) m",
+                   pass, it + 1, shift.x(), shift.y(), shift.z(), step_m.norm(), r.inliers,
+                   r.std_error_enu_m.x(), r.std_error_enu_m.y(), r.std_error_enu_m.z());
+    // Settled: a step below tolerance_m, or below a tenth of the shift's standard error (the
+    // truncated loss's inlier set changes a little with each step, so the iteration can wander
+    // at the level of the estimate's precision and never fall below a fixed millimetre).
+    if (step_m.norm() <
+        std::max(options.tolerance_m, kSettledFraction * r.std_error_enu_m.norm())) {
       r.converged = true;
       return;
     }

@@ -65,10 +65,30 @@ cv::Ptr<cv::Feature2D> MakeDetector(const TiePointOptions& o) {
   throw core::Error("internal: unknown feature type");
 }
 
-Features Detect(cv::Feature2D& detector, const cv::Mat& img8, const cv::Mat& mask,
-                int max_features) {
+Features Detect(cv::Feature2D& detector, const cv::Mat& img8, const cv::Mat& mask, int max_features,
+                int downsample) {
   Features f;
-  detector.detectAndCompute(img8, mask, f.keypoints, f.descriptors);
+  if (downsample > 1) {
+    // Area average of downsample x downsample pixels; a reduced mask pixel is valid only where
+    // all the pixels it covers are.
+    const cv::Size small(img8.cols / downsample, img8.rows / downsample);
+    cv::Mat img_small, mask_small;
+    cv::resize(img8, img_small, small, 0, 0, cv::INTER_AREA);
+    if (!mask.empty()) {
+      cv::resize(mask, mask_small, small, 0, 0, cv::INTER_AREA);
+      cv::threshold(mask_small, mask_small, 254, 255, cv::THRESH_BINARY);
+    }
+    detector.detectAndCompute(img_small, mask_small, f.keypoints, f.descriptors);
+    // Reduced pixel i covers pixels downsample i .. downsample i + downsample - 1 (centres at
+    // integers): its centre is downsample i + (downsample - 1) / 2.
+    const float off = 0.5f * static_cast<float>(downsample - 1);
+    for (cv::KeyPoint& k : f.keypoints) {
+      k.pt = k.pt * static_cast<float>(downsample) + cv::Point2f(off, off);
+      k.size *= static_cast<float>(downsample);
+    }
+  } else {
+    detector.detectAndCompute(img8, mask, f.keypoints, f.descriptors);
+  }
   if (static_cast<int>(f.keypoints.size()) > max_features) {
     // AKAZE has no feature cap: keep the strongest.
     std::vector<int> idx(f.keypoints.size());
@@ -200,7 +220,7 @@ class PairMatcher {
     const cv::Mat img2_8 = ToEightBit(resampled, valid, o_.percentile_low, o_.percentile_high);
     cv::Mat mask;
     cv::erode(valid, mask, cv::Mat(), cv::Point(-1, -1), kMaskErosion);
-    const Features f2 = Detect(*detector_, img2_8, mask, o_.max_features);
+    const Features f2 = Detect(*detector_, img2_8, mask, o_.max_features, o_.detect_downsample);
     if (f1.keypoints.size() < 2 || f2.keypoints.size() < 2) return out;
 
     const int norm = o_.feature == FeatureType::kSift ? cv::NORM_L2 : cv::NORM_HAMMING;
@@ -305,6 +325,9 @@ core::Status TiePointOptions::Validate() const {
     return core::Status::Failure("tie points: thresholds must be > 0 pixels");
   if (min_window_inliers < 3)
     return core::Status::Failure("tie points: min_window_inliers must be >= 3");
+  if (detect_downsample != 1 && detect_downsample != 2)
+    return core::Status::Failure("tie points: detect_downsample must be 1 or 2, got " +
+                                 std::to_string(detect_downsample));
   if (max_matches_per_window < 1 || max_features < 16 || max_height_hypotheses < 1)
     return core::Status::Failure(
         "tie points: max_matches_per_window, max_features (>= 16) and max_height_hypotheses "
@@ -375,7 +398,7 @@ PairTiePoints MatchPair(const core::Dataset& image1, const core::RpcCamera& cam1
       ++out.windows;
       const cv::Mat img1_8 =
           ToEightBit(ReadWindow(image1, w), cv::Mat(), o.percentile_low, o.percentile_high);
-      const Features f1 = Detect(*detector, img1_8, cv::Mat(), o.max_features);
+      const Features f1 = Detect(*detector, img1_8, cv::Mat(), o.max_features, o.detect_downsample);
       // Height hypotheses spaced so that consecutive ones move image 2 by one margin: the true
       // height is then within half a margin of parallax of one of them.
       const Eigen::Vector2d centre(w.x0 + w.width / 2.0, w.y0 + w.height / 2.0);

@@ -26,6 +26,10 @@ struct TiePointOptions {
   int margin = 80;          // pixels: search margin around a window (height error + RPC bias)
   int max_grid = 4;         // at most max_grid x max_grid windows spread over the overlap
   int max_features = 2000;  // features detected per window and image
+  // Features are detected on the windows reduced by this factor (1 or 2; area average) and
+  // mapped back to full-resolution pixels. SIFT doubles its input first, so 2 drops only its
+  // finest octave: a quarter of its pyramid.
+  int detect_downsample = 1;
   double ratio = 0.8;       // Lowe's ratio test
   double ransac_threshold_px = 0.5;  // cross-epipolar consistency inside a window, image 2 px
   double pair_threshold_px = 0.5;    // floor of the pair-wide cross-epipolar outlier test, px

@@ -91,6 +91,32 @@ TEST(OrientCli, ThreadsDoNotChangeTheResult) {
   EXPECT_EQ(j1, without_seconds(out2 / "orientation.json"));
 }
 
+// Half-resolution features (--detect-downsample 2) on the triplet, registered to the peer's DSM
+// by tie points: the Gauss-Newton shift wandered by 3-5 cm per step (its standard error about
+// 8 cm) and was refused after 30 iterations ("did not converge"); a step below a tenth of the
+// standard error now counts as settled. Measured 2026-12-24: converged, 2470 tie points over the
+// reference, 2158 inliers, median parallax after adjustment 0.140 / 0.154 / 0.152 px (full
+// resolution 0.094 / 0.113 / 0.101 px), 2.8 s against 12.9 s.
+TEST(OrientCli, HalfResolutionFeaturesRegisterToThePeerDsm) {
+  const std::string dir = DataPath("pleiades-s2p/triplet/");
+  SAT2DSM_REQUIRE_FILE(dir + "s2p_dsm.tif");
+  testing::TempDir out;
+  const testing::CommandResult r =
+      RunCli("orient " + dir + "img_01.tif " + dir + "img_02.tif " + dir + "img_03.tif --out " +
+             out.path() + " --reference-dsm " + dir + "s2p_dsm.tif --detect-downsample 2");
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  std::ifstream f(out / "orientation.json");
+  const nlohmann::json j = nlohmann::json::parse(f);
+  EXPECT_EQ(j["parameters"]["tie_points"]["detect_downsample"], 2);
+  const nlohmann::json& reg = j["registration"];
+  EXPECT_TRUE(reg["converged"].get<bool>());
+  EXPECT_EQ(reg["method"], "tie_points");
+  EXPECT_GT(reg["tie_points_over_reference"].get<int>(), 2000);
+  ASSERT_EQ(j["pairs"].size(), 3u);
+  for (const nlohmann::json& p : j["pairs"])
+    EXPECT_LT(p["parallax_after_px"]["median"].get<double>(), 0.18) << p["image1"];
+}
+
 TEST(OrientCli, RegistersADsmMadeWithAnEarlierOrientation) {
   const std::string a = DataPath("pleiades-s2p/pair/img_01.tif");
   const std::string b = DataPath("pleiades-s2p/pair/img_02.tif");

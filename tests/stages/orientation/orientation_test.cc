@@ -461,6 +461,9 @@ TEST(OrientationOptions, ClearErrors) {
   TiePointOptions t;
   t.window_size = 10;
   EXPECT_EQ(t.Validate().message(), "tie points: window_size must be >= 64 pixels, got 10");
+  TiePointOptions d;
+  d.detect_downsample = 3;
+  EXPECT_EQ(d.Validate().message(), "tie points: detect_downsample must be 1 or 2, got 3");
   BundleOptions b;
   b.loss_scale_px = 0;
   EXPECT_EQ(b.Validate().message(), "bundle adjustment: loss_scale_px must be > 0 pixels");

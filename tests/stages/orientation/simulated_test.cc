@@ -131,6 +131,39 @@ TEST(Simulated, PairsTyingEachViewTwiceRecoverTheRelativeBiases) {
   EXPECT_GT(WorstBiasErrorWithPairs(s, "1-2,2-3,3-4,4-5,5-6"), 1.0);
 }
 
+// Features detected on windows reduced 2x (orientation.detect_downsample = 2: SIFT's finest
+// octave left out, the tie points 2.7-4.6x faster) recover the relative biases within a tenth of
+// a pixel still, from a fifth as many tie points, but 5x less precisely. Measured 2026-12-24:
+// 984 tie points against 5302, worst error 0.084 px against 0.017 px at full resolution; the
+// same scene's registration to the truth DSM by tie points is then refused as undetermined (461
+// tie points over it, standard error 0.49 m north). Hence the default stays 1.
+TEST(Simulated, HalfResolutionFeaturesRecoverTheRelativeBiases) {
+  const SimScene& s = Scene();
+  ASSERT_EQ(s.error, "");
+  OrientOptions oo;
+  oo.tie_points.detect_downsample = 2;
+  const OrientResult r = Orient(s.images, oo);
+  std::vector<Eigen::Vector2d> bias, correction;
+  size_t ties = 0, ties_full = 0;
+  for (const PairTiePoints& p : r.pairs) ties += p.matches.size();
+  for (const PairTiePoints& p : s.result.pairs) ties_full += p.matches.size();
+  for (size_t i = 0; i < s.plan.views.size(); ++i) {
+    ASSERT_FALSE(r.bundle.views[i].excluded) << s.plan.views[i].name;
+    bias.emplace_back(s.plan.views[i].bias_col, s.plan.views[i].bias_row);
+    correction.push_back(r.bundle.views[i].correction.b);
+  }
+  const BiasTruthCheck c =
+      CompareWithTrueBiases(TrueCameras(s), bias, correction, r.bundle.reference, Centre(s));
+  std::printf(
+      "detect_downsample 2: %zu tie points (full resolution %zu), worst relative-bias "
+      "error %.4f px\n",
+      ties, ties_full, c.worst_px);
+  EXPECT_EQ(ToJson(r, oo)["parameters"]["tie_points"]["detect_downsample"], 2);
+  EXPECT_LT(ties, ties_full / 3);
+  EXPECT_LT(c.worst_px, 0.1);
+  EXPECT_GT(c.largest_relative_bias_px, 1.0);
+}
+
 TEST(Simulated, PairsThatLeaveViewsApartAreRefused) {
   const SimScene& s = Scene();
   OrientOptions oo;
