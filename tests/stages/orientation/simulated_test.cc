@@ -99,13 +99,8 @@ TEST(Simulated, RelativeBiasesMatchTheTruthWithinATenthOfAPixel) {
   EXPECT_GT(c.largest_relative_bias_px, 1.0);
 }
 
-// Orientation of the six views from a subset of the 15 pairs: the worst relative-bias error.
-double WorstBiasErrorWithPairs(const SimScene& s, const std::string& pairs) {
-  OrientOptions oo;
-  oo.pairs = ParsePairList(pairs, 6, "--pairs").value();
-  const OrientResult r = Orient(s.images, oo);
-  EXPECT_EQ(r.pairs.size(), oo.pairs.size());
-  EXPECT_EQ(ToJson(r, oo)["parameters"]["pairs"].size(), oo.pairs.size());
+// An orientation's relative biases against the scene's true ones (every view must be kept).
+BiasTruthCheck CheckBiases(const SimScene& s, const OrientResult& r) {
   std::vector<Eigen::Vector2d> bias, correction;
   for (size_t i = 0; i < s.plan.views.size(); ++i) {
     EXPECT_FALSE(r.bundle.views[i].excluded) << s.plan.views[i].name;
@@ -114,7 +109,19 @@ double WorstBiasErrorWithPairs(const SimScene& s, const std::string& pairs) {
   }
   const BiasTruthCheck c =
       CompareWithTrueBiases(TrueCameras(s), bias, correction, r.bundle.reference, Centre(s));
+  // The biases are a few pixels, so the check is not trivially met by zero corrections.
   EXPECT_GT(c.largest_relative_bias_px, 1.0);
+  return c;
+}
+
+// Orientation of the six views from a subset of the 15 pairs: the worst relative-bias error.
+double WorstBiasErrorWithPairs(const SimScene& s, const std::string& pairs) {
+  OrientOptions oo;
+  oo.pairs = ParsePairList(pairs, 6, "--pairs").value();
+  const OrientResult r = Orient(s.images, oo);
+  EXPECT_EQ(r.pairs.size(), oo.pairs.size());
+  EXPECT_EQ(ToJson(r, oo)["parameters"]["pairs"].size(), oo.pairs.size());
+  const BiasTruthCheck c = CheckBiases(s, r);
   std::printf("pairs %s: worst relative-bias error %.4f px\n", pairs.c_str(), c.worst_px);
   return c.worst_px;
 }
@@ -143,17 +150,10 @@ TEST(Simulated, HalfResolutionFeaturesRecoverTheRelativeBiases) {
   OrientOptions oo;
   oo.tie_points.detect_downsample = 2;
   const OrientResult r = Orient(s.images, oo);
-  std::vector<Eigen::Vector2d> bias, correction;
   size_t ties = 0, ties_full = 0;
   for (const PairTiePoints& p : r.pairs) ties += p.matches.size();
   for (const PairTiePoints& p : s.result.pairs) ties_full += p.matches.size();
-  for (size_t i = 0; i < s.plan.views.size(); ++i) {
-    ASSERT_FALSE(r.bundle.views[i].excluded) << s.plan.views[i].name;
-    bias.emplace_back(s.plan.views[i].bias_col, s.plan.views[i].bias_row);
-    correction.push_back(r.bundle.views[i].correction.b);
-  }
-  const BiasTruthCheck c =
-      CompareWithTrueBiases(TrueCameras(s), bias, correction, r.bundle.reference, Centre(s));
+  const BiasTruthCheck c = CheckBiases(s, r);
   std::printf(
       "detect_downsample 2: %zu tie points (full resolution %zu), worst relative-bias "
       "error %.4f px\n",
@@ -161,7 +161,6 @@ TEST(Simulated, HalfResolutionFeaturesRecoverTheRelativeBiases) {
   EXPECT_EQ(ToJson(r, oo)["parameters"]["tie_points"]["detect_downsample"], 2);
   EXPECT_LT(ties, ties_full / 3);
   EXPECT_LT(c.worst_px, 0.1);
-  EXPECT_GT(c.largest_relative_bias_px, 1.0);
 }
 
 TEST(Simulated, PairsThatLeaveViewsApartAreRefused) {
