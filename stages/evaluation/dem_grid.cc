@@ -128,8 +128,9 @@ core::Result<DemGrid> LoadDemOver(const std::string& path, const DemGrid* over, 
   g.wkt = ds->projection_wkt();
   core::Window w = ds->full_window();
   // The part under `over`: its footprint in this raster's CRS, as pixels of this raster, grown
-  // by margin_cells of `over` (in this raster's pixels). No overlap: the whole raster, so that
-  // CheckComparable's message gives its extent.
+  // by margin_cells of `over` (in this raster's pixels). No overlap: one cell spanning the whole
+  // raster (its first pixel's value), so that CheckComparable's message gives its extent
+  // without reading a raster that may be far larger than memory.
   if (over && !over->z.empty()) {
     const Box b = Footprint(*over, g);
     core::Window part;
@@ -157,6 +158,10 @@ core::Result<DemGrid> LoadDemOver(const std::string& path, const DemGrid* over, 
                           static_cast<double>(w.y0) * g.transform.c[2];
       g.transform.c[3] += static_cast<double>(w.x0) * g.transform.c[4] +
                           static_cast<double>(w.y0) * g.transform.c[5];
+    } else {
+      for (const int k : {1, 4}) g.transform.c[k] *= static_cast<double>(w.width);
+      for (const int k : {2, 5}) g.transform.c[k] *= static_cast<double>(w.height);
+      w = core::Window{0, 0, 1, 1};
     }
   }
   g.z = ds->ReadFloat(w, 1, kNaN);

@@ -647,10 +647,25 @@ TEST(LoadDemOver, ReadsThePartUnderTheTruthAndEvaluatesTheSame) {
   EXPECT_NEAR(b.accuracy.all.rmse, a.accuracy.all.rmse, 1e-6);
   EXPECT_EQ(b.accuracy.all.count, a.accuracy.all.count);
 
-  // A truth away from the DSM: the whole DSM, for the no-overlap message.
+  // A truth away from the DSM: one cell spanning the whole DSM (not the whole DSM read), so the
+  // no-overlap message gives the DSM's true extent.
   DemGrid away = truth;
   away.transform = core::GeoTransform::NorthUp(600000, 4800000, 2.0);
-  EXPECT_EQ(LoadDemOver(path, &away).value().width(), 1600);
+  const DemGrid one = LoadDemOver(path, &away).value();
+  EXPECT_EQ(one.width(), 1);
+  EXPECT_EQ(one.height(), 1);
+  EXPECT_EQ(one.z(0, 0), whole.z(0, 0));
+  double x1, y1;
+  one.transform.PixelToGeo(1, 1, x1, y1);  // the far corner: the whole DSM's
+  EXPECT_DOUBLE_EQ(one.transform.c[0], big.transform.c[0]);
+  EXPECT_DOUBLE_EQ(one.transform.c[3], big.transform.c[3]);
+  EXPECT_DOUBLE_EQ(x1, big.transform.c[0] + 1600 * 2.0);
+  EXPECT_DOUBLE_EQ(y1, big.transform.c[3] - 1400 * 2.0);
+  // The refusal is the one the whole DSM gets, word for word.
+  const core::Status refused = CheckComparable(one, away);
+  EXPECT_NE(refused.message().find(path + " does not overlap "), std::string::npos)
+      << refused.message();
+  EXPECT_EQ(refused.message(), CheckComparable(whole, away).message());
 }
 
 TEST(Synthetic, ReportImagesAreWritten) {
