@@ -68,17 +68,19 @@ cv::Ptr<cv::Feature2D> MakeDetector(const TiePointOptions& o) {
 Features Detect(cv::Feature2D& detector, const cv::Mat& img8, const cv::Mat& mask, int max_features,
                 int downsample) {
   Features f;
+  // Reduced: the area average of downsample x downsample pixels; a reduced mask pixel is valid
+  // only where all the pixels it covers are.
+  cv::Mat img = img8, valid = mask;
   if (downsample > 1) {
-    // Area average of downsample x downsample pixels; a reduced mask pixel is valid only where
-    // all the pixels it covers are.
     const cv::Size small(img8.cols / downsample, img8.rows / downsample);
-    cv::Mat img_small, mask_small;
-    cv::resize(img8, img_small, small, 0, 0, cv::INTER_AREA);
+    cv::resize(img8, img, small, 0, 0, cv::INTER_AREA);
     if (!mask.empty()) {
-      cv::resize(mask, mask_small, small, 0, 0, cv::INTER_AREA);
-      cv::threshold(mask_small, mask_small, 254, 255, cv::THRESH_BINARY);
+      cv::resize(mask, valid, small, 0, 0, cv::INTER_AREA);
+      cv::threshold(valid, valid, 254, 255, cv::THRESH_BINARY);
     }
-    detector.detectAndCompute(img_small, mask_small, f.keypoints, f.descriptors);
+  }
+  detector.detectAndCompute(img, valid, f.keypoints, f.descriptors);
+  if (downsample > 1) {
     // Reduced pixel i covers pixels downsample i .. downsample i + downsample - 1 (centres at
     // integers): its centre is downsample i + (downsample - 1) / 2.
     const float off = 0.5f * static_cast<float>(downsample - 1);
@@ -86,8 +88,6 @@ Features Detect(cv::Feature2D& detector, const cv::Mat& img8, const cv::Mat& mas
       k.pt = k.pt * static_cast<float>(downsample) + cv::Point2f(off, off);
       k.size *= static_cast<float>(downsample);
     }
-  } else {
-    detector.detectAndCompute(img8, mask, f.keypoints, f.descriptors);
   }
   if (static_cast<int>(f.keypoints.size()) > max_features) {
     // AKAZE has no feature cap: keep the strongest.

@@ -30,7 +30,7 @@ struct TiePointOptions {
   // mapped back to full-resolution pixels. SIFT doubles its input first, so 2 drops only its
   // finest octave: a quarter of its pyramid.
   int detect_downsample = 1;
-  double ratio = 0.8;       // Lowe's ratio test
+  double ratio = 0.8;                // Lowe's ratio test
   double ransac_threshold_px = 0.5;  // cross-epipolar consistency inside a window, image 2 px
   double pair_threshold_px = 0.5;    // floor of the pair-wide cross-epipolar outlier test, px
   int min_window_inliers = 8;        // a window with fewer consistent matches gives none

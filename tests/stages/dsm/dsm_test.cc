@@ -419,11 +419,11 @@ TEST(PairDsm, GridPastTheImagesPassesTheSeamSuite) {
   // the same suite with the speckle filter off differs at tiles 64 / 97 in 74 / 235 cells at
   // 48 px, 249 / 235 at 64 px (up to 53 m), 57 / 31 at 96 px and none at 192 px; with the
   // speckle filter on, in none from 128 px (the control below). Restarting the paths at no-data
-  // pixels changed nothing: the noise leaves no pixel without candidates. A 128 px halo costs (512
-  // + 256)^2 / (512 + 96)^2 = 1.6x the epipolar area of a 512-cell tile, so the default stays at 48
-  // px and this residual is bounded. Bound: measured 35 cells, 0.746 m with the equiangular
-  // sub-pixel fit (27 cells, 0.326 m with the parabola: the V's offset moves more with a small
-  // change of the three costs it is fitted to).
+  // pixels changed nothing: the noise leaves no pixel without candidates. A 128 px halo costs
+  // 768^2 / 608^2 = 1.6x the epipolar area of a 512-cell tile (512 + 2 x 128 against
+  // 512 + 2 x 48), so the default stays at 48 px and this residual is bounded. Bound: measured 35
+  // cells, 0.746 m with the equiangular sub-pixel fit (27 cells, 0.326 m with the parabola: the V's
+  // offset moves more with a small change of the three costs it is fitted to).
   EXPECT_LE(res_cmp[2].differing, 45);
   EXPECT_LT(res_cmp[2].max_abs_diff, 0.9);
   {
