@@ -621,7 +621,17 @@ void TileFlow::Write(Msg m) {
   // Give the pages freed by this tile back to the system. glibc keeps freed memory in per-thread
   // arenas (and raises its mmap threshold after the first large free), so without this RSS
   // creeps up over a long run with fragmentation while the live bytes stay flat.
+  const bool debug = core::GetLogLevel() <= core::LogLevel::kDebug;
+  struct mallinfo2 heap {};
+  if (debug) heap = mallinfo2();
+  const size_t rss = debug ? CurrentRssBytes() : 0;
   malloc_trim(0);
+  if (debug)
+    core::LogDebug(options_.label,
+                   "heap after a tile: {} in use, {} free in the arenas, {} mapped; resident {} "
+                   "-> {} after the trim",
+                   FormatBytes(heap.uordblks), FormatBytes(heap.fordblks), FormatBytes(heap.hblkhd),
+                   FormatBytes(rss), FormatBytes(CurrentRssBytes()));
 }
 
 void TileFlow::Run(int threads, int tokens) {

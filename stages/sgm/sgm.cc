@@ -91,7 +91,12 @@ void Reserve(std::vector<T>& v, size_t n, T fill) {
 // regrows them (every entry used is written before it is read).
 template <typename T>
 void AtLeast(std::vector<T>& v, size_t n) {
-  if (v.size() < n) v.resize(n);
+  if (v.size() >= n) return;
+  // Scratch: the old contents are not kept. Freed before the new buffer is allocated (resize
+  // would copy them into a buffer of twice the size), so that the growth of a large volume does
+  // not hold the old and the new buffer at once, and the capacity is what is used.
+  v = std::vector<T>();
+  v.resize(n);
 }
 
 // AtLeast with 64 bytes of slack, so that Aligned64(v) holds n entries: the sweeps' volumes,
