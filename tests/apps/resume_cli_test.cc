@@ -1,6 +1,6 @@
 // --resume on the real binary: `sat2dsm ortho` SIGKILLed 10 times at random points of its tile
-// loop, each time resumed, then compared bit for bit with an uninterrupted run; `dsm` once; a
-// resume with other settings refused.
+// loop, each time resumed, then compared bit for bit with an uninterrupted run; `dsm` and `fuse`
+// once; a resume with other settings refused.
 #include <fcntl.h>
 #include <gtest/gtest.h>
 #include <signal.h>
@@ -193,6 +193,43 @@ TEST(ResumeCli, DsmKilledOnceResumesBitIdentical) {
   EXPECT_LT(j["tiles_skipped"].get<int>(), 49) << j.dump();
   EXPECT_EQ(j["tiles_resumed"].get<int>() + j["tiles_skipped"].get<int>(), 49);
   std::printf("dsm: %d of 49 tiles skipped after the kill\n", j["tiles_skipped"].get<int>());
+  EXPECT_TRUE(testing::PixelBits(out) == testing::PixelBits(ref));
+}
+
+// `fuse` of two pair DSMs killed once right after its second journaled tile (fusion tiles of
+// 16 px take well under a millisecond, so there is no time to wait), resumed, then compared bit
+// for bit with an uninterrupted run on one thread.
+TEST(ResumeCli, FuseKilledOnceResumesBitIdentical) {
+  const testing::TinyScene& s = testing::Tiny();
+  testing::TempDir dir;
+  const std::string grid =
+      " --aoi-utm 361950 3796350 362050 3796450 --epsg 32611 --resolution 0.5 --no-progress";
+  std::string dsms;
+  for (const auto& [i, j] : {std::pair{2, 3}, std::pair{3, 4}}) {
+    const std::string d = dir / ("pair_" + std::to_string(i) + std::to_string(j) + ".tif");
+    const testing::CommandResult r =
+        testing::RunCli("dsm " + s.img(i) + " " + s.img(j) + " --orientation " + s.orientation() +
+                        " --out " + d + grid);
+    ASSERT_EQ(r.exit_code, 0) << r.out;
+    dsms += d + " ";
+  }
+  const std::string base = "fuse " + dsms + "--tile-size 16 --no-progress";
+  const std::string ref = dir / "ref.tif", out = dir / "out.tif";
+  testing::CommandResult r = testing::RunCli(base + " --threads 1 --out " + ref);
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  const std::string journal = out + ".partial.tiles";
+  EXPECT_TRUE(
+      RunAndKill(base + " --threads 1 --out " + out, journal, std::chrono::microseconds(0), 2));
+  ASSERT_FALSE(fs::exists(out));
+  r = testing::RunCli(base + " --threads 2 --resume --out " + out);
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  const nlohmann::json j = Report(dir / "out.report.json");
+  // 200 x 200 cells in 16-px tiles: 13 x 13.
+  EXPECT_EQ(j["tiles"].get<int>(), 169);
+  EXPECT_GE(j["tiles_skipped"].get<int>(), 2) << j.dump();
+  EXPECT_LT(j["tiles_skipped"].get<int>(), 169) << j.dump();
+  EXPECT_EQ(j["tiles_resumed"].get<int>() + j["tiles_skipped"].get<int>(), 169);
+  std::printf("fuse: %d of 169 tiles skipped after the kill\n", j["tiles_skipped"].get<int>());
   EXPECT_TRUE(testing::PixelBits(out) == testing::PixelBits(ref));
 }
 
