@@ -166,6 +166,33 @@ TEST(ResumeCli, OrthoSurvivesTenKillsBitIdentical) {
   EXPECT_FALSE(fs::exists(out + ".partial.tif"));
 }
 
+// `base` (a command without --threads and --out) run once on one thread into `dir`/ref.tif,
+// then into `dir`/out.tif on `kill_threads` threads, SIGKILLed `extra` after its `records`-th
+// journaled tile, resumed on 2 threads and compared bit for bit with the reference; `tiles` in
+// all. Returns the tiles the resume skipped (-1 when a step failed).
+int KillOnceAndResume(const std::string& base, const testing::TempDir& dir, int kill_threads,
+                      std::chrono::microseconds extra, int records, int tiles) {
+  const std::string ref = dir / "ref.tif", out = dir / "out.tif";
+  testing::CommandResult r = testing::RunCli(base + " --threads 1 --out " + ref);
+  EXPECT_EQ(r.exit_code, 0) << r.out;
+  const std::string journal = out + ".partial.tiles";
+  EXPECT_TRUE(RunAndKill(base + " --threads " + std::to_string(kill_threads) + " --out " + out,
+                         journal, extra, records));
+  EXPECT_FALSE(fs::exists(out));
+  r = testing::RunCli(base + " --threads 2 --resume --out " + out);
+  EXPECT_EQ(r.exit_code, 0) << r.out;
+  if (r.exit_code != 0) return -1;
+  const nlohmann::json j = Report(dir / "out.report.json");
+  EXPECT_EQ(j["tiles"].get<int>(), tiles);
+  const int skipped = j["tiles_skipped"].get<int>();
+  // At least the journaled tiles, far from all.
+  EXPECT_GE(skipped, records) << j.dump();
+  EXPECT_LT(skipped, tiles) << j.dump();
+  EXPECT_EQ(j["tiles_resumed"].get<int>() + skipped, tiles);
+  EXPECT_TRUE(testing::PixelBits(out) == testing::PixelBits(ref));
+  return skipped;
+}
+
 TEST(ResumeCli, DsmKilledOnceResumesBitIdentical) {
   const testing::TinyScene& s = testing::Tiny();
   testing::TempDir dir;
@@ -173,32 +200,15 @@ TEST(ResumeCli, DsmKilledOnceResumesBitIdentical) {
                            s.orientation() +
                            " --aoi-utm 361950 3796350 362050 3796450 --epsg 32611 --resolution "
                            "0.5 --tile-size 32 --no-progress";
-  const std::string ref = dir / "ref.tif", out = dir / "out.tif";
-  testing::CommandResult r = testing::RunCli(base + " --threads 1 --out " + ref);
-  ASSERT_EQ(r.exit_code, 0) << r.out;
-  const std::string journal = out + ".partial.tiles";
-  // Killed 300 ms after its second journaled tile (not after a fixed time: a tile takes 40 ms in
-  // release, over 1 s under TSan on a loaded machine).
-  EXPECT_TRUE(
-      RunAndKill(base + " --threads 2 --out " + out, journal, std::chrono::milliseconds(300), 2));
-  ASSERT_FALSE(fs::exists(out));
-  r = testing::RunCli(base + " --threads 2 --resume --out " + out);
-  ASSERT_EQ(r.exit_code, 0) << r.out;
-  const nlohmann::json j = Report(dir / "out.report.json");
-  // 200 x 200 cells in 32-px tiles: 49 tiles.
-  EXPECT_EQ(j["tiles"].get<int>(), 49);
-  // At least the two journaled tiles; 300 ms later, several more of about 40 ms on 2 threads
-  // (release), far from all 49.
-  EXPECT_GE(j["tiles_skipped"].get<int>(), 2) << j.dump();
-  EXPECT_LT(j["tiles_skipped"].get<int>(), 49) << j.dump();
-  EXPECT_EQ(j["tiles_resumed"].get<int>() + j["tiles_skipped"].get<int>(), 49);
-  std::printf("dsm: %d of 49 tiles skipped after the kill\n", j["tiles_skipped"].get<int>());
-  EXPECT_TRUE(testing::PixelBits(out) == testing::PixelBits(ref));
+  // 200 x 200 cells in 32-px tiles: 49. Killed 300 ms after its second journaled tile (not after
+  // a fixed time: a tile takes 40 ms in release, over 1 s under TSan on a loaded machine), so
+  // several more of about 40 ms are done on 2 threads.
+  const int skipped = KillOnceAndResume(base, dir, 2, std::chrono::milliseconds(300), 2, 49);
+  std::printf("dsm: %d of 49 tiles skipped after the kill\n", skipped);
 }
 
-// `fuse` of two pair DSMs killed once right after its second journaled tile (fusion tiles of
-// 16 px take well under a millisecond, so there is no time to wait), resumed, then compared bit
-// for bit with an uninterrupted run on one thread.
+// `fuse` of two pair DSMs killed on one thread right after its second journaled tile (fusion
+// tiles of 16 px take well under a millisecond, so there is no time to wait).
 TEST(ResumeCli, FuseKilledOnceResumesBitIdentical) {
   const testing::TinyScene& s = testing::Tiny();
   testing::TempDir dir;
@@ -213,24 +223,10 @@ TEST(ResumeCli, FuseKilledOnceResumesBitIdentical) {
     ASSERT_EQ(r.exit_code, 0) << r.out;
     dsms += d + " ";
   }
-  const std::string base = "fuse " + dsms + "--tile-size 16 --no-progress";
-  const std::string ref = dir / "ref.tif", out = dir / "out.tif";
-  testing::CommandResult r = testing::RunCli(base + " --threads 1 --out " + ref);
-  ASSERT_EQ(r.exit_code, 0) << r.out;
-  const std::string journal = out + ".partial.tiles";
-  EXPECT_TRUE(
-      RunAndKill(base + " --threads 1 --out " + out, journal, std::chrono::microseconds(0), 2));
-  ASSERT_FALSE(fs::exists(out));
-  r = testing::RunCli(base + " --threads 2 --resume --out " + out);
-  ASSERT_EQ(r.exit_code, 0) << r.out;
-  const nlohmann::json j = Report(dir / "out.report.json");
   // 200 x 200 cells in 16-px tiles: 13 x 13.
-  EXPECT_EQ(j["tiles"].get<int>(), 169);
-  EXPECT_GE(j["tiles_skipped"].get<int>(), 2) << j.dump();
-  EXPECT_LT(j["tiles_skipped"].get<int>(), 169) << j.dump();
-  EXPECT_EQ(j["tiles_resumed"].get<int>() + j["tiles_skipped"].get<int>(), 169);
-  std::printf("fuse: %d of 169 tiles skipped after the kill\n", j["tiles_skipped"].get<int>());
-  EXPECT_TRUE(testing::PixelBits(out) == testing::PixelBits(ref));
+  const int skipped = KillOnceAndResume("fuse " + dsms + "--tile-size 16 --no-progress", dir, 1,
+                                        std::chrono::microseconds(0), 2, 169);
+  std::printf("fuse: %d of 169 tiles skipped after the kill\n", skipped);
 }
 
 }  // namespace
