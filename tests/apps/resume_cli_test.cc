@@ -166,10 +166,14 @@ TEST(ResumeCli, OrthoSurvivesTenKillsBitIdentical) {
   EXPECT_FALSE(fs::exists(out + ".partial.tif"));
 }
 
+// The tiny scene's 100 m AOI at 0.5 m: 200 x 200 cells.
+const char kTinyGrid[] =
+    " --aoi-utm 361950 3796350 362050 3796450 --epsg 32611 --resolution 0.5 --no-progress";
+
 // `base` (a command without --threads and --out) run once on one thread into `dir`/ref.tif,
 // then into `dir`/out.tif on `kill_threads` threads, SIGKILLed `extra` after its `records`-th
 // journaled tile, resumed on 2 threads and compared bit for bit with the reference; `tiles` in
-// all. Returns the tiles the resume skipped (-1 when a step failed).
+// all. Returns the tiles the resume skipped (-1 when the resume failed).
 int KillOnceAndResume(const std::string& base, const testing::TempDir& dir, int kill_threads,
                       std::chrono::microseconds extra, int records, int tiles) {
   const std::string ref = dir / "ref.tif", out = dir / "out.tif";
@@ -197,9 +201,7 @@ TEST(ResumeCli, DsmKilledOnceResumesBitIdentical) {
   const testing::TinyScene& s = testing::Tiny();
   testing::TempDir dir;
   const std::string base = "dsm " + s.img(2) + " " + s.img(3) + " --orientation " +
-                           s.orientation() +
-                           " --aoi-utm 361950 3796350 362050 3796450 --epsg 32611 --resolution "
-                           "0.5 --tile-size 32 --no-progress";
+                           s.orientation() + kTinyGrid + " --tile-size 32";
   // 200 x 200 cells in 32-px tiles: 49. Killed 300 ms after its second journaled tile (not after
   // a fixed time: a tile takes 40 ms in release, over 1 s under TSan on a loaded machine), so
   // several more of about 40 ms are done on 2 threads.
@@ -212,14 +214,12 @@ TEST(ResumeCli, DsmKilledOnceResumesBitIdentical) {
 TEST(ResumeCli, FuseKilledOnceResumesBitIdentical) {
   const testing::TinyScene& s = testing::Tiny();
   testing::TempDir dir;
-  const std::string grid =
-      " --aoi-utm 361950 3796350 362050 3796450 --epsg 32611 --resolution 0.5 --no-progress";
   std::string dsms;
   for (const auto& [i, j] : {std::pair{2, 3}, std::pair{3, 4}}) {
     const std::string d = dir / ("pair_" + std::to_string(i) + std::to_string(j) + ".tif");
     const testing::CommandResult r =
         testing::RunCli("dsm " + s.img(i) + " " + s.img(j) + " --orientation " + s.orientation() +
-                        " --out " + d + grid);
+                        " --out " + d + kTinyGrid);
     ASSERT_EQ(r.exit_code, 0) << r.out;
     dsms += d + " ";
   }
