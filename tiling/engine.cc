@@ -227,17 +227,21 @@ core::Result<RunReport> Engine::Run(
 
 namespace {
 
-// The largest number of distinct source blocks that three consecutive band rows (in processing
-// order) read: what the block cache can still reuse. `requests` holds `nr` request lists per tile.
+// The largest number of distinct source blocks that three consecutive rows of one band read:
+// what the block cache can still reuse. Rows of two bands are not taken together: the last row
+// of a band and the first rows of the next read different parts of the images, so the blocks of
+// the band just finished are dead (its side blocks come back only a whole band later, and the
+// cache is not meant to hold them that long). `requests` holds `nr` request lists per tile.
 size_t CacheWorkingSet(const TileGrid& tiles, int64_t band_tiles,
                        const std::vector<std::vector<SourceRequest>>& requests, size_t nr,
                        int64_t bs, bool drop_halo) {
   std::vector<std::vector<uint64_t>> row_blocks;  // per band row, in processing order
+  std::vector<int64_t> row_band;                  // the band of each
   int64_t last_key = -1;
   for (const int64_t id : tiles.BandOrder(band_tiles)) {
-    const int64_t key =
-        (id % tiles.tiles_x()) / band_tiles * tiles.tiles_y() + id / tiles.tiles_x();
-    if (key != last_key) row_blocks.emplace_back();
+    const int64_t band = (id % tiles.tiles_x()) / band_tiles;
+    const int64_t key = band * tiles.tiles_y() + id / tiles.tiles_x();
+    if (key != last_key) row_blocks.emplace_back(), row_band.push_back(band);
     last_key = key;
     auto& rb = row_blocks.back();
     for (size_t b = 0; b < nr; ++b)
@@ -257,7 +261,7 @@ size_t CacheWorkingSet(const TileGrid& tiles, int64_t band_tiles,
   size_t working_set = 0;
   for (size_t r = 0; r < row_blocks.size(); ++r) {
     std::vector<uint64_t> u;
-    for (size_t k = r; k < std::min(r + 3, row_blocks.size()); ++k)
+    for (size_t k = r; k < std::min(r + 3, row_blocks.size()) && row_band[k] == row_band[r]; ++k)
       u.insert(u.end(), row_blocks[k].begin(), row_blocks[k].end());
     std::sort(u.begin(), u.end());
     working_set =
@@ -373,8 +377,8 @@ core::Result<MemoryPlan> PlanRunMemory(const TilePlan& p, const OutputGrid& grid
   if (!plan.ok()) return plan.status();
   // A cache larger than the blocks the tiles in flight can still reuse only keeps dead blocks:
   // in band order a block is reused within a band row and by the next one, so cap the cache at
-  // the largest union of blocks over three consecutive band rows in processing order (the
-  // footprints give it exactly). The band bounds it, so memory stays flat whatever the scene
+  // the largest union of blocks over three consecutive rows of a band (the footprints give it
+  // exactly). The band bounds it, so memory stays flat whatever the scene
   // size.
   plan->working_set =
       CacheWorkingSet(p.tiles, band_tiles, p.requests, p.nr, o.block_size, o.drop_halo) *

@@ -674,6 +674,45 @@ TEST(Memory, ByteSizesAndPlan) {
   EXPECT_LE(q->gdal_cache + q->block_cache + q->tokens * q->tile_bytes, size_t{200} << 20);
 }
 
+// The block cache's cap is the largest union of blocks that three consecutive rows of one band
+// read. A shifted copy (each 64-px tile reads its window + 64 px, plus the bilinear 1-px halo,
+// from a 512 x 448 image in 64-px blocks) touches 3 x 3 blocks per tile, so three rows of a
+// 2-tile band touch 5 block rows x 4 block columns = 20 blocks, and three rows of the whole
+// 6-tile width 5 x 8 = 40. Taking the last row of a band with the first two of the next would
+// give 3 x 4 + 4 x 4 = 28 blocks of which the first 12 are dead: the cap must not count them
+// (on the 13.5 km2 run that was 321 instead of 232 MB of cache, the largest part of its extra
+// resident memory over the 1 km2 AOI).
+TEST(Memory, CacheCapCountsThreeRowsOfOneBand) {
+  testing::TempDir dir;
+  core::Raster<float> img(512, 448);
+  for (int64_t y = 0; y < img.height(); ++y)
+    for (int64_t x = 0; x < img.width(); ++x) img(x, y) = static_cast<float>(x + 3 * y);
+  const std::string path = dir / "shifted.tif";
+  core::GeoTiffOptions g;
+  g.block_size = 64;
+  ASSERT_TRUE(core::WriteGeoTiff(path, img, g).ok());
+  testing_stages::AffineWarp copy("copy", 0, {0, 0, 512, 448}, {1, 0, 64, 0, 1, 64});
+  OutputGrid grid = testing_stages::TestGrid();
+  grid.width = 6 * 64;
+  grid.height = 5 * 64;
+  auto working_set_blocks = [&](int64_t band_width) {
+    EngineOptions o = Fixture::Small(64);
+    o.block_size = 64;
+    o.band_width = band_width;
+    Engine engine(o);
+    engine.AddSource(std::move(RasterSource::Open(path, 1, o.block_size)).value());
+    Pipeline p;
+    p.branches = {&copy};
+    core::Result<RunReport> r =
+        engine.Run(p, grid, [](const core::Raster<float>&) { return core::Status::Ok(); });
+    EXPECT_TRUE(r.ok()) << r.message();
+    return r.ok() ? r->memory.working_set / (64 * 64 * sizeof(float) + BlockCache::kEntryOverhead)
+                  : 0;
+  };
+  EXPECT_EQ(working_set_blocks(128), 20u);
+  EXPECT_EQ(working_set_blocks(6 * 64), 40u);
+}
+
 // The bug this guards against: a whole-raster scan (ortho's DEM min/max) before the run filled
 // GDAL's default cache (5% of RAM), 467 MiB peak RSS at --memory-budget 4G on a 10000 px view.
 TEST(Memory, EngineHoldsGdalCacheWithinThePlanFromConstruction) {
