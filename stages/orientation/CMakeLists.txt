@@ -13,6 +13,9 @@ target_link_libraries(sat2dsm_stage_orientation
   PRIVATE sat2dsm_tiling
   # Registration of a DSM to a reference reuses the evaluation's least-squares 3D shift.
   PRIVATE sat2dsm_stage_evaluation
+  # OpenCV is public: TwoNearestL2 (tie_points.h) takes its matrices, and its test compares it
+  # with OpenCV's brute-force matcher.
+  PUBLIC opencv_core opencv_features2d
   PRIVATE ${OpenCV_LIBS} Ceres::ceres TBB::tbb GDAL::GDAL
 )
-target_include_directories(sat2dsm_stage_orientation PRIVATE ${OpenCV_INCLUDE_DIRS})
+target_include_directories(sat2dsm_stage_orientation SYSTEM PUBLIC ${OpenCV_INCLUDE_DIRS})

@@ -1,10 +1,14 @@
 // Tie points between two RPC images (see tie_points.h).
 #include "stages/orientation/tie_points.h"
 
+#include <Eigen/Core>
 #include <algorithm>
+#include <array>
 #include <chrono>
 #include <cmath>
+#include <limits>
 #include <opencv2/core.hpp>
+#include <opencv2/core/hal/hal.hpp>
 #include <opencv2/features2d.hpp>
 #include <opencv2/imgproc.hpp>
 
@@ -106,6 +110,59 @@ Features Detect(cv::Feature2D& detector, const cv::Mat& img8, const cv::Mat& mas
   }
   return f;
 }
+
+}  // namespace
+
+std::vector<std::vector<cv::DMatch>> TwoNearestL2(const cv::Mat& a, const cv::Mat& b) {
+  using Rows = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+  std::vector<std::vector<cv::DMatch>> out(static_cast<size_t>(a.rows));
+  if (a.empty() || b.rows < 2) return out;
+  CV_Assert(a.type() == CV_32F && b.type() == CV_32F && a.cols == b.cols && a.isContinuous() &&
+            b.isContinuous());
+  const Eigen::Map<const Rows> ma(a.ptr<float>(), a.rows, a.cols);
+  const Eigen::Map<const Rows> mb(b.ptr<float>(), b.rows, b.cols);
+  const Eigen::VectorXf nb = mb.rowwise().squaredNorm();
+  // The product's squared distances lose a few bits to cancellation (|a|^2 and |b|^2 are large
+  // against the distance of a good match): they only shortlist kShort candidates per row, whose
+  // distances are then computed as BFMatcher does (cv::hal::normL2Sqr_, the same function).
+  constexpr int kShort = 4;
+  constexpr int kBlock = 256;  // rows of `a` per product: 256 x 2000 floats stay in L2
+  Rows dot;
+  for (int r0 = 0; r0 < a.rows; r0 += kBlock) {
+    const int nr = std::min(kBlock, a.rows - r0);
+    dot.noalias() = ma.middleRows(r0, nr) * mb.transpose();
+    for (int i = 0; i < nr; ++i) {
+      const int row = r0 + i;
+      const float na = ma.row(row).squaredNorm();
+      const float* d = dot.row(i).data();
+      // The kShort smallest approximate distances, ascending (insertion into a short list).
+      std::array<float, kShort> q;
+      std::array<int, kShort> idx;
+      q.fill(std::numeric_limits<float>::infinity());
+      idx.fill(-1);
+      for (int j = 0; j < b.rows; ++j) {
+        const float v = na + nb[j] - 2.0f * d[j];
+        if (!(v < q[kShort - 1])) continue;
+        int k = kShort - 1;
+        for (; k > 0 && v < q[k - 1]; --k) q[k] = q[k - 1], idx[k] = idx[k - 1];
+        q[k] = v, idx[k] = j;
+      }
+      std::vector<cv::DMatch> m;
+      for (int k = 0; k < kShort && idx[k] >= 0; ++k)
+        m.emplace_back(
+            row, idx[k],
+            std::sqrt(cv::hal::normL2Sqr_(a.ptr<float>(row), b.ptr<float>(idx[k]), a.cols)));
+      std::sort(m.begin(), m.end(), [](const cv::DMatch& x, const cv::DMatch& y) {
+        return x.distance < y.distance || (x.distance == y.distance && x.trainIdx < y.trainIdx);
+      });
+      m.resize(2);
+      out[static_cast<size_t>(row)] = std::move(m);
+    }
+  }
+  return out;
+}
+
+namespace {
 
 cv::Mat ReadWindow(const core::Dataset& ds, const core::Window& w) {
   core::Raster<float> r = ds.ReadFloat(w, core::kLuminanceBand, 0.0f);
@@ -223,10 +280,13 @@ class PairMatcher {
     const Features f2 = Detect(*detector_, img2_8, mask, o_.max_features, o_.detect_downsample);
     if (f1.keypoints.size() < 2 || f2.keypoints.size() < 2) return out;
 
-    const int norm = o_.feature == FeatureType::kSift ? cv::NORM_L2 : cv::NORM_HAMMING;
-    cv::BFMatcher matcher(norm);
     std::vector<std::vector<cv::DMatch>> knn;
-    matcher.knnMatch(f1.descriptors, f2.descriptors, knn, 2);
+    if (o_.feature == FeatureType::kSift) {
+      knn = TwoNearestL2(f1.descriptors, f2.descriptors);
+    } else {
+      cv::BFMatcher matcher(cv::NORM_HAMMING);
+      matcher.knnMatch(f1.descriptors, f2.descriptors, knn, 2);
+    }
     std::vector<TieMatch> cand;
     std::vector<double> cross;
     for (const auto& m : knn) {

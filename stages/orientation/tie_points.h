@@ -6,6 +6,7 @@
 
 #include <Eigen/Core>
 #include <Eigen/QR>
+#include <opencv2/core.hpp>
 #include <string>
 #include <vector>
 
@@ -64,6 +65,14 @@ struct PairTiePoints {
 // ground point at `height` falls inside image 2. Empty when they do not overlap.
 core::Window OverlapInImage1(const core::RpcCamera& cam1, int64_t w1, int64_t h1,
                              const core::RpcCamera& cam2, int64_t w2, int64_t h2, double height);
+
+// The two nearest rows of `b` (Euclidean) for every row of `a` (CV_32F descriptors, e.g. SIFT's),
+// as cv::BFMatcher(NORM_L2).knnMatch(a, b, out, 2) gives them (queryIdx, trainIdx, distance; every
+// row's entry is empty when `b` has fewer than 2 rows). One matrix product (Eigen) per block of
+// rows shortlists 4 candidates per row by |a|^2 + |b|^2 - 2 a.b, and their distances are then
+// computed as BFMatcher computes them, so the result is BFMatcher's unless a float's rounding in
+// the product pushes one of the two nearest out of the shortlist.
+std::vector<std::vector<cv::DMatch>> TwoNearestL2(const cv::Mat& a, const cv::Mat& b);
 
 // Matches one pair. Images are read through GDAL (band 1 / grey), any bit depth.
 PairTiePoints MatchPair(const core::Dataset& image1, const core::RpcCamera& cam1,

@@ -13,6 +13,7 @@
 #include <map>
 #include <memory>
 #include <nlohmann/json.hpp>
+#include <opencv2/features2d.hpp>
 
 #include "core/gdal_io.h"
 #include "core/rpc_io.h"
@@ -352,6 +353,35 @@ TEST_F(RealData, DisconnectedImageGraphIsAnError) {
                  "  {triplet/img_01.tif, triplet/img_02.tif}\n"
                  "  add images that overlap both groups, or orient each group separately");
   }
+}
+
+// The matrix-product nearest neighbours against OpenCV's brute force (the matcher they replace):
+// descriptors like SIFT's (128 values in 0..255), a third of the queries noisy copies of a train
+// row. The same two rows at the same distances for every query.
+TEST(TwoNearestL2, SameNeighboursAsOpenCvBruteForce) {
+  cv::RNG rng(7);
+  cv::Mat a(600, 128, CV_32F), b(900, 128, CV_32F);
+  rng.fill(a, cv::RNG::UNIFORM, 0, 255);
+  rng.fill(b, cv::RNG::UNIFORM, 0, 255);
+  for (int i = 0; i < a.rows; i += 3) {
+    cv::Mat noise(1, 128, CV_32F);
+    rng.fill(noise, cv::RNG::NORMAL, 0, 6);
+    a.row(i) = b.row((7 * i) % b.rows) + noise;
+  }
+  std::vector<std::vector<cv::DMatch>> ref;
+  cv::BFMatcher(cv::NORM_L2).knnMatch(a, b, ref, 2);
+  const std::vector<std::vector<cv::DMatch>> ours = TwoNearestL2(a, b);
+  ASSERT_EQ(ours.size(), ref.size());
+  for (size_t i = 0; i < ref.size(); ++i) {
+    ASSERT_EQ(ours[i].size(), 2u);
+    for (int k = 0; k < 2; ++k) {
+      EXPECT_EQ(ours[i][k].queryIdx, static_cast<int>(i));
+      EXPECT_EQ(ours[i][k].trainIdx, ref[i][k].trainIdx) << "query " << i << ", neighbour " << k;
+      EXPECT_EQ(ours[i][k].distance, ref[i][k].distance) << "query " << i << ", neighbour " << k;
+    }
+  }
+  // Fewer than two train rows: no pair of neighbours to test a ratio on.
+  for (const auto& m : TwoNearestL2(a, b.rowRange(0, 1))) EXPECT_TRUE(m.empty());
 }
 
 TEST_F(RealData, OrbIsAFastAlternative) {
