@@ -1,14 +1,17 @@
 // Orientation timings: tie points per image pair (SIFT and ORB, default 4 x 4 windows) and the
 // bias bundle adjustment (shift and affine) on the real Pleiades pair and triplet, and on a
-// simulated 12-view scene with known per-view biases (recovered bias error vs the truth).
-// Run: build-orient/bin/bench_orientation            (real pair and triplet)
+// simulated 12-view scene with known per-view biases (recovered bias error vs the truth), and
+// the descriptor matching (TwoNearestL2 against OpenCV's brute force, its peer).
+// Run: build-orient/bin/bench_orientation            (real pair and triplet, then matching)
 //      build-orient/bin/bench_orientation sim DIR [PRESET [VIEWS]]
 //        (simulated scene, default small with 12 views, seed 1; written into DIR when
 //        DIR/scene.json is missing, else the images there are used)
 // Plain main; one line per measurement.
+#include <algorithm>
 #include <chrono>
 #include <cstdio>
 #include <filesystem>
+#include <opencv2/features2d.hpp>
 #include <optional>
 #include <string>
 #include <vector>
@@ -146,6 +149,47 @@ int RunSimulated(const std::string& dir, const std::string& preset, int views) {
 
 }  // namespace
 
+// The two nearest neighbours of 2000 SIFT-like descriptors among 2000 (one window's features
+// against one resampled frame's, the orientation's default cap): TwoNearestL2 against
+// cv::BFMatcher(NORM_L2).knnMatch(k = 2) in the same run, best of 5, and whether they agree.
+void RunMatching() {
+  cv::setNumThreads(1);  // both on one thread, as in the orientation's pair tasks
+  cv::RNG rng(11);
+  cv::Mat a(2000, 128, CV_32F), b(2000, 128, CV_32F);
+  rng.fill(a, cv::RNG::UNIFORM, 0, 255);
+  rng.fill(b, cv::RNG::UNIFORM, 0, 255);
+  for (int i = 0; i < a.rows; i += 2) {
+    cv::Mat noise(1, 128, CV_32F);
+    rng.fill(noise, cv::RNG::NORMAL, 0, 8);
+    a.row(i) = b.row((13 * i) % b.rows) + noise;
+  }
+  auto best_of = [](auto&& f) {
+    double best = 1e300;
+    for (int k = 0; k < 5; ++k) {
+      const auto t0 = std::chrono::steady_clock::now();
+      f();
+      best = std::min(best,
+                      std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+    }
+    return best;
+  };
+  std::vector<std::vector<cv::DMatch>> ref, ours;
+  const double t_bf = best_of([&] {
+    ref.clear();  // knnMatch appends
+    cv::BFMatcher(cv::NORM_L2).knnMatch(a, b, ref, 2);
+  });
+  const double t_ours = best_of([&] { ours = orientation::TwoNearestL2(a, b); });
+  int same = 0;
+  for (size_t i = 0; i < ref.size(); ++i)
+    same += ours[i].size() == 2 && ours[i][0].trainIdx == ref[i][0].trainIdx &&
+            ours[i][1].trainIdx == ref[i][1].trainIdx &&
+            ours[i][0].distance == ref[i][0].distance && ours[i][1].distance == ref[i][1].distance;
+  std::printf(
+      "matching 2000 x 2000 descriptors (128 floats), 1 thread: BFMatcher %.1f ms, TwoNearestL2 "
+      "%.1f ms (%.1fx); identical neighbours and distances for %d of %zu queries\n",
+      1e3 * t_bf, 1e3 * t_ours, t_bf / t_ours, same, ref.size());
+}
+
 int main(int argc, char** argv) {
   core::InitGdal();
   core::SetLogLevel(core::LogLevel::kWarn);
@@ -156,5 +200,6 @@ int main(int argc, char** argv) {
   RunScene("triplet",
            {Data("pleiades-s2p/triplet/img_01.tif"), Data("pleiades-s2p/triplet/img_02.tif"),
             Data("pleiades-s2p/triplet/img_03.tif")});
+  RunMatching();
   return 0;
 }
