@@ -378,8 +378,7 @@ core::Result<MemoryPlan> PlanRunMemory(const TilePlan& p, const OutputGrid& grid
   // A cache larger than the blocks the tiles in flight can still reuse only keeps dead blocks:
   // in band order a block is reused within a band row and by the next one, so cap the cache at
   // the largest union of blocks over three consecutive rows of a band (the footprints give it
-  // exactly). The band bounds it, so memory stays flat whatever the scene
-  // size.
+  // exactly). The band bounds it, so memory stays flat whatever the scene size.
   plan->working_set =
       CacheWorkingSet(p.tiles, band_tiles, p.requests, p.nr, o.block_size, o.drop_halo) *
       block_bytes;

@@ -155,7 +155,7 @@ std::vector<std::vector<cv::DMatch>> TwoNearestL2(const cv::Mat& a, const cv::Ma
       std::sort(m.begin(), m.end(), [](const cv::DMatch& x, const cv::DMatch& y) {
         return x.distance < y.distance || (x.distance == y.distance && x.trainIdx < y.trainIdx);
       });
-      m.resize(2);
+      if (m.size() > 2) m.resize(2);  // fewer only if distances are not numbers (NaN)
       out[static_cast<size_t>(row)] = std::move(m);
     }
   }
