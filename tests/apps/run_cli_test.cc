@@ -189,8 +189,9 @@ TEST(RunCli, PleiadesTripletAgainstThePeer) {
       "--angle-range 5 20 --pairs 3 --reference-dsm " +
       peer + " --keep-pair-dsms --threads 2 --no-progress");
   ASSERT_EQ(r.exit_code, 0) << r.out;
-  // Step 2: one vertical offset for the three pair DSMs. Measured: -0.042 / -0.018 / +0.002 m,
-  // spread 0.044 m (0.054 m before run's confidence filter near steps); the bound.
+  // Step 2: one vertical offset for the three pair DSMs. Measured: -0.059 / -0.026 / -0.019 m,
+  // spread 0.041 m (0.044 m in stop 24, 0.054 m before run's confidence filter near steps); the
+  // issue's bound.
   const double spread = PairOffsetSpread(run, peer);
   std::printf("spread of the pair DSMs' offsets to the peer: %.3f m\n", spread);
   EXPECT_LE(spread, 0.1);
