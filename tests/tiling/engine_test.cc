@@ -679,9 +679,9 @@ TEST(Memory, ByteSizesAndPlan) {
 // from a 512 x 448 image in 64-px blocks) touches 3 x 3 blocks per tile, so three rows of a
 // 2-tile band touch 5 block rows x 4 block columns = 20 blocks, and three rows of the whole
 // 6-tile width 5 x 8 = 40. Taking the last row of a band with the first two of the next would
-// give 3 x 4 + 4 x 4 = 28 blocks of which the first 12 are dead: the cap must not count them
-// (on the 13.5 km2 run that was 321 instead of 232 MB of cache, the largest part of its extra
-// resident memory over the 1 km2 AOI).
+// give 3 x 4 + 4 x 4 = 28 blocks of which the first 12 are dead: the cap must not count them.
+// (On the 13.5 km2 benchmark scene the largest union lies within a band, so its cap did not
+// change: bench/RESULTS.md, stop 29.)
 TEST(Memory, CacheCapCountsThreeRowsOfOneBand) {
   testing::TempDir dir;
   core::Raster<float> img(512, 448);
