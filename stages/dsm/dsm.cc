@@ -757,14 +757,17 @@ size_t PairDsmStage::ScratchBytes(const core::Window& out) const {
 
 size_t PairDsmStage::ThreadScratchBytes(const core::Window& out) const {
   // Per thread, shared by every pair stage (MatcherScratch, scratch.Doubles): SGM's context for
-  // the largest piece (sgm::MatchBytesBound) and triangulation's points, at most one per left
-  // pixel: x, y, h (24 bytes) and the rasterisation's cells, positions, own and kept copies
+  // the largest piece (sgm::MatchBytesBound, only the left pixels inside image 1 with the whole
+  // range: the others are no data to the matcher) and triangulation's points, at most one per
+  // left pixel: x, y, h (24 bytes) and the rasterisation's cells, positions, own and kept copies
   // (16 bytes each).
   size_t most = 0;
   for (const TileGeometry& g : SeenPieces(out))
-    most = std::max(most, sgm::MatchBytesBound(plan_.sgm, g.sgm.left.width, g.sgm.left.height,
-                                               g.sgm.right.width) +
-                              static_cast<size_t>(g.left_out.area()) * (24 + 4 * 16));
+    most =
+        std::max(most, sgm::MatchBytesBound(
+                           plan_.sgm, g.sgm.left.width, g.sgm.left.height, g.sgm.right.width,
+                           epipolar::PixelsInside(g.rect.epi_to_img1, g.sgm.left, plan_.extent1)) +
+                           static_cast<size_t>(g.left_out.area()) * (24 + 4 * 16));
   return most;
 }
 
@@ -885,7 +888,8 @@ void PairDsmStage::Match(Piece& p, tiling::Scratch& scratch) const {
     core::Raster<float> conf;
     if (options_.min_confidence > 0) conf = core::Raster<float>(p.disp.window());
     if (core::Status s = sgm::MatchTile(plan_.sgm, p.left, p.right, &p.disp,
-                                        options_.min_confidence > 0 ? &conf : nullptr, &ctx);
+                                        options_.min_confidence > 0 ? &conf : nullptr, &ctx,
+                                        &p.left_valid, &p.right_valid);
         !s.ok())
       throw core::Error(s.message());
     FilterDisparities(p.disp, conf, p.left);

@@ -5,6 +5,7 @@
 
 #include <Eigen/Dense>
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <limits>
 #include <map>
@@ -295,6 +296,39 @@ void ResampleEpipolar(const Affine23& m, const core::Raster<float>& img, core::R
       o[x] = SampleBicubic(img, c, r);
     }
   }
+}
+
+int64_t PixelsInside(const Affine23& m, const core::Window& epi, const core::Window& extent) {
+  int64_t n = 0;
+  const double c_lo = static_cast<double>(extent.x0) - 1,
+               c_hi = static_cast<double>(extent.x1()) + 1;
+  const double r_lo = static_cast<double>(extent.y0) - 1,
+               r_hi = static_cast<double>(extent.y1()) + 1;
+  for (int64_t y = 0; y < epi.height; ++y) {
+    const double v = static_cast<double>(epi.y0 + y) + 0.5;
+    // Pixel centres u = x0 + x + 0.5 with lo <= a u + b <= hi for both image coordinates.
+    double u0 = -std::numeric_limits<double>::infinity(), u1 = -u0;
+    for (const auto [a, b, lo, hi] :
+         {std::array<double, 4>{m(0, 0), m(0, 1) * v + m(0, 2), c_lo, c_hi},
+          std::array<double, 4>{m(1, 0), m(1, 1) * v + m(1, 2), r_lo, r_hi}}) {
+      if (a == 0) {
+        if (b < lo || b > hi) u1 = u0 - 1;  // the whole row outside
+        continue;
+      }
+      const double e0 = (lo - b) / a, e1 = (hi - b) / a;
+      u0 = std::max(u0, std::min(e0, e1));
+      u1 = std::min(u1, std::max(e0, e1));
+    }
+    if (!(u0 <= u1)) continue;
+    // x with x0 + x + 0.5 in [u0, u1], clipped to the window.
+    const int64_t first =
+        std::max<int64_t>(0, static_cast<int64_t>(std::ceil(std::max(u0 - 0.5 - epi.x0, -1.0))));
+    const int64_t last =
+        std::min<int64_t>(epi.width - 1, static_cast<int64_t>(std::floor(std::min(
+                                             u1 - 0.5 - epi.x0, static_cast<double>(epi.width)))));
+    n += std::max<int64_t>(0, last - first + 1);
+  }
+  return n;
 }
 
 tiling::SourceRequest EpipolarFootprint(const Affine23& m, const core::Window& out,

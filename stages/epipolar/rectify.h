@@ -96,6 +96,11 @@ inline constexpr int64_t kBicubicHalo = 2;  // pixels beyond the bounding box of
 void ResampleEpipolar(const Affine23& epi_to_img, const core::Raster<float>& img,
                       core::Raster<float>& out);
 
+// How many pixels of the epipolar window `epi` ResampleEpipolar through `m` can give a value
+// from an image of `extent` at most: those whose centre maps within one pixel of the extent
+// (the bicubic kernel needs its 4 x 4 taps inside, so every pixel with a value is counted).
+int64_t PixelsInside(const Affine23& m, const core::Window& epi, const core::Window& extent);
+
 // The image window epipolar window `out` needs (bicubic halo included), clipped to `extent`.
 tiling::SourceRequest EpipolarFootprint(const Affine23& epi_to_img, const core::Window& out,
                                         const core::Window& extent, int source);

@@ -81,6 +81,17 @@ Raster<float> Downsample(const Raster<float>& in) {
   return out;
 }
 
+// A validity mask at the next coarser level (as Downsample's pixels): valid where any of the
+// 2x2 pixels is.
+Raster<uint8_t> DownsampleMask(const Raster<uint8_t>& in) {
+  const int64_t w = (in.width() + 1) / 2, h = (in.height() + 1) / 2;
+  Raster<uint8_t> out(Window{in.window().x0 / 2, in.window().y0 / 2, w, h}, 0);
+  for (int64_t y = 0; y < in.height(); ++y)
+    for (int64_t x = 0; x < in.width(); ++x)
+      if (in(x, y)) out(x / 2, y / 2) = 1;
+  return out;
+}
+
 template <typename T>
 void Reserve(std::vector<T>& v, size_t n, T fill) {
   v.assign(n, fill);
@@ -117,9 +128,10 @@ T* Aligned64(std::vector<T>& v) {
 struct Level {
   const Raster<float>* left = nullptr;
   const Raster<float>* right = nullptr;
-  int dmin = 0, dmax = 0;  // global range at this level (pixels of this level)
-  bool last = false;       // full resolution: sub-pixel and confidence
-  bool uniform = false;    // ranges set by UniformRanges (no need to scan them)
+  int dmin = 0, dmax = 0;                  // global range at this level (pixels of this level)
+  bool last = false;                       // full resolution: sub-pixel and confidence
+  bool uniform = false;                    // ranges set by UniformRanges (no need to scan them)
+  const Raster<uint8_t>* valid = nullptr;  // left pixels of no data (0), null: none
 };
 
 // Sets the per-pixel ranges (lo, count) for the coarsest level: the whole range everywhere.
@@ -134,6 +146,16 @@ void UniformRanges(int w, int h, int dmin, int dmax, SgmContext* ctx) {
   ctx->uniform_offsets = false;
 }
 
+// The validity masks of one level (0 = no data; null = every pixel valid): the left image's at
+// this level and the next coarser one, the right image's at this level, and the right-local
+// column of left-local column x at disparity d, x + shift - d.
+struct LevelMasks {
+  const Raster<uint8_t>* left = nullptr;
+  const Raster<uint8_t>* left_coarse = nullptr;
+  const Raster<uint8_t>* right = nullptr;
+  int shift = 0;
+};
+
 // Per-pixel ranges of a level from the disparities of the next coarser level (pixels of that
 // level, NaN = invalid): the min/max of the coarse 3x3 neighbours, a hole (no coarse disparity)
 // counting as the full range, doubled, widened by `radius`, padded to whole SIMD steps. Holes
@@ -143,18 +165,30 @@ void UniformRanges(int w, int h, int dmin, int dmax, SgmContext* ctx) {
 // 271816 cells without its visibility test, far from any window edge; with the full range, in
 // none). Cost: on that grid (half of it past the images) matching took 1.9x as long, with the
 // dsm stage's no-data noise; on the Pleiades pair (inside the images) the DSM time is unchanged.
-void RangesFromCoarse(const Raster<float>& coarse, int w, int h, int dmin, int dmax, int radius,
-                      SgmContext* ctx) {
+// With validity masks, the images' margins (noise to the matcher, so most of their coarse
+// disparities fail the left-right check and give their neighbours the full range):
+// - a coarse left pixel of no data is neither a value nor a hole (its neighbours' ranges come
+//   from the others; nine of no data count as a hole);
+// - a pixel's range loses the disparities at its ends whose right pixel is of no data or outside
+//   the right window (none of them can be triangulated; only the ends, so that the range
+//   depends on its own right pixels and not on where the right window ends);
+// - a pixel of no data, or with nothing left of its range, gets one SIMD step of disparities
+//   about the middle of its range (its disparity is never triangulated).
+// The kernels restart the paths after a left pixel of no data (LevelInput::left_valid).
+void RangesFromCoarse(const Raster<float>& coarse, const LevelMasks& m, int w, int h, int dmin,
+                      int dmax, int radius, SgmContext* ctx) {
   ctx->uniform_shape = SgmContext::UniformShape{};  // lo, count and offset are rewritten
   ctx->uniform_offsets = false;
   const int cw = static_cast<int>(coarse.width()), ch = static_cast<int>(coarse.height());
+  constexpr float kFar = std::numeric_limits<float>::max();  // no data: ignored by the min / max
   cv::Mat lo_map(ch, cw, CV_32F), hi_map(ch, cw, CV_32F);
   for (int y = 0; y < ch; ++y)
     for (int x = 0; x < cw; ++x) {
       const float d = coarse(x, y);
       const bool bad = !std::isfinite(d);
-      lo_map.at<float>(y, x) = bad ? static_cast<float>(dmin) / 2.0f : d;
-      hi_map.at<float>(y, x) = bad ? static_cast<float>(dmax) / 2.0f : d;
+      const bool none = m.left_coarse && !(*m.left_coarse)(x, y);
+      lo_map.at<float>(y, x) = none ? kFar : (bad ? static_cast<float>(dmin) / 2.0f : d);
+      hi_map.at<float>(y, x) = none ? -kFar : (bad ? static_cast<float>(dmax) / 2.0f : d);
     }
   const cv::Mat k3 = cv::getStructuringElement(cv::MORPH_RECT, cv::Size(3, 3));
   cv::erode(lo_map, lo_map, k3, cv::Point(-1, -1), 1, cv::BORDER_REPLICATE);
@@ -162,21 +196,72 @@ void RangesFromCoarse(const Raster<float>& coarse, int w, int h, int dmin, int d
 
   ctx->lo.resize(static_cast<size_t>(w) * h);
   ctx->count.resize(static_cast<size_t>(w) * h);
-  for (int y = 0; y < h; ++y) {
+  // One row; kMasked: with the masks' rules (rows without a pixel of no data in either mask, in a
+  // right window that holds every range, do not need them: the fast loop gives the same ranges).
+  std::vector<int> before(m.right ? m.right->width() : 0), after(before.size());
+  const auto fill_row = [&]<bool kMasked>(int y) {
     const float* lrow = lo_map.ptr<float>(std::min(y / 2, ch - 1));
     const float* hrow = hi_map.ptr<float>(std::min(y / 2, ch - 1));
+    const uint8_t* left_row = kMasked && m.left ? m.left->row(y) : nullptr;
+    const uint8_t* right_row = kMasked && m.right ? m.right->row(y) : nullptr;
+    const int wr = m.right ? static_cast<int>(m.right->width()) : 0;
+    // A disparity's right pixel x + shift - d is a partner where it lies in the right window
+    // (the footprint's window holds every column a range can reach, so outside it is outside the
+    // image) and is not of no data. Per right column, the nearest partner column at or before
+    // it and at or after it (-1 / wr: none).
+    if (right_row) {
+      for (int xr = 0, last = -1; xr < wr; ++xr) before[xr] = last = right_row[xr] ? xr : last;
+      for (int xr = wr - 1, next = wr; xr >= 0; --xr) after[xr] = next = right_row[xr] ? xr : next;
+    }
     for (int x = 0; x < w; ++x) {
       const int cx = std::min(x / 2, cw - 1);
-      int lo = static_cast<int>(std::floor(2.0f * lrow[cx])) - radius;
-      int hi = static_cast<int>(std::ceil(2.0f * hrow[cx])) + radius;
-      lo = std::clamp(lo, dmin, dmax);
-      hi = std::clamp(hi, lo, dmax);
+      int lo = dmin, hi = dmax;  // nine coarse pixels of no data: a hole
+      if (lrow[cx] <= hrow[cx]) {
+        lo = std::clamp(static_cast<int>(std::floor(2.0f * lrow[cx])) - radius, dmin, dmax);
+        hi = std::clamp(static_cast<int>(std::ceil(2.0f * hrow[cx])) + radius, lo, dmax);
+      }
+      if (kMasked) {
+        // The least d >= lo and the largest d <= hi with a partner (lower d: larger column).
+        int cut_lo = lo, cut_hi = hi;
+        if (m.right) {
+          cut_lo = std::max(lo, x + m.shift - (wr - 1));
+          cut_hi = std::min(hi, x + m.shift);
+        }
+        if (right_row && cut_lo <= cut_hi) {
+          const int b = before[x + m.shift - cut_lo], a = after[x + m.shift - cut_hi];
+          cut_lo = b < 0 ? cut_hi + 1 : x + m.shift - b;
+          cut_hi = a >= wr ? cut_lo - 1 : x + m.shift - a;
+        }
+        if (cut_lo <= cut_hi && !(left_row && left_row[x] == 0)) {
+          lo = cut_lo;
+          hi = cut_hi;
+        } else {
+          lo = std::max(dmin, std::min(lo + (hi - lo + 1 - kLanes) / 2, dmax - kLanes + 1));
+          hi = std::min(dmax, lo + kLanes - 1);
+        }
+      }
       const int need = hi - lo + 1;
       const int n = (need + kLanes - 1) / kLanes * kLanes;
       const size_t p = static_cast<size_t>(y) * w + x;
       ctx->lo[p] = lo - (n - need) / 2;
       ctx->count[p] = static_cast<uint16_t>(n);
     }
+  };
+  const auto has_nodata = [](const Raster<uint8_t>* mask, int y) {
+    if (!mask) return false;
+    const uint8_t* r = mask->row(y);
+    return std::find(r, r + mask->width(), uint8_t{0}) != r + mask->width();
+  };
+  // Whether the right window can end inside some pixel's range (at an image border; the
+  // footprint's window never does).
+  const bool window_cuts =
+      m.right &&
+      (w - 1 + m.shift - (static_cast<int>(m.right->width()) - 1) > dmin || m.shift < dmax);
+  for (int y = 0; y < h; ++y) {
+    if (window_cuts || has_nodata(m.left, y) || has_nodata(m.right, y))
+      fill_row.template operator()<true>(y);
+    else
+      fill_row.template operator()<false>(y);
   }
 }
 
@@ -482,6 +567,7 @@ kernels::LevelInput SweepInput(const SgmOptions& o, const Level& lv, const PathS
   in.left_invalid = ctx.invalid_left.data();
   in.right_invalid = ctx.invalid_right.data();
   in.bad_cost = static_cast<uint8_t>(o.census_width * o.census_height - 1);  // census bits
+  in.left_valid = lv.valid ? lv.valid->data() : nullptr;
   in.image = L.data();
   in.dirs = s.dirs;
   in.num_dirs = s.num;
@@ -708,8 +794,8 @@ int64_t HaloPixels(const SgmOptions& o) {
   return o.aggregation_halo + (CensusRadius(o) + 1) * scale;
 }
 
-size_t MatchBytesBound(const SgmOptions& o, int64_t left_width, int64_t height,
-                       int64_t right_width) {
+size_t MatchBytesBound(const SgmOptions& o, int64_t left_width, int64_t height, int64_t right_width,
+                       int64_t valid_pixels) {
   const size_t w = static_cast<size_t>(std::max<int64_t>(left_width, 0));
   const size_t h = static_cast<size_t>(std::max<int64_t>(height, 0));
   const size_t wr = static_cast<size_t>(std::max<int64_t>(right_width, 0));
@@ -718,7 +804,8 @@ size_t MatchBytesBound(const SgmOptions& o, int64_t left_width, int64_t height,
   const size_t n = static_cast<size_t>((o.dmax - o.dmin + 1 + kLanes - 1) / kLanes * kLanes);
   const size_t nd = ForwardDirections(o.num_paths).size();
   // Jagged volumes: cost (uint8) and forward sums (uint16).
-  const size_t volumes = np * n * 3;
+  const size_t valid = valid_pixels < 0 ? np : std::min(np, static_cast<size_t>(valid_pixels));
+  const size_t volumes = (valid * n + (np - valid) * kLanes) * 3;
   // Per left pixel: offset 4, lo 4, count 2, census 8, integer winner 4, costs around it 8,
   // nodata map 1 (+1 transient), speckle fixed point 2 and runs (at most one per pixel: 16),
   // level disparities and confidence 12 (MatchTile's rasters).
@@ -758,7 +845,8 @@ SgmFootprint Footprint(const SgmOptions& o, const Window& output, int64_t left_w
 }
 
 Status MatchTile(const SgmOptions& o, const Raster<float>& left, const Raster<float>& right,
-                 Raster<float>* disparity, Raster<float>* confidence, SgmContext* ctx) {
+                 Raster<float>* disparity, Raster<float>* confidence, SgmContext* ctx,
+                 const Raster<uint8_t>* left_valid, const Raster<uint8_t>* right_valid) {
   if (Status s = o.Validate(); !s.ok()) return s;
   if (!disparity || !ctx) return Status::Failure("sgm: MatchTile needs a disparity and a context");
   const Window out = disparity->window();
@@ -769,6 +857,10 @@ Status MatchTile(const SgmOptions& o, const Raster<float>& left, const Raster<fl
   if (confidence && confidence->window() != out)
     return Status::Failure("sgm: confidence window differs from the disparity window");
   if (right.width() < 1) return Status::Failure("sgm: empty right tile");
+  if (left_valid && left_valid->window() != left.window())
+    return Status::Failure("sgm: left validity mask window differs from the left tile's");
+  if (right_valid && right_valid->window() != right.window())
+    return Status::Failure("sgm: right validity mask window differs from the right tile's");
 
   const int levels = o.Levels();
   // Level l images; level 0 is the input itself (no copy).
@@ -779,6 +871,15 @@ Status MatchTile(const SgmOptions& o, const Raster<float>& left, const Raster<fl
   for (int l = 1; l <= levels; ++l) {
     lp.push_back(&down_l.emplace_back(Downsample(*lp.back())));
     rp.push_back(&down_r.emplace_back(Downsample(*rp.back())));
+  }
+  // The masks' pyramids (a level's pixel is valid where one of its four finer pixels is).
+  std::vector<Raster<uint8_t>> down_ml, down_mr;
+  down_ml.reserve(levels);
+  down_mr.reserve(levels);
+  std::vector<const Raster<uint8_t>*> ml{left_valid}, mr{right_valid};
+  for (int l = 1; l <= levels; ++l) {
+    ml.push_back(left_valid ? &down_ml.emplace_back(DownsampleMask(*ml.back())) : nullptr);
+    mr.push_back(right_valid ? &down_mr.emplace_back(DownsampleMask(*mr.back())) : nullptr);
   }
   // An output window covering the whole left input (one tile per image) receives the last level
   // in place (MatchLevel writes every pixel); otherwise the level is matched into scratch rasters
@@ -795,11 +896,15 @@ Status MatchTile(const SgmOptions& o, const Raster<float>& left, const Raster<fl
     lv.dmax = static_cast<int>(CeilDiv(o.dmax, scale));
     lv.last = l == 0;
     lv.uniform = l == levels;
+    lv.valid = ml[l];
     const int w = static_cast<int>(lp[l]->width()), h = static_cast<int>(lp[l]->height());
     if (l == levels)
       UniformRanges(w, h, lv.dmin, lv.dmax, ctx);
     else
-      RangesFromCoarse(disp, w, h, lv.dmin, lv.dmax, o.refine_radius, ctx);
+      RangesFromCoarse(disp,
+                       LevelMasks{ml[l], ml[l + 1], mr[l],
+                                  static_cast<int>(lp[l]->window().x0 - rp[l]->window().x0)},
+                       w, h, lv.dmin, lv.dmax, o.refine_radius, ctx);
     Raster<float> level_disp;
     Raster<float>* level_out = in_place && lv.last ? disparity : &level_disp;
     if (level_out == &level_disp) level_disp = Raster<float>(lp[l]->window());

@@ -82,10 +82,11 @@ int64_t HaloPixels(const SgmOptions& options);
 // right one of right_width x height, bytes: what the SgmContext holds afterwards (every buffer at
 // the full-resolution level with the whole padded range [dmin, dmax] at every pixel, the most a
 // per-pixel range can be; holes in the coarse disparities do get it) plus MatchTile's own
-// pyramid and level rasters. For the memory plan of a stage that matches (a context lives per
-// thread and never shrinks).
+// pyramid and level rasters. `valid_pixels` (< 0: all): how many left pixels a `left_valid` mask
+// can mark valid at most; the others get one SIMD step of candidates. For the memory plan of a
+// stage that matches (a context lives per thread and never shrinks).
 size_t MatchBytesBound(const SgmOptions& options, int64_t left_width, int64_t height,
-                       int64_t right_width);
+                       int64_t right_width, int64_t valid_pixels = -1);
 
 // Per-thread scratch memory, reused across tiles (allocated once, grown on demand).
 class SgmContext {
@@ -156,10 +157,19 @@ void RemoveSpeckles(const SgmOptions& options, core::Raster<float>* disparity, f
 // coordinates and must cover Footprint(options, disparity->window(), ...) for the pair.
 // Non-finite pixels (NaN, e.g. outside the image after epipolar resampling) are nodata: a left
 // pixel whose census window touches one gets no disparity, and no disparity points to a right
-// pixel whose census window touches one.
+// pixel whose census window touches one. `left_valid` and `right_valid` (null: every pixel; else
+// the image's window, 0 = no data) mark finite pixels of no data, e.g. the margins a caller fills
+// with noise, whose disparities the caller does not use: a left one gets the smallest disparity
+// range (one SIMD step), its neighbours' ranges do not depend on its coarse disparities and the
+// paths restart after it, as at the image border; a left pixel's range loses the candidates at
+// its ends whose right pixel is of no data (the smallest range when none is left). The other
+// pixels' disparities then no longer depend on the margins' content or on where a tile's
+// window starts in them.
 core::Status MatchTile(const SgmOptions& options, const core::Raster<float>& left,
                        const core::Raster<float>& right, core::Raster<float>* disparity,
-                       core::Raster<float>* confidence, SgmContext* context);
+                       core::Raster<float>* confidence, SgmContext* context,
+                       const core::Raster<uint8_t>* left_valid = nullptr,
+                       const core::Raster<uint8_t>* right_valid = nullptr);
 
 // Scene-wide checks made once per pair before tiling: same size, texture, overlap of the range.
 // `left_name`/`right_name` appear in messages (file names for the CLI).

@@ -86,6 +86,9 @@ struct LevelInput {
   // kNoPartner where the census window touches nodata, else 0 (width x height, right_width x h).
   const uint8_t* left_invalid = nullptr;
   const uint8_t* right_invalid = nullptr;
+  // 0 where the left pixel is of no data though finite (width x height; null: none): a path
+  // restarts after one, as at the image border.
+  const uint8_t* left_valid = nullptr;
   uint8_t bad_cost = 0;            // census bits: the cost aggregated for kNoPartner candidates
   const float* image = nullptr;    // left image of the level (grey levels) for the P2 adaptation
   const int (*dirs)[2] = nullptr;  // forward path steps (dx, dy); the backward sweep negates them

@@ -259,14 +259,17 @@ void SweepLevelT(const LevelInput& in, const LevelScratch& b, const LevelWinners
           prev[k] = b.zeros;
           const uint16_t* min_prev = b.zeros;
           const uint16_t* p2 = &in.p2_max;
-          if (kUniform && has_q_row[k] && qx >= 0 && qx < w) {
+          // A predecessor of no data restarts the path as the image border does.
+          const bool has_q = has_q_row[k] && qx >= 0 && qx < w &&
+                             (!in.left_valid || in.left_valid[q_row[k] + qx] != 0);
+          if (kUniform && has_q) {
             prev[k] =
                 (horizontal(k) ? line_of[k] + static_cast<size_t>(qx & 1) * slot
                                : q_ring[k] + kLineEntries + static_cast<size_t>(qx) * stride) -
                 1;
             min_prev = q_min[k] + qx;
             p2 = b.p2_rows + static_cast<size_t>(k) * w + x;
-          } else if (!kUniform && has_q_row[k] && qx >= 0 && qx < w) {
+          } else if (!kUniform && has_q) {
             const int64_t q = q_row[k] + qx;
             const int qlo = in.lo[q], qn = in.count[q];
             const uint16_t* lq = horizontal(k)

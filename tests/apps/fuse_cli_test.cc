@@ -100,16 +100,17 @@ TEST(FuseCli, FusedDsmOfThreePairsAgainstTruth) {
       BestPair([](const evaluation::ErrorStats& a) { return a.completeness_1; }, false);
   const double least_nodata =
       BestPair([](const evaluation::ErrorStats& a) { return a.nodata_fraction; }, true);
-  // Measured (seed 1, SGM giving coarse holes the full range, which makes the DSM tile-invariant
-  // past the images): inputs nmad 0.305 / 0.357 / 0.208 m, rmse 1.914 / 2.474 / 1.496 m,
-  // |err| < 1 m 73.9 / 69.3 / 66.6 %, no data 15.3 / 17.1 / 26.9 %; fused nmad 0.224 m, rmse
-  // 2.062 m, |err| < 1 m 80.4 %, no data 6.0 %. The median beats every pair in completeness (6.5
-  // points above the best under 1 m, a quarter of the no data); its NMAD is 0.016 m above that
-  // of img_01/img_03, which leaves 27% of the cells empty, and its RMSE 0.57 m above it: min_count
-  // 1 keeps the cells only one pair saw (occlusion borders next to walls), which that pair drops.
+  // Measured (seed 1, with the matcher knowing the epipolar no-data margins, sgm::MatchTile's
+  // masks): inputs nmad 0.335 / 0.350 / 0.220 m, rmse 1.904 / 2.446 / 1.659 m, |err| < 1 m
+  // 73.9 / 69.7 / 68.2 %, no data 15.3 / 16.6 / 23.9 %; fused nmad 0.229 m, rmse 2.060 m,
+  // |err| < 1 m 80.1 %, no data 5.9 %. The median beats every pair in completeness (6.2 points
+  // above the best under 1 m, a quarter of the no data); its NMAD is 0.009 m above that of
+  // img_01/img_03, which leaves 24% of the cells empty, and its RMSE 0.40 m above it: min_count 1
+  // keeps the cells only one pair saw (occlusion borders next to walls), which that pair drops.
+  // (Before the masks: img_01/img_03 0.208 m, 1.496 m, 26.9 % no data; fused 0.224 m, 2.062 m.)
   EXPECT_LE(f.nmad, best_nmad + 0.025);
   EXPECT_LT(f.nmad, 0.235);
-  EXPECT_LE(f.rmse, best_rmse + 0.62);
+  EXPECT_LE(f.rmse, best_rmse + 0.45);
   EXPECT_GE(f.completeness_1, best_c1 + 0.05);
   EXPECT_LE(f.nodata_fraction, least_nodata);  // the union of the inputs' cells (min_count 1)
   EXPECT_LT(f.nodata_fraction, 0.065);
@@ -139,9 +140,10 @@ TEST(FuseCli, FusedDsmOfThreePairsAgainstTruth) {
   const testing::CommandResult r2 = testing::RunCli("fuse " + all + " --out " + (out / "both.tif") +
                                                     " --min-count 2 --no-progress");
   ASSERT_EQ(r2.exit_code, 0) << r2.out;
-  // Measured: nmad 0.209 m, rmse 1.702 m, |err| < 1 m 73.7 %, no data 16.2 %: as the best pair in
-  // NMAD, within 0.3 points of the best completeness at 0.75 of img_01/img_03's no data; RMSE
-  // 0.21 m above img_01/img_03's (which keeps only its 73% most confident cells).
+  // Measured: nmad 0.215 m, rmse 1.710 m, |err| < 1 m 74.3 %, no data 14.9 %: within 0.005 m of
+  // the best pair's NMAD, above the best completeness at 0.62 of img_01/img_03's no data; RMSE
+  // 0.05 m above img_01/img_03's (which keeps only its 76% most confident cells). Before the
+  // matcher's masks: 0.209 m, 1.702 m, 73.7 %, 16.2 %.
   const evaluation::ErrorStats f2 = Accuracy(out / "both.tif", s.truth());
   std::printf("fused, min count 2: nmad %.3f m, rmse %.3f m, |err| < 1 m %.1f%%, no data %.1f%%\n",
               f2.nmad, f2.rmse, 100 * f2.completeness_1, 100 * f2.nodata_fraction);
@@ -191,9 +193,10 @@ TEST(FuseCli, AdaptiveFusionGuidedByAnOrthophoto) {
     line(fmt::format("img_0{}/img_0{}", p.pairs[k].first, p.pairs[k].second).c_str(), p.acc[k]);
   line("median", m);
   line("adaptive (defaults)", a);
-  // Measured (seed 1, guide img_01): median rmse 2.062 m, nmad 0.224 m, |err| < 1 m 80.4 %, no
-  // data 6.0 %; adaptive rmse 2.050 m, nmad 0.140 m, 82.5 %, 6.0 % (before SGM gave coarse holes
-  // the full range: median 2.283 / 0.237 m, 79.5 %; adaptive 2.294 / 0.155 m, 81.7 %). The
+  // Measured (seed 1, guide img_01): median rmse 2.060 m, nmad 0.229 m, |err| < 1 m 80.1 %, no
+  // data 5.9 %; adaptive rmse 2.036 m, nmad 0.133 m, 82.5 %, 5.9 % (before the matcher's masks of
+  // no data: median 2.062 / 0.224 m, 80.4 %; adaptive 2.050 / 0.140 m, 82.5 %; before SGM gave
+  // coarse holes the full range: median 2.283 / 0.237 m, 79.5 %; adaptive 2.294 / 0.155 m). The
   // adaptive median cuts the NMAD by a third and adds 2 points under 1 m; its RMSE stays within
   // 0.02 m of the median's (the RMSE is the few metres-large errors at walls and single-pair
   // occlusion borders that every pair shares, which no median over neighbours repairs). Margins:
@@ -207,7 +210,7 @@ TEST(FuseCli, AdaptiveFusionGuidedByAnOrthophoto) {
   EXPECT_GE(
       a.completeness_1,
       BestPair([](const evaluation::ErrorStats& e) { return e.completeness_1; }, false) + 0.07);
-  // Around the defaults (measured: nmad 0.140-0.179 m, rmse 2.031-2.082 m): the gain does not
+  // Around the defaults (measured: nmad 0.119-0.161 m, rmse 2.013-2.054 m): the gain does not
   // hang on the tuning; the RMSE moves by a few centimetres either way, too little to choose
   // defaults by.
   for (const char* options :

@@ -173,11 +173,15 @@ TEST(PairDsm, VisibilityTestReducesTheWallShift) {
   // NOT reached (bench/RESULTS.md, dsm). Since SGM's coarse holes give the full range (sgm.cc
   // RangesFromCoarse): 1.248 m (-0.38, +1.19), nmad 0.275 m, 72.1 %; 0.584 m (-0.04, +0.58), nmad
   // 0.283 m, 73.9 %: the plain median's nmad gained more (0.315 -> 0.275 m), so the visibility
-  // test now costs 0.008 m of nmad (margin 0.012 m).
+  // test then cost 0.008 m of nmad. Before the matcher knew the no-data margins (sgm::MatchTile's
+  // masks): 1.094 m, nmad 0.311 m, 72.3 %; 0.539 m, 0.318 m, 74.0 %. With them: 0.979 m
+  // (-0.20, +0.96), nmad 0.295 m, 72.4 %; 0.540 m (+0.02, +0.54), nmad 0.316 m, 74.0 %: the
+  // plain median lost the matches into the right view's margin, so the visibility test now
+  // costs 0.021 m of nmad (margin 0.004 m).
   EXPECT_GT(shift_a, 0.8);
   EXPECT_LT(shift_b, 0.7);
   EXPECT_LT(std::abs(b.alignment.dz), 0.1);
-  EXPECT_LE(b.accuracy.all.nmad, a.accuracy.all.nmad + 0.012);
+  EXPECT_LE(b.accuracy.all.nmad, a.accuracy.all.nmad + 0.025);
   EXPECT_GE(b.accuracy.all.completeness_1, a.accuracy.all.completeness_1 - 0.005);
 }
 
@@ -408,39 +412,15 @@ TEST(PairDsm, GridPastTheImagesPassesTheSeamSuite) {
         "max |diff| %.4f m\n",
         c.variant.c_str(), static_cast<long long>(c.differing), static_cast<long long>(c.pixels),
         c.max_abs_diff);
-  testing::ExpectSeamless({res_cmp[0], res_cmp[1]});
-  // The residual at 97-cell tiles (27-35 cells of one roof edge, 14..33 cells from a tile corner
-  // and 20..33 cells inside the footprint's east edge) is SGM's path memory beyond its
-  // aggregation halo. A pixel's aggregated costs depend on its paths back to the image border;
-  // the halo (48 px, sgm::SgmOptions::aggregation_halo) bounds that only where the paths'
-  // relative cost profiles have coalesced before the tile's window starts, which nothing
-  // guarantees. Over the hashed noise that fills the no-data strips (FillNodataWithNoise) the
-  // census costs say little, so paths there coalesce slowly. Measured on this case (2026-12-24):
-  // the same suite with the speckle filter off differs at tiles 64 / 97 in 74 / 235 cells at
-  // 48 px, 249 / 235 at 64 px (up to 53 m), 57 / 31 at 96 px and none at 192 px; with the
-  // speckle filter on, in none from 128 px (the control below). Restarting the paths at no-data
-  // pixels changed nothing: the noise leaves no pixel without candidates. A 128 px halo costs
-  // 768^2 / 608^2 = 1.6x the epipolar area of a 512-cell tile (512 + 2 x 128 against
-  // 512 + 2 x 48), so the default stays at 48 px and this residual is bounded. Bound: measured 35
-  // cells, 0.746 m with the equiangular sub-pixel fit (27 cells, 0.326 m with the parabola: the V's
-  // offset moves more with a small change of the three costs it is fitted to).
-  EXPECT_LE(res_cmp[2].differing, 45);
-  EXPECT_LT(res_cmp[2].max_abs_diff, 0.9);
-  {
-    // The control: the same tilings with 128 px of aggregation context are bit-identical.
-    DsmOptions wide = o;
-    wide.sgm.aggregation_halo = 128;
-    const testing::SeamRunner run_wide = [&](const tiling::EngineOptions& eo, const auto& sink) {
-      DsmSetup setup = std::move(PrepareDsm(wide, eo)).value();
-      return setup.engine->Run(setup.pipeline(), setup.plan.grid, sink);
-    };
-    const std::vector<testing::SeamComparison> wide_cmp =
-        testing::RunSeamSuite(run_wide, grid, Quiet(), {{64, 1, false, 0}, {97, 1, false, 0}});
-    for (const testing::SeamComparison& c : wide_cmp)
-      std::printf("aggregation halo 128 px, %s: %lld cells not bit-identical to one tile\n",
-                  c.variant.c_str(), static_cast<long long>(c.differing));
-    testing::ExpectSeamless(wide_cmp);
-  }
+  // All three bit-identical. Before the matcher knew the no-data margins (sgm::MatchTile's
+  // masks), tile 97 differed in 27-35 cells (up to 0.75 m): SGM's path memory beyond its 48 px
+  // aggregation halo over the hashed noise that fills the strips (FillNodataWithNoise), where
+  // the census costs say little and paths coalesce slowly; 128 px of halo made it exact. The
+  // paths now restart after a pixel of no data, as at the image border, so what a path carries
+  // into the footprint no longer depends on where the tile's window starts in the strip. With
+  // the smaller ranges and the cut but without the restart, tiles 64 / 256 / 97 differed in
+  // 4 / 46 / 32 cells, and 46 with a 128 px halo.
+  testing::ExpectSeamless(res_cmp);
 
   // The case is real: the widened strips hold no data (beyond the footprint, 10 m of slack for
   // the footprint's height), the footprint mostly does.
@@ -504,12 +484,15 @@ TEST(PairDsm, MemoryPlanCoversTheMatcherScratchOfAllPairStages) {
                 static_cast<long long>(window.width), static_cast<long long>(window.height),
                 held / 1048576.0, before / 1048576.0, planned / 1048576.0);
     EXPECT_LE(held, most) << "a thread holds more than the largest planned context";
-    // Measured: the first window's context (a fresh one, so held = what it needed) 40.7 MiB
-    // against 58.0 MiB planned (1.42x: the full range at every pixel, and triangulation's
-    // points); img_01 / img_03 (range 145 px) then grows the same context to 102.4 MiB, under its
-    // 124.7 MiB (114.7 MiB when the shared cache fed it img_02's blocks as img_01's).
+    // Measured: the first window's context (a fresh one, so held = what it needed) 19.2 MiB
+    // against 41.5 MiB planned (2.16x: the full range at every pixel inside image 1, and
+    // triangulation's points; the matcher gives most of them a narrow range from the coarse
+    // level, and the pixels outside one SIMD step); img_01 / img_03 (range 145 px) then grows the
+    // same context to 39.2 MiB, under its 68.4 MiB. Before the matcher knew the no-data
+    // margins (sgm::MatchTile's masks): 40.7 MiB held, 58.0 MiB planned (1.42x), then 102.4
+    // against 124.7 MiB.
     if (before == 0) {
-      EXPECT_LE(planned, held * 1.5);
+      EXPECT_LE(planned, held * 2.4);
     }
   }
   // The engine reserves it per thread, outside the tiles in flight, within the budget.

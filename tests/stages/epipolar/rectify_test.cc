@@ -431,6 +431,33 @@ TEST(Rectify, SgmOnTheRectifiedSimulatedPairMatchesTruthDisparity) {
 }
 
 // Bad input: a tile no view sees, a pair that does not overlap on the tile or the scene.
+// PixelsInside, the memory plan's count of the epipolar pixels that can have a value: analytic
+// on an axis-aligned map, and no fewer than the pixels ResampleEpipolar really gives a value on a
+// rotated and sheared one (a map, not a rectification: any affine map must do).
+TEST(Rectify, PixelsInsideCountsEveryResampledPixel) {
+  Affine23 id;
+  id << 1, 0, 0, 0, 1, 0;
+  // Centres x + 0.5 in [-1, 21] and y + 0.5 in [-1, 31]: columns -1..20, rows -1..30.
+  EXPECT_EQ(PixelsInside(id, core::Window{-10, -10, 50, 50}, core::Window{0, 0, 20, 30}), 22 * 32);
+  EXPECT_EQ(PixelsInside(id, core::Window{100, 0, 10, 10}, core::Window{0, 0, 20, 30}), 0);
+  Affine23 m;
+  m << 0.8, 0.35, 14.2, -0.3, 0.9, 40.7;
+  const core::Window extent{0, 0, 180, 150}, epi{-40, -60, 300, 260};
+  core::Raster<float> img(extent, 1.0f);
+  core::Raster<float> out(epi);
+  ResampleEpipolar(m, img, out);
+  int64_t with_value = 0;
+  for (float v : out.values()) with_value += std::isfinite(v) ? 1 : 0;
+  const int64_t counted = PixelsInside(m, epi, extent);
+  std::printf("PixelsInside: %lld counted, %lld resampled, of %lld\n",
+              static_cast<long long>(counted), static_cast<long long>(with_value),
+              static_cast<long long>(epi.area()));
+  EXPECT_GE(counted, with_value);
+  // Within the one-pixel margin plus the bicubic taps: a band about 2.5 px wide along the edge.
+  EXPECT_LE(counted, with_value + 2000);
+  EXPECT_GT(with_value, 20000);
+}
+
 TEST(Rectify, BadInputGivesClearErrors) {
   const Sim& s = TinyScene();
   const View v1 = SimView(s, 0), v2 = SimView(s, 1);

@@ -343,6 +343,78 @@ TEST(SgmNodata, NanPixelsNeverMatchAndTheRestStaysAccurate) {
             "right image 'b.tif' has no valid pixel (all NaN or infinite): nothing to match");
 }
 
+// Margins of no data that a caller fills with noise (as the dsm stage does) and marks in the
+// validity masks: a left pixel of no data, and one whose every candidate would fall outside the
+// right row's valid span, gets one SIMD step of disparities; every other pixel's range still
+// holds its true disparity, and the accuracy where both images have data is the unmasked one's.
+TEST(SgmNodata, MaskedNoiseMarginsGetOneSimdStep) {
+  SyntheticPair p = MakePair(320, 256, 7);
+  const int left_end = 260;    // left columns >= 260: no data
+  const int right_start = 48;  // right columns < 48: no data
+  std::mt19937 rng(5);
+  std::uniform_real_distribution<float> grey(0.0f, 255.0f);
+  Raster<uint8_t> lv(p.left.window(), 1), rv(p.right.window(), 1);
+  for (int y = 0; y < 256; ++y) {
+    for (int x = left_end; x < 320; ++x) p.left(x, y) = grey(rng), lv(x, y) = 0;
+    for (int x = 0; x < right_start; ++x) p.right(x, y) = grey(rng), rv(x, y) = 0;
+  }
+  SgmOptions o = Range(0, 40);  // auto levels: 1
+  ASSERT_EQ(o.Levels(), 1);
+  SgmContext plain_ctx, ctx;
+  Raster<float> plain(p.left.window()), masked(p.left.window());
+  ASSERT_TRUE(MatchTile(o, p.left, p.right, &plain, nullptr, &plain_ctx).ok());
+  const uint64_t plain_evals = plain_ctx.last_full_res_evaluations();
+  ASSERT_TRUE(MatchTile(o, p.left, p.right, &masked, nullptr, &ctx, &lv, &rv).ok());
+  // The contexts' lo / count hold the full-resolution level's ranges.
+  int64_t margin_px = 0, margin_one_step = 0, matchable = 0, covered = 0;
+  int64_t inside = 0, inside_plain = 0;  // candidates of the pixels outside the margins
+  for (int y = 0; y < 256; ++y)
+    for (int x = 0; x < 320; ++x) {
+      const size_t i = static_cast<size_t>(y) * 320 + x;
+      // Right column x - d is valid for some d in [0, 40] only where x - 0 >= right_start.
+      if (x >= left_end || x < right_start) {
+        ++margin_px;
+        margin_one_step += ctx.count[i] == kernels::kLanes ? 1 : 0;
+        continue;
+      }
+      inside += ctx.count[i];
+      inside_plain += plain_ctx.count[i];
+      const double t = p.truth(x, y);
+      if (!p.mask(x, y) || x - t < right_start + o.census_width) continue;
+      ++matchable;
+      covered += ctx.lo[i] <= std::floor(t) && std::ceil(t) < ctx.lo[i] + ctx.count[i] ? 1 : 0;
+    }
+  const uint64_t evals = ctx.last_full_res_evaluations();
+  Raster<float> clear(p.mask.window(), 0.0f);
+  for (int y = 0; y < 256; ++y)
+    for (int x = 0; x < 320; ++x)
+      clear(x, y) =
+          x + 2 * o.census_width < left_end && x - p.truth(x, y) > right_start + 2 * o.census_width
+              ? p.mask(x, y)
+              : 0.0f;
+  const ErrorStats a = Compare(plain, p.truth, clear), b = Compare(masked, p.truth, clear);
+  std::printf(
+      "masked margins: %lld of %lld margin px at one step; truth in range %lld / %lld; "
+      "candidates outside the margins %lld (unmasked %lld); "
+      "full-res evaluations %llu (unmasked %llu); clear part bad1 %.4f / %.4f valid %.4f / %.4f\n",
+      static_cast<long long>(margin_one_step), static_cast<long long>(margin_px),
+      static_cast<long long>(covered), static_cast<long long>(matchable),
+      static_cast<long long>(inside), static_cast<long long>(inside_plain),
+      static_cast<unsigned long long>(evals), static_cast<unsigned long long>(plain_evals), b.bad1,
+      a.bad1, b.valid, a.valid);
+  EXPECT_EQ(margin_one_step, margin_px);
+  EXPECT_EQ(margin_px, 256 * (320 - left_end + right_start));
+  EXPECT_EQ(covered, matchable);
+  // Paths now restart after the margins, so the coarse disparities differ; the ranges outside
+  // the margins still lose the candidates of no data at their ends (measured 0.911).
+  EXPECT_LT(inside, 0.93 * inside_plain);
+  // The margins are 34% of the pixels (16 candidates each instead of 16-48); measured 0.593.
+  EXPECT_LT(static_cast<double>(evals), 0.62 * static_cast<double>(plain_evals));
+  EXPECT_GT(b.n, 40000);
+  EXPECT_LE(b.bad1, a.bad1 + 0.002);
+  EXPECT_GE(b.valid, a.valid - 0.002);
+}
+
 TEST(SgmKernels, Avx512Avx2AndPortableBitForBit) {
   if (!kernels::CpuHasAvx2()) GTEST_SKIP() << "no AVX2 on this CPU";
   std::mt19937 rng(3);
