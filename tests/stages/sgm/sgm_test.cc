@@ -139,8 +139,10 @@ TEST(SgmCones, BeatsOpenCvHhOnNonOccludedPixels) {
 SyntheticPair MakePair(int w, int h, unsigned seed) { return MakeSyntheticPair(w, h, seed); }
 
 // The best kernels of this CPU (AVX-512 where present), the AVX2 and the portable kernels give
-// bit-identical disparities and confidences on `p` with options `o`.
-void ExpectKernelsAgree(SgmOptions o, const SyntheticPair& p) {
+// bit-identical disparities and confidences on `p` with options `o` (and the validity masks).
+void ExpectKernelsAgree(SgmOptions o, const SyntheticPair& p,
+                        const Raster<uint8_t>* left_valid = nullptr,
+                        const Raster<uint8_t>* right_valid = nullptr) {
   SgmContext ctx;
   Raster<float> d[3], c[3];
   const SgmOptions::Simd simd[3] = {SgmOptions::Simd::kAuto, SgmOptions::Simd::kAvx2,
@@ -149,7 +151,7 @@ void ExpectKernelsAgree(SgmOptions o, const SyntheticPair& p) {
     o.simd = simd[i];
     d[i] = Raster<float>(p.left.window());
     c[i] = Raster<float>(p.left.window());
-    ASSERT_TRUE(MatchTile(o, p.left, p.right, &d[i], &c[i], &ctx).ok());
+    ASSERT_TRUE(MatchTile(o, p.left, p.right, &d[i], &c[i], &ctx, left_valid, right_valid).ok());
   }
   for (int i = 1; i < 3; ++i)
     for (size_t k = 0; k < d[0].size(); ++k) {
@@ -413,6 +415,8 @@ TEST(SgmNodata, MaskedNoiseMarginsGetOneSimdStep) {
   EXPECT_GT(b.n, 40000);
   EXPECT_LE(b.bad1, a.bad1 + 0.002);
   EXPECT_GE(b.valid, a.valid - 0.002);
+  // The paths' restarts after no data are the same in every kernel.
+  ExpectKernelsAgree(o, p, &lv, &rv);
 }
 
 TEST(SgmKernels, Avx512Avx2AndPortableBitForBit) {
