@@ -308,18 +308,19 @@ int64_t PixelsInside(const Affine23& m, const core::Window& epi, const core::Win
     const double v = static_cast<double>(epi.y0 + y) + 0.5;
     // Pixel centres u = x0 + x + 0.5 with lo <= a u + b <= hi for both image coordinates.
     double u0 = -std::numeric_limits<double>::infinity(), u1 = -u0;
+    bool outside = false;  // a coordinate constant along the row and outside the extent
     for (const auto [a, b, lo, hi] :
          {std::array<double, 4>{m(0, 0), m(0, 1) * v + m(0, 2), c_lo, c_hi},
           std::array<double, 4>{m(1, 0), m(1, 1) * v + m(1, 2), r_lo, r_hi}}) {
       if (a == 0) {
-        if (b < lo || b > hi) u1 = u0 - 1;  // the whole row outside
+        outside = outside || b < lo || b > hi;
         continue;
       }
       const double e0 = (lo - b) / a, e1 = (hi - b) / a;
       u0 = std::max(u0, std::min(e0, e1));
       u1 = std::min(u1, std::max(e0, e1));
     }
-    if (!(u0 <= u1)) continue;
+    if (outside || !(u0 <= u1)) continue;
     // x with x0 + x + 0.5 in [u0, u1], clipped to the window.
     const int64_t first =
         std::max<int64_t>(0, static_cast<int64_t>(std::ceil(std::max(u0 - 0.5 - epi.x0, -1.0))));

@@ -440,6 +440,10 @@ TEST(Rectify, PixelsInsideCountsEveryResampledPixel) {
   // Centres x + 0.5 in [-1, 21] and y + 0.5 in [-1, 31]: columns -1..20, rows -1..30.
   EXPECT_EQ(PixelsInside(id, core::Window{-10, -10, 50, 50}, core::Window{0, 0, 20, 30}), 22 * 32);
   EXPECT_EQ(PixelsInside(id, core::Window{100, 0, 10, 10}, core::Window{0, 0, 20, 30}), 0);
+  Affine23 swap;  // image column = epipolar row, image row = epipolar column
+  swap << 0, 1, 0, 1, 0, 0;
+  EXPECT_EQ(PixelsInside(swap, core::Window{-10, -10, 50, 50}, core::Window{0, 0, 20, 30}),
+            32 * 22);
   Affine23 m;
   m << 0.8, 0.35, 14.2, -0.3, 0.9, 40.7;
   const core::Window extent{0, 0, 180, 150}, epi{-40, -60, 300, 260};
