@@ -220,7 +220,7 @@ void RangesFromCoarse(const Raster<float>& coarse, const LevelMasks& m, int w, i
         lo = std::clamp(static_cast<int>(std::floor(2.0f * lrow[cx])) - radius, dmin, dmax);
         hi = std::clamp(static_cast<int>(std::ceil(2.0f * hrow[cx])) + radius, lo, dmax);
       }
-      if (kMasked) {
+      if constexpr (kMasked) {
         // The least d >= lo and the largest d <= hi with a partner (lower d: larger column).
         int cut_lo = lo, cut_hi = hi;
         if (m.right) {
