@@ -17,6 +17,7 @@
 #include <limits>
 #include <mutex>
 #include <numeric>
+#include <optional>
 #include <random>
 
 #include "core/file_io.h"
@@ -746,8 +747,7 @@ core::Result<RunReport> Engine::RunLayersAt(const Pipeline& pipeline, const Outp
   if (!plan.ok()) return plan.status();
   BlockCache cache(plan->block_cache, options_.compress_cache);
   core::InitGdal();
-  const GIntBig old_gdal_cache = GDALGetCacheMax64();
-  GDALSetCacheMax64(static_cast<GIntBig>(plan->gdal_cache));
+  std::optional<GdalCacheLimit> gdal_cache(plan->gdal_cache);
   const int64_t n = tiles->tiles.count();
   core::LogInfo(options_.label,
                 "{} tiles of {} px (halo {} px, bands of {} tiles) on {} threads; budget {}: "
@@ -760,7 +760,7 @@ core::Result<RunReport> Engine::RunLayersAt(const Pipeline& pipeline, const Outp
   Progress progress(options_.label, n_run, isatty(2) != 0, options_.progress);
   TileFlow flow(pipeline, *tiles, order, sources_, cache, options_, sink, failed_sink, progress);
   flow.Run(threads, plan->tokens);
-  GDALSetCacheMax64(old_gdal_cache);
+  gdal_cache.reset();
   progress.Finish();
 
   RunReport report;
@@ -842,13 +842,12 @@ core::Result<RunReport> Engine::RunToFiles(const Pipeline& pipeline, const Outpu
   }
   const auto t0 = std::chrono::steady_clock::now();
   // The COG conversion reads and writes through GDAL's cache: keep it inside the plan.
-  const GIntBig old_gdal_cache = GDALGetCacheMax64();
-  GDALSetCacheMax64(static_cast<GIntBig>(r->memory.gdal_cache));
+  std::optional<GdalCacheLimit> gdal_cache(r->memory.gdal_cache);
   for (const auto& w : out) r->writer_pending_peak_bytes += w->peak_pending_bytes();
   core::Status st;
   size_t finished = 0;
   for (; finished < nl && st.ok(); ++finished) st = out[finished]->Finish();
-  GDALSetCacheMax64(old_gdal_cache);
+  gdal_cache.reset();
   if (!st.ok()) {
     // All layers or none: a product whose companion layers are missing is not complete.
     std::error_code ec;

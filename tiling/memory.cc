@@ -9,6 +9,8 @@
 #include <cmath>
 #include <cstdio>
 #include <fstream>
+#include <mutex>
+#include <set>
 #include <string>
 
 namespace sat2dsm::tiling {
@@ -71,11 +73,33 @@ size_t StatusField(const char* key) {
 }
 }  // namespace
 
-GdalCacheLimit::GdalCacheLimit(size_t bytes) : previous_(GDALGetCacheMax64()) {
-  GDALSetCacheMax64(static_cast<GIntBig>(bytes));
+namespace {
+// The GdalCacheLimit objects alive, and the limit from before the first of them.
+struct GdalCacheLimits {
+  std::mutex mutex;
+  std::multiset<size_t> active;
+  GIntBig before = 0;
+};
+GdalCacheLimits& Limits() {
+  static GdalCacheLimits limits;
+  return limits;
+}
+}  // namespace
+
+GdalCacheLimit::GdalCacheLimit(size_t bytes) : bytes_(bytes) {
+  GdalCacheLimits& l = Limits();
+  const std::lock_guard<std::mutex> lock(l.mutex);
+  if (l.active.empty()) l.before = GDALGetCacheMax64();
+  l.active.insert(bytes);
+  GDALSetCacheMax64(static_cast<GIntBig>(*l.active.rbegin()));
 }
 
-GdalCacheLimit::~GdalCacheLimit() { GDALSetCacheMax64(static_cast<GIntBig>(previous_)); }
+GdalCacheLimit::~GdalCacheLimit() {
+  GdalCacheLimits& l = Limits();
+  const std::lock_guard<std::mutex> lock(l.mutex);
+  l.active.erase(l.active.find(bytes_));
+  GDALSetCacheMax64(l.active.empty() ? l.before : static_cast<GIntBig>(*l.active.rbegin()));
+}
 
 size_t PeakRssBytes() { return StatusField("VmHWM"); }
 size_t CurrentRssBytes() { return StatusField("VmRSS"); }

@@ -43,9 +43,12 @@ struct MemoryPlan {
 inline constexpr size_t kMinGdalCacheBytes = size_t{16} << 20;
 
 // Holds GDAL's process-wide block cache limit (GDALSetCacheMax64) at `bytes` for the object's
-// lifetime and restores the previous limit on destruction. GDAL's default (5% of RAM, or
-// GDAL_CACHEMAX) would otherwise let any read through GDAL's cache (a whole-DEM min/max scan, a
-// decimated overview read) grow the process by up to that much, outside --memory-budget.
+// lifetime. GDAL's default (5% of RAM, or GDAL_CACHEMAX) would otherwise let any read through
+// GDAL's cache (a whole-DEM min/max scan, a decimated overview read) grow the process by up to
+// that much, outside --memory-budget. The limit is process-wide while runs may overlap (the
+// learned ranking's sample DSMs run side by side), so the objects alive at once share it: the
+// limit is the largest of their `bytes` (never more than one run's plan allowed), and the limit
+// from before the first of them is restored when the last one ends, in whatever order they end.
 class GdalCacheLimit {
  public:
   explicit GdalCacheLimit(size_t bytes);
@@ -54,7 +57,7 @@ class GdalCacheLimit {
   GdalCacheLimit& operator=(const GdalCacheLimit&) = delete;
 
  private:
-  int64_t previous_ = 0;
+  size_t bytes_ = 0;
 };
 
 // Splits `budget`: GDAL's cache gets what the writer holds (`writer_row_bytes`: the partly

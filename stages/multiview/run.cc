@@ -2,6 +2,8 @@
 #include "stages/multiview/run.h"
 
 #include <fmt/format.h>
+#include <oneapi/tbb/info.h>
+#include <oneapi/tbb/task_arena.h>
 #include <unistd.h>
 
 #include <algorithm>
@@ -9,6 +11,7 @@
 #include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <optional>
 #include <set>
 #include <stdexcept>
 
@@ -25,6 +28,7 @@
 #include "stages/report/report.h"
 #include "tiling/footprint.h"
 #include "tiling/memory.h"
+#include "tiling/parallel.h"
 #include "tiling/progress.h"
 
 namespace sat2dsm::stages::multiview {
@@ -306,64 +310,110 @@ tiling::EngineOptions SubRun(const tiling::EngineOptions& eo) {
   return q;
 }
 
+// One candidate's sample DSM over `extent` and its RMSE against the sample after the alignment:
+// the RMSE, or why there is none (`reason`); a failure to read back the written DSM is an error.
+struct SampleScore {
+  std::optional<double> rmse_m;
+  std::string reason;
+  core::Status error;
+};
+
+SampleScore ScoreOne(const RunOptions& o, const RunPlan& p, const pairs::PairCandidate& c,
+                     const evaluation::DemGrid& sample, const std::string& relative_dir,
+                     const std::string& out, const tiling::EngineOptions& eo) {
+  SampleScore s;
+  const std::array<double, 4> extent = *p.sample_extent;
+  core::Result<dsm::DsmRun> r =
+      dsm::RunDsm(PairOptions(o, p, c, relative_dir, extent, out, false), eo);
+  if (!r.ok()) {
+    s.reason = "sample DSM failed: " + r.message();
+    return s;
+  }
+  core::Result<evaluation::DemGrid> d = evaluation::LoadDem(out);
+  if (!d.ok()) {
+    s.error = d.status();
+    return s;
+  }
+  // The relative orientation may sit metres off vertically (the registration comes later):
+  // start the alignment from the median height difference, so that the 6 m blunder threshold
+  // compares surfaces, not datums. The RMSE after the alignment does not depend on it.
+  if (core::Result<evaluation::DemGrid> on = evaluation::ResampleOnto(*d, sample); on.ok()) {
+    std::vector<float> dh;
+    for (size_t i = 0; i < on->z.size(); ++i)
+      if (std::isfinite(on->z.data()[i]) && std::isfinite(sample.z.data()[i]))
+        dh.push_back(sample.z.data()[i] - on->z.data()[i]);
+    if (!dh.empty()) {
+      const float dz = fusion::MedianOf(dh);
+      for (float& z : d->z.values()) z += dz;
+    }
+  }
+  core::Result<evaluation::Evaluation> e =
+      evaluation::Evaluate(*d, sample, evaluation::EvaluateOptions{});
+  if (!e.ok()) {
+    s.reason = "no comparison with the sample: " + e.message();
+    return s;
+  }
+  s.rmse_m = e->accuracy.all.rmse;
+  return s;
+}
+
 // The learned ranking (and the sample DSMs the registration fuses): each pair of `scored` made
 // over the sample's extent with the relative orientation, aligned to the sample by least squares
 // and scored by its RMSE. Returns the sample DSM path per candidate index.
+//
+// A sample DSM is one small tile, which one thread matches: the candidates run side by side, one
+// per thread, each with its share of the memory budget (one whose share is too small runs again
+// alone with the whole budget). A DSM does not depend on the threads, the tile size or the order
+// (the seam suites), and the figures and log lines are taken in the candidates' order after, so
+// the ranking is the same for any number of threads.
 core::Result<std::map<int, std::string>> ScoreOnSample(const RunOptions& o, RunPlan& p,
                                                        const std::vector<int>& scored,
                                                        const std::string& relative_dir,
                                                        const std::string& work_dir,
                                                        const tiling::EngineOptions& eo) {
-  const std::array<double, 4> extent = *p.sample_extent;
   core::Result<evaluation::DemGrid> sample = evaluation::LoadDem(o.lidar_sample);
   if (!sample.ok()) return sample.status();
-  std::map<int, std::string> paths;
   const tiling::EngineOptions quiet = SubRun(eo);
+  const int threads = eo.threads > 0 ? eo.threads : tbb::info::default_concurrency();
+  const int at_once = std::clamp(threads, 1, std::max<int>(1, static_cast<int>(scored.size())));
+  tiling::EngineOptions share = quiet;
+  if (at_once > 1) {
+    share.threads = 1;
+    share.memory_budget = quiet.memory_budget / static_cast<size_t>(at_once);
+  }
+  std::vector<std::string> outs;
+  for (const int k : scored)
+    outs.push_back((fs::path(work_dir) /
+                    ("sample_" + PairName(p, p.candidates[static_cast<size_t>(k)]) + ".tif"))
+                       .string());
+  std::vector<SampleScore> scores(scored.size());
   tiling::Progress progress("run sample scoring", static_cast<int64_t>(scored.size()),
                             isatty(2) != 0, eo.progress, "pairs");
-  struct Tick {
-    tiling::Progress& p;
-    ~Tick() { p.Tick(); }
-  };
-  for (const int k : scored) {
-    const Tick tick{progress};
-    pairs::PairCandidate& c = p.candidates[static_cast<size_t>(k)];
-    const std::string out = (fs::path(work_dir) / ("sample_" + PairName(p, c) + ".tif")).string();
-    core::Result<dsm::DsmRun> r =
-        dsm::RunDsm(PairOptions(o, p, c, relative_dir, extent, out, false), quiet);
-    if (!r.ok()) {
-      c.reason = "sample DSM failed: " + r.message();
+  tbb::task_arena arena(at_once);
+  arena.execute([&] {
+    tiling::ParallelFor(scored.size(), [&](size_t i) {
+      scores[i] = ScoreOne(o, p, p.candidates[static_cast<size_t>(scored[i])], *sample,
+                           relative_dir, outs[i], share);
+      progress.Tick();
+    });
+  });
+  progress.Finish();
+  std::map<int, std::string> paths;
+  for (size_t i = 0; i < scored.size(); ++i) {
+    pairs::PairCandidate& c = p.candidates[static_cast<size_t>(scored[i])];
+    if (!scores[i].rmse_m && scores[i].error.ok() && at_once > 1)
+      scores[i] = ScoreOne(o, p, c, *sample, relative_dir, outs[i], quiet);
+    if (!scores[i].error.ok()) return scores[i].error;
+    if (!scores[i].rmse_m) {
+      c.reason = scores[i].reason;
       core::LogWarn("run", "pair {}: {}", PairName(p, c), c.reason);
       continue;
     }
-    core::Result<evaluation::DemGrid> d = evaluation::LoadDem(out);
-    if (!d.ok()) return d.status();
-    // The relative orientation may sit metres off vertically (the registration comes later):
-    // start the alignment from the median height difference, so that the 6 m blunder threshold
-    // compares surfaces, not datums. The RMSE after the alignment does not depend on it.
-    if (core::Result<evaluation::DemGrid> on = evaluation::ResampleOnto(*d, *sample); on.ok()) {
-      std::vector<float> dh;
-      for (size_t i = 0; i < on->z.size(); ++i)
-        if (std::isfinite(on->z.data()[i]) && std::isfinite(sample->z.data()[i]))
-          dh.push_back(sample->z.data()[i] - on->z.data()[i]);
-      if (!dh.empty()) {
-        const float dz = fusion::MedianOf(dh);
-        for (float& z : d->z.values()) z += dz;
-      }
-    }
-    core::Result<evaluation::Evaluation> e =
-        evaluation::Evaluate(*d, *sample, evaluation::EvaluateOptions{});
-    if (!e.ok()) {
-      c.reason = "no comparison with the sample: " + e.message();
-      core::LogWarn("run", "pair {}: {}", PairName(p, c), c.reason);
-      continue;
-    }
-    c.sample_rmse_m = e->accuracy.all.rmse;
-    paths[k] = out;
+    c.sample_rmse_m = scores[i].rmse_m;
+    paths[scored[i]] = outs[i];
     core::LogInfo("run", "pair {}: RMSE {:.3f} m against the sample ({:.1f} deg)", PairName(p, c),
                   *c.sample_rmse_m, c.intersection_deg);
   }
-  progress.Finish();
   return paths;
 }
 

@@ -9,6 +9,7 @@
 #include <cmath>
 #include <cstring>
 #include <filesystem>
+#include <memory>
 #include <numeric>
 #include <optional>
 #include <thread>
@@ -745,6 +746,27 @@ TEST(Memory, EngineHoldsGdalCacheWithinThePlanFromConstruction) {
     EXPECT_EQ(mm[1], 2999.0 + 2 * 2999.0);
   }
   EXPECT_EQ(GDALGetCacheMax64(), big);  // restored when the engine goes
+  GDALSetCacheMax64(before);
+}
+
+TEST(Memory, OverlappingGdalCacheLimitsHoldTheLargestAndRestoreTheFirstOnesLimit) {
+  // Two runs side by side (the learned ranking's sample DSMs) each hold a limit and end in
+  // either order: the limit is the larger of those alive, and the one from before both comes
+  // back when the last ends (a save-and-restore per run would leave the first run's limit).
+  const GIntBig before = GDALGetCacheMax64();
+  const GIntBig start = GIntBig{3} << 30;
+  GDALSetCacheMax64(start);
+  constexpr size_t kMiB = size_t{1} << 20;
+  for (const bool larger_first : {true, false}) {
+    auto a = std::make_unique<GdalCacheLimit>(larger_first ? 64 * kMiB : 32 * kMiB);
+    EXPECT_EQ(GDALGetCacheMax64(), static_cast<GIntBig>(larger_first ? 64 * kMiB : 32 * kMiB));
+    auto b = std::make_unique<GdalCacheLimit>(larger_first ? 32 * kMiB : 64 * kMiB);
+    EXPECT_EQ(GDALGetCacheMax64(), static_cast<GIntBig>(64 * kMiB));
+    a.reset();  // the first ends first
+    EXPECT_EQ(GDALGetCacheMax64(), static_cast<GIntBig>(larger_first ? 32 * kMiB : 64 * kMiB));
+    b.reset();
+    EXPECT_EQ(GDALGetCacheMax64(), start);
+  }
   GDALSetCacheMax64(before);
 }
 
