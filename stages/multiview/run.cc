@@ -606,10 +606,21 @@ core::Result<PairBranches> MakePairBranches(const RunOptions& o, const RunPlan& 
                                             const tiling::EngineOptions& eo,
                                             tiling::Engine& engine) {
   PairBranches b;
-  for (const int k : used) {
-    const pairs::PairCandidate& c = p.candidates[static_cast<size_t>(k)];
-    const dsm::DsmOptions d = PairOptions(o, p, c, rpc_dir, p.aoi, "(graph)", true);
-    core::Result<dsm::DsmPlan> plan = dsm::PlanDsm(d);
+  // The pairs' plans are independent (each reads samples of its two images for the stretch,
+  // most of the time between the registration and the first tile): made side by side.
+  std::vector<dsm::DsmOptions> options;
+  for (const int k : used)
+    options.push_back(
+        PairOptions(o, p, p.candidates[static_cast<size_t>(k)], rpc_dir, p.aoi, "(graph)", true));
+  std::vector<std::optional<core::Result<dsm::DsmPlan>>> plans(used.size());
+  tbb::task_arena arena(eo.threads > 0 ? eo.threads : tbb::task_arena::automatic);
+  arena.execute([&] {
+    tiling::ParallelFor(used.size(), [&](size_t i) { plans[i] = dsm::PlanDsm(options[i]); });
+  });
+  for (size_t i = 0; i < used.size(); ++i) {
+    const pairs::PairCandidate& c = p.candidates[static_cast<size_t>(used[i])];
+    const dsm::DsmOptions& d = options[i];
+    core::Result<dsm::DsmPlan>& plan = *plans[i];
     if (!plan.ok()) return core::Status::Failure("pair " + PairName(p, c) + ": " + plan.message());
     for (const int v : {c.view1, c.view2})
       if (!b.source_of_view.count(v)) {
