@@ -1113,6 +1113,15 @@ void PairDsmStage::DropHidden(const core::Window& tw, const core::Window& w,
   const int64_t pass_margin = vis_margin_ / options_.visibility_passes;
   std::vector<float> surface(static_cast<size_t>(w.width * w.height));
   float top = 0;  // highest cell of `surface`
+  // The highest cell of `surface` in each kBlock x kBlock block (-inf: none): a step whose block
+  // is nowhere above the line of sight by the tolerance cannot be hidden there, and neither can
+  // the next steps in that block, which are higher. They are skipped up to the last step that
+  // is surely still inside the block (a step's position is computed from s alone, as before, so
+  // the steps tested and their outcome are the same as testing every one).
+  constexpr int64_t kBlock = 16;
+  const int64_t bw = (w.width + kBlock - 1) / kBlock, bh = (w.height + kBlock - 1) / kBlock;
+  std::vector<float> block_top(static_cast<size_t>(bw * bh));
+  const double tol = options_.visibility_tolerance_m;
   // Whether point k's line of sight to either satellite passes more than the tolerance under
   // `surface` (followed in half-cell steps up to kVisibilityHeightM above the point).
   auto hidden = [&](size_t k) {
@@ -1128,10 +1137,24 @@ void PairDsmStage::DropHidden(const core::Window& tw, const core::Window& w,
         if (cc < 0 || rr < 0 || cc >= static_cast<double>(w.width) ||
             rr >= static_cast<double>(w.height))
           break;
-        const int64_t idx = static_cast<int64_t>(rr) * w.width + static_cast<int64_t>(cc);
+        const int64_t ci = static_cast<int64_t>(cc), ri = static_cast<int64_t>(rr);
+        const int64_t bx = ci / kBlock, by = ri / kBlock;
+        if (!(block_top[static_cast<size_t>(by * bw + bx)] > h + tol)) {
+          // Steps (in units of s) to the block's edges along the ray; one less than the exit, so
+          // that no step outside the block is skipped by rounding.
+          double exit = std::numeric_limits<double>::infinity();
+          if (t.x() > 0) exit = std::min(exit, ((bx + 1) * kBlock - cc) / (t.x() * dh));
+          if (t.x() < 0) exit = std::min(exit, (cc - bx * kBlock) / (-t.x() * dh));
+          if (t.y() > 0) exit = std::min(exit, ((by + 1) * kBlock - rr) / (t.y() * dh));
+          if (t.y() < 0) exit = std::min(exit, (rr - by * kBlock) / (-t.y() * dh));
+          const double skip = std::floor(exit) - 1;
+          if (skip >= 1) s += static_cast<int>(std::min(skip, kVisibilityHeightM / dh));
+          continue;
+        }
+        const int64_t idx = ri * w.width + ci;
         if (idx == cells[k].first) continue;
         const float v = surface[static_cast<size_t>(idx)];
-        if (std::isfinite(v) && v > h + options_.visibility_tolerance_m) return true;
+        if (std::isfinite(v) && v > h + tol) return true;
       }
     }
     return false;
@@ -1144,8 +1167,14 @@ void PairDsmStage::DropHidden(const core::Window& tw, const core::Window& w,
       if (keep[k]) kept.push_back(cells[k]);
     OccludingSurface(w, std::move(kept), surface);
     top = -std::numeric_limits<float>::infinity();
-    for (float v : surface)
-      if (std::isfinite(v)) top = std::max(top, v);
+    std::fill(block_top.begin(), block_top.end(), -std::numeric_limits<float>::infinity());
+    for (int64_t y = 0; y < w.height; ++y)
+      for (int64_t x = 0; x < w.width; ++x)
+        if (const float v = surface[static_cast<size_t>(y * w.width + x)]; std::isfinite(v)) {
+          top = std::max(top, v);
+          float& b = block_top[static_cast<size_t>(y / kBlock * bw + x / kBlock)];
+          b = std::max(b, v);
+        }
     const core::Window tested = tw.Expanded(pass_margin * (options_.visibility_passes - 1 - pass));
     for (size_t k = 0; k < cells.size(); ++k) {
       if (!keep[k]) continue;
