@@ -125,6 +125,11 @@ void DeclareRunKeys(core::ConfigSchema& s, RunConfig& c) {
   s.Add("orientation.windows", &o.orient.tie_points.max_grid,
         "tie point windows per side of each pair's overlap (at most windows x windows)",
         CountIn(1, 64));
+  s.Add("orientation.tie_windows", &o.tie_windows,
+        "tie point windows per side of the pairs that only tie a view to the block, not "
+        "candidates (at most orientation.windows; 0: orientation.windows; a pair with too few "
+        "tie points is matched again with orientation.windows)",
+        CountIn(0, 64));
   s.Add("orientation.max_features", &o.orient.tie_points.max_features,
         "features detected per tie point window and image", AtLeastCount(16));
   s.Add("orientation.detect_downsample", &o.orient.tie_points.detect_downsample,

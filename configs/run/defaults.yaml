@@ -80,6 +80,8 @@ orientation:
   model: "shift"
   # tie point windows per side of each pair's overlap (at most windows x windows)
   windows: 4
+  # tie point windows per side of the pairs that only tie a view to the block, not candidates (at most orientation.windows; 0: orientation.windows; a pair with too few tie points is matched again with orientation.windows)
+  tie_windows: 2
   # features detected per tie point window and image
   max_features: 2000
   # tie point features detected on windows reduced by this factor (1 or 2), mapped back to full-resolution pixels

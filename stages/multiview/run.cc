@@ -437,7 +437,15 @@ Oriented OrientUsedViews(const RunOptions& o, const RunPlan& p, const std::strin
     r.images.push_back(o.images[static_cast<size_t>(v)]);
   }
   orientation::OrientOptions oo = o.orient;
-  for (const auto& [a, b] : p.orientation_pairs) oo.pairs.emplace_back(index[a], index[b]);
+  oo.tie_only_grid = std::min(o.tie_windows, oo.tie_points.max_grid);
+  std::set<std::pair<int, int>> candidates;
+  for (const pairs::PairCandidate& c : p.candidates)
+    if (c.used) candidates.insert(std::minmax(c.view1, c.view2));
+  for (const auto& [a, b] : p.orientation_pairs) {
+    oo.pairs.emplace_back(index[a], index[b]);
+    // A pair that only ties a view to the block.
+    if (!candidates.count(std::minmax(a, b))) oo.tie_only_pairs.insert(oo.pairs.back());
+  }
   oo.reference_dsm = o.reference_dsm;
   r.result = orientation::Orient(r.images, oo);
   orientation::WriteOrientation(r.result, oo, dir);

@@ -63,6 +63,12 @@ struct RunOptions {
   // The registration to the sample fuses the sample DSMs of this many of the ranking's best
   // pairs (a fixed number, so that the corrected RPCs do not depend on K).
   int registration_pairs = 5;
+  // Tie point windows per side of the orientation's pairs that only tie a view to the block
+  // (not candidates), at most orient.tie_points.max_grid; 0: as many as the candidates get. A
+  // pair whose reduced windows give fewer than orient.bundle.min_tie_points is matched again
+  // with all of them. 2 x 2 instead of 4 x 4 windows: the same accuracy over the six region
+  // scenes, a fifth less wall time at 1 km (bench/RESULTS.md, stop 31).
+  int tie_windows = 2;
   fusion::FusionMethod fusion = fusion::FusionMethod::kAdaptive;
   fusion::AdaptiveMedianOptions adaptive;
   // The hole fill of the fusion node (cells; 0 = off; dsm::FillHoles); filled cells have count

@@ -239,6 +239,10 @@ core::Status OrientOptions::Validate() const {
         "--dsm needs --orientation DIR: the orientation whose RPCs made the DSM (sat2dsm dsm "
         "--orientation DIR); the registration shift is composed after its corrections");
   if (threads < 0) return core::Status::Failure("threads must be >= 0 (0 = all cores)");
+  if (tie_only_grid < 0 || tie_only_grid > tie_points.max_grid)
+    return core::Status::Failure(fmt::format(
+        "orientation.tie_windows {}: give 0 (as the other pairs) up to orientation.windows ({})",
+        tie_only_grid, tie_points.max_grid));
   if (!pairs.empty() && !orientation_dir.empty())
     return core::Status::Failure(
         "--pairs chooses the pairs to match, but --orientation DIR matches nothing again (it "
@@ -259,6 +263,7 @@ nlohmann::json OrientOptions::ToJson() const {
             {"window_size_px", t.window_size},
             {"margin_px", t.margin},
             {"max_grid", t.max_grid},
+            {"tie_only_grid", tie_only_grid},
             {"max_features", t.max_features},
             {"detect_downsample", t.detect_downsample},
             {"ratio", t.ratio},
@@ -355,7 +360,14 @@ OrientResult Orient(const std::vector<std::string>& images, const OrientOptions&
         const auto [i, j] = jobs[k];
         const core::Dataset a = core::Dataset::Open(images[i]).value();
         const core::Dataset b = core::Dataset::Open(images[j]).value();
-        PairTiePoints p = MatchPair(a, cams[i], b, cams[j], options.tie_points);
+        TiePointOptions to = options.tie_points;
+        const bool reduced = options.tie_only_grid > 0 && options.tie_only_grid < to.max_grid &&
+                             options.tie_only_pairs.count({i, j});
+        if (reduced) to.max_grid = options.tie_only_grid;
+        PairTiePoints p = MatchPair(a, cams[i], b, cams[j], to);
+        // Too few for a tie (a window on water, in a cloud): all the windows after all.
+        if (reduced && static_cast<int>(p.matches.size()) < options.bundle.min_tie_points)
+          p = MatchPair(a, cams[i], b, cams[j], options.tie_points);
         p.image1 = i;
         p.image2 = j;
         core::LogInfo("orientation",

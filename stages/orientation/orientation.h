@@ -5,6 +5,7 @@
 
 #include <nlohmann/json.hpp>
 #include <optional>
+#include <set>
 #include <string>
 #include <utility>
 #include <vector>
@@ -36,6 +37,12 @@ struct OrientOptions {
   // The pairs to match (0-based image indices, first < second); empty = every pair. They must tie
   // every image into one block (Orient refuses a set that leaves images apart).
   std::vector<std::pair<int, int>> pairs;
+  // Pairs of `pairs` that only tie views to the block (the run's extra pairs beside its
+  // candidates: a view needs two pairs for both parts of its bias): matched with at most
+  // tie_only_grid x tie_only_grid windows instead of tie_points.max_grid per side (0: the same);
+  // one whose reduced windows give fewer than bundle.min_tie_points is matched again with all.
+  std::set<std::pair<int, int>> tie_only_pairs;
+  int tie_only_grid = 0;
   // Worker threads for the tie points (pairs are matched in parallel, one pair per task; the
   // result does not depend on it); 0 = all cores.
   int threads = 0;

@@ -7,7 +7,9 @@
 #include <Eigen/Dense>
 #include <cmath>
 #include <cstdio>
+#include <map>
 #include <memory>
+#include <set>
 
 #include "core/gdal_io.h"
 #include "core/rpc.h"
@@ -136,6 +138,70 @@ TEST(Simulated, PairsTyingEachViewTwiceRecoverTheRelativeBiases) {
   ASSERT_EQ(s.images.size(), 6u);
   EXPECT_LT(WorstBiasErrorWithPairs(s, "1-2,1-3,2-3,2-4,3-4,3-5,4-5,4-6,5-6"), 0.1);
   EXPECT_GT(WorstBiasErrorWithPairs(s, "1-2,2-3,3-4,4-5,5-6"), 1.0);
+}
+
+// The run's extra pairs, which only tie a view to the block, are matched with 2 x 2 windows
+// (run's orientation.tie_windows), the candidates with all theirs (240 px windows: 3 x 2 and
+// 3 x 3 over this scene's overlaps): the relative biases still come within the tenth of a pixel
+// of the other tests, measured 0.018 px (bound 0.05 px). On this scene the figure is set by the
+// weakest pair (2-4, 35 tie points), not by the windows: with every window 0.290 px, at 160 px
+// windows 0.254 px with every window and 0.290 px with the tie-only pairs on 2 x 2. A tie-only
+// pair whose reduced windows give fewer tie points than bundle.min_tie_points is matched again
+// with all of them.
+TEST(Simulated, TieOnlyPairsWithFewerWindowsRecoverTheRelativeBiases) {
+  const SimScene& s = Scene();
+  ASSERT_EQ(s.error, "");
+  OrientOptions oo;
+  oo.tie_points.window_size = 240;
+  oo.pairs = ParsePairList("1-2,1-3,2-3,2-4,3-4,3-5,4-5,4-6,5-6", 6, "--pairs").value();
+  const std::set<std::pair<int, int>> tie_only = {{0, 2}, {1, 3}, {2, 4}, {3, 5}};
+  oo.tie_only_pairs = tie_only;
+  auto orient = [&] {
+    std::map<std::pair<int, int>, PairTiePoints> by_pair;
+    const OrientResult r = Orient(s.images, oo);
+    for (const PairTiePoints& p : r.pairs) {
+      std::printf("grid %d, floor %d: pair %d-%d: %d windows, %zu tie points\n", oo.tie_only_grid,
+                  oo.bundle.min_tie_points, p.image1 + 1, p.image2 + 1, p.windows,
+                  p.matches.size());
+      by_pair[{p.image1, p.image2}] = p;
+    }
+    return std::pair{r, by_pair};
+  };
+  oo.tie_only_grid = 2;
+  const auto [r, two] = orient();
+  for (const auto& [pair, p] : two)
+    if (tie_only.count(pair))
+      EXPECT_EQ(p.windows, 4) << pair.first + 1 << "-" << pair.second + 1;
+    else
+      EXPECT_GE(p.windows, 6) << pair.first + 1 << "-" << pair.second + 1;
+  const double worst = CheckBiases(s, r).worst_px;
+  std::printf("tie-only pairs on 2 x 2 windows: worst relative-bias error %.4f px\n", worst);
+  EXPECT_LT(worst, 0.05);
+  // One window each: a pair with fewer than the floor's 12 tie points from it is matched again
+  // with all its windows. Then a floor that only the pair with the most tie points from one
+  // window meets: the others are matched again too.
+  oo.tie_only_grid = 1;
+  const auto one = orient().second;
+  size_t most = 0;
+  int fell_back = 0, again = 0;
+  for (const auto& pair : tie_only) {
+    const PairTiePoints& p = one.at(pair);
+    if (p.windows == 1) {
+      EXPECT_GE(p.matches.size(), 12u) << pair.first + 1 << "-" << pair.second + 1;
+      most = std::max(most, p.matches.size());
+    } else {
+      ++fell_back;
+    }
+  }
+  EXPECT_EQ(fell_back, 1);  // measured: 2-4 (35 tie points from all its 6 windows)
+  oo.bundle.min_tie_points = static_cast<int>(most);
+  for (const auto& [pair, p] : orient().second) {
+    if (!tie_only.count(pair)) continue;
+    const bool short_of_floor = one.at(pair).windows > 1 || one.at(pair).matches.size() < most;
+    EXPECT_EQ(p.windows > 1, short_of_floor) << pair.first + 1 << "-" << pair.second + 1;
+    again += short_of_floor;
+  }
+  EXPECT_GE(again, 2);
 }
 
 // Features detected on windows reduced 2x (orientation.detect_downsample = 2: SIFT's finest
