@@ -6,10 +6,13 @@
 #include <tbb/task_arena.h>
 #include <unistd.h>
 
+#include <algorithm>
+#include <atomic>
 #include <chrono>
 #include <filesystem>
 #include <fstream>
 #include <map>
+#include <numeric>
 #include <set>
 #include <sstream>
 #include <utility>
@@ -351,32 +354,42 @@ OrientResult Orient(const std::vector<std::string>& images, const OrientOptions&
     r.pairs.resize(jobs.size());
     // One pair per task; each task opens its own GDAL handles (a dataset is not safe to read
     // from two threads at once). Pairs are independent, so the result is the same for any
-    // number of threads.
+    // number of threads. Each worker takes the next pair of `order`, the pairs on all windows
+    // first: the short tie-only ones then fill the end, instead of one long pair running alone.
+    std::vector<size_t> order(jobs.size());
+    std::iota(order.begin(), order.end(), size_t{0});
+    std::stable_partition(order.begin(), order.end(), [&](size_t k) {
+      return options.tie_only_grid == 0 || !options.tie_only_pairs.count(jobs[k]);
+    });
     tiling::Progress progress("orientation tie points", static_cast<int64_t>(jobs.size()),
                               isatty(2) != 0, options.progress, "pairs");
     tbb::task_arena arena(options.threads > 0 ? options.threads : tbb::task_arena::automatic);
+    std::atomic<size_t> next{0};
     arena.execute([&] {
-      tiling::ParallelFor(jobs.size(), [&](size_t k) {
-        const auto [i, j] = jobs[k];
-        const core::Dataset a = core::Dataset::Open(images[i]).value();
-        const core::Dataset b = core::Dataset::Open(images[j]).value();
-        TiePointOptions to = options.tie_points;
-        const bool reduced = options.tie_only_grid > 0 && options.tie_only_grid < to.max_grid &&
-                             options.tie_only_pairs.count({i, j});
-        if (reduced) to.max_grid = options.tie_only_grid;
-        PairTiePoints p = MatchPair(a, cams[i], b, cams[j], to);
-        // Too few for a tie (a window on water, in a cloud): all the windows after all.
-        if (reduced && static_cast<int>(p.matches.size()) < options.bundle.min_tie_points)
-          p = MatchPair(a, cams[i], b, cams[j], options.tie_points);
-        p.image1 = i;
-        p.image2 = j;
-        core::LogInfo("orientation",
-                      "pair {} - {}: {} tie points from {}/{} windows, median cross-epipolar "
-                      "{:.3f} px, {:.2f} s",
-                      r.stems[i], r.stems[j], p.matches.size(), p.windows_matched, p.windows,
-                      p.median_cross_px, p.seconds);
-        r.pairs[k] = std::move(p);
-        progress.Tick();
+      tiling::ParallelFor(static_cast<size_t>(arena.max_concurrency()), [&](size_t) {
+        for (size_t n; (n = next.fetch_add(1)) < order.size();) {
+          const size_t k = order[n];
+          const auto [i, j] = jobs[k];
+          const core::Dataset a = core::Dataset::Open(images[i]).value();
+          const core::Dataset b = core::Dataset::Open(images[j]).value();
+          TiePointOptions to = options.tie_points;
+          const bool reduced = options.tie_only_grid > 0 && options.tie_only_grid < to.max_grid &&
+                               options.tie_only_pairs.count({i, j});
+          if (reduced) to.max_grid = options.tie_only_grid;
+          PairTiePoints p = MatchPair(a, cams[i], b, cams[j], to);
+          // Too few for a tie (a window on water, in a cloud): all the windows after all.
+          if (reduced && static_cast<int>(p.matches.size()) < options.bundle.min_tie_points)
+            p = MatchPair(a, cams[i], b, cams[j], options.tie_points);
+          p.image1 = i;
+          p.image2 = j;
+          core::LogInfo("orientation",
+                        "pair {} - {}: {} tie points from {}/{} windows, median cross-epipolar "
+                        "{:.3f} px, {:.2f} s",
+                        r.stems[i], r.stems[j], p.matches.size(), p.windows_matched, p.windows,
+                        p.median_cross_px, p.seconds);
+          r.pairs[k] = std::move(p);
+          progress.Tick();
+        }
       });
     });
     progress.Finish();
