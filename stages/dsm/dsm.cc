@@ -10,6 +10,7 @@
 #include <filesystem>
 #include <limits>
 #include <mutex>
+#include <numeric>
 #include <opencv2/imgproc.hpp>
 
 #include "core/file_io.h"
@@ -1195,7 +1196,25 @@ void PairDsmStage::DropHidden(const core::Window& tw, const core::Window& w,
 
 void RasterizeCells(std::vector<std::pair<int64_t, float>>& cells, double spread_m,
                     double upper_quantile, float* out) {
-  std::sort(cells.begin(), cells.end());
+  if (cells.empty()) return;
+  // Sorted as std::sort sorts the pairs, but grouped by cell with a counting sort first (the
+  // indices are a window's cells, a handful of points each), then each cell's heights ordered.
+  int64_t last = 0;
+  for (const auto& c : cells) last = std::max(last, c.first);
+  std::vector<uint32_t> first(static_cast<size_t>(last) + 2, 0);
+  for (const auto& c : cells) ++first[static_cast<size_t>(c.first) + 1];
+  std::partial_sum(first.begin(), first.end(), first.begin());
+  std::vector<std::pair<int64_t, float>> grouped(cells.size());
+  for (const auto& c : cells) grouped[first[static_cast<size_t>(c.first)]++] = c;
+  cells.swap(grouped);
+  for (size_t a = 0; a < cells.size();) {
+    size_t b = a + 1;
+    while (b < cells.size() && cells[b].first == cells[a].first) ++b;
+    if (b - a > 1)
+      std::sort(cells.begin() + static_cast<std::ptrdiff_t>(a),
+                cells.begin() + static_cast<std::ptrdiff_t>(b));
+    a = b;
+  }
   for (size_t a = 0; a < cells.size();) {
     size_t b = a;
     while (b < cells.size() && cells[b].first == cells[a].first) ++b;
