@@ -1208,16 +1208,10 @@ void RasterizeCells(std::vector<std::pair<int64_t, float>>& cells, double spread
   for (const auto& c : cells) grouped[first[static_cast<size_t>(c.first)]++] = c;
   cells.swap(grouped);
   for (size_t a = 0; a < cells.size();) {
-    size_t b = a + 1;
-    while (b < cells.size() && cells[b].first == cells[a].first) ++b;
-    if (b - a > 1)
-      std::sort(cells.begin() + static_cast<std::ptrdiff_t>(a),
-                cells.begin() + static_cast<std::ptrdiff_t>(b));
-    a = b;
-  }
-  for (size_t a = 0; a < cells.size();) {
     size_t b = a;
     while (b < cells.size() && cells[b].first == cells[a].first) ++b;
+    std::sort(cells.begin() + static_cast<std::ptrdiff_t>(a),
+              cells.begin() + static_cast<std::ptrdiff_t>(b));
     const size_t n = b - a;
     float m = n % 2 ? cells[a + n / 2].second
                     : 0.5f * (cells[a + n / 2 - 1].second + cells[a + n / 2].second);

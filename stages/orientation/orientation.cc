@@ -356,11 +356,14 @@ OrientResult Orient(const std::vector<std::string>& images, const OrientOptions&
     // from two threads at once). Pairs are independent, so the result is the same for any
     // number of threads. Each worker takes the next pair of `order`, the pairs on all windows
     // first: the short tie-only ones then fill the end, instead of one long pair running alone.
+    std::vector<bool> reduced(jobs.size());  // matched on tie_only_grid windows first
+    for (size_t k = 0; k < jobs.size(); ++k)
+      reduced[k] = options.tie_only_grid > 0 &&
+                   options.tie_only_grid < options.tie_points.max_grid &&
+                   options.tie_only_pairs.count(jobs[k]);
     std::vector<size_t> order(jobs.size());
     std::iota(order.begin(), order.end(), size_t{0});
-    std::stable_partition(order.begin(), order.end(), [&](size_t k) {
-      return options.tie_only_grid == 0 || !options.tie_only_pairs.count(jobs[k]);
-    });
+    std::stable_partition(order.begin(), order.end(), [&](size_t k) { return !reduced[k]; });
     tiling::Progress progress("orientation tie points", static_cast<int64_t>(jobs.size()),
                               isatty(2) != 0, options.progress, "pairs");
     tbb::task_arena arena(options.threads > 0 ? options.threads : tbb::task_arena::automatic);
@@ -373,12 +376,10 @@ OrientResult Orient(const std::vector<std::string>& images, const OrientOptions&
           const core::Dataset a = core::Dataset::Open(images[i]).value();
           const core::Dataset b = core::Dataset::Open(images[j]).value();
           TiePointOptions to = options.tie_points;
-          const bool reduced = options.tie_only_grid > 0 && options.tie_only_grid < to.max_grid &&
-                               options.tie_only_pairs.count({i, j});
-          if (reduced) to.max_grid = options.tie_only_grid;
+          if (reduced[k]) to.max_grid = options.tie_only_grid;
           PairTiePoints p = MatchPair(a, cams[i], b, cams[j], to);
           // Too few for a tie (a window on water, in a cloud): all the windows after all.
-          if (reduced && static_cast<int>(p.matches.size()) < options.bundle.min_tie_points)
+          if (reduced[k] && static_cast<int>(p.matches.size()) < options.bundle.min_tie_points)
             p = MatchPair(a, cams[i], b, cams[j], options.tie_points);
           p.image1 = i;
           p.image2 = j;
