@@ -247,6 +247,18 @@ BlockCache::Handle BlockCache::Get(const BlockKey& key, const core::Window& wind
   }
 }
 
+bool BlockCache::Discard(const BlockKey& key) {
+  std::lock_guard<std::mutex> lock(mutex_);
+  const auto it = map_.find(key);
+  if (it == map_.end()) return false;
+  Entry* e = it->second.get();
+  if (e->pins > 0 || e->state == State::kLoading) return false;
+  ++stats_.discards;
+  Erase(e);
+  cv_.notify_all();  // a caller waiting for room
+  return true;
+}
+
 CacheStats BlockCache::stats() const {
   std::lock_guard<std::mutex> lock(mutex_);
   CacheStats s = stats_;

@@ -32,6 +32,7 @@ struct CacheStats {
   uint64_t misses = 0;     // loaded from the source
   uint64_t evictions = 0;  // blocks dropped (they will be reloaded when needed again)
   uint64_t demotions = 0;  // decoded blocks compressed into the second tier
+  uint64_t discards = 0;   // blocks dropped because no read to come soon needs them (Discard)
   uint64_t waits = 0;      // times a caller waited for room held by pinned blocks
   size_t budget_bytes = 0;
   size_t bytes = 0;       // current accounted bytes (decoded + compressed + bookkeeping)
@@ -83,6 +84,12 @@ class BlockCache {
   // propagate to the caller and leave no entry behind. Blocks of one key must always have the
   // same window: another one throws core::Error (the cache is then shared by two sets of sources).
   Handle Get(const BlockKey& key, const core::Window& window, const Loader& load);
+
+  // Drops the block `key` when it is cached and no handle holds it: the engine calls it for a
+  // block that no tile to come soon reads, so that its room comes back now rather than when the
+  // LRU end reaches it (a dead block would otherwise hold the cache at its cap). Returns whether
+  // it was dropped; a block read again later is loaded again.
+  bool Discard(const BlockKey& key);
 
   CacheStats stats() const;
   size_t budget_bytes() const { return budget_; }

@@ -19,6 +19,7 @@
 #include <numeric>
 #include <optional>
 #include <random>
+#include <unordered_map>
 
 #include "core/file_io.h"
 #include "core/gdal_io.h"
@@ -105,6 +106,7 @@ nlohmann::json RunReport::ToJson() const {
                 {"misses", cache.misses},
                 {"evictions", cache.evictions},
                 {"demotions", cache.demotions},
+                {"discards", cache.discards},
                 {"waits", cache.waits},
                 {"peak_bytes", cache.peak_bytes},
                 {"budget_bytes", cache.budget_bytes},
@@ -379,7 +381,9 @@ core::Result<MemoryPlan> PlanRunMemory(const TilePlan& p, const OutputGrid& grid
   // A cache larger than the blocks the tiles in flight can still reuse only keeps dead blocks:
   // in band order a block is reused within a band row and by the next one, so cap the cache at
   // the largest union of blocks over three consecutive rows of a band (the footprints give it
-  // exactly). The band bounds it, so memory stays flat whatever the scene size.
+  // exactly). The band bounds it, so memory stays flat whatever the scene size. Within the cap
+  // the cache holds the live blocks only: the flow drops each block at its last read within
+  // three rows of its band (BlockUses).
   plan->working_set =
       CacheWorkingSet(p.tiles, band_tiles, p.requests, p.nr, o.block_size, o.drop_halo) *
       block_bytes;
@@ -403,6 +407,80 @@ std::vector<std::string> ClockNames(const Pipeline& pipeline, std::vector<size_t
   return names;
 }
 
+// The reads of the tiles to come, per source block, over a window of the processing order:
+// when a read leaves a block that no counted read needs, the cache drops it then (a dead block
+// would otherwise stay until the LRU end reaches it, so the cache would sit at its cap however
+// few blocks are live, and a long run would hold more than a short one). The window is three
+// rows of a band (`window` tiles, the rows the cache's cap is sized for), so the counts stay
+// small whatever the scene size; a block next read farther ahead, e.g. at the side of the next
+// band, is loaded again then, as the cap's design already has it.
+class BlockUses {
+ public:
+  BlockUses(const TilePlan& plan, const std::vector<int64_t>& order,
+            const std::vector<std::unique_ptr<RasterSource>>& sources, bool drop_halo,
+            int64_t window)
+      : plan_(plan), order_(order), sources_(sources), drop_halo_(drop_halo), window_(window) {}
+
+  // Tile `seq` of the order enters the graph (in order): counts the reads of the tiles up to
+  // `seq` + window.
+  void Enter(int64_t seq) {
+    const std::lock_guard<std::mutex> lock(mutex_);
+    const int64_t end = std::min<int64_t>(static_cast<int64_t>(order_.size()), seq + window_ + 1);
+    for (; counted_ < end; ++counted_)
+      for (size_t list = 0; list < plan_.nr; ++list)
+        ForEachBlock(counted_, list, [&](uint64_t key) { ++count_[key]; });
+  }
+
+  // Tile `seq` has read its request list `list`: the blocks no counted read needs any more
+  // leave `cache`.
+  void Read(int64_t seq, size_t list, BlockCache& cache) {
+    std::vector<uint64_t> dead;
+    {
+      const std::lock_guard<std::mutex> lock(mutex_);
+      ForEachBlock(seq, list, [&](uint64_t key) {
+        const auto it = count_.find(key);
+        if (it != count_.end() && --it->second == 0) {
+          count_.erase(it);
+          dead.push_back(key);
+        }
+      });
+    }
+    for (const uint64_t key : dead)
+      cache.Discard({static_cast<int>(key >> 48), static_cast<int64_t>(key & kMask),
+                     static_cast<int64_t>((key >> 24) & kMask)});
+  }
+
+ private:
+  static constexpr uint64_t kMask = (uint64_t{1} << 24) - 1;
+
+  // The blocks RasterSource::Read takes for list `list` of the tile at order position `seq`
+  // (a block twice when two requests read it), as source << 48 | by << 24 | bx.
+  template <typename F>
+  void ForEachBlock(int64_t seq, size_t list, F&& f) const {
+    const int64_t id = order_[static_cast<size_t>(seq)];
+    for (const SourceRequest& r : plan_.requests[static_cast<size_t>(id) * plan_.nr + list]) {
+      const RasterSource& src = *sources_[static_cast<size_t>(r.source)];
+      const core::Window w = r.window(drop_halo_).Intersect(src.extent());
+      if (w.empty()) continue;
+      const int64_t bs = src.block_size();
+      for (int64_t by = w.y0 / bs; by <= (w.y1() - 1) / bs; ++by)
+        for (int64_t bx = w.x0 / bs; bx <= (w.x1() - 1) / bs; ++bx)
+          if (static_cast<uint64_t>(bx) <= kMask && static_cast<uint64_t>(by) <= kMask)
+            f(static_cast<uint64_t>(r.source) << 48 | static_cast<uint64_t>(by) << 24 |
+              static_cast<uint64_t>(bx));
+    }
+  }
+
+  const TilePlan& plan_;
+  const std::vector<int64_t>& order_;
+  const std::vector<std::unique_ptr<RasterSource>>& sources_;
+  const bool drop_halo_;
+  const int64_t window_;
+  std::mutex mutex_;
+  std::unordered_map<uint64_t, int32_t> count_;
+  int64_t counted_ = 0;  // order positions [0, counted_) are in count_
+};
+
 // One run's flow graph: source -> limiter (the plan's tokens) -> every branch as a chain of its
 // stage's steps -> gather -> fusion and grid stages -> sequencer -> serial writer, whose
 // completions give the tokens back. The node bodies are the member functions below.
@@ -410,7 +488,7 @@ class TileFlow {
  public:
   TileFlow(const Pipeline& pipeline, const TilePlan& plan, const std::vector<int64_t>& order,
            const std::vector<std::unique_ptr<RasterSource>>& sources, BlockCache& cache,
-           const EngineOptions& options, const Engine::LayerSink& sink,
+           int64_t band_tiles, const EngineOptions& options, const Engine::LayerSink& sink,
            const Engine::LayerSink& failed_sink, Progress& progress)
       : pipeline_(pipeline),
         plan_(plan),
@@ -424,7 +502,8 @@ class TileFlow {
         nb_(pipeline.branches.size()),
         nl_(static_cast<size_t>(pipeline.layers())),
         clock_(ClockNames(pipeline, step_clock0_)),
-        works_(order.size()) {}
+        works_(order.size()),
+        uses_(plan, order, sources, options.drop_halo, 3 * band_tiles) {}
 
   // Runs every tile of `order` through the graph on `threads` threads.
   void Run(int threads, int tokens);
@@ -435,7 +514,8 @@ class TileFlow {
  private:
   bool Stopped() const { return stop_.load() && options_.on_error == TileErrorPolicy::kStop; }
   Msg NextTile(oneapi::tbb::flow_control& fc);
-  std::vector<core::Raster<float>> Read(const std::vector<SourceRequest>& requests);
+  // Request list `list` of tile `m` (a branch's, or the fusion's last), read through the cache.
+  std::vector<core::Raster<float>> Read(const TileWork& m, size_t list);
   Msg BranchStep(size_t b, int k, Msg m);
   Msg Fuse(Msg m);
   void Write(Msg m);
@@ -457,6 +537,7 @@ class TileFlow {
   std::vector<TileError> errors_;
   std::string first_error_;
   std::vector<std::unique_ptr<TileWork>> works_;
+  BlockUses uses_;
   int64_t next_ = 0;
   // TSan: the addresses every body releases (the run) and the writer releases (its tokens).
   const int run_sync_ = 0, writer_sync_ = 0;
@@ -488,13 +569,14 @@ Msg TileFlow::NextTile(oneapi::tbb::flow_control& fc) {
   m->branch_inputs.resize(nb_);
   m->branch_steps.resize(nb_);
   m->pending = static_cast<int>(nb_);
+  uses_.Enter(next_);
   ++next_;
   TsanRelease(m);
   return m;
 }
 
-// A stage's source windows, read through the block cache.
-std::vector<core::Raster<float>> TileFlow::Read(const std::vector<SourceRequest>& requests) {
+std::vector<core::Raster<float>> TileFlow::Read(const TileWork& m, size_t list) {
+  const std::vector<SourceRequest>& requests = m.requests[list];
   std::vector<core::Raster<float>> inputs;
   inputs.reserve(requests.size());
   for (const SourceRequest& r : requests) {
@@ -503,6 +585,7 @@ std::vector<core::Raster<float>> TileFlow::Read(const std::vector<SourceRequest>
                          ? core::Raster<float>(w)
                          : sources_[static_cast<size_t>(r.source)]->Read(w, cache_, r.source));
   }
+  uses_.Read(m.seq, list, cache_);
   return inputs;
 }
 
@@ -515,7 +598,7 @@ Msg TileFlow::BranchStep(size_t b, int k, Msg m) {
   try {
     if (k == 0) {
       if (Stopped()) return m;
-      clock_.Time(0, [&] { m->branch_inputs[b] = Read(m->requests[b]); });
+      clock_.Time(0, [&] { m->branch_inputs[b] = Read(*m, b); });
       m->branch_out[b] = core::Raster<float>(m->branch, std::numeric_limits<float>::quiet_NaN());
       d.inputs = m->branch_inputs[b];
       d.out = &m->branch_out[b];
@@ -549,7 +632,7 @@ Msg TileFlow::Fuse(Msg m) {
     std::vector<core::Raster<float>> extra;
     if (pipeline_.fusion) {
       std::vector<core::Raster<float>> inputs;
-      clock_.Time(0, [&] { inputs = Read(m->requests[nb_]); });
+      clock_.Time(0, [&] { inputs = Read(*m, nb_); });
       cur = core::Raster<float>(m->needed, std::numeric_limits<float>::quiet_NaN());
       for (size_t k = 1; k < nl_; ++k)
         extra.emplace_back(m->needed, std::numeric_limits<float>::quiet_NaN());
@@ -758,7 +841,8 @@ core::Result<RunReport> Engine::RunLayersAt(const Pipeline& pipeline, const Outp
 
   const int64_t n_run = static_cast<int64_t>(order.size());
   Progress progress(options_.label, n_run, isatty(2) != 0, options_.progress);
-  TileFlow flow(pipeline, *tiles, order, sources_, cache, options_, sink, failed_sink, progress);
+  TileFlow flow(pipeline, *tiles, order, sources_, cache, band_tiles, options_, sink, failed_sink,
+                progress);
   flow.Run(threads, plan->tokens);
   gdal_cache.reset();
   progress.Finish();

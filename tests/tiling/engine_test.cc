@@ -675,43 +675,73 @@ TEST(Memory, ByteSizesAndPlan) {
   EXPECT_LE(q->gdal_cache + q->block_cache + q->tokens * q->tile_bytes, size_t{200} << 20);
 }
 
-// The block cache's cap is the largest union of blocks that three consecutive rows of one band
-// read. A shifted copy (each 64-px tile reads its window + 64 px, plus the bilinear 1-px halo,
-// from a 512 x 448 image in 64-px blocks) touches 3 x 3 blocks per tile, so three rows of a
-// 2-tile band touch 5 block rows x 4 block columns = 20 blocks, and three rows of the whole
-// 6-tile width 5 x 8 = 40. Taking the last row of a band with the first two of the next would
-// give 3 x 4 + 4 x 4 = 28 blocks of which the first 12 are dead: the cap must not count them.
-// (On the 13.5 km2 benchmark scene the largest union lies within a band, so its cap did not
-// change: bench/RESULTS.md, stop 29.)
-TEST(Memory, CacheCapCountsThreeRowsOfOneBand) {
+// A shifted copy for the block cache's tests: each 64-px tile of a 6 x 5 tile grid reads its
+// window + 64 px, plus the bilinear 1-px halo, from a 512 x 448 image in 64-px blocks, so it
+// touches 3 x 3 blocks.
+struct ShiftedCopy {
   testing::TempDir dir;
-  core::Raster<float> img(512, 448);
-  for (int64_t y = 0; y < img.height(); ++y)
-    for (int64_t x = 0; x < img.width(); ++x) img(x, y) = static_cast<float>(x + 3 * y);
-  const std::string path = dir / "shifted.tif";
-  core::GeoTiffOptions g;
-  g.block_size = 64;
-  ASSERT_TRUE(core::WriteGeoTiff(path, img, g).ok());
-  testing_stages::AffineWarp copy("copy", 0, {0, 0, 512, 448}, {1, 0, 64, 0, 1, 64});
-  OutputGrid grid = testing_stages::TestGrid();
-  grid.width = 6 * 64;
-  grid.height = 5 * 64;
-  auto working_set_blocks = [&](int64_t band_width) {
+  std::string path = dir / "shifted.tif";
+  testing_stages::AffineWarp copy{"copy", 0, {0, 0, 512, 448}, {1, 0, 64, 0, 1, 64}};
+  static constexpr size_t kBlockBytes = 64 * 64 * sizeof(float) + BlockCache::kEntryOverhead;
+
+  ShiftedCopy() {
+    core::Raster<float> img(512, 448);
+    for (int64_t y = 0; y < img.height(); ++y)
+      for (int64_t x = 0; x < img.width(); ++x) img(x, y) = static_cast<float>(x + 3 * y);
+    core::GeoTiffOptions g;
+    g.block_size = 64;
+    EXPECT_TRUE(core::WriteGeoTiff(path, img, g).ok());
+  }
+  // One run in bands of `band_width` px on `threads` threads.
+  core::Result<RunReport> Run(int64_t band_width, int threads) {
     EngineOptions o = Fixture::Small(64);
     o.block_size = 64;
     o.band_width = band_width;
+    o.threads = threads;
     Engine engine(o);
     engine.AddSource(std::move(RasterSource::Open(path, 1, o.block_size)).value());
     Pipeline p;
     p.branches = {&copy};
-    core::Result<RunReport> r =
-        engine.Run(p, grid, [](const core::Raster<float>&) { return core::Status::Ok(); });
-    EXPECT_TRUE(r.ok()) << r.message();
-    return r.ok() ? r->memory.working_set / (64 * 64 * sizeof(float) + BlockCache::kEntryOverhead)
-                  : 0;
-  };
-  EXPECT_EQ(working_set_blocks(128), 20u);
-  EXPECT_EQ(working_set_blocks(6 * 64), 40u);
+    OutputGrid grid = testing_stages::TestGrid();
+    grid.width = 6 * 64;
+    grid.height = 5 * 64;
+    return engine.Run(p, grid, [](const core::Raster<float>&) { return core::Status::Ok(); });
+  }
+};
+
+// The block cache's cap is the largest union of blocks that three consecutive rows of one band
+// read. On the shifted copy three rows of a 2-tile band touch 5 block rows x 4 block columns =
+// 20 blocks, and three rows of the whole 6-tile width 5 x 8 = 40. Taking the last row of a band
+// with the first two of the next would give 3 x 4 + 4 x 4 = 28 blocks of which the first 12 are
+// dead: the cap must not count them. (On the 13.5 km2 benchmark scene the largest union lies
+// within a band, so its cap did not change: bench/RESULTS.md, stop 29.)
+TEST(Memory, CacheCapCountsThreeRowsOfOneBand) {
+  ShiftedCopy scene;
+  for (const auto& [band_width, blocks] : {std::pair<int64_t, size_t>{128, 20}, {6 * 64, 40}}) {
+    core::Result<RunReport> r = scene.Run(band_width, 2);
+    ASSERT_TRUE(r.ok()) << r.message();
+    EXPECT_EQ(r->memory.working_set / ShiftedCopy::kBlockBytes, blocks) << band_width;
+  }
+}
+
+// A block that no tile within the next three rows of its band reads leaves the cache when its
+// last read is done, instead of waiting for the LRU end: the cache then holds the live blocks,
+// not its cap, and a run ends with it empty (every block loaded was dropped, none evicted). On
+// the shifted copy in 2-tile bands, with one thread (3 tiles in flight) the cache peaks at 15
+// blocks, under the 20-block cap it filled before; with two threads (5 tiles in flight over a
+// 2-tile band, 2.5 rows) the live blocks reach the cap.
+TEST(Memory, CacheDropsTheBlocksNoTileToComeReads) {
+  ShiftedCopy scene;
+  for (const int threads : {1, 2}) {
+    SCOPED_TRACE(threads);
+    core::Result<RunReport> r = scene.Run(128, threads);
+    ASSERT_TRUE(r.ok()) << r.message();
+    EXPECT_EQ(r->memory.block_cache, 20 * ShiftedCopy::kBlockBytes);
+    EXPECT_EQ(r->cache.bytes, 0u);
+    EXPECT_EQ(r->cache.discards, r->cache.misses);
+    EXPECT_EQ(r->cache.evictions, 0u);
+    if (threads == 1) EXPECT_LE(r->cache.peak_bytes, 15 * ShiftedCopy::kBlockBytes);
+  }
 }
 
 // The bug this guards against: a whole-raster scan (ortho's DEM min/max) before the run filled
