@@ -124,6 +124,40 @@ TEST(BlockCache, PinnedBlocksAreNeverEvicted) {
   }
 }
 
+TEST(BlockCache, DiscardDropsAnUnpinnedBlockOnly) {
+  BlockCache cache(4 * kBlockBytes);
+  const BlockKey a{0, 1, 1}, b{0, 2, 1}, c{0, 3, 1};
+  cache.Get(a, BlockWindow(a.bx, a.by), Fill(a));
+  BlockCache::Handle held = cache.Get(b, BlockWindow(b.bx, b.by), Fill(b));
+  // Filling past the budget compresses the least recently used unpinned block, a.
+  for (int64_t i = 10; i < 14; ++i) {
+    const BlockKey k{0, i, 0};
+    cache.Get(k, BlockWindow(k.bx, k.by), Fill(k));
+  }
+  ASSERT_TRUE(BlockCacheTestPeer::Compressed(cache, a));
+  const CacheStats before = cache.stats();
+  EXPECT_TRUE(cache.Discard(a));   // in the LZ4 tier
+  EXPECT_FALSE(cache.Discard(a));  // gone already
+  EXPECT_FALSE(cache.Discard(b));  // pinned by `held`
+  EXPECT_FALSE(cache.Discard(c));  // never cached
+  CacheStats s = cache.stats();
+  EXPECT_EQ(s.discards, 1u);
+  EXPECT_EQ(s.blocks, before.blocks - 1);
+  EXPECT_LT(s.bytes, before.bytes);
+  EXPECT_EQ(s.evictions, before.evictions);
+  EXPECT_TRUE(Correct(b, held.raster()));
+  held.Release();
+  EXPECT_TRUE(cache.Discard(b));  // hot and no longer pinned
+  // A discarded block read again is loaded again, with its own pixels.
+  std::atomic<int> loads{0};
+  BlockCache::Handle again = cache.Get(a, BlockWindow(a.bx, a.by), Fill(a, &loads));
+  EXPECT_EQ(loads.load(), 1);
+  EXPECT_TRUE(Correct(a, again.raster()));
+  s = cache.stats();
+  EXPECT_EQ(s.discards, 2u);
+  EXPECT_LE(s.peak_bytes, 4 * kBlockBytes);
+}
+
 TEST(BlockCache, AllPinnedAndNoRoomIsAClearError) {
   BlockCache cache(2 * kBlockBytes, /*compress=*/false);
   const BlockKey a{0, 0, 0}, b{0, 1, 0}, c{0, 2, 0};
@@ -254,7 +288,7 @@ TEST(BlockCache, StressManyThreadsPinEvictWithinATinyBudget) {
   const BlockKey sentinel{7, 0, 0};
   BlockCache::Handle held = cache.Get(sentinel, BlockWindow(0, 0), Fill(sentinel));
   const float* held_data = held.raster().data();
-  std::atomic<int> loads{1}, bad{0}, moved{0};
+  std::atomic<int> loads{1}, bad{0}, moved{0}, discarded{0};
   std::atomic<bool> done{false};
   std::atomic<size_t> max_seen{0};
   std::thread monitor([&] {
@@ -287,6 +321,10 @@ TEST(BlockCache, StressManyThreadsPinEvictWithinATinyBudget) {
         }
         if (h1.raster().data() != p1) ++moved;
         if (!Correct(k1, h1.raster())) ++bad;
+        // Discards beside the pins (the engine drops dead blocks while other tiles read): a
+        // pinned block never goes, an unpinned one may.
+        if (cache.Discard(k1) || cache.Discard(sentinel)) ++bad;
+        if (rng() % 4 == 0 && cache.Discard(key())) ++discarded;
       }
     });
   }
@@ -300,6 +338,8 @@ TEST(BlockCache, StressManyThreadsPinEvictWithinATinyBudget) {
   EXPECT_LE(max_seen.load(), budget);
   EXPECT_EQ(s.misses, static_cast<uint64_t>(loads.load()));
   EXPECT_GT(s.evictions + s.demotions, 100u);  // the budget really was tight
+  EXPECT_EQ(s.discards, static_cast<uint64_t>(discarded.load()));
+  EXPECT_GT(discarded.load(), 0);
   // The block pinned by the main thread all along is untouched and still resident.
   EXPECT_EQ(held.raster().data(), held_data);
   EXPECT_TRUE(Correct(sentinel, held.raster()));
