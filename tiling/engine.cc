@@ -721,18 +721,31 @@ void TileFlow::Write(Msg m) {
                    FormatBytes(rss), FormatBytes(CurrentRssBytes()));
 }
 
+// The node bodies' closures (their captures) are written by the thread that builds the graph
+// and read by the workers that run them, which oneTBB's spawn orders out of TSan's sight (a
+// worker of an earlier run sees no thread-creation edge). A body reads its captures only after
+// acquiring this, which the builder releases once every node exists. Not per run: the address
+// must be reachable without reading the closure.
+const int kGraphBuilt = 0;
+
 void TileFlow::Run(int threads, int tokens) {
   oneapi::tbb::task_arena arena(threads);
   arena.execute([&] {
     flow::graph g;
-    flow::input_node<Msg> source(g, [this](oneapi::tbb::flow_control& fc) { return NextTile(fc); });
+    flow::input_node<Msg> source(g, [this](oneapi::tbb::flow_control& fc) {
+      TsanAcquire(&kGraphBuilt);
+      return NextTile(fc);
+    });
     flow::limiter_node<Msg> limiter(g, static_cast<size_t>(tokens));
     flow::broadcast_node<Msg> fan(g);
     std::vector<std::vector<std::unique_ptr<flow::function_node<Msg, Msg>>>> branch_nodes(nb_);
     for (size_t b = 0; b < nb_; ++b) {
       for (int k = 0; k < pipeline_.branches[b]->steps(); ++k) {
         branch_nodes[b].push_back(std::make_unique<flow::function_node<Msg, Msg>>(
-            g, flow::unlimited, [this, b, k](Msg m) { return BranchStep(b, k, m); }));
+            g, flow::unlimited, [this, b, k](Msg m) {
+              TsanAcquire(&kGraphBuilt);
+              return BranchStep(b, k, m);
+            }));
         if (k > 0)
           flow::make_edge(*branch_nodes[b][static_cast<size_t>(k - 1)], *branch_nodes[b].back());
       }
@@ -740,13 +753,18 @@ void TileFlow::Run(int threads, int tokens) {
     // Waits for all branches of a tile (they finish in any order).
     using Gather = flow::multifunction_node<Msg, std::tuple<Msg>>;
     Gather gather(g, flow::unlimited, [this](const Msg& m, Gather::output_ports_type& ports) {
+      TsanAcquire(&kGraphBuilt);
       const NodeSync sync(m, &run_sync_);
       if (--m->pending == 0) std::get<0>(ports).try_put(m);
     });
-    flow::function_node<Msg, Msg> fuse(g, flow::unlimited, [this](Msg m) { return Fuse(m); });
+    flow::function_node<Msg, Msg> fuse(g, flow::unlimited, [this](Msg m) {
+      TsanAcquire(&kGraphBuilt);
+      return Fuse(m);
+    });
     flow::sequencer_node<Msg> sequencer(g,
                                         [](const Msg& m) { return static_cast<size_t>(m->seq); });
     flow::function_node<Msg, flow::continue_msg> writer(g, flow::serial, [this](Msg m) {
+      TsanAcquire(&kGraphBuilt);
       Write(m);
       return flow::continue_msg();
     });
@@ -760,6 +778,7 @@ void TileFlow::Run(int threads, int tokens) {
     flow::make_edge(fuse, sequencer);
     flow::make_edge(sequencer, writer);
     flow::make_edge(writer, limiter.decrementer());
+    TsanRelease(&kGraphBuilt);
     source.activate();
     g.wait_for_all();
     TsanAcquire(&run_sync_);
