@@ -26,6 +26,12 @@ struct BlockKey {
   bool operator==(const BlockKey&) const = default;
 };
 
+struct BlockKeyHash {
+  size_t operator()(const BlockKey& k) const {
+    return std::hash<int64_t>()((k.bx * 73856093) ^ (k.by * 19349663) ^ (int64_t{k.source} << 48));
+  }
+};
+
 struct CacheStats {
   uint64_t hits = 0;       // found decoded
   uint64_t cold_hits = 0;  // found in the compressed tier (decompressed, no I/O)
@@ -97,12 +103,6 @@ class BlockCache {
   static constexpr size_t kEntryOverhead = 256;
 
  private:
-  struct KeyHash {
-    size_t operator()(const BlockKey& k) const {
-      return std::hash<int64_t>()((k.bx * 73856093) ^ (k.by * 19349663) ^
-                                  (int64_t{k.source} << 48));
-    }
-  };
   enum class State { kLoading, kHot, kCold };
   struct Entry {
     BlockKey key;
@@ -145,7 +145,7 @@ class BlockCache {
   const bool compress_;
   mutable std::mutex mutex_;
   std::condition_variable cv_;
-  std::unordered_map<BlockKey, std::unique_ptr<Entry>, KeyHash> map_;
+  std::unordered_map<BlockKey, std::unique_ptr<Entry>, BlockKeyHash> map_;
   std::list<Entry*> hot_lru_;   // unpinned decoded blocks, least recent first
   std::list<Entry*> cold_lru_;  // compressed blocks, least recent first
   CacheStats stats_;

@@ -428,16 +428,16 @@ class BlockUses {
     const int64_t end = std::min<int64_t>(static_cast<int64_t>(order_.size()), seq + window_ + 1);
     for (; counted_ < end; ++counted_)
       for (size_t list = 0; list < plan_.nr; ++list)
-        ForEachBlock(counted_, list, [&](uint64_t key) { ++count_[key]; });
+        ForEachBlock(counted_, list, [&](const BlockKey& key) { ++count_[key]; });
   }
 
   // Tile `seq` has read its request list `list`: the blocks no counted read needs any more
   // leave `cache`.
   void Read(int64_t seq, size_t list, BlockCache& cache) {
-    std::vector<uint64_t> dead;
+    std::vector<BlockKey> dead;
     {
       const std::lock_guard<std::mutex> lock(mutex_);
-      ForEachBlock(seq, list, [&](uint64_t key) {
+      ForEachBlock(seq, list, [&](const BlockKey& key) {
         const auto it = count_.find(key);
         if (it != count_.end() && --it->second == 0) {
           count_.erase(it);
@@ -445,29 +445,19 @@ class BlockUses {
         }
       });
     }
-    for (const uint64_t key : dead)
-      cache.Discard({static_cast<int>(key >> 48), static_cast<int64_t>(key & kMask),
-                     static_cast<int64_t>((key >> 24) & kMask)});
+    for (const BlockKey& key : dead) cache.Discard(key);
   }
 
  private:
-  static constexpr uint64_t kMask = (uint64_t{1} << 24) - 1;
-
   // The blocks RasterSource::Read takes for list `list` of the tile at order position `seq`
-  // (a block twice when two requests read it), as source << 48 | by << 24 | bx.
+  // (a block twice when two requests read it).
   template <typename F>
   void ForEachBlock(int64_t seq, size_t list, F&& f) const {
     const int64_t id = order_[static_cast<size_t>(seq)];
     for (const SourceRequest& r : plan_.requests[static_cast<size_t>(id) * plan_.nr + list]) {
-      const RasterSource& src = *sources_[static_cast<size_t>(r.source)];
-      const core::Window w = r.window(drop_halo_).Intersect(src.extent());
-      if (w.empty()) continue;
-      const int64_t bs = src.block_size();
-      for (int64_t by = w.y0 / bs; by <= (w.y1() - 1) / bs; ++by)
-        for (int64_t bx = w.x0 / bs; bx <= (w.x1() - 1) / bs; ++bx)
-          if (static_cast<uint64_t>(bx) <= kMask && static_cast<uint64_t>(by) <= kMask)
-            f(static_cast<uint64_t>(r.source) << 48 | static_cast<uint64_t>(by) << 24 |
-              static_cast<uint64_t>(bx));
+      const core::Window b = sources_[static_cast<size_t>(r.source)]->Blocks(r.window(drop_halo_));
+      for (int64_t by = b.y0; by < b.y1(); ++by)
+        for (int64_t bx = b.x0; bx < b.x1(); ++bx) f(BlockKey{r.source, bx, by});
     }
   }
 
@@ -477,7 +467,7 @@ class BlockUses {
   const bool drop_halo_;
   const int64_t window_;
   std::mutex mutex_;
-  std::unordered_map<uint64_t, int32_t> count_;
+  std::unordered_map<BlockKey, int32_t, BlockKeyHash> count_;
   int64_t counted_ = 0;  // order positions [0, counted_) are in count_
 };
 

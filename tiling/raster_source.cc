@@ -53,15 +53,21 @@ void RasterSource::LoadBlock(core::Raster<float>& block) const {
   block.values() = std::move(r.values());
 }
 
+core::Window RasterSource::Blocks(const core::Window& window) const {
+  const core::Window inside = window.Intersect(extent());
+  if (inside.empty()) return {};
+  const int64_t bx0 = inside.x0 / block_size_, by0 = inside.y0 / block_size_;
+  return {bx0, by0, (inside.x1() - 1) / block_size_ - bx0 + 1,
+          (inside.y1() - 1) / block_size_ - by0 + 1};
+}
+
 core::Raster<float> RasterSource::Read(const core::Window& window, BlockCache& cache,
                                        int source_id) const {
   core::Raster<float> out(window, std::numeric_limits<float>::quiet_NaN());
   const core::Window inside = window.Intersect(extent());
-  if (inside.empty()) return out;
-  const int64_t bx0 = inside.x0 / block_size_, bx1 = (inside.x1() - 1) / block_size_;
-  const int64_t by0 = inside.y0 / block_size_, by1 = (inside.y1() - 1) / block_size_;
-  for (int64_t by = by0; by <= by1; ++by) {
-    for (int64_t bx = bx0; bx <= bx1; ++bx) {
+  const core::Window blocks = Blocks(window);
+  for (int64_t by = blocks.y0; by < blocks.y1(); ++by) {
+    for (int64_t bx = blocks.x0; bx < blocks.x1(); ++bx) {
       const core::Window bw =
           core::Window{bx * block_size_, by * block_size_, block_size_, block_size_}.Intersect(
               extent());

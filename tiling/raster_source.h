@@ -24,6 +24,9 @@ class RasterSource {
   core::Window extent() const { return {0, 0, width_, height_}; }
   const core::Dataset& dataset() const { return dataset_; }
   int64_t block_size() const { return block_size_; }
+  // The blocks Read takes for `window`: their columns and rows in this source's block grid
+  // (x0, y0 = the first block's, width x height blocks); empty when the window misses the raster.
+  core::Window Blocks(const core::Window& window) const;
 
   // `window` of this source (id `source_id` in `cache`), assembled from cached blocks. A block is
   // pinned only while it is copied, so a caller never holds more than one pin at a time.
