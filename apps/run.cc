@@ -79,8 +79,13 @@ void DeclareRunKeys(core::ConfigSchema& s, RunConfig& c) {
         "(0: pairs.count, or pairs.ranked_candidates with the learned ranking)",
         AtLeastCount(0));
   s.Add("registration.pairs", &o.registration_pairs,
-        "the best pairs whose sample DSMs are fused for the registration to the LiDAR sample",
+        "the best pairs whose sample DSMs are fused for the registration to the LiDAR sample "
+        "(or to the reference DSM)",
         AtLeastCount(1));
+  s.Add("registration.window_m", &o.registration_window_m,
+        "reference DSM: the DSM registration's window, the centred square of this side of the "
+        "reference's overlap with the AOI, metres",
+        AtLeast(50));
   s.Add("fusion.method", &c.fusion, "adaptive (the seed's eqs. 2-3) or median",
         {"adaptive", "median"});
   s.Add("fusion.radius", &o.adaptive.radius, "adaptive window half side, cells");
@@ -111,8 +116,13 @@ void DeclareRunKeys(core::ConfigSchema& s, RunConfig& c) {
         AtLeast(0));
   s.Add("fusion.step_guard_radius", &o.step_guard_radius, "see fusion.step_guard_m, cells",
         AtLeastCount(1));
+  s.Add("fusion.guide_sigma", &o.guide_sigma,
+        "adaptive: the guide smoothed by a Gaussian of this sigma before eq. 2, cells (0: off)",
+        AtLeast(0));
   s.Add("lidar_sample", &o.lidar_sample, "small LiDAR DSM: learned ranking and registration");
-  s.Add("reference_dsm", &o.reference_dsm, "reference DSM the tie points are registered to");
+  s.Add("reference_dsm", &o.reference_dsm,
+        "reference DSM the DSMs are registered to over registration.window_m (a coarse one: the "
+        "tie points)");
   s.Add("truth", &o.truth, "truth DSM: the accuracy goes into report.json and the last line");
   s.Add("heights.range", &c.height_range, "HMIN HMAX metres (empty: from the tie points)", 2);
   s.Add("heights.percentile", &o.height_percentile,

@@ -27,8 +27,10 @@ pairs:
   # at least this many of the heuristic's best candidates are tied by the orientation (0: pairs.count, or pairs.ranked_candidates with the learned ranking)
   oriented_candidates: 0
 registration:
-  # the best pairs whose sample DSMs are fused for the registration to the LiDAR sample
+  # the best pairs whose sample DSMs are fused for the registration to the LiDAR sample (or to the reference DSM)
   pairs: 5
+  # reference DSM: the DSM registration's window, the centred square of this side of the reference's overlap with the AOI, metres
+  window_m: 400
 fusion:
   # adaptive (the seed's eqs. 2-3) or median
   method: "adaptive"
@@ -58,9 +60,11 @@ fusion:
   step_guard_m: 5
   # see fusion.step_guard_m, cells
   step_guard_radius: 2
+  # adaptive: the guide smoothed by a Gaussian of this sigma before eq. 2, cells (0: off)
+  guide_sigma: 3
 # small LiDAR DSM: learned ranking and registration
 lidar_sample: ""
-# reference DSM the tie points are registered to
+# reference DSM the DSMs are registered to over registration.window_m (a coarse one: the tie points)
 reference_dsm: ""
 # truth DSM: the accuracy goes into report.json and the last line
 truth: ""

@@ -466,9 +466,9 @@ core::Result<ExperimentResult> RunExperiment(const ExperimentOptions& options,
   if (core::Status s = detail::CreateFolder(st.work.string(), o.out_dir); !s.ok()) return s;
 
   t0 = std::chrono::steady_clock::now();
-  st.relative_dir =
-      (o.lidar_sample.empty() ? st.dir / x.selections.front() / "rpc" : st.work / "relative")
-          .string();
+  st.relative_dir = (detail::DenseRegistration(o, st.plan) ? st.work / "relative"
+                                                           : st.dir / x.selections.front() / "rpc")
+                        .string();
   st.oriented = detail::OrientAndHeights(o, st.relative_dir, st.plan);
   res.phase_seconds["orientation"] = Since(t0);
 

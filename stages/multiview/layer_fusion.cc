@@ -51,6 +51,38 @@ void WindowMinMax(const core::Raster<float>& z, int r, std::vector<float>& lo,
     }
 }
 
+// NaN-aware Gaussian of `sigma` cells (radius r) over g, separably: each output cell is the
+// weighted mean of the finite cells around it; a NaN cell stays NaN.
+void SmoothGuide(core::Raster<float>& g, double sigma, int r) {
+  std::vector<double> k(static_cast<size_t>(2 * r + 1));
+  for (int d = -r; d <= r; ++d)
+    k[static_cast<size_t>(d + r)] = std::exp(-0.5 * d * d / (sigma * sigma));
+  const int64_t w = g.window().width, h = g.window().height;
+  std::vector<float> tmp(g.size());
+  auto pass = [&](const float* src, float* dst, int64_t step_x, int64_t step_y) {
+    for (int64_t y = 0; y < h; ++y)
+      for (int64_t x = 0; x < w; ++x) {
+        const size_t i = static_cast<size_t>(y * w + x);
+        if (std::isnan(src[i])) {
+          dst[i] = kNanF;
+          continue;
+        }
+        double s = 0, ws = 0;
+        for (int d = -r; d <= r; ++d) {
+          const int64_t xx = x + d * step_x, yy = y + d * step_y;
+          if (xx < 0 || yy < 0 || xx >= w || yy >= h) continue;
+          const float v = src[static_cast<size_t>(yy * w + xx)];
+          if (std::isnan(v)) continue;
+          s += k[static_cast<size_t>(d + r)] * v;
+          ws += k[static_cast<size_t>(d + r)];
+        }
+        dst[i] = static_cast<float>(s / ws);
+      }
+  };
+  pass(g.data(), tmp.data(), 1, 0);
+  pass(tmp.data(), g.data(), 0, 1);
+}
+
 }  // namespace
 
 LayerFusionStage::LayerFusionStage(fusion::FusionMethod method,
@@ -108,6 +140,7 @@ void LayerFusionStage::Guide(const core::Raster<float>& first, const core::Raste
       dst[i] = static_cast<float>((v - guide_.stretch_lo) * guide_.stretch_gain);
     }
   }
+  if (guide_.smooth_sigma > 0) SmoothGuide(guide, guide_.smooth_sigma, guide_.smooth_radius());
 }
 
 void LayerFusionStage::Fuse(std::span<const core::Raster<float>> branches,

@@ -8,6 +8,7 @@
 #pragma once
 
 #include <algorithm>
+#include <cmath>
 #include <memory>
 #include <mutex>
 #include <string>
@@ -29,6 +30,12 @@ struct GuideView {
   double stretch_lo = 0;  // intensity' = (value - stretch_lo) * stretch_gain, about 0..255
   double stretch_gain = 1;
   std::string name;
+  // The guide is smoothed by a Gaussian of this sigma (cells; 0 = off) before eq. 2, so that
+  // the image's texture and noise within one surface do not split the adaptive window.
+  double smooth_sigma = 0;
+  int smooth_radius() const {
+    return smooth_sigma > 0 ? static_cast<int>(std::ceil(2 * smooth_sigma)) : 0;
+  }
 };
 
 // The node's rules on the per-cell median surface of the layers, around the fusion proper.
@@ -76,8 +83,9 @@ class LayerFusionStage : public tiling::FusionStage {
     const int64_t guard = method_ == fusion::FusionMethod::kAdaptive && rules_.step_guard_m > 0
                               ? rules_.step_guard_radius
                               : 0;
+    const int64_t window = radius() > 0 ? radius() + guide_.smooth_radius() : 0;
     return rules_.fill_radius + (rules_.raised_step_m > 0 ? rules_.raised_radius : 0) +
-           std::max(radius(), guard);
+           std::max(window, guard);
   }
   // The fused heights over fused's window (the output window grown by the fill radius).
   void Fuse(std::span<const core::Raster<float>> branches, const core::Raster<float>& first,

@@ -38,6 +38,8 @@ namespace fs = std::filesystem;
 namespace {
 
 constexpr float kNanF = std::numeric_limits<float>::quiet_NaN();
+// Reference cells per side under the registration window a DSM registration needs.
+constexpr int64_t kMinReferenceCells = 64;
 
 double Since(std::chrono::steady_clock::time_point t0) {
   return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
@@ -266,38 +268,75 @@ std::string PairName(const RunPlan& p, const pairs::PairCandidate& c) {
   return p.stems[static_cast<size_t>(c.view1)] + "_" + p.stems[static_cast<size_t>(c.view2)];
 }
 
-// The sample's extent in the grid's CRS, inside the AOI; fails when it misses the AOI.
-core::Result<std::array<double, 4>> SampleExtent(const std::string& sample, const RunPlan& p) {
-  core::Result<evaluation::DemGrid> s = evaluation::LoadDem(sample);
-  if (!s.ok()) return core::Status::Failure("--lidar-sample " + sample + ": " + s.message());
-  if (s->wkt.empty())
-    return core::Status::Failure("--lidar-sample " + sample +
+// The extent of the DSM `path` within the AOI, on whole cells of the run's grid. `option` and
+// `remedy` name the option and what to give in the messages.
+core::Result<std::array<double, 4>> OverlapExtent(const std::string& path,
+                                                  const std::string& option,
+                                                  const std::string& remedy, const RunPlan& p) {
+  // The header only: a reference DSM may be a whole scene.
+  core::Result<core::Dataset> s = core::Dataset::Open(path);
+  if (!s.ok()) return core::Status::Failure(option + " " + path + ": " + s.message());
+  if (!s->has_geotransform())
+    return core::Status::Failure(option + " " + path +
+                                 ": the raster has no geotransform (a DEM must be georeferenced)");
+  if (s->projection_wkt().empty())
+    return core::Status::Failure(option + " " + path +
                                  ": the raster has no CRS; give it one (gdal_edit.py -a_srs)");
+  const core::GeoTransform t = s->geotransform();
   std::vector<double> x, y;
   for (int k = 0; k < 4; ++k) {
     double gx, gy;
-    s->transform.PixelToGeo(k % 2 ? static_cast<double>(s->width()) : 0.0,
-                            k / 2 ? static_cast<double>(s->height()) : 0.0, gx, gy);
+    t.PixelToGeo(k % 2 ? static_cast<double>(s->width()) : 0.0,
+                 k / 2 ? static_cast<double>(s->height()) : 0.0, gx, gy);
     x.push_back(gx);
     y.push_back(gy);
   }
-  tiling::CrsTransform(s->wkt, p.grid.wkt).Transform(4, x.data(), y.data());
+  tiling::CrsTransform(s->projection_wkt(), p.grid.wkt).Transform(4, x.data(), y.data());
   std::array<double, 4> b = {
       *std::min_element(x.begin(), x.end()), *std::min_element(y.begin(), y.end()),
       *std::max_element(x.begin(), x.end()), *std::max_element(y.begin(), y.end())};
   const std::array<double, 4> in = {std::max(b[0], p.aoi[0]), std::max(b[1], p.aoi[1]),
                                     std::min(b[2], p.aoi[2]), std::min(b[3], p.aoi[3])};
   if (!(in[2] - in[0] >= 10 * p.resolution) || !(in[3] - in[1] >= 10 * p.resolution))
-    return core::Status::Failure(fmt::format(
-        "--lidar-sample {}: its extent x [{:.1f}, {:.1f}] y [{:.1f}, {:.1f}] m lies outside the "
-        "AOI x [{:.1f}, {:.1f}] y [{:.1f}, {:.1f}] m (EPSG:{}); give a sample inside the area",
-        sample, b[0], b[2], b[1], b[3], p.aoi[0], p.aoi[2], p.aoi[1], p.aoi[3], p.epsg));
+    return core::Status::Failure(
+        fmt::format("{} {}: its extent x [{:.1f}, {:.1f}] y [{:.1f}, {:.1f}] m lies outside the "
+                    "AOI x [{:.1f}, {:.1f}] y [{:.1f}, {:.1f}] m (EPSG:{}); {}",
+                    option, path, b[0], b[2], b[1], b[3], p.aoi[0], p.aoi[2], p.aoi[1], p.aoi[3],
+                    p.epsg, remedy));
   // Whole cells of the run's grid, so that the sample DSMs line up with it.
   const double r = p.resolution;
   return std::array<double, 4>{p.aoi[0] + std::ceil((in[0] - p.aoi[0]) / r) * r,
                                p.aoi[1] + std::ceil((in[1] - p.aoi[1]) / r) * r,
                                p.aoi[0] + std::floor((in[2] - p.aoi[0]) / r) * r,
                                p.aoi[1] + std::floor((in[3] - p.aoi[1]) / r) * r};
+}
+
+// The sample's extent in the grid's CRS, inside the AOI; fails when it misses the AOI.
+core::Result<std::array<double, 4>> SampleExtent(const std::string& sample, const RunPlan& p) {
+  return OverlapExtent(sample, "--lidar-sample", "give a sample inside the area", p);
+}
+
+// The reference DSM's registration window: its overlap with the AOI, cut to the centred square
+// of `side` metres (whole cells) where it is larger.
+core::Result<std::array<double, 4>> ReferenceWindow(const std::string& reference, double side,
+                                                    const RunPlan& p) {
+  core::Result<std::array<double, 4>> e =
+      OverlapExtent(reference, "--reference-dsm", "give a reference DSM over the area", p);
+  if (!e.ok()) return e;
+  const double r = p.resolution, n = std::floor(side / r);
+  std::array<double, 4> w = *e;
+  for (int axis = 0; axis < 2; ++axis) {
+    double& lo = w[static_cast<size_t>(axis)];
+    double& hi = w[static_cast<size_t>(axis) + 2];
+    const double origin = p.aoi[static_cast<size_t>(axis)];
+    if (std::round((hi - lo) / r) <= n) continue;
+    const double cells = std::round((hi - lo) / r), start = std::floor((cells - n) / 2);
+    lo += start * r;
+    hi = lo + n * r;
+    lo = origin + std::round((lo - origin) / r) * r;
+    hi = origin + std::round((hi - origin) / r) * r;
+  }
+  return w;
 }
 
 // The engine options of the planning passes' own runs (sample DSMs and their fusion, pair DSMs):
@@ -357,6 +396,35 @@ SampleScore ScoreOne(const RunOptions& o, const RunPlan& p, const pairs::PairCan
   return s;
 }
 
+// Sample DSMs made side by side, one per thread, each with its share of the memory budget
+// (`share`); one whose share is too small runs again alone with the whole budget (`whole`).
+struct SideBySide {
+  int at_once = 1;
+  tiling::EngineOptions share, whole;
+};
+
+SideBySide SideBySideOptions(const tiling::EngineOptions& eo, size_t runs) {
+  SideBySide s;
+  s.whole = s.share = SubRun(eo);
+  const int threads = eo.threads > 0 ? eo.threads : tbb::info::default_concurrency();
+  s.at_once = std::clamp(threads, 1, std::max<int>(1, static_cast<int>(runs)));
+  if (s.at_once > 1) {
+    s.share.threads = 1;
+    s.share.memory_budget = s.whole.memory_budget / static_cast<size_t>(s.at_once);
+  }
+  return s;
+}
+
+std::vector<std::string> SampleDsmPaths(const RunPlan& p, const std::vector<int>& pairs,
+                                        const std::string& work_dir) {
+  std::vector<std::string> outs;
+  for (const int k : pairs)
+    outs.push_back((fs::path(work_dir) /
+                    ("sample_" + PairName(p, p.candidates[static_cast<size_t>(k)]) + ".tif"))
+                       .string());
+  return outs;
+}
+
 // The learned ranking (and the sample DSMs the registration fuses): each pair of `scored` made
 // over the sample's extent with the relative orientation, aligned to the sample by least squares
 // and scored by its RMSE. Returns the sample DSM path per candidate index.
@@ -373,27 +441,16 @@ core::Result<std::map<int, std::string>> ScoreOnSample(const RunOptions& o, RunP
                                                        const tiling::EngineOptions& eo) {
   core::Result<evaluation::DemGrid> sample = evaluation::LoadDem(o.lidar_sample);
   if (!sample.ok()) return sample.status();
-  const tiling::EngineOptions quiet = SubRun(eo);
-  const int threads = eo.threads > 0 ? eo.threads : tbb::info::default_concurrency();
-  const int at_once = std::clamp(threads, 1, std::max<int>(1, static_cast<int>(scored.size())));
-  tiling::EngineOptions share = quiet;
-  if (at_once > 1) {
-    share.threads = 1;
-    share.memory_budget = quiet.memory_budget / static_cast<size_t>(at_once);
-  }
-  std::vector<std::string> outs;
-  for (const int k : scored)
-    outs.push_back((fs::path(work_dir) /
-                    ("sample_" + PairName(p, p.candidates[static_cast<size_t>(k)]) + ".tif"))
-                       .string());
+  const std::vector<std::string> outs = SampleDsmPaths(p, scored, work_dir);
   std::vector<SampleScore> scores(scored.size());
+  const SideBySide side = SideBySideOptions(eo, scored.size());
   tiling::Progress progress("run sample scoring", static_cast<int64_t>(scored.size()),
                             isatty(2) != 0, eo.progress, "pairs");
-  tbb::task_arena arena(at_once);
+  tbb::task_arena arena(side.at_once);
   arena.execute([&] {
     tiling::ParallelFor(scored.size(), [&](size_t i) {
       scores[i] = ScoreOne(o, p, p.candidates[static_cast<size_t>(scored[i])], *sample,
-                           relative_dir, outs[i], share);
+                           relative_dir, outs[i], side.share);
       progress.Tick();
     });
   });
@@ -401,8 +458,8 @@ core::Result<std::map<int, std::string>> ScoreOnSample(const RunOptions& o, RunP
   std::map<int, std::string> paths;
   for (size_t i = 0; i < scored.size(); ++i) {
     pairs::PairCandidate& c = p.candidates[static_cast<size_t>(scored[i])];
-    if (!scores[i].rmse_m && scores[i].error.ok() && at_once > 1)
-      scores[i] = ScoreOne(o, p, c, *sample, relative_dir, outs[i], quiet);
+    if (!scores[i].rmse_m && scores[i].error.ok() && side.at_once > 1)
+      scores[i] = ScoreOne(o, p, c, *sample, relative_dir, outs[i], side.whole);
     if (!scores[i].error.ok()) return scores[i].error;
     if (!scores[i].rmse_m) {
       c.reason = scores[i].reason;
@@ -446,10 +503,33 @@ Oriented OrientUsedViews(const RunOptions& o, const RunPlan& p, const std::strin
     // A pair that only ties a view to the block.
     if (!candidates.count(std::minmax(a, b))) oo.tie_only_pairs.insert(oo.pairs.back());
   }
-  oo.reference_dsm = o.reference_dsm;
+  // A reference DSM the DSMs are registered to later (DenseRegistration) is not the tie points'.
+  oo.reference_dsm = DenseRegistration(o, p) ? "" : o.reference_dsm;
   r.result = orientation::Orient(r.images, oo);
   orientation::WriteOrientation(r.result, oo, dir);
   return r;
+}
+
+// The registration to `reference`: the sample DSMs `inputs` fused (per-cell median) and
+// registered by the evaluation's least-squares 3D shift, composed after the relative orientation
+// of `relative_dir` and written to `rpc_dir`.
+core::Status RegisterFused(const RunOptions& o, const std::vector<std::string>& inputs,
+                           const std::string& reference, const std::vector<std::string>& images,
+                           const std::string& relative_dir, const std::string& work,
+                           const std::string& rpc_dir, const tiling::EngineOptions& eo) {
+  fusion::FusionOptions fo;
+  fo.inputs = inputs;
+  fo.out = (fs::path(work) / "sample_fused.tif").string();
+  if (core::Result<fusion::FusionRun> f = fusion::RunFusion(fo, SubRun(eo)); !f.ok())
+    return f.status();
+  orientation::OrientOptions ro = o.orient;
+  ro.orientation_dir = relative_dir;
+  ro.reference_dsm = reference;
+  ro.dsm = fo.out;
+  ro.pairs.clear();
+  const orientation::OrientResult registered = orientation::Orient(images, ro);
+  orientation::WriteOrientation(registered, ro, rpc_dir);
+  return core::Status::Ok();
 }
 
 // The selection by the sample (learned, or the heuristic's K) and the registration to it: the
@@ -471,26 +551,75 @@ core::Status SelectAndRegister(const RunOptions& o, bool learned,
   }
   // The registration surface: the best `registration_pairs` of the ranking with a sample DSM (not
   // the K fused: the corrected RPCs, and so every pair DSM, do not depend on K).
-  fusion::FusionOptions fo;
+  std::vector<std::string> inputs;
   for (size_t r = 0;
-       r < p.candidates.size() && fo.inputs.size() < static_cast<size_t>(o.registration_pairs); ++r)
+       r < p.candidates.size() && inputs.size() < static_cast<size_t>(o.registration_pairs); ++r)
     for (size_t k = 0; k < p.candidates.size(); ++k)
       if (p.candidates[k].rank == static_cast<int>(r) && sample_dsms->count(static_cast<int>(k)))
-        fo.inputs.push_back(sample_dsms->at(static_cast<int>(k)));
-  if (fo.inputs.empty())
+        inputs.push_back(sample_dsms->at(static_cast<int>(k)));
+  if (inputs.empty())
     return core::Status::Failure("--lidar-sample " + o.lidar_sample +
                                  ": no selected pair has a DSM over the sample");
-  fo.out = (fs::path(work) / "sample_fused.tif").string();
-  if (core::Result<fusion::FusionRun> f = fusion::RunFusion(fo, SubRun(eo)); !f.ok())
-    return f.status();
-  orientation::OrientOptions ro = o.orient;
-  ro.orientation_dir = relative_dir;
-  ro.reference_dsm = o.lidar_sample;
-  ro.dsm = fo.out;
-  ro.pairs.clear();
-  const orientation::OrientResult registered = orientation::Orient(images, ro);
-  orientation::WriteOrientation(registered, ro, rpc_dir);
-  return core::Status::Ok();
+  return RegisterFused(o, inputs, o.lidar_sample, images, relative_dir, work, rpc_dir, eo);
+}
+
+// The reference DSM's cells under the registration window p.sample_extent (a reference DSM may
+// be a whole scene).
+core::Result<evaluation::DemGrid> ReferenceUnderWindow(const std::string& reference,
+                                                       const RunPlan& p) {
+  const std::array<double, 4>& w = *p.sample_extent;
+  evaluation::DemGrid over;
+  over.z = core::Raster<float>(static_cast<int64_t>(std::round((w[2] - w[0]) / p.resolution)),
+                               static_cast<int64_t>(std::round((w[3] - w[1]) / p.resolution)));
+  over.transform = core::GeoTransform{w[0], p.resolution, 0, w[3], 0, -p.resolution};
+  over.wkt = p.grid.wkt;
+  core::Result<evaluation::DemGrid> r = evaluation::LoadDemOver(reference, &over, 0);
+  if (!r.ok()) return core::Status::Failure("--reference-dsm " + r.message());
+  return r;
+}
+
+// The registration to --reference-dsm over its window (DenseRegistration): the best
+// registration_pairs prepared pairs (the heuristic's, whatever K) made over p.sample_extent with
+// the relative orientation, side by side as the sample DSMs are, then RegisterFused to the
+// reference's cells under the window (written to `work`).
+core::Status RegisterToReferenceWindow(const RunOptions& o, const std::vector<std::string>& images,
+                                       const std::string& relative_dir, const std::string& work,
+                                       const std::string& rpc_dir, const tiling::EngineOptions& eo,
+                                       const RunPlan& p) {
+  std::vector<int> pairs = UsedCandidates(p.candidates);
+  if (pairs.size() > static_cast<size_t>(o.registration_pairs))
+    pairs.resize(static_cast<size_t>(o.registration_pairs));
+  const std::vector<std::string> outs = SampleDsmPaths(p, pairs, work);
+  std::vector<core::Result<dsm::DsmRun>> runs(pairs.size(), core::Status::Failure(""));
+  const SideBySide side = SideBySideOptions(eo, pairs.size());
+  auto make = [&](size_t i, const tiling::EngineOptions& e) {
+    runs[i] = dsm::RunDsm(PairOptions(o, p, p.candidates[static_cast<size_t>(pairs[i])],
+                                      relative_dir, *p.sample_extent, outs[i], false),
+                          e);
+  };
+  tbb::task_arena arena(side.at_once);
+  arena.execute([&] { tiling::ParallelFor(pairs.size(), [&](size_t i) { make(i, side.share); }); });
+  std::vector<std::string> inputs;
+  for (size_t i = 0; i < pairs.size(); ++i) {
+    if (!runs[i].ok() && side.at_once > 1) make(i, side.whole);
+    if (runs[i].ok())
+      inputs.push_back(outs[i]);
+    else
+      core::LogWarn("run", "pair {}: no DSM over the registration window: {}",
+                    PairName(p, p.candidates[static_cast<size_t>(pairs[i])]), runs[i].message());
+  }
+  if (inputs.empty())
+    return core::Status::Failure("--reference-dsm " + o.reference_dsm +
+                                 ": no selected pair has a DSM over the registration window");
+  core::Result<evaluation::DemGrid> ref = ReferenceUnderWindow(o.reference_dsm, p);
+  if (!ref.ok()) return ref.status();
+  core::GeoTiffOptions go;
+  go.wkt = ref->wkt;
+  go.transform = ref->transform;
+  go.nodata = std::numeric_limits<double>::quiet_NaN();
+  const std::string cut = (fs::path(work) / "reference_window.tif").string();
+  if (core::Status s = core::WriteGeoTiff(cut, ref->z, go); !s.ok()) return s;
+  return RegisterFused(o, inputs, cut, images, relative_dir, work, rpc_dir, eo);
 }
 
 int MostNadirUsedView(const RunPlan& p, const std::vector<int>& used) {
@@ -660,8 +789,14 @@ GuideView GuideFor(const RunPlan& p, const std::vector<int>& used, const PairBra
   throw std::logic_error("GuideFor: the guide view is in none of the pairs");  // v is in one
 }
 
+GuideView WithSmoothing(GuideView g, double sigma) {
+  g.smooth_sigma = sigma;
+  return g;
+}
+
 FusionTail::FusionTail(const RunOptions& o, const RunPlan& p, GuideView guide)
-    : fusion(o.fusion, o.adaptive, p.grid, std::move(guide), p.h_min, p.h_max,
+    : fusion(o.fusion, o.adaptive, p.grid, WithSmoothing(std::move(guide), o.guide_sigma), p.h_min,
+             p.h_max,
              SurfaceRules{o.fill_radius, o.fill_max_step_m, o.raised_step_m, o.raised_radius,
                           o.raised_min_count, o.step_guard_m, o.step_guard_radius}) {}
 
@@ -689,6 +824,10 @@ bool LearnedRanking(const RunOptions& o) {
   return o.ranking == "learned" || (o.ranking.empty() && !o.lidar_sample.empty());
 }
 
+bool DenseRegistration(const RunOptions& o, const RunPlan& p) {
+  return !o.lidar_sample.empty() || (!o.reference_dsm.empty() && p.sample_extent.has_value());
+}
+
 int PreparedCandidates(const RunOptions& o, bool learned) {
   return std::max(learned ? o.ranked_candidates : o.selection.pairs, o.oriented_candidates);
 }
@@ -704,6 +843,24 @@ core::Result<RunPlan> PlanRun(const RunOptions& o, bool learned) {
     core::Result<std::array<double, 4>> e = SampleExtent(o.lidar_sample, p);
     if (!e.ok()) return e.status();
     p.sample_extent = *e;
+  } else if (!o.reference_dsm.empty()) {
+    core::Result<std::array<double, 4>> w =
+        ReferenceWindow(o.reference_dsm, o.registration_window_m, p);
+    if (!w.ok()) return w.status();
+    p.sample_extent = *w;
+    // A coarse reference (fewer than kMinReferenceCells per side under the window) keeps the tie
+    // points' registration alone.
+    core::Result<evaluation::DemGrid> ref = ReferenceUnderWindow(o.reference_dsm, p);
+    if (!ref.ok()) return ref.status();
+    if (ref->width() < kMinReferenceCells || ref->height() < kMinReferenceCells) {
+      core::LogInfo("run",
+                    "--reference-dsm {}: {} x {} cells under the {:.0f} x {:.0f} m registration "
+                    "window, too coarse for a DSM registration (>= {} per side): the tie points' "
+                    "registration stands",
+                    o.reference_dsm, ref->width(), ref->height(), (*w)[2] - (*w)[0],
+                    (*w)[3] - (*w)[1], kMinReferenceCells);
+      p.sample_extent.reset();
+    }
   }
   core::Result<std::vector<std::pair<int, int>>> tied =
       pairs::OrientationPairs(p.candidates, static_cast<int>(o.images.size()), sel);
@@ -740,8 +897,15 @@ core::Status SelectPairs(const RunOptions& o, bool learned, const std::vector<st
     if (core::Status st = SelectAndRegister(o, learned, images, relative_dir, work, rpc_dir, eo, p);
         !st.ok())
       return st;
-  } else if (PreparedCandidates(o, learned) != o.selection.pairs) {
-    if (core::Status s = pairs::RankHeuristic(p.candidates, o.selection); !s.ok()) return s;
+  } else {
+    // The registration pairs are the prepared candidates' best, whatever K.
+    if (DenseRegistration(o, p))
+      if (core::Status st =
+              RegisterToReferenceWindow(o, images, relative_dir, work, rpc_dir, eo, p);
+          !st.ok())
+        return st;
+    if (PreparedCandidates(o, learned) != o.selection.pairs)
+      if (core::Status s = pairs::RankHeuristic(p.candidates, o.selection); !s.ok()) return s;
   }
   p.used = UsedCandidates(p.candidates);
   return core::Status::Ok();
@@ -784,7 +948,8 @@ nlohmann::json ReportJson(const RunOptions& o, bool learned,
                  {"raised_radius_cells", o.raised_radius},
                  {"raised_min_count", o.raised_min_count},
                  {"step_guard_m", o.step_guard_m},
-                 {"step_guard_radius_cells", o.step_guard_radius}};
+                 {"step_guard_radius_cells", o.step_guard_radius},
+                 {"guide_sigma_cells", o.guide_sigma}};
   j["orientation"] = {{"tie_point_seconds", oriented.tie_point_seconds},
                       {"adjustment_seconds", oriented.adjustment_seconds},
                       {"pairs_matched", oriented.pairs.size()}};
@@ -858,6 +1023,8 @@ core::Status RunOptions::Validate() const {
     return core::Status::Failure("fusion.step_guard_m must be 0 (off) or more metres");
   if (step_guard_radius < 1 || step_guard_radius > 16)
     return core::Status::Failure("fusion.step_guard_radius must be 1..16 cells");
+  if (!(guide_sigma >= 0 && guide_sigma <= 8))
+    return core::Status::Failure("fusion.guide_sigma must be 0 (off) to 8 cells");
   if (height_range && !((*height_range)[1] > (*height_range)[0]))
     return core::Status::Failure("--height-range HMIN HMAX: needs HMIN < HMAX (metres)");
   if (!(height_percentile >= 0 && height_percentile < 50) || !(height_margin_m >= 0) ||
@@ -877,6 +1044,11 @@ nlohmann::json RunPlan::ToJson() const {
   j["grid"] = {{"width", grid.width}, {"height", grid.height}, {"resolution_m", resolution}};
   j["heights"] = {
       {"min_m", h_min}, {"max_m", h_max}, {"source", height_source}, {"tie_points", tie_points}};
+  if (sample_extent)  // the sample's extent, or the reference DSM's registration window
+    j["registration_extent"] = {{"xmin", (*sample_extent)[0]},
+                                {"ymin", (*sample_extent)[1]},
+                                {"xmax", (*sample_extent)[2]},
+                                {"ymax", (*sample_extent)[3]}};
   j["orientation_pairs"] = nlohmann::json::array();
   for (const auto& [a, b] : orientation_pairs)
     j["orientation_pairs"].push_back(
@@ -928,7 +1100,7 @@ core::Result<detail::Oriented> OrientAndSelect(const RunOptions& o, bool learned
   RunPlan& p = res.plan;
   auto t0 = std::chrono::steady_clock::now();
   const std::string relative_dir =
-      (o.lidar_sample.empty() ? f.rpc_dir : f.work / "relative").string();
+      (detail::DenseRegistration(o, p) ? f.work / "relative" : f.rpc_dir).string();
   core::LogInfo("run", "orientation: tie points of {} pairs, bias adjustment",
                 p.orientation_pairs.size());
   detail::Oriented oriented = detail::OrientAndHeights(o, relative_dir, p);

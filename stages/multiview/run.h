@@ -63,6 +63,10 @@ struct RunOptions {
   // The registration to the sample fuses the sample DSMs of this many of the ranking's best
   // pairs (a fixed number, so that the corrected RPCs do not depend on K).
   int registration_pairs = 5;
+  // With --reference-dsm: the tie points' registration is refined by the DSM's over the centred
+  // square of this side (metres) of the reference's overlap with the AOI, the best
+  // registration_pairs pairs made over it (a coarser reference keeps the tie points' alone).
+  double registration_window_m = 400;
   // Tie point windows per side of the orientation's pairs that only tie a view to the block
   // (not candidates), at most orient.tie_points.max_grid; 0: as many as the candidates get. A
   // pair whose reduced windows give fewer than orient.bundle.min_tie_points is matched again
@@ -88,6 +92,13 @@ struct RunOptions {
   // more than step_guard_m within step_guard_radius cells, the cell's own median (0 m = off).
   double step_guard_m = 5;
   int step_guard_radius = 2;
+  // The adaptive median's guide smoothed by a Gaussian of this sigma (cells; 0 = off), so that
+  // the image's texture and noise within one surface do not split the window (eq. 2 compares
+  // single cells). 3 (1.5 m at 0.5 m): over the six region scenes 2 and 3 lower the mean RMSE
+  // (1.2282 -> 1.2238 / 1.2253 m) and raise completeness on all six, 4 is worse again; on the
+  // Pleiades triplet, whose texture is stronger, 2 / 3 / 4 give 0.303 / 0.297 / 0.294 m against
+  // the peer (0.320 unsmoothed). bench/RESULTS.md, stop 33.
+  double guide_sigma = 3;
   std::string lidar_sample;   // small LiDAR DSM: learned ranking + registration
   std::string reference_dsm;  // reference DSM: registration of the tie points (no sample)
   std::string truth;          // full truth DSM: the accuracy goes into the report
@@ -124,7 +135,8 @@ struct RunPlan {
   std::vector<pairs::PairCandidate> candidates;
   std::vector<std::pair<int, int>> orientation_pairs;
   std::vector<int> used;  // candidate indices of the fused pairs, best first
-  // The LiDAR sample's extent on the grid (metres in epsg, whole cells inside the AOI).
+  // The LiDAR sample's extent on the grid (metres in epsg, whole cells inside the AOI), or the
+  // reference DSM's registration window.
   std::optional<std::array<double, 4>> sample_extent;
   int guide_view = -1;  // view whose intensity guides the adaptive fusion
   nlohmann::json ToJson() const;

@@ -43,11 +43,17 @@ struct Oriented {
 Oriented OrientAndHeights(const RunOptions& o, const std::string& relative_dir, RunPlan& p);
 
 // Selection (with a sample: each prepared candidate's DSM over the sample, ranked by RMSE when
-// learned) and registration to the sample (the best registration_pairs' sample DSMs fused),
+// learned) and registration to the sample (the best registration_pairs' sample DSMs fused), or
+// to the reference DSM over its registration window (the heuristic's best registration_pairs),
 // written to `rpc_dir`; sets p.used (the K best, best first).
 core::Status SelectPairs(const RunOptions& o, bool learned, const std::vector<std::string>& images,
                          const std::string& relative_dir, const std::string& work,
                          const std::string& rpc_dir, const tiling::EngineOptions& eo, RunPlan& p);
+
+// Whether the RPCs are registered by a DSM after the relative orientation (to the LiDAR sample,
+// or to the reference DSM over p.sample_extent, its registration window): then the relative
+// orientation goes to its own folder.
+bool DenseRegistration(const RunOptions& o, const RunPlan& p);
 
 std::vector<int> UsedCandidates(const std::vector<pairs::PairCandidate>& c);
 std::string PairName(const RunPlan& p, const pairs::PairCandidate& c);

@@ -193,13 +193,14 @@ TEST(ExperimentCli, PerKDsmsAreTheRunsOfThoseK) {
   }
 
   // Against the simulator's truth: K = 2 adaptive is the README's main job (rmse 0.915 m,
-  // nmad 0.227 m, 80.7% within 1 m); K = 1 median is the best pair alone (measured 0.927 m,
-  // 0.320 m). The adaptive median is below the median in NMAD at both K (measured 0.229 vs
-  // 0.320 m at K = 1, 0.227 vs 0.342 m at K = 2) and in RMSE (0.920 vs 0.927, 0.915 vs 0.926
-  // m). With the parabola sub-pixel fit: 0.906 / 0.296 m / 80.7%, best pair 0.913 / 0.346 m,
-  // median at K = 2 0.905 / 0.361 m. Before the unconfirmed raised cells became no data and the
-  // step guard (fusion.raised_step_m 0, fusion.step_guard_m 0): 1.029 / 0.298 m / 81.6%, median
-  // 0.991 m; before the fill was decided on the median surface (the adaptive heights' own
+  // nmad 0.213 m, 80.9% within 1 m); K = 1 median is the best pair alone (measured 0.927 m,
+  // 0.320 m). The adaptive median is below the median in NMAD at both K (measured 0.214 vs
+  // 0.320 m at K = 1, 0.213 vs 0.342 m at K = 2) and in RMSE (0.921 vs 0.927, 0.915 vs 0.926
+  // m). With the guide as sampled (fusion.guide_sigma 0): 0.915 / 0.227 m / 80.7%, at K = 1
+  // 0.920 / 0.229 m. With the parabola sub-pixel fit: 0.906 / 0.296 m / 80.7%, best pair 0.913 /
+  // 0.346 m, median at K = 2 0.905 / 0.361 m. Before the unconfirmed raised cells became no data
+  // and the step guard (fusion.raised_step_m 0, fusion.step_guard_m 0): 1.029 / 0.298 m / 81.6%,
+  // median 0.991 m; before the fill was decided on the median surface (the adaptive heights' own
   // fill): 1.041 / 0.296 m / 81.9%; with the fill across steps
   // (fusion.fill_max_step_m 0) 1.161 / 0.316 m / 82.1% and 1.053 / 0.349 m; before run's
   // confidence filter near steps 1.433 / 0.329 m / 84.0% and 1.399 / 0.376 m.
@@ -214,8 +215,8 @@ TEST(ExperimentCli, PerKDsmsAreTheRunsOfThoseK) {
         row["rmse_common_m"].get<double>(), row["rmse_vertical_m"].get<double>());
   const nlohmann::json& k2 = Row(t, 2, "adaptive", "learned");
   EXPECT_NEAR(k2["rmse_m"].get<double>(), 0.915, 0.05);
-  EXPECT_NEAR(k2["nmad_m"].get<double>(), 0.227, 0.03);
-  EXPECT_NEAR(k2["within_1m"].get<double>(), 0.807, 0.01);
+  EXPECT_NEAR(k2["nmad_m"].get<double>(), 0.213, 0.03);
+  EXPECT_NEAR(k2["within_1m"].get<double>(), 0.809, 0.01);
   EXPECT_NEAR(Row(t, 1, "median", "learned")["rmse_m"].get<double>(), 0.927, 0.05);
   EXPECT_NEAR(Row(t, 1, "median", "learned")["nmad_m"].get<double>(), 0.320, 0.03);
   for (const int k : {1, 2})
@@ -226,22 +227,23 @@ TEST(ExperimentCli, PerKDsmsAreTheRunsOfThoseK) {
 
   ExpectCommonCellsAsEvalsErrorMaps(s, study, out.path(), t);
   // On those cells the second pair lowers the RMSE of the adaptive fusion, run's default, only a
-  // little on this 2-pair scene: measured 0.834 -> 0.830 m (0.825 -> 0.827 m with the parabola
+  // little on this 2-pair scene: measured 0.834 -> 0.829 m (0.834 -> 0.830 m with the guide as
+  // sampled; 0.825 -> 0.827 m with the parabola
   // fit; 0.833 -> 0.835 m before the raised-cell rule and the step guard; both fusions have the
   // same cells, so the common cells are the median's: 0.794 -> 0.805 m when the adaptive fill was
   // its own; 1.062 -> 1.033 m when the fill bridged steps). Bounds 0.03 m: the asan preset's build
   // (other float contraction, so slightly other disparities) moves these figures by about 0.015 m.
   EXPECT_NEAR(Row(t, 1, "adaptive", "learned")["rmse_common_m"].get<double>(), 0.834, 0.03);
-  EXPECT_NEAR(Row(t, 2, "adaptive", "learned")["rmse_common_m"].get<double>(), 0.830, 0.03);
+  EXPECT_NEAR(Row(t, 2, "adaptive", "learned")["rmse_common_m"].get<double>(), 0.829, 0.03);
   // With the vertical offset only (no DSM takes its own horizontal shift) the adaptive median is
-  // below the median at both K: measured 0.928 / 0.952 m (K = 1) and 0.919 / 0.942 m (K = 2)
+  // below the median at both K: measured 0.928 / 0.952 m (K = 1) and 0.917 / 0.942 m (K = 2)
   // (with the parabola fit 0.921 / 0.936 and 0.906 / 0.921 m, where eval's least squares had
   // them level: 0.911 / 0.913, 0.906 / 0.905 m).
   for (const int k : {1, 2})
     EXPECT_LT(Row(t, k, "adaptive", "learned")["rmse_vertical_m"].get<double>() + 0.008,
               Row(t, k, "median", "learned")["rmse_vertical_m"].get<double>())
         << "K = " << k;
-  EXPECT_NEAR(Row(t, 2, "adaptive", "learned")["rmse_vertical_m"].get<double>(), 0.919, 0.03);
+  EXPECT_NEAR(Row(t, 2, "adaptive", "learned")["rmse_vertical_m"].get<double>(), 0.917, 0.03);
 
   ExpectStudyFiguresReportAndCsv(study, out.path(), t);
 }

@@ -106,8 +106,9 @@ TEST(RunCli, SimulatedSceneAgainstTheTruth) {
       "adaptive: rmse %.3f nmad %.3f <1m %.1f%%; median: rmse %.3f nmad %.3f <1m %.1f%%; "
       "heuristic ranking: rmse %.3f\n",
       a.rmse, a.nmad, 100 * a.completeness_1, m.rmse, m.nmad, 100 * m.completeness_1, h.rmse);
-  // Measured: adaptive rmse 0.915 m, nmad 0.227 m, 80.7% within 1 m; median 0.926 / 0.342 m,
-  // 79.7% (before the equiangular sub-pixel fit: 0.906 / 0.296 m / 80.7% and 0.905 / 0.361 m /
+  // Measured: adaptive rmse 0.915 m, nmad 0.213 m, 80.9% within 1 m; median 0.926 / 0.342 m,
+  // 79.7% (with the guide as sampled, fusion.guide_sigma 0: 0.915 / 0.227 m / 80.7%; before the
+  // equiangular sub-pixel fit: 0.906 / 0.296 m / 80.7% and 0.905 / 0.361 m /
   // 79.9%; before the raised-cell rule and the step guard: 1.029 / 0.298 m / 81.6% and 0.991 /
   // 0.354 m / 80.8%; adaptive before the fill was decided on the median surface: 1.041 / 0.296 m
   // / 81.9%;
@@ -116,9 +117,9 @@ TEST(RunCli, SimulatedSceneAgainstTheTruth) {
   // 84.0% and 1.445 / 0.381 m / 82.8%). Margins: 0.085 m on the RMSE, 0.04 m on the NMAD, 2
   // points.
   EXPECT_LT(a.rmse, 1.0);
-  EXPECT_LT(a.nmad, 0.27);
-  EXPECT_GT(a.completeness_1, 0.787);
-  EXPECT_LT(a.nmad, m.nmad - 0.08);  // the adaptive median's smoothness: measured 0.115 m lower
+  EXPECT_LT(a.nmad, 0.25);
+  EXPECT_GT(a.completeness_1, 0.789);
+  EXPECT_LT(a.nmad, m.nmad - 0.09);  // the adaptive median's smoothness: measured 0.129 m lower
   // In RMSE the adaptive median is 0.011 m below the median on this 2-pair scene (0.001 m above
   // with the parabola fit, 0.038 m above before the step guard; where two values meet, the
   // median is their mean). Margin 0.016 m: the asan preset's build moves these figures by about
@@ -174,6 +175,55 @@ TEST(RunCli, PairDsmsShareOneVerticalOffsetToTheTruth) {
   EXPECT_LE(spread, 0.1);
 }
 
+// --reference-dsm (here the simulator's truth, no sample): the pair DSMs over its registration
+// window, fused and registered to it cell by cell, as the sample's. The tie points' registration
+// alone refused this scene (940 tie points over the truth leave 1.2 m of standard error east).
+TEST(RunCli, AReferenceDsmRegistersTheDsmsOverItsWindow) {
+  const Scene& s = Seed2();
+  testing::TempDir out;
+  const std::string truth = s.path("truth_dsm.tif");
+  auto run = [&](const std::string& dir, const std::string& extra) {
+    const testing::CommandResult r = testing::RunCli("run " + s.images() + "--out " + dir +
+                                                     " --resolution 0.5 --reference-dsm " + truth +
+                                                     " --no-progress --memory-budget 1G " + extra);
+    EXPECT_EQ(r.exit_code, 0) << r.out;
+    EXPECT_NE(r.out.find("registration (dsm) to " + dir + "/work/reference_window.tif"),
+              std::string::npos)
+        << r.out;
+    return ReadJson(dir + "/rpc/orientation.json")["registration"];
+  };
+  // The truth's extent (inside the AOI): the window under the 400 m default; 100 m: its centre.
+  const core::Dataset t = core::Dataset::Open(truth).value();
+  const core::GeoTransform g = t.geotransform();
+  double x0, y0, x1, y1;
+  g.PixelToGeo(0, static_cast<double>(t.height()), x0, y0);
+  g.PixelToGeo(static_cast<double>(t.width()), 0, x1, y1);
+  const double cx = (x0 + x1) / 2, cy = (y0 + y1) / 2;
+  const std::string whole = out / "whole", part = out / "part";
+  const nlohmann::json a = run(whole, "");
+  const nlohmann::json b = run(part, "--set registration.window_m=100");
+  const nlohmann::json wa = ReadJson(whole + "/report.json")["plan"]["registration_extent"];
+  const nlohmann::json wb = ReadJson(part + "/report.json")["plan"]["registration_extent"];
+  EXPECT_EQ(wa, nlohmann::json({{"xmin", x0}, {"ymin", y0}, {"xmax", x1}, {"ymax", y1}}));
+  EXPECT_EQ(wb, nlohmann::json(
+                    {{"xmin", cx - 50}, {"ymin", cy - 50}, {"xmax", cx + 50}, {"ymax", cy + 50}}));
+  EXPECT_EQ(a["method"], "dsm");
+  // The two windows agree on the shift. Measured: east -1.053 / -1.076 m, north -2.240 /
+  // -2.174 m, up 5.290 / 5.271 m: 0.07 m apart horizontally.
+  const std::vector<double> ea = a["shift_enu_m"], eb = b["shift_enu_m"];
+  EXPECT_LT(std::hypot(ea[0] - eb[0], ea[1] - eb[1]), 0.15);
+  EXPECT_LT(std::abs(ea[2] - eb[2]), 0.1);
+  // Against the truth. Measured: RMSE 0.910 / 0.900 m, within 1 m 81.25 / 81.02% (the sample's
+  // registration, the README's job: 0.915 m, 80.9%). Margins about 5% and 1 point.
+  for (const std::string& dir : {whole, part}) {
+    const evaluation::ErrorStats e = Accuracy(dir + "/dsm.tif", truth);
+    std::printf("%s: rmse %.3f m, within 1 m %.2f%%\n", dir.c_str(), e.rmse,
+                100 * e.completeness_1);
+    EXPECT_LT(e.rmse, 0.95) << dir;
+    EXPECT_GT(e.completeness_1, 0.80) << dir;
+  }
+}
+
 // The real Pleiades triplet (Provence) through `run` over the peer's DSM's extent and grid, all
 // three pairs (6.4, 6.5 and 12.8 deg), registered to the peer's DSM (`--reference-dsm`), against
 // the peer (s2p's DSM: 57.96% valid).
@@ -189,12 +239,21 @@ TEST(RunCli, PleiadesTripletAgainstThePeer) {
       "--angle-range 5 20 --pairs 3 --reference-dsm " +
       peer + " --keep-pair-dsms --threads 2 --no-progress");
   ASSERT_EQ(r.exit_code, 0) << r.out;
-  // Step 2: one vertical offset for the three pair DSMs. Measured: -0.059 / -0.026 / -0.019 m,
-  // spread 0.041 m (0.044 m in stop 24, 0.054 m before run's confidence filter near steps); the
-  // issue's bound.
+  // Step 2: one vertical offset for the three pair DSMs. Measured: -0.016 / +0.016 / +0.022 m,
+  // spread 0.038 m (0.041 m when the tie points alone registered the reference, 0.044 m in stop
+  // 24, 0.054 m before run's confidence filter near steps); the issue's bound.
   const double spread = PairOffsetSpread(run, peer);
   std::printf("spread of the pair DSMs' offsets to the peer: %.3f m\n", spread);
   EXPECT_LE(spread, 0.1);
+  // Registered in place: the least-squares shift of the fused DSM onto the peer's is small.
+  // Measured 0.041 m; 0.34 m (dy 0.674 px) when the tie points alone registered a reference DSM.
+  const evaluation::Alignment fit =
+      evaluation::Evaluate(evaluation::LoadDem(run + "/dsm.tif").value(),
+                           evaluation::LoadDem(peer).value(), evaluation::EvaluateOptions{})
+          .value()
+          .alignment;
+  std::printf("shift onto the peer: %.3f m\n", std::hypot(fit.shift.x, fit.shift.y));
+  EXPECT_LT(std::hypot(fit.shift.x, fit.shift.y), 0.1);
   // The fused DSM: median |difference| on the common cells and the valid fractions.
   std::vector<float> dh = HeightDifferences(run + "/dsm.tif", peer);
   for (float& v : dh) v = std::fabs(v);
@@ -209,15 +268,16 @@ TEST(RunCli, PleiadesTripletAgainstThePeer) {
   const double ours = valid(run + "/dsm.tif"), theirs = valid(peer);
   std::printf("median |ours - peer| %.3f m over %zu cells; valid %.2f%% (peer %.2f%%)\n",
               median_abs, dh.size(), 100 * ours, 100 * theirs);
-  // Measured: 0.326 m (0.325 m with the whole scene's tie points for the height range, 0.352 m
-  // with the parabola sub-pixel fit, 0.350 m without the step guard, 0.357 m without the
-  // raised-cell rule too, 0.358 m before the fill was decided on the median surface, 0.360 m
-  // when the fill bridged steps; 0.616 m unregistered, where the median difference is -0.58 m):
-  // issue 15's 0.3 m is NOT met; bound 0.02 m above the measured value.
-  // Valid 89.13% against 57.96%: met (89.52% with the parabola; 96.74% without the raised-cell
-  // rule, which turns 7.2% of the cells into no data: raised cells one pair alone saw; 99.19%
-  // when the fill bridged steps). Margin 1 point.
-  EXPECT_LT(median_abs, 0.345);
+  // Measured: 0.297 m, issue 15's 0.3 m met on dev-epyc-2c with 0.003 m to spare (0.320 m with
+  // the guide as sampled, fusion.guide_sigma 0; 0.326 m when the tie points alone registered the
+  // reference; 0.352 m with the parabola sub-pixel fit, 0.350 m without the step guard, 0.357 m
+  // without the raised-cell rule too, 0.358 m before the fill was decided on the median surface,
+  // 0.360 m when the fill bridged steps; 0.616 m unregistered). The bound leaves 0.013 m (4%) for
+  // another CPU's float contraction (-march=native), which moves these figures by about 0.01 m.
+  // Valid 89.07% against 57.96%: met (89.13% before; 89.52% with the parabola; 96.74% without
+  // the raised-cell rule, which turns 7.2% of the cells into no data: raised cells one pair alone
+  // saw; 99.19% when the fill bridged steps). Margin 1 point.
+  EXPECT_LT(median_abs, 0.31);
   EXPECT_GE(ours, theirs);
   EXPECT_GT(ours, 0.881);
 }
@@ -322,6 +382,10 @@ TEST(RunCli, BadInputIsRefusedBeforeAnyOutput) {
               " --aoi-utm 361870 3796300 361920 3796350 --epsg 32611 --lidar-sample " +
               s.path("truth_sample.tif"),
           "--lidar-sample " + s.path("truth_sample.tif") + ": its extent");
+  refused("run " + s.images() + "--out " + dir +
+              " --aoi-utm 361870 3796300 361920 3796350 --epsg 32611 --reference-dsm " +
+              s.path("truth_sample.tif"),
+          "--reference-dsm " + s.path("truth_sample.tif") + ": its extent");
   // An image without an RPC (the truth DSM is a GeoTIFF without one).
   refused("run " + s.path("img_02.tif") + " " + s.path("truth_dsm.tif") + " --out " + dir,
           s.path("truth_dsm.tif"));

@@ -8,6 +8,7 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <filesystem>
 #include <random>
 
 #include "core/gdal_io.h"
@@ -31,7 +32,8 @@ struct Fixture {
   tiling::OutputGrid grid;
   std::vector<std::string> layers;
   std::string image = scene.img(2);
-  Fixture() {
+  // `noise`: the layers' Gaussian noise, metres.
+  explicit Fixture(float noise = 0.3f) {
     grid.transform = truth.transform;
     grid.width = truth.width();
     grid.height = truth.height();
@@ -39,12 +41,12 @@ struct Fixture {
     // Layer k: truth + N(0, 0.3 m), 4% blunders of +-4..8 m, 5% holes (each its own seed).
     for (int k = 0; k < 3; ++k) {
       std::mt19937 rng(100 + k);
-      std::normal_distribution<float> noise(0, 0.3f);
+      std::normal_distribution<float> gauss(0, noise);
       std::uniform_real_distribution<float> u(0, 1);
       core::Raster<float> z = truth.z;
       for (float& v : z.values()) {
         const float p = u(rng);
-        v += noise(rng);
+        v += gauss(rng);
         if (p < 0.04f) v += (u(rng) < 0.5f ? -1.0f : 1.0f) * (4 + 4 * u(rng));
         if (p > 0.95f) v = kNan;
       }
@@ -56,16 +58,21 @@ struct Fixture {
       core::WriteGeoTiff(layers.back(), z, o).ThrowIfError();
     }
   }
-  GuideView Guide(int source) const {
+  GuideView Guide(int source, double smooth_sigma) const {
     const core::Dataset ds = core::Dataset::Open(image).value();
     // The simulator's 11-bit grey levels to about 0..255.
-    return {
-        core::LoadRpcCamera(image).value(), source, ds.full_window(), 0, 255.0 / 2047.0, "img_02"};
+    return {core::LoadRpcCamera(image).value(),
+            source,
+            ds.full_window(),
+            0,
+            255.0 / 2047.0,
+            "img_02",
+            smooth_sigma};
   }
   // Runs the fusion of the three layers through the engine into memory.
   core::Result<std::pair<core::Raster<float>, tiling::RunReport>> Run(
-      fusion::FusionMethod method, const tiling::EngineOptions& eo,
-      const SurfaceRules& rules = {}) const {
+      fusion::FusionMethod method, const tiling::EngineOptions& eo, const SurfaceRules& rules = {},
+      double guide_sigma = 0) const {
     auto fuse = [&](const tiling::EngineOptions& o, const auto& sink) {
       tiling::Engine engine(o);
       std::vector<std::unique_ptr<LayerSourceStage>> copies;
@@ -76,7 +83,7 @@ struct Fixture {
         p.branches.push_back(copies.back().get());
       }
       const int img = engine.AddSource(tiling::RasterSource::Open(image, 1, o.block_size).value());
-      const LayerFusionStage f(method, {}, grid, Guide(img), 250, 380, rules);
+      const LayerFusionStage f(method, {}, grid, Guide(img, guide_sigma), 250, 380, rules);
       p.fusion = &f;
       return engine.RunLayers(
           p, grid, [&](std::span<const core::Raster<float>> layers) { return sink(layers[0]); });
@@ -90,6 +97,16 @@ tiling::EngineOptions Base() {
   o.memory_budget = size_t{256} << 20;
   o.progress = false;
   o.tile_size = 64;
+  return o;
+}
+
+// Base() as the seam suite's variant `v` (tile size, threads, order, tiny cache).
+tiling::EngineOptions Variant(const testing::SeamVariant& v) {
+  tiling::EngineOptions o = Base();
+  o.tile_size = v.tile_size;
+  o.threads = v.threads;
+  o.shuffle_seed = v.shuffle_seed;
+  if (v.tiny_cache) o.cache_bytes = 6 * (size_t{256} * 256 * 4 + 256);
   return o;
 }
 
@@ -337,6 +354,58 @@ TEST(LayerFusion, TheStepGuardKeepsTheWindowOffSteps) {
   EXPECT_LT(eg.nmad, 0.055);
 }
 
+// A copy of `image` (its RPC sidecar too) with N(0, sigma_dn) noise on every pixel.
+std::string NoisyCopy(const std::string& image, double sigma_dn, const std::string& dir) {
+  const core::Dataset ds = core::Dataset::Open(image).value();
+  core::Raster<float> v = ds.ReadFloat(ds.full_window(), 1);
+  std::mt19937 rng(7);
+  std::normal_distribution<float> noise(0, static_cast<float>(sigma_dn));
+  for (float& x : v.values()) x += noise(rng);
+  const std::string out = dir + "/noisy.tif";
+  core::WriteGeoTiff(out, v, {}).ThrowIfError();
+  std::filesystem::copy_file(std::filesystem::path(image).replace_extension(".RPB"),
+                             dir + "/noisy.RPB");
+  return out;
+}
+
+TEST(LayerFusion, ASmoothedGuideKeepsTheWindowOnANoisyImage) {
+  // Each grey-level difference counts in eq. 2, so the noise of a guide splits the adaptive
+  // window on uniform surfaces and the fused heights keep more of the layers' noise. With 10
+  // grey levels of noise on the view (80 of its 11-bit DN; sigma_c is 12) the window shrinks; the
+  // guide smoothed by a Gaussian of 3 cells loses most of that noise and keeps the steps between
+  // surfaces (the step guard on, as run has it).
+  Fixture f(1.0f);  // 1 m of noise per layer: the fused noise is the window's size
+  auto clean = f.Run(fusion::FusionMethod::kAdaptive, Base(), Guard());
+  f.image = NoisyCopy(f.image, 80, f.dir.path());
+  auto noisy = f.Run(fusion::FusionMethod::kAdaptive, Base(), Guard());
+  auto smooth = f.Run(fusion::FusionMethod::kAdaptive, Base(), Guard(), 3);
+  for (const auto* r : {&clean, &noisy, &smooth}) ASSERT_TRUE(r->ok()) << r->message();
+  const Errors c = Compare(clean->first, f.truth.z), n = Compare(noisy->first, f.truth.z),
+               s = Compare(smooth->first, f.truth.z);
+  std::printf(
+      "nmad (rmse): clean guide %.4f (%.3f) m, noisy %.4f (%.3f) m, noisy smoothed %.4f (%.3f) "
+      "m\n",
+      c.nmad, c.rmse, n.nmad, n.rmse, s.nmad, s.rmse);
+  // Measured: NMAD 0.1756 m with the clean guide, 0.1970 m with the noisy one (+12%), 0.1684 m
+  // with it smoothed (-15%, and below the clean guide's: its texture goes too); RMSE 0.573-0.578
+  // m, the edges'. Margins: a third of each change.
+  EXPECT_GT(n.nmad, c.nmad * 1.08);
+  EXPECT_LT(s.nmad, n.nmad * 0.9);
+  EXPECT_LT(s.nmad, c.nmad);
+  EXPECT_LT(s.rmse, n.rmse);
+  // Tiled equals one tile: the halo holds the smoothing's reach beyond the adaptive window.
+  tiling::EngineOptions one = Base();
+  one.tile_size = 4096;
+  auto ref = f.Run(fusion::FusionMethod::kAdaptive, one, AllRules(), 3);
+  ASSERT_TRUE(ref.ok()) << ref.message();
+  for (const testing::SeamVariant& v : testing::DefaultSeamVariants()) {
+    auto got = f.Run(fusion::FusionMethod::kAdaptive, Variant(v), AllRules(), 3);
+    ASSERT_TRUE(got.ok()) << got.message();
+    const testing::SeamComparison cmp = testing::CompareRasters(ref->first, got->first);
+    EXPECT_TRUE(cmp.identical()) << v.name() << ": " << cmp.differing << " cells differ";
+  }
+}
+
 TEST(LayerFusion, AdaptiveFusionIsSeamlessAndTheNegativeControlIsNot) {
   Fixture f;
   // The seam suite's variants, each against one big tile.
@@ -352,11 +421,7 @@ TEST(LayerFusion, AdaptiveFusionIsSeamlessAndTheNegativeControlIsNot) {
       AllRules());
   ASSERT_TRUE(ref.ok()) << ref.message();
   for (const testing::SeamVariant& v : testing::DefaultSeamVariants()) {
-    tiling::EngineOptions o = Base();
-    o.tile_size = v.tile_size;
-    o.threads = v.threads;
-    o.shuffle_seed = v.shuffle_seed;
-    if (v.tiny_cache) o.cache_bytes = 6 * (size_t{256} * 256 * 4 + 256);
+    const tiling::EngineOptions o = Variant(v);
     auto got = f.Run(fusion::FusionMethod::kAdaptive, o, AllRules());
     ASSERT_TRUE(got.ok()) << got.message();
     testing::SeamComparison c = testing::CompareRasters(ref->first, got->first);
