@@ -42,6 +42,44 @@ std::function<std::string(int)> OddCensus() {
   return [](int v) { return v >= 1 && v % 2 == 1 ? "" : std::string("must be odd and >= 1"); };
 }
 
+// The fusion node's keys (fusion.*), in DeclareRunKeys' order.
+void DeclareFusionKeys(core::ConfigSchema& s, RunConfig& c) {
+  mv::RunOptions& o = c.o;
+  s.Add("fusion.method", &c.fusion, "adaptive (the seed's eqs. 2-3) or median",
+        {"adaptive", "median"});
+  s.Add("fusion.radius", &o.adaptive.radius, "adaptive window half side, cells");
+  s.Add("fusion.sigma_s", &o.adaptive.sigma_s, "spatial sigma of eq. 2, cells");
+  s.Add("fusion.sigma_c", &o.adaptive.sigma_c, "intensity sigma of eq. 2, grey levels (0..255)");
+  s.Add("fusion.gamma", &o.adaptive.gamma, "weight threshold of eq. 3 (0..1)");
+  s.Add("fusion.min_count", &o.adaptive.min_count, "heights a cell needs (1..K)");
+  s.Add("fusion.height_guard_m", &o.adaptive.height_guard_m,
+        "adaptive: where a cell has 2+ heights of its own, its window's heights farther than "
+        "this from their median are left out, metres (0: off, the seed's window)");
+  s.Add("fusion.fill_radius", &o.fill_radius,
+        "hole fill of the fusion node, cells (0: off; filled cells have count 0); holes and "
+        "steps are the per-cell median's, heights the fusion's");
+  s.Add("fusion.fill_max_step_m", &o.fill_max_step_m,
+        "the fill interpolates only between sides this close, metres (0: across steps too)",
+        AtLeast(0));
+  s.Add("fusion.raised_step_m", &o.raised_step_m,
+        "a cell this far above the lowest median height within fusion.raised_radius needs "
+        "fusion.raised_min_count pair heights, or it is no data, metres (0: off)",
+        AtLeast(0));
+  s.Add("fusion.raised_radius", &o.raised_radius, "see fusion.raised_step_m, cells",
+        AtLeastCount(1));
+  s.Add("fusion.raised_min_count", &o.raised_min_count, "see fusion.raised_step_m, heights",
+        AtLeastCount(1));
+  s.Add("fusion.step_guard_m", &o.step_guard_m,
+        "adaptive: where the median surface spans more than this within "
+        "fusion.step_guard_radius, the cell's own median, metres (0: off, the seed's window)",
+        AtLeast(0));
+  s.Add("fusion.step_guard_radius", &o.step_guard_radius, "see fusion.step_guard_m, cells",
+        AtLeastCount(1));
+  s.Add("fusion.guide_sigma", &o.guide_sigma,
+        "adaptive: the guide smoothed by a Gaussian of this sigma before eq. 2, cells (0: off)",
+        AtLeast(0));
+}
+
 }  // namespace
 
 void DeclareRunKeys(core::ConfigSchema& s, RunConfig& c) {
@@ -86,39 +124,7 @@ void DeclareRunKeys(core::ConfigSchema& s, RunConfig& c) {
         "reference DSM: the DSM registration's window, the centred square of this side of the "
         "reference's overlap with the AOI, metres",
         AtLeast(50));
-  s.Add("fusion.method", &c.fusion, "adaptive (the seed's eqs. 2-3) or median",
-        {"adaptive", "median"});
-  s.Add("fusion.radius", &o.adaptive.radius, "adaptive window half side, cells");
-  s.Add("fusion.sigma_s", &o.adaptive.sigma_s, "spatial sigma of eq. 2, cells");
-  s.Add("fusion.sigma_c", &o.adaptive.sigma_c, "intensity sigma of eq. 2, grey levels (0..255)");
-  s.Add("fusion.gamma", &o.adaptive.gamma, "weight threshold of eq. 3 (0..1)");
-  s.Add("fusion.min_count", &o.adaptive.min_count, "heights a cell needs (1..K)");
-  s.Add("fusion.height_guard_m", &o.adaptive.height_guard_m,
-        "adaptive: where a cell has 2+ heights of its own, its window's heights farther than "
-        "this from their median are left out, metres (0: off, the seed's window)");
-  s.Add("fusion.fill_radius", &o.fill_radius,
-        "hole fill of the fusion node, cells (0: off; filled cells have count 0); holes and "
-        "steps are the per-cell median's, heights the fusion's");
-  s.Add("fusion.fill_max_step_m", &o.fill_max_step_m,
-        "the fill interpolates only between sides this close, metres (0: across steps too)",
-        AtLeast(0));
-  s.Add("fusion.raised_step_m", &o.raised_step_m,
-        "a cell this far above the lowest median height within fusion.raised_radius needs "
-        "fusion.raised_min_count pair heights, or it is no data, metres (0: off)",
-        AtLeast(0));
-  s.Add("fusion.raised_radius", &o.raised_radius, "see fusion.raised_step_m, cells",
-        AtLeastCount(1));
-  s.Add("fusion.raised_min_count", &o.raised_min_count, "see fusion.raised_step_m, heights",
-        AtLeastCount(1));
-  s.Add("fusion.step_guard_m", &o.step_guard_m,
-        "adaptive: where the median surface spans more than this within "
-        "fusion.step_guard_radius, the cell's own median, metres (0: off, the seed's window)",
-        AtLeast(0));
-  s.Add("fusion.step_guard_radius", &o.step_guard_radius, "see fusion.step_guard_m, cells",
-        AtLeastCount(1));
-  s.Add("fusion.guide_sigma", &o.guide_sigma,
-        "adaptive: the guide smoothed by a Gaussian of this sigma before eq. 2, cells (0: off)",
-        AtLeast(0));
+  DeclareFusionKeys(s, c);
   s.Add("lidar_sample", &o.lidar_sample, "small LiDAR DSM: learned ranking and registration");
   s.Add("reference_dsm", &o.reference_dsm,
         "reference DSM the DSMs are registered to over registration.window_m (a coarse one: the "
