@@ -581,7 +581,7 @@ core::Result<evaluation::DemGrid> ReferenceUnderWindow(const std::string& refere
 // The registration to --reference-dsm over its window (DenseRegistration): the best
 // registration_pairs prepared pairs (the heuristic's, whatever K) made over p.sample_extent with
 // the relative orientation, side by side as the sample DSMs are, then RegisterFused to the
-// reference's cells under the window (written to `work`).
+// reference's cells under the window (p.reference_window, read by the plan; written to `work`).
 core::Status RegisterToReferenceWindow(const RunOptions& o, const std::vector<std::string>& images,
                                        const std::string& relative_dir, const std::string& work,
                                        const std::string& rpc_dir, const tiling::EngineOptions& eo,
@@ -611,8 +611,7 @@ core::Status RegisterToReferenceWindow(const RunOptions& o, const std::vector<st
   if (inputs.empty())
     return core::Status::Failure("--reference-dsm " + o.reference_dsm +
                                  ": no selected pair has a DSM over the registration window");
-  core::Result<evaluation::DemGrid> ref = ReferenceUnderWindow(o.reference_dsm, p);
-  if (!ref.ok()) return ref.status();
+  const evaluation::DemGrid* ref = p.reference_window.get();
   core::GeoTiffOptions go;
   go.wkt = ref->wkt;
   go.transform = ref->transform;
@@ -860,6 +859,8 @@ core::Result<RunPlan> PlanRun(const RunOptions& o, bool learned) {
                     o.reference_dsm, ref->width(), ref->height(), (*w)[2] - (*w)[0],
                     (*w)[3] - (*w)[1], kMinReferenceCells);
       p.sample_extent.reset();
+    } else {
+      p.reference_window = std::make_shared<const evaluation::DemGrid>(std::move(ref).value());
     }
   }
   core::Result<std::vector<std::pair<int, int>>> tied =

@@ -15,6 +15,7 @@
 #pragma once
 
 #include <array>
+#include <memory>
 #include <nlohmann/json.hpp>
 #include <optional>
 #include <string>
@@ -23,6 +24,7 @@
 #include "core/gdal_io.h"
 #include "core/status.h"
 #include "stages/dsm/dsm.h"
+#include "stages/evaluation/dem_grid.h"
 #include "stages/fusion/adaptive_median.h"
 #include "stages/multiview/layer_fusion.h"
 #include "stages/orientation/orientation.h"
@@ -138,6 +140,8 @@ struct RunPlan {
   // The LiDAR sample's extent on the grid (metres in epsg, whole cells inside the AOI), or the
   // reference DSM's registration window.
   std::optional<std::array<double, 4>> sample_extent;
+  // The reference DSM's cells under that window, read once by the plan (with --reference-dsm).
+  std::shared_ptr<const evaluation::DemGrid> reference_window;
   int guide_view = -1;  // view whose intensity guides the adaptive fusion
   nlohmann::json ToJson() const;
 };
