@@ -11,7 +11,7 @@
 # skipped when SCENE/scene.json exists). OUT is the run's --out folder; beside it OUT.time
 # (time -v), OUT.rss.tsv (seconds since start, RSS KiB, process CPU seconds), OUT.log (stderr, each line prefixed with
 # the seconds since start), OUT.summary.txt (what this script prints; --summarize prints it again
-# from those files without running). Not a test: run by hand; it runs at `nice -n 10`.
+# from those files without running). Not a test: run by hand, on a quiet machine.
 set -euo pipefail
 
 bin=""
@@ -43,25 +43,47 @@ done
 [[ -n "$bin" ]] || bin="$(realpath -m "$(dirname "$0")/../build/bin/sat2dsm")"
 [[ -x "$bin" ]] || { echo "$0: no sat2dsm binary at $bin (build it, or pass --bin)" >&2; exit 1; }
 
-# Runs "$@" under time -v at nice 10, sampling its RSS; $1 = file prefix for .time/.rss.tsv/.log.
+# Seconds since $1 (microseconds since the epoch, as ${EPOCHREALTIME/./} gives them), to 0.1 s,
+# into the variable named $2. Bash builtins only: the sampler below must not fork (see measure).
+since() {
+  local d=$(( ${EPOCHREALTIME/./} - $1 ))
+  printf -v "$2" '%d.%d' $(( d / 1000000 )) $(( d % 1000000 / 100000 ))
+}
+
+# Runs "$@" under time -v, sampling its RSS; $1 = file prefix for .time/.rss.tsv/.log. The
+# sampler and the log's time stamps use bash builtins (EPOCHREALTIME, read from /proc) and fork
+# only `sleep`: the first version forked date, bc, pgrep and awk (and their subshells) about 35
+# times a second and ran the engine at nice 10 beneath them, which cost the measured run about
+# 10% of its wall time on the 2-core machine (bench/RESULTS.md, stop 34).
 measure() {
   local prefix="$1"; shift
-  local t0; t0=$(date +%s.%N)
+  local t0=${EPOCHREALTIME/./}
   uptime > "$prefix.uptime"
-  ( /usr/bin/time -v -o "$prefix.time" nice -n 10 "$@" 2>&1 >/dev/null |
+  ( /usr/bin/time -v -o "$prefix.time" "$@" 2>&1 >/dev/null |
       while IFS= read -r line; do
-        printf '%7.1f %s\n' "$(echo "$(date +%s.%N) - $t0" | bc)" "$line"
+        since "$t0" s
+        printf '%7s %s\n' "$s" "$line"
       done > "$prefix.log" ) &
   local job=$!
   : > "$prefix.rss.tsv"
-  while kill -0 "$job" 2>/dev/null; do
-    # The measured process: the child of this job's time -v.
-    local tp pid=""; tp=$(pgrep -P "$job" -x time | head -1 || true)
+  # The measured process: the child of this job's time -v, looked up once.
+  local hz tp="" pid=""
+  hz=$(getconf CLK_TCK)
+  while kill -0 "$job" 2>/dev/null && [[ -z "$pid" ]]; do
+    tp=$(pgrep -P "$job" -x time | head -1 || true)
     [[ -n "$tp" ]] && pid=$(pgrep -P "$tp" | head -1 || true)
-    if [[ -n "$pid" ]]; then
-      local kb cpu; kb=$(awk '/^VmRSS:/ {print $2}' "/proc/$pid/status" 2>/dev/null || true)
-      cpu=$(awk -v hz="$(getconf CLK_TCK)" '{printf "%.2f", ($14 + $15) / hz}' "/proc/$pid/stat" 2>/dev/null || true)
-      [[ -n "$kb" ]] && printf '%.1f\t%s\t%s\n' "$(echo "$(date +%s.%N) - $t0" | bc)" "$kb" "$cpu" >> "$prefix.rss.tsv"
+    [[ -n "$pid" ]] || sleep 0.1
+  done
+  local key kb rest stat s ticks
+  while [[ -n "$pid" ]] && kill -0 "$job" 2>/dev/null; do
+    kb=""
+    while read -r key kb rest; do [[ $key == VmRSS: ]] && break; kb=""; done \
+      < "/proc/$pid/status" 2>/dev/null || true
+    read -r -a stat < "/proc/$pid/stat" 2>/dev/null || stat=()
+    if [[ -n "$kb" && ${#stat[@]} -gt 14 ]]; then
+      ticks=$(( (stat[13] + stat[14]) * 100 / hz ))
+      since "$t0" s
+      printf '%s\t%s\t%d.%02d\n' "$s" "$kb" $(( ticks / 100 )) $(( ticks % 100 )) >> "$prefix.rss.tsv"
     fi
     sleep 0.5
   done

@@ -706,9 +706,10 @@ void TileFlow::Write(Msg m) {
   if (debug)
     core::LogDebug(options_.label,
                    "heap after a tile: {} in use, {} free in the arenas, {} mapped; resident {} "
-                   "-> {} after the trim",
+                   "-> {} after the trim; block cache {}",
                    FormatBytes(heap.uordblks), FormatBytes(heap.fordblks), FormatBytes(heap.hblkhd),
-                   FormatBytes(rss), FormatBytes(CurrentRssBytes()));
+                   FormatBytes(rss), FormatBytes(CurrentRssBytes()),
+                   FormatBytes(cache_.stats().bytes));
 }
 
 // The node bodies' closures (their captures) are written by the thread that builds the graph
