@@ -2,6 +2,7 @@
 #include "core/file_io.h"
 
 #include <fcntl.h>
+#include <sys/file.h>
 #include <unistd.h>
 
 #include <cerrno>
@@ -62,6 +63,34 @@ RemoveUnlessKept::~RemoveUnlessKept() {
   if (kept_) return;
   std::error_code ec;
   std::filesystem::remove(path_, ec);
+}
+
+Result<FolderLock> FolderLock::Acquire(const std::string& dir) {
+  const int fd = ::open(dir.c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
+  if (fd < 0) return OsFailure(dir, "open the output folder to lock it", errno);
+  if (::flock(fd, LOCK_EX | LOCK_NB) != 0) {
+    const int err = errno;
+    ::close(fd);
+    if (err == EWOULDBLOCK)
+      return Status::Failure(dir +
+                             ": another sat2dsm process is writing into this folder (it holds "
+                             "the folder's lock); wait for it to finish or choose another --out");
+    return OsFailure(dir, "lock the output folder", err);
+  }
+  return FolderLock(fd);
+}
+
+FolderLock& FolderLock::operator=(FolderLock&& other) noexcept {
+  if (this != &other) {
+    if (fd_ >= 0) ::close(fd_);
+    fd_ = other.fd_;
+    other.fd_ = -1;
+  }
+  return *this;
+}
+
+FolderLock::~FolderLock() {
+  if (fd_ >= 0) ::close(fd_);  // closing the last descriptor releases the flock
 }
 
 }  // namespace sat2dsm::core

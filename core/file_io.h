@@ -34,4 +34,25 @@ class RemoveUnlessKept {
   bool kept_ = false;
 };
 
+// An exclusive advisory lock (flock) on an output folder, held for the object's lifetime: two
+// runs writing into one --out DIR would remove and overwrite each other's files and fail late with
+// a misleading error, or leave a product mixed from both. The kernel drops the lock when the
+// process ends however it ends, so a crashed run leaves nothing stale (and --resume can take it).
+// The folder itself is locked: nothing is added to it.
+class FolderLock {
+ public:
+  // Locks `dir` (an existing folder) without waiting. Fails naming `dir` when another process
+  // holds it (what to do: wait for that run or choose another folder) or it cannot be opened.
+  static Result<FolderLock> Acquire(const std::string& dir);
+  FolderLock(FolderLock&& other) noexcept : fd_(other.fd_) { other.fd_ = -1; }
+  FolderLock& operator=(FolderLock&& other) noexcept;
+  FolderLock(const FolderLock&) = delete;
+  FolderLock& operator=(const FolderLock&) = delete;
+  ~FolderLock();
+
+ private:
+  explicit FolderLock(int fd) : fd_(fd) {}
+  int fd_ = -1;
+};
+
 }  // namespace sat2dsm::core

@@ -463,6 +463,10 @@ core::Result<ExperimentResult> RunExperiment(const ExperimentOptions& options,
   if (!planned.ok()) return planned.status();
   Study st{x, eo, std::move(planned).value(), {}, {}, o.out_dir, fs::path(o.out_dir) / "work"};
   res.phase_seconds["plan"] = Since(t0);
+  // DIR locked before anything in it is created or written, as `run` does.
+  if (core::Status s = detail::CreateFolder(o.out_dir, o.out_dir); !s.ok()) return s;
+  core::Result<core::FolderLock> lock = core::FolderLock::Acquire(o.out_dir);
+  if (!lock.ok()) return lock.status();
   if (core::Status s = detail::CreateFolder(st.work.string(), o.out_dir); !s.ok()) return s;
 
   t0 = std::chrono::steady_clock::now();

@@ -1233,6 +1233,11 @@ core::Result<RunResult> RunMultiView(const RunOptions& o, const tiling::EngineOp
   res.phase_seconds["plan"] = Since(t0);
 
   const RunPaths f(o.out_dir);
+  // DIR locked before anything in it is created, removed or written: a second run into DIR (or
+  // an experiment) stops here.
+  if (core::Status s = detail::CreateFolder(o.out_dir, o.out_dir); !s.ok()) return s;
+  core::Result<core::FolderLock> lock = core::FolderLock::Acquire(o.out_dir);
+  if (!lock.ok()) return lock.status();
   if (core::Status s = detail::CreateFolder(f.work.string(), o.out_dir); !s.ok()) return s;
 
   core::Result<detail::Oriented> oriented = OrientAndSelect(o, learned, eo, f, res);

@@ -16,6 +16,7 @@
 #include <string>
 #include <vector>
 
+#include "core/file_io.h"
 #include "core/gdal_io.h"
 #include "stages/evaluation/dem_grid.h"
 #include "stages/evaluation/evaluate.h"
@@ -393,6 +394,41 @@ TEST(RunCli, BadInputIsRefusedBeforeAnyOutput) {
   refused("run " + s.images() + "--out " + dir +
               " --aoi-utm 300000 3700000 300200 3700200 --epsg 32611",
           "run: 0 of the 4 images cover the AOI");
+}
+
+// Two processes writing into one --out DIR would remove and overwrite each other's files (seen:
+// the second run's start removed the first's DSM, which then failed in its orthophoto with "the
+// DEM has no valid height"). While another process holds DIR's lock, `run` and `experiment`
+// stop with the reason before touching DIR (the release: FileIo.FolderLockAdmitsOneHolderAtATime).
+TEST(RunCli, ASecondRunIntoABusyFolderIsRefusedAndTouchesNothing) {
+  const Scene& s = Seed2();
+  testing::TempDir out;
+  const std::string dir = out / "busy";
+  fs::create_directories(dir);
+  {
+    std::ofstream f(dir + "/dsm.tif");
+    f << "the first run's product";
+  }
+  const std::string busy = "error: " + dir +
+                           ": another sat2dsm process is writing into this folder (it holds the "
+                           "folder's lock); wait for it to finish or choose another --out";
+  {
+    // This test process stands in for the first run: the lock is the kernel's, per open folder.
+    const core::Result<core::FolderLock> first = core::FolderLock::Acquire(dir);
+    ASSERT_TRUE(first.ok()) << first.status().message();
+    const testing::CommandResult r = testing::RunCli(RunArgs(s, dir, ""));
+    EXPECT_EQ(r.exit_code, 1) << r.out;
+    EXPECT_NE(r.out.find(busy), std::string::npos) << r.out;
+    const testing::CommandResult x = testing::RunCli(
+        "experiment " + s.images() + "--truth " + s.path("truth_dsm.tif") + " --k 1 --out " + dir);
+    EXPECT_EQ(x.exit_code, 1) << x.out;
+    EXPECT_NE(x.out.find(busy), std::string::npos) << x.out;
+    std::vector<std::string> names;
+    for (const auto& e : fs::directory_iterator(dir)) names.push_back(e.path().filename());
+    EXPECT_EQ(names, std::vector<std::string>{"dsm.tif"});
+    std::ifstream f(dir + "/dsm.tif");
+    EXPECT_EQ(std::string(std::istreambuf_iterator<char>(f), {}), "the first run's product");
+  }
 }
 
 TEST(RunCli, ReportHtmlRendersInChromium) {

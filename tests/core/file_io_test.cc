@@ -1,4 +1,5 @@
-// core::WriteFileAtomic and core::RemoveUnlessKept: complete or absent, errors with the OS reason.
+// core::WriteFileAtomic, core::RemoveUnlessKept and core::FolderLock: complete or absent, one
+// writer per folder, errors with the OS reason.
 #include "core/file_io.h"
 
 #include <gtest/gtest.h>
@@ -62,6 +63,34 @@ TEST(FileIo, RemoveUnlessKept) {
   }
   EXPECT_FALSE(fs::exists(d / "a.tif"));
   EXPECT_TRUE(fs::exists(d / "b.tif"));
+}
+
+TEST(FileIo, FolderLockAdmitsOneHolderAtATime) {
+  testing::TempDir d;
+  const std::string dir = d / "out";
+  fs::create_directories(dir);
+  const std::string busy = dir +
+                           ": another sat2dsm process is writing into this folder (it holds the "
+                           "folder's lock); wait for it to finish or choose another --out";
+  {
+    Result<FolderLock> first = FolderLock::Acquire(dir);
+    ASSERT_TRUE(first.ok()) << first.status().message();
+    // flock conflicts between open file descriptions, so a second holder in this process is
+    // refused exactly as another process would be.
+    const Result<FolderLock> second = FolderLock::Acquire(dir);
+    ASSERT_FALSE(second.ok());
+    EXPECT_EQ(second.status().message(), busy);
+    // A moved lock is still held.
+    const FolderLock moved = std::move(first).value();
+    EXPECT_EQ(FolderLock::Acquire(dir).status().message(), busy);
+  }
+  // Released with its holder; the folder holds nothing new.
+  EXPECT_TRUE(FolderLock::Acquire(dir).ok());
+  EXPECT_TRUE(fs::is_empty(dir));
+  EXPECT_EQ(FolderLock::Acquire(d / "missing").status().message(),
+            d / "missing" +
+                ": cannot open the output folder to lock it (No such file or directory); check "
+                "that the folder exists, is writable and has free space");
 }
 
 }  // namespace
