@@ -21,7 +21,8 @@ struct EvalArgs {
   double outlier_sigma = 0;
   int search_radius = 10;
   int max_iterations = 30;
-  double png_range = 0;  // 0: the blunder threshold
+  double png_range = 0;   // 0: the blunder threshold
+  double fill_holes = 0;  // cells; 0: off
 };
 
 int Run(const EvalArgs& a) {
@@ -41,11 +42,21 @@ int Run(const EvalArgs& a) {
   if (!truth.ok()) throw core::Error(truth.message());
   auto dsm = evaluation::LoadDemOver(a.dsm, &*truth);
   if (!dsm.ok()) throw core::Error(dsm.message());
+  int64_t filled = 0;
+  if (a.fill_holes > 0) {
+    core::Result<int64_t> f = evaluation::FillHoles(*dsm, a.fill_holes);
+    if (!f.ok()) throw core::Error(f.message());
+    filled = *f;
+  }
   auto ev = evaluation::Evaluate(*dsm, *truth, o);
   if (!ev.ok()) throw core::Error(ev.message());
   nlohmann::json j = evaluation::ToJson(*ev, *truth, o);
   j["dsm"] = a.dsm;
   j["truth"] = a.truth;
+  if (a.fill_holes > 0) {
+    j["fill_holes_cells"] = a.fill_holes;
+    j["filled_dsm_cells"] = filled;
+  }
   if (!a.png.empty()) {
     const double range = a.png_range > 0 ? a.png_range : a.blunder;
     evaluation::WriteReportImages(*ev, *truth, a.png, range).ThrowIfError();
@@ -99,6 +110,13 @@ void RegisterEvalCommand(CLI::App& app, CommandContext& ctx) {
                   "truth pixels: integer-shift search before iterating (0 = start at no shift)")
       ->capture_default_str();
   sub->add_option("--max-iterations", args->max_iterations, "alignment iterations at most")
+      ->capture_default_str();
+  sub->add_option(
+         "--fill-holes", args->fill_holes,
+         "fill the DSM's no-data cells first (GDAL FillNodata: inverse distance from "
+         "valid cells up to this many DSM cells away), so the statistics cover every truth "
+         "cell the fill reaches, as the seed's RMSE of all the points; 0 = off")
+      ->check(CLI::NonNegativeNumber)
       ->capture_default_str();
   SetRunner(sub, ctx, [args] { return Run(*args); });
 }

@@ -87,22 +87,23 @@ constexpr SeedRow kSeedTable1[] = {
     {"region2", "median", 5.146, 4.951, 4.836, 4.628},
 };
 
-// table1.md: per region and fusion, our RMSE at every K (of all cells, and of the study's common
-// cells) beside the seed's at 1, 2, 5, 10.
+// table1.md: per region and fusion, our RMSE at every K (of all cells, of the study's common
+// cells, and of every truth cell with the holes filled) beside the seed's at 1, 2, 5, 10.
 std::string Table1Markdown(const std::vector<std::pair<std::string, mv::ExperimentResult>>& runs) {
   std::string md =
       "| region | fusion | source | K=1 | K=2 | K=3 | K=4 | K=5 | K=6 | K=7 | K=8 | K=9 | K=10 |\n"
       "|---|---|---|---|---|---|---|---|---|---|---|---|---|\n";
   for (const auto& [region, r] : runs)
     for (const char* fusion : {"adaptive", "median"}) {
-      for (const bool common : {false, true}) {
-        std::string ours =
-            fmt::format("| {} | {} | sat2dsm{} |", region, fusion, common ? ", common cells" : "");
+      for (const auto& [label, value] :
+           {std::pair<const char*, double mv::StudyRow::*>{"", &mv::StudyRow::rmse},
+            {", common cells", &mv::StudyRow::rmse_common},
+            {", holes filled", &mv::StudyRow::rmse_filled}}) {
+        std::string ours = fmt::format("| {} | {} | sat2dsm{} |", region, fusion, label);
         for (int k = 1; k <= 10; ++k) {
           std::string cell = " |";
           for (const mv::StudyRow& row : r.rows)
-            if (row.k == k && row.fusion == fusion)
-              cell = fmt::format(" {:.3f} |", common ? row.rmse_common : row.rmse);
+            if (row.k == k && row.fusion == fusion) cell = fmt::format(" {:.3f} |", row.*value);
           ours += cell;
         }
         md += ours + "\n";

@@ -116,6 +116,41 @@ float BilinearValidWeights(const core::Raster<float>& z, double u, double v) {
 
 core::Result<DemGrid> LoadDem(const std::string& path) { return LoadDemOver(path, nullptr); }
 
+core::Result<int64_t> FillHoles(DemGrid& grid, double max_distance_cells) {
+  if (!(max_distance_cells > 0))
+    return core::Status::Failure(fmt::format(
+        "hole fill: the search distance must be > 0 cells (got {})", max_distance_cells));
+  const int w = static_cast<int>(grid.width()), h = static_cast<int>(grid.height());
+  const size_t n = static_cast<size_t>(w) * static_cast<size_t>(h);
+  std::vector<uint8_t> valid(n);
+  int64_t holes = 0;
+  for (size_t i = 0; i < n; ++i) {
+    valid[i] = std::isfinite(grid.z.data()[i]) ? 255 : 0;
+    holes += valid[i] == 0;
+  }
+  if (holes == 0 || holes == static_cast<int64_t>(n)) return int64_t{0};
+  core::InitGdal();
+  GDALDriver* mem = GetGDALDriverManager()->GetDriverByName("MEM");
+  auto close = [](GDALDataset* d) { GDALClose(d); };
+  std::unique_ptr<GDALDataset, decltype(close)> z(mem->Create("", w, h, 1, GDT_Float32, nullptr),
+                                                  close);
+  std::unique_ptr<GDALDataset, decltype(close)> m(mem->Create("", w, h, 1, GDT_Byte, nullptr),
+                                                  close);
+  if (!z || !m) return core::Status::Failure(grid.name + ": hole fill: out of memory");
+  GDALRasterBand* zb = z->GetRasterBand(1);
+  if (zb->RasterIO(GF_Write, 0, 0, w, h, grid.z.data(), w, h, GDT_Float32, 0, 0, nullptr) !=
+          CE_None ||
+      m->GetRasterBand(1)->RasterIO(GF_Write, 0, 0, w, h, valid.data(), w, h, GDT_Byte, 0, 0,
+                                    nullptr) != CE_None ||
+      GDALFillNodata(zb, m->GetRasterBand(1), max_distance_cells, 0, 0, nullptr, nullptr,
+                     nullptr) != CE_None ||
+      zb->RasterIO(GF_Read, 0, 0, w, h, grid.z.data(), w, h, GDT_Float32, 0, 0, nullptr) != CE_None)
+    return core::Status::Failure(grid.name + ": hole fill failed: " + CPLGetLastErrorMsg());
+  int64_t left = 0;
+  for (size_t i = 0; i < n; ++i) left += !std::isfinite(grid.z.data()[i]);
+  return holes - left;
+}
+
 core::Result<DemGrid> LoadDemOver(const std::string& path, const DemGrid* over, int margin_cells) {
   auto ds = core::Dataset::Open(path);
   if (!ds.ok()) return ds.status();

@@ -62,6 +62,13 @@ struct PixelMetres {
 };
 PixelMetres GroundPixelSize(const DemGrid& grid, double row);
 
+// Fills the grid's cells without a value by GDAL's FillNodata (inverse distance weighting of the
+// valid cells found along rays out to `max_distance_cells`, no smoothing), in place. Cells with no
+// valid cell within that distance stay NaN. Returns how many cells were filled. For evaluating a
+// DSM on every truth cell, as the seed does ("the RMSE of all the points"): a DSM with holes is
+// otherwise scored on its valid cells only, which leaves its hardest cells out.
+core::Result<int64_t> FillHoles(DemGrid& grid, double max_distance_cells);
+
 // True when the grid's CRS is geographic (units are degrees).
 bool IsGeographic(const DemGrid& grid);
 

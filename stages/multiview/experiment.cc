@@ -147,6 +147,7 @@ nlohmann::json RowJson(const StudyRow& r, const nlohmann::json& accuracy) {
       {"rmse_common_m", r.rmse_common},
       {"within_1m_common", r.within_1_common},
       {"rmse_vertical_m", r.rmse_vertical},
+      {"rmse_filled_m", r.rmse_filled},
       {"pairs", r.pairs},
       {"dsm",
        fs::path(r.dsm).lexically_relative(fs::path(r.dsm).parent_path().parent_path()).string()},
@@ -234,6 +235,7 @@ core::Status WriteStudyFigures(const std::string& dir, const nlohmann::json& tab
     r.rmse_common = Number(j, "rmse_common_m");
     r.within_1_common = Number(j, "within_1m_common");
     r.rmse_vertical = Number(j, "rmse_vertical_m");
+    r.rmse_filled = Number(j, "rmse_filled_m");
     r.pairs = j.value("pairs", std::vector<std::string>{});
     r.dsm = (fs::path(dir) / j.value("dsm", "")).string();
     if (best < 0 || r.rmse < rows[static_cast<size_t>(best)].rmse)
@@ -285,14 +287,15 @@ core::Status WriteStudyFigures(const std::string& dir, const nlohmann::json& tab
 std::string StudyCsv(const std::vector<StudyRow>& rows) {
   std::string csv =
       "k,fusion,selection,rmse_m,mean_m,nmad_m,within_0.5m,within_1m,within_2m,nodata,"
-      "rmse_common_m,within_1m_common,rmse_vertical_m,pairs\n";
+      "rmse_common_m,within_1m_common,rmse_vertical_m,rmse_filled_m,pairs\n";
   for (const StudyRow& r : rows) {
     std::string pairs;
     for (const std::string& p : r.pairs) pairs += (pairs.empty() ? "" : ";") + p;
     csv += fmt::format(
-        "{},{},{},{:.4f},{:.4f},{:.4f},{:.4f},{:.4f},{:.4f},{:.4f},{:.4f},{:.4f},{:.4f},{}\n", r.k,
-        r.fusion, r.selection, r.rmse, r.mean, r.nmad, r.within_05, r.within_1, r.within_2,
-        r.nodata, r.rmse_common, r.within_1_common, r.rmse_vertical, pairs);
+        "{},{},{},{:.4f},{:.4f},{:.4f},{:.4f},{:.4f},{:.4f},{:.4f},{:.4f},{:.4f},{:.4f},{:.4f},{}"
+        "\n",
+        r.k, r.fusion, r.selection, r.rmse, r.mean, r.nmad, r.within_05, r.within_1, r.within_2,
+        r.nodata, r.rmse_common, r.within_1_common, r.rmse_vertical, r.rmse_filled, pairs);
   }
   return csv;
 }
@@ -398,8 +401,14 @@ core::Status FuseEveryK(const Study& st, const std::string& sel, const Layers& l
       core::Result<nlohmann::json> vertical =
           detail::AccuracyAgainst(*dsm, *truth, "", evaluation::AlignMethod::kVertical);
       if (!vertical.ok()) return vertical.status();
+      core::Result<int64_t> filled = evaluation::FillHoles(*dsm, kStudyFillCells);
+      if (!filled.ok()) return filled.status();
+      core::Result<nlohmann::json> all =
+          detail::AccuracyAgainst(*dsm, *truth, "", evaluation::AlignMethod::kLeastSquares);
+      if (!all.ok()) return all.status();
       res.rows.push_back(RowOf(*acc, k, m, sel, l, dsm_path));
       res.rows.back().rmse_vertical = Number(*vertical, "rmse");
+      res.rows.back().rmse_filled = Number(*all, "rmse");
       t.rows.push_back(RowJson(res.rows.back(), *acc));
       core::LogInfo("experiment", "{} K = {} {}: RMSE {:.3f} m, NMAD {:.3f} m", sel, k,
                     FusionName(m), res.rows.back().rmse, res.rows.back().nmad);

@@ -24,6 +24,10 @@
 
 namespace sat2dsm::stages::multiview {
 
+// How far (DSM cells) the study's rmse_filled fills each DSM's holes before scoring every truth
+// cell: 100 m at 0.5 m, which fills every hole of the simulator's scenes at K >= 1.
+inline constexpr double kStudyFillCells = 200;
+
 struct ExperimentOptions {
   // The run's settings: images, out_dir (the study's folder), truth (required), lidar_sample,
   // every pair / fusion / engine setting. run.selection.pairs and run.fusion are the study's.

@@ -28,6 +28,10 @@ struct StudyRow {
   // The RMSE of all cells after the vertical offset only (evaluation's kVertical: no horizontal
   // shift): the DSMs of one study compared without each taking its own least-squares shift.
   double rmse_vertical = std::numeric_limits<double>::quiet_NaN();
+  // The RMSE of every truth cell, the DSM's holes filled first (evaluation::FillHoles, up to
+  // multiview::kStudyFillCells away), as the seed's "RMSE of all the points": the Ks compared on
+  // one support, each paying for its holes by their interpolation.
+  double rmse_filled = std::numeric_limits<double>::quiet_NaN();
   std::vector<std::string> pairs;
   std::string dsm;  // its fused DSM (path; empty when not kept)
 };

@@ -299,18 +299,19 @@ std::string StudyTable(const std::vector<StudyRow>& rows) {
       "<table>\n<tr><th>K</th><th class=\"l\">fusion</th><th class=\"l\">selection</th>"
       "<th>RMSE (m)</th><th>mean (m)</th><th>NMAD (m)</th><th>&lt; 0.5 m (%)</th>"
       "<th>&lt; 1 m (%)</th><th>&lt; 2 m (%)</th><th>no data (%)</th><th>RMSE common (m)</th>"
-      "<th>&lt; 1 m common (%)</th><th>RMSE, dz only (m)</th><th class=\"l\">pairs</th></tr>\n";
+      "<th>&lt; 1 m common (%)</th><th>RMSE, dz only (m)</th><th>RMSE, holes filled (m)</th>"
+      "<th class=\"l\">pairs</th></tr>\n";
   for (const StudyRow& r : rows) {
     std::string pairs;
     for (const std::string& p : r.pairs) pairs += (pairs.empty() ? "" : ", ") + p;
     s += fmt::format(
         "<tr><td>{}</td><td class=\"l\">{}</td><td class=\"l\">{}</td><td>{:.3f}</td>"
         "<td>{:.3f}</td><td>{:.3f}</td><td>{:.1f}</td><td>{:.1f}</td><td>{:.1f}</td>"
-        "<td>{:.1f}</td><td>{:.3f}</td><td>{:.1f}</td><td>{:.3f}</td><td class=\"l\">{}</td>"
-        "</tr>\n",
+        "<td>{:.1f}</td><td>{:.3f}</td><td>{:.1f}</td><td>{:.3f}</td><td>{:.3f}</td>"
+        "<td class=\"l\">{}</td></tr>\n",
         r.k, Escape(r.fusion), Escape(r.selection), r.rmse, r.mean, r.nmad, 100 * r.within_05,
         100 * r.within_1, 100 * r.within_2, 100 * r.nodata, r.rmse_common, 100 * r.within_1_common,
-        r.rmse_vertical, Escape(pairs));
+        r.rmse_vertical, r.rmse_filled, Escape(pairs));
   }
   return s + "</table>\n";
 }

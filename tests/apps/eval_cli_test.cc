@@ -98,6 +98,52 @@ TEST(EvalCli, PrintsJsonWithoutJsonFile) {
   EXPECT_EQ(j["completeness_1m"], 0.0);
 }
 
+// --fill-holes scores every truth cell, as the seed's "RMSE of all the points": a flat site at
+// 100 m with a 10 m building of 20 x 20 cells, whose cells the DSM lacks. Scored on its valid
+// cells the DSM is exact; filled from the ground around the hole (inverse distance of 100 m
+// values: 100 m), the building's 400 cells are 10 m low, so RMSE = 10 * sqrt(400 / 6400) = 2.5 m.
+TEST(EvalCli, FillHolesScoresEveryTruthCell) {
+  TempDir d;
+  const core::GeoTransform gt = core::GeoTransform::NorthUp(500000, 4800000, 1.0);
+  core::Raster<float> truth(80, 80), dsm(80, 80);
+  for (int y = 0; y < 80; ++y)
+    for (int x = 0; x < 80; ++x) {
+      const bool building = x >= 30 && x < 50 && y >= 30 && y < 50;
+      truth(x, y) = building ? 110.0f : 100.0f;
+      dsm(x, y) = building ? -9999.0f : 100.0f;
+    }
+  core::GeoTiffOptions o;
+  o.wkt = Utm31Wkt();
+  o.transform = gt;
+  o.nodata = -9999.0;
+  ASSERT_TRUE(core::WriteGeoTiff(d / "truth.tif", truth, o).ok());
+  ASSERT_TRUE(core::WriteGeoTiff(d / "dsm.tif", dsm, o).ok());
+  const std::string base =
+      "--log-level off eval " + d / "dsm.tif" + " " + d / "truth.tif" + " --align none";
+  const auto holes = RunCli(base);
+  ASSERT_EQ(holes.exit_code, 0) << holes.out;
+  const nlohmann::json h = nlohmann::json::parse(holes.out);
+  EXPECT_EQ(h["count"], 6000);
+  EXPECT_DOUBLE_EQ(h["nodata_fraction"].get<double>(), 400.0 / 6400.0);
+  EXPECT_EQ(h["rmse"], 0.0);
+  EXPECT_FALSE(h.contains("filled_dsm_cells"));
+  const auto filled = RunCli(base + " --fill-holes 20");
+  ASSERT_EQ(filled.exit_code, 0) << filled.out;
+  const nlohmann::json f = nlohmann::json::parse(filled.out);
+  EXPECT_EQ(f["count"], 6400);
+  EXPECT_EQ(f["nodata_fraction"], 0.0);
+  EXPECT_EQ(f["filled_dsm_cells"], 400);
+  EXPECT_NEAR(f["rmse"].get<double>(), 2.5, 1e-5);
+  EXPECT_NEAR(f["mean"].get<double>(), -10.0 * 400 / 6400, 1e-5);
+  // The search reaches 5 cells: the hole's centre (10 cells from its edge) stays empty.
+  const auto part = RunCli(base + " --fill-holes 5");
+  ASSERT_EQ(part.exit_code, 0) << part.out;
+  const nlohmann::json q = nlohmann::json::parse(part.out);
+  EXPECT_GT(q["filled_dsm_cells"].get<int>(), 0);
+  EXPECT_LT(q["filled_dsm_cells"].get<int>(), 400);
+  EXPECT_EQ(q["count"], 6000 + q["filled_dsm_cells"].get<int>());
+}
+
 TEST(EvalCli, SrtmPeerCaseWithPictures) {
   SAT2DSM_REQUIRE_FILE(DataPath("dem-coregistration/srtm_ref.tif"));
   TempDir d;

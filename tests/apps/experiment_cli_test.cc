@@ -55,6 +55,18 @@ void ExpectCommonCellsAsEvalsErrorMaps(const Scene& s, const std::string& study,
         testing::RunCli(fmt::format("eval {}/learned/dsm_k0{}_{}.tif {} --png {} --json {}.json",
                                     study, k, fusion, s.path("truth_dsm.tif"), png, png));
     ASSERT_EQ(r.exit_code, 0) << r.out;
+    // Every truth cell, the holes filled: `sat2dsm eval --fill-holes` on the same DSM.
+    const testing::CommandResult f = testing::RunCli(
+        fmt::format("eval {}/learned/dsm_k0{}_{}.tif {} --fill-holes 200 --json {}_filled.json",
+                    study, k, fusion, s.path("truth_dsm.tif"), png));
+    ASSERT_EQ(f.exit_code, 0) << f.out;
+    const nlohmann::json filled = ReadJson(png + "_filled.json");
+    const nlohmann::json& row = Row(t, k, fusion, "learned");
+    EXPECT_NEAR(row["rmse_filled_m"].get<double>(), filled["rmse"].get<double>(), 1e-9);
+    EXPECT_EQ(filled["nodata_fraction"], 0.0);  // 200 cells reach every hole of this scene
+    // The holes cost: filled from their surroundings they are mostly wrong (occluded ground
+    // beside walls takes the roof's or the far ground's height). Measured +0.925 to +0.955 m.
+    EXPECT_GT(row["rmse_filled_m"].get<double>(), row["rmse_m"].get<double>() + 0.8);
     const core::Dataset d = core::Dataset::Open(png + "/error.tif").value();
     const core::Raster<float> e = d.ReadFloat(d.full_window(), 1, std::nanf(""));
     errors.emplace_back(e.values().begin(), e.values().end());
@@ -134,7 +146,7 @@ void ExpectStudyFiguresReportAndCsv(const std::string& study, const fs::path& wo
   std::getline(csv, line);
   EXPECT_EQ(line,
             "k,fusion,selection,rmse_m,mean_m,nmad_m,within_0.5m,within_1m,within_2m,nodata,"
-            "rmse_common_m,within_1m_common,rmse_vertical_m,pairs");
+            "rmse_common_m,within_1m_common,rmse_vertical_m,rmse_filled_m,pairs");
   int lines = 0;
   while (std::getline(csv, line)) ++lines;
   EXPECT_EQ(lines, 8);
@@ -208,11 +220,12 @@ TEST(ExperimentCli, PerKDsmsAreTheRunsOfThoseK) {
   for (const nlohmann::json& row : t["rows"])
     std::printf(
         "K = %d %s %s: rmse %.3f nmad %.3f within 1 m %.1f%%, common cells rmse %.3f, dz only "
-        "rmse %.3f\n",
+        "rmse %.3f, holes filled rmse %.3f\n",
         row["k"].get<int>(), row["fusion"].get<std::string>().c_str(),
         row["selection"].get<std::string>().c_str(), row["rmse_m"].get<double>(),
         row["nmad_m"].get<double>(), 100 * row["within_1m"].get<double>(),
-        row["rmse_common_m"].get<double>(), row["rmse_vertical_m"].get<double>());
+        row["rmse_common_m"].get<double>(), row["rmse_vertical_m"].get<double>(),
+        row["rmse_filled_m"].get<double>());
   const nlohmann::json& k2 = Row(t, 2, "adaptive", "learned");
   EXPECT_NEAR(k2["rmse_m"].get<double>(), 0.915, 0.05);
   EXPECT_NEAR(k2["nmad_m"].get<double>(), 0.213, 0.03);
@@ -244,6 +257,13 @@ TEST(ExperimentCli, PerKDsmsAreTheRunsOfThoseK) {
               Row(t, k, "median", "learned")["rmse_vertical_m"].get<double>())
         << "K = " << k;
   EXPECT_NEAR(Row(t, 2, "adaptive", "learned")["rmse_vertical_m"].get<double>(), 0.917, 0.03);
+  // On every truth cell (holes filled, as the seed scores "all the points") the second pair
+  // fills holes the first left: measured 1.882 -> 1.840 m (adaptive), 1.873 -> 1.836 m (median).
+  for (const char* fusion : {"adaptive", "median"})
+    EXPECT_LT(Row(t, 2, fusion, "learned")["rmse_filled_m"].get<double>() + 0.015,
+              Row(t, 1, fusion, "learned")["rmse_filled_m"].get<double>())
+        << fusion;
+  EXPECT_NEAR(Row(t, 2, "adaptive", "learned")["rmse_filled_m"].get<double>(), 1.840, 0.05);
 
   ExpectStudyFiguresReportAndCsv(study, out.path(), t);
 }
