@@ -10,6 +10,8 @@
 #include <cstring>
 #include <filesystem>
 
+#include "core/log.h"
+
 namespace sat2dsm::core {
 
 std::string TempPathFor(const std::string& path) {
@@ -75,6 +77,14 @@ Result<FolderLock> FolderLock::Acquire(const std::string& dir) {
       return Status::Failure(dir +
                              ": another sat2dsm process is writing into this folder (it holds "
                              "the folder's lock); wait for it to finish or choose another --out");
+    // A filesystem without locks (some FUSE and network mounts) must not stop the run.
+    if (err == ENOLCK || err == EOPNOTSUPP || err == ENOSYS || err == EINVAL) {
+      LogWarn("output",
+              "{}: the filesystem cannot lock the folder ({}); a second run into it "
+              "would not be stopped",
+              dir, std::strerror(err));
+      return FolderLock(-1);
+    }
     return OsFailure(dir, "lock the output folder", err);
   }
   return FolderLock(fd);

@@ -42,7 +42,9 @@ class RemoveUnlessKept {
 class FolderLock {
  public:
   // Locks `dir` (an existing folder) without waiting. Fails naming `dir` when another process
-  // holds it (what to do: wait for that run or choose another folder) or it cannot be opened.
+  // holds it (what to do: wait for that run or choose another folder) or it cannot be opened. On
+  // a filesystem that has no locks (flock fails with ENOLCK, EOPNOTSUPP, ENOSYS or EINVAL) it
+  // logs a warning and holds nothing: the run goes on unguarded rather than not at all.
   static Result<FolderLock> Acquire(const std::string& dir);
   FolderLock(FolderLock&& other) noexcept : fd_(other.fd_) { other.fd_ = -1; }
   FolderLock& operator=(FolderLock&& other) noexcept;
