@@ -401,6 +401,7 @@ core::Status FuseEveryK(const Study& st, const std::string& sel, const Layers& l
       core::Result<nlohmann::json> vertical =
           detail::AccuracyAgainst(*dsm, *truth, "", evaluation::AlignMethod::kVertical);
       if (!vertical.ok()) return vertical.status();
+      // The last use of `dsm`: its holes filled in place for the figure of every truth cell.
       core::Result<int64_t> filled = evaluation::FillHoles(*dsm, kStudyFillCells);
       if (!filled.ok()) return filled.status();
       core::Result<nlohmann::json> all =
@@ -472,11 +473,8 @@ core::Result<ExperimentResult> RunExperiment(const ExperimentOptions& options,
   if (!planned.ok()) return planned.status();
   Study st{x, eo, std::move(planned).value(), {}, {}, o.out_dir, fs::path(o.out_dir) / "work"};
   res.phase_seconds["plan"] = Since(t0);
-  // DIR locked before anything in it is created or written, as `run` does.
-  if (core::Status s = detail::CreateFolder(o.out_dir, o.out_dir); !s.ok()) return s;
-  core::Result<core::FolderLock> lock = core::FolderLock::Acquire(o.out_dir);
+  core::Result<core::FolderLock> lock = detail::CreateAndLockOutput(o.out_dir, st.work.string());
   if (!lock.ok()) return lock.status();
-  if (core::Status s = detail::CreateFolder(st.work.string(), o.out_dir); !s.ok()) return s;
 
   t0 = std::chrono::steady_clock::now();
   st.relative_dir = (detail::DenseRegistration(o, st.plan) ? st.work / "relative"

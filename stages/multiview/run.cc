@@ -880,6 +880,15 @@ core::Status CreateFolder(const std::string& folder, const std::string& out_dir)
   return core::Status::Ok();
 }
 
+core::Result<core::FolderLock> CreateAndLockOutput(const std::string& out_dir,
+                                                   const std::string& work) {
+  if (core::Status s = CreateFolder(out_dir, out_dir); !s.ok()) return s;
+  core::Result<core::FolderLock> lock = core::FolderLock::Acquire(out_dir);
+  if (!lock.ok()) return lock.status();
+  if (core::Status s = CreateFolder(work, out_dir); !s.ok()) return s;
+  return lock;
+}
+
 Oriented OrientAndHeights(const RunOptions& o, const std::string& relative_dir, RunPlan& p) {
   Oriented oriented = OrientUsedViews(o, p, relative_dir);
   std::vector<core::RpcCamera> corrected;
@@ -1233,12 +1242,8 @@ core::Result<RunResult> RunMultiView(const RunOptions& o, const tiling::EngineOp
   res.phase_seconds["plan"] = Since(t0);
 
   const RunPaths f(o.out_dir);
-  // DIR locked before anything in it is created, removed or written: a second run into DIR (or
-  // an experiment) stops here.
-  if (core::Status s = detail::CreateFolder(o.out_dir, o.out_dir); !s.ok()) return s;
-  core::Result<core::FolderLock> lock = core::FolderLock::Acquire(o.out_dir);
+  core::Result<core::FolderLock> lock = detail::CreateAndLockOutput(o.out_dir, f.work.string());
   if (!lock.ok()) return lock.status();
-  if (core::Status s = detail::CreateFolder(f.work.string(), o.out_dir); !s.ok()) return s;
 
   core::Result<detail::Oriented> oriented = OrientAndSelect(o, learned, eo, f, res);
   if (!oriented.ok()) return oriented.status();

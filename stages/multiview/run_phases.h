@@ -10,6 +10,7 @@
 #include <string>
 #include <vector>
 
+#include "core/file_io.h"
 #include "core/status.h"
 #include "stages/dsm/dsm.h"
 #include "stages/evaluation/alignment.h"
@@ -33,6 +34,12 @@ core::Result<RunPlan> PlanRun(const RunOptions& o, bool learned);
 
 // Creates `folder` (an error naming `out_dir` when it cannot).
 core::Status CreateFolder(const std::string& folder, const std::string& out_dir);
+
+// Creates `out_dir` and locks it (core::FolderLock) before anything in it is created, removed or
+// written, then creates the run's `work` folder in it. `run` and `experiment` hold the returned
+// lock to their end, so a second process into the same folder stops here.
+core::Result<core::FolderLock> CreateAndLockOutput(const std::string& out_dir,
+                                                   const std::string& work);
 
 // The views the orientation pairs tie, oriented by the tie points of those pairs only (written to
 // `relative_dir`), and the scene's height range from the tie points (into p.h_min / h_max).
